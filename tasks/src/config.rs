@@ -195,6 +195,9 @@ struct RawJoint {
     direction: Spanned<i32>,
     effort_floor: Spanned<u32>,
     home: HomeEnd,
+    /// Goal tolerance of this joint; defaults to `control.goal_tolerance_mm`.
+    #[serde(default)]
+    tolerance_mm: Option<Spanned<f64>>,
 }
 
 /// Baud rates the HLS servos support, by their baud-register index (facts file).
@@ -322,6 +325,9 @@ fn validate(src: &Source, raw: &RawHand) -> Result<HandSpec, ConfigError> {
         check(src, &j.effort_floor, "effort_floor", |&e| e <= *raw.torque_limit.get_ref(), |e| {
             format!("{e} is above torque_limit {}", raw.torque_limit.get_ref())
         })?;
+        if let Some(t) = &j.tolerance_mm {
+            check(src, t, "tolerance_mm", |&v| v > 0.0, |v| format!("{v} must be > 0"))?;
+        }
         slots[index] = Some(JointSpec {
             index,
             name: j.name.clone(),
@@ -333,6 +339,10 @@ fn validate(src: &Source, raw: &RawHand) -> Result<HandSpec, ConfigError> {
             direction: *j.direction.get_ref() as i8,
             effort_floor: *j.effort_floor.get_ref() as u16,
             home: j.home,
+            tolerance_mm: j
+                .tolerance_mm
+                .as_ref()
+                .map_or(raw.control.goal_tolerance_mm, |t| *t.get_ref()),
         });
     }
     let joints_span = raw.joints.last().map_or(0..0, |j| j.span());

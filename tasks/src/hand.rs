@@ -97,6 +97,9 @@ pub struct JointSpec {
     /// Efforts (0..1000) below this do not move the joint at all.
     pub effort_floor: u16,
     pub home: HomeEnd,
+    /// A move of this joint has reached its goal within this distance. The separation axis
+    /// carries more friction, so its position loop settles further from the goal.
+    pub tolerance_mm: f64,
 }
 
 /// Fingertip dimensions that extend the joint-travel box into the fingertip workspace.

@@ -1,0 +1,94 @@
+//! Building a connected [`Hand`] from a hand config: on the simulated bus (virtual time), or on a
+//! serial device (the emulator's pty or the real hand's adapter, wall-clock time).
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tasks::config::BackendKind;
+use tasks::{Calibration, HandConfig, JOINT_COUNT};
+
+use crate::bus::{BusError, BusStats, FeetechBus, MemoryLink, SerialLink, ServoBus};
+use crate::clock::{Clock, SimClock, WallClock};
+use crate::control::{ControlError, Hand};
+use crate::feetech::Status;
+use crate::sim::{ServoBank, SimHandParams};
+
+/// A hand over whichever bus and clock the config chose.
+pub type AnyHand = Hand<Box<dyn ServoBus>, Box<dyn Clock>>;
+
+impl ServoBus for Box<dyn ServoBus> {
+    fn ping(&mut self, id: u8) -> Result<Status, BusError> {
+        (**self).ping(id)
+    }
+    fn probe(&mut self, id: u8) -> Result<bool, BusError> {
+        (**self).probe(id)
+    }
+    fn read(&mut self, id: u8, addr: u8, len: u8) -> Result<Status, BusError> {
+        (**self).read(id, addr, len)
+    }
+    fn write(&mut self, id: u8, addr: u8, data: &[u8]) -> Result<Status, BusError> {
+        (**self).write(id, addr, data)
+    }
+    fn sync_read(&mut self, addr: u8, len: u8, ids: &[u8]) -> Result<Vec<Option<Status>>, BusError> {
+        (**self).sync_read(addr, len, ids)
+    }
+    fn sync_write(&mut self, addr: u8, len: u8, items: &[(u8, Vec<u8>)]) -> Result<(), BusError> {
+        (**self).sync_write(addr, len, items)
+    }
+    fn stats(&self) -> BusStats {
+        (**self).stats()
+    }
+    fn backend(&self) -> BackendKind {
+        (**self).backend()
+    }
+}
+
+impl Clock for Box<dyn Clock> {
+    fn now(&self) -> Duration {
+        (**self).now()
+    }
+    fn sleep_until(&mut self, t: Duration) {
+        (**self).sleep_until(t)
+    }
+}
+
+/// The calibration of a hand config, if its file exists and parses.
+pub fn calibration(cfg: &HandConfig) -> Result<Option<Calibration>, tasks::ConfigError> {
+    if cfg.calibration_file.exists() {
+        Calibration::load(&cfg.calibration_file).map(Some)
+    } else {
+        Ok(None)
+    }
+}
+
+/// The simulated hand's true zeros: the calibration's, as if the real hand were copied.
+pub fn sim_params(cfg: &HandConfig, cal: Option<&Calibration>) -> SimHandParams {
+    let zero = cal.map_or([2048; JOINT_COUNT], |c| c.zero_counts);
+    SimHandParams::from_spec(&cfg.spec, zero)
+}
+
+/// A bank holding one simulated copy of the configured hand.
+pub fn sim_bank(cfg: &HandConfig, cal: Option<&Calibration>) -> ServoBank {
+    let mut bank = ServoBank::new();
+    bank.add_hand(&sim_params(cfg, cal));
+    bank
+}
+
+/// Connects to a bank on the in-memory bus with a virtual clock.
+pub fn connect_sim(cfg: &HandConfig, bank: Arc<Mutex<ServoBank>>) -> Result<AnyHand, ControlError> {
+    let clock = SimClock::new();
+    let b = &cfg.spec.bus;
+    let bus = FeetechBus::new(MemoryLink::new(bank, clock.clone()), Duration::from_millis(b.timeout_ms), b.retries);
+    let cal = calibration(cfg)?;
+    Hand::connect(cfg.spec.clone(), cal, Box::new(bus), Box::new(clock))
+}
+
+/// Connects over a serial device on the wall clock.
+pub fn connect_serial(cfg: &HandConfig, port: &Path, backend: BackendKind) -> Result<AnyHand, ControlError> {
+    let b = &cfg.spec.bus;
+    let link = SerialLink::open(&port.to_string_lossy(), b.baud, backend)?;
+    let bus = FeetechBus::new(link, Duration::from_millis(b.timeout_ms), b.retries);
+    let cal = calibration(cfg)?;
+    Hand::connect(cfg.spec.clone(), cal, Box::new(bus), Box::new(WallClock::new()))
+}

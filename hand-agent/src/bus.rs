@@ -1,0 +1,397 @@
+//! The servo bus: transactions on a Feetech HLS bus, behind the [`ServoBus`] trait.
+//!
+//! [`FeetechBus`] does the protocol work (encode, send, collect the expected status packets,
+//! drop garbage and bad checksums, retry a bounded number of times, then report the servos that
+//! stayed silent by ID). It runs over a [`Link`] that only moves bytes:
+//! - [`MemoryLink`]: an in-memory [`ServoBank`] on virtual time (the simulated bus, [`SimBus`]);
+//! - [`SerialLink`]: a real serial device through the `serialport` crate ([`SerialBus`]) — a USB
+//!   adapter on the real hand, or the pty of `hand-agent emulate`.
+
+use std::io;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tasks::config::BackendKind;
+
+use crate::clock::{Clock, SimClock};
+use crate::feetech::codec::{FrameDecoder, Instruction, Status};
+use crate::sim::ServoBank;
+
+/// A bus transaction failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("serial I/O on {port}: {source}")]
+    Io {
+        port: String,
+        #[source]
+        source: io::Error,
+    },
+    #[error("no reply from servo ID(s) {ids:?} after {attempts} attempt(s)")]
+    Silent { ids: Vec<u8>, attempts: u32 },
+    #[error("servo ID {id}: unexpected reply: {why}")]
+    BadReply { id: u8, why: String },
+    #[error("cannot open serial port {port}: {source}")]
+    Open {
+        port: String,
+        #[source]
+        source: serialport::Error,
+    },
+}
+
+/// Moves bytes; knows nothing of packets.
+pub trait Link: Send {
+    fn send(&mut self, bytes: &[u8]) -> io::Result<()>;
+    /// Reads what arrives within `timeout`; `Ok(0)` when nothing did.
+    fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize>;
+    /// Discards unread input (before a retry).
+    fn flush_input(&mut self) -> io::Result<()>;
+    fn name(&self) -> String;
+    fn backend(&self) -> BackendKind;
+}
+
+/// The in-memory link: bytes go straight into a [`ServoBank`] stepped to the virtual clock.
+pub struct MemoryLink {
+    bank: Arc<Mutex<ServoBank>>,
+    clock: SimClock,
+    pending: Vec<u8>,
+}
+
+impl MemoryLink {
+    pub fn new(bank: Arc<Mutex<ServoBank>>, clock: SimClock) -> Self {
+        MemoryLink {
+            bank,
+            clock,
+            pending: Vec::new(),
+        }
+    }
+}
+
+impl Link for MemoryLink {
+    fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
+        let mut bank = self.bank.lock().expect("bank lock");
+        bank.advance_to(self.clock.now().as_secs_f64());
+        let out = bank.handle_bytes(bytes);
+        self.pending.extend_from_slice(&out);
+        Ok(())
+    }
+    fn recv(&mut self, buf: &mut [u8], _timeout: Duration) -> io::Result<usize> {
+        let n = self.pending.len().min(buf.len());
+        buf[..n].copy_from_slice(&self.pending[..n]);
+        self.pending.drain(..n);
+        Ok(n)
+    }
+    fn flush_input(&mut self) -> io::Result<()> {
+        self.pending.clear();
+        Ok(())
+    }
+    fn name(&self) -> String {
+        "memory".into()
+    }
+    fn backend(&self) -> BackendKind {
+        BackendKind::Simulated
+    }
+}
+
+/// A serial device opened with `serialport` (8N1, no flow control, exclusive).
+pub struct SerialLink {
+    port: Box<dyn serialport::SerialPort>,
+    path: String,
+    backend: BackendKind,
+}
+
+impl SerialLink {
+    /// Opens `path` at `baud`. `backend` says whether it is the real hand or the emulator's pty
+    /// (only the real hand may write a calibration).
+    pub fn open(path: &str, baud: u32, backend: BackendKind) -> Result<Self, BusError> {
+        let port = serialport::new(path, baud)
+            .data_bits(serialport::DataBits::Eight)
+            .parity(serialport::Parity::None)
+            .stop_bits(serialport::StopBits::One)
+            .flow_control(serialport::FlowControl::None)
+            .timeout(Duration::from_millis(10))
+            .open()
+            .map_err(|source| BusError::Open {
+                port: path.to_string(),
+                source,
+            })?;
+        Ok(SerialLink {
+            port,
+            path: path.to_string(),
+            backend,
+        })
+    }
+}
+
+impl Link for SerialLink {
+    fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.port.write_all(bytes)?;
+        self.port.flush()
+    }
+    fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+        self.port
+            .set_timeout(timeout.max(Duration::from_micros(100)))
+            .map_err(io::Error::other)?;
+        match self.port.read(buf) {
+            Ok(n) => Ok(n),
+            Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
+            Err(e) => Err(e),
+        }
+    }
+    fn flush_input(&mut self) -> io::Result<()> {
+        self.port
+            .clear(serialport::ClearBuffer::Input)
+            .map_err(io::Error::other)
+    }
+    fn name(&self) -> String {
+        self.path.clone()
+    }
+    fn backend(&self) -> BackendKind {
+        self.backend
+    }
+}
+
+/// Counters for diagnostics and benchmarks.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BusStats {
+    pub transactions: u64,
+    pub retries: u64,
+    pub timeouts: u64,
+    pub tx_bytes: u64,
+    pub rx_bytes: u64,
+    pub garbage_bytes: u64,
+    pub bad_checksums: u64,
+    pub stray_replies: u64,
+}
+
+/// Servo bus operations used by the controller.
+pub trait ServoBus: Send {
+    fn ping(&mut self, id: u8) -> Result<Status, BusError>;
+    /// One PING attempt with a short timeout, for scanning: `Ok(false)` if nobody answered.
+    fn probe(&mut self, id: u8) -> Result<bool, BusError>;
+    fn read(&mut self, id: u8, addr: u8, len: u8) -> Result<Status, BusError>;
+    fn write(&mut self, id: u8, addr: u8, data: &[u8]) -> Result<Status, BusError>;
+    /// One reply per requested ID, `None` for a servo that stayed silent through the retries.
+    fn sync_read(&mut self, addr: u8, len: u8, ids: &[u8]) -> Result<Vec<Option<Status>>, BusError>;
+    fn sync_write(&mut self, addr: u8, len: u8, items: &[(u8, Vec<u8>)]) -> Result<(), BusError>;
+    fn stats(&self) -> BusStats;
+    fn backend(&self) -> BackendKind;
+}
+
+/// The Feetech protocol over any [`Link`].
+pub struct FeetechBus<L> {
+    link: L,
+    decoder: FrameDecoder,
+    timeout: Duration,
+    retries: u32,
+    stats: BusStats,
+    buf: Vec<u8>,
+}
+
+/// The simulated bus: in memory, virtual time.
+pub type SimBus = FeetechBus<MemoryLink>;
+/// The serial bus: a real serial device.
+pub type SerialBus = FeetechBus<SerialLink>;
+
+impl<L: Link> FeetechBus<L> {
+    pub fn new(link: L, timeout: Duration, retries: u32) -> Self {
+        FeetechBus {
+            link,
+            decoder: FrameDecoder::new(),
+            timeout,
+            retries,
+            stats: BusStats::default(),
+            buf: vec![0; 1024],
+        }
+    }
+
+    pub fn link(&self) -> &L {
+        &self.link
+    }
+
+    fn io(&self, source: io::Error) -> BusError {
+        BusError::Io {
+            port: self.link.name(),
+            source,
+        }
+    }
+
+    /// Sends `ins` and collects one status from each of `expect`, retrying while any is missing.
+    fn exchange(
+        &mut self,
+        ins: &Instruction,
+        expect: &[u8],
+        attempts: u32,
+        timeout: Duration,
+    ) -> Result<Vec<Option<Status>>, BusError> {
+        let bytes = ins.encode();
+        let mut got: Vec<Option<Status>> = vec![None; expect.len()];
+        self.stats.transactions += 1;
+        for attempt in 0..attempts {
+            if attempt > 0 {
+                self.stats.retries += 1;
+            }
+            self.link.flush_input().map_err(|e| self.io(e))?;
+            self.decoder.clear();
+            self.link.send(&bytes).map_err(|e| self.io(e))?;
+            self.stats.tx_bytes += bytes.len() as u64;
+            if expect.is_empty() {
+                return Ok(got);
+            }
+            let deadline = Instant::now() + timeout;
+            while got.iter().any(Option::is_none) {
+                let left = deadline.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    self.stats.timeouts += 1;
+                    break;
+                }
+                let n = {
+                    let (link, buf) = (&mut self.link, &mut self.buf);
+                    link.recv(buf, left)
+                }
+                .map_err(|e| self.io(e))?;
+                if n == 0 {
+                    self.stats.timeouts += 1;
+                    break;
+                }
+                self.stats.rx_bytes += n as u64;
+                self.decoder.push(&self.buf[..n]);
+                while let Some(frame) = self.decoder.next_frame() {
+                    match expect.iter().position(|&id| id == frame.id) {
+                        Some(i) if got[i].is_none() => got[i] = Some(frame.as_status()),
+                        _ => self.stats.stray_replies += 1,
+                    }
+                }
+            }
+            let ds = self.decoder.stats;
+            self.stats.garbage_bytes = ds.garbage_bytes;
+            self.stats.bad_checksums = ds.bad_checksums;
+            if got.iter().all(Option::is_some) {
+                break;
+            }
+        }
+        Ok(got)
+    }
+
+    fn one(&mut self, ins: Instruction, id: u8) -> Result<Status, BusError> {
+        let attempts = self.retries + 1;
+        let timeout = self.timeout;
+        self.exchange(&ins, &[id], attempts, timeout)?
+            .pop()
+            .flatten()
+            .ok_or(BusError::Silent {
+                ids: vec![id],
+                attempts,
+            })
+    }
+}
+
+impl<L: Link> ServoBus for FeetechBus<L> {
+    fn ping(&mut self, id: u8) -> Result<Status, BusError> {
+        self.one(Instruction::Ping { id }, id)
+    }
+
+    fn probe(&mut self, id: u8) -> Result<bool, BusError> {
+        let t = self.timeout.min(Duration::from_millis(3));
+        Ok(self.exchange(&Instruction::Ping { id }, &[id], 1, t)?[0].is_some())
+    }
+
+    fn read(&mut self, id: u8, addr: u8, len: u8) -> Result<Status, BusError> {
+        let s = self.one(Instruction::Read { id, addr, len }, id)?;
+        if s.params.len() != len as usize {
+            return Err(BusError::BadReply {
+                id,
+                why: format!("asked for {len} bytes from {addr}, got {}", s.params.len()),
+            });
+        }
+        Ok(s)
+    }
+
+    fn write(&mut self, id: u8, addr: u8, data: &[u8]) -> Result<Status, BusError> {
+        self.one(
+            Instruction::Write {
+                id,
+                addr,
+                data: data.to_vec(),
+            },
+            id,
+        )
+    }
+
+    fn sync_read(&mut self, addr: u8, len: u8, ids: &[u8]) -> Result<Vec<Option<Status>>, BusError> {
+        let ins = Instruction::SyncRead {
+            addr,
+            len,
+            ids: ids.to_vec(),
+        };
+        let (attempts, timeout) = (self.retries + 1, self.timeout);
+        let mut got = self.exchange(&ins, ids, attempts, timeout)?;
+        for s in got.iter_mut() {
+            if s.as_ref().is_some_and(|s| s.params.len() != len as usize) {
+                *s = None;
+            }
+        }
+        Ok(got)
+    }
+
+    fn sync_write(&mut self, addr: u8, len: u8, items: &[(u8, Vec<u8>)]) -> Result<(), BusError> {
+        let ins = Instruction::SyncWrite {
+            addr,
+            len,
+            items: items.to_vec(),
+        };
+        let timeout = self.timeout;
+        self.exchange(&ins, &[], 1, timeout).map(|_| ())
+    }
+
+    fn stats(&self) -> BusStats {
+        self.stats
+    }
+
+    fn backend(&self) -> BackendKind {
+        self.link.backend()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::feetech::table::addr;
+    use crate::sim::{Noise, SimHandParams};
+
+    fn sim(noise: Noise) -> (SimBus, Arc<Mutex<ServoBank>>) {
+        let spec = tasks::HandConfig::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/hands/left.toml"))
+            .unwrap()
+            .spec;
+        let mut bank = ServoBank::new();
+        bank.add_hand(&SimHandParams::from_spec(&spec, [2048; 7]));
+        bank.noise = noise;
+        let bank = Arc::new(Mutex::new(bank));
+        let bus = FeetechBus::new(MemoryLink::new(bank.clone(), SimClock::new()), Duration::from_millis(10), 2);
+        (bus, bank)
+    }
+
+    #[test]
+    fn garbage_and_bad_checksums_are_dropped_and_retried() {
+        let (mut bus, _) = sim(Noise { corrupt_every: 3, garbage_every: 2 });
+        let ids: Vec<u8> = (0..7).collect();
+        for _ in 0..20 {
+            let r = bus.sync_read(addr::PRESENT_POSITION, 6, &ids).unwrap();
+            assert!(r.iter().all(Option::is_some));
+        }
+        let s = bus.stats();
+        assert!(s.retries > 0 && s.bad_checksums > 0 && s.garbage_bytes > 0, "{s:?}");
+    }
+
+    #[test]
+    fn a_silent_servo_is_reported_by_id() {
+        let (mut bus, bank) = sim(Noise::default());
+        bank.lock().unwrap().servo_mut(4).unwrap().silent = true;
+        match bus.ping(4) {
+            Err(BusError::Silent { ids, attempts }) => assert_eq!((ids, attempts), (vec![4], 3)),
+            other => panic!("{other:?}"),
+        }
+        let r = bus.sync_read(addr::PRESENT_POSITION, 6, &[3, 4, 5]).unwrap();
+        assert!(r[0].is_some() && r[1].is_none() && r[2].is_some());
+        assert!(!bus.probe(4).unwrap() && bus.probe(5).unwrap());
+    }
+}

@@ -1,0 +1,306 @@
+//! Command-line parsing and the subcommands of the `hand-agent` binary.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use hand_agent::backend::{self, AnyHand};
+use hand_agent::demo::{grasp_sequence, DemoWorld, GraspReport, GRASP_EFFORT};
+use hand_agent::emulator::{self, EmulatorThread, Pty};
+use hand_agent::sim::{Noise, ServoBank};
+use tasks::config::BackendKind;
+use tasks::{Calibration, HandConfig};
+
+const EMBEDDED_HAND: &str = include_str!("../../config/hands/left.toml");
+const EMBEDDED_CALIBRATION: &str = include_str!("../../config/hands/left.calibration.toml");
+
+#[derive(Parser)]
+#[command(name = "hand-agent", version, about = "Runs one Cartesian Hand")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BusKind {
+    /// In-memory simulated bus on virtual time.
+    Sim,
+    /// The servo-bus emulator on a real pseudo-terminal, through `serialport`, on wall-clock time.
+    Pty,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Home the hand, close both grippers on a tube and its cap, hold, and print what it felt.
+    Demo {
+        /// Hand config (default: the embedded config/hands/left.toml and its calibration).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "sim")]
+        bus: BusKind,
+        /// Seconds to hold the grasp after contact.
+        #[arg(long, default_value_t = 1.0)]
+        hold: f64,
+        /// Also write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Play HLS servos on a pseudo-terminal linked at PATH until killed.
+    Emulate {
+        /// Where to symlink the pty device (open it like a USB-serial adapter).
+        #[arg(long)]
+        link: PathBuf,
+        /// Hand config whose geometry and calibration the simulated hand copies.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// First servo ID of a hand on this bus; repeat for several hands (default: the config's).
+        #[arg(long = "first-id")]
+        first_ids: Vec<u8>,
+        /// An object between the jaws of servo ID: ID=WIDTH_MM (repeatable).
+        #[arg(long = "object", value_parser = parse_object)]
+        objects: Vec<(u8, f64)>,
+        /// Object stiffness in N/mm.
+        #[arg(long, default_value_t = 80.0)]
+        stiffness: f64,
+        /// A servo ID that never answers (repeatable).
+        #[arg(long)]
+        silent: Vec<u8>,
+        /// Corrupt the checksum of every Nth reply.
+        #[arg(long, default_value_t = 0)]
+        corrupt_every: u32,
+        /// Put garbage bytes before every Nth reply burst.
+        #[arg(long, default_value_t = 0)]
+        garbage_every: u32,
+    },
+    /// Print the hand model: joints, limits, Jacobian, workspace boxes, rack force.
+    Model {
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+fn parse_object(s: &str) -> Result<(u8, f64), String> {
+    let (id, w) = s.split_once('=').ok_or("expected ID=WIDTH_MM")?;
+    let id = id.trim().parse().map_err(|e| format!("servo ID `{id}`: {e}"))?;
+    let w: f64 = w.trim().parse().map_err(|e| format!("width `{w}`: {e}"))?;
+    if !(w > 0.0) {
+        return Err(format!("width {w} must be > 0"));
+    }
+    Ok((id, w))
+}
+
+/// Loads a hand config and its calibration, or the embedded default.
+fn load(config: Option<&Path>) -> Result<(HandConfig, Option<Calibration>)> {
+    match config {
+        Some(p) => {
+            let cfg = HandConfig::load(p)?;
+            let cal = backend::calibration(&cfg)?;
+            Ok((cfg, cal))
+        }
+        None => {
+            let cfg = HandConfig::parse(EMBEDDED_HAND, Path::new("config/hands/left.toml"))?;
+            let cal = Calibration::parse(EMBEDDED_CALIBRATION, &cfg.calibration_file)?;
+            Ok((cfg, Some(cal)))
+        }
+    }
+}
+
+pub fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let r = match cli.command {
+        Command::Demo { config, bus, hold, json } => demo(config.as_deref(), bus, hold, json.as_deref()),
+        Command::Emulate {
+            link,
+            config,
+            first_ids,
+            objects,
+            stiffness,
+            silent,
+            corrupt_every,
+            garbage_every,
+        } => emulate(
+            &link,
+            config.as_deref(),
+            &first_ids,
+            &objects,
+            stiffness,
+            &silent,
+            Noise { corrupt_every, garbage_every },
+        ),
+        Command::Model { config } => model(config.as_deref()),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("hand-agent: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn demo(config: Option<&Path>, bus: BusKind, hold: f64, json: Option<&Path>) -> Result<()> {
+    let (cfg, cal) = load(config)?;
+    let world = DemoWorld::default();
+    let mut bank = backend::sim_bank(&cfg, cal.as_ref());
+    world.place(&mut bank, cfg.spec.first_id);
+    let wall = Instant::now();
+    let mut emu = None;
+    let mut hand: AnyHand = match bus {
+        BusKind::Sim => backend::connect_sim(&cfg, Arc::new(Mutex::new(bank)))?,
+        BusKind::Pty => {
+            let link = std::env::temp_dir().join(format!("hand-agent-demo-{}.pty", std::process::id()));
+            let e = EmulatorThread::spawn(&link, bank)?;
+            let h = backend::connect_serial(&cfg, &link, BackendKind::Emulated)?;
+            emu = Some(e);
+            h
+        }
+    };
+    println!(
+        "hand `{}`: servo IDs {}..={} found on the {} bus; torque limit {}",
+        cfg.spec.name,
+        cfg.spec.first_id,
+        cfg.spec.first_id + 6,
+        match bus {
+            BusKind::Sim => "simulated in-memory",
+            BusKind::Pty => "pty-emulated serial",
+        },
+        cfg.spec.torque_limit
+    );
+    println!("world: {:.1} mm tube body between the base jaws, {:.1} mm cap between the aux jaws", world.base_width_mm, world.aux_width_mm);
+    let r = grasp_sequence(&mut hand, Duration::from_secs_f64(hold)).context("demo sequence")?;
+    print_report(&r, &world);
+    println!(
+        "bus: {} transactions, {} retries, {} timeouts, {} bytes out, {} bytes in; {} ticks over {:.2} s hand time, {:.2} s wall time",
+        r.bus.transactions, r.bus.retries, r.bus.timeouts, r.bus.tx_bytes, r.bus.rx_bytes, r.ticks, r.hand_time_s,
+        wall.elapsed().as_secs_f64()
+    );
+    if let Some(p) = json {
+        std::fs::write(p, serde_json::to_string_pretty(&r)?).with_context(|| format!("writing {}", p.display()))?;
+    }
+    drop(hand);
+    if let Some(e) = emu {
+        e.stop()?;
+    }
+    Ok(())
+}
+
+fn print_report(r: &GraspReport, w: &DemoWorld) {
+    let turns: Vec<String> = r
+        .calibration_turns
+        .iter()
+        .map(|t| t.map_or("-".into(), |t| format!("{t:+}")))
+        .collect();
+    println!("homed: zero counts {:?} (turns vs calibration: {})", r.zero_raw, turns.join(" "));
+    println!(
+        "base jaw (q0): contact at {:.2} mm -> felt width {:.2} mm (object {:.1} mm, squeezed at effort {})",
+        r.base_contact_mm,
+        r.base_width_mm(),
+        w.base_width_mm,
+        GRASP_EFFORT
+    );
+    println!(
+        "aux jaw (q4):  contact at {:.2} mm -> felt width {:.2} mm (object {:.1} mm)",
+        r.aux_contact_mm,
+        r.aux_width_mm(),
+        w.aux_width_mm
+    );
+    println!(
+        "held {:.1} s on standing orders: q0 {:.2} mm, q4 {:.2} mm",
+        r.hold_s, r.base_after_hold_mm, r.aux_after_hold_mm
+    );
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: nix::libc::c_int) {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+fn emulate(
+    link: &Path,
+    config: Option<&Path>,
+    first_ids: &[u8],
+    objects: &[(u8, f64)],
+    stiffness: f64,
+    silent: &[u8],
+    noise: Noise,
+) -> Result<()> {
+    let (cfg, cal) = load(config)?;
+    let mut bank = ServoBank::new();
+    let firsts = if first_ids.is_empty() { vec![cfg.spec.first_id] } else { first_ids.to_vec() };
+    for &first in &firsts {
+        let mut p = backend::sim_params(&cfg, cal.as_ref());
+        p.first_id = first;
+        bank.add_hand(&p);
+    }
+    let mut ids: Vec<u8> = bank.servos.iter().map(|s| s.id()).collect();
+    ids.sort_unstable();
+    if ids.windows(2).any(|w| w[0] == w[1]) {
+        bail!("two emulated hands share servo IDs: {firsts:?} overlap");
+    }
+    for &(id, w) in objects {
+        if bank.servo(id).is_none() {
+            bail!("--object {id}={w}: no emulated servo has ID {id}");
+        }
+        bank.place_between_jaws(id, w, stiffness);
+    }
+    for &id in silent {
+        bank.servo_mut(id).with_context(|| format!("--silent {id}: no such servo"))?.silent = true;
+    }
+    bank.noise = noise;
+    for sig in [nix::sys::signal::Signal::SIGINT, nix::sys::signal::Signal::SIGTERM] {
+        // SAFETY: the handler only stores to an atomic.
+        unsafe { nix::sys::signal::signal(sig, nix::sys::signal::SigHandler::Handler(on_signal)) }?;
+    }
+    let mut pty = Pty::open(link)?;
+    println!(
+        "emulating {} HLS servos (IDs {:?}) on {} -> {}",
+        ids.len(),
+        ids,
+        pty.device.display(),
+        link.display()
+    );
+    use std::io::Write;
+    std::io::stdout().flush()?;
+    let bank = Mutex::new(bank);
+    emulator::serve(&mut pty, &bank, &STOP)?;
+    let b = bank.lock().expect("bank");
+    eprintln!("emulator stopped: {} instructions handled, {} malformed dropped", b.handled, b.malformed);
+    Ok(())
+}
+
+fn model(config: Option<&Path>) -> Result<()> {
+    let (cfg, _) = load(config)?;
+    let s = &cfg.spec;
+    println!("hand `{}` ({} servos, IDs {}..={})", s.name, s.servo_model, s.first_id, s.first_id + 6);
+    println!("joint  role            axis  travel   limits         max speed  effort floor  home");
+    for j in &s.joints {
+        println!(
+            "{:<6} {:<15} {:<5} {:>5.1} mm [{:>4.1}, {:>4.1}] mm  {:>5.1} mm/s  {:>12}  {:?}",
+            j.name, j.role.key(), j.role.axis(), j.travel_mm, j.min_mm, j.max_mm, j.max_speed_mm_s, j.effort_floor, j.home
+        );
+    }
+    let jac = tasks::hand::jacobian();
+    println!("fingertip Jacobian p = J q (12x7), rank {}:{}", jac.rank(1e-9), jac);
+    let (b, a) = s.workspace_boxes();
+    let (bs, as_) = (b.size(), a.size());
+    println!("fingertip workspace: base {:.0} x {:.0} x {:.0} mm, aux {:.0} x {:.0} x {:.0} mm", bs.x, bs.y, bs.z, as_.x, as_.y, as_.z);
+    println!(
+        "transmission: {:.2} counts/mm; rack force at stall {:.0} N; no-load speed {:.1} mm/s",
+        s.counts_per_mm,
+        s.rack_force_n(),
+        s.no_load_speed_mm_s
+    );
+    Ok(())
+}

@@ -1,0 +1,619 @@
+//! Contact-aware joint control of one hand, over any [`ServoBus`] and any [`Clock`].
+//!
+//! Each tick (50 Hz by default) is one sync-read of position/speed/load from all seven servos
+//! and one sync-write of every joint's standing order (goal, effort, speed). A move gives some
+//! joints a target, a speed and an effort limit and ticks until each one ends:
+//! - *reached*: within the tolerance of its goal (a probe that does this has failed: nothing
+//!   was there);
+//! - *contact*: the windowed speed (over `contact_ticks` ticks) stays below
+//!   `contact_speed_mm_s` for `contact_ticks` consecutive ticks while the joint is more than
+//!   `contact_min_distance_mm` from its goal. For a probe that is the contact, and its position
+//!   is returned (a jaw's contact position is half the object's width); for a free move it is a
+//!   fault once the start-up grace has passed.
+//!
+//! A finished joint keeps a standing order: at its goal, or after contact at a bounded bite
+//! (`bite_mm` past the contact point) so a grasp stays held without tripping the overload
+//! cut-out. On any fault the moving joints stop where they are, except jaws that were closing,
+//! which keep squeezing: nothing here opens a gripper because something went wrong.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use tasks::config::BackendKind;
+use tasks::{Calibration, HandError, HandSpec, Joint, JOINT_COUNT};
+
+use crate::bus::{BusError, ServoBus};
+use crate::clock::Clock;
+use crate::feetech::table::{addr, position_write, Faults, Feedback};
+
+/// Highest servo ID scanned for a second hand on the same bus (three ID blocks).
+pub const SCAN_MAX_ID: u8 = 20;
+
+/// Why a hand operation stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ControlError {
+    #[error(transparent)]
+    Refused(#[from] HandError),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Config(#[from] tasks::ConfigError),
+    #[error("hand `{hand}`: servo ID(s) {missing:?} of its block {first}..={last} do not answer")]
+    NotFound {
+        hand: String,
+        first: u8,
+        last: u8,
+        missing: Vec<u8>,
+    },
+    #[error("hand `{hand}`: servos {others:?} outside its ID block also answer on this bus: two hands on one bus are refused")]
+    ForeignServos { hand: String, others: Vec<u8> },
+    #[error("hand `{0}` is not homed: no joint zero is known")]
+    NotHomed(String),
+    #[error("dead bus: no servo has answered for {silent_s:.2} s")]
+    DeadBus { silent_s: f64 },
+    #[error("joint {joint} (servo ID {id}) has not answered for {silent_s:.2} s")]
+    ServoSilent { joint: Joint, id: u8, silent_s: f64 },
+    #[error("joint {joint} (servo ID {id}) reports {faults}")]
+    ServoFault { joint: Joint, id: u8, faults: Faults },
+    #[error("joint {joint}: free move stalled at {at_mm:.2} mm, {target_mm:.2} mm commanded")]
+    Stalled { joint: Joint, at_mm: f64, target_mm: f64 },
+    #[error("joint {joint}: probe reached {target_mm:.2} mm without contact: nothing was there")]
+    NoContact { joint: Joint, target_mm: f64 },
+    #[error("joint {joint}: move did not finish within {after_s:.1} s")]
+    Timeout { joint: Joint, after_s: f64 },
+    #[error("joint {joint}: homing found no hard stop")]
+    HomingNoStop { joint: Joint },
+    #[error("joint {joint}: homed zero is {residual_mm:.2} mm off the calibration (not a whole turn): is something in the way?")]
+    HomingMismatch { joint: Joint, residual_mm: f64 },
+}
+
+/// How a move ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MoveKind {
+    /// Must reach its target; a stall is a fault.
+    Free,
+    /// Must stop on contact before its target; reaching it is a failure.
+    Probe,
+}
+
+/// One joint's part of a move.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointMove {
+    pub joint: Joint,
+    pub target_mm: f64,
+    pub speed_mm_s: f64,
+    /// Effort limit, 0..1000 of stall (the goal-torque register).
+    pub effort: u16,
+    pub kind: MoveKind,
+    /// Overrides the configured goal tolerance (fingers under load stop 2-3 mm short).
+    pub tolerance_mm: Option<f64>,
+}
+
+impl JointMove {
+    pub fn free(joint: Joint, target_mm: f64, speed_mm_s: f64, effort: u16) -> Self {
+        JointMove {
+            joint,
+            target_mm,
+            speed_mm_s,
+            effort,
+            kind: MoveKind::Free,
+            tolerance_mm: None,
+        }
+    }
+    pub fn probe(joint: Joint, target_mm: f64, speed_mm_s: f64, effort: u16) -> Self {
+        JointMove {
+            kind: MoveKind::Probe,
+            ..Self::free(joint, target_mm, speed_mm_s, effort)
+        }
+    }
+}
+
+/// Where a joint's move ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MoveOutcome {
+    Reached { at_mm: f64 },
+    Contact { at_mm: f64 },
+}
+
+impl MoveOutcome {
+    pub fn at_mm(&self) -> f64 {
+        match *self {
+            MoveOutcome::Reached { at_mm } | MoveOutcome::Contact { at_mm } => at_mm,
+        }
+    }
+}
+
+/// A joint's standing order: what is written to it every tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Order {
+    pub goal: i32,
+    pub effort: u16,
+    pub speed: u16,
+}
+
+/// Latest feedback of one servo.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct JointFeedback {
+    pub raw: i32,
+    pub speed_raw: i32,
+    pub load: i32,
+    pub faults: Faults,
+    /// Whether the last sync-read got this servo's reply.
+    pub fresh: bool,
+}
+
+/// What homing found for one joint.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HomedJoint {
+    pub stop_raw: i32,
+    pub zero_raw: i32,
+    /// Whole-turn shift against the calibration (multi-turn counter after a power cycle).
+    pub turns_vs_calibration: Option<i32>,
+    pub residual_mm: Option<f64>,
+}
+
+/// What an active joint is doing during a move.
+#[derive(Debug, Clone, Copy)]
+struct Active {
+    joint: Joint,
+    goal: i32,
+    probe: bool,
+    tol_counts: f64,
+    start: Duration,
+    deadline: Duration,
+    stall_ticks: u32,
+    done: Option<(bool, i32)>, // (contact, raw)
+}
+
+/// One hand under contact-aware control.
+pub struct Hand<B, C> {
+    spec: HandSpec,
+    bus: B,
+    clock: C,
+    zero: Option<[i32; JOINT_COUNT]>,
+    calibration: Option<Calibration>,
+    orders: [Order; JOINT_COUNT],
+    fb: [JointFeedback; JOINT_COUNT],
+    history: [VecDeque<(Duration, i32)>; JOINT_COUNT],
+    last_reply: [Duration; JOINT_COUNT],
+    period: Duration,
+    next_tick: Duration,
+    ticks: u64,
+}
+
+impl<B: ServoBus, C: Clock> Hand<B, C> {
+    /// Finds the hand's ID block on the bus, refuses if another hand answers too, lowers the
+    /// torque limit, copies present positions into the goals and enables torque (holding still).
+    pub fn connect(
+        spec: HandSpec,
+        calibration: Option<Calibration>,
+        mut bus: B,
+        clock: C,
+    ) -> Result<Self, ControlError> {
+        let ids = spec.servo_ids();
+        let missing: Vec<u8> = ids
+            .iter()
+            .copied()
+            .filter(|&id| bus.ping(id).is_err())
+            .collect();
+        if !missing.is_empty() {
+            return Err(ControlError::NotFound {
+                hand: spec.name.clone(),
+                first: ids[0],
+                last: ids[6],
+                missing,
+            });
+        }
+        let mut others = vec![];
+        for id in (0..=SCAN_MAX_ID).filter(|id| !ids.contains(id)) {
+            if bus.probe(id)? {
+                others.push(id);
+            }
+        }
+        if !others.is_empty() {
+            return Err(ControlError::ForeignServos {
+                hand: spec.name.clone(),
+                others,
+            });
+        }
+        let mut orders = [Order { goal: 0, effort: 0, speed: 0 }; JOINT_COUNT];
+        for (j, &id) in ids.iter().enumerate() {
+            let model = bus.read(id, addr::MODEL, 2)?;
+            tracing::debug!(id, model = ?model.params, "servo found");
+            bus.write(id, addr::TORQUE_LIMIT, &spec.torque_limit.to_le_bytes())?;
+            let fb = bus.read(id, Feedback::ADDR, Feedback::LEN)?;
+            let present = Feedback::parse(&fb.params).expect("6 bytes").position;
+            // Goal = present before torque on, or the servo snaps to its stale goal.
+            let order = Order {
+                goal: present,
+                effort: spec.joints[j].effort_floor,
+                speed: spec.speed_to_counts(spec.homing.seek_speed_mm_s),
+            };
+            bus.write(id, addr::ACCELERATION, &position_write(0, order.goal, order.effort, i32::from(order.speed)))?;
+            bus.write(id, addr::TORQUE_ENABLE, &[1])?;
+            orders[j] = order;
+        }
+        let period = Duration::from_secs_f64(1.0 / spec.control.rate_hz);
+        let now = clock.now();
+        Ok(Hand {
+            spec,
+            bus,
+            clock,
+            zero: None,
+            calibration,
+            orders,
+            fb: [JointFeedback::default(); JOINT_COUNT],
+            history: Default::default(),
+            last_reply: [now; JOINT_COUNT],
+            period,
+            next_tick: now,
+            ticks: 0,
+        })
+    }
+
+    pub fn spec(&self) -> &HandSpec {
+        &self.spec
+    }
+    pub fn bus(&self) -> &B {
+        &self.bus
+    }
+    pub fn clock(&self) -> &C {
+        &self.clock
+    }
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+    pub fn orders(&self) -> &[Order; JOINT_COUNT] {
+        &self.orders
+    }
+    pub fn feedback(&self) -> &[JointFeedback; JOINT_COUNT] {
+        &self.fb
+    }
+    pub fn zero(&self) -> Option<[i32; JOINT_COUNT]> {
+        self.zero
+    }
+
+    /// Uses known zeros (e.g. a calibration on a hand that has not lost power) without homing.
+    pub fn set_zero(&mut self, zero: [i32; JOINT_COUNT]) {
+        self.zero = Some(zero);
+    }
+
+    fn zeros(&self) -> Result<[i32; JOINT_COUNT], ControlError> {
+        self.zero.ok_or_else(|| ControlError::NotHomed(self.spec.name.clone()))
+    }
+
+    /// Joint positions in mm (needs a zero).
+    pub fn positions_mm(&self) -> Result<[f64; JOINT_COUNT], ControlError> {
+        let z = self.zeros()?;
+        Ok(std::array::from_fn(|j| self.spec.counts_to_mm(j, self.fb[j].raw, z[j])))
+    }
+
+    /// One control tick: read all feedback, check faults and silence, write all standing
+    /// orders, then wait for the next tick.
+    pub fn tick(&mut self) -> Result<(), ControlError> {
+        let ids = self.spec.servo_ids();
+        let replies = self.bus.sync_read(Feedback::ADDR, Feedback::LEN, &ids)?;
+        let now = self.clock.now();
+        for (j, r) in replies.iter().enumerate() {
+            match r.as_ref().and_then(|s| Feedback::parse(&s.params).map(|f| (s, f))) {
+                Some((s, f)) => {
+                    self.fb[j] = JointFeedback {
+                        raw: f.position,
+                        speed_raw: f.speed,
+                        load: f.load,
+                        faults: s.faults,
+                        fresh: true,
+                    };
+                    self.last_reply[j] = now;
+                    let h = &mut self.history[j];
+                    h.push_back((now, f.position));
+                    while h.len() > self.spec.control.contact_ticks as usize + 1 {
+                        h.pop_front();
+                    }
+                }
+                None => self.fb[j].fresh = false,
+            }
+        }
+        let dead = self.spec.control.dead_bus_s;
+        let silent: Vec<(usize, f64)> = (0..JOINT_COUNT)
+            .map(|j| (j, (now - self.last_reply[j]).as_secs_f64()))
+            .filter(|&(_, s)| s >= dead)
+            .collect();
+        if silent.len() == JOINT_COUNT {
+            return Err(ControlError::DeadBus {
+                silent_s: silent[0].1,
+            });
+        }
+        if let Some(&(joint, silent_s)) = silent.first() {
+            return Err(ControlError::ServoSilent {
+                joint,
+                id: ids[joint],
+                silent_s,
+            });
+        }
+        if let Some(j) = (0..JOINT_COUNT).find(|&j| !self.fb[j].faults.is_empty()) {
+            return Err(ControlError::ServoFault {
+                joint: j,
+                id: ids[j],
+                faults: self.fb[j].faults,
+            });
+        }
+        self.write_orders()?;
+        self.ticks += 1;
+        self.next_tick += self.period;
+        let now = self.clock.now();
+        if self.next_tick < now {
+            self.next_tick = now; // fell behind: do not burst to catch up
+        }
+        self.clock.sleep_until(self.next_tick);
+        Ok(())
+    }
+
+    fn write_orders(&mut self) -> Result<(), ControlError> {
+        let items: Vec<(u8, Vec<u8>)> = (0..JOINT_COUNT)
+            .map(|j| {
+                let o = self.orders[j];
+                let block = position_write(0, o.goal, o.effort, i32::from(o.speed));
+                (self.spec.servo_id(j), block.to_vec())
+            })
+            .collect();
+        self.bus.sync_write(addr::ACCELERATION, 7, &items)?;
+        Ok(())
+    }
+
+    /// Keeps every standing order for `d`.
+    pub fn hold(&mut self, d: Duration) -> Result<(), ControlError> {
+        let end = self.clock.now() + d;
+        while self.clock.now() < end {
+            self.tick()?;
+        }
+        Ok(())
+    }
+
+    /// Windowed speed of a joint in mm/s over the last `contact_ticks` ticks, if enough samples.
+    fn window_speed(&self, j: Joint) -> Option<f64> {
+        let h = &self.history[j];
+        let n = self.spec.control.contact_ticks as usize;
+        if h.len() < n + 1 {
+            return None;
+        }
+        let (t0, p0) = h[h.len() - 1 - n];
+        let (t1, p1) = h[h.len() - 1];
+        let dt = (t1 - t0).as_secs_f64().max(1e-6);
+        Some(f64::from((p1 - p0).abs()) / self.spec.counts_per_mm / dt)
+    }
+
+    /// Windowed joint speeds (mm/s), for state reports.
+    pub fn speeds_mm_s(&self) -> [Option<f64>; JOINT_COUNT] {
+        std::array::from_fn(|j| self.window_speed(j))
+    }
+
+    /// Runs moves given in raw counts until each ends. The rule is the module doc's.
+    fn run(&mut self, moves: &[(Joint, i32, u16, u16, bool, f64)]) -> Result<Vec<(Joint, bool, i32)>, ControlError> {
+        let c = self.spec.control.clone();
+        let now = self.clock.now();
+        let mut active: Vec<Active> = moves
+            .iter()
+            .map(|&(joint, goal, speed, effort, probe, tol_mm)| {
+                self.orders[joint] = Order { goal, effort, speed };
+                self.history[joint].clear();
+                let dist_mm = f64::from((goal - self.fb[joint].raw).abs()) / self.spec.counts_per_mm;
+                let speed_mm_s = f64::from(speed) / self.spec.counts_per_mm;
+                let budget = 2.0 * dist_mm / speed_mm_s + 2.0;
+                Active {
+                    joint,
+                    goal,
+                    probe,
+                    tol_counts: tol_mm * self.spec.counts_per_mm,
+                    start: now,
+                    deadline: now + Duration::from_secs_f64(budget),
+                    stall_ticks: 0,
+                    done: None,
+                }
+            })
+            .collect();
+        let result = self.run_until_done(&mut active, &c);
+        if result.is_err() {
+            self.safe_hold(&active);
+        }
+        result?;
+        Ok(active
+            .iter()
+            .map(|a| {
+                let (contact, raw) = a.done.expect("all done");
+                (a.joint, contact, raw)
+            })
+            .collect())
+    }
+
+    fn run_until_done(&mut self, active: &mut [Active], c: &tasks::hand::ControlSpec) -> Result<(), ControlError> {
+        let cpm = self.spec.counts_per_mm;
+        while active.iter().any(|a| a.done.is_none()) {
+            self.tick()?;
+            let now = self.clock.now();
+            for i in 0..active.len() {
+                let a = active[i];
+                if a.done.is_some() {
+                    continue;
+                }
+                let raw = self.fb[a.joint].raw;
+                let dist = f64::from((a.goal - raw).abs());
+                if dist <= a.tol_counts {
+                    if a.probe {
+                        return Err(ControlError::NoContact {
+                            joint: a.joint,
+                            target_mm: self.mm_of(a.joint, a.goal),
+                        });
+                    }
+                    active[i].done = Some((false, raw));
+                    continue;
+                }
+                let slow = self
+                    .window_speed(a.joint)
+                    .is_some_and(|v| v < c.contact_speed_mm_s);
+                let stalled = slow && dist / cpm > c.contact_min_distance_mm;
+                active[i].stall_ticks = if stalled { a.stall_ticks + 1 } else { 0 };
+                if active[i].stall_ticks >= c.contact_ticks {
+                    if a.probe {
+                        active[i].done = Some((true, raw));
+                        // Bounded bite: hold the goal a little past the contact point.
+                        let bite = (c.bite_mm * cpm).round() as i32;
+                        let toward = (a.goal - raw).signum();
+                        self.orders[a.joint].goal = raw + toward * bite;
+                        continue;
+                    }
+                    if (now - a.start).as_secs_f64() >= c.free_move_grace_s {
+                        return Err(ControlError::Stalled {
+                            joint: a.joint,
+                            at_mm: self.mm_of(a.joint, raw),
+                            target_mm: self.mm_of(a.joint, a.goal),
+                        });
+                    }
+                }
+                if now > a.deadline {
+                    return Err(ControlError::Timeout {
+                        joint: a.joint,
+                        after_s: (now - a.start).as_secs_f64(),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Joint mm of a raw count, or the raw count in mm from 0 when not homed (for messages).
+    fn mm_of(&self, j: Joint, raw: i32) -> f64 {
+        let z = self.zero.map_or(0, |z| z[j]);
+        self.spec.counts_to_mm(j, raw, z)
+    }
+
+    /// After a fault: moving joints stop where they are, closing jaws keep squeezing.
+    fn safe_hold(&mut self, active: &[Active]) {
+        for a in active.iter().filter(|a| a.done.is_none()) {
+            let j = a.joint;
+            let raw = self.fb[j].raw;
+            let dir = f64::from(self.spec.joints[j].direction);
+            let closing = f64::from(a.goal - raw) * dir < 0.0;
+            if !(self.spec.joints[j].role.is_jaw() && closing) {
+                self.orders[j].goal = raw;
+            }
+        }
+        if let Err(e) = self.write_orders() {
+            tracing::warn!("could not write the safe hold: {e}");
+        }
+    }
+
+    /// Moves joints (in mm) under the contact rule. Every target, speed and effort is checked
+    /// against the hand's limits before anything is written.
+    pub fn execute(&mut self, moves: &[JointMove]) -> Result<Vec<(Joint, MoveOutcome)>, ControlError> {
+        let zero = self.zeros()?;
+        for m in moves {
+            self.spec.check_move(m.joint, m.target_mm, m.speed_mm_s, m.effort)?;
+        }
+        let raw: Vec<_> = moves
+            .iter()
+            .map(|m| {
+                (
+                    m.joint,
+                    self.spec.mm_to_counts(m.joint, m.target_mm, zero[m.joint]),
+                    self.spec.speed_to_counts(m.speed_mm_s),
+                    m.effort,
+                    m.kind == MoveKind::Probe,
+                    m.tolerance_mm.unwrap_or(self.spec.joints[m.joint].tolerance_mm),
+                )
+            })
+            .collect();
+        let done = self.run(&raw)?;
+        Ok(done
+            .into_iter()
+            .map(|(j, contact, r)| {
+                let at_mm = self.spec.counts_to_mm(j, r, zero[j]);
+                let o = if contact {
+                    MoveOutcome::Contact { at_mm }
+                } else {
+                    MoveOutcome::Reached { at_mm }
+                };
+                (j, o)
+            })
+            .collect())
+    }
+
+    /// Homes every joint: seek its hard stop at floor effort, back off, locate it again slowly,
+    /// take the stop as the zero (resolving whole-turn shifts against the calibration, and
+    /// refusing a stop that is not where the calibration says), then park at mid-travel.
+    pub fn home(&mut self) -> Result<[HomedJoint; JOINT_COUNT], ControlError> {
+        self.tick()?;
+        let s = self.spec.clone();
+        let cpm = s.counts_per_mm;
+        // +1 if the stop is toward growing raw counts.
+        let toward: [i32; JOINT_COUNT] = std::array::from_fn(|j| {
+            let up = matches!(s.joints[j].home, tasks::hand::HomeEnd::Max);
+            i32::from(s.joints[j].direction) * if up { 1 } else { -1 }
+        });
+        let beyond = |j: Joint, from: i32| from + toward[j] * ((s.joints[j].travel_mm + 10.0) * cpm) as i32;
+        let seek = |this: &Self, speed: f64| -> Vec<(Joint, i32, u16, u16, bool, f64)> {
+            (0..JOINT_COUNT)
+                .map(|j| {
+                    (j, beyond(j, this.fb[j].raw), s.speed_to_counts(speed), s.joints[j].effort_floor, true, 0.5)
+                })
+                .collect()
+        };
+        let no_stop = |e: ControlError| match e {
+            ControlError::NoContact { joint, .. } => ControlError::HomingNoStop { joint },
+            e => e,
+        };
+        let first = self.run(&seek(self, s.homing.seek_speed_mm_s)).map_err(no_stop)?;
+        let effort = |j: Joint| s.joints[j].effort_floor.max(300).min(s.torque_limit);
+        let back: Vec<_> = first
+            .iter()
+            .map(|&(j, _, stop)| {
+                let goal = stop - toward[j] * (s.homing.backoff_mm * cpm) as i32;
+                (j, goal, s.speed_to_counts(s.homing.seek_speed_mm_s), effort(j), false, s.joints[j].tolerance_mm)
+            })
+            .collect();
+        self.run(&back)?;
+        let located = self.run(&seek(self, s.homing.locate_speed_mm_s)).map_err(no_stop)?;
+        let mut out = [HomedJoint { stop_raw: 0, zero_raw: 0, turns_vs_calibration: None, residual_mm: None }; JOINT_COUNT];
+        for &(j, _, stop) in &located {
+            let stop_mm = match s.joints[j].home {
+                tasks::hand::HomeEnd::Min => 0.0,
+                tasks::hand::HomeEnd::Max => s.joints[j].travel_mm,
+            };
+            let zero = stop - (f64::from(s.joints[j].direction) * stop_mm * cpm).round() as i32;
+            let mut h = HomedJoint { stop_raw: stop, zero_raw: zero, turns_vs_calibration: None, residual_mm: None };
+            if let Some(cal) = &self.calibration {
+                let rev = s.counts_per_rev as i32;
+                let diff = zero - cal.zero_counts[j];
+                let turns = (f64::from(diff) / f64::from(rev)).round() as i32;
+                let residual_mm = f64::from(diff - turns * rev) / cpm;
+                if residual_mm.abs() > 1.0 {
+                    return Err(ControlError::HomingMismatch { joint: j, residual_mm });
+                }
+                h.turns_vs_calibration = Some(turns);
+                h.residual_mm = Some(residual_mm);
+            }
+            out[j] = h;
+        }
+        self.zero = Some(std::array::from_fn(|j| out[j].zero_raw));
+        let park: Vec<JointMove> = (0..JOINT_COUNT)
+            .map(|j| {
+                let js = &s.joints[j];
+                JointMove::free(j, (js.min_mm + js.max_mm) / 2.0, s.homing.seek_speed_mm_s, effort(j))
+            })
+            .collect();
+        self.execute(&park)?;
+        Ok(out)
+    }
+
+    /// Saves the homed zeros as the calibration. Refused unless the bus is real hardware.
+    pub fn save_calibration(&self, file: &std::path::Path) -> Result<(), ControlError> {
+        let zero_counts = self.zeros()?;
+        let cal = Calibration { hand: self.spec.name.clone(), zero_counts };
+        Ok(cal.save(file, self.bus.backend())?)
+    }
+
+    /// Whether this hand runs on simulated hardware.
+    pub fn backend(&self) -> BackendKind {
+        self.bus.backend()
+    }
+}

@@ -1,0 +1,19 @@
+//! `hand-agent`: everything that runs one Cartesian Hand.
+//!
+//! - [`feetech`]: the HLS serial protocol, sans-IO (codec, control table, faults);
+//! - [`bus`]: bus transactions behind [`bus::ServoBus`], over an in-memory link or a real serial device;
+//! - [`sim`]: the simulated hand (servo control tables and joint physics);
+//! - [`emulator`]: the servo-bus emulator on a pseudo-terminal;
+//! - [`control`]: contact-aware joint control, standing orders and homing;
+//! - [`clock`]: injected time (virtual or wall clock);
+//! - [`demo`]: the home-and-grasp demo sequence;
+//! - [`backend`]: building a connected hand from a config (simulated or serial).
+
+pub mod backend;
+pub mod bus;
+pub mod clock;
+pub mod control;
+pub mod demo;
+pub mod emulator;
+pub mod feetech;
+pub mod sim;

@@ -1,0 +1,12 @@
+//! `hand-agent`: the command line of one Cartesian Hand.
+//!
+//! - `hand-agent demo [--bus sim|pty]`: home the hand, close both grippers on two objects and
+//!   print what it felt (contact positions, widths, hold forces, bus figures);
+//! - `hand-agent emulate --link PATH`: play seven HLS servos on a pseudo-terminal until killed;
+//! - `hand-agent model`: print the hand model (joints, Jacobian, workspace, rack force).
+
+mod cli;
+
+fn main() -> std::process::ExitCode {
+    cli::main()
+}

@@ -1,0 +1,7 @@
+//! The simulated hand: joint physics ([`physics`]) behind a bank of emulated HLS servos that
+//! speaks the real protocol bytes ([`bank`]). Shared by the in-memory bus and the pty emulator.
+
+pub mod bank;
+pub mod physics;
+
+pub use bank::{Noise, ServoBank, SimHandParams};

@@ -1,0 +1,269 @@
+//! Physics of one rack-and-pinion joint driven by a position-controlled HLS servo.
+//!
+//! The model is overdamped (a geared servo on a dovetail rail): the motor's force follows the
+//! position error (`kp`), capped by the effort registers; Coulomb friction holds the joint still
+//! until the net force exceeds it (so efforts below the floor do not move it); contact with the
+//! hard stops and with objects is a stiff spring; velocity is net force over damping, capped by
+//! the goal speed and the no-load speed, optionally acceleration-limited. The step is
+//! semi-implicit in the spring terms, so stiff contacts are stable at a 1 ms step. Sustained
+//! high force at a stall trips the overload cut-out, which latches until torque is toggled.
+//! Time is whatever the caller passes in: this module has no clock.
+
+/// Parameters of the simulated servo and transmission (the world's truth, not the driver's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServoModel {
+    /// Rack force at full effort (stall torque / pinion radius).
+    pub stall_force_n: f64,
+    /// Force per mm of position error inside the servo's position loop.
+    pub kp_n_per_mm: f64,
+    /// Viscous damping of the geared drive.
+    pub damping_n_s_per_mm: f64,
+    pub no_load_speed_mm_s: f64,
+    pub stop_stiffness_n_per_mm: f64,
+    /// Overload trips when |force| stays above this fraction of stall at a stall ...
+    pub overload_fraction: f64,
+    /// ... for this long (facts file: cap 550/1000 at a deep goal trips in about 3 s).
+    pub overload_trip_s: f64,
+}
+
+impl ServoModel {
+    /// An HL-3915 on the hand's 16 mm pinion.
+    pub fn hl3915(stall_force_n: f64, no_load_speed_mm_s: f64) -> Self {
+        ServoModel {
+            stall_force_n,
+            kp_n_per_mm: 40.0,
+            damping_n_s_per_mm: 0.5,
+            no_load_speed_mm_s,
+            stop_stiffness_n_per_mm: 2000.0,
+            overload_fraction: 0.5,
+            overload_trip_s: 3.0,
+        }
+    }
+}
+
+/// Something that blocks a joint: a hard stop or an object between the jaws.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Barrier {
+    /// Joint position (mm) where contact begins.
+    pub at_mm: f64,
+    /// True if it blocks motion toward smaller positions (an object between closing jaws).
+    pub blocks_below: bool,
+    pub stiffness_n_per_mm: f64,
+}
+
+impl Barrier {
+    /// Contact force on the joint (positive pushes toward larger positions) and its stiffness.
+    fn force(&self, x: f64) -> (f64, f64) {
+        let pen = if self.blocks_below {
+            self.at_mm - x
+        } else {
+            x - self.at_mm
+        };
+        if pen <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let f = self.stiffness_n_per_mm * pen;
+        (if self.blocks_below { f } else { -f }, self.stiffness_n_per_mm)
+    }
+}
+
+/// What the servo's registers ask of the joint this step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    pub torque_enabled: bool,
+    pub goal_mm: f64,
+    /// Effort cap as a fraction of stall (min of goal torque, torque limit, max torque).
+    pub effort_fraction: f64,
+    /// Speed cap in mm/s (0: the no-load speed).
+    pub speed_mm_s: f64,
+    /// Acceleration limit in mm/s^2 (0: none).
+    pub accel_mm_s2: f64,
+}
+
+/// The joint's physical state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct JointState {
+    pub x_mm: f64,
+    pub v_mm_s: f64,
+    /// Motor force last step.
+    pub motor_force_n: f64,
+    pub overload_s: f64,
+    pub tripped: bool,
+}
+
+/// One joint: its travel, friction and state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointPhysics {
+    pub model: ServoModel,
+    pub travel_mm: f64,
+    pub friction_n: f64,
+    pub state: JointState,
+}
+
+impl JointPhysics {
+    pub fn new(model: ServoModel, travel_mm: f64, friction_n: f64, x_mm: f64) -> Self {
+        JointPhysics {
+            model,
+            travel_mm,
+            friction_n,
+            state: JointState {
+                x_mm,
+                ..JointState::default()
+            },
+        }
+    }
+
+    /// Clears the overload latch (the servo saw torque enable written).
+    pub fn reset_trip(&mut self) {
+        self.state.tripped = false;
+        self.state.overload_s = 0.0;
+    }
+
+    /// Advances by `dt` seconds under `cmd`, with `objects` blocking the joint as well as its stops.
+    pub fn step(&mut self, dt: f64, cmd: &Command, objects: &[Barrier]) {
+        let m = &self.model;
+        let s = &mut self.state;
+        let enabled = cmd.torque_enabled && !s.tripped;
+        let cap = if enabled {
+            cmd.effort_fraction.clamp(0.0, 1.0) * m.stall_force_n
+        } else {
+            0.0
+        };
+        let raw = m.kp_n_per_mm * (cmd.goal_mm - s.x_mm);
+        let (motor, k_motor) = if raw.abs() < cap {
+            (raw, m.kp_n_per_mm)
+        } else {
+            (cap.copysign(raw), 0.0)
+        };
+        let stops = [
+            Barrier {
+                at_mm: 0.0,
+                blocks_below: true,
+                stiffness_n_per_mm: m.stop_stiffness_n_per_mm,
+            },
+            Barrier {
+                at_mm: self.travel_mm,
+                blocks_below: false,
+                stiffness_n_per_mm: m.stop_stiffness_n_per_mm,
+            },
+        ];
+        let (mut contact, mut k_contact) = (0.0, 0.0);
+        for b in stops.iter().chain(objects) {
+            let (f, k) = b.force(s.x_mm);
+            contact += f;
+            k_contact += k;
+        }
+        let net = motor + contact;
+        let v = if net.abs() <= self.friction_n {
+            0.0
+        } else {
+            let drive = net - self.friction_n.copysign(net);
+            // Semi-implicit: the spring terms see the end-of-step position.
+            let dx = dt * drive / (m.damping_n_s_per_mm + dt * (k_motor + k_contact));
+            let v = dx / dt;
+            let vmax = if enabled && cmd.speed_mm_s > 0.0 {
+                cmd.speed_mm_s.min(m.no_load_speed_mm_s)
+            } else {
+                m.no_load_speed_mm_s
+            };
+            v.clamp(-vmax, vmax)
+        };
+        let v = if cmd.accel_mm_s2 > 0.0 && enabled {
+            let dv = cmd.accel_mm_s2 * dt;
+            v.clamp(s.v_mm_s - dv, s.v_mm_s + dv)
+        } else {
+            v
+        };
+        s.x_mm += v * dt;
+        s.v_mm_s = v;
+        s.motor_force_n = motor;
+        let straining = motor.abs() >= m.overload_fraction * m.stall_force_n && v.abs() < 1.0;
+        s.overload_s = if straining {
+            s.overload_s + dt
+        } else {
+            (s.overload_s - dt).max(0.0)
+        };
+        if s.overload_s >= m.overload_trip_s {
+            s.tripped = true;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 0.001;
+
+    fn joint(x: f64) -> JointPhysics {
+        JointPhysics::new(ServoModel::hl3915(173.75, 83.78), 52.0, 0.12 * 173.75, x)
+    }
+
+    fn cmd(goal: f64, effort: f64, speed: f64) -> Command {
+        Command {
+            torque_enabled: true,
+            goal_mm: goal,
+            effort_fraction: effort,
+            speed_mm_s: speed,
+            accel_mm_s2: 0.0,
+        }
+    }
+
+    fn run(j: &mut JointPhysics, c: &Command, objects: &[Barrier], secs: f64) {
+        for _ in 0..(secs / DT).round() as usize {
+            j.step(DT, c, objects);
+        }
+    }
+
+    #[test]
+    fn free_move_is_speed_capped_and_settles_near_goal() {
+        let mut j = joint(10.0);
+        run(&mut j, &cmd(40.0, 0.3, 30.0), &[], 0.5);
+        assert!((j.state.x_mm - 25.0).abs() < 0.5, "moved at 30 mm/s: {}", j.state.x_mm);
+        run(&mut j, &cmd(40.0, 0.3, 30.0), &[], 1.0);
+        let short = 40.0 - j.state.x_mm;
+        assert!(short > 0.0 && short < 1.0, "stops just short of the goal: {short}");
+    }
+
+    #[test]
+    fn effort_below_friction_does_not_move() {
+        let mut j = joint(10.0);
+        run(&mut j, &cmd(40.0, 0.10, 30.0), &[], 1.0);
+        assert_eq!(j.state.x_mm, 10.0);
+    }
+
+    #[test]
+    fn hard_stops_and_objects_block() {
+        let mut j = joint(10.0);
+        run(&mut j, &cmd(-20.0, 0.3, 60.0), &[], 1.0);
+        assert!(j.state.x_mm < 0.0 && j.state.x_mm > -0.02, "{}", j.state.x_mm);
+        let obj = Barrier { at_mm: 15.0, blocks_below: true, stiffness_n_per_mm: 100.0 };
+        let mut j = joint(30.0);
+        run(&mut j, &cmd(0.0, 0.3, 20.0), &[obj], 2.0);
+        // penetration = (cap - friction) / k
+        let expect = 15.0 - (0.3 - 0.12) * 173.75 / 100.0;
+        assert!((j.state.x_mm - expect).abs() < 0.01, "{} vs {expect}", j.state.x_mm);
+        assert_eq!(j.state.v_mm_s, 0.0);
+    }
+
+    #[test]
+    fn deep_goal_trips_overload_in_about_three_seconds_and_latches() {
+        let obj = Barrier { at_mm: 15.0, blocks_below: true, stiffness_n_per_mm: 100.0 };
+        let mut j = joint(15.0);
+        let deep = cmd(0.0, 0.55, 20.0);
+        let mut t = 0.0;
+        while !j.state.tripped && t < 10.0 {
+            j.step(DT, &deep, &[obj]);
+            t += DT;
+        }
+        assert!((2.9..3.2).contains(&t), "tripped after {t} s");
+        run(&mut j, &deep, &[obj], 1.0);
+        assert_eq!(j.state.motor_force_n, 0.0, "torque stays off while latched");
+        j.reset_trip();
+        // a bounded bite (goal 2 mm past contact) holds without tripping
+        let bite = cmd(j.state.x_mm - 2.0, 0.55, 20.0);
+        run(&mut j, &bite, &[obj], 10.0);
+        assert!(!j.state.tripped);
+        assert!(j.state.motor_force_n > 40.0);
+    }
+}
