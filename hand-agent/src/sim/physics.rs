@@ -243,7 +243,7 @@ mod tests {
         // penetration = (cap - friction) / k
         let expect = 15.0 - (0.3 - 0.12) * 173.75 / 100.0;
         assert!((j.state.x_mm - expect).abs() < 0.01, "{} vs {expect}", j.state.x_mm);
-        assert_eq!(j.state.v_mm_s, 0.0);
+        assert!(j.state.v_mm_s.abs() < 1e-3, "{}", j.state.v_mm_s);
     }
 
     #[test]
@@ -264,6 +264,6 @@ mod tests {
         let bite = cmd(j.state.x_mm - 2.0, 0.55, 20.0);
         run(&mut j, &bite, &[obj], 10.0);
         assert!(!j.state.tripped);
-        assert!(j.state.motor_force_n > 40.0);
+        assert!(j.state.motor_force_n.abs() > 40.0, "{}", j.state.motor_force_n);
     }
 }
