@@ -1,0 +1,65 @@
+//! Helpers for the end-to-end tests: locating and spawning the workspace's binaries, temporary
+//! paths, and waiting for a child to become ready. The tests themselves live in `tests/tests/`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Path of a workspace binary in the same target directory as the running test, building it if
+/// it is not there yet (for `cargo test -p system-tests` on its own).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test exe");
+    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>");
+    let path = dir.join(name);
+    if !path.exists() {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args(["build", "--bin", name])
+            .status()
+            .expect("run cargo build");
+        assert!(status.success(), "cargo build --bin {name} failed");
+    }
+    path
+}
+
+/// The repository root (for config files).
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// A fresh path in the temp dir, unique to this process and `tag`.
+pub fn temp_path(tag: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("cartesian-hand-{}-{tag}", std::process::id()))
+}
+
+/// A child process killed when dropped.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `hand-agent emulate --link LINK ARGS...` and waits until the link exists.
+pub fn emulator(link: &Path, args: &[&str]) -> Proc {
+    let child = Command::new(bin("hand-agent"))
+        .arg("emulate")
+        .arg("--link")
+        .arg(link)
+        .arg("--config")
+        .arg(repo().join("config/hands/left.toml"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn hand-agent emulate");
+    let p = Proc(child);
+    let t0 = Instant::now();
+    while !link.exists() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "emulator did not create {}", link.display());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    p
+}
