@@ -30,7 +30,12 @@ impl ServoBus for Box<dyn ServoBus> {
     fn write(&mut self, id: u8, addr: u8, data: &[u8]) -> Result<Status, BusError> {
         (**self).write(id, addr, data)
     }
-    fn sync_read(&mut self, addr: u8, len: u8, ids: &[u8]) -> Result<Vec<Option<Status>>, BusError> {
+    fn sync_read(
+        &mut self,
+        addr: u8,
+        len: u8,
+        ids: &[u8],
+    ) -> Result<Vec<Option<Status>>, BusError> {
         (**self).sync_read(addr, len, ids)
     }
     fn sync_write(&mut self, addr: u8, len: u8, items: &[(u8, Vec<u8>)]) -> Result<(), BusError> {
@@ -79,16 +84,29 @@ pub fn sim_bank(cfg: &HandConfig, cal: Option<&Calibration>) -> ServoBank {
 pub fn connect_sim(cfg: &HandConfig, bank: Arc<Mutex<ServoBank>>) -> Result<AnyHand, ControlError> {
     let clock = SimClock::new();
     let b = &cfg.spec.bus;
-    let bus = FeetechBus::new(MemoryLink::new(bank, clock.clone()), Duration::from_millis(b.timeout_ms), b.retries);
+    let bus = FeetechBus::new(
+        MemoryLink::new(bank, clock.clone()),
+        Duration::from_millis(b.timeout_ms),
+        b.retries,
+    );
     let cal = calibration(cfg)?;
     Hand::connect(cfg.spec.clone(), cal, Box::new(bus), Box::new(clock))
 }
 
 /// Connects over a serial device on the wall clock.
-pub fn connect_serial(cfg: &HandConfig, port: &Path, backend: BackendKind) -> Result<AnyHand, ControlError> {
+pub fn connect_serial(
+    cfg: &HandConfig,
+    port: &Path,
+    backend: BackendKind,
+) -> Result<AnyHand, ControlError> {
     let b = &cfg.spec.bus;
     let link = SerialLink::open(&port.to_string_lossy(), b.baud, backend)?;
     let bus = FeetechBus::new(link, Duration::from_millis(b.timeout_ms), b.retries);
     let cal = calibration(cfg)?;
-    Hand::connect(cfg.spec.clone(), cal, Box::new(bus), Box::new(WallClock::new()))
+    Hand::connect(
+        cfg.spec.clone(),
+        cal,
+        Box::new(bus),
+        Box::new(WallClock::new()),
+    )
 }

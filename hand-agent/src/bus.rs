@@ -171,7 +171,8 @@ pub trait ServoBus: Send {
     fn read(&mut self, id: u8, addr: u8, len: u8) -> Result<Status, BusError>;
     fn write(&mut self, id: u8, addr: u8, data: &[u8]) -> Result<Status, BusError>;
     /// One reply per requested ID, `None` for a servo that stayed silent through the retries.
-    fn sync_read(&mut self, addr: u8, len: u8, ids: &[u8]) -> Result<Vec<Option<Status>>, BusError>;
+    fn sync_read(&mut self, addr: u8, len: u8, ids: &[u8])
+        -> Result<Vec<Option<Status>>, BusError>;
     fn sync_write(&mut self, addr: u8, len: u8, items: &[(u8, Vec<u8>)]) -> Result<(), BusError>;
     fn stats(&self) -> BusStats;
     fn backend(&self) -> BackendKind;
@@ -317,7 +318,12 @@ impl<L: Link> ServoBus for FeetechBus<L> {
         )
     }
 
-    fn sync_read(&mut self, addr: u8, len: u8, ids: &[u8]) -> Result<Vec<Option<Status>>, BusError> {
+    fn sync_read(
+        &mut self,
+        addr: u8,
+        len: u8,
+        ids: &[u8],
+    ) -> Result<Vec<Option<Status>>, BusError> {
         let ins = Instruction::SyncRead {
             addr,
             len,
@@ -359,27 +365,40 @@ mod tests {
     use crate::sim::{Noise, SimHandParams};
 
     fn sim(noise: Noise) -> (SimBus, Arc<Mutex<ServoBank>>) {
-        let spec = tasks::HandConfig::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/hands/left.toml"))
-            .unwrap()
-            .spec;
+        let spec = tasks::HandConfig::load(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/hands/left.toml"
+        ))
+        .unwrap()
+        .spec;
         let mut bank = ServoBank::new();
         bank.add_hand(&SimHandParams::from_spec(&spec, [2048; 7]));
         bank.noise = noise;
         let bank = Arc::new(Mutex::new(bank));
-        let bus = FeetechBus::new(MemoryLink::new(bank.clone(), SimClock::new()), Duration::from_millis(10), 2);
+        let bus = FeetechBus::new(
+            MemoryLink::new(bank.clone(), SimClock::new()),
+            Duration::from_millis(10),
+            2,
+        );
         (bus, bank)
     }
 
     #[test]
     fn garbage_and_bad_checksums_are_dropped_and_retried() {
-        let (mut bus, _) = sim(Noise { corrupt_every: 3, garbage_every: 2 });
+        let (mut bus, _) = sim(Noise {
+            corrupt_every: 3,
+            garbage_every: 2,
+        });
         let ids: Vec<u8> = (0..7).collect();
         for _ in 0..20 {
             let r = bus.sync_read(addr::PRESENT_POSITION, 6, &ids).unwrap();
             assert!(r.iter().all(Option::is_some));
         }
         let s = bus.stats();
-        assert!(s.retries > 0 && s.bad_checksums > 0 && s.garbage_bytes > 0, "{s:?}");
+        assert!(
+            s.retries > 0 && s.bad_checksums > 0 && s.garbage_bytes > 0,
+            "{s:?}"
+        );
     }
 
     #[test]
@@ -390,7 +409,9 @@ mod tests {
             Err(BusError::Silent { ids, attempts }) => assert_eq!((ids, attempts), (vec![4], 3)),
             other => panic!("{other:?}"),
         }
-        let r = bus.sync_read(addr::PRESENT_POSITION, 6, &[3, 4, 5]).unwrap();
+        let r = bus
+            .sync_read(addr::PRESENT_POSITION, 6, &[3, 4, 5])
+            .unwrap();
         assert!(r[0].is_some() && r[1].is_none() && r[2].is_some());
         assert!(!bus.probe(4).unwrap() && bus.probe(5).unwrap());
     }

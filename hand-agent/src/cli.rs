@@ -86,9 +86,12 @@ enum Command {
 
 fn parse_object(s: &str) -> Result<(u8, f64), String> {
     let (id, w) = s.split_once('=').ok_or("expected ID=WIDTH_MM")?;
-    let id = id.trim().parse().map_err(|e| format!("servo ID `{id}`: {e}"))?;
+    let id = id
+        .trim()
+        .parse()
+        .map_err(|e| format!("servo ID `{id}`: {e}"))?;
     let w: f64 = w.trim().parse().map_err(|e| format!("width `{w}`: {e}"))?;
-    if !(w > 0.0) {
+    if w.is_nan() || w <= 0.0 {
         return Err(format!("width {w} must be > 0"));
     }
     Ok((id, w))
@@ -119,7 +122,12 @@ pub fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let r = match cli.command {
-        Command::Demo { config, bus, hold, json } => demo(config.as_deref(), bus, hold, json.as_deref()),
+        Command::Demo {
+            config,
+            bus,
+            hold,
+            json,
+        } => demo(config.as_deref(), bus, hold, json.as_deref()),
         Command::Emulate {
             link,
             config,
@@ -136,7 +144,10 @@ pub fn main() -> ExitCode {
             &objects,
             stiffness,
             &silent,
-            Noise { corrupt_every, garbage_every },
+            Noise {
+                corrupt_every,
+                garbage_every,
+            },
         ),
         Command::Model { config } => model(config.as_deref()),
     };
@@ -159,7 +170,8 @@ fn demo(config: Option<&Path>, bus: BusKind, hold: f64, json: Option<&Path>) -> 
     let mut hand: AnyHand = match bus {
         BusKind::Sim => backend::connect_sim(&cfg, Arc::new(Mutex::new(bank)))?,
         BusKind::Pty => {
-            let link = std::env::temp_dir().join(format!("hand-agent-demo-{}.pty", std::process::id()));
+            let link =
+                std::env::temp_dir().join(format!("hand-agent-demo-{}.pty", std::process::id()));
             let e = EmulatorThread::spawn(&link, bank)?;
             let h = backend::connect_serial(&cfg, &link, BackendKind::Emulated)?;
             emu = Some(e);
@@ -177,7 +189,10 @@ fn demo(config: Option<&Path>, bus: BusKind, hold: f64, json: Option<&Path>) -> 
         },
         cfg.spec.torque_limit
     );
-    println!("world: {:.1} mm tube body between the base jaws, {:.1} mm cap between the aux jaws", world.base_width_mm, world.aux_width_mm);
+    println!(
+        "world: {:.1} mm tube body between the base jaws, {:.1} mm cap between the aux jaws",
+        world.base_width_mm, world.aux_width_mm
+    );
     let r = grasp_sequence(&mut hand, Duration::from_secs_f64(hold)).context("demo sequence")?;
     print_report(&r, &world);
     println!(
@@ -186,7 +201,8 @@ fn demo(config: Option<&Path>, bus: BusKind, hold: f64, json: Option<&Path>) -> 
         wall.elapsed().as_secs_f64()
     );
     if let Some(p) = json {
-        std::fs::write(p, serde_json::to_string_pretty(&r)?).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, serde_json::to_string_pretty(&r)?)
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     drop(hand);
     if let Some(e) = emu {
@@ -201,7 +217,11 @@ fn print_report(r: &GraspReport, w: &DemoWorld) {
         .iter()
         .map(|t| t.map_or("-".into(), |t| format!("{t:+}")))
         .collect();
-    println!("homed: zero counts {:?} (turns vs calibration: {})", r.zero_raw, turns.join(" "));
+    println!(
+        "homed: zero counts {:?} (turns vs calibration: {})",
+        r.zero_raw,
+        turns.join(" ")
+    );
     println!(
         "base jaw (q0): contact at {:.2} mm -> felt width {:.2} mm (object {:.1} mm, squeezed at effort {})",
         r.base_contact_mm,
@@ -238,7 +258,11 @@ fn emulate(
 ) -> Result<()> {
     let (cfg, cal) = load(config)?;
     let mut bank = ServoBank::new();
-    let firsts = if first_ids.is_empty() { vec![cfg.spec.first_id] } else { first_ids.to_vec() };
+    let firsts = if first_ids.is_empty() {
+        vec![cfg.spec.first_id]
+    } else {
+        first_ids.to_vec()
+    };
     for &first in &firsts {
         let mut p = backend::sim_params(&cfg, cal.as_ref());
         p.first_id = first;
@@ -256,10 +280,15 @@ fn emulate(
         bank.place_between_jaws(id, w, stiffness);
     }
     for &id in silent {
-        bank.servo_mut(id).with_context(|| format!("--silent {id}: no such servo"))?.silent = true;
+        bank.servo_mut(id)
+            .with_context(|| format!("--silent {id}: no such servo"))?
+            .silent = true;
     }
     bank.noise = noise;
-    for sig in [nix::sys::signal::Signal::SIGINT, nix::sys::signal::Signal::SIGTERM] {
+    for sig in [
+        nix::sys::signal::Signal::SIGINT,
+        nix::sys::signal::Signal::SIGTERM,
+    ] {
         // SAFETY: the handler only stores to an atomic.
         unsafe { nix::sys::signal::signal(sig, nix::sys::signal::SigHandler::Handler(on_signal)) }?;
     }
@@ -276,26 +305,50 @@ fn emulate(
     let bank = Mutex::new(bank);
     emulator::serve(&mut pty, &bank, &STOP)?;
     let b = bank.lock().expect("bank");
-    eprintln!("emulator stopped: {} instructions handled, {} malformed dropped", b.handled, b.malformed);
+    eprintln!(
+        "emulator stopped: {} instructions handled, {} malformed dropped",
+        b.handled, b.malformed
+    );
     Ok(())
 }
 
 fn model(config: Option<&Path>) -> Result<()> {
     let (cfg, _) = load(config)?;
     let s = &cfg.spec;
-    println!("hand `{}` ({} servos, IDs {}..={})", s.name, s.servo_model, s.first_id, s.first_id + 6);
+    println!(
+        "hand `{}` ({} servos, IDs {}..={})",
+        s.name,
+        s.servo_model,
+        s.first_id,
+        s.first_id + 6
+    );
     println!("joint  role            axis  travel   limits         max speed  effort floor  home");
     for j in &s.joints {
         println!(
             "{:<6} {:<15} {:<5} {:>5.1} mm [{:>4.1}, {:>4.1}] mm  {:>5.1} mm/s  {:>12}  {:?}",
-            j.name, j.role.key(), j.role.axis(), j.travel_mm, j.min_mm, j.max_mm, j.max_speed_mm_s, j.effort_floor, j.home
+            j.name,
+            j.role.key(),
+            j.role.axis(),
+            j.travel_mm,
+            j.min_mm,
+            j.max_mm,
+            j.max_speed_mm_s,
+            j.effort_floor,
+            j.home
         );
     }
     let jac = tasks::hand::jacobian();
-    println!("fingertip Jacobian p = J q (12x7), rank {}:{}", jac.rank(1e-9), jac);
+    println!(
+        "fingertip Jacobian p = J q (12x7), rank {}:{}",
+        jac.rank(1e-9),
+        jac
+    );
     let (b, a) = s.workspace_boxes();
     let (bs, as_) = (b.size(), a.size());
-    println!("fingertip workspace: base {:.0} x {:.0} x {:.0} mm, aux {:.0} x {:.0} x {:.0} mm", bs.x, bs.y, bs.z, as_.x, as_.y, as_.z);
+    println!(
+        "fingertip workspace: base {:.0} x {:.0} x {:.0} mm, aux {:.0} x {:.0} x {:.0} mm",
+        bs.x, bs.y, bs.z, as_.x, as_.y, as_.z
+    );
     println!(
         "transmission: {:.2} counts/mm; rack force at stall {:.0} N; no-load speed {:.1} mm/s",
         s.counts_per_mm,

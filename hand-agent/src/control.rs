@@ -54,9 +54,17 @@ pub enum ControlError {
     #[error("joint {joint} (servo ID {id}) has not answered for {silent_s:.2} s")]
     ServoSilent { joint: Joint, id: u8, silent_s: f64 },
     #[error("joint {joint} (servo ID {id}) reports {faults}")]
-    ServoFault { joint: Joint, id: u8, faults: Faults },
+    ServoFault {
+        joint: Joint,
+        id: u8,
+        faults: Faults,
+    },
     #[error("joint {joint}: free move stalled at {at_mm:.2} mm, {target_mm:.2} mm commanded")]
-    Stalled { joint: Joint, at_mm: f64, target_mm: f64 },
+    Stalled {
+        joint: Joint,
+        at_mm: f64,
+        target_mm: f64,
+    },
     #[error("joint {joint}: probe reached {target_mm:.2} mm without contact: nothing was there")]
     NoContact { joint: Joint, target_mm: f64 },
     #[error("joint {joint}: move did not finish within {after_s:.1} s")]
@@ -216,7 +224,11 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                 others,
             });
         }
-        let mut orders = [Order { goal: 0, effort: 0, speed: 0 }; JOINT_COUNT];
+        let mut orders = [Order {
+            goal: 0,
+            effort: 0,
+            speed: 0,
+        }; JOINT_COUNT];
         for (j, &id) in ids.iter().enumerate() {
             let model = bus.read(id, addr::MODEL, 2)?;
             tracing::debug!(id, model = ?model.params, "servo found");
@@ -229,7 +241,11 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                 effort: spec.joints[j].effort_floor,
                 speed: spec.speed_to_counts(spec.homing.seek_speed_mm_s),
             };
-            bus.write(id, addr::ACCELERATION, &position_write(0, order.goal, order.effort, i32::from(order.speed)))?;
+            bus.write(
+                id,
+                addr::ACCELERATION,
+                &position_write(0, order.goal, order.effort, i32::from(order.speed)),
+            )?;
             bus.write(id, addr::TORQUE_ENABLE, &[1])?;
             orders[j] = order;
         }
@@ -279,13 +295,16 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
     }
 
     fn zeros(&self) -> Result<[i32; JOINT_COUNT], ControlError> {
-        self.zero.ok_or_else(|| ControlError::NotHomed(self.spec.name.clone()))
+        self.zero
+            .ok_or_else(|| ControlError::NotHomed(self.spec.name.clone()))
     }
 
     /// Joint positions in mm (needs a zero).
     pub fn positions_mm(&self) -> Result<[f64; JOINT_COUNT], ControlError> {
         let z = self.zeros()?;
-        Ok(std::array::from_fn(|j| self.spec.counts_to_mm(j, self.fb[j].raw, z[j])))
+        Ok(std::array::from_fn(|j| {
+            self.spec.counts_to_mm(j, self.fb[j].raw, z[j])
+        }))
     }
 
     /// One control tick: read all feedback, check faults and silence, write all standing
@@ -295,7 +314,10 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         let replies = self.bus.sync_read(Feedback::ADDR, Feedback::LEN, &ids)?;
         let now = self.clock.now();
         for (j, r) in replies.iter().enumerate() {
-            match r.as_ref().and_then(|s| Feedback::parse(&s.params).map(|f| (s, f))) {
+            match r
+                .as_ref()
+                .and_then(|s| Feedback::parse(&s.params).map(|f| (s, f)))
+            {
                 Some((s, f)) => {
                     self.fb[j] = JointFeedback {
                         raw: f.position,
@@ -389,15 +411,23 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
     }
 
     /// Runs moves given in raw counts until each ends. The rule is the module doc's.
-    fn run(&mut self, moves: &[(Joint, i32, u16, u16, bool, f64)]) -> Result<Vec<(Joint, bool, i32)>, ControlError> {
+    fn run(
+        &mut self,
+        moves: &[(Joint, i32, u16, u16, bool, f64)],
+    ) -> Result<Vec<(Joint, bool, i32)>, ControlError> {
         let c = self.spec.control.clone();
         let now = self.clock.now();
         let mut active: Vec<Active> = moves
             .iter()
             .map(|&(joint, goal, speed, effort, probe, tol_mm)| {
-                self.orders[joint] = Order { goal, effort, speed };
+                self.orders[joint] = Order {
+                    goal,
+                    effort,
+                    speed,
+                };
                 self.history[joint].clear();
-                let dist_mm = f64::from((goal - self.fb[joint].raw).abs()) / self.spec.counts_per_mm;
+                let dist_mm =
+                    f64::from((goal - self.fb[joint].raw).abs()) / self.spec.counts_per_mm;
                 let speed_mm_s = f64::from(speed) / self.spec.counts_per_mm;
                 let budget = 2.0 * dist_mm / speed_mm_s + 2.0;
                 Active {
@@ -426,13 +456,17 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             .collect())
     }
 
-    fn run_until_done(&mut self, active: &mut [Active], c: &tasks::hand::ControlSpec) -> Result<(), ControlError> {
+    fn run_until_done(
+        &mut self,
+        active: &mut [Active],
+        c: &tasks::hand::ControlSpec,
+    ) -> Result<(), ControlError> {
         let cpm = self.spec.counts_per_mm;
         while active.iter().any(|a| a.done.is_none()) {
             self.tick()?;
             let now = self.clock.now();
-            for i in 0..active.len() {
-                let a = active[i];
+            for slot in active.iter_mut() {
+                let a = *slot;
                 if a.done.is_some() {
                     continue;
                 }
@@ -445,17 +479,17 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                             target_mm: self.mm_of(a.joint, a.goal),
                         });
                     }
-                    active[i].done = Some((false, raw));
+                    slot.done = Some((false, raw));
                     continue;
                 }
                 let slow = self
                     .window_speed(a.joint)
                     .is_some_and(|v| v < c.contact_speed_mm_s);
                 let stalled = slow && dist / cpm > c.contact_min_distance_mm;
-                active[i].stall_ticks = if stalled { a.stall_ticks + 1 } else { 0 };
-                if active[i].stall_ticks >= c.contact_ticks {
+                slot.stall_ticks = if stalled { a.stall_ticks + 1 } else { 0 };
+                if slot.stall_ticks >= c.contact_ticks {
                     if a.probe {
-                        active[i].done = Some((true, raw));
+                        slot.done = Some((true, raw));
                         // Bounded bite: hold the goal a little past the contact point.
                         let bite = (c.bite_mm * cpm).round() as i32;
                         let toward = (a.goal - raw).signum();
@@ -505,10 +539,14 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
 
     /// Moves joints (in mm) under the contact rule. Every target, speed and effort is checked
     /// against the hand's limits before anything is written.
-    pub fn execute(&mut self, moves: &[JointMove]) -> Result<Vec<(Joint, MoveOutcome)>, ControlError> {
+    pub fn execute(
+        &mut self,
+        moves: &[JointMove],
+    ) -> Result<Vec<(Joint, MoveOutcome)>, ControlError> {
         let zero = self.zeros()?;
         for m in moves {
-            self.spec.check_move(m.joint, m.target_mm, m.speed_mm_s, m.effort)?;
+            self.spec
+                .check_move(m.joint, m.target_mm, m.speed_mm_s, m.effort)?;
         }
         let raw: Vec<_> = moves
             .iter()
@@ -519,7 +557,8 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                     self.spec.speed_to_counts(m.speed_mm_s),
                     m.effort,
                     m.kind == MoveKind::Probe,
-                    m.tolerance_mm.unwrap_or(self.spec.joints[m.joint].tolerance_mm),
+                    m.tolerance_mm
+                        .unwrap_or(self.spec.joints[m.joint].tolerance_mm),
                 )
             })
             .collect();
@@ -550,11 +589,19 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             let up = matches!(s.joints[j].home, tasks::hand::HomeEnd::Max);
             i32::from(s.joints[j].direction) * if up { 1 } else { -1 }
         });
-        let beyond = |j: Joint, from: i32| from + toward[j] * ((s.joints[j].travel_mm + 10.0) * cpm) as i32;
+        let beyond =
+            |j: Joint, from: i32| from + toward[j] * ((s.joints[j].travel_mm + 10.0) * cpm) as i32;
         let seek = |this: &Self, speed: f64| -> Vec<(Joint, i32, u16, u16, bool, f64)> {
             (0..JOINT_COUNT)
                 .map(|j| {
-                    (j, beyond(j, this.fb[j].raw), s.speed_to_counts(speed), s.joints[j].effort_floor, true, 0.5)
+                    (
+                        j,
+                        beyond(j, this.fb[j].raw),
+                        s.speed_to_counts(speed),
+                        s.joints[j].effort_floor,
+                        true,
+                        0.5,
+                    )
                 })
                 .collect()
         };
@@ -562,32 +609,56 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             ControlError::NoContact { joint, .. } => ControlError::HomingNoStop { joint },
             e => e,
         };
-        let first = self.run(&seek(self, s.homing.seek_speed_mm_s)).map_err(no_stop)?;
+        let first = self
+            .run(&seek(self, s.homing.seek_speed_mm_s))
+            .map_err(no_stop)?;
         let effort = |j: Joint| s.joints[j].effort_floor.max(300).min(s.torque_limit);
         let back: Vec<_> = first
             .iter()
             .map(|&(j, _, stop)| {
                 let goal = stop - toward[j] * (s.homing.backoff_mm * cpm) as i32;
-                (j, goal, s.speed_to_counts(s.homing.seek_speed_mm_s), effort(j), false, s.joints[j].tolerance_mm)
+                (
+                    j,
+                    goal,
+                    s.speed_to_counts(s.homing.seek_speed_mm_s),
+                    effort(j),
+                    false,
+                    s.joints[j].tolerance_mm,
+                )
             })
             .collect();
         self.run(&back)?;
-        let located = self.run(&seek(self, s.homing.locate_speed_mm_s)).map_err(no_stop)?;
-        let mut out = [HomedJoint { stop_raw: 0, zero_raw: 0, turns_vs_calibration: None, residual_mm: None }; JOINT_COUNT];
+        let located = self
+            .run(&seek(self, s.homing.locate_speed_mm_s))
+            .map_err(no_stop)?;
+        let mut out = [HomedJoint {
+            stop_raw: 0,
+            zero_raw: 0,
+            turns_vs_calibration: None,
+            residual_mm: None,
+        }; JOINT_COUNT];
         for &(j, _, stop) in &located {
             let stop_mm = match s.joints[j].home {
                 tasks::hand::HomeEnd::Min => 0.0,
                 tasks::hand::HomeEnd::Max => s.joints[j].travel_mm,
             };
             let zero = stop - (f64::from(s.joints[j].direction) * stop_mm * cpm).round() as i32;
-            let mut h = HomedJoint { stop_raw: stop, zero_raw: zero, turns_vs_calibration: None, residual_mm: None };
+            let mut h = HomedJoint {
+                stop_raw: stop,
+                zero_raw: zero,
+                turns_vs_calibration: None,
+                residual_mm: None,
+            };
             if let Some(cal) = &self.calibration {
                 let rev = s.counts_per_rev as i32;
                 let diff = zero - cal.zero_counts[j];
                 let turns = (f64::from(diff) / f64::from(rev)).round() as i32;
                 let residual_mm = f64::from(diff - turns * rev) / cpm;
                 if residual_mm.abs() > 1.0 {
-                    return Err(ControlError::HomingMismatch { joint: j, residual_mm });
+                    return Err(ControlError::HomingMismatch {
+                        joint: j,
+                        residual_mm,
+                    });
                 }
                 h.turns_vs_calibration = Some(turns);
                 h.residual_mm = Some(residual_mm);
@@ -598,7 +669,12 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         let park: Vec<JointMove> = (0..JOINT_COUNT)
             .map(|j| {
                 let js = &s.joints[j];
-                JointMove::free(j, (js.min_mm + js.max_mm) / 2.0, s.homing.seek_speed_mm_s, effort(j))
+                JointMove::free(
+                    j,
+                    (js.min_mm + js.max_mm) / 2.0,
+                    s.homing.seek_speed_mm_s,
+                    effort(j),
+                )
             })
             .collect();
         self.execute(&park)?;
@@ -608,7 +684,10 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
     /// Saves the homed zeros as the calibration. Refused unless the bus is real hardware.
     pub fn save_calibration(&self, file: &std::path::Path) -> Result<(), ControlError> {
         let zero_counts = self.zeros()?;
-        let cal = Calibration { hand: self.spec.name.clone(), zero_counts };
+        let cal = Calibration {
+            hand: self.spec.name.clone(),
+            zero_counts,
+        };
         Ok(cal.save(file, self.bus.backend())?)
     }
 

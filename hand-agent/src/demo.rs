@@ -22,7 +22,11 @@ pub struct DemoWorld {
 impl Default for DemoWorld {
     fn default() -> Self {
         // 50 mL conical tube: ~29 mm barrel, ~34 mm cap (common polypropylene tubes).
-        DemoWorld { base_width_mm: 29.0, aux_width_mm: 34.0, stiffness_n_per_mm: 80.0 }
+        DemoWorld {
+            base_width_mm: 29.0,
+            aux_width_mm: 34.0,
+            stiffness_n_per_mm: 80.0,
+        }
     }
 }
 

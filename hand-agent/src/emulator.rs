@@ -49,15 +49,22 @@ impl Pty {
             tcsetattr(fd, SetArg::TCSANOW, &t).map_err(EmulatorError::Pty)?;
         }
         let device = nix::unistd::ttyname(pair.slave.as_fd()).map_err(EmulatorError::Pty)?;
-        let link_err = |why: String| EmulatorError::Link { path: link.to_path_buf(), why };
+        let link_err = |why: String| EmulatorError::Link {
+            path: link.to_path_buf(),
+            why,
+        };
         match std::fs::symlink_metadata(link) {
-            Ok(m) if m.file_type().is_symlink() => {
-                std::fs::remove_file(link).map_err(|e| link_err(format!("cannot replace stale link: {e}")))?
+            Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(link)
+                .map_err(|e| link_err(format!("cannot replace stale link: {e}")))?,
+            Ok(_) => {
+                return Err(link_err(
+                    "exists and is not a symlink; refusing to replace it".into(),
+                ))
             }
-            Ok(_) => return Err(link_err("exists and is not a symlink; refusing to replace it".into())),
             Err(_) => {}
         }
-        std::os::unix::fs::symlink(&device, link).map_err(|e| link_err(format!("cannot create link: {e}")))?;
+        std::os::unix::fs::symlink(&device, link)
+            .map_err(|e| link_err(format!("cannot create link: {e}")))?;
         Ok(Pty {
             master: File::from(pair.master),
             _slave: File::from(pair.slave),
@@ -76,7 +83,11 @@ impl Drop for Pty {
 }
 
 /// Serves `bank` on `pty` until `stop` is set. Physics follows the wall clock from the call.
-pub fn serve(pty: &mut Pty, bank: &Mutex<ServoBank>, stop: &AtomicBool) -> Result<(), EmulatorError> {
+pub fn serve(
+    pty: &mut Pty,
+    bank: &Mutex<ServoBank>,
+    stop: &AtomicBool,
+) -> Result<(), EmulatorError> {
     let start = Instant::now();
     let t0 = bank.lock().expect("bank").time_s();
     let mut buf = [0u8; 4096];
@@ -84,7 +95,12 @@ pub fn serve(pty: &mut Pty, bank: &Mutex<ServoBank>, stop: &AtomicBool) -> Resul
         let ready = {
             let mut fds = [PollFd::new(pty.master.as_fd(), PollFlags::POLLIN)];
             match poll(&mut fds, PollTimeout::from(5u8)) {
-                Ok(n) => n > 0 && fds[0].revents().is_some_and(|r| r.contains(PollFlags::POLLIN)),
+                Ok(n) => {
+                    n > 0
+                        && fds[0]
+                            .revents()
+                            .is_some_and(|r| r.contains(PollFlags::POLLIN))
+                }
                 Err(nix::Error::EINTR) => false,
                 Err(e) => return Err(EmulatorError::Pty(e)),
             }

@@ -85,7 +85,7 @@ impl Source<'_> {
 
     /// Turns a toml/serde error into one naming line and field. The field is the first
     /// back-quoted name in serde's message (unknown/missing field), else the key on that line.
-    fn from_toml(&self, err: &toml::de::Error) -> ConfigError {
+    fn toml_error(&self, err: &toml::de::Error) -> ConfigError {
         let span = err.span().unwrap_or(0..0);
         let message = err.message().trim().to_string();
         let field = backquoted(&message)
@@ -226,7 +226,7 @@ impl HandConfig {
     /// Parses a hand file's text; `file` is used for messages and to resolve the calibration path.
     pub fn parse(text: &str, file: &Path) -> Result<Self, ConfigError> {
         let src = Source { file, text };
-        let raw: RawHand = toml::from_str(text).map_err(|e| src.from_toml(&e))?;
+        let raw: RawHand = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
         let spec = validate(&src, &raw)?;
         let dir = file.parent().unwrap_or_else(|| Path::new("."));
         Ok(HandConfig {
@@ -252,26 +252,78 @@ fn check<T>(
 }
 
 fn validate(src: &Source, raw: &RawHand) -> Result<HandSpec, ConfigError> {
-    check(src, &raw.first_id, "first_id", |&id| id + 6 <= 252, |id| {
-        format!("servo IDs {id}..{} exceed the bus range 0..=252", id + 6)
-    })?;
-    check(src, &raw.torque_limit, "torque_limit", |&t| (1..=1000).contains(&t), |t| {
-        format!("{t} is outside the register range 1..=1000")
-    })?;
+    check(
+        src,
+        &raw.first_id,
+        "first_id",
+        |&id| id + 6 <= 252,
+        |id| format!("servo IDs {id}..{} exceed the bus range 0..=252", id + 6),
+    )?;
+    check(
+        src,
+        &raw.torque_limit,
+        "torque_limit",
+        |&t| (1..=1000).contains(&t),
+        |t| format!("{t} is outside the register range 1..=1000"),
+    )?;
     let t = &raw.transmission;
-    check(src, &t.pitch_diameter_mm, "pitch_diameter_mm", |&d| d > 0.0, |d| format!("{d} must be > 0"))?;
-    check(src, &t.counts_per_rev, "counts_per_rev", |&c| c > 0, |_| "must be > 0".into())?;
+    check(
+        src,
+        &t.pitch_diameter_mm,
+        "pitch_diameter_mm",
+        |&d| d > 0.0,
+        |d| format!("{d} must be > 0"),
+    )?;
+    check(
+        src,
+        &t.counts_per_rev,
+        "counts_per_rev",
+        |&c| c > 0,
+        |_| "must be > 0".into(),
+    )?;
     let s = &raw.servo;
-    check(src, &s.stall_torque_nm, "stall_torque_nm", |&v| v > 0.0, |v| format!("{v} must be > 0"))?;
-    check(src, &s.no_load_rpm, "no_load_rpm", |&v| v > 0.0, |v| format!("{v} must be > 0"))?;
-    check(src, &raw.bus.baud, "baud", |b| BAUD_TABLE.contains(b), |b| {
-        format!("{b} is not an HLS baud rate (one of {BAUD_TABLE:?})")
-    })?;
-    check(src, &raw.bus.timeout_ms, "timeout_ms", |&v| v > 0, |_| "must be > 0".into())?;
-    check(src, &raw.control.rate_hz, "rate_hz", |&v| v > 0.0 && v <= 1000.0, |v| {
-        format!("{v} must be in (0, 1000]")
-    })?;
-    check(src, &raw.control.contact_ticks, "contact_ticks", |&v| v >= 2, |_| "must be >= 2".into())?;
+    check(
+        src,
+        &s.stall_torque_nm,
+        "stall_torque_nm",
+        |&v| v > 0.0,
+        |v| format!("{v} must be > 0"),
+    )?;
+    check(
+        src,
+        &s.no_load_rpm,
+        "no_load_rpm",
+        |&v| v > 0.0,
+        |v| format!("{v} must be > 0"),
+    )?;
+    check(
+        src,
+        &raw.bus.baud,
+        "baud",
+        |b| BAUD_TABLE.contains(b),
+        |b| format!("{b} is not an HLS baud rate (one of {BAUD_TABLE:?})"),
+    )?;
+    check(
+        src,
+        &raw.bus.timeout_ms,
+        "timeout_ms",
+        |&v| v > 0,
+        |_| "must be > 0".into(),
+    )?;
+    check(
+        src,
+        &raw.control.rate_hz,
+        "rate_hz",
+        |&v| v > 0.0 && v <= 1000.0,
+        |v| format!("{v} must be in (0, 1000]"),
+    )?;
+    check(
+        src,
+        &raw.control.contact_ticks,
+        "contact_ticks",
+        |&v| v >= 2,
+        |_| "must be >= 2".into(),
+    )?;
 
     let mm_per_rev = std::f64::consts::PI * t.pitch_diameter_mm.get_ref();
     let counts_per_mm = f64::from(*t.counts_per_rev.get_ref()) / mm_per_rev;
@@ -280,9 +332,13 @@ fn validate(src: &Source, raw: &RawHand) -> Result<HandSpec, ConfigError> {
     let mut slots: [Option<JointSpec>; JOINT_COUNT] = Default::default();
     for sj in &raw.joints {
         let j = sj.get_ref();
-        check(src, &j.index, "index", |&i| (i as usize) < JOINT_COUNT, |i| {
-            format!("joint index {i} is outside 0..=6")
-        })?;
+        check(
+            src,
+            &j.index,
+            "index",
+            |&i| (i as usize) < JOINT_COUNT,
+            |i| format!("joint index {i} is outside 0..=6"),
+        )?;
         let index = *j.index.get_ref() as usize;
         if slots[index].is_some() {
             return Err(src.error(
@@ -295,16 +351,40 @@ fn validate(src: &Source, raw: &RawHand) -> Result<HandSpec, ConfigError> {
             ));
         }
         let expected = JointRole::ALL[index];
-        check(src, &j.role, "role", |&r| r == expected, |r| {
-            format!("joint {index} must be `{}` in the paper's order, not `{}`", expected.key(), r.key())
-        })?;
-        check(src, &j.travel_mm, "travel_mm", |&v| v > 0.0, |v| format!("{v} must be > 0"))?;
-        check(src, &j.min_mm, "min_mm", |&v| v >= 0.0, |v| {
-            format!("{v} is below the hard stop at 0")
-        })?;
-        check(src, &j.max_mm, "max_mm", |&v| v <= *j.travel_mm.get_ref(), |v| {
-            format!("{v} is beyond the travel of {} mm", j.travel_mm.get_ref())
-        })?;
+        check(
+            src,
+            &j.role,
+            "role",
+            |&r| r == expected,
+            |r| {
+                format!(
+                    "joint {index} must be `{}` in the paper's order, not `{}`",
+                    expected.key(),
+                    r.key()
+                )
+            },
+        )?;
+        check(
+            src,
+            &j.travel_mm,
+            "travel_mm",
+            |&v| v > 0.0,
+            |v| format!("{v} must be > 0"),
+        )?;
+        check(
+            src,
+            &j.min_mm,
+            "min_mm",
+            |&v| v >= 0.0,
+            |v| format!("{v} is below the hard stop at 0"),
+        )?;
+        check(
+            src,
+            &j.max_mm,
+            "max_mm",
+            |&v| v <= *j.travel_mm.get_ref(),
+            |v| format!("{v} is beyond the travel of {} mm", j.travel_mm.get_ref()),
+        )?;
         if j.min_mm.get_ref() >= j.max_mm.get_ref() {
             return Err(src.error(
                 j.min_mm.span(),
@@ -316,17 +396,35 @@ fn validate(src: &Source, raw: &RawHand) -> Result<HandSpec, ConfigError> {
                 ),
             ));
         }
-        check(src, &j.max_speed_mm_s, "max_speed_mm_s", |&v| v > 0.0 && v <= no_load_speed_mm_s, |v| {
-            format!("{v} must be in (0, {no_load_speed_mm_s:.1}] (the servo's no-load speed)")
-        })?;
-        check(src, &j.direction, "direction", |&d| d == 1 || d == -1, |d| {
-            format!("{d} must be 1 or -1")
-        })?;
-        check(src, &j.effort_floor, "effort_floor", |&e| e <= *raw.torque_limit.get_ref(), |e| {
-            format!("{e} is above torque_limit {}", raw.torque_limit.get_ref())
-        })?;
+        check(
+            src,
+            &j.max_speed_mm_s,
+            "max_speed_mm_s",
+            |&v| v > 0.0 && v <= no_load_speed_mm_s,
+            |v| format!("{v} must be in (0, {no_load_speed_mm_s:.1}] (the servo's no-load speed)"),
+        )?;
+        check(
+            src,
+            &j.direction,
+            "direction",
+            |&d| d == 1 || d == -1,
+            |d| format!("{d} must be 1 or -1"),
+        )?;
+        check(
+            src,
+            &j.effort_floor,
+            "effort_floor",
+            |&e| e <= *raw.torque_limit.get_ref(),
+            |e| format!("{e} is above torque_limit {}", raw.torque_limit.get_ref()),
+        )?;
         if let Some(t) = &j.tolerance_mm {
-            check(src, t, "tolerance_mm", |&v| v > 0.0, |v| format!("{v} must be > 0"))?;
+            check(
+                src,
+                t,
+                "tolerance_mm",
+                |&v| v > 0.0,
+                |v| format!("{v} must be > 0"),
+            )?;
         }
         slots[index] = Some(JointSpec {
             index,
@@ -438,7 +536,7 @@ impl Calibration {
 
     pub fn parse(text: &str, file: &Path) -> Result<Self, ConfigError> {
         let src = Source { file, text };
-        toml::from_str(text).map_err(|e| src.from_toml(&e))
+        toml::from_str(text).map_err(|e| src.toml_error(&e))
     }
 
     /// Writes the calibration. Refused for any backend but real hardware, so that a simulated
@@ -466,8 +564,11 @@ mod tests {
     use super::*;
 
     fn shipped() -> String {
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/hands/left.toml"))
-            .unwrap()
+        std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/hands/left.toml"
+        ))
+        .unwrap()
     }
 
     fn parse(text: &str) -> Result<HandConfig, ConfigError> {
@@ -484,20 +585,36 @@ mod tests {
             let path = format!("{}/../config/hands/{name}.toml", env!("CARGO_MANIFEST_DIR"));
             let cfg = HandConfig::load(&path).unwrap();
             assert_eq!(cfg.spec.name, name);
-            assert!((cfg.spec.counts_per_mm - 81.487).abs() < 0.01, "{}", cfg.spec.counts_per_mm);
+            assert!(
+                (cfg.spec.counts_per_mm - 81.487).abs() < 0.01,
+                "{}",
+                cfg.spec.counts_per_mm
+            );
             assert_eq!(cfg.spec.torque_limit, 800);
             Calibration::load(&cfg.calibration_file).unwrap();
         }
-        let l = HandConfig::load(format!("{}/../config/hands/left.toml", env!("CARGO_MANIFEST_DIR")));
-        let r = HandConfig::load(format!("{}/../config/hands/right.toml", env!("CARGO_MANIFEST_DIR")));
+        let l = HandConfig::load(format!(
+            "{}/../config/hands/left.toml",
+            env!("CARGO_MANIFEST_DIR")
+        ));
+        let r = HandConfig::load(format!(
+            "{}/../config/hands/right.toml",
+            env!("CARGO_MANIFEST_DIR")
+        ));
         let (l, r) = (l.unwrap().spec, r.unwrap().spec);
         let lids: Vec<u8> = (0..7).map(|j| l.servo_id(j)).collect();
-        assert!((0..7).all(|j| !lids.contains(&r.servo_id(j))), "hands share no servo ID");
+        assert!(
+            (0..7).all(|j| !lids.contains(&r.servo_id(j))),
+            "hands share no servo ID"
+        );
     }
 
     #[test]
     fn unknown_key_names_line_and_field() {
-        let text = shipped().replace("torque_limit = 800", "torque_limit = 800\ntorque_limt = 900");
+        let text = shipped().replace(
+            "torque_limit = 800",
+            "torque_limit = 800\ntorque_limt = 900",
+        );
         let err = parse(&text).unwrap_err();
         assert_eq!(err.field(), Some("torque_limt"), "{err}");
         assert_eq!(err.line(), Some(line_of(&text, "torque_limt")), "{err}");
@@ -559,9 +676,15 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("cal-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("x.calibration.toml");
-        let cal = Calibration { hand: "x".into(), zero_counts: [1; 7] };
+        let cal = Calibration {
+            hand: "x".into(),
+            zero_counts: [1; 7],
+        };
         for b in [BackendKind::Simulated, BackendKind::Emulated] {
-            assert!(matches!(cal.save(&file, b), Err(ConfigError::CalibrationWriteRefused { .. })));
+            assert!(matches!(
+                cal.save(&file, b),
+                Err(ConfigError::CalibrationWriteRefused { .. })
+            ));
             assert!(!file.exists());
         }
         cal.save(&file, BackendKind::Hardware).unwrap();

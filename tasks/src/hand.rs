@@ -350,9 +350,12 @@ mod tests {
     use proptest::prelude::*;
 
     fn spec() -> HandSpec {
-        HandConfig::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/hands/left.toml"))
-            .unwrap()
-            .spec
+        HandConfig::load(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/hands/left.toml"
+        ))
+        .unwrap()
+        .spec
     }
 
     #[test]
@@ -403,8 +406,14 @@ mod tests {
     fn workspace_boxes_match_the_paper() {
         let (base, aux) = spec().workspace_boxes();
         let (b, a) = (base.size(), aux.size());
-        assert!((b.x - 159.0).abs() < 0.5 && (b.y - 52.0).abs() < 0.5 && (b.z - 32.0).abs() < 0.5, "{b}");
-        assert!((a.x - 159.0).abs() < 0.5 && (a.y - 52.0).abs() < 0.5 && (a.z - 84.0).abs() < 0.5, "{a}");
+        assert!(
+            (b.x - 159.0).abs() < 0.5 && (b.y - 52.0).abs() < 0.5 && (b.z - 32.0).abs() < 0.5,
+            "{b}"
+        );
+        assert!(
+            (a.x - 159.0).abs() < 0.5 && (a.y - 52.0).abs() < 0.5 && (a.z - 84.0).abs() < 0.5,
+            "{a}"
+        );
     }
 
     #[test]
@@ -425,13 +434,34 @@ mod tests {
     #[test]
     fn out_of_range_commands_are_refused() {
         let s = spec();
-        assert!(matches!(s.check_target(1, 65.5), Err(HandError::OutOfTravel { joint: 1, .. })));
-        assert!(matches!(s.check_target(0, -0.1), Err(HandError::OutOfTravel { .. })));
-        assert!(matches!(s.check_target(0, f64::NAN), Err(HandError::OutOfTravel { .. })));
-        assert!(matches!(s.check_target(7, 1.0), Err(HandError::NoSuchJoint(7))));
-        assert!(matches!(s.check_move(0, 10.0, 61.0, 300), Err(HandError::Speed { .. })));
-        assert!(matches!(s.check_move(0, 10.0, 20.0, 801), Err(HandError::Effort { .. })));
-        assert!(matches!(s.check_move(3, 10.0, 20.0, 100), Err(HandError::Effort { .. })));
+        assert!(matches!(
+            s.check_target(1, 65.5),
+            Err(HandError::OutOfTravel { joint: 1, .. })
+        ));
+        assert!(matches!(
+            s.check_target(0, -0.1),
+            Err(HandError::OutOfTravel { .. })
+        ));
+        assert!(matches!(
+            s.check_target(0, f64::NAN),
+            Err(HandError::OutOfTravel { .. })
+        ));
+        assert!(matches!(
+            s.check_target(7, 1.0),
+            Err(HandError::NoSuchJoint(7))
+        ));
+        assert!(matches!(
+            s.check_move(0, 10.0, 61.0, 300),
+            Err(HandError::Speed { .. })
+        ));
+        assert!(matches!(
+            s.check_move(0, 10.0, 20.0, 801),
+            Err(HandError::Effort { .. })
+        ));
+        assert!(matches!(
+            s.check_move(3, 10.0, 20.0, 100),
+            Err(HandError::Effort { .. })
+        ));
         s.check_move(0, 10.0, 20.0, 300).unwrap();
     }
 }

@@ -9,7 +9,10 @@ use std::time::{Duration, Instant};
 /// it is not there yet (for `cargo test -p system-tests` on its own).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test exe");
-    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>");
     let path = dir.join(name);
     if !path.exists() {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
@@ -24,7 +27,10 @@ pub fn bin(name: &str) -> PathBuf {
 
 /// The repository root (for config files).
 pub fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
 }
 
 /// A fresh path in the temp dir, unique to this process and `tag`.
@@ -58,7 +64,11 @@ pub fn emulator(link: &Path, args: &[&str]) -> Proc {
     let p = Proc(child);
     let t0 = Instant::now();
     while !link.exists() {
-        assert!(t0.elapsed() < Duration::from_secs(10), "emulator did not create {}", link.display());
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "emulator did not create {}",
+            link.display()
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
     p

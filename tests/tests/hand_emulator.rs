@@ -33,19 +33,52 @@ fn in_memory_and_pty_buses_feel_the_same_contacts() {
     let link = temp_path("equiv.pty");
     let _emu = emulator(
         &link,
-        &["--object", &format!("0={}", w.base_width_mm), "--object", &format!("4={}", w.aux_width_mm), "--stiffness", &w.stiffness_n_per_mm.to_string()],
+        &[
+            "--object",
+            &format!("0={}", w.base_width_mm),
+            "--object",
+            &format!("4={}", w.aux_width_mm),
+            "--stiffness",
+            &w.stiffness_n_per_mm.to_string(),
+        ],
     );
     let mut pty = backend::connect_serial(&c, &link, BackendKind::Emulated).unwrap();
     let b = grasp_sequence(&mut pty, Duration::from_millis(500)).unwrap();
 
-    eprintln!("sim: base {} aux {} counts; pty: base {} aux {} counts", a.base_contact_raw, a.aux_contact_raw, b.base_contact_raw, b.aux_contact_raw);
-    assert!((a.base_contact_raw - b.base_contact_raw).abs() <= 1, "base: {} vs {}", a.base_contact_raw, b.base_contact_raw);
-    assert!((a.aux_contact_raw - b.aux_contact_raw).abs() <= 1, "aux: {} vs {}", a.aux_contact_raw, b.aux_contact_raw);
+    eprintln!(
+        "sim: base {} aux {} counts; pty: base {} aux {} counts",
+        a.base_contact_raw, a.aux_contact_raw, b.base_contact_raw, b.aux_contact_raw
+    );
+    assert!(
+        (a.base_contact_raw - b.base_contact_raw).abs() <= 1,
+        "base: {} vs {}",
+        a.base_contact_raw,
+        b.base_contact_raw
+    );
+    assert!(
+        (a.aux_contact_raw - b.aux_contact_raw).abs() <= 1,
+        "aux: {} vs {}",
+        a.aux_contact_raw,
+        b.aux_contact_raw
+    );
     for j in 0..7 {
-        assert!((a.zero_raw[j] - b.zero_raw[j]).abs() <= 1, "joint {j} zero: {} vs {}", a.zero_raw[j], b.zero_raw[j]);
+        assert!(
+            (a.zero_raw[j] - b.zero_raw[j]).abs() <= 1,
+            "joint {j} zero: {} vs {}",
+            a.zero_raw[j],
+            b.zero_raw[j]
+        );
     }
-    assert!((a.base_width_mm() - w.base_width_mm).abs() < 1.0, "felt {}", a.base_width_mm());
-    assert!((b.aux_width_mm() - w.aux_width_mm).abs() < 1.0, "felt {}", b.aux_width_mm());
+    assert!(
+        (a.base_width_mm() - w.base_width_mm).abs() < 1.0,
+        "felt {}",
+        a.base_width_mm()
+    );
+    assert!(
+        (b.aux_width_mm() - w.aux_width_mm).abs() < 1.0,
+        "felt {}",
+        b.aux_width_mm()
+    );
 }
 
 /// Any serial client can talk to the emulator: raw bytes from the facts file's vectors.
@@ -58,21 +91,37 @@ fn a_raw_serial_client_gets_real_status_packets() {
         .open()
         .unwrap();
     // PING ID 1 -> status FF FF 01 02 00 FC
-    port.write_all(&[0xFF, 0xFF, 0x01, 0x02, 0x01, 0xFB]).unwrap();
+    port.write_all(&[0xFF, 0xFF, 0x01, 0x02, 0x01, 0xFB])
+        .unwrap();
     let mut buf = [0u8; 6];
     port.read_exact(&mut buf).unwrap();
     assert_eq!(buf, [0xFF, 0xFF, 0x01, 0x02, 0x00, 0xFC]);
     // READ(ID 1, addr 0x2B, 1 byte): goal position low byte
-    port.write_all(&[0xFF, 0xFF, 0x01, 0x04, 0x02, 0x2B, 0x01, 0xCC]).unwrap();
+    port.write_all(&[0xFF, 0xFF, 0x01, 0x04, 0x02, 0x2B, 0x01, 0xCC])
+        .unwrap();
     let mut buf = [0u8; 7];
     port.read_exact(&mut buf).unwrap();
     assert_eq!(&buf[..5], &[0xFF, 0xFF, 0x01, 0x03, 0x00]);
     assert_eq!(buf[6], !(0x01u8.wrapping_add(0x03).wrapping_add(buf[5])));
     // A write with a wrong checksum is dropped: no reply, and torque stays off.
-    port.write_all(&[0xFF, 0xFF, 0x01, 0x04, 0x03, 0x28, 0x01, 0x00]).unwrap();
+    port.write_all(&[0xFF, 0xFF, 0x01, 0x04, 0x03, 0x28, 0x01, 0x00])
+        .unwrap();
     let mut one = [0u8; 1];
-    assert!(port.read_exact(&mut one).is_err(), "no reply to a corrupt packet");
-    port.write_all(&[0xFF, 0xFF, 0x01, 0x04, 0x02, 0x28, 0x01, !(1u8 + 4 + 2 + 0x28 + 1)]).unwrap();
+    assert!(
+        port.read_exact(&mut one).is_err(),
+        "no reply to a corrupt packet"
+    );
+    port.write_all(&[
+        0xFF,
+        0xFF,
+        0x01,
+        0x04,
+        0x02,
+        0x28,
+        0x01,
+        !(1u8 + 4 + 2 + 0x28 + 1),
+    ])
+    .unwrap();
     let mut buf = [0u8; 7];
     port.read_exact(&mut buf).unwrap();
     assert_eq!(buf[5], 0, "torque enable still 0");
@@ -86,7 +135,10 @@ fn line_noise_is_dropped_and_retried() {
     let mut h = backend::connect_serial(&c, &link, BackendKind::Emulated).unwrap();
     h.hold(Duration::from_secs(1)).unwrap();
     let s = h.bus().stats();
-    assert!(s.retries > 0 && s.bad_checksums > 0 && s.garbage_bytes > 0, "{s:?}");
+    assert!(
+        s.retries > 0 && s.bad_checksums > 0 && s.garbage_bytes > 0,
+        "{s:?}"
+    );
 }
 
 #[test]
@@ -94,22 +146,39 @@ fn two_hands_on_one_pty_are_refused_and_a_silent_servo_is_named() {
     let c = cfg();
     let link = temp_path("two.pty");
     let emu = emulator(&link, &["--first-id", "0", "--first-id", "7"]);
-    let e = backend::connect_serial(&c, &link, BackendKind::Emulated).err().unwrap();
-    assert!(matches!(&e, ControlError::ForeignServos { others, .. } if others.len() == 7), "{e}");
+    let e = backend::connect_serial(&c, &link, BackendKind::Emulated)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, ControlError::ForeignServos { others, .. } if others.len() == 7),
+        "{e}"
+    );
     drop(emu);
 
     let link = temp_path("silent.pty");
     let _emu = emulator(&link, &["--silent", "3"]);
-    let e = backend::connect_serial(&c, &link, BackendKind::Emulated).err().unwrap();
-    assert!(matches!(&e, ControlError::NotFound { missing, .. } if missing == &vec![3]), "{e}");
+    let e = backend::connect_serial(&c, &link, BackendKind::Emulated)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(&e, ControlError::NotFound { missing, .. } if missing == &vec![3]),
+        "{e}"
+    );
     assert!(e.to_string().contains("[3]"), "{e}");
 }
 
 #[test]
 fn the_demo_runs_and_reports_what_it_felt() {
-    let out = Command::new(bin("hand-agent")).arg("demo").output().unwrap();
+    let out = Command::new(bin("hand-agent"))
+        .arg("demo")
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(text.contains("felt width 28."), "{text}");
     assert!(text.contains("felt width 33."), "{text}");
 }
@@ -119,12 +188,26 @@ fn a_bad_config_names_file_line_and_field_and_opens_no_port() {
     let bad = temp_path("bad.toml");
     let text = std::fs::read_to_string(repo().join("config/hands/left.toml"))
         .unwrap()
-        .replace("port = \"/dev/ttyUSB0\"", "port = \"/dev/ttyUSB0\"\nbaud_rate = 9600");
+        .replace(
+            "port = \"/dev/ttyUSB0\"",
+            "port = \"/dev/ttyUSB0\"\nbaud_rate = 9600",
+        );
     std::fs::write(&bad, &text).unwrap();
-    let out = Command::new(bin("hand-agent")).args(["demo", "--bus", "pty", "--config"]).arg(&bad).output().unwrap();
+    let out = Command::new(bin("hand-agent"))
+        .args(["demo", "--bus", "pty", "--config"])
+        .arg(&bad)
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    let line = text.lines().position(|l| l.starts_with("baud_rate")).unwrap() + 1;
-    assert!(err.contains(&format!("{}:{line}:", bad.display())) && err.contains("field `baud_rate`"), "{err}");
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("baud_rate"))
+        .unwrap()
+        + 1;
+    assert!(
+        err.contains(&format!("{}:{line}:", bad.display())) && err.contains("field `baud_rate`"),
+        "{err}"
+    );
     std::fs::remove_file(bad).unwrap();
 }

@@ -86,13 +86,35 @@ pub struct Status {
 /// Instruction packets the driver sends (and the emulator understands).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Instruction {
-    Ping { id: u8 },
-    Read { id: u8, addr: u8, len: u8 },
-    Write { id: u8, addr: u8, data: Vec<u8> },
-    SyncRead { addr: u8, len: u8, ids: Vec<u8> },
-    SyncWrite { addr: u8, len: u8, items: Vec<(u8, Vec<u8>)> },
+    Ping {
+        id: u8,
+    },
+    Read {
+        id: u8,
+        addr: u8,
+        len: u8,
+    },
+    Write {
+        id: u8,
+        addr: u8,
+        data: Vec<u8>,
+    },
+    SyncRead {
+        addr: u8,
+        len: u8,
+        ids: Vec<u8>,
+    },
+    SyncWrite {
+        addr: u8,
+        len: u8,
+        items: Vec<(u8, Vec<u8>)>,
+    },
     /// Anything else (REG_WRITE, ACTION, RESET, ...), kept as raw parameters.
-    Other { id: u8, code: u8, params: Vec<u8> },
+    Other {
+        id: u8,
+        code: u8,
+        params: Vec<u8>,
+    },
 }
 
 /// An instruction frame whose parameters do not fit its instruction.
@@ -178,7 +200,9 @@ impl Instruction {
                 };
                 let stride = 1 + *len as usize;
                 if *len == 0 || rest.is_empty() || rest.len() % stride != 0 {
-                    return Err(bad("SYNC_WRITE data is not a whole number of [id, data] items"));
+                    return Err(bad(
+                        "SYNC_WRITE data is not a whole number of [id, data] items",
+                    ));
                 }
                 Instruction::SyncWrite {
                     addr: *addr,
@@ -301,9 +325,17 @@ mod tests {
 
     #[test]
     fn facts_file_vectors() {
-        assert_eq!(Instruction::Ping { id: 1 }.encode(), [0xFF, 0xFF, 0x01, 0x02, 0x01, 0xFB]);
         assert_eq!(
-            Instruction::Read { id: 1, addr: 0x2B, len: 1 }.encode(),
+            Instruction::Ping { id: 1 }.encode(),
+            [0xFF, 0xFF, 0x01, 0x02, 0x01, 0xFB]
+        );
+        assert_eq!(
+            Instruction::Read {
+                id: 1,
+                addr: 0x2B,
+                len: 1
+            }
+            .encode(),
             [0xFF, 0xFF, 0x01, 0x04, 0x02, 0x2B, 0x01, 0xCC]
         );
     }
@@ -311,15 +343,55 @@ mod tests {
     #[test]
     fn write_sync_read_and_sync_write_bytes() {
         // WRITE torque enable (40) = 1 to ID 1: FF FF 01 04 03 28 01 CHK
-        let w = Instruction::Write { id: 1, addr: 40, data: vec![1] }.encode();
-        assert_eq!(w, [0xFF, 0xFF, 0x01, 0x04, 0x03, 0x28, 0x01, !(1u8 + 4 + 3 + 0x28 + 1)]);
+        let w = Instruction::Write {
+            id: 1,
+            addr: 40,
+            data: vec![1],
+        }
+        .encode();
+        assert_eq!(
+            w,
+            [
+                0xFF,
+                0xFF,
+                0x01,
+                0x04,
+                0x03,
+                0x28,
+                0x01,
+                !(1u8 + 4 + 3 + 0x28 + 1)
+            ]
+        );
         // SYNC_READ 6 bytes from 56 of IDs 1,2
-        let sr = Instruction::SyncRead { addr: 56, len: 6, ids: vec![1, 2] }.encode();
-        assert_eq!(sr, [0xFF, 0xFF, 0xFE, 0x06, 0x82, 0x38, 0x06, 0x01, 0x02, !(0xFEu8.wrapping_add(6 + 0x82 + 0x38 + 6 + 1 + 2))]);
+        let sr = Instruction::SyncRead {
+            addr: 56,
+            len: 6,
+            ids: vec![1, 2],
+        }
+        .encode();
+        assert_eq!(
+            sr,
+            [
+                0xFF,
+                0xFF,
+                0xFE,
+                0x06,
+                0x82,
+                0x38,
+                0x06,
+                0x01,
+                0x02,
+                !(0xFEu8.wrapping_add(6 + 0x82 + 0x38 + 6 + 1 + 2))
+            ]
+        );
         // SYNC_WRITE of the 7-byte position+torque+speed block from 41 to IDs 1 and 2
         let d1 = position_write(0, 2048, 500, 1000).to_vec();
         let d2 = position_write(0, -10, 300, 100).to_vec();
-        let sw = Instruction::SyncWrite { addr: addr::ACCELERATION, len: 7, items: vec![(1, d1.clone()), (2, d2.clone())] };
+        let sw = Instruction::SyncWrite {
+            addr: addr::ACCELERATION,
+            len: 7,
+            items: vec![(1, d1.clone()), (2, d2.clone())],
+        };
         let bytes = sw.encode();
         assert_eq!(&bytes[..7], &[0xFF, 0xFF, 0xFE, 2 + 2 + 16, 0x83, 41, 7]);
         assert_eq!(&bytes[7..15], &[1, 0, 0x00, 0x08, 0xF4, 0x01, 0xE8, 0x03]);

@@ -174,15 +174,25 @@ mod tests {
         assert_eq!(decode_sign_magnitude(0x8400 | 5, 15), -(0x0400 | 5));
         assert_eq!(encode_sign_magnitude(-300, 10), 0x0400 | 300);
         assert_eq!(decode_sign_magnitude(0x0400 | 300, 10), -300);
-        assert_eq!(encode_sign_magnitude(5000, 10), 1023, "saturates below the sign bit");
+        assert_eq!(
+            encode_sign_magnitude(5000, 10),
+            1023,
+            "saturates below the sign bit"
+        );
     }
 
     #[test]
     fn fault_bits_are_typed() {
         let f = Faults::from_bits(0b0010_1001);
-        assert_eq!(f.list(), vec![Fault::Voltage, Fault::OverCurrent, Fault::Overload]);
+        assert_eq!(
+            f.list(),
+            vec![Fault::Voltage, Fault::OverCurrent, Fault::Overload]
+        );
         assert!(f.contains(Fault::Overload) && !f.contains(Fault::Overheat));
-        assert_eq!(Faults::from_bits(0b110).list(), vec![Fault::AngleSensor, Fault::Overheat]);
+        assert_eq!(
+            Faults::from_bits(0b110).list(),
+            vec![Fault::AngleSensor, Fault::Overheat]
+        );
         assert_eq!(f.to_string(), "voltage, over-current, overload");
     }
 

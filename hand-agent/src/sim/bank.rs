@@ -104,7 +104,11 @@ impl SimServo {
         // The goal register holds whatever it held before power-down (mid-travel here), not the
         // present position: a driver that enables torque without writing it sees the joint snap.
         let stale = servo.mm_to_raw(p.travel_mm[j] / 2.0);
-        put16(&mut servo.regs, addr::GOAL_POSITION, encode_sign_magnitude(stale, 15));
+        put16(
+            &mut servo.regs,
+            addr::GOAL_POSITION,
+            encode_sign_magnitude(stale, 15),
+        );
         servo.refresh();
         servo
     }
@@ -171,14 +175,30 @@ impl SimServo {
             .min(1023.0) as i32;
         let load = if s.v_mm_s < 0.0 { -load_mag } else { load_mag };
         let frac = s.motor_force_n.abs() / self.joint.model.stall_force_n;
-        put16(&mut self.regs, addr::PRESENT_POSITION, encode_sign_magnitude(pos, 15));
-        put16(&mut self.regs, addr::PRESENT_SPEED, encode_sign_magnitude(speed, 15));
-        put16(&mut self.regs, addr::PRESENT_LOAD, encode_sign_magnitude(load, 10));
+        put16(
+            &mut self.regs,
+            addr::PRESENT_POSITION,
+            encode_sign_magnitude(pos, 15),
+        );
+        put16(
+            &mut self.regs,
+            addr::PRESENT_SPEED,
+            encode_sign_magnitude(speed, 15),
+        );
+        put16(
+            &mut self.regs,
+            addr::PRESENT_LOAD,
+            encode_sign_magnitude(load, 10),
+        );
         self.regs[addr::TEMPERATURE as usize] = self.temperature_c.round() as u8;
         self.regs[addr::STATUS as usize] = self.faults().bits();
         self.regs[addr::MOVING as usize] = u8::from(s.v_mm_s.abs() > 0.05);
         // Present current in 6.5 mA units: ~0.13 A idle to ~2.7 A at stall.
-        put16(&mut self.regs, addr::PRESENT_CURRENT, (20.0 + 400.0 * frac).round() as u16);
+        put16(
+            &mut self.regs,
+            addr::PRESENT_CURRENT,
+            (20.0 + 400.0 * frac).round() as u16,
+        );
     }
 
     pub fn faults(&self) -> Faults {
@@ -298,7 +318,7 @@ impl ServoBank {
                     if !replies.is_empty() {
                         self.bursts += 1;
                         let n = self.noise.garbage_every;
-                        if n > 0 && self.bursts % u64::from(n) == 0 {
+                        if n > 0 && self.bursts.is_multiple_of(u64::from(n)) {
                             out.extend_from_slice(&[0x00, 0xFF, 0x42, 0xFF, 0xFF, 0xFF]);
                         }
                     }
@@ -307,7 +327,7 @@ impl ServoBank {
                         let start = out.len();
                         r.encode_into(&mut out);
                         let n = self.noise.corrupt_every;
-                        if n > 0 && self.replies % u64::from(n) == 0 {
+                        if n > 0 && self.replies.is_multiple_of(u64::from(n)) {
                             let last = out.len() - 1;
                             out[last] ^= 0x5A;
                             debug_assert!(out.len() > start);
@@ -409,11 +429,31 @@ mod tests {
         let mut b = bank();
         let r = frames(&b.handle_bytes(&Instruction::Ping { id: 3 }.encode()));
         assert_eq!(r, vec![Frame::new(3, 0, vec![])]);
-        assert!(b.handle_bytes(&Instruction::Ping { id: 9 }.encode()).is_empty());
-        let r = frames(&b.handle_bytes(&Instruction::Read { id: 0, addr: addr::MODEL, len: 2 }.encode()));
+        assert!(b
+            .handle_bytes(&Instruction::Ping { id: 9 }.encode())
+            .is_empty());
+        let r = frames(
+            &b.handle_bytes(
+                &Instruction::Read {
+                    id: 0,
+                    addr: addr::MODEL,
+                    len: 2,
+                }
+                .encode(),
+            ),
+        );
         assert_eq!(u16_le(&r[0].params), MODEL_HL3915);
         let ids = vec![4, 0, 6];
-        let r = frames(&b.handle_bytes(&Instruction::SyncRead { addr: 56, len: 6, ids: ids.clone() }.encode()));
+        let r = frames(
+            &b.handle_bytes(
+                &Instruction::SyncRead {
+                    addr: 56,
+                    len: 6,
+                    ids: ids.clone(),
+                }
+                .encode(),
+            ),
+        );
         assert_eq!(r.iter().map(|f| f.id).collect::<Vec<_>>(), ids);
         // q0 starts at 30 mm, direction +1, zero 2048
         let fb = Feedback::parse(&r[1].params).unwrap();
@@ -423,7 +463,12 @@ mod tests {
     #[test]
     fn bad_checksum_instruction_is_never_acted_on() {
         let mut b = bank();
-        let mut w = Instruction::Write { id: 0, addr: addr::TORQUE_ENABLE, data: vec![1] }.encode();
+        let mut w = Instruction::Write {
+            id: 0,
+            addr: addr::TORQUE_ENABLE,
+            data: vec![1],
+        }
+        .encode();
         *w.last_mut().unwrap() ^= 1;
         assert!(b.handle_bytes(&w).is_empty());
         assert_eq!(b.servo(0).unwrap().regs[addr::TORQUE_ENABLE as usize], 0);
@@ -434,32 +479,83 @@ mod tests {
     fn enabling_torque_without_writing_the_goal_snaps_to_the_stale_goal() {
         let mut b = bank();
         let x0 = b.servo(0).unwrap().joint.state.x_mm;
-        b.handle_bytes(&Instruction::Write { id: 0, addr: addr::GOAL_TORQUE, data: vec![0xF4, 0x01] }.encode());
-        b.handle_bytes(&Instruction::Write { id: 0, addr: addr::TORQUE_ENABLE, data: vec![1] }.encode());
+        b.handle_bytes(
+            &Instruction::Write {
+                id: 0,
+                addr: addr::GOAL_TORQUE,
+                data: vec![0xF4, 0x01],
+            }
+            .encode(),
+        );
+        b.handle_bytes(
+            &Instruction::Write {
+                id: 0,
+                addr: addr::TORQUE_ENABLE,
+                data: vec![1],
+            }
+            .encode(),
+        );
         b.advance_to(1.0);
         let x1 = b.servo(0).unwrap().joint.state.x_mm;
-        assert!((x1 - 26.0).abs() < 1.0 && (x0 - x1).abs() > 3.0, "{x0} -> {x1}");
+        assert!(
+            (x1 - 26.0).abs() < 1.0 && (x0 - x1).abs() > 3.0,
+            "{x0} -> {x1}"
+        );
     }
 
     #[test]
     fn sync_write_moves_the_joint_and_current_follows_force() {
         let mut b = bank();
         b.place_between_jaws(0, 20.0, 150.0);
-        b.handle_bytes(&Instruction::Write { id: 0, addr: addr::TORQUE_ENABLE, data: vec![1] }.encode());
+        b.handle_bytes(
+            &Instruction::Write {
+                id: 0,
+                addr: addr::TORQUE_ENABLE,
+                data: vec![1],
+            }
+            .encode(),
+        );
         let goal = 2048; // q0 = 0 mm: closes onto the object
-        let w = Instruction::SyncWrite { addr: 41, len: 7, items: vec![(0, position_write(0, goal, 400, 1600).to_vec())] };
+        let w = Instruction::SyncWrite {
+            addr: 41,
+            len: 7,
+            items: vec![(0, position_write(0, goal, 400, 1600).to_vec())],
+        };
         b.handle_bytes(&w.encode());
         b.advance_to(2.0);
         let s = b.servo(0).unwrap();
-        assert!((s.joint.state.x_mm - 10.0).abs() < 0.5, "{}", s.joint.state.x_mm);
+        assert!(
+            (s.joint.state.x_mm - 10.0).abs() < 0.5,
+            "{}",
+            s.joint.state.x_mm
+        );
         let cur = |b: &mut ServoBank| {
-            let f = frames(&b.handle_bytes(&Instruction::Read { id: 0, addr: addr::PRESENT_CURRENT, len: 2 }.encode()));
+            let f = frames(
+                &b.handle_bytes(
+                    &Instruction::Read {
+                        id: 0,
+                        addr: addr::PRESENT_CURRENT,
+                        len: 2,
+                    }
+                    .encode(),
+                ),
+            );
             u16_le(&f[0].params)
         };
         let squeezing = cur(&mut b);
-        b.handle_bytes(&Instruction::SyncWrite { addr: 41, len: 7, items: vec![(0, position_write(0, 2048 + 2400, 400, 1600).to_vec())] }.encode());
+        b.handle_bytes(
+            &Instruction::SyncWrite {
+                addr: 41,
+                len: 7,
+                items: vec![(0, position_write(0, 2048 + 2400, 400, 1600).to_vec())],
+            }
+            .encode(),
+        );
         b.advance_to(4.0);
         let free = cur(&mut b);
-        assert!(squeezing > 2 * free, "current {squeezing} squeezing vs {free} at rest");
+        assert!(
+            squeezing > 2 * free,
+            "current {squeezing} squeezing vs {free} at rest"
+        );
     }
 }

@@ -63,7 +63,10 @@ impl Barrier {
             return (0.0, 0.0);
         }
         let f = self.stiffness_n_per_mm * pen;
-        (if self.blocks_below { f } else { -f }, self.stiffness_n_per_mm)
+        (
+            if self.blocks_below { f } else { -f },
+            self.stiffness_n_per_mm,
+        )
     }
 }
 
@@ -219,10 +222,17 @@ mod tests {
     fn free_move_is_speed_capped_and_settles_near_goal() {
         let mut j = joint(10.0);
         run(&mut j, &cmd(40.0, 0.3, 30.0), &[], 0.5);
-        assert!((j.state.x_mm - 25.0).abs() < 0.5, "moved at 30 mm/s: {}", j.state.x_mm);
+        assert!(
+            (j.state.x_mm - 25.0).abs() < 0.5,
+            "moved at 30 mm/s: {}",
+            j.state.x_mm
+        );
         run(&mut j, &cmd(40.0, 0.3, 30.0), &[], 1.0);
         let short = 40.0 - j.state.x_mm;
-        assert!(short > 0.0 && short < 1.0, "stops just short of the goal: {short}");
+        assert!(
+            short > 0.0 && short < 1.0,
+            "stops just short of the goal: {short}"
+        );
     }
 
     #[test]
@@ -236,19 +246,35 @@ mod tests {
     fn hard_stops_and_objects_block() {
         let mut j = joint(10.0);
         run(&mut j, &cmd(-20.0, 0.3, 60.0), &[], 1.0);
-        assert!(j.state.x_mm < 0.0 && j.state.x_mm > -0.02, "{}", j.state.x_mm);
-        let obj = Barrier { at_mm: 15.0, blocks_below: true, stiffness_n_per_mm: 100.0 };
+        assert!(
+            j.state.x_mm < 0.0 && j.state.x_mm > -0.02,
+            "{}",
+            j.state.x_mm
+        );
+        let obj = Barrier {
+            at_mm: 15.0,
+            blocks_below: true,
+            stiffness_n_per_mm: 100.0,
+        };
         let mut j = joint(30.0);
         run(&mut j, &cmd(0.0, 0.3, 20.0), &[obj], 2.0);
         // penetration = (cap - friction) / k
         let expect = 15.0 - (0.3 - 0.12) * 173.75 / 100.0;
-        assert!((j.state.x_mm - expect).abs() < 0.01, "{} vs {expect}", j.state.x_mm);
+        assert!(
+            (j.state.x_mm - expect).abs() < 0.01,
+            "{} vs {expect}",
+            j.state.x_mm
+        );
         assert!(j.state.v_mm_s.abs() < 1e-3, "{}", j.state.v_mm_s);
     }
 
     #[test]
     fn deep_goal_trips_overload_in_about_three_seconds_and_latches() {
-        let obj = Barrier { at_mm: 15.0, blocks_below: true, stiffness_n_per_mm: 100.0 };
+        let obj = Barrier {
+            at_mm: 15.0,
+            blocks_below: true,
+            stiffness_n_per_mm: 100.0,
+        };
         let mut j = joint(15.0);
         let deep = cmd(0.0, 0.55, 20.0);
         let mut t = 0.0;
@@ -264,6 +290,10 @@ mod tests {
         let bite = cmd(j.state.x_mm - 2.0, 0.55, 20.0);
         run(&mut j, &bite, &[obj], 10.0);
         assert!(!j.state.tripped);
-        assert!(j.state.motor_force_n.abs() > 40.0, "{}", j.state.motor_force_n);
+        assert!(
+            j.state.motor_force_n.abs() > 40.0,
+            "{}",
+            j.state.motor_force_n
+        );
     }
 }
