@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use hand_agent::backend::{self, AnyHand};
 use hand_agent::demo::{grasp_sequence, DemoWorld, GraspReport, GRASP_EFFORT};
 use hand_agent::emulator::{self, EmulatorThread, Pty};
+use hand_agent::eval::{self as evaluation, EvalBus, EvalOptions, Perturb};
 use hand_agent::sim::{Noise, ServoBank};
 use tasks::config::BackendKind;
 use tasks::{Calibration, HandConfig};
@@ -82,6 +83,59 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Print the primitive vocabulary (Table II) and the actuation-state enumeration.
+    Primitives,
+    /// Run the object evaluation (Table I): every object, N trials, judged from the simulated world.
+    Eval {
+        /// Folder with hands/, procedures/ and objects/.
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+        /// Hand file (default: <config-dir>/hands/left.toml).
+        #[arg(long)]
+        hand: Option<PathBuf>,
+        #[arg(long, default_value_t = 10)]
+        trials: usize,
+        /// Write the results as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Seeded initial-configuration error: pose=MM,size=PCT.
+        #[arg(long, value_parser = parse_perturb)]
+        perturb: Option<Perturb>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value = "sim")]
+        bus: BusKind,
+        /// Only this object (repeatable).
+        #[arg(long = "object")]
+        only: Vec<String>,
+        /// Run the pose-error sweep 0..=5 mm (step 1) and print success per level.
+        #[arg(long)]
+        sweep: bool,
+        /// Skip homing and trust the calibration's zeros (a hand that kept power).
+        #[arg(long)]
+        no_home: bool,
+    },
+}
+
+const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
+
+fn parse_perturb(s: &str) -> Result<Perturb, String> {
+    let mut p = Perturb::default();
+    for kv in s.split(',').filter(|kv| !kv.trim().is_empty()) {
+        let (k, v) = kv
+            .split_once('=')
+            .ok_or(format!("`{kv}`: expected KEY=VALUE"))?;
+        let v: f64 = v.trim().parse().map_err(|e| format!("`{kv}`: {e}"))?;
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(format!("`{kv}`: must be >= 0"));
+        }
+        match k.trim() {
+            "pose" => p.pose_mm = v,
+            "size" => p.size_pct = v,
+            other => return Err(format!("unknown perturbation `{other}` (pose, size)")),
+        }
+    }
+    Ok(p)
 }
 
 fn parse_object(s: &str) -> Result<(u8, f64), String> {
@@ -150,6 +204,30 @@ pub fn main() -> ExitCode {
             },
         ),
         Command::Model { config } => model(config.as_deref()),
+        Command::Primitives => primitives(),
+        Command::Eval {
+            config_dir,
+            hand,
+            trials,
+            json,
+            perturb,
+            seed,
+            bus,
+            only,
+            sweep,
+            no_home,
+        } => eval(EvalArgs {
+            no_home,
+            config_dir,
+            hand,
+            trials,
+            json,
+            perturb: perturb.unwrap_or_default(),
+            seed,
+            bus,
+            only,
+            sweep,
+        }),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
@@ -355,5 +433,136 @@ fn model(config: Option<&Path>) -> Result<()> {
         s.rack_force_n(),
         s.no_load_speed_mm_s
     );
+    Ok(())
+}
+
+fn primitives() -> Result<()> {
+    use tasks::primitive::{enumerate_patterns, Gripper, Primitive};
+    println!(
+        "{:<6} {:<26} {:<24} {:<24}",
+        "Prim.", "Function", "DoFs (base role)", "DoFs (aux role)"
+    );
+    for p in Primitive::ALL {
+        let q = |g| {
+            let v: Vec<String> = p
+                .representative_dofs(g)
+                .iter()
+                .map(|j| format!("q{j}"))
+                .collect();
+            if v.is_empty() {
+                "-".to_string()
+            } else {
+                v.join(",")
+            }
+        };
+        println!(
+            "{:<6} {:<26} {:<24} {:<24}",
+            p.label(),
+            p.function(),
+            q(Gripper::Base),
+            q(Gripper::Aux)
+        );
+    }
+    let c = enumerate_patterns();
+    println!();
+    println!(
+        "binary actuation states (2^7):              {}",
+        c.binary_states
+    );
+    println!(
+        "paired-motion states (5 groups, 2^5):       {}",
+        c.paired_states
+    );
+    println!(
+        "with the 4 single-fingertip cases:          {}",
+        c.candidate_states
+    );
+    println!(
+        "unchanged by the base/aux exchange:         {}",
+        c.exchange_invariant
+    );
+    println!(
+        "symmetric pairs of the other paired states: {}",
+        c.symmetric_pairs
+    );
+    println!(
+        "classes ({} + {}):                          {}",
+        c.exchange_invariant, c.symmetric_pairs, c.classes
+    );
+    println!("patterns (+1 single-fingertip class):       {}", c.patterns);
+    Ok(())
+}
+
+struct EvalArgs {
+    config_dir: PathBuf,
+    hand: Option<PathBuf>,
+    trials: usize,
+    json: Option<PathBuf>,
+    perturb: Perturb,
+    seed: u64,
+    bus: BusKind,
+    only: Vec<String>,
+    sweep: bool,
+    no_home: bool,
+}
+
+fn eval(a: EvalArgs) -> Result<()> {
+    let hand_file = a
+        .hand
+        .clone()
+        .unwrap_or_else(|| a.config_dir.join("hands/left.toml"));
+    let cfg = HandConfig::load(&hand_file)?;
+    let lib = tasks::object::Library::load(&a.config_dir, &cfg.spec)?;
+    for o in &a.only {
+        if !lib.objects.iter().any(|x| &x.name == o) {
+            bail!(
+                "no object named `{o}` in {}",
+                a.config_dir.join("objects").display()
+            );
+        }
+    }
+    let bus = match a.bus {
+        BusKind::Sim => EvalBus::Sim,
+        BusKind::Pty => EvalBus::Pty,
+    };
+    let opt = |perturb| EvalOptions {
+        trials: a.trials,
+        perturb,
+        seed: a.seed,
+        bus,
+        only: a.only.clone(),
+        home: !a.no_home,
+    };
+    if a.sweep {
+        println!("{:>8} {:>8} {:>10}", "pose mm", "size %", "success");
+        let mut rows = vec![];
+        for mm in 0..=5 {
+            let p = Perturb {
+                pose_mm: f64::from(mm),
+                size_pct: a.perturb.size_pct,
+            };
+            let r = evaluation::evaluate(&cfg, &lib, &opt(p))?;
+            println!(
+                "{:>8} {:>8} {:>5}/{:<4} ({:.1} %)",
+                mm,
+                p.size_pct,
+                r.total_successes,
+                r.total_trials,
+                100.0 * r.total_successes as f64 / r.total_trials.max(1) as f64
+            );
+            rows.push(r);
+        }
+        if let Some(path) = &a.json {
+            std::fs::write(path, serde_json::to_string_pretty(&rows)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        return Ok(());
+    }
+    let r = evaluation::evaluate(&cfg, &lib, &opt(a.perturb))?;
+    print!("{}", evaluation::table(&r));
+    if let Some(path) = &a.json {
+        std::fs::write(path, serde_json::to_string_pretty(&r)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(())
 }

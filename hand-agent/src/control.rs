@@ -82,6 +82,8 @@ pub enum MoveKind {
     Free,
     /// Must stop on contact before its target; reaching it is a failure.
     Probe,
+    /// Ends at its target or at a stall; neither is a failure (turning a cap onto its seat).
+    Stop,
 }
 
 /// One joint's part of a move.
@@ -165,7 +167,7 @@ pub struct HomedJoint {
 struct Active {
     joint: Joint,
     goal: i32,
-    probe: bool,
+    kind: MoveKind,
     tol_counts: f64,
     start: Duration,
     deadline: Duration,
@@ -413,13 +415,13 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
     /// Runs moves given in raw counts until each ends. The rule is the module doc's.
     fn run(
         &mut self,
-        moves: &[(Joint, i32, u16, u16, bool, f64)],
+        moves: &[(Joint, i32, u16, u16, MoveKind, f64)],
     ) -> Result<Vec<(Joint, bool, i32)>, ControlError> {
         let c = self.spec.control.clone();
         let now = self.clock.now();
         let mut active: Vec<Active> = moves
             .iter()
-            .map(|&(joint, goal, speed, effort, probe, tol_mm)| {
+            .map(|&(joint, goal, speed, effort, kind, tol_mm)| {
                 self.orders[joint] = Order {
                     goal,
                     effort,
@@ -433,7 +435,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                 Active {
                     joint,
                     goal,
-                    probe,
+                    kind,
                     tol_counts: tol_mm * self.spec.counts_per_mm,
                     start: now,
                     deadline: now + Duration::from_secs_f64(budget),
@@ -473,7 +475,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                 let raw = self.fb[a.joint].raw;
                 let dist = f64::from((a.goal - raw).abs());
                 if dist <= a.tol_counts {
-                    if a.probe {
+                    if a.kind == MoveKind::Probe {
                         return Err(ControlError::NoContact {
                             joint: a.joint,
                             target_mm: self.mm_of(a.joint, a.goal),
@@ -488,7 +490,14 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                 let stalled = slow && dist / cpm > c.contact_min_distance_mm;
                 slot.stall_ticks = if stalled { a.stall_ticks + 1 } else { 0 };
                 if slot.stall_ticks >= c.contact_ticks {
-                    if a.probe {
+                    if a.kind != MoveKind::Free {
+                        tracing::debug!(
+                            joint = a.joint,
+                            kind = ?a.kind,
+                            at_mm = self.mm_of(a.joint, raw),
+                            goal_mm = self.mm_of(a.joint, a.goal),
+                            "stall ends the move"
+                        );
                         slot.done = Some((true, raw));
                         // Bounded bite: hold the goal a little past the contact point.
                         let bite = (c.bite_mm * cpm).round() as i32;
@@ -556,7 +565,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                     self.spec.mm_to_counts(m.joint, m.target_mm, zero[m.joint]),
                     self.spec.speed_to_counts(m.speed_mm_s),
                     m.effort,
-                    m.kind == MoveKind::Probe,
+                    m.kind,
                     m.tolerance_mm
                         .unwrap_or(self.spec.joints[m.joint].tolerance_mm),
                 )
@@ -591,7 +600,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         });
         let beyond =
             |j: Joint, from: i32| from + toward[j] * ((s.joints[j].travel_mm + 10.0) * cpm) as i32;
-        let seek = |this: &Self, speed: f64| -> Vec<(Joint, i32, u16, u16, bool, f64)> {
+        let seek = |this: &Self, speed: f64| -> Vec<(Joint, i32, u16, u16, MoveKind, f64)> {
             (0..JOINT_COUNT)
                 .map(|j| {
                     (
@@ -599,7 +608,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                         beyond(j, this.fb[j].raw),
                         s.speed_to_counts(speed),
                         s.joints[j].effort_floor,
-                        true,
+                        MoveKind::Probe,
                         0.5,
                     )
                 })
@@ -622,7 +631,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                     goal,
                     s.speed_to_counts(s.homing.seek_speed_mm_s),
                     effort(j),
-                    false,
+                    MoveKind::Free,
                     s.joints[j].tolerance_mm,
                 )
             })

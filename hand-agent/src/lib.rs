@@ -2,12 +2,14 @@
 //!
 //! - [`feetech`]: the HLS serial protocol, sans-IO (codec, control table, faults);
 //! - [`bus`]: bus transactions behind [`bus::ServoBus`], over an in-memory link or a real serial device;
-//! - [`sim`]: the simulated hand (servo control tables and joint physics);
+//! - [`sim`]: the simulated hand (servo control tables and joint physics) and the object world;
 //! - [`emulator`]: the servo-bus emulator on a pseudo-terminal;
 //! - [`control`]: contact-aware joint control, standing orders and homing;
 //! - [`clock`]: injected time (virtual or wall clock);
 //! - [`demo`]: the home-and-grasp demo sequence;
-//! - [`backend`]: building a connected hand from a config (simulated or serial).
+//! - [`backend`]: building a connected hand from a config (simulated or serial);
+//! - [`procedure`]: running a procedure file's primitives on a hand;
+//! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world.
 
 pub mod backend;
 pub mod bus;
@@ -15,5 +17,7 @@ pub mod clock;
 pub mod control;
 pub mod demo;
 pub mod emulator;
+pub mod eval;
 pub mod feetech;
+pub mod procedure;
 pub mod sim;

@@ -58,13 +58,13 @@ impl ConfigError {
 }
 
 /// Locates byte offsets of a source text as 1-based line and column.
-struct Source<'a> {
-    file: &'a Path,
-    text: &'a str,
+pub(crate) struct Source<'a> {
+    pub(crate) file: &'a Path,
+    pub(crate) text: &'a str,
 }
 
 impl Source<'_> {
-    fn line_col(&self, offset: usize) -> (usize, usize) {
+    pub(crate) fn line_col(&self, offset: usize) -> (usize, usize) {
         let offset = offset.min(self.text.len());
         let before = &self.text[..offset];
         let line = before.matches('\n').count() + 1;
@@ -72,7 +72,12 @@ impl Source<'_> {
         (line, column)
     }
 
-    fn error(&self, span: Range<usize>, field: &str, message: impl Into<String>) -> ConfigError {
+    pub(crate) fn error(
+        &self,
+        span: Range<usize>,
+        field: &str,
+        message: impl Into<String>,
+    ) -> ConfigError {
         let (line, column) = self.line_col(span.start);
         ConfigError::Invalid {
             file: self.file.to_path_buf(),
@@ -85,10 +90,16 @@ impl Source<'_> {
 
     /// Turns a toml/serde error into one naming line and field. The field is the first
     /// back-quoted name in serde's message (unknown/missing field), else the key on that line.
-    fn toml_error(&self, err: &toml::de::Error) -> ConfigError {
+    pub(crate) fn toml_error(&self, err: &toml::de::Error) -> ConfigError {
         let span = err.span().unwrap_or(0..0);
         let message = err.message().trim().to_string();
-        let field = backquoted(&message)
+        // "unknown variant `x`" quotes the value, not the field: take the key on that line.
+        let quoted = if message.starts_with("unknown variant") {
+            None
+        } else {
+            backquoted(&message)
+        };
+        let field = quoted
             .or_else(|| self.key_at(span.start))
             .unwrap_or_else(|| "(document)".to_string());
         self.error(span, &field, message)
@@ -110,7 +121,7 @@ fn backquoted(message: &str) -> Option<String> {
     Some(message[start..start + len].to_string())
 }
 
-fn read(file: &Path) -> Result<String, ConfigError> {
+pub(crate) fn read(file: &Path) -> Result<String, ConfigError> {
     std::fs::read_to_string(file).map_err(|source| ConfigError::Io {
         file: file.to_path_buf(),
         source,

@@ -8,7 +8,8 @@
 
 use tasks::{HandSpec, JOINT_COUNT};
 
-use super::physics::{Barrier, Command, JointPhysics, ServoModel};
+use super::physics::{Barrier, Command, JointPhysics, Load, ServoModel};
+use super::world::ObjectWorld;
 use crate::feetech::codec::{inst, Frame, FrameDecoder, Instruction, BROADCAST};
 use crate::feetech::table::{addr, encode_sign_magnitude, u16_le, Faults, MODEL_HL3915};
 
@@ -149,10 +150,16 @@ impl SimServo {
         }
     }
 
-    fn step(&mut self, dt: f64) {
+    fn step(&mut self, dt: f64, world: &[Barrier], load: Load) {
         let cmd = self.command();
         let was_tripped = self.joint.state.tripped;
-        self.joint.step(dt, &cmd, &self.objects);
+        if world.is_empty() {
+            self.joint.step(dt, &cmd, &self.objects, load);
+        } else {
+            let mut all = self.objects.clone();
+            all.extend_from_slice(world);
+            self.joint.step(dt, &cmd, &all, load);
+        }
         if self.joint.state.tripped && !was_tripped {
             // The overload cut-out clears torque enable; it stays off until torque is toggled.
             self.regs[addr::TORQUE_ENABLE as usize] = 0;
@@ -255,6 +262,8 @@ pub struct ServoBank {
     t_s: f64,
     replies: u64,
     bursts: u64,
+    /// Objects held by hands on this bus: (first servo ID of the hand, the object's world).
+    pub worlds: Vec<(u8, ObjectWorld)>,
     /// Instructions acted on, and frames dropped as malformed.
     pub handled: u64,
     pub malformed: u64,
@@ -299,10 +308,56 @@ impl ServoBank {
     /// Steps the physics up to `t_s` seconds (never backwards).
     pub fn advance_to(&mut self, t_s: f64) {
         while self.t_s + STEP_S <= t_s + 1e-12 {
-            for s in &mut self.servos {
-                s.step(STEP_S);
+            if self.worlds.is_empty() {
+                for s in &mut self.servos {
+                    s.step(STEP_S, &[], Load::default());
+                }
+            } else {
+                self.step_with_worlds();
             }
             self.t_s += STEP_S;
+        }
+    }
+
+    /// Places an object's world in the hand whose first servo ID is `first_id`.
+    pub fn place_object(&mut self, first_id: u8, world: ObjectWorld) {
+        self.worlds.retain(|(id, _)| *id != first_id);
+        self.worlds.push((first_id, world));
+    }
+
+    pub fn world(&self, first_id: u8) -> Option<&ObjectWorld> {
+        self.worlds
+            .iter()
+            .find(|(id, _)| *id == first_id)
+            .map(|(_, w)| w)
+    }
+
+    fn step_with_worlds(&mut self) {
+        let mut in_world = vec![false; self.servos.len()];
+        for (first, world) in &mut self.worlds {
+            let idx: Vec<usize> = (0..JOINT_COUNT)
+                .filter_map(|j| self.servos.iter().position(|s| s.id() == *first + j as u8))
+                .collect();
+            if idx.len() != JOINT_COUNT {
+                continue;
+            }
+            let q: [f64; JOINT_COUNT] =
+                std::array::from_fn(|j| self.servos[idx[j]].joint.state.x_mm);
+            let v: [f64; JOINT_COUNT] =
+                std::array::from_fn(|j| self.servos[idx[j]].joint.state.v_mm_s);
+            let loads = world.loads(&q, &v);
+            for (j, &i) in idx.iter().enumerate() {
+                self.servos[i].step(STEP_S, &loads[j].0, loads[j].1);
+                in_world[i] = true;
+            }
+            let q1: [f64; JOINT_COUNT] =
+                std::array::from_fn(|j| self.servos[idx[j]].joint.state.x_mm);
+            world.advance(&q, &q1, STEP_S);
+        }
+        for (i, s) in self.servos.iter_mut().enumerate() {
+            if !in_world[i] {
+                s.step(STEP_S, &[], Load::default());
+            }
         }
     }
 

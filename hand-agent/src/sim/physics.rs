@@ -70,6 +70,15 @@ impl Barrier {
     }
 }
 
+/// Forces the world's mechanisms put on a joint this step, besides barriers.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Load {
+    /// Extra Coulomb resistance (N): a thread's torque felt at a fingertip, a plunger's friction.
+    pub drag_n: f64,
+    /// A steady force (N, positive toward larger positions): a spring's return, a preload.
+    pub bias_n: f64,
+}
+
 /// What the servo's registers ask of the joint this step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Command {
@@ -122,8 +131,9 @@ impl JointPhysics {
         self.state.overload_s = 0.0;
     }
 
-    /// Advances by `dt` seconds under `cmd`, with `objects` blocking the joint as well as its stops.
-    pub fn step(&mut self, dt: f64, cmd: &Command, objects: &[Barrier]) {
+    /// Advances by `dt` seconds under `cmd`, with `objects` blocking the joint as well as its
+    /// stops, and the world's `load` on it.
+    pub fn step(&mut self, dt: f64, cmd: &Command, objects: &[Barrier], load: Load) {
         let m = &self.model;
         let s = &mut self.state;
         let enabled = cmd.torque_enabled && !s.tripped;
@@ -156,11 +166,12 @@ impl JointPhysics {
             contact += f;
             k_contact += k;
         }
-        let net = motor + contact;
-        let v = if net.abs() <= self.friction_n {
+        let net = motor + contact + load.bias_n;
+        let friction = self.friction_n + load.drag_n.max(0.0);
+        let v = if net.abs() <= friction {
             0.0
         } else {
-            let drive = net - self.friction_n.copysign(net);
+            let drive = net - friction.copysign(net);
             // Semi-implicit: the spring terms see the end-of-step position.
             let dx = dt * drive / (m.damping_n_s_per_mm + dt * (k_motor + k_contact));
             let v = dx / dt;
@@ -214,7 +225,7 @@ mod tests {
 
     fn run(j: &mut JointPhysics, c: &Command, objects: &[Barrier], secs: f64) {
         for _ in 0..(secs / DT).round() as usize {
-            j.step(DT, c, objects);
+            j.step(DT, c, objects, Load::default());
         }
     }
 
@@ -279,7 +290,7 @@ mod tests {
         let deep = cmd(0.0, 0.55, 20.0);
         let mut t = 0.0;
         while !j.state.tripped && t < 10.0 {
-            j.step(DT, &deep, &[obj]);
+            j.step(DT, &deep, &[obj], Load::default());
             t += DT;
         }
         assert!((2.9..3.2).contains(&t), "tripped after {t} s");

@@ -1,0 +1,221 @@
+//! The object library in the simulated world: the nominal trials succeed because the world says
+//! so, and wrong parameters fail for the right reason (slip, too few strokes, a missed part, an
+//! effort below the floor), with the reason in the result.
+
+use std::path::{Path, PathBuf};
+
+use hand_agent::eval::{
+    evaluate, perturbed, run_trial, EvalBus, EvalOptions, Perturb, TrialResult,
+};
+use hand_agent::sim::world::SEATED_TURNS;
+use rand::SeedableRng;
+use tasks::object::{Criterion, Library, Mechanism, ObjectSpec, Operation};
+use tasks::HandConfig;
+
+fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+fn setup() -> (HandConfig, Library) {
+    let cfg = HandConfig::load(config_dir().join("hands/left.toml")).unwrap();
+    let lib = Library::load(&config_dir(), &cfg.spec).unwrap();
+    (cfg, lib)
+}
+
+fn object(lib: &Library, name: &str) -> ObjectSpec {
+    lib.objects.iter().find(|o| o.name == name).unwrap().clone()
+}
+
+fn trial(cfg: &HandConfig, lib: &Library, o: &ObjectSpec) -> TrialResult {
+    let r = run_trial(cfg, lib, o, EvalBus::Sim, true).unwrap();
+    eprintln!("{}: success {} {:?}", o.name, r.success, r.reasons);
+    r
+}
+
+fn reasons(r: &TrialResult) -> String {
+    r.reasons.join(" | ")
+}
+
+#[test]
+fn every_object_succeeds_at_nominal_conditions_as_the_world_judges() {
+    let (cfg, lib) = setup();
+    let opt = EvalOptions {
+        trials: 1,
+        perturb: Perturb::default(),
+        seed: 1,
+        bus: EvalBus::Sim,
+        only: vec![],
+        home: true,
+    };
+    let r = evaluate(&cfg, &lib, &opt).unwrap();
+    let failed: Vec<_> = r
+        .objects
+        .iter()
+        .filter(|o| o.successes != o.trials)
+        .map(|o| (&o.name, &o.failure_reasons))
+        .collect();
+    assert!(failed.is_empty(), "{failed:#?}");
+    assert_eq!((r.total_successes, r.total_trials), (35, 35));
+    assert!(
+        r.sim_s > 35.0 * 10.0,
+        "each trial homes and runs: {} s",
+        r.sim_s
+    );
+}
+
+#[test]
+fn the_cap_is_measured_from_contact_and_really_comes_off() {
+    let (cfg, lib) = setup();
+    let r = trial(&cfg, &lib, &object(&lib, "centrifuge_tube_50ml"));
+    assert!(r.success, "{}", reasons(&r));
+    // The aux jaw's contact position is the cap radius (34 mm cap, squeezed a little).
+    let rad = r.measured["cap_radius"];
+    assert!((16.0..17.0).contains(&rad), "cap radius {rad}");
+    assert_eq!(r.measured["strokes"], 2.0);
+    let w = r.world.unwrap();
+    let cap = &w.parts[1];
+    assert!(cap.detached && cap.turns >= 0.6, "{cap:?}");
+    assert!(w.lifted && !w.dropped);
+}
+
+#[test]
+fn too_little_grip_effort_slips_on_the_cap() {
+    let (cfg, lib) = setup();
+    let mut o = object(&lib, "centrifuge_tube_50ml");
+    o.params.insert("cap_effort".into(), 155.0);
+    let r = trial(&cfg, &lib, &o);
+    assert!(!r.success);
+    let why = reasons(&r);
+    assert!(why.contains("cap detached is 0.000"), "{why}");
+    assert!(why.contains("aux fingertips slipped on `cap`"), "{why}");
+}
+
+#[test]
+fn too_few_strokes_leave_the_cap_on() {
+    let (cfg, lib) = setup();
+    let mut o = object(&lib, "glass_bottle_250ml");
+    o.params.insert("revs".into(), 0.4);
+    let r = trial(&cfg, &lib, &o);
+    assert!(!r.success);
+    let why = reasons(&r);
+    assert!(why.contains("cap detached is 0.000"), "{why}");
+    // It did turn, just not far enough: the procedure completed and the world said no.
+    let turns = r.world.as_ref().unwrap().parts[1].turns;
+    assert!((0.3..0.8).contains(&turns), "turned {turns}");
+    assert!(!why.contains("procedure stopped"), "{why}");
+}
+
+#[test]
+fn a_wrong_grasp_height_misses_the_cap() {
+    let (cfg, lib) = setup();
+    let mut o = object(&lib, "centrifuge_tube_50ml");
+    o.params.insert("separation_mm".into(), 0.0);
+    let r = trial(&cfg, &lib, &o);
+    assert!(!r.success);
+    let why = reasons(&r);
+    assert!(why.contains("no gripper ever held `cap`"), "{why}");
+}
+
+#[test]
+fn an_effort_below_the_floor_never_moves_the_jaw() {
+    // A hand whose config claims a floor below the real one (the sim's jaw friction is 12 % of
+    // stall, about 120 of 1000): an effort of 100 is accepted but the jaw never moves. The hand
+    // kept power, so it trusts its calibration instead of homing (homing at 50 could not move).
+    let text = std::fs::read_to_string(config_dir().join("hands/left.toml"))
+        .unwrap()
+        .replace("effort_floor = 150", "effort_floor = 50");
+    let cfg = HandConfig::parse(&text, &config_dir().join("hands/left.toml")).unwrap();
+    let lib = Library::load(&config_dir(), &cfg.spec).unwrap();
+    let mut o = object(&lib, "centrifuge_tube_50ml");
+    o.params.insert("cap_effort".into(), 100.0);
+    let r = run_trial(&cfg, &lib, &o, EvalBus::Sim, false).unwrap();
+    assert!(!r.success);
+    let why = reasons(&r);
+    assert!(why.contains("no gripper ever held `cap`"), "{why}");
+    let w = r.world.unwrap();
+    assert!(!w.held_ever[1]);
+}
+
+#[test]
+fn the_cap_procedure_runs_in_reverse_to_close() {
+    let (cfg, lib) = setup();
+    let mut o = object(&lib, "glass_bottle_250ml");
+    o.operation = Operation::Reverse;
+    o.params.insert("revs".into(), 0.8); // facts file: 0.8 rev to close on hardware
+    o.params.insert("lift_mm".into(), 0.0);
+    if let Some(Mechanism::Thread { initial_turns, .. }) = &mut o.parts[1].mechanism {
+        *initial_turns = 0.7; // resting on the thread, not yet seated
+    }
+    o.success = vec![Criterion {
+        part: "cap".into(),
+        quantity: "turns".into(),
+        min: None,
+        max: Some(SEATED_TURNS),
+        means: "cap seated".into(),
+    }];
+    let r = trial(&cfg, &lib, &o);
+    assert!(r.success, "{}", reasons(&r));
+    let w = r.world.unwrap();
+    assert!(!w.parts[1].detached && w.parts[1].turns <= SEATED_TURNS);
+}
+
+#[test]
+fn a_target_outside_travel_is_refused_before_the_procedure_moves() {
+    let (cfg, lib) = setup();
+    let mut o = object(&lib, "syringe_20ml");
+    o.params.insert("stroke_mm".into(), 30.0); // 30 + 30 = 60 mm separation: travel is 52
+    let r = trial(&cfg, &lib, &o);
+    assert!(!r.success);
+    let why = reasons(&r);
+    assert!(why.contains("outside travel"), "{why}");
+    let w = r.world.unwrap();
+    assert!(
+        !w.lifted && w.held_ever.iter().all(|h| !h),
+        "nothing was touched"
+    );
+}
+
+#[test]
+fn too_little_grip_on_a_heavy_object_drops_it() {
+    let (cfg, lib) = setup();
+    let mut o = object(&lib, "drill");
+    o.mass_g = 2000.0;
+    o.params.insert("body_effort".into(), 160.0);
+    let r = trial(&cfg, &lib, &o);
+    assert!(!r.success);
+    let why = reasons(&r);
+    assert!(
+        why.contains("of weight") || why.contains("never lifted"),
+        "{why}"
+    );
+}
+
+#[test]
+fn the_trigger_returns_only_when_released() {
+    let (cfg, lib) = setup();
+    let mut o = object(&lib, "impact_driver");
+    // Leave the aux jaw closed: the trigger is pulled but never returns.
+    let d = o.parts[1].diameter_mm;
+    o.params.insert("open_mm".into(), d / 2.0 - 6.0);
+    let r = trial(&cfg, &lib, &o);
+    assert!(!r.success);
+    assert!(reasons(&r).contains("trigger returned"), "{}", reasons(&r));
+}
+
+#[test]
+fn perturbation_is_seeded_and_bounded() {
+    let (_, lib) = setup();
+    let o = object(&lib, "centrifuge_tube_50ml");
+    let p = Perturb {
+        pose_mm: 3.0,
+        size_pct: 5.0,
+    };
+    let a = perturbed(&o, p, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7));
+    let b = perturbed(&o, p, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7));
+    assert_eq!(a.parts, b.parts, "same seed, same object");
+    let dx = a.parts[0].x_mm - o.parts[0].x_mm;
+    let dz = a.parts[0].z_mm[0] - o.parts[0].z_mm[0];
+    assert!((dx * dx + dz * dz).sqrt() <= 3.0 + 1e-9);
+    let s = a.parts[0].diameter_mm / o.parts[0].diameter_mm;
+    assert!((0.95..=1.05).contains(&s));
+}

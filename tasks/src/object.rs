@@ -1,0 +1,579 @@
+//! Object files (`config/objects/*.toml`): the paper's Table I objects as data.
+//!
+//! Each file gives the object's domain and category, the procedure that operates it and that
+//! procedure's scalar parameters, its geometry as parts in the hand frame (where the arm's
+//! prescribed grasp pose puts it), the mechanism that links each moving part to the body, its
+//! mass, and the success criteria that are read from the simulated world's state. A new object
+//! in an existing category is a new file; no code changes.
+//!
+//! Hand frame: x along the fingertip slides (a fingertip pad spans [q, q + length]), y across the
+//! jaws, z up; the base pads span z in [0, height], the aux pads [q3, q3 + height].
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use toml::Spanned;
+
+use crate::config::{read, ConfigError, Source};
+use crate::hand::HandSpec;
+use crate::procedure::Procedure;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Domain {
+    Biology,
+    Engineering,
+    Home,
+}
+
+/// Table I's task categories.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Category {
+    Pump,
+    Pipette,
+    Cap,
+    TwoHandle,
+    Screwdriver,
+    Trigger,
+    Reorientation,
+}
+
+impl Category {
+    pub fn label(self) -> &'static str {
+        match self {
+            Category::Pump => "Pump",
+            Category::Pipette => "Pipette",
+            Category::Cap => "Cap",
+            Category::TwoHandle => "Two-handle",
+            Category::Screwdriver => "Screwdriver",
+            Category::Trigger => "Trigger",
+            Category::Reorientation => "Reorientation",
+        }
+    }
+}
+
+/// Where Table I lists a category within a domain (the home rows put pump after trigger).
+pub fn table_rank(d: Domain, c: Category) -> u8 {
+    match (d, c) {
+        (Domain::Home, Category::Pump) => 7,
+        (Domain::Home, Category::Reorientation) => 8,
+        _ => c as u8,
+    }
+}
+
+impl Domain {
+    pub fn label(self) -> &'static str {
+        match self {
+            Domain::Biology => "Biology",
+            Domain::Engineering => "Engineering",
+            Domain::Home => "Home",
+        }
+    }
+}
+
+/// How a moving part is linked to the body (or, for a free part, to nothing).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Mechanism {
+    /// A screw thread between the part (a cap) and the body. Turning the part open
+    /// (counter-clockwise from above) by `engaged_turns` frees it.
+    Thread {
+        pitch_mm: f64,
+        engaged_turns: f64,
+        /// Running friction torque while engaged.
+        torque_nm: f64,
+        /// Torque to break a seated cap loose (and to tighten past the seat).
+        breakaway_nm: f64,
+        /// Turns out from seated at the start (0: closed; engaged_turns: resting loose on top).
+        #[serde(default)]
+        initial_turns: f64,
+        /// Child-safe cap: the thread only turns while pressed down with at least this force.
+        #[serde(default)]
+        press_n: f64,
+    },
+    /// A part that turns about its own axis against a resisting torque: a knob on a body
+    /// (`against_body`: the body's grip must react it), or a whole object rolled in the
+    /// fingertips, whose torque is reacted by the world (a screwdriver driving a screw,
+    /// `depth_per_rev_mm`) or by nothing (a whisk reoriented in the hand).
+    Rotary {
+        torque_nm: f64,
+        #[serde(default)]
+        depth_per_rev_mm: f64,
+        #[serde(default)]
+        against_body: bool,
+    },
+    /// A part that slides along z relative to the body: a plunger, a push-on cap, a pivoted
+    /// handle pair (separation of the handles), a press button. Displacement is part minus body.
+    Linear {
+        /// Displacement limits [min, max] in mm (hard stops).
+        range_mm: [f64; 2],
+        friction_n: f64,
+        #[serde(default)]
+        spring_n_per_mm: f64,
+        #[serde(default)]
+        preload_n: f64,
+        /// Press fit: extra holding force until the part is `release_mm` out, then it is free.
+        #[serde(default)]
+        hold_n: f64,
+        #[serde(default)]
+        release_mm: Option<f64>,
+        /// For a pivot: handle length from the pivot, to report the opening angle.
+        #[serde(default)]
+        pivot_arm_mm: Option<f64>,
+    },
+    /// A part squeezed by a jaw against a spring: a trigger, a squeeze bottle's wall.
+    Squeeze {
+        travel_mm: f64,
+        preload_n: f64,
+        spring_n_per_mm: f64,
+    },
+}
+
+impl Mechanism {
+    /// World quantities this mechanism exposes to success criteria.
+    pub fn quantities(&self) -> &'static [&'static str] {
+        match self {
+            Mechanism::Thread { .. } => &["turns", "detached"],
+            Mechanism::Rotary { .. } => &["turns", "depth_mm"],
+            Mechanism::Linear { .. } => &[
+                "displacement_mm",
+                "max_displacement_mm",
+                "min_displacement_mm",
+                "detached",
+                "angle_deg",
+            ],
+            Mechanism::Squeeze { .. } => &["travel_mm", "max_travel_mm"],
+        }
+    }
+}
+
+/// A rigid part of an object: a cylinder (or a block, by its width across the jaws).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Part {
+    pub name: String,
+    /// Width across the jaws (a cylinder's diameter).
+    pub diameter_mm: f64,
+    /// Extent along z in the hand frame.
+    pub z_mm: [f64; 2],
+    /// Centre along x in the hand frame.
+    pub x_mm: f64,
+    /// Contact stiffness of the surface the pads press on.
+    #[serde(default = "default_stiffness")]
+    pub stiffness_n_per_mm: f64,
+    /// Absent for the body, the reference every mechanism moves against.
+    #[serde(default)]
+    pub mechanism: Option<Mechanism>,
+}
+
+fn default_stiffness() -> f64 {
+    80.0
+}
+
+/// A condition on the world's state at the end of a trial.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Criterion {
+    pub part: String,
+    pub quantity: String,
+    #[serde(default)]
+    pub min: Option<f64>,
+    #[serde(default)]
+    pub max: Option<f64>,
+    /// What it means, for the report ("cap off the thread").
+    pub means: String,
+}
+
+/// Direction a reversible procedure runs in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Operation {
+    Forward,
+    Reverse,
+}
+
+impl Operation {
+    pub fn dir(self) -> f64 {
+        match self {
+            Operation::Forward => 1.0,
+            Operation::Reverse => -1.0,
+        }
+    }
+}
+
+/// A loaded, validated object.
+#[derive(Debug, Clone, Serialize)]
+pub struct ObjectSpec {
+    pub name: String,
+    pub label: String,
+    pub domain: Domain,
+    pub category: Category,
+    pub procedure: String,
+    pub operation: Operation,
+    pub mass_g: f64,
+    /// Friction coefficient between the fingertip tape and this object.
+    pub mu: f64,
+    pub parts: Vec<Part>,
+    pub params: BTreeMap<String, f64>,
+    pub success: Vec<Criterion>,
+    pub sources: Vec<String>,
+    #[serde(skip)]
+    pub file: PathBuf,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawObject {
+    name: String,
+    label: String,
+    domain: Domain,
+    category: Spanned<Category>,
+    procedure: Spanned<String>,
+    #[serde(default = "forward")]
+    operation: Spanned<Operation>,
+    mass_g: Spanned<f64>,
+    #[serde(default = "default_mu")]
+    mu: f64,
+    sources: Vec<String>,
+    params: BTreeMap<Spanned<String>, Spanned<f64>>,
+    parts: Vec<Spanned<Part>>,
+    success: Vec<Spanned<Criterion>>,
+}
+
+fn forward() -> Spanned<Operation> {
+    Spanned::new(0..0, Operation::Forward)
+}
+
+/// Friction tape on plastic or glass (rubber-like tape: 0.6..1.0; the middle is taken).
+fn default_mu() -> f64 {
+    0.8
+}
+
+/// The largest mass one gripper is rated to hold (paper: a 2 kg bottle).
+pub const MAX_MASS_G: f64 = 2000.0;
+
+impl ObjectSpec {
+    /// Loads an object file, checking it against its procedure and the hand.
+    pub fn load(
+        file: impl AsRef<Path>,
+        procedures: &BTreeMap<String, Procedure>,
+        hand: &HandSpec,
+    ) -> Result<ObjectSpec, ConfigError> {
+        let file = file.as_ref();
+        Self::parse(&read(file)?, file, procedures, hand)
+    }
+
+    pub fn parse(
+        text: &str,
+        file: &Path,
+        procedures: &BTreeMap<String, Procedure>,
+        hand: &HandSpec,
+    ) -> Result<ObjectSpec, ConfigError> {
+        let src = Source { file, text };
+        let raw: RawObject = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
+        let pname = raw.procedure.get_ref();
+        let proc = procedures.get(pname).ok_or_else(|| {
+            src.error(
+                raw.procedure.span(),
+                "procedure",
+                format!(
+                    "unknown procedure `{pname}`; known: {}",
+                    procedures.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })?;
+        if *raw.operation.get_ref() == Operation::Reverse && !proc.reversible {
+            return Err(src.error(
+                raw.operation.span(),
+                "operation",
+                format!("procedure `{pname}` is not reversible"),
+            ));
+        }
+        let m = *raw.mass_g.get_ref();
+        if !(m > 0.0 && m <= MAX_MASS_G) {
+            return Err(src.error(
+                raw.mass_g.span(),
+                "mass_g",
+                format!("{m} g is outside (0, {MAX_MASS_G}] g, what one gripper can hold"),
+            ));
+        }
+        let mut params = BTreeMap::new();
+        for (k, v) in &raw.params {
+            let name = k.get_ref();
+            let Some(kind) = proc.params.get(name) else {
+                return Err(src.error(
+                    k.span(),
+                    &format!("params.{name}"),
+                    format!("procedure `{pname}` has no parameter `{name}`"),
+                ));
+            };
+            kind.check(*v.get_ref(), hand)
+                .map_err(|msg| src.error(v.span(), &format!("params.{name}"), msg))?;
+            params.insert(name.clone(), *v.get_ref());
+        }
+        if let Some(missing) = proc.params.keys().find(|k| !params.contains_key(*k)) {
+            let span = text.find("[params]").map_or(0..0, |i| i..i + 8);
+            return Err(src.error(
+                span,
+                &format!("params.{missing}"),
+                format!("procedure `{pname}` needs parameter `{missing}`"),
+            ));
+        }
+        let parts: Vec<Part> = raw.parts.iter().map(|p| p.get_ref().clone()).collect();
+        for p in &raw.parts {
+            let part = p.get_ref();
+            if !(part.diameter_mm > 0.0 && part.z_mm[0] < part.z_mm[1]) {
+                return Err(src.error(
+                    p.span(),
+                    "parts",
+                    format!(
+                        "part `{}`: needs diameter > 0 and z_mm[0] < z_mm[1]",
+                        part.name
+                    ),
+                ));
+            }
+            if part.diameter_mm > 2.0 * hand.joints[0].max_mm {
+                return Err(src.error(
+                    p.span(),
+                    "parts",
+                    format!(
+                        "part `{}`: {} mm is wider than the jaws open ({} mm)",
+                        part.name,
+                        part.diameter_mm,
+                        2.0 * hand.joints[0].max_mm
+                    ),
+                ));
+            }
+        }
+        if parts.iter().filter(|p| p.mechanism.is_none()).count() != 1
+            && !parts.iter().any(|p| {
+                matches!(
+                    p.mechanism,
+                    Some(Mechanism::Rotary {
+                        against_body: false,
+                        ..
+                    })
+                )
+            })
+        {
+            return Err(src.error(
+                raw.parts.first().map_or(0..0, |p| p.span()),
+                "parts",
+                "exactly one part (the body) must have no mechanism",
+            ));
+        }
+        for c in &raw.success {
+            let crit = c.get_ref();
+            let Some(part) = parts.iter().find(|p| p.name == crit.part) else {
+                return Err(src.error(
+                    c.span(),
+                    "success.part",
+                    format!("no part named `{}`", crit.part),
+                ));
+            };
+            let q = part.mechanism.as_ref().map_or(&[][..], |m| m.quantities());
+            if !q.contains(&crit.quantity.as_str()) {
+                return Err(src.error(
+                    c.span(),
+                    "success.quantity",
+                    format!(
+                        "part `{}` has no quantity `{}`; it has {q:?}",
+                        crit.part, crit.quantity
+                    ),
+                ));
+            }
+        }
+        if raw.success.is_empty() {
+            return Err(src.error(
+                0..0,
+                "success",
+                "an object needs at least one success criterion",
+            ));
+        }
+        Ok(ObjectSpec {
+            name: raw.name,
+            label: raw.label,
+            domain: raw.domain,
+            category: *raw.category.get_ref(),
+            procedure: pname.clone(),
+            operation: *raw.operation.get_ref(),
+            mass_g: m,
+            mu: raw.mu,
+            parts,
+            params,
+            success: raw.success.iter().map(|c| c.get_ref().clone()).collect(),
+            sources: raw.sources,
+            file: file.to_path_buf(),
+        })
+    }
+}
+
+/// The procedures and objects under a config folder (`procedures/`, `objects/`).
+#[derive(Debug, Clone)]
+pub struct Library {
+    pub procedures: BTreeMap<String, Procedure>,
+    pub objects: Vec<ObjectSpec>,
+}
+
+fn toml_files(dir: &Path) -> Result<Vec<PathBuf>, ConfigError> {
+    let rd = std::fs::read_dir(dir).map_err(|source| ConfigError::Io {
+        file: dir.to_path_buf(),
+        source,
+    })?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+impl Library {
+    /// Loads `<config>/procedures/*.toml` then `<config>/objects/*.toml`.
+    pub fn load(config_dir: &Path, hand: &HandSpec) -> Result<Library, ConfigError> {
+        let mut procedures = BTreeMap::new();
+        for f in toml_files(&config_dir.join("procedures"))? {
+            let p = Procedure::load(&f)?;
+            procedures.insert(p.name.clone(), p);
+        }
+        let mut objects = vec![];
+        for f in toml_files(&config_dir.join("objects"))? {
+            objects.push(ObjectSpec::load(&f, &procedures, hand)?);
+        }
+        // Table I order: domain, then category as the table lists it, then name.
+        objects.sort_by(|a, b| {
+            (a.domain, table_rank(a.domain, a.category), &a.name).cmp(&(
+                b.domain,
+                table_rank(b.domain, b.category),
+                &b.name,
+            ))
+        });
+        Ok(Library {
+            procedures,
+            objects,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::HandConfig;
+
+    fn root() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+    }
+
+    fn hand() -> HandSpec {
+        HandConfig::load(root().join("hands/left.toml"))
+            .unwrap()
+            .spec
+    }
+
+    fn lib() -> Library {
+        Library::load(&root(), &hand()).unwrap()
+    }
+
+    fn shipped(name: &str) -> String {
+        std::fs::read_to_string(root().join("objects").join(format!("{name}.toml"))).unwrap()
+    }
+
+    fn parse_obj(text: &str) -> Result<ObjectSpec, ConfigError> {
+        ObjectSpec::parse(
+            text,
+            Path::new("objects/x.toml"),
+            &lib().procedures,
+            &hand(),
+        )
+    }
+
+    fn line_of(text: &str, needle: &str) -> usize {
+        text[..text.find(needle).expect(needle)]
+            .matches('\n')
+            .count()
+            + 1
+    }
+
+    #[test]
+    fn the_library_is_table_one() {
+        let l = lib();
+        assert_eq!(l.objects.len(), 35);
+        let count = |d: Domain, c: Category| {
+            l.objects
+                .iter()
+                .filter(|o| o.domain == d && o.category == c)
+                .count()
+        };
+        use Category::*;
+        use Domain::*;
+        assert_eq!(count(Biology, Pump), 2);
+        assert_eq!(count(Biology, Pipette), 2);
+        assert_eq!(count(Biology, Cap), 10);
+        assert_eq!(count(Engineering, TwoHandle), 4);
+        assert_eq!(count(Engineering, Screwdriver), 3);
+        assert_eq!(count(Engineering, Trigger), 3);
+        assert_eq!(count(Home, Cap), 5);
+        assert_eq!(count(Home, TwoHandle), 2);
+        assert_eq!(count(Home, Trigger), 2);
+        assert_eq!(count(Home, Pump), 1);
+        assert_eq!(count(Home, Reorientation), 1);
+        // Table I order: the home rows end with pump, then reorientation.
+        let last: Vec<Category> = l.objects.iter().rev().take(2).map(|o| o.category).collect();
+        assert_eq!(last, vec![Reorientation, Pump]);
+        assert_eq!(l.procedures.len(), 7);
+        for o in &l.objects {
+            assert!(
+                !o.sources.is_empty(),
+                "{} says where its numbers came from",
+                o.name
+            );
+        }
+    }
+
+    #[test]
+    fn unknown_category_names_line_and_field() {
+        let t = shipped("centrifuge_tube_50ml").replace("category = \"cap\"", "category = \"lid\"");
+        let e = parse_obj(&t).unwrap_err();
+        assert_eq!(e.field(), Some("category"), "{e}");
+        assert_eq!(e.line(), Some(line_of(&t, "category =")), "{e}");
+    }
+
+    #[test]
+    fn parameter_outside_the_hands_range_is_refused() {
+        let t =
+            shipped("centrifuge_tube_50ml").replace("separation_mm = 32.0", "separation_mm = 60.0");
+        let e = parse_obj(&t).unwrap_err();
+        assert_eq!(e.field(), Some("params.separation_mm"), "{e}");
+        assert_eq!(e.line(), Some(line_of(&t, "separation_mm = 60")), "{e}");
+        assert!(e.to_string().contains("separation travel"), "{e}");
+        let t = shipped("centrifuge_tube_50ml").replace("cap_effort = 350", "cap_effort = 950");
+        let e = parse_obj(&t).unwrap_err();
+        assert_eq!(e.field(), Some("params.cap_effort"), "{e}");
+        assert!(e.to_string().contains("torque limit"), "{e}");
+    }
+
+    #[test]
+    fn missing_and_unknown_parameters_are_named() {
+        let t = shipped("centrifuge_tube_50ml").replace("clearance_mm = 3.0\n", "");
+        let e = parse_obj(&t).unwrap_err();
+        assert_eq!(e.field(), Some("params.clearance_mm"), "{e}");
+        let t = shipped("centrifuge_tube_50ml")
+            .replace("clearance_mm = 3.0", "clearance_mm = 3.0\nclearence = 2.0");
+        let e = parse_obj(&t).unwrap_err();
+        assert_eq!(e.field(), Some("params.clearence"), "{e}");
+        assert_eq!(e.line(), Some(line_of(&t, "clearence")), "{e}");
+        let t = shipped("centrifuge_tube_50ml").replace("mass_g = 65\n", "");
+        let e = parse_obj(&t).unwrap_err();
+        assert_eq!(e.field(), Some("mass_g"), "{e}");
+    }
+
+    #[test]
+    fn success_must_name_a_real_quantity() {
+        let t = shipped("centrifuge_tube_50ml")
+            .replace("quantity = \"detached\"", "quantity = \"travel_mm\"");
+        let e = parse_obj(&t).unwrap_err();
+        assert_eq!(e.field(), Some("success.quantity"), "{e}");
+    }
+}
