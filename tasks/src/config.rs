@@ -57,14 +57,15 @@ impl ConfigError {
     }
 }
 
-/// Locates byte offsets of a source text as 1-based line and column.
-pub(crate) struct Source<'a> {
-    pub(crate) file: &'a Path,
-    pub(crate) text: &'a str,
+/// Locates byte offsets of a source text as 1-based line and column, and builds the errors that
+/// name them. Shared by every config format of the workspace.
+pub struct Source<'a> {
+    pub file: &'a Path,
+    pub text: &'a str,
 }
 
 impl Source<'_> {
-    pub(crate) fn line_col(&self, offset: usize) -> (usize, usize) {
+    pub fn line_col(&self, offset: usize) -> (usize, usize) {
         let offset = offset.min(self.text.len());
         let before = &self.text[..offset];
         let line = before.matches('\n').count() + 1;
@@ -72,7 +73,7 @@ impl Source<'_> {
         (line, column)
     }
 
-    pub(crate) fn error(
+    pub fn error(
         &self,
         span: Range<usize>,
         field: &str,
@@ -90,7 +91,7 @@ impl Source<'_> {
 
     /// Turns a toml/serde error into one naming line and field. The field is the first
     /// back-quoted name in serde's message (unknown/missing field), else the key on that line.
-    pub(crate) fn toml_error(&self, err: &toml::de::Error) -> ConfigError {
+    pub fn toml_error(&self, err: &toml::de::Error) -> ConfigError {
         let span = err.span().unwrap_or(0..0);
         let message = err.message().trim().to_string();
         // "unknown variant `x`" quotes the value, not the field: take the key on that line.
@@ -121,7 +122,7 @@ fn backquoted(message: &str) -> Option<String> {
     Some(message[start..start + len].to_string())
 }
 
-pub(crate) fn read(file: &Path) -> Result<String, ConfigError> {
+pub fn read(file: &Path) -> Result<String, ConfigError> {
     std::fs::read_to_string(file).map_err(|source| ConfigError::Io {
         file: file.to_path_buf(),
         source,

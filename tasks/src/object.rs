@@ -186,6 +186,21 @@ pub struct Criterion {
     pub means: String,
 }
 
+/// How the arm presents the hand to the object (the paper: "a predefined grasp pose").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Approach {
+    /// The hand frame's origin in the object frame at grasp (object frame: the holder's seat,
+    /// z up along the object's axis).
+    pub grasp_xyz_mm: [f64; 3],
+    /// The hand frame's orientation in the object frame (roll, pitch, yaw).
+    pub grasp_rpy_deg: [f64; 3],
+    /// Pre-grasp offset from the grasp, in the hand frame (back off out of the fingers: -x).
+    pub pregrasp_mm: [f64; 3],
+    /// Lift off the holder after the grasp, along the workstation's z.
+    pub lift_mm: f64,
+}
+
 /// Direction a reversible procedure runs in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -218,6 +233,7 @@ pub struct ObjectSpec {
     pub parts: Vec<Part>,
     pub params: BTreeMap<String, f64>,
     pub success: Vec<Criterion>,
+    pub approach: Approach,
     pub sources: Vec<String>,
     #[serde(skip)]
     pub file: PathBuf,
@@ -240,6 +256,7 @@ struct RawObject {
     params: BTreeMap<Spanned<String>, Spanned<f64>>,
     parts: Vec<Spanned<Part>>,
     success: Vec<Spanned<Criterion>>,
+    approach: Approach,
 }
 
 fn forward() -> Spanned<Operation> {
@@ -404,6 +421,7 @@ impl ObjectSpec {
             parts,
             params,
             success: raw.success.iter().map(|c| c.get_ref().clone()).collect(),
+            approach: raw.approach,
             sources: raw.sources,
             file: file.to_path_buf(),
         })

@@ -1,0 +1,326 @@
+//! Embodiment files (`config/embodiments/*.toml`): one or more arms, each a kinematic chain
+//! (modified DH rows, Craig's convention as in Franka's published table, or a URDF-style joint
+//! list with origins and axes), joint and velocity limits, the base pose in the workstation
+//! frame, the mount from flange to hand frame, a home configuration, and the hand agent it
+//! carries. Errors name the file, line, arm and joint.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use serde::Deserialize;
+use tasks::config::{read, ConfigError, Source};
+use toml::Spanned;
+
+use crate::kinematics::{Chain, Joint};
+use crate::pose::PoseSpec;
+
+/// Degrees of freedom every arm here has (the Panda's and the humanoid's arms).
+pub const ARM_DOF: usize = 7;
+
+/// One arm, validated.
+#[derive(Debug, Clone)]
+pub struct Arm {
+    pub name: String,
+    /// The hand agent on this arm (a hand config's `name`).
+    pub hand: String,
+    pub chain: Chain,
+    /// Arm base in the workstation frame.
+    pub base: Isometry3<f64>,
+    /// Flange to hand frame.
+    pub mount: Isometry3<f64>,
+    pub home: Vec<f64>,
+    /// Fraction of the velocity limits used for moves (the facts file: 10 % on hardware).
+    pub speed_scale: f64,
+}
+
+impl Arm {
+    /// Hand frame in the workstation frame for joints `q`.
+    pub fn hand_pose(&self, q: &[f64]) -> Isometry3<f64> {
+        self.base * self.chain.fk(q) * self.mount
+    }
+
+    /// The flange target (arm base frame) that puts the hand frame at `hand_ws`.
+    pub fn flange_target(&self, hand_ws: &Isometry3<f64>) -> Isometry3<f64> {
+        self.base.inverse() * hand_ws * self.mount.inverse()
+    }
+}
+
+/// A loaded embodiment.
+#[derive(Debug, Clone)]
+pub struct Embodiment {
+    pub name: String,
+    pub description: String,
+    pub file: PathBuf,
+    pub arms: Vec<Arm>,
+}
+
+impl Embodiment {
+    pub fn arm(&self, name: &str) -> Option<&Arm> {
+        self.arms.iter().find(|a| a.name == name)
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEmbodiment {
+    name: String,
+    description: String,
+    arms: Vec<Spanned<RawArm>>,
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+enum ChainKind {
+    Mdh,
+    Joints,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawArm {
+    name: String,
+    hand: Spanned<String>,
+    chain: ChainKind,
+    #[serde(default)]
+    base: PoseSpec,
+    #[serde(default)]
+    mount: PoseSpec,
+    /// Modified DH: the flange's d after the last joint.
+    #[serde(default)]
+    flange_d_m: Option<f64>,
+    /// Joint list: the flange's pose in the last joint's frame.
+    #[serde(default)]
+    flange: Option<PoseSpec>,
+    home: Spanned<Vec<f64>>,
+    #[serde(default = "default_scale")]
+    speed_scale: f64,
+    joints: Vec<Spanned<RawJoint>>,
+}
+
+fn default_scale() -> f64 {
+    0.1
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawJoint {
+    name: String,
+    // Modified DH (Craig): a_{i-1}, d_i, alpha_{i-1}, theta offset.
+    #[serde(default)]
+    a_m: Option<f64>,
+    #[serde(default)]
+    d_m: Option<f64>,
+    #[serde(default)]
+    alpha_rad: Option<f64>,
+    #[serde(default)]
+    theta_offset_rad: f64,
+    // Joint list.
+    #[serde(default)]
+    origin: Option<PoseSpec>,
+    #[serde(default)]
+    axis: Option<[f64; 3]>,
+    min_rad: f64,
+    max_rad: f64,
+    max_velocity_rad_s: f64,
+}
+
+/// Modified DH: RotX(alpha) TransX(a) TransZ(d) RotZ(theta0), then the joint about z.
+fn mdh(a: f64, d: f64, alpha: f64, theta0: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), alpha),
+    ) * Isometry3::translation(a, 0.0, 0.0)
+        * Isometry3::translation(0.0, 0.0, d)
+        * Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta0),
+        )
+}
+
+impl Embodiment {
+    pub fn load(file: impl AsRef<Path>, hands: &[String]) -> Result<Embodiment, ConfigError> {
+        let file = file.as_ref();
+        Self::parse(&read(file)?, file, hands)
+    }
+
+    /// Parses an embodiment; `hands` are the hand agents that exist (names from hand configs).
+    pub fn parse(text: &str, file: &Path, hands: &[String]) -> Result<Embodiment, ConfigError> {
+        let src = Source { file, text };
+        let raw: RawEmbodiment = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
+        let mut arms = vec![];
+        let mut names = BTreeSet::new();
+        let mut used_hands = BTreeSet::new();
+        for a in &raw.arms {
+            let span = a.span();
+            let a = a.get_ref();
+            let at = |field: &str, msg: String| {
+                src.error(span.clone(), field, format!("arm `{}`: {msg}", a.name))
+            };
+            if !names.insert(a.name.clone()) {
+                return Err(at("name", "two arms have this name".into()));
+            }
+            if !hands.contains(a.hand.get_ref()) {
+                return Err(src.error(
+                    a.hand.span(),
+                    "hand",
+                    format!(
+                        "arm `{}`: unknown hand `{}`; hand agents: {}",
+                        a.name,
+                        a.hand.get_ref(),
+                        hands.join(", ")
+                    ),
+                ));
+            }
+            if !used_hands.insert(a.hand.get_ref().clone()) {
+                return Err(src.error(
+                    a.hand.span(),
+                    "hand",
+                    format!(
+                        "arm `{}`: hand `{}` is already on another arm",
+                        a.name,
+                        a.hand.get_ref()
+                    ),
+                ));
+            }
+            if a.joints.len() != ARM_DOF {
+                return Err(at(
+                    "joints",
+                    format!(
+                        "has {} joints; every arm here has {ARM_DOF} (is one missing?)",
+                        a.joints.len()
+                    ),
+                ));
+            }
+            let mut joints = vec![];
+            for rj in &a.joints {
+                let js = rj.span();
+                let j = rj.get_ref();
+                let jerr = |field: &str, msg: String| {
+                    src.error(
+                        js.clone(),
+                        field,
+                        format!("arm `{}`, joint `{}`: {msg}", a.name, j.name),
+                    )
+                };
+                if j.min_rad.partial_cmp(&j.max_rad) != Some(std::cmp::Ordering::Less) {
+                    return Err(jerr(
+                        "min_rad",
+                        format!("min {} is not below max {}", j.min_rad, j.max_rad),
+                    ));
+                }
+                if j.max_velocity_rad_s.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+                    return Err(jerr("max_velocity_rad_s", "must be > 0".into()));
+                }
+                let (fixed, axis) = match a.chain {
+                    ChainKind::Mdh => {
+                        let (Some(am), Some(dm), Some(al)) = (j.a_m, j.d_m, j.alpha_rad) else {
+                            return Err(jerr(
+                                "a_m",
+                                "a modified-DH joint needs a_m, d_m and alpha_rad".into(),
+                            ));
+                        };
+                        if j.origin.is_some() || j.axis.is_some() {
+                            return Err(jerr(
+                                "origin",
+                                "origin/axis belong to `chain = \"joints\"`".into(),
+                            ));
+                        }
+                        (mdh(am, dm, al, j.theta_offset_rad), Vector3::z_axis())
+                    }
+                    ChainKind::Joints => {
+                        let (Some(o), Some(ax)) = (&j.origin, j.axis) else {
+                            return Err(jerr(
+                                "origin",
+                                "a listed joint needs origin and axis".into(),
+                            ));
+                        };
+                        let v = Vector3::new(ax[0], ax[1], ax[2]);
+                        if v.norm() < 1e-9 {
+                            return Err(jerr("axis", "axis has no direction".into()));
+                        }
+                        (
+                            o.to_isometry().map_err(|m| jerr("origin", m))?,
+                            Unit::new_normalize(v),
+                        )
+                    }
+                };
+                joints.push(Joint {
+                    name: j.name.clone(),
+                    fixed,
+                    axis,
+                    min: j.min_rad,
+                    max: j.max_rad,
+                    max_velocity: j.max_velocity_rad_s,
+                });
+            }
+            let tool = match (a.chain, a.flange_d_m, &a.flange) {
+                (ChainKind::Mdh, Some(d), None) => Isometry3::translation(0.0, 0.0, d),
+                (ChainKind::Joints, None, Some(f)) => {
+                    f.to_isometry().map_err(|m| at("flange", m))?
+                }
+                (ChainKind::Mdh, _, _) => {
+                    return Err(at(
+                        "flange_d_m",
+                        "a modified-DH arm needs flange_d_m (and no flange)".into(),
+                    ))
+                }
+                (ChainKind::Joints, _, _) => {
+                    return Err(at(
+                        "flange",
+                        "a joint-list arm needs flange (and no flange_d_m)".into(),
+                    ))
+                }
+            };
+            let chain = Chain { joints, tool };
+            let home = a.home.get_ref().clone();
+            if home.len() != ARM_DOF {
+                return Err(src.error(
+                    a.home.span(),
+                    "home",
+                    format!(
+                        "arm `{}`: home has {} values, the arm {ARM_DOF} joints",
+                        a.name,
+                        home.len()
+                    ),
+                ));
+            }
+            if let Some((j, v)) = chain
+                .joints
+                .iter()
+                .zip(&home)
+                .find(|(j, &v)| v < j.min || v > j.max)
+            {
+                return Err(src.error(
+                    a.home.span(),
+                    "home",
+                    format!(
+                        "arm `{}`: home {v} of joint `{}` is outside [{}, {}]",
+                        a.name, j.name, j.min, j.max
+                    ),
+                ));
+            }
+            if !(a.speed_scale > 0.0 && a.speed_scale <= 1.0) {
+                return Err(at("speed_scale", "must be in (0, 1]".into()));
+            }
+            arms.push(Arm {
+                name: a.name.clone(),
+                hand: a.hand.get_ref().clone(),
+                chain,
+                base: a.base.to_isometry().map_err(|m| at("base", m))?,
+                mount: a.mount.to_isometry().map_err(|m| at("mount", m))?,
+                home,
+                speed_scale: a.speed_scale,
+            });
+        }
+        if arms.is_empty() {
+            return Err(src.error(0..0, "arms", "an embodiment needs at least one arm"));
+        }
+        Ok(Embodiment {
+            name: raw.name,
+            description: raw.description,
+            file: file.to_path_buf(),
+            arms,
+        })
+    }
+}

@@ -1,0 +1,21 @@
+//! `arm-adapters`: the arms that carry Cartesian Hands, swapped by config.
+//!
+//! - [`embodiment`]: arms from `config/embodiments/*.toml` (modified DH or joint lists, limits,
+//!   base, flange-to-hand mount, home, the hand agent on each arm);
+//! - [`kinematics`]: forward kinematics, Jacobian, joint-limit-aware multi-seed IK, reach checks,
+//!   velocity-limited joint trajectories (nalgebra);
+//! - [`workstation`]: holders in the workstation frame, approach plans (pre-grasp, grasp, lift)
+//!   and two-hand relative poses;
+//! - [`arm`]: the arm controller interface and a simulated arm on caller-supplied time;
+//! - [`pose`]: poses in config files and in output.
+//!
+//! Pure computation plus file loading: no tokio, zenoh or serial port here.
+
+pub mod arm;
+pub mod embodiment;
+pub mod kinematics;
+pub mod pose;
+pub mod workstation;
+
+pub use embodiment::{Arm, Embodiment};
+pub use kinematics::{Chain, IkError, IkOptions, IkSolution, JointTrajectory};

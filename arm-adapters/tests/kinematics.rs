@@ -1,0 +1,372 @@
+//! Arm adapters against independent references and their own promises: Panda FK against poses
+//! computed with a separate numpy implementation of Craig's modified DH, IK round trips on
+//! 10 000 random reachable poses per arm, refusals with reasons, bad embodiment and workstation
+//! files, and one task list planned on two embodiments from config alone.
+
+use std::path::{Path, PathBuf};
+
+use arm_adapters::arm::{ArmController, ArmError, SimArm};
+use arm_adapters::pose::pose_error;
+use arm_adapters::workstation::{plan_holder, plan_pair, Workstation};
+use arm_adapters::{Embodiment, IkError, IkOptions, JointTrajectory};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tasks::object::Library;
+use tasks::HandConfig;
+
+fn config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+fn hands() -> Vec<String> {
+    vec!["left".into(), "right".into()]
+}
+
+fn emb(name: &str) -> Embodiment {
+    Embodiment::load(config().join(format!("embodiments/{name}.toml")), &hands()).unwrap()
+}
+
+fn library() -> Library {
+    let hand = HandConfig::load(config().join("hands/left.toml")).unwrap();
+    Library::load(&config(), &hand.spec).unwrap()
+}
+
+fn pose(p: [f64; 3], q: [f64; 4]) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+    )
+}
+
+#[test]
+fn panda_fk_matches_an_independent_implementation() {
+    use std::f64::consts::PI;
+    let e = emb("panda");
+    let arm = e.arm("arm").unwrap();
+    // Reference poses: numpy, Craig's modified DH with Franka's table, flange d = 0.107 m.
+    let cases = [
+        (
+            [
+                0.0,
+                -PI / 4.0,
+                0.0,
+                -3.0 * PI / 4.0,
+                0.0,
+                PI / 2.0,
+                PI / 4.0,
+            ],
+            pose(
+                [0.306890567, 0.0, 0.590282052],
+                [0.0, 0.923879533, -0.382683432, 0.0],
+            ),
+        ),
+        (
+            [0.0, 0.0, 0.0, -PI / 2.0, 0.0, PI / 2.0, 0.0],
+            pose([0.5545, 0.0, 0.6245], [0.0, 1.0, 0.0, 0.0]),
+        ),
+        (
+            [0.5, -0.3, 0.2, -2.0, 0.4, 1.8, -0.6],
+            pose(
+                [0.337064364, 0.341593866, 0.595445119],
+                [0.168535254, -0.806979154, -0.564633925, -0.039611157],
+            ),
+        ),
+    ];
+    for (q, want) in cases {
+        let got = arm.chain.fk(&q);
+        let (dp, dr) = pose_error(&got, &want);
+        assert!(dp < 1e-8 && dr < 1e-8, "q {q:?}: {dp} m, {dr} rad off");
+    }
+    // The home pose is the facts file's "ready" pose.
+    assert_eq!(arm.home.len(), 7);
+    assert!((arm.home[3] + 3.0 * PI / 4.0).abs() < 1e-12);
+}
+
+fn round_trips(e: &Embodiment, arm_name: &str, n: usize) {
+    let arm = e.arm(arm_name).unwrap();
+    let chain = &arm.chain;
+    let mut rng = ChaCha8Rng::seed_from_u64(20261214);
+    let opts = IkOptions::default();
+    let (mut ok, mut worst_p, mut worst_r) = (0usize, 0.0f64, 0.0f64);
+    for _ in 0..n {
+        let q: Vec<f64> = chain
+            .joints
+            .iter()
+            .map(|j| rng.random_range(j.min..j.max))
+            .collect();
+        let target = chain.fk(&q);
+        // Solved from home, never from the answer.
+        if let Ok(s) = chain.ik(&target, &arm.home, &arm.home, &opts) {
+            let (dp, dr) = pose_error(&chain.fk(&s.q), &target);
+            assert!(
+                chain.within_limits(&s.q),
+                "solution outside limits: {:?}",
+                s.q
+            );
+            worst_p = worst_p.max(dp);
+            worst_r = worst_r.max(dr);
+            ok += 1;
+        }
+    }
+    let rate = ok as f64 / n as f64;
+    eprintln!(
+        "{} {arm_name}: {ok}/{n} ({:.2} %), worst {:.4} mm, {:.4} deg",
+        e.name,
+        100.0 * rate,
+        worst_p * 1000.0,
+        worst_r.to_degrees()
+    );
+    assert!(
+        rate >= 0.995,
+        "{} {arm_name}: only {:.2} % solved",
+        e.name,
+        100.0 * rate
+    );
+    assert!(worst_p < 1e-4, "position error {worst_p} m");
+    assert!(
+        worst_r < 0.1f64.to_radians(),
+        "orientation error {worst_r} rad"
+    );
+}
+
+#[test]
+fn ik_round_trips_on_ten_thousand_random_poses_per_arm() {
+    round_trips(&emb("panda"), "arm", 10_000);
+    let h = emb("humanoid");
+    round_trips(&h, "left", 10_000);
+    round_trips(&h, "right", 10_000);
+}
+
+#[test]
+fn poses_outside_the_workspace_are_refused_with_the_reason() {
+    let e = emb("panda");
+    let arm = e.arm("arm").unwrap();
+    let far = pose([1.5, 0.0, 0.4], [1.0, 0.0, 0.0, 0.0]);
+    let err = arm
+        .chain
+        .ik(&far, &arm.home, &arm.home, &IkOptions::default())
+        .unwrap_err();
+    assert!(matches!(err, IkError::OutOfReach { .. }), "{err}");
+    assert!(err.to_string().contains("reaches at most"), "{err}");
+    // Inside the reach sphere but behind and below the base, flange pointing up into the arm.
+    let inside = pose([-0.05, 0.0, 0.05], [0.0, 1.0, 0.0, 0.0]);
+    let err = arm
+        .chain
+        .ik(&inside, &arm.home, &arm.home, &IkOptions::default())
+        .unwrap_err();
+    assert!(matches!(err, IkError::NoSolution { .. }), "{err}");
+    assert!(err.to_string().contains("closest misses by"), "{err}");
+}
+
+#[test]
+fn ik_prefers_the_solution_nearest_the_reference() {
+    let e = emb("panda");
+    let arm = e.arm("arm").unwrap();
+    let q0 = vec![0.3, -0.5, 0.2, -2.2, 0.1, 1.9, 0.5];
+    let target = arm.chain.fk(&q0);
+    let near: Vec<f64> = q0.iter().map(|v| v + 0.05).collect();
+    let s = arm
+        .chain
+        .ik(&target, &near, &arm.home, &IkOptions::default())
+        .unwrap();
+    assert_eq!(s.seed, 0, "converged from the reference");
+    let d: f64 =
+        s.q.iter()
+            .zip(&q0)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+    assert!(d < 0.05, "stayed on the reference's branch: {d} rad");
+}
+
+#[test]
+fn trajectories_respect_velocity_limits_and_the_sim_arm_follows_caller_time() {
+    let e = emb("panda");
+    let arm = e.arm("arm").unwrap().clone();
+    let target = vec![0.5, -0.2, 0.1, -1.8, 0.3, 2.0, 0.0];
+    let t = JointTrajectory::plan(&arm.chain, &arm.home, &target, arm.speed_scale);
+    assert!(t.duration_s > 0.0);
+    let mut peak = vec![0.0f64; 7];
+    for k in 0..=1000 {
+        let (_, v) = t.sample(t.duration_s * k as f64 / 1000.0);
+        for (p, vi) in peak.iter_mut().zip(v) {
+            *p = p.max(vi.abs());
+        }
+    }
+    for (j, p) in arm.chain.joints.iter().zip(&peak) {
+        assert!(
+            *p <= j.max_velocity * arm.speed_scale * (1.0 + 1e-6),
+            "{}: {p}",
+            j.name
+        );
+    }
+    assert!(
+        peak.iter()
+            .zip(&arm.chain.joints)
+            .any(|(p, j)| *p > 0.99 * j.max_velocity * arm.speed_scale),
+        "the slowest-allowed joint sets the duration"
+    );
+
+    let mut sim = SimArm::new(arm.clone());
+    let d = sim.move_to(&target, 10.0).unwrap();
+    assert!((d - t.duration_s).abs() < 1e-12);
+    assert!(matches!(
+        sim.move_to(&arm.home, 10.5),
+        Err(ArmError::Busy(_))
+    ));
+    let mid = sim.state(10.0 + d / 2.0);
+    assert!(!mid.settled);
+    let end = sim.state(10.0 + d + 0.01);
+    assert!(
+        end.settled
+            && end
+                .q
+                .iter()
+                .zip(&target)
+                .all(|(a, b)| (a - b).abs() < 1e-12)
+    );
+    let mut bad = target.clone();
+    bad[3] = 0.5; // joint 4 max is -0.0698
+    assert!(matches!(
+        sim.move_to(&bad, 100.0),
+        Err(ArmError::OutOfLimits { .. })
+    ));
+}
+
+#[test]
+fn every_shipped_workstation_is_reachable_on_its_embodiment() {
+    let lib = library();
+    for name in ["panda", "humanoid", "dual-panda"] {
+        let e = emb(name);
+        let ws = Workstation::load(
+            config().join(format!("workstations/{name}-bench.toml")),
+            &e,
+            &lib.objects,
+        )
+        .unwrap();
+        assert_eq!(ws.holders.len(), 35, "{name}");
+        for h in &ws.holders {
+            let o = lib.objects.iter().find(|o| o.name == h.object).unwrap();
+            let p = plan_holder(&ws, &e, h, o).unwrap_or_else(|e| panic!("{name}: {}", e[0]));
+            assert_eq!(p.waypoints.len(), 3);
+            assert!(p.total_s > 0.0);
+        }
+        for p in &ws.pairs {
+            let pp = plan_pair(&ws, &e, p).unwrap();
+            // The second hand really is at the relative pose from the first.
+            let a = e.arm(&p.first_arm).unwrap().hand_pose(&pp.first.joints);
+            let b = e.arm(&p.second_arm).unwrap().hand_pose(&pp.second.joints);
+            let (dp, dr) = pose_error(&(a.inverse() * b), &p.relative);
+            assert!(dp < 1e-4 && dr < 1e-3, "{name} {}: {dp} m {dr} rad", p.name);
+        }
+    }
+}
+
+#[test]
+fn the_papers_sequence_plans_on_panda_and_humanoid_from_config_alone() {
+    // Spray-bottle trigger, pipette plunger, bottle cap (paper, Fig. 7): the same objects and
+    // procedures; only the embodiment and workstation files differ.
+    let lib = library();
+    let tasks = ["alcohol_bottle", "pipette_single", "glass_bottle_250ml"];
+    let mut procedures = vec![];
+    for name in ["panda", "humanoid"] {
+        let e = emb(name);
+        let ws = Workstation::load(
+            config().join(format!("workstations/{name}-bench.toml")),
+            &e,
+            &lib.objects,
+        )
+        .unwrap();
+        let mut used = vec![];
+        for t in tasks {
+            let h = ws.holders.iter().find(|h| h.object == t).unwrap();
+            let o = lib.objects.iter().find(|o| o.name == t).unwrap();
+            let p = plan_holder(&ws, &e, h, o).unwrap();
+            used.push((o.procedure.clone(), o.params.clone(), p.arm));
+        }
+        procedures.push(used);
+    }
+    let strip = |v: &Vec<(String, std::collections::BTreeMap<String, f64>, String)>| {
+        v.iter()
+            .map(|(p, params, _)| (p.clone(), params.clone()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        strip(&procedures[0]),
+        strip(&procedures[1]),
+        "procedures unchanged across embodiments"
+    );
+}
+
+fn panda_text() -> String {
+    std::fs::read_to_string(config().join("embodiments/panda.toml")).unwrap()
+}
+
+fn line_of(text: &str, needle: &str) -> usize {
+    text[..text.find(needle).expect(needle)]
+        .matches('\n')
+        .count()
+        + 1
+}
+
+#[test]
+fn a_bad_embodiment_names_the_file_arm_and_joint() {
+    let f = Path::new("embodiments/bad.toml");
+    // A missing joint.
+    let t = panda_text();
+    let cut = t.rfind("[[arms.joints]]").unwrap();
+    let e = Embodiment::parse(&t[..cut], f, &hands()).unwrap_err();
+    assert!(
+        e.to_string().contains("arm `arm`") && e.to_string().contains("has 6 joints"),
+        "{e}"
+    );
+    assert_eq!(e.field(), Some("joints"));
+    // min above max.
+    let t = panda_text().replacen("min_rad = -1.7628", "min_rad = 1.9", 1);
+    let e = Embodiment::parse(&t, f, &hands()).unwrap_err();
+    assert!(
+        e.to_string().contains("joint `panda_joint2`") && e.to_string().contains("not below max"),
+        "{e}"
+    );
+    assert_eq!(e.field(), Some("min_rad"));
+    assert_eq!(
+        e.line(),
+        Some(line_of(&t, "name = \"panda_joint2\"") - 1),
+        "{e}"
+    );
+    // Unknown hand.
+    let t = panda_text().replace("hand = \"left\"", "hand = \"lefty\"");
+    let e = Embodiment::parse(&t, f, &hands()).unwrap_err();
+    assert!(e.to_string().contains("unknown hand `lefty`"), "{e}");
+    assert_eq!(e.line(), Some(line_of(&t, "lefty")));
+}
+
+#[test]
+fn an_unreachable_holder_is_named_with_object_arm_and_joint() {
+    let lib = library();
+    let e = emb("panda");
+    let t = std::fs::read_to_string(config().join("workstations/panda-bench.toml"))
+        .unwrap()
+        .replacen(
+            "xyz_m = [0.52, -0.24, 0.00]",
+            "xyz_m = [1.40, -0.24, 0.00]",
+            1,
+        );
+    let ws = Workstation::parse(&t, Path::new("workstations/far.toml"), &e, &lib.objects).unwrap();
+    let h = &ws.holders[0];
+    let o = lib.objects.iter().find(|o| o.name == h.object).unwrap();
+    let errs = plan_holder(&ws, &e, h, o).unwrap_err();
+    let msg = errs[0].to_string();
+    assert!(
+        msg.contains("workstations/far.toml")
+            && msg.contains(&format!("object `{}`", h.object))
+            && msg.contains("arm `arm`"),
+        "{msg}"
+    );
+    assert!(msg.contains("reaches at most"), "{msg}");
+    // A holder for an arm the embodiment does not have is refused at load.
+    let t = t.replacen("yaw_deg = 0.0\n", "yaw_deg = 0.0\narm = \"left\"\n", 1);
+    let err =
+        Workstation::parse(&t, Path::new("workstations/far.toml"), &e, &lib.objects).unwrap_err();
+    assert!(err.to_string().contains("has no arm `left`"), "{err}");
+}
