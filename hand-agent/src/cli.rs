@@ -35,6 +35,16 @@ enum BusKind {
     Pty,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum AgentBackend {
+    /// In-memory simulated hand, paced by --time-scale.
+    Sim,
+    /// The servo emulator on a real pseudo-terminal (wall clock).
+    Pty,
+    /// A real hand on --port.
+    Serial,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Home the hand, close both grippers on a tube and its cap, hold, and print what it felt.
@@ -85,6 +95,41 @@ enum Command {
     },
     /// Print the primitive vocabulary (Table II) and the actuation-state enumeration.
     Primitives,
+    /// Serve one hand as a zenoh peer until killed (commands, state, events, liveliness).
+    Run {
+        /// The hand's name (must be the config's `name`).
+        #[arg(long)]
+        hand: String,
+        /// Hand config file.
+        #[arg(long)]
+        config: PathBuf,
+        /// Folder with procedures/ and objects/.
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+        #[arg(long, value_enum, default_value = "sim")]
+        backend: AgentBackend,
+        /// Serial device for `--backend serial`.
+        #[arg(long)]
+        port: Option<PathBuf>,
+        /// Simulated hand time per wall second (sim backend).
+        #[arg(long, default_value_t = 1.0)]
+        time_scale: f64,
+        /// Zenoh mode: peer (default) or client (of a router).
+        #[arg(long, default_value = "peer")]
+        mode: String,
+        /// Zenoh endpoints to listen on (repeatable), e.g. tcp/127.0.0.1:7451.
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Zenoh endpoints to connect to (repeatable).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Enable multicast scouting (off by default: endpoints are explicit).
+        #[arg(long)]
+        multicast: bool,
+        /// Trust the calibration instead of homing at start.
+        #[arg(long)]
+        no_home: bool,
+    },
     /// Run the object evaluation (Table I): every object, N trials, judged from the simulated world.
     Eval {
         /// Folder with hands/, procedures/ and objects/.
@@ -205,6 +250,42 @@ pub fn main() -> ExitCode {
         ),
         Command::Model { config } => model(config.as_deref()),
         Command::Primitives => primitives(),
+        Command::Run {
+            hand,
+            config,
+            config_dir,
+            backend,
+            port,
+            time_scale,
+            mode,
+            listen,
+            connect,
+            multicast,
+            no_home,
+        } => run_agent(
+            &hand,
+            hand_agent::agent::AgentOptions {
+                hand_file: config,
+                config_dir,
+                backend: match (backend, port) {
+                    (AgentBackend::Sim, _) => hand_agent::agent::Backend::Sim,
+                    (AgentBackend::Pty, _) => hand_agent::agent::Backend::Pty,
+                    (AgentBackend::Serial, Some(p)) => hand_agent::agent::Backend::Serial(p),
+                    (AgentBackend::Serial, None) => {
+                        eprintln!("hand-agent: --backend serial needs --port");
+                        return ExitCode::FAILURE;
+                    }
+                },
+                time_scale,
+                zenoh: hand_agent::agent::ZenohOptions {
+                    mode,
+                    listen,
+                    connect,
+                    multicast,
+                },
+                home_on_start: !no_home,
+            },
+        ),
         Command::Eval {
             config_dir,
             hand,
@@ -565,4 +646,31 @@ fn eval(a: EvalArgs) -> Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+fn run_agent(hand: &str, opts: hand_agent::agent::AgentOptions) -> Result<()> {
+    let cfg = HandConfig::load(&opts.hand_file)?;
+    if cfg.spec.name != hand {
+        bail!(
+            "{}: this config is hand `{}`, not `{hand}`",
+            opts.hand_file.display(),
+            cfg.spec.name
+        );
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let shutdown = async {
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    .expect("SIGTERM handler");
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {},
+                _ = term.recv() => {},
+            }
+        };
+        hand_agent::agent::run_agent(opts, shutdown).await
+    })
 }

@@ -62,3 +62,39 @@ impl Clock for WallClock {
         }
     }
 }
+
+/// Virtual time paced against the wall clock at `scale` x real time (infinity: unpaced). The
+/// simulated bus reads the inner [`SimClock`], so physics and control share one timeline, and a
+/// remote observer sees hand time advance at `scale` x its own.
+#[derive(Debug, Clone)]
+pub struct PacedClock {
+    pub inner: SimClock,
+    start: Instant,
+    scale: f64,
+}
+
+impl PacedClock {
+    pub fn new(inner: SimClock, scale: f64) -> Self {
+        PacedClock {
+            inner,
+            start: Instant::now(),
+            scale,
+        }
+    }
+}
+
+impl Clock for PacedClock {
+    fn now(&self) -> Duration {
+        self.inner.now()
+    }
+    fn sleep_until(&mut self, t: Duration) {
+        if self.scale.is_finite() && self.scale > 0.0 {
+            let wall = self.start + Duration::from_secs_f64(t.as_secs_f64() / self.scale);
+            let now = Instant::now();
+            if wall > now {
+                std::thread::sleep(wall - now);
+            }
+        }
+        self.inner.sleep_until(t);
+    }
+}

@@ -17,6 +17,8 @@
 //! which keep squeezing: nothing here opens a gripper because something went wrong.
 
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use tasks::config::BackendKind;
@@ -73,6 +75,8 @@ pub enum ControlError {
     HomingNoStop { joint: Joint },
     #[error("joint {joint}: homed zero is {residual_mm:.2} mm off the calibration (not a whole turn): is something in the way?")]
     HomingMismatch { joint: Joint, residual_mm: f64 },
+    #[error("stopped: {0}")]
+    Aborted(String),
 }
 
 /// How a move ends.
@@ -175,6 +179,20 @@ struct Active {
     done: Option<(bool, i32)>, // (contact, raw)
 }
 
+/// What the hand looks like after a control tick (for state streams).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub t: Duration,
+    pub q_mm: Option<[f64; JOINT_COUNT]>,
+    pub speed_mm_s: [f64; JOINT_COUNT],
+    pub orders: [Order; JOINT_COUNT],
+    pub contact: [bool; JOINT_COUNT],
+    pub ticks: u64,
+}
+
+/// Called after every control tick.
+pub type TickHook = Box<dyn FnMut(&Snapshot) + Send>;
+
 /// One hand under contact-aware control.
 pub struct Hand<B, C> {
     spec: HandSpec,
@@ -189,6 +207,9 @@ pub struct Hand<B, C> {
     period: Duration,
     next_tick: Duration,
     ticks: u64,
+    contact: [bool; JOINT_COUNT],
+    abort: Option<(Arc<AtomicBool>, Arc<Mutex<String>>)>,
+    hook: Option<TickHook>,
 }
 
 impl<B: ServoBus, C: Clock> Hand<B, C> {
@@ -266,6 +287,9 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             period,
             next_tick: now,
             ticks: 0,
+            contact: [false; JOINT_COUNT],
+            abort: None,
+            hook: None,
         })
     }
 
@@ -289,6 +313,28 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
     }
     pub fn zero(&self) -> Option<[i32; JOINT_COUNT]> {
         self.zero
+    }
+
+    /// A flag that, once set, ends the move in progress (and every later one) with
+    /// [`ControlError::Aborted`] and the reason; the hand goes to its safe hold.
+    pub fn set_abort(&mut self, flag: Arc<AtomicBool>, reason: Arc<Mutex<String>>) {
+        self.abort = Some((flag, reason));
+    }
+
+    /// Called with a [`Snapshot`] after every control tick.
+    pub fn set_tick_hook(&mut self, hook: TickHook) {
+        self.hook = Some(hook);
+    }
+
+    /// Whether each joint's last move ended in contact.
+    pub fn contact(&self) -> [bool; JOINT_COUNT] {
+        self.contact
+    }
+
+    fn aborted(&self) -> Option<String> {
+        let (flag, why) = self.abort.as_ref()?;
+        flag.load(Ordering::SeqCst)
+            .then(|| why.lock().map(|w| w.clone()).unwrap_or_default())
     }
 
     /// Uses known zeros (e.g. a calibration on a hand that has not lost power) without homing.
@@ -364,6 +410,19 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         }
         self.write_orders()?;
         self.ticks += 1;
+        if self.hook.is_some() {
+            let snap = Snapshot {
+                t: now,
+                q_mm: self.positions_mm().ok(),
+                speed_mm_s: std::array::from_fn(|j| self.window_speed(j).unwrap_or(0.0)),
+                orders: self.orders,
+                contact: self.contact,
+                ticks: self.ticks,
+            };
+            if let Some(h) = self.hook.as_mut() {
+                h(&snap);
+            }
+        }
         self.next_tick += self.period;
         let now = self.clock.now();
         if self.next_tick < now {
@@ -449,6 +508,9 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             self.safe_hold(&active);
         }
         result?;
+        for a in &active {
+            self.contact[a.joint] = a.done.is_some_and(|(c, _)| c);
+        }
         Ok(active
             .iter()
             .map(|a| {
@@ -465,6 +527,9 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
     ) -> Result<(), ControlError> {
         let cpm = self.spec.counts_per_mm;
         while active.iter().any(|a| a.done.is_none()) {
+            if let Some(why) = self.aborted() {
+                return Err(ControlError::Aborted(why));
+            }
             self.tick()?;
             let now = self.clock.now();
             for slot in active.iter_mut() {

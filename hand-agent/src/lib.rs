@@ -9,8 +9,10 @@
 //! - [`demo`]: the home-and-grasp demo sequence;
 //! - [`backend`]: building a connected hand from a config (simulated or serial);
 //! - [`procedure`]: running a procedure file's primitives on a hand;
-//! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world.
+//! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
+//! - [`agent`]: the hand as a zenoh peer (commands, state, events, liveliness, safety).
 
+pub mod agent;
 pub mod backend;
 pub mod bus;
 pub mod clock;

@@ -75,11 +75,20 @@ fn kind(u: Until) -> MoveKind {
     }
 }
 
+/// What a running procedure reports as it goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Progress {
+    StepStarted { line: usize, primitive: String },
+    StepFinished { line: usize },
+    Measured { name: String, value: f64 },
+}
+
 struct Runner<'a> {
     proc: &'a Procedure,
     file: String,
     scope: Scope,
     steps_run: usize,
+    observe: &'a mut dyn FnMut(Progress),
 }
 
 impl Runner<'_> {
@@ -182,6 +191,7 @@ impl Runner<'_> {
                     }
                     if moves.is_empty() {
                         self.steps_run += 1;
+                        (self.observe)(Progress::StepFinished { line: *line });
                         continue;
                     }
                     let planned = self.moves(moves, *gripper, *line)?;
@@ -191,9 +201,14 @@ impl Runner<'_> {
                         debug_assert_eq!(m.joint, *j);
                         if let Some(name) = measure {
                             self.scope.set(name, o.at_mm());
+                            (self.observe)(Progress::Measured {
+                                name: name.clone(),
+                                value: o.at_mm(),
+                            });
                         }
                     }
                     self.steps_run += 1;
+                    (self.observe)(Progress::StepFinished { line: *line });
                 }
             }
         }
@@ -203,11 +218,13 @@ impl Runner<'_> {
 
 /// Checks, before motion, every step target that needs no measurement against the hand.
 pub fn precheck(proc: &Procedure, obj: &ObjectSpec, hand: &HandSpec) -> Result<(), ProcedureError> {
+    let mut none = |_: Progress| {};
     let runner = Runner {
         proc,
         file: proc.file.display().to_string(),
         scope: scope_for(obj),
         steps_run: 0,
+        observe: &mut none,
     };
     fn walk(r: &Runner, steps: &[Step], hand: &HandSpec) -> Result<(), ProcedureError> {
         for s in steps {
@@ -259,6 +276,16 @@ pub fn run<B: ServoBus, C: Clock>(
     proc: &Procedure,
     obj: &ObjectSpec,
 ) -> RunOutcome {
+    run_observed(hand, proc, obj, &mut |_| {})
+}
+
+/// [`run`], reporting each step's start and end and each measurement to `observe`.
+pub fn run_observed<B: ServoBus, C: Clock>(
+    hand: &mut Hand<B, C>,
+    proc: &Procedure,
+    obj: &ObjectSpec,
+    observe: &mut dyn FnMut(Progress),
+) -> RunOutcome {
     let spec = hand.spec().clone();
     if let Err(e) = precheck(proc, obj, &spec) {
         return RunOutcome {
@@ -271,6 +298,7 @@ pub fn run<B: ServoBus, C: Clock>(
         file: proc.file.display().to_string(),
         scope: scope_for(obj),
         steps_run: 0,
+        observe,
     };
     let res = r.run(hand, &proc.steps);
     proc.derive_into(&mut r.scope);

@@ -219,3 +219,47 @@ fn perturbation_is_seeded_and_bounded() {
     let s = a.parts[0].diameter_mm / o.parts[0].diameter_mm;
     assert!((0.95..=1.05).contains(&s));
 }
+
+#[test]
+fn a_tube_opened_then_closed_by_the_same_hand_is_seated_again() {
+    use hand_agent::agent::{execute_procedure, ProcedureRequest};
+    use std::sync::{Arc, Mutex};
+    let (cfg, lib) = setup();
+    let cal = hand_agent::backend::calibration(&cfg).unwrap();
+    let bank = Arc::new(Mutex::new(hand_agent::backend::sim_bank(
+        &cfg,
+        cal.as_ref(),
+    )));
+    let mut hand = hand_agent::backend::connect_sim(&cfg, bank.clone()).unwrap();
+    hand.home().unwrap();
+    let open = ProcedureRequest {
+        object: "centrifuge_tube_50ml".into(),
+        ..Default::default()
+    };
+    let d = execute_procedure(&mut hand, Some(&bank), &cfg, &lib, &open, &mut |_, _| {}).unwrap();
+    assert_eq!(d.success, Some(true), "{:?}", d.reasons);
+    {
+        let b = bank.lock().unwrap();
+        let w = b.world(cfg.spec.first_id).unwrap();
+        eprintln!("after open: {:?}", w.parts[1]);
+    }
+    let close = ProcedureRequest {
+        object: "centrifuge_tube_50ml".into(),
+        reverse: true,
+        params: [("lift_mm".to_string(), 0.0)].into_iter().collect(),
+        success: Some(vec![Criterion {
+            part: "cap".into(),
+            quantity: "turns".into(),
+            min: None,
+            max: Some(SEATED_TURNS),
+            means: "cap seated".into(),
+        }]),
+        ..Default::default()
+    };
+    let d = execute_procedure(&mut hand, Some(&bank), &cfg, &lib, &close, &mut |_, _| {}).unwrap();
+    let b = bank.lock().unwrap();
+    let w = b.world(cfg.spec.first_id).unwrap();
+    eprintln!("after close: {:?}", w.parts[1]);
+    assert_eq!(d.success, Some(true), "{:?}", d.reasons);
+    assert!(!w.parts[1].detached && w.lifted && !w.dropped);
+}

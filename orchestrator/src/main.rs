@@ -1,8 +1,10 @@
-//! `orchestrator`: the command line of the orchestrator. For now the arm adapters:
+//! `orchestrator`: the command line of the orchestrator.
 //!
-//! - `orchestrator arm fk --embodiment FILE --arm NAME --joints q1,...,q7`: flange and hand poses;
-//! - `orchestrator arm ik --embodiment FILE --arm NAME --pose x,y,z,qw,qx,qy,qz`: joints, or why not;
-//! - `orchestrator arm check --embodiment FILE --workstation FILE`: every object's approach.
+//! - `orchestrator demo`: two simulated hand agents and the bimanual protocol, on loopback;
+//! - `orchestrator run PROTOCOL --embodiment FILE --deployment FILE`: agents already running;
+//! - `orchestrator check PROTOCOL --embodiment FILE`: validate and predict, no motion;
+//! - `orchestrator agents`: live agents and their state;
+//! - `orchestrator arm fk|ik|check`: the arm adapters.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -30,6 +32,63 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the bimanual transfer on two simulated hand agents (separate processes, zenoh peers on
+    /// loopback): open the tube || prepare the pipette -> position the arms -> dispense -> close.
+    Demo {
+        /// Protocol file (default: the bimanual transfer).
+        #[arg(long)]
+        protocol: Option<PathBuf>,
+        /// Embodiment (default: humanoid); its workstation is workstations/<name>-bench.toml.
+        #[arg(long)]
+        embodiment: Option<PathBuf>,
+        #[arg(long)]
+        workstation: Option<PathBuf>,
+        /// Robot seconds per wall second for the simulated hands and arms.
+        #[arg(long, default_value_t = 10.0)]
+        time_scale: f64,
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+        /// The hand-agent binary (default: next to this one).
+        #[arg(long)]
+        agent_bin: Option<PathBuf>,
+        /// Where run records go.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+    },
+    /// Run a protocol on agents that are already running (possibly on other computers).
+    Run {
+        protocol: PathBuf,
+        #[arg(long)]
+        embodiment: PathBuf,
+        #[arg(long)]
+        workstation: Option<PathBuf>,
+        #[arg(long)]
+        deployment: PathBuf,
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+    },
+    /// Validate a protocol and print its predicted timeline; nothing moves.
+    Check {
+        protocol: PathBuf,
+        #[arg(long)]
+        embodiment: PathBuf,
+        #[arg(long)]
+        workstation: Option<PathBuf>,
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+    },
+    /// List live hand agents and their state.
+    Agents {
+        #[arg(long)]
+        deployment: Option<PathBuf>,
+        /// Zenoh endpoints to connect to (repeatable; instead of a deployment).
+        #[arg(long)]
+        connect: Vec<String>,
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+    },
     /// Arm kinematics and approach planning for an embodiment.
     Arm {
         #[command(subcommand)]
@@ -109,8 +168,306 @@ fn parse_joints(s: &str) -> Result<Vec<f64>> {
         .collect()
 }
 
+/// Loads everything a protocol is checked against.
+struct Loaded {
+    emb: Embodiment,
+    ws: Workstation,
+    lib: Library,
+    hands: std::collections::BTreeMap<String, HandConfig>,
+}
+
+fn load_all(embodiment: &Path, workstation: Option<&Path>, config_dir: &Path) -> Result<Loaded> {
+    let mut hands = std::collections::BTreeMap::new();
+    for e in std::fs::read_dir(config_dir.join("hands"))? {
+        let p = e?.path();
+        if p.extension().is_some_and(|x| x == "toml")
+            && !p.to_string_lossy().ends_with(".calibration.toml")
+        {
+            let c = HandConfig::load(&p)?;
+            hands.insert(c.spec.name.clone(), c);
+        }
+    }
+    let names: Vec<String> = hands.keys().cloned().collect();
+    let emb = Embodiment::load(embodiment, &names)?;
+    let first = hands.values().next().context("no hand configs")?;
+    let lib = Library::load(config_dir, &first.spec)?;
+    let ws_file = match workstation {
+        Some(w) => w.to_path_buf(),
+        None => config_dir.join(format!("workstations/{}-bench.toml", emb.name)),
+    };
+    let ws = Workstation::load(&ws_file, &emb, &lib.objects)?;
+    Ok(Loaded {
+        emb,
+        ws,
+        lib,
+        hands,
+    })
+}
+
+fn protocol(file: &Path, l: &Loaded) -> Result<orchestrator::dag::Protocol> {
+    let ctx = orchestrator::dag::Context {
+        embodiment: &l.emb,
+        workstation: &l.ws,
+        library: &l.lib,
+        hands: &l.hands,
+    };
+    Ok(orchestrator::dag::Protocol::load(file, &ctx)?)
+}
+
+fn print_plan(p: &orchestrator::dag::Protocol) {
+    println!("protocol `{}`: {} nodes", p.name, p.nodes.len());
+    println!(
+        "{:<18} {:>9} {:>9} {:>9}  holds",
+        "node", "start s", "dur s", "end s"
+    );
+    for (i, n) in p.nodes.iter().enumerate() {
+        let crit = if p.critical_path.contains(&n.id) {
+            " *"
+        } else {
+            ""
+        };
+        println!(
+            "{:<18} {:>9.1} {:>9.1} {:>9.1}  {}{crit}",
+            n.id,
+            p.predicted_start[i],
+            n.predicted_s,
+            p.predicted_start[i] + n.predicted_s,
+            n.holds.iter().cloned().collect::<Vec<_>>().join(" ")
+        );
+    }
+    println!(
+        "predicted makespan {:.1} s (critical path *: {}); one after another {:.1} s",
+        p.predicted_makespan_s,
+        p.critical_path.join(" -> "),
+        p.serial_s
+    );
+}
+
+fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
+    println!();
+    println!(
+        "{:<18} {:>9} {:>9} {:>9}  result",
+        "node", "start s", "end s", "pred s"
+    );
+    for n in &s.nodes {
+        let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+        println!(
+            "{:<18} {:>9} {:>9} {:>9.1}  {}{}",
+            n.id,
+            f(n.start_s),
+            f(n.end_s),
+            n.predicted_s,
+            n.status,
+            n.reason
+                .as_ref()
+                .map(|r| format!(": {r}"))
+                .unwrap_or_default()
+        );
+    }
+    println!(
+        "makespan {:.1} s, predicted critical path {:.1} s, ratio {:.3}; one after another {:.1} s; wall {:.1} s at {}x",
+        s.makespan_s, s.predicted_makespan_s, s.makespan_over_critical_path, s.serial_s, s.wall_s, s.time_scale
+    );
+    println!("record: {}", dir.display());
+    match &s.reason {
+        None => println!("run `{}` succeeded", s.run),
+        Some(r) => println!("run `{}` FAILED: {r}", s.run),
+    }
+}
+
+fn run_id(protocol: &str) -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    format!("{protocol}-{}-{}", t.as_secs(), std::process::id())
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
+}
+
+async fn execute_on(
+    zenoh: &hand_agent::agent::ZenohOptions,
+    proto: orchestrator::dag::Protocol,
+    emb: &Embodiment,
+    runs_dir: &Path,
+    time_scale: f64,
+    discovery_s: f64,
+) -> Result<orchestrator::exec::Summary> {
+    let session = zenoh::open(zenoh.config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let id = run_id(&proto.name);
+    let record = std::sync::Arc::new(orchestrator::record::Record::create(runs_dir, &id)?);
+    let opts = orchestrator::exec::RunOptions {
+        run_id: id,
+        time_scale,
+        discovery_timeout: std::time::Duration::from_secs_f64(discovery_s),
+        live: true,
+    };
+    let dir = record.dir.clone();
+    let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
+    let _ = session.close().await;
+    print_summary(&s, &dir);
+    Ok(s)
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Demo {
+            protocol: pfile,
+            embodiment,
+            workstation,
+            time_scale,
+            config_dir,
+            agent_bin,
+            runs_dir,
+        } => {
+            let emb_file =
+                embodiment.unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml"));
+            let l = load_all(&emb_file, workstation.as_deref(), &config_dir)?;
+            let pfile =
+                pfile.unwrap_or_else(|| config_dir.join("protocols/bimanual-transfer.toml"));
+            println!(
+                "checking {} on `{}` (every hand node simulated once) ...",
+                pfile.display(),
+                l.emb.name
+            );
+            let proto = protocol(&pfile, &l)?;
+            print_plan(&proto);
+            let bin = orchestrator::demo::agent_binary(agent_bin.as_deref())?;
+            let mut agents = vec![];
+            for arm in &l.emb.arms {
+                let cfg = &l.hands[&arm.hand];
+                println!(
+                    "starting hand agent `{}` (simulated, {time_scale}x) ...",
+                    arm.hand
+                );
+                agents.push(orchestrator::demo::spawn_agent(
+                    &bin,
+                    &arm.hand,
+                    &cfg.file,
+                    &config_dir,
+                    time_scale,
+                    std::time::Duration::from_secs(60),
+                )?);
+            }
+            let zenoh = hand_agent::agent::ZenohOptions {
+                connect: agents.iter().map(|a| a.endpoint.clone()).collect(),
+                ..Default::default()
+            };
+            println!("agents on {}", zenoh.connect.join(", "));
+            let s = runtime()?.block_on(execute_on(
+                &zenoh, proto, &l.emb, &runs_dir, time_scale, 10.0,
+            ))?;
+            drop(agents);
+            if !s.succeeded {
+                bail!("the run failed");
+            }
+        }
+        Command::Run {
+            protocol: pfile,
+            embodiment,
+            workstation,
+            deployment,
+            config_dir,
+            runs_dir,
+        } => {
+            let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
+            let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
+            let proto = protocol(&pfile, &l)?;
+            print_plan(&proto);
+            let s = runtime()?.block_on(execute_on(
+                &dep.zenoh,
+                proto,
+                &l.emb,
+                &runs_dir,
+                dep.time_scale,
+                dep.discovery_timeout_s,
+            ))?;
+            if !s.succeeded {
+                bail!("the run failed");
+            }
+        }
+        Command::Check {
+            protocol: pfile,
+            embodiment,
+            workstation,
+            config_dir,
+        } => {
+            let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
+            let proto = protocol(&pfile, &l)?;
+            print_plan(&proto);
+            println!("protocol `{}` is valid on `{}`", proto.name, l.emb.name);
+        }
+        Command::Agents {
+            deployment,
+            connect,
+            config_dir,
+        } => {
+            let zenoh = match deployment {
+                Some(d) => orchestrator::deploy::Deployment::load(&d, &config_dir)?.zenoh,
+                None => hand_agent::agent::ZenohOptions {
+                    connect,
+                    ..Default::default()
+                },
+            };
+            runtime()?.block_on(async {
+                let session = zenoh::open(zenoh.config()?)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+                tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+                let replies = session
+                    .liveliness()
+                    .get(tasks::protocol::ALL_HANDS_ALIVE)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+                let mut hands = vec![];
+                while let Ok(r) = replies.recv_async().await {
+                    if let Ok(s) = r.result() {
+                        let k = s.key_expr().as_str();
+                        hands.push(
+                            k.trim_start_matches("cartesian/v1/hand/")
+                                .trim_end_matches("/alive")
+                                .to_string(),
+                        );
+                    }
+                }
+                if hands.is_empty() {
+                    println!("no live hand agents");
+                }
+                for h in hands {
+                    let msg = tasks::protocol::ToAgent {
+                        version: tasks::protocol::VERSION,
+                        id: "agents".into(),
+                        run: None,
+                        command: tasks::protocol::Command::Status,
+                    };
+                    match orchestrator::exec::command(
+                        &session,
+                        &h,
+                        &msg,
+                        std::time::Duration::from_secs(2),
+                    )
+                    .await
+                    {
+                        Ok(r) => {
+                            let st = r
+                                .state
+                                .map(|s| serde_json::to_string(&s).unwrap_or_default())
+                                .unwrap_or_default();
+                            println!("{h}: {st}");
+                        }
+                        Err(e) => println!("{h}: {e}"),
+                    }
+                }
+                let _ = session.close().await;
+                anyhow::Ok(())
+            })?;
+        }
         Command::Arm { cmd } => match cmd {
             ArmCmd::Fk {
                 embodiment: e,

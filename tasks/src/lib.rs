@@ -11,6 +11,7 @@ pub mod hand;
 pub mod object;
 pub mod primitive;
 pub mod procedure;
+pub mod protocol;
 
 pub use config::{Calibration, ConfigError, HandConfig};
 pub use hand::{HandError, HandSpec, Joint, JointRole, JOINT_COUNT};

@@ -31,6 +31,10 @@ const LIFT_MARGIN: f64 = 1.5;
 /// ... for this long; dropped if held below its weight this long.
 const LIFT_S: f64 = 0.2;
 const DROP_S: f64 = 0.1;
+/// A detached cap turned closed within this height of its seat catches the thread.
+const CAP_REST_MM: f64 = 2.0;
+/// A detached cap let go of within this height of its seat drops back onto it.
+const CAP_DROP_MM: f64 = 10.0;
 /// A thread seated within this many turns is closed.
 pub const SEATED_TURNS: f64 = 0.02;
 
@@ -54,6 +58,10 @@ pub struct PartState {
     pub travel_mm: f64,
     pub max_travel_mm: f64,
     pub detached: bool,
+    /// A detached cap carried by the aux gripper: how far above its seat it is (mm).
+    pub z_offset_mm: f64,
+    /// A detached part let go of too high above its seat: it fell off.
+    pub fallen: bool,
     /// Seconds the fingertips spent slipping on this part while driving it.
     pub slip_s: f64,
 }
@@ -127,6 +135,7 @@ impl ObjectWorld {
         let p = &self.spec.parts[i];
         let dz = match p.mechanism {
             Some(Mechanism::Linear { .. }) => self.parts[i].disp_mm,
+            Some(Mechanism::Thread { .. }) => self.parts[i].z_offset_mm,
             _ => 0.0,
         };
         [p.z_mm[0] + dz, p.z_mm[1] + dz]
@@ -145,7 +154,9 @@ impl ObjectWorld {
                 let z = self.part_z(i);
                 let overlap = band[1].min(z[1]) - band[0].max(z[0]);
                 let x = self.spec.parts[i].x_mm;
-                let gone = self.parts[i].detached && self.grips[g].is_none_or(|h| h.part != i);
+                // A detached part that fell off is gone; one let go just above its seat dropped
+                // back onto it and is still there.
+                let gone = self.parts[i].fallen && self.grips[g].is_none_or(|h| h.part != i);
                 overlap >= MIN_OVERLAP_MM && covers(q[a], x) && covers(q[b], x) && !gone
             })
             .max_by(|&i, &j| {
@@ -486,6 +497,12 @@ impl ObjectWorld {
                     ..
                 }) => {
                     let pressed = press_n <= 0.0 || press >= press_n;
+                    if st.detached && dturns < 0.0 && st.z_offset_mm.abs() <= CAP_REST_MM {
+                        // A cap held on the mouth and turned closed catches the thread again.
+                        st.detached = false;
+                        st.turns = engaged_turns;
+                        st.z_offset_mm = 0.0;
+                    }
                     if st.detached || !pressed {
                         continue;
                     }
@@ -496,6 +513,36 @@ impl ObjectWorld {
                 }
                 Some(Mechanism::Rotary { .. }) => st.turns += dturns,
                 _ => {}
+            }
+        }
+        // A detached cap in the aux gripper moves with the separation axis.
+        if let Some(h) = self.grips[1].filter(|h| h.normal_n > 0.0) {
+            let i = h.part;
+            if self.parts[i].detached
+                && matches!(self.spec.parts[i].mechanism, Some(Mechanism::Thread { .. }))
+            {
+                self.parts[i].z_offset_mm += q1[3] - q0[3];
+            }
+        }
+        // A detached cap let go of drops onto the mouth if it was just above it, else falls off.
+        for i in 0..self.parts.len() {
+            let held = self
+                .grips
+                .iter()
+                .flatten()
+                .any(|h| h.part == i && h.normal_n > 0.0);
+            let st = &mut self.parts[i];
+            if st.detached && !held && !st.fallen {
+                if st.z_offset_mm <= CAP_DROP_MM {
+                    st.z_offset_mm = 0.0;
+                } else {
+                    st.fallen = true;
+                    let name = self.spec.parts[i].name.clone();
+                    self.note(format!(
+                        "`{name}` let go of {:.0} mm above its seat: it fell off",
+                        self.parts[i].z_offset_mm
+                    ));
+                }
             }
         }
         // Linear coupling through q3.
@@ -627,6 +674,11 @@ impl ObjectWorld {
     /// Judges the trial from the world: every criterion, and the object lifted and not dropped.
     /// Returns the failure reasons (empty on success).
     pub fn judge(&self) -> Vec<String> {
+        self.judge_with(&self.spec.success)
+    }
+
+    /// [`ObjectWorld::judge`] against other criteria (a protocol node's own, e.g. "cap seated").
+    pub fn judge_with(&self, criteria: &[Criterion]) -> Vec<String> {
         let mut why = vec![];
         if !self.lifted {
             why.push("never lifted: the grasp did not hold the object's weight".to_string());
@@ -634,7 +686,7 @@ impl ObjectWorld {
         if self.dropped {
             why.push("object dropped".to_string());
         }
-        for c in &self.spec.success {
+        for c in criteria {
             if let Some(msg) = self.check(c) {
                 why.push(msg);
                 if let Some(i) = self.spec.parts.iter().position(|p| p.name == c.part) {

@@ -1,0 +1,594 @@
+//! Protocol files (`config/protocols/*.toml`) as a task DAG (petgraph), validated before anything
+//! moves, with a predicted timeline and critical path.
+//!
+//! A node is one of: a hand procedure on an object (holds its hand and the arm carrying it: the
+//! arm stays still during in-hand manipulation), an arm motion to an object's approach waypoint
+//! (holds the arm and its hand), a two-hand relative pose (holds both arms and hands), or a wait.
+//! Validation: unique ids, known dependencies, acyclic, every hand/arm/object/pair known to the
+//! embodiment and workstation, no two nodes that can run at the same time share a resource,
+//! every pose reachable, every hand node accepted by its procedure's checks and run once in a
+//! local simulation (which also gives its duration).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use arm_adapters::kinematics::{IkOptions, JointTrajectory};
+use arm_adapters::workstation::{grasp_frames, plan_pair, Workstation};
+use arm_adapters::Embodiment;
+use hand_agent::agent::{execute_procedure, ProcedureRequest};
+use hand_agent::backend;
+use hand_agent::clock::Clock;
+use nalgebra::{Isometry3, Translation3};
+use petgraph::algo::{has_path_connecting, toposort};
+use petgraph::graph::{DiGraph, NodeIndex};
+use serde::{Deserialize, Serialize};
+use tasks::config::{read, ConfigError, Source};
+use tasks::object::{Criterion, Library};
+use tasks::HandConfig;
+use toml::Spanned;
+
+/// What a node does.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Action {
+    Hand {
+        hand: String,
+        object: String,
+        procedure: Option<String>,
+        reverse: bool,
+        success: Option<Vec<Criterion>>,
+        params: BTreeMap<String, f64>,
+    },
+    Arm {
+        arm: String,
+        object: String,
+        /// "pre-grasp", "grasp" (via pre-grasp) or "lift".
+        to: String,
+    },
+    Pair {
+        pair: String,
+    },
+    Wait {
+        seconds: f64,
+    },
+    /// Open both grippers of a hand: put the object back in its holder (deliberately).
+    Release {
+        hand: String,
+    },
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Node {
+    pub id: String,
+    pub action: Action,
+    pub after: Vec<String>,
+    pub retries: u32,
+    /// Resources held while it runs ("hand:left", "arm:left").
+    pub holds: BTreeSet<String>,
+    /// Predicted duration in robot time (s).
+    pub predicted_s: f64,
+    /// Arm joint targets, for arm and pair nodes: (arm, waypoints).
+    #[serde(skip)]
+    pub arm_targets: Vec<(String, Vec<Vec<f64>>)>,
+}
+
+/// A validated protocol with its prediction.
+#[derive(Debug, Clone, Serialize)]
+pub struct Protocol {
+    pub name: String,
+    pub description: String,
+    #[serde(skip)]
+    pub file: PathBuf,
+    pub nodes: Vec<Node>,
+    /// Predicted start of each node (robot s), in node order.
+    pub predicted_start: Vec<f64>,
+    pub predicted_makespan_s: f64,
+    /// Node ids along the critical path.
+    pub critical_path: Vec<String>,
+    /// The sum of every node's duration (running them one after another).
+    pub serial_s: f64,
+    #[serde(skip)]
+    pub graph: DiGraph<usize, ()>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawProtocol {
+    name: String,
+    description: String,
+    nodes: Vec<Spanned<RawNode>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawNode {
+    id: String,
+    #[serde(default)]
+    after: Vec<String>,
+    #[serde(default)]
+    retries: u32,
+    // hand
+    #[serde(default)]
+    hand: Option<String>,
+    #[serde(default)]
+    object: Option<String>,
+    #[serde(default)]
+    procedure: Option<String>,
+    #[serde(default)]
+    reverse: bool,
+    #[serde(default)]
+    success: Option<Vec<Criterion>>,
+    #[serde(default)]
+    params: BTreeMap<String, f64>,
+    // arm
+    #[serde(default)]
+    arm: Option<String>,
+    #[serde(default)]
+    to: Option<String>,
+    // pair
+    #[serde(default)]
+    pair: Option<String>,
+    // wait
+    #[serde(default)]
+    wait_s: Option<f64>,
+    // release
+    #[serde(default)]
+    release: Option<String>,
+}
+
+/// Everything a protocol is checked against.
+pub struct Context<'a> {
+    pub embodiment: &'a Embodiment,
+    pub workstation: &'a Workstation,
+    pub library: &'a Library,
+    /// Hand configs by hand name.
+    pub hands: &'a BTreeMap<String, HandConfig>,
+}
+
+/// Why a protocol was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ProtocolError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{file}: {message}")]
+    Invalid { file: String, message: String },
+}
+
+fn invalid(file: &Path, message: impl Into<String>) -> ProtocolError {
+    ProtocolError::Invalid {
+        file: file.display().to_string(),
+        message: message.into(),
+    }
+}
+
+impl Protocol {
+    pub fn load(file: impl AsRef<Path>, ctx: &Context) -> Result<Protocol, ProtocolError> {
+        let file = file.as_ref();
+        Self::parse(&read(file)?, file, ctx)
+    }
+
+    pub fn parse(text: &str, file: &Path, ctx: &Context) -> Result<Protocol, ProtocolError> {
+        let src = Source { file, text };
+        let raw: RawProtocol = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
+        let emb = ctx.embodiment;
+        let arm_of_hand = |h: &str| {
+            emb.arms
+                .iter()
+                .find(|a| a.hand == h)
+                .map(|a| a.name.clone())
+        };
+        let mut nodes = vec![];
+        let mut ids = BTreeSet::new();
+        for rn in &raw.nodes {
+            let (span, n) = (rn.span(), rn.get_ref());
+            let err = |field: &str, msg: String| {
+                src.error(span.clone(), field, format!("node `{}`: {msg}", n.id))
+            };
+            if !ids.insert(n.id.clone()) {
+                return Err(err("id", "two nodes have this id".into()).into());
+            }
+            let kinds = [
+                n.hand.is_some(),
+                n.arm.is_some(),
+                n.pair.is_some(),
+                n.wait_s.is_some(),
+                n.release.is_some(),
+            ];
+            if kinds.iter().filter(|k| **k).count() != 1 {
+                return Err(err("hand", "a node is exactly one of: hand (+object), arm (+object, to), pair, wait_s, release (a hand)".into()).into());
+            }
+            let mut holds = BTreeSet::new();
+            let action = if let Some(h) = &n.release {
+                if !ctx.hands.contains_key(h) {
+                    return Err(err("release", format!("unknown hand `{h}`")).into());
+                }
+                let arm = arm_of_hand(h).ok_or_else(|| {
+                    err(
+                        "release",
+                        format!("no arm of embodiment `{}` carries hand `{h}`", emb.name),
+                    )
+                })?;
+                holds.insert(format!("hand:{h}"));
+                holds.insert(format!("arm:{arm}"));
+                Action::Release { hand: h.clone() }
+            } else if let Some(h) = &n.hand {
+                let object = n
+                    .object
+                    .clone()
+                    .ok_or_else(|| err("object", "a hand node needs `object`".into()))?;
+                if !ctx.hands.contains_key(h) {
+                    return Err(err("hand", format!("unknown hand `{h}`")).into());
+                }
+                let arm = arm_of_hand(h).ok_or_else(|| {
+                    err(
+                        "hand",
+                        format!("no arm of embodiment `{}` carries hand `{h}`", emb.name),
+                    )
+                })?;
+                if !ctx.library.objects.iter().any(|o| o.name == object) {
+                    return Err(err("object", format!("unknown object `{object}`")).into());
+                }
+                holds.insert(format!("hand:{h}"));
+                holds.insert(format!("arm:{arm}"));
+                Action::Hand {
+                    hand: h.clone(),
+                    object,
+                    procedure: n.procedure.clone(),
+                    reverse: n.reverse,
+                    success: n.success.clone(),
+                    params: n.params.clone(),
+                }
+            } else if let Some(a) = &n.arm {
+                let arm = emb.arm(a).ok_or_else(|| {
+                    err("arm", format!("embodiment `{}` has no arm `{a}`", emb.name))
+                })?;
+                let object = n.object.clone().ok_or_else(|| {
+                    err(
+                        "object",
+                        "an arm node needs `object` (whose approach it moves to)".into(),
+                    )
+                })?;
+                if !ctx.workstation.holders.iter().any(|h| h.object == object) {
+                    return Err(err(
+                        "object",
+                        format!(
+                            "workstation `{}` has no holder for `{object}`",
+                            ctx.workstation.name
+                        ),
+                    )
+                    .into());
+                }
+                let holder = ctx
+                    .workstation
+                    .holders
+                    .iter()
+                    .find(|h| h.object == object)
+                    .expect("just checked");
+                if let Some(ha) = &holder.arm {
+                    if ha != a {
+                        return Err(err(
+                            "arm",
+                            format!(
+                                "workstation `{}` gives `{object}` to arm `{ha}`, not `{a}`",
+                                ctx.workstation.name
+                            ),
+                        )
+                        .into());
+                    }
+                }
+                let to = n.to.clone().unwrap_or_else(|| "grasp".into());
+                if !["pre-grasp", "grasp", "lift"].contains(&to.as_str()) {
+                    return Err(err(
+                        "to",
+                        format!("`to` must be pre-grasp, grasp or lift, not `{to}`"),
+                    )
+                    .into());
+                }
+                holds.insert(format!("arm:{a}"));
+                holds.insert(format!("hand:{}", arm.hand));
+                Action::Arm {
+                    arm: a.clone(),
+                    object,
+                    to,
+                }
+            } else if let Some(p) = &n.pair {
+                let pp = ctx
+                    .workstation
+                    .pairs
+                    .iter()
+                    .find(|x| &x.name == p)
+                    .ok_or_else(|| {
+                        err(
+                            "pair",
+                            format!("workstation `{}` has no pair `{p}`", ctx.workstation.name),
+                        )
+                    })?;
+                for a in [&pp.first_arm, &pp.second_arm] {
+                    holds.insert(format!("arm:{a}"));
+                    holds.insert(format!(
+                        "hand:{}",
+                        emb.arm(a).expect("checked by the workstation").hand
+                    ));
+                }
+                Action::Pair { pair: p.clone() }
+            } else {
+                let s = n.wait_s.unwrap_or(0.0);
+                if !(s.is_finite() && s >= 0.0) {
+                    return Err(err("wait_s", "must be >= 0".into()).into());
+                }
+                Action::Wait { seconds: s }
+            };
+            nodes.push(Node {
+                id: n.id.clone(),
+                action,
+                after: n.after.clone(),
+                retries: n.retries,
+                holds,
+                predicted_s: 0.0,
+                arm_targets: vec![],
+            });
+        }
+        // The graph.
+        let mut g = DiGraph::<usize, ()>::new();
+        let idx: Vec<NodeIndex> = (0..nodes.len()).map(|i| g.add_node(i)).collect();
+        let by_id: BTreeMap<String, usize> = nodes
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (n.id.clone(), i))
+            .collect();
+        for (i, n) in nodes.iter().enumerate() {
+            for d in &n.after {
+                let j = *by_id.get(d).ok_or_else(|| {
+                    invalid(
+                        file,
+                        format!("node `{}` comes after `{d}`, which is not a node", n.id),
+                    )
+                })?;
+                g.add_edge(idx[j], idx[i], ());
+            }
+        }
+        let order = toposort(&g, None).map_err(|c| {
+            invalid(
+                file,
+                format!(
+                    "the protocol has a cycle through node `{}`",
+                    nodes[g[c.node_id()]].id
+                ),
+            )
+        })?;
+        // Resources: nodes that can run at the same time must not share one.
+        for a in 0..nodes.len() {
+            for b in a + 1..nodes.len() {
+                let ordered = has_path_connecting(&g, idx[a], idx[b], None)
+                    || has_path_connecting(&g, idx[b], idx[a], None);
+                if ordered {
+                    continue;
+                }
+                if let Some(r) = nodes[a].holds.intersection(&nodes[b].holds).next() {
+                    return Err(invalid(file, format!(
+                        "nodes `{}` and `{}` can run at the same time and both hold {}: order them with `after`",
+                        nodes[a].id, nodes[b].id, r.replace(':', " `") + "`"
+                    )));
+                }
+            }
+        }
+        let order: Vec<usize> = order.into_iter().map(|n| g[n]).collect();
+        predict(file, ctx, &mut nodes, &order)?;
+        // Timeline: earliest starts, critical path.
+        let mut start = vec![0.0; nodes.len()];
+        let mut via: Vec<Option<usize>> = vec![None; nodes.len()];
+        for &i in &order {
+            for d in &nodes[i].after {
+                let j = by_id[d];
+                let end = start[j] + nodes[j].predicted_s;
+                if end > start[i] {
+                    start[i] = end;
+                    via[i] = Some(j);
+                }
+            }
+        }
+        let (last, makespan) = (0..nodes.len())
+            .map(|i| (i, start[i] + nodes[i].predicted_s))
+            .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+        let mut path = vec![];
+        let mut cur = (!nodes.is_empty()).then_some(last);
+        while let Some(i) = cur {
+            path.push(nodes[i].id.clone());
+            cur = via[i];
+        }
+        path.reverse();
+        let serial_s = nodes.iter().map(|n| n.predicted_s).sum();
+        Ok(Protocol {
+            name: raw.name,
+            description: raw.description,
+            file: file.to_path_buf(),
+            nodes,
+            predicted_start: start,
+            predicted_makespan_s: makespan,
+            critical_path: path,
+            serial_s,
+            graph: g,
+        })
+    }
+
+    /// Indices of the nodes that depend on `i`, directly or not.
+    pub fn dependents(&self, i: usize) -> Vec<usize> {
+        let idx = |k: usize| NodeIndex::new(k);
+        (0..self.nodes.len())
+            .filter(|&k| k != i && has_path_connecting(&self.graph, idx(i), idx(k), None))
+            .collect()
+    }
+}
+
+/// Plans every arm move and runs every hand node once in a local simulation, in topological
+/// order, recording durations (robot time) and arm targets. Any refusal fails validation.
+fn predict(
+    file: &Path,
+    ctx: &Context,
+    nodes: &mut [Node],
+    order: &[usize],
+) -> Result<(), ProtocolError> {
+    let emb = ctx.embodiment;
+    let opts = IkOptions::default();
+    let mut arm_q: BTreeMap<String, Vec<f64>> = emb
+        .arms
+        .iter()
+        .map(|a| (a.name.clone(), a.home.clone()))
+        .collect();
+    // One simulated hand per hand, homed as its agent is at start.
+    struct SimHand {
+        hand: backend::AnyHand,
+        bank: Arc<Mutex<hand_agent::sim::ServoBank>>,
+    }
+    let mut sims: BTreeMap<String, SimHand> = BTreeMap::new();
+    for &i in order {
+        let n = &mut nodes[i];
+        match n.action.clone() {
+            Action::Wait { seconds } => n.predicted_s = seconds,
+            Action::Release { hand } => {
+                // Open both jaws fully (a free move at 30 mm/s from wherever they are).
+                let cfg = &ctx.hands[&hand];
+                n.predicted_s = 2.0 * cfg.spec.joints[0].max_mm / 30.0 / 2.0 + 0.1;
+                if let Some(sim) = sims.get_mut(&hand) {
+                    let t0 = sim.hand.clock().now();
+                    let moves: Vec<_> = [0usize, 4]
+                        .iter()
+                        .map(|&j| {
+                            hand_agent::control::JointMove::free(
+                                j,
+                                cfg.spec.joints[j].max_mm,
+                                30.0,
+                                300,
+                            )
+                        })
+                        .collect();
+                    sim.hand
+                        .execute(&moves)
+                        .map_err(|e| invalid(file, format!("node `{}`: {e}", n.id)))?;
+                    n.predicted_s = (sim.hand.clock().now() - t0).as_secs_f64();
+                }
+            }
+            Action::Arm { arm, object, to } => {
+                let a = emb.arm(&arm).expect("checked");
+                let holder = ctx
+                    .workstation
+                    .holders
+                    .iter()
+                    .find(|h| h.object == object)
+                    .expect("checked");
+                let obj = ctx
+                    .library
+                    .objects
+                    .iter()
+                    .find(|o| o.name == object)
+                    .expect("checked");
+                let (grasp, pre, lift) = grasp_frames(&obj.approach);
+                let g = holder.pose * grasp;
+                let pose = |name: &str| -> Isometry3<f64> {
+                    match name {
+                        "pre-grasp" => holder.pose * pre,
+                        "grasp" => g,
+                        _ => Isometry3::from_parts(
+                            Translation3::from(g.translation.vector + lift),
+                            g.rotation,
+                        ),
+                    }
+                };
+                let seq: Vec<&str> = match to.as_str() {
+                    "grasp" => vec!["pre-grasp", "grasp"],
+                    other => vec![other],
+                };
+                let mut q = arm_q[&arm].clone();
+                let mut targets = vec![];
+                let mut total = 0.0;
+                for w in seq {
+                    let s = a.chain.ik(&a.flange_target(&pose(w)), &q, &a.home, &opts).map_err(|e| {
+                        invalid(file, format!("node `{}`: arm `{arm}` cannot reach the {w} of `{object}`: {e}", n.id))
+                    })?;
+                    total += JointTrajectory::plan(&a.chain, &q, &s.q, a.speed_scale).duration_s;
+                    q = s.q;
+                    targets.push(q.clone());
+                }
+                arm_q.insert(arm.clone(), q);
+                n.predicted_s = total;
+                n.arm_targets = vec![(arm, targets)];
+            }
+            Action::Pair { pair } => {
+                let p = ctx
+                    .workstation
+                    .pairs
+                    .iter()
+                    .find(|x| x.name == pair)
+                    .expect("checked");
+                let plan = plan_pair(ctx.workstation, emb, p)
+                    .map_err(|e| invalid(file, format!("node `{}`: {e}", n.id)))?;
+                let mut longest: f64 = 0.0;
+                n.arm_targets.clear();
+                for (arm, wp) in [(&p.first_arm, &plan.first), (&p.second_arm, &plan.second)] {
+                    let a = emb.arm(arm).expect("checked");
+                    let d = JointTrajectory::plan(&a.chain, &arm_q[arm], &wp.joints, a.speed_scale)
+                        .duration_s;
+                    longest = longest.max(d);
+                    arm_q.insert(arm.clone(), wp.joints.clone());
+                    n.arm_targets.push((arm.clone(), vec![wp.joints.clone()]));
+                }
+                n.predicted_s = longest;
+            }
+            Action::Hand {
+                hand,
+                object,
+                procedure,
+                reverse,
+                success,
+                params,
+            } => {
+                let cfg = &ctx.hands[&hand];
+                if !sims.contains_key(&hand) {
+                    let cal = backend::calibration(cfg)?;
+                    let bank = Arc::new(Mutex::new(backend::sim_bank(cfg, cal.as_ref())));
+                    let mut h = backend::connect_sim(cfg, bank.clone())
+                        .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
+                    h.home()
+                        .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
+                    sims.insert(hand.clone(), SimHand { hand: h, bank });
+                }
+                let sim = sims.get_mut(&hand).expect("inserted");
+                let req = ProcedureRequest {
+                    object: object.clone(),
+                    procedure,
+                    reverse,
+                    success,
+                    params,
+                };
+                let t0 = sim.hand.clock().now();
+                let done = execute_procedure(
+                    &mut sim.hand,
+                    Some(&sim.bank),
+                    cfg,
+                    ctx.library,
+                    &req,
+                    &mut |_, _| {},
+                )
+                .map_err(|e| {
+                    invalid(
+                        file,
+                        format!("node `{}` (hand `{hand}`, `{object}`): {e}", n.id),
+                    )
+                })?;
+                if done.success != Some(true) {
+                    return Err(invalid(
+                        file,
+                        format!(
+                            "node `{}` (hand `{hand}`, `{object}`) fails in simulation: {}",
+                            n.id,
+                            done.reasons.join("; ")
+                        ),
+                    ));
+                }
+                n.predicted_s = (sim.hand.clock().now() - t0).as_secs_f64();
+            }
+        }
+    }
+    Ok(())
+}

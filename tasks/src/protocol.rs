@@ -1,0 +1,246 @@
+//! The wire protocol between the orchestrator and hand agents: key expressions and JSON payloads,
+//! versioned. Pure data (serde); the zenoh plumbing lives in the binaries.
+//!
+//! Messages are named by direction, as in dora-rs: [`ToAgent`] (commands, sent as a zenoh query
+//! to `…/hand/<name>/cmd`), [`FromAgent`] (the query's reply), [`AgentState`] (published on
+//! `…/hand/<name>/state` at the control rate) and [`AgentEvent`] (published on
+//! `…/hand/<name>/event`). Every message carries [`VERSION`]; a peer speaking another version is
+//! refused with an error that says both versions.
+
+use serde::{Deserialize, Serialize};
+
+use crate::object::Criterion;
+use crate::JOINT_COUNT;
+
+/// Protocol version of every message.
+pub const VERSION: u32 = 1;
+
+/// Root of every key expression.
+pub const ROOT: &str = "cartesian/v1";
+
+/// Liveliness token of a hand agent.
+pub fn hand_alive(hand: &str) -> String {
+    format!("{ROOT}/hand/{hand}/alive")
+}
+/// Queryable serving a hand's commands.
+pub fn hand_cmd(hand: &str) -> String {
+    format!("{ROOT}/hand/{hand}/cmd")
+}
+/// A hand's state stream.
+pub fn hand_state(hand: &str) -> String {
+    format!("{ROOT}/hand/{hand}/state")
+}
+/// A hand's events.
+pub fn hand_event(hand: &str) -> String {
+    format!("{ROOT}/hand/{hand}/event")
+}
+/// Every hand agent's liveliness token.
+pub const ALL_HANDS_ALIVE: &str = "cartesian/v1/hand/*/alive";
+/// Liveliness token of an orchestrator run.
+pub fn orchestrator_alive(run: &str) -> String {
+    format!("{ROOT}/orchestrator/{run}/alive")
+}
+
+/// A command to a hand agent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ToAgent {
+    pub version: u32,
+    /// Chosen by the sender; echoed in the reply and in the events it causes.
+    pub id: String,
+    /// The orchestrator run that sends it (its liveliness is watched while the command runs).
+    #[serde(default)]
+    pub run: Option<String>,
+    pub command: Command,
+}
+
+/// What a hand agent can be asked to do.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Command {
+    /// Run an object's procedure (or another procedure of the same category) to the end.
+    /// Replies when it is accepted; progress and the verdict come as events.
+    RunProcedure {
+        object: String,
+        #[serde(default)]
+        procedure: Option<String>,
+        #[serde(default)]
+        reverse: bool,
+        /// Criteria judged from the world afterwards (default: the object's own).
+        #[serde(default)]
+        success: Option<Vec<Criterion>>,
+        /// Scalar parameter overrides (checked against the procedure's kinds and the hand).
+        #[serde(default)]
+        params: std::collections::BTreeMap<String, f64>,
+    },
+    /// Move one joint (mm, mm/s, effort 0..1000).
+    Move {
+        joint: usize,
+        target_mm: f64,
+        speed_mm_s: f64,
+        effort: u16,
+    },
+    Home,
+    /// Keep every standing order (the default when idle).
+    Hold,
+    /// Open a gripper's jaw to its maximum: the only command that lets go of an object.
+    Release {
+        gripper: String,
+    },
+    /// Finish no further steps; keep every grasp.
+    Stop,
+    Status,
+}
+
+/// The reply to a command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FromAgent {
+    pub version: u32,
+    pub id: String,
+    pub hand: String,
+    pub ok: bool,
+    #[serde(default)]
+    pub error: Option<String>,
+    #[serde(default)]
+    pub state: Option<AgentState>,
+}
+
+/// Published at the control rate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentState {
+    pub version: u32,
+    pub hand: String,
+    /// Hand time (s) on the agent's clock.
+    pub t_s: f64,
+    pub homed: bool,
+    pub q_mm: [f64; JOINT_COUNT],
+    pub speed_mm_s: [f64; JOINT_COUNT],
+    /// Effort limit of each joint's standing order (0..1000).
+    pub effort: [u16; JOINT_COUNT],
+    /// Joints whose last move ended in contact (their standing order is a bounded bite).
+    pub contact: [bool; JOINT_COUNT],
+    /// What the agent is doing: "idle", "running <node>", "stopped", "fault".
+    pub activity: String,
+    /// Current procedure step (file:line), if any.
+    #[serde(default)]
+    pub step: Option<String>,
+    /// The object in the hand (simulated backends: whether the world says it is held).
+    #[serde(default)]
+    pub holding: Option<String>,
+    #[serde(default)]
+    pub fault: Option<String>,
+}
+
+/// Something that happened.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentEvent {
+    pub version: u32,
+    pub hand: String,
+    pub t_s: f64,
+    /// Increases by one per event of this agent.
+    pub seq: u64,
+    /// The command that caused it.
+    #[serde(default)]
+    pub id: Option<String>,
+    pub event: Event,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Event {
+    StepStarted {
+        step: String,
+    },
+    StepFinished {
+        step: String,
+    },
+    Measurement {
+        name: String,
+        value: f64,
+    },
+    /// The command's work is over. `success` is the simulated world's verdict where there is one
+    /// (None on hardware: completed, not verified).
+    Finished {
+        success: Option<bool>,
+        reasons: Vec<String>,
+        hand_s: f64,
+    },
+    Failed {
+        reason: String,
+    },
+    Fault {
+        reason: String,
+    },
+    /// Stopped (a stop command, or the commanding orchestrator went away); grasps kept.
+    Stopped {
+        reason: String,
+    },
+}
+
+/// Why a payload was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WireError {
+    #[error("protocol version {got}, this peer speaks {VERSION}")]
+    Version { got: u32 },
+    #[error("malformed message: {0}")]
+    Malformed(String),
+}
+
+/// Parses a message, checking the version before anything else.
+pub fn decode<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
+    #[derive(Deserialize)]
+    struct V {
+        version: Option<u32>,
+    }
+    let v: V = serde_json::from_slice(bytes).map_err(|e| WireError::Malformed(e.to_string()))?;
+    match v.version {
+        Some(VERSION) => {
+            serde_json::from_slice(bytes).map_err(|e| WireError::Malformed(e.to_string()))
+        }
+        Some(got) => Err(WireError::Version { got }),
+        None => Err(WireError::Malformed("no `version` field".into())),
+    }
+}
+
+/// Encodes a message as JSON.
+pub fn encode<T: Serialize>(m: &T) -> Vec<u8> {
+    serde_json::to_vec(m).expect("protocol types always serialise")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commands_round_trip_and_other_versions_are_refused() {
+        let m = ToAgent {
+            version: VERSION,
+            id: "n1".into(),
+            run: Some("r".into()),
+            command: Command::RunProcedure {
+                object: "centrifuge_tube_50ml".into(),
+                procedure: None,
+                reverse: false,
+                success: None,
+                params: Default::default(),
+            },
+        };
+        let b = encode(&m);
+        assert_eq!(decode::<ToAgent>(&b).unwrap(), m);
+        let s = String::from_utf8(b)
+            .unwrap()
+            .replace("\"version\":1", "\"version\":2");
+        assert_eq!(
+            decode::<ToAgent>(s.as_bytes()).unwrap_err(),
+            WireError::Version { got: 2 }
+        );
+        assert!(matches!(
+            decode::<ToAgent>(b"{]"),
+            Err(WireError::Malformed(_))
+        ));
+        assert!(matches!(
+            decode::<ToAgent>(br#"{"version":1,"id":"x","command":{"kind":"dance"}}"#),
+            Err(WireError::Malformed(_))
+        ));
+    }
+}
