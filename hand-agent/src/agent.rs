@@ -588,8 +588,15 @@ pub async fn run_agent(
                     }
                 };
                 hand.set_abort(shared.abort.clone(), shared.abort_reason.clone());
-                let (sh, o) = (shared.clone(), out.clone());
+                let (sh, o, world) = (shared.clone(), out.clone(), bank.clone());
+                let first_id = cfg.spec.first_id;
                 hand.set_tick_hook(Box::new(move |s: &Snapshot| {
+                    // What the simulated world says is held, every tick.
+                    let holding = world.as_ref().and_then(|b| {
+                        let b = b.lock().unwrap();
+                        let w = b.world(first_id)?;
+                        (w.lifted && !w.dropped).then(|| w.spec.name.clone())
+                    });
                     let st = {
                         let mut st = sh.state.lock().unwrap();
                         st.t_s = s.t.as_secs_f64();
@@ -600,6 +607,9 @@ pub async fn run_agent(
                         st.speed_mm_s = s.speed_mm_s;
                         st.effort = std::array::from_fn(|j| s.orders[j].effort);
                         st.contact = s.contact;
+                        if world.is_some() {
+                            st.holding = holding;
+                        }
                         st.clone()
                     };
                     let _ = o.send(Out::State(st));
