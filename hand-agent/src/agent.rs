@@ -470,14 +470,14 @@ impl Control {
     }
 }
 
-fn build_hand(
-    opts: &AgentOptions,
-    cfg: &HandConfig,
-) -> anyhow::Result<(
+/// A connected hand, the simulated bank behind it (if any) and the emulator serving it (if any).
+type Built = (
     AnyHand,
     Option<Arc<Mutex<ServoBank>>>,
     Option<EmulatorThread>,
-)> {
+);
+
+fn build_hand(opts: &AgentOptions, cfg: &HandConfig) -> anyhow::Result<Built> {
     let cal = backend::calibration(cfg)?;
     Ok(match &opts.backend {
         Backend::Sim => {
@@ -690,6 +690,15 @@ pub async fn run_agent(
         });
     }
 
+    let ping = session
+        .declare_queryable(protocol::hand_ping(&name))
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    tokio::spawn(async move {
+        while let Ok(q) = ping.recv_async().await {
+            let _ = q.reply(q.key_expr().clone(), Vec::<u8>::new()).await;
+        }
+    });
     let queryable = session
         .declare_queryable(protocol::hand_cmd(&name))
         .await

@@ -26,6 +26,10 @@ pub fn hand_alive(hand: &str) -> String {
 pub fn hand_cmd(hand: &str) -> String {
     format!("{ROOT}/hand/{hand}/cmd")
 }
+/// A bare ping queryable (empty reply): the raw round-trip baseline for benchmarks and probes.
+pub fn hand_ping(hand: &str) -> String {
+    format!("{ROOT}/hand/{hand}/ping")
+}
 /// A hand's state stream.
 pub fn hand_state(hand: &str) -> String {
     format!("{ROOT}/hand/{hand}/state")

@@ -12,15 +12,30 @@ use system_tests::{bin, repo, temp_path, Proc};
 use tasks::protocol::{self, AgentState, FromAgent};
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 /// Starts `hand-agent run` for `hand` and waits for "ready".
 fn agent(hand: &str, port: u16, scale: f64) -> Proc {
     let mut child = Command::new(bin("hand-agent"))
         .current_dir(repo())
-        .args(["run", "--hand", hand, "--config", &format!("config/hands/{hand}.toml")])
-        .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--time-scale", &scale.to_string()])
+        .args([
+            "run",
+            "--hand",
+            hand,
+            "--config",
+            &format!("config/hands/{hand}.toml"),
+        ])
+        .args([
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--time-scale",
+            &scale.to_string(),
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -41,7 +56,10 @@ fn agent(hand: &str, port: u16, scale: f64) -> Proc {
 
 fn deployment(ports: &[u16]) -> std::path::PathBuf {
     let f = temp_path(&format!("deploy-{}.toml", ports[0]));
-    let connect: Vec<String> = ports.iter().map(|p| format!("\"tcp/127.0.0.1:{p}\"")).collect();
+    let connect: Vec<String> = ports
+        .iter()
+        .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
+        .collect();
     std::fs::write(
         &f,
         format!(
@@ -54,11 +72,17 @@ fn deployment(ports: &[u16]) -> std::path::PathBuf {
 }
 
 fn session(port: u16) -> (tokio::runtime::Runtime, zenoh::Session) {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
     let s = rt.block_on(async {
         let mut c = zenoh::Config::default();
-        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]")).unwrap();
-        c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
+            .unwrap();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
         zenoh::open(c).await.unwrap()
     });
     (rt, s)
@@ -74,20 +98,46 @@ fn the_demo_runs_the_bimanual_transfer_and_succeeds() {
         .output()
         .unwrap();
     let s = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{s}\n{}", String::from_utf8_lossy(&out.stderr));
-    for node in ["open_tube", "prepare_pipette", "position", "dispense", "close_tube"] {
-        assert!(s.contains(&format!("done   {node}")), "{node} missing in\n{s}");
+    assert!(
+        out.status.success(),
+        "{s}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for node in [
+        "open_tube",
+        "prepare_pipette",
+        "position",
+        "dispense",
+        "close_tube",
+    ] {
+        assert!(
+            s.contains(&format!("done   {node}")),
+            "{node} missing in\n{s}"
+        );
     }
     assert!(s.contains("succeeded"), "{s}");
     // The run record.
-    let dir = std::fs::read_dir(&runs).unwrap().next().unwrap().unwrap().path();
-    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["succeeded"], true);
     let ratio = summary["makespan_over_critical_path"].as_f64().unwrap();
-    assert!(ratio > 0.95 && ratio < 1.10, "makespan / critical path = {ratio}");
+    assert!(
+        ratio > 0.95 && ratio < 1.10,
+        "makespan / critical path = {ratio}"
+    );
     let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
     assert!(events.lines().count() > 50);
-    assert!(events.contains("\"measurement\"") || events.contains("Measurement") || events.contains("cap_radius"));
+    assert!(
+        events.contains("\"measurement\"")
+            || events.contains("Measurement")
+            || events.contains("cap_radius")
+    );
     std::fs::remove_dir_all(&runs).unwrap();
 }
 
@@ -98,12 +148,20 @@ fn killing_an_agent_mid_run_fails_the_run_and_the_other_hand_keeps_its_grasp() {
     let _right = agent("right", pr, 10.0);
     // Watch the right hand's own state stream.
     let (rt, sess) = session(pr);
-    let states = rt.block_on(async { sess.declare_subscriber(protocol::hand_state("right")).await }).unwrap();
+    let states = rt
+        .block_on(async { sess.declare_subscriber(protocol::hand_state("right")).await })
+        .unwrap();
     let dep = deployment(&[pl, pr]);
     let runs = temp_path("runs-kill");
     let mut orch = Command::new(bin("orchestrator"))
         .current_dir(repo())
-        .args(["run", "config/protocols/bimanual-transfer.toml", "--embodiment", "config/embodiments/humanoid.toml", "--deployment"])
+        .args([
+            "run",
+            "config/protocols/bimanual-transfer.toml",
+            "--embodiment",
+            "config/embodiments/humanoid.toml",
+            "--deployment",
+        ])
         .arg(&dep)
         .arg("--runs-dir")
         .arg(&runs)
@@ -147,9 +205,18 @@ fn killing_an_agent_mid_run_fails_the_run_and_the_other_hand_keeps_its_grasp() {
     let st = last.expect("state stream");
     assert_eq!(st.activity, "stopped", "{st:?}");
     assert_eq!(st.holding.as_deref(), Some("pipette_single"), "{st:?}");
-    assert!(st.effort[0] > 0 && st.contact[0], "base jaw still squeezing: {st:?}");
-    let summary_dir = std::fs::read_dir(&runs).unwrap().next().unwrap().unwrap().path();
-    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(summary_dir.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        st.effort[0] > 0 && st.contact[0],
+        "base jaw still squeezing: {st:?}"
+    );
+    let summary_dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(summary_dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["succeeded"], false);
     assert!(summary["reason"].as_str().unwrap().contains("lost"));
     let _ = std::fs::remove_dir_all(&runs);
@@ -174,10 +241,22 @@ fn a_command_in_another_protocol_version_is_refused_and_a_hand_cannot_be_claimed
         protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
     });
     assert!(!reply.ok);
-    assert!(reply.error.as_deref().unwrap().contains("protocol version 99, this peer speaks 1"), "{reply:?}");
+    assert!(
+        reply
+            .error
+            .as_deref()
+            .unwrap()
+            .contains("protocol version 99, this peer speaks 1"),
+        "{reply:?}"
+    );
     // Garbage is dropped with an error reply, never acted on.
     let reply: FromAgent = rt.block_on(async {
-        let r = sess.get(protocol::hand_cmd("left")).payload("{not json").timeout(Duration::from_secs(3)).await.unwrap();
+        let r = sess
+            .get(protocol::hand_cmd("left"))
+            .payload("{not json")
+            .timeout(Duration::from_secs(3))
+            .await
+            .unwrap();
         let r = r.recv_async().await.unwrap();
         protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
     });
@@ -186,7 +265,16 @@ fn a_command_in_another_protocol_version_is_refused_and_a_hand_cannot_be_claimed
     // A second agent for the same hand, connected to the first, is refused.
     let out = Command::new(bin("hand-agent"))
         .current_dir(repo())
-        .args(["run", "--hand", "left", "--config", "config/hands/left.toml", "--no-home", "--connect", &format!("tcp/127.0.0.1:{p}")])
+        .args([
+            "run",
+            "--hand",
+            "left",
+            "--config",
+            "config/hands/left.toml",
+            "--no-home",
+            "--connect",
+            &format!("tcp/127.0.0.1:{p}"),
+        ])
         .output()
         .unwrap();
     assert!(!out.status.success());
@@ -206,28 +294,49 @@ fn check(protocol_text: &str, extra: &[&str]) -> (bool, String) {
         .output()
         .unwrap();
     let _ = std::fs::remove_file(&f);
-    (out.status.success(), String::from_utf8_lossy(&out.stderr).to_string())
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
 }
 
 #[test]
 fn validation_refuses_bad_protocols_with_clear_messages() {
-    let base = std::fs::read_to_string(repo().join("config/protocols/bimanual-transfer.toml")).unwrap();
+    let base =
+        std::fs::read_to_string(repo().join("config/protocols/bimanual-transfer.toml")).unwrap();
     let (ok, _) = check(&base, &[]);
     assert!(ok);
     // A cycle.
-    let t = base.replacen("id = \"approach_tube\"\narm = \"left\"", "id = \"approach_tube\"\nafter = [\"close_tube\"]\narm = \"left\"", 1);
+    let t = base.replacen(
+        "id = \"approach_tube\"\narm = \"left\"",
+        "id = \"approach_tube\"\nafter = [\"close_tube\"]\narm = \"left\"",
+        1,
+    );
     let (ok, e) = check(&t, &[]);
     assert!(!ok && e.contains("cycle"), "{e}");
     // Two nodes that can run at the same time on one hand.
-    let t = base.replace("after = [\"approach_pipette\"]", "after = []").replace("hand = \"right\"\nobject = \"pipette_single\"\nprocedure = \"pipette_prepare\"", "hand = \"left\"\nobject = \"pipette_single\"\nprocedure = \"pipette_prepare\"");
+    let t = base
+        .replace("after = [\"approach_pipette\"]", "after = []")
+        .replace(
+            "hand = \"right\"\nobject = \"pipette_single\"\nprocedure = \"pipette_prepare\"",
+            "hand = \"left\"\nobject = \"pipette_single\"\nprocedure = \"pipette_prepare\"",
+        );
     let (ok, e) = check(&t, &[]);
-    assert!(!ok && e.contains("can run at the same time") && e.contains("`left`"), "{e}");
+    assert!(
+        !ok && e.contains("can run at the same time") && e.contains("`left`"),
+        "{e}"
+    );
     // An unknown object.
-    let t = base.replacen("object = \"centrifuge_tube_50ml\"", "object = \"centrifuge_tube_5ml\"", 1);
+    let t = base.replacen(
+        "object = \"centrifuge_tube_50ml\"",
+        "object = \"centrifuge_tube_5ml\"",
+        1,
+    );
     let (ok, e) = check(&t, &[]);
     assert!(!ok && e.contains("centrifuge_tube_5ml"), "{e}");
     // An unreachable pose: the tube's holder moved out of the left arm's reach.
-    let ws = std::fs::read_to_string(repo().join("config/workstations/humanoid-bench.toml")).unwrap();
+    let ws =
+        std::fs::read_to_string(repo().join("config/workstations/humanoid-bench.toml")).unwrap();
     let i = ws.find("object = \"centrifuge_tube_50ml\"").unwrap();
     let j = i + ws[i..].find("xyz_m = [").unwrap();
     let k = j + ws[j..].find(']').unwrap() + 1;
@@ -236,9 +345,15 @@ fn validation_refuses_bad_protocols_with_clear_messages() {
     std::fs::write(&wf, far).unwrap();
     let (ok, e) = check(&base, &["--workstation", &wf.to_string_lossy()]);
     let _ = std::fs::remove_file(&wf);
-    assert!(!ok && e.contains("cannot reach") && e.contains("centrifuge_tube_50ml"), "{e}");
+    assert!(
+        !ok && e.contains("cannot reach") && e.contains("centrifuge_tube_50ml"),
+        "{e}"
+    );
     // A parameter out of range.
-    let t = base.replace("params = { lift_mm = 0.0 }", "params = { cap_effort = 2000.0 }");
+    let t = base.replace(
+        "params = { lift_mm = 0.0 }",
+        "params = { cap_effort = 2000.0 }",
+    );
     let (ok, e) = check(&t, &[]);
     assert!(!ok && e.contains("cap_effort"), "{e}");
     // A malformed file names its line and field.

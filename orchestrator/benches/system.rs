@@ -1,0 +1,262 @@
+//! System benchmark across real processes on loopback:
+//! 1. command round trip orchestrator -> agent -> reply (a `status` command, JSON both ways),
+//!    p50/p99, next to a raw zenoh get on the same agent's bare ping queryable (baseline);
+//! 2. the bimanual protocol's makespan against its predicted critical path and against running
+//!    the nodes one after another;
+//! 3. time from killing one agent to the run aborted with the other hand told to hold;
+//! 4. resident memory of an agent and of the orchestrator.
+//!
+//! `cargo bench -p orchestrator --bench system`; `BENCH_N` sets the round trips (default 2000).
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use tasks::protocol::{self, ToAgent, VERSION};
+
+fn target_bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let mut dir = exe.parent().unwrap().to_path_buf();
+    if dir.file_name().is_some_and(|n| n == "deps") {
+        dir = dir.parent().unwrap().to_path_buf();
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(&root)
+        .args(["build", "--quiet", "-p", name, "--bin", name]);
+    if dir.file_name().is_some_and(|n| n == "release") {
+        cmd.arg("--release");
+    }
+    assert!(cmd.status().unwrap().success());
+    dir.join(name)
+}
+
+struct Kill(Child);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn agent(bin: &Path, hand: &str, port: u16) -> Kill {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut c = Command::new(bin)
+        .current_dir(&root)
+        .args([
+            "run",
+            "--hand",
+            hand,
+            "--config",
+            &format!("config/hands/{hand}.toml"),
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--time-scale",
+            "10",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(c.stdout.take().unwrap()).lines();
+    while let Some(Ok(l)) = lines.next() {
+        if l.contains("ready") {
+            break;
+        }
+    }
+    std::thread::spawn(move || for _ in lines {});
+    Kill(c)
+}
+
+fn rss_kb(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse().ok()))
+        })
+        .unwrap_or(0)
+}
+
+fn pct(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p) as usize]
+}
+
+fn summary(runs: &Path) -> serde_json::Value {
+    let dir = std::fs::read_dir(runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+fn main() {
+    let n: usize = std::env::var("BENCH_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2000);
+    let hand_agent = target_bin("hand-agent");
+    let orch = target_bin("orchestrator");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+
+    // 1. Round trips.
+    let p = free_port();
+    let a = agent(&hand_agent, "left", p);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let (mut cmd_us, mut raw_us) = rt.block_on(async {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{p}\"]"))
+            .unwrap();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        let s = zenoh::open(c).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let msg = ToAgent {
+            version: VERSION,
+            id: "bench".into(),
+            run: None,
+            command: protocol::Command::Status,
+        };
+        let (mut cmd, mut raw) = (vec![], vec![]);
+        for i in 0..n + 100 {
+            // Interleaved, so both see the same machine state.
+            let t = Instant::now();
+            let r = orchestrator::exec::command(&s, "left", &msg, Duration::from_secs(2))
+                .await
+                .unwrap();
+            assert!(r.ok);
+            let dc = t.elapsed().as_secs_f64() * 1e6;
+            let t = Instant::now();
+            let replies = s
+                .get(protocol::hand_ping("left"))
+                .timeout(Duration::from_secs(2))
+                .await
+                .unwrap();
+            let _ = replies.recv_async().await.unwrap();
+            let dr = t.elapsed().as_secs_f64() * 1e6;
+            if i >= 100 {
+                cmd.push(dc);
+                raw.push(dr);
+            }
+        }
+        let _ = s.close().await;
+        (cmd, raw)
+    });
+    let agent_rss = rss_kb(a.0.id());
+    drop(a);
+    let (c50, c99) = (pct(&mut cmd_us, 0.5), pct(&mut cmd_us, 0.99));
+    let (r50, r99) = (pct(&mut raw_us, 0.5), pct(&mut raw_us, 0.99));
+    println!("command round trip over loopback, {n} each, interleaved:");
+    println!("  status command (JSON, versioned)    p50 {c50:>8.1} us   p99 {c99:>8.1} us");
+    println!("  raw zenoh get on the ping queryable p50 {r50:>8.1} us   p99 {r99:>8.1} us");
+    println!("  command / raw at p50: {:.2}x", c50 / r50);
+
+    // 2. Makespan of the bimanual protocol (the demo), and the orchestrator's memory during it.
+    let runs = std::env::temp_dir().join(format!("bench-runs-{}", std::process::id()));
+    let mut demo = Command::new(&orch)
+        .current_dir(&root)
+        .args(["demo", "--runs-dir"])
+        .arg(&runs)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut orch_rss = 0;
+    while demo.try_wait().unwrap().is_none() {
+        orch_rss = orch_rss.max(rss_kb(demo.id()));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let s = summary(&runs);
+    let f = |k: &str| s[k].as_f64().unwrap();
+    println!(
+        "bimanual transfer on humanoid (robot seconds at {}x):",
+        f("time_scale")
+    );
+    println!(
+        "  makespan {:.2} s vs predicted critical path {:.2} s: {:.3}x; one node after another {:.2} s: makespan is {:.2}x of that",
+        f("makespan_s"),
+        f("predicted_makespan_s"),
+        f("makespan_over_critical_path"),
+        f("serial_s"),
+        f("makespan_s") / f("serial_s")
+    );
+    let _ = std::fs::remove_dir_all(&runs);
+
+    // 3. Kill-to-abort.
+    let (pl, pr) = (free_port(), free_port());
+    let mut left = agent(&hand_agent, "left", pl);
+    let _right = agent(&hand_agent, "right", pr);
+    let dep = std::env::temp_dir().join(format!("bench-deploy-{}.toml", std::process::id()));
+    std::fs::write(
+        &dep,
+        format!(
+            "name = \"bench\"\ntime_scale = 10.0\n[zenoh]\nconnect = [\"tcp/127.0.0.1:{pl}\", \"tcp/127.0.0.1:{pr}\"]\n[[agents]]\nhand = \"left\"\nconfig = \"hands/left.toml\"\n[[agents]]\nhand = \"right\"\nconfig = \"hands/right.toml\"\n"
+        ),
+    )
+    .unwrap();
+    let mut run = Command::new(&orch)
+        .current_dir(&root)
+        .args([
+            "run",
+            "config/protocols/bimanual-transfer.toml",
+            "--embodiment",
+            "config/embodiments/humanoid.toml",
+            "--deployment",
+        ])
+        .arg(&dep)
+        .arg("--runs-dir")
+        .arg(&runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(run.stdout.take().unwrap()).lines();
+    while let Some(Ok(l)) = lines.next() {
+        if l.contains("knob_radius") {
+            break;
+        }
+    }
+    left.0.kill().unwrap();
+    let t = Instant::now();
+    let mut aborted = None;
+    for l in lines.map_while(Result::ok) {
+        if aborted.is_none() && l.contains("every remaining hand told to hold") {
+            aborted = Some(t.elapsed());
+        }
+    }
+    let _ = run.wait();
+    let s = summary(&runs);
+    println!(
+        "kill one agent -> run aborted, other hand told to hold: {:.1} ms (stop round trip {:.1} ms); run failed: {}",
+        aborted.map_or(f64::NAN, |d| d.as_secs_f64() * 1000.0),
+        s["abort_ms"].as_f64().unwrap_or(f64::NAN),
+        s["succeeded"] == false
+    );
+    let _ = std::fs::remove_dir_all(&runs);
+    let _ = std::fs::remove_file(&dep);
+
+    // 4. Memory.
+    println!(
+        "resident memory: hand agent {:.1} MiB, orchestrator (peak during the demo) {:.1} MiB",
+        agent_rss as f64 / 1024.0,
+        orch_rss as f64 / 1024.0
+    );
+}
