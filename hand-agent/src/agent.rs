@@ -103,6 +103,8 @@ pub struct AgentOptions {
     pub time_scale: f64,
     pub zenoh: ZenohOptions,
     pub home_on_start: bool,
+    /// If set, commands must carry this token; others are dropped and logged.
+    pub token: Option<String>,
 }
 
 /// A procedure to run on a hand (the fields of [`Command::RunProcedure`]).
@@ -535,6 +537,8 @@ pub async fn run_agent(
     let cfg = HandConfig::load(&opts.hand_file)?;
     let lib = Library::load(&opts.config_dir, &cfg.spec)?;
     let name = cfg.spec.name.clone();
+    // Kept on the async side to refuse bad commands before they reach the hand.
+    let (check_cfg, check_lib) = (cfg.clone(), lib.clone());
     let session = zenoh::open(opts.zenoh.config()?)
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
@@ -727,6 +731,61 @@ pub async fn run_agent(
                     continue;
                 }
             };
+            if let Some(t) = &opts.token {
+                if msg.token.as_deref() != Some(t.as_str()) {
+                    tracing::warn!("dropped an unauthenticated command `{}`", msg.id);
+                    let r = reply(
+                        &name,
+                        &msg.id,
+                        Err("dropped: unauthenticated (no or wrong token)".into()),
+                        None,
+                    );
+                    let _ = q.reply(q.key_expr().clone(), protocol::encode(&r)).await;
+                    continue;
+                }
+            }
+            // Refuse what cannot run before it reaches the hand: nothing changes.
+            let refusal = match &msg.command {
+                Command::RunProcedure {
+                    object,
+                    procedure,
+                    reverse,
+                    success,
+                    params,
+                } => prepare(
+                    &check_cfg,
+                    &check_lib,
+                    &ProcedureRequest {
+                        object: object.clone(),
+                        procedure: procedure.clone(),
+                        reverse: *reverse,
+                        success: success.clone(),
+                        params: params.clone(),
+                    },
+                )
+                .err(),
+                Command::Move {
+                    joint,
+                    target_mm,
+                    speed_mm_s,
+                    effort,
+                } => check_cfg
+                    .spec
+                    .check_move(*joint, *target_mm, *speed_mm_s, *effort)
+                    .err()
+                    .map(|e| e.to_string()),
+                Command::Release { gripper }
+                    if !["base", "aux", "both"].contains(&gripper.as_str()) =>
+                {
+                    Some(format!("unknown gripper `{gripper}` (base, aux, both)"))
+                }
+                _ => None,
+            };
+            if let Some(why) = refusal {
+                let r = reply(&name, &msg.id, Err(why), None);
+                let _ = q.reply(q.key_expr().clone(), protocol::encode(&r)).await;
+                continue;
+            }
             let state = || Some(shared.state.lock().unwrap().clone());
             let r = match &msg.command {
                 Command::Status => reply(&name, &msg.id, Ok(()), state()),

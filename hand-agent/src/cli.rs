@@ -100,9 +100,16 @@ enum Command {
         /// The hand's name (must be the config's `name`).
         #[arg(long)]
         hand: String,
-        /// Hand config file.
+        /// Hand config file (default: the deployment's entry for this hand).
         #[arg(long)]
-        config: PathBuf,
+        config: Option<PathBuf>,
+        /// Deployment file: this hand's config, backend and listen endpoints, the zenoh mode,
+        /// scouting, time scale and token.
+        #[arg(long)]
+        deployment: Option<PathBuf>,
+        /// Commands must carry this token (overrides the deployment's).
+        #[arg(long)]
+        token: Option<String>,
         /// Folder with procedures/ and objects/.
         #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
         config_dir: PathBuf,
@@ -253,6 +260,8 @@ pub fn main() -> ExitCode {
         Command::Run {
             hand,
             config,
+            deployment,
+            token,
             config_dir,
             backend,
             port,
@@ -262,19 +271,15 @@ pub fn main() -> ExitCode {
             connect,
             multicast,
             no_home,
-        } => run_agent(
-            &hand,
-            hand_agent::agent::AgentOptions {
-                hand_file: config,
-                config_dir,
+        } => (|| -> Result<()> {
+            let mut opts = hand_agent::agent::AgentOptions {
+                hand_file: config.clone().unwrap_or_default(),
+                config_dir: config_dir.clone(),
                 backend: match (backend, port) {
                     (AgentBackend::Sim, _) => hand_agent::agent::Backend::Sim,
                     (AgentBackend::Pty, _) => hand_agent::agent::Backend::Pty,
                     (AgentBackend::Serial, Some(p)) => hand_agent::agent::Backend::Serial(p),
-                    (AgentBackend::Serial, None) => {
-                        eprintln!("hand-agent: --backend serial needs --port");
-                        return ExitCode::FAILURE;
-                    }
+                    (AgentBackend::Serial, None) => bail!("--backend serial needs --port"),
                 },
                 time_scale,
                 zenoh: hand_agent::agent::ZenohOptions {
@@ -284,8 +289,37 @@ pub fn main() -> ExitCode {
                     multicast,
                 },
                 home_on_start: !no_home,
-            },
-        ),
+                token: token.clone(),
+            };
+            if let Some(d) = deployment {
+                let dep = tasks::deploy::Deployment::load(&d, &config_dir)?;
+                let e = dep
+                    .agent(&hand)
+                    .with_context(|| format!("{}: no agent for hand `{hand}`", d.display()))?;
+                if config.is_none() {
+                    opts.hand_file = e.config.clone();
+                }
+                opts.backend = match &e.backend {
+                    tasks::deploy::BackendSpec::Sim => hand_agent::agent::Backend::Sim,
+                    tasks::deploy::BackendSpec::Pty => hand_agent::agent::Backend::Pty,
+                    tasks::deploy::BackendSpec::Serial(p) => {
+                        hand_agent::agent::Backend::Serial(p.clone())
+                    }
+                };
+                if opts.zenoh.listen.is_empty() {
+                    opts.zenoh.listen = e.listen.clone();
+                }
+                opts.zenoh.mode = dep.zenoh.mode.clone();
+                opts.zenoh.multicast = dep.zenoh.multicast;
+                opts.time_scale = dep.time_scale;
+                if opts.token.is_none() {
+                    opts.token = dep.token.clone();
+                }
+            } else if config.is_none() {
+                bail!("give --config or --deployment");
+            }
+            run_agent(&hand, opts)
+        })(),
         Command::Eval {
             config_dir,
             hand,

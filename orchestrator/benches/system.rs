@@ -133,6 +133,7 @@ fn main() {
             version: VERSION,
             id: "bench".into(),
             run: None,
+            token: None,
             command: protocol::Command::Status,
         };
         let (mut cmd, mut raw) = (vec![], vec![]);

@@ -31,6 +31,8 @@ pub struct RunOptions {
     pub discovery_timeout: Duration,
     /// Print live progress.
     pub live: bool,
+    /// The deployment's token, sent with every command.
+    pub token: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -158,6 +160,7 @@ struct Exec {
     scale: f64,
     run: String,
     live: bool,
+    token: Option<String>,
 }
 
 impl Exec {
@@ -219,6 +222,7 @@ impl Exec {
                     version: VERSION,
                     id,
                     run: Some(self.run.clone()),
+                    token: self.token.clone(),
                     command: Command::Release {
                         gripper: "both".into(),
                     },
@@ -260,6 +264,7 @@ impl Exec {
                     version: VERSION,
                     id: id.clone(),
                     run: Some(self.run.clone()),
+                    token: self.token.clone(),
                     command: Command::RunProcedure {
                         object: object.clone(),
                         procedure: procedure.clone(),
@@ -413,6 +418,7 @@ pub async fn execute(
         scale: opts.time_scale,
         run: opts.run_id.clone(),
         live: opts.live,
+        token: opts.token.clone(),
     });
     record.log("run_started", &serde_json::json!({"run": opts.run_id, "protocol": proto.name, "embodiment": emb.name, "predicted_makespan_s": proto.predicted_makespan_s, "critical_path": proto.critical_path}));
 
@@ -533,6 +539,7 @@ pub async fn execute(
                 version: VERSION,
                 id: format!("{}/stop", opts.run_id),
                 run: Some(opts.run_id.clone()),
+                token: opts.token.clone(),
                 command: Command::Stop,
             };
             stops.spawn(async move {

@@ -296,6 +296,7 @@ async fn execute_on(
     runs_dir: &Path,
     time_scale: f64,
     discovery_s: f64,
+    token: Option<String>,
 ) -> Result<orchestrator::exec::Summary> {
     let session = zenoh::open(zenoh.config()?)
         .await
@@ -307,6 +308,7 @@ async fn execute_on(
         time_scale,
         discovery_timeout: std::time::Duration::from_secs_f64(discovery_s),
         live: true,
+        token,
     };
     let dir = record.dir.clone();
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
@@ -339,6 +341,15 @@ fn run(cli: Cli) -> Result<()> {
             let proto = protocol(&pfile, &l)?;
             print_plan(&proto);
             let bin = orchestrator::demo::agent_binary(agent_bin.as_deref())?;
+            // A fresh token for this demo: the agents accept commands from this run only.
+            let token = format!(
+                "demo-{}-{}",
+                std::process::id(),
+                std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .unwrap_or_default()
+                    .as_nanos()
+            );
             let mut agents = vec![];
             for arm in &l.emb.arms {
                 let cfg = &l.hands[&arm.hand];
@@ -361,7 +372,13 @@ fn run(cli: Cli) -> Result<()> {
             };
             println!("agents on {}", zenoh.connect.join(", "));
             let s = runtime()?.block_on(execute_on(
-                &zenoh, proto, &l.emb, &runs_dir, time_scale, 10.0,
+                &zenoh,
+                proto,
+                &l.emb,
+                &runs_dir,
+                time_scale,
+                10.0,
+                Some(token),
             ))?;
             drop(agents);
             if !s.succeeded {
@@ -380,13 +397,15 @@ fn run(cli: Cli) -> Result<()> {
             let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
             let proto = protocol(&pfile, &l)?;
             print_plan(&proto);
+            let z = orchestrator::deploy::zenoh_options(&dep);
             let s = runtime()?.block_on(execute_on(
-                &dep.zenoh,
+                &z,
                 proto,
                 &l.emb,
                 &runs_dir,
                 dep.time_scale,
                 dep.discovery_timeout_s,
+                dep.token.clone(),
             ))?;
             if !s.succeeded {
                 bail!("the run failed");
@@ -408,8 +427,14 @@ fn run(cli: Cli) -> Result<()> {
             connect,
             config_dir,
         } => {
+            let token = match &deployment {
+                Some(d) => orchestrator::deploy::Deployment::load(d, &config_dir)?.token,
+                None => None,
+            };
             let zenoh = match deployment {
-                Some(d) => orchestrator::deploy::Deployment::load(&d, &config_dir)?.zenoh,
+                Some(d) => orchestrator::deploy::zenoh_options(
+                    &orchestrator::deploy::Deployment::load(&d, &config_dir)?,
+                ),
                 None => hand_agent::agent::ZenohOptions {
                     connect,
                     ..Default::default()
@@ -444,6 +469,7 @@ fn run(cli: Cli) -> Result<()> {
                         version: tasks::protocol::VERSION,
                         id: "agents".into(),
                         run: None,
+                        token: token.clone(),
                         command: tasks::protocol::Command::Status,
                     };
                     match orchestrator::exec::command(

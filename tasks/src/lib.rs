@@ -7,6 +7,7 @@
 //! serial port; it may read a file when asked to load one. See `ARCHITECTURE.md`.
 
 pub mod config;
+pub mod deploy;
 pub mod hand;
 pub mod object;
 pub mod primitive;

@@ -55,6 +55,9 @@ pub struct ToAgent {
     /// The orchestrator run that sends it (its liveliness is watched while the command runs).
     #[serde(default)]
     pub run: Option<String>,
+    /// The deployment's shared token, when it has one (agents drop commands without it).
+    #[serde(default)]
+    pub token: Option<String>,
     pub command: Command,
 }
 
@@ -221,6 +224,7 @@ mod tests {
             version: VERSION,
             id: "n1".into(),
             run: Some("r".into()),
+            token: None,
             command: Command::RunProcedure {
                 object: "centrifuge_tube_50ml".into(),
                 procedure: None,

@@ -362,3 +362,111 @@ fn validation_refuses_bad_protocols_with_clear_messages() {
     assert!(!ok && e.contains("field `idd`"), "{e}");
     let _ = Path::new("");
 }
+
+fn ask(
+    rt: &tokio::runtime::Runtime,
+    sess: &zenoh::Session,
+    hand: &str,
+    payload: String,
+) -> FromAgent {
+    rt.block_on(async {
+        let r = sess
+            .get(protocol::hand_cmd(hand))
+            .payload(payload)
+            .timeout(Duration::from_secs(3))
+            .await
+            .unwrap();
+        let r = r.recv_async().await.unwrap();
+        protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
+    })
+}
+
+#[test]
+fn an_agent_from_a_deployment_refuses_unauthenticated_and_impossible_commands() {
+    // The agent takes its listen endpoint, time scale and token from a deployment file.
+    let p = free_port();
+    let dep = temp_path("auth-deploy.toml");
+    std::fs::write(
+        &dep,
+        format!("name = \"t\"\ntime_scale = 10.0\ntoken = \"s3cret\"\n[zenoh]\n[[agents]]\nhand = \"left\"\nconfig = \"hands/left.toml\"\nlisten = [\"tcp/127.0.0.1:{p}\"]\n"),
+    )
+    .unwrap();
+    let mut child = Command::new(bin("hand-agent"))
+        .current_dir(repo())
+        .args(["run", "--hand", "left", "--deployment"])
+        .arg(&dep)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    while let Some(Ok(l)) = lines.next() {
+        if l.contains("ready") {
+            break;
+        }
+    }
+    let _a = Proc(child);
+    let (rt, sess) = session(p);
+    std::thread::sleep(Duration::from_millis(300));
+    let status = |token: &str| {
+        format!(r#"{{"version":1,"id":"s","token":{token},"command":{{"kind":"status"}}}}"#)
+    };
+    let r = ask(&rt, &sess, "left", status("null"));
+    assert!(!r.ok && r.error.unwrap().contains("unauthenticated"));
+    let r = ask(&rt, &sess, "left", status("\"wrong\""));
+    assert!(!r.ok);
+    let r = ask(&rt, &sess, "left", status("\"s3cret\""));
+    assert!(r.ok, "{r:?}");
+    let before = r.state.unwrap();
+    assert_eq!(before.activity, "idle");
+    // Impossible commands get an error reply and change nothing.
+    let run = |obj: &str, params: &str| {
+        format!(
+            r#"{{"version":1,"id":"r","token":"s3cret","command":{{"kind":"run_procedure","object":"{obj}","params":{params}}}}}"#
+        )
+    };
+    let r = ask(&rt, &sess, "left", run("centrifuge_tube_5ml", "{}"));
+    assert!(
+        !r.ok && r.error.as_deref().unwrap().contains("unknown object"),
+        "{r:?}"
+    );
+    let r = ask(
+        &rt,
+        &sess,
+        "left",
+        run("centrifuge_tube_50ml", r#"{"cap_effort":2000.0}"#),
+    );
+    assert!(
+        !r.ok && r.error.as_deref().unwrap().contains("cap_effort"),
+        "{r:?}"
+    );
+    let r = ask(
+        &rt,
+        &sess,
+        "left",
+        run("centrifuge_tube_50ml", r#"{"wiggle":1.0}"#),
+    );
+    assert!(
+        !r.ok
+            && r.error
+                .as_deref()
+                .unwrap()
+                .contains("no parameter `wiggle`"),
+        "{r:?}"
+    );
+    let mv = r#"{"version":1,"id":"m","token":"s3cret","command":{"kind":"move","joint":3,"target_mm":90.0,"speed_mm_s":10.0,"effort":500}}"#;
+    let r = ask(&rt, &sess, "left", mv.to_string());
+    assert!(
+        !r.ok && r.error.as_deref().unwrap().contains("outside travel"),
+        "{r:?}"
+    );
+    let r = ask(&rt, &sess, "left", status("\"s3cret\""));
+    let after = r.state.unwrap();
+    assert_eq!(after.activity, "idle");
+    assert!(
+        (after.q_mm[3] - before.q_mm[3]).abs() < 0.5,
+        "nothing moved"
+    );
+    rt.block_on(async { sess.close().await }).unwrap();
+    let _ = std::fs::remove_file(&dep);
+}
