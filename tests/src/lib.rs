@@ -6,8 +6,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Path of a workspace binary in the same target directory as the running test. It is built
-/// (or found up to date) once per test process, so `cargo test -p system-tests` on its own never
-/// runs a stale binary.
+/// when it is missing or older than this test executable (so `cargo test -p system-tests` on its
+/// own never runs a stale binary), unless `SYSTEM_TESTS_NO_BUILD` is set (CI builds every
+/// target first).
 pub fn bin(name: &str) -> PathBuf {
     static BUILT: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
     let exe = std::env::current_exe().expect("test exe");
@@ -16,8 +17,14 @@ pub fn bin(name: &str) -> PathBuf {
         .and_then(Path::parent)
         .expect("target/<profile>");
     let path = dir.join(name);
+    let mtime = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    let stale = match (mtime(&path), mtime(&exe)) {
+        (Some(b), Some(t)) => b < t,
+        _ => true,
+    };
     let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
-    if !built.iter().any(|b| b == name) {
+    let skip = std::env::var_os("SYSTEM_TESTS_NO_BUILD").is_some() && path.exists();
+    if stale && !skip && !built.iter().any(|b| b == name) {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.current_dir(repo())
