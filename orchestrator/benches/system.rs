@@ -21,6 +21,9 @@ fn target_bin(name: &str) -> PathBuf {
     if dir.file_name().is_some_and(|n| n == "deps") {
         dir = dir.parent().unwrap().to_path_buf();
     }
+    if std::env::var_os("SYSTEM_TESTS_NO_BUILD").is_some() && dir.join(name).exists() {
+        return dir.join(name);
+    }
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
