@@ -123,14 +123,16 @@ impl Deployment {
                 None | Some("sim") => BackendSpec::Sim,
                 Some("pty") => BackendSpec::Pty,
                 Some(s) if s.starts_with("serial:") => BackendSpec::Serial(PathBuf::from(&s[7..])),
-                Some(other) => return Err(src.error(
-                    span,
-                    "backend",
-                    format!(
+                Some(other) => {
+                    return Err(src.error(
+                        span,
+                        "backend",
+                        format!(
                         "agent `{}`: backend must be sim, pty or serial:<device>, not `{other}`",
                         r.hand
                     ),
-                )),
+                    ))
+                }
             };
             if agents.iter().any(|x: &AgentEntry| x.hand == r.hand) {
                 return Err(src.error(span, "hand", format!("agent `{}` is listed twice", r.hand)));

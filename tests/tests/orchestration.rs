@@ -470,3 +470,69 @@ fn an_agent_from_a_deployment_refuses_unauthenticated_and_impossible_commands() 
     rt.block_on(async { sess.close().await }).unwrap();
     let _ = std::fs::remove_file(&dep);
 }
+
+#[test]
+fn an_agent_whose_orchestrator_disappears_stops_and_keeps_its_grasp() {
+    let (pl, pr) = (free_port(), free_port());
+    let _left = agent("left", pl, 10.0);
+    let _right = agent("right", pr, 10.0);
+    let (rt, sess) = session(pr);
+    let states = rt
+        .block_on(async { sess.declare_subscriber(protocol::hand_state("right")).await })
+        .unwrap();
+    let dep = deployment(&[pl, pr]);
+    let runs = temp_path("runs-orch-kill");
+    let mut orch = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "config/protocols/bimanual-transfer.toml",
+            "--embodiment",
+            "config/embodiments/humanoid.toml",
+            "--deployment",
+        ])
+        .arg(&dep)
+        .arg("--runs-dir")
+        .arg(&runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(orch.stdout.take().unwrap()).lines();
+    loop {
+        let l = lines.next().expect("orchestrator ended early").unwrap();
+        if l.contains("knob_radius") {
+            break;
+        }
+    }
+    orch.kill().unwrap();
+    let _ = orch.wait();
+    // The right hand was turning the pipette's knob: it stops, and holds the pipette.
+    let t0 = Instant::now();
+    let mut last: Option<AgentState> = None;
+    while t0.elapsed() < Duration::from_secs(5) {
+        if let Ok(Some(s)) = states.recv_timeout(Duration::from_millis(200)) {
+            let st: AgentState = protocol::decode(&s.payload().to_bytes()).unwrap();
+            let done = st.activity == "stopped";
+            last = Some(st);
+            if done {
+                break;
+            }
+        }
+    }
+    let st = last.expect("state stream");
+    assert_eq!(st.activity, "stopped", "{st:?}");
+    assert_eq!(st.holding.as_deref(), Some("pipette_single"), "{st:?}");
+    // The record of the interrupted run is there, up to the moment it was killed.
+    let dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+    assert!(events.contains("prepare_pipette"));
+    let _ = std::fs::remove_dir_all(&runs);
+    let _ = std::fs::remove_file(&dep);
+    rt.block_on(async { sess.close().await }).unwrap();
+}
