@@ -215,39 +215,10 @@ impl Exec {
                 Ok(())
             }
             Action::Release { hand } => {
-                let id = format!("{}/{}/{attempt}", self.run, node.id);
-                let (tx, mut rx) = mpsc::unbounded_channel();
-                self.routes.lock().unwrap().insert(id.clone(), tx);
-                let msg = ToAgent {
-                    version: VERSION,
-                    id,
-                    run: Some(self.run.clone()),
-                    token: self.token.clone(),
-                    command: Command::Release {
-                        gripper: "both".into(),
-                    },
+                let cmd = Command::Release {
+                    gripper: "both".into(),
                 };
-                self.record.log(
-                    "command",
-                    &serde_json::json!({"hand": hand, "message": msg}),
-                );
-                let reply = command(&self.session, hand, &msg, Duration::from_secs(5)).await?;
-                self.record.log("reply", &reply);
-                if !reply.ok {
-                    return Err(format!(
-                        "agent `{hand}` refused: {}",
-                        reply.error.unwrap_or_default()
-                    ));
-                }
-                while let Some(ev) = rx.recv().await {
-                    match ev.event {
-                        Event::Finished { .. } => return Ok(()),
-                        Event::Failed { reason } => return Err(reason),
-                        Event::Stopped { reason } => return Err(format!("stopped: {reason}")),
-                        _ => {}
-                    }
-                }
-                Err("event stream ended".into())
+                self.command_and_wait(i, attempt, hand, cmd).await
             }
             Action::Hand {
                 hand,
@@ -257,58 +228,71 @@ impl Exec {
                 success,
                 params,
             } => {
-                let id = format!("{}/{}/{attempt}", self.run, node.id);
-                let (tx, mut rx) = mpsc::unbounded_channel();
-                self.routes.lock().unwrap().insert(id.clone(), tx);
-                let msg = ToAgent {
-                    version: VERSION,
-                    id: id.clone(),
-                    run: Some(self.run.clone()),
-                    token: self.token.clone(),
-                    command: Command::RunProcedure {
-                        object: object.clone(),
-                        procedure: procedure.clone(),
-                        reverse: *reverse,
-                        success: success.clone(),
-                        params: params.clone(),
-                    },
+                let cmd = Command::RunProcedure {
+                    object: object.clone(),
+                    procedure: procedure.clone(),
+                    reverse: *reverse,
+                    success: success.clone(),
+                    params: params.clone(),
                 };
-                self.record.log(
-                    "command",
-                    &serde_json::json!({"hand": hand, "message": msg}),
-                );
-                let reply = command(&self.session, hand, &msg, Duration::from_secs(5)).await?;
-                self.record.log("reply", &reply);
-                if !reply.ok {
-                    return Err(format!(
-                        "agent `{hand}` refused: {}",
-                        reply.error.unwrap_or_default()
-                    ));
-                }
-                while let Some(ev) = rx.recv().await {
-                    match ev.event {
-                        Event::Measurement { name, value } => {
-                            self.say(format!("        {:<16} {name} = {value:.2} mm", node.id))
-                        }
-                        Event::Finished {
-                            success, reasons, ..
-                        } => {
-                            return match success {
-                                Some(true) | None => Ok(()),
-                                Some(false) => Err(format!(
-                                    "the simulated world says no: {}",
-                                    reasons.join("; ")
-                                )),
-                            };
-                        }
-                        Event::Failed { reason } => return Err(reason),
-                        Event::Stopped { reason } => return Err(format!("stopped: {reason}")),
-                        _ => {}
-                    }
-                }
-                Err("event stream ended".into())
+                self.command_and_wait(i, attempt, hand, cmd).await
             }
         }
+    }
+
+    /// Sends node `i`'s command to `hand` and follows its events to the verdict.
+    async fn command_and_wait(
+        &self,
+        i: usize,
+        attempt: u32,
+        hand: &str,
+        cmd: Command,
+    ) -> Result<(), String> {
+        let node = &self.proto.nodes[i];
+        let id = format!("{}/{}/{attempt}", self.run, node.id);
+        let (tx, mut rx) = mpsc::unbounded_channel();
+        self.routes.lock().unwrap().insert(id.clone(), tx);
+        let msg = ToAgent {
+            version: VERSION,
+            id,
+            run: Some(self.run.clone()),
+            token: self.token.clone(),
+            command: cmd,
+        };
+        self.record.log(
+            "command",
+            &serde_json::json!({"hand": hand, "message": msg}),
+        );
+        let reply = command(&self.session, hand, &msg, Duration::from_secs(5)).await?;
+        self.record.log("reply", &reply);
+        if !reply.ok {
+            return Err(format!(
+                "agent `{hand}` refused: {}",
+                reply.error.unwrap_or_default()
+            ));
+        }
+        while let Some(ev) = rx.recv().await {
+            match ev.event {
+                Event::Measurement { name, value } => {
+                    self.say(format!("        {:<16} {name} = {value:.2} mm", node.id))
+                }
+                Event::Finished {
+                    success, reasons, ..
+                } => {
+                    return match success {
+                        Some(true) | None => Ok(()),
+                        Some(false) => Err(format!(
+                            "the simulated world says no: {}",
+                            reasons.join("; ")
+                        )),
+                    };
+                }
+                Event::Failed { reason } => return Err(reason),
+                Event::Stopped { reason } => return Err(format!("stopped: {reason}")),
+                _ => {}
+            }
+        }
+        Err("event stream ended".into())
     }
 }
 

@@ -88,6 +88,60 @@ fn session(port: u16) -> (tokio::runtime::Runtime, zenoh::Session) {
     (rt, s)
 }
 
+/// Starts `orchestrator run` of the bimanual transfer on the deployment; returns the child and
+/// its stdout lines.
+fn start_run(dep: &Path, runs: &Path) -> (std::process::Child, Lines) {
+    let mut orch = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "config/protocols/bimanual-transfer.toml",
+            "--embodiment",
+            "config/embodiments/humanoid.toml",
+            "--deployment",
+        ])
+        .arg(dep)
+        .arg("--runs-dir")
+        .arg(runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(orch.stdout.take().unwrap()).lines();
+    (orch, lines)
+}
+
+type Lines = std::io::Lines<BufReader<std::process::ChildStdout>>;
+
+/// Reads lines until one contains `needle`.
+fn wait_for(lines: &mut Lines, needle: &str) {
+    loop {
+        let l = lines.next().expect("orchestrator ended early").unwrap();
+        if l.contains(needle) {
+            return;
+        }
+    }
+}
+
+/// The last state a hand published within 5 s, stopping early once it reports "stopped".
+fn until_stopped(
+    states: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) -> AgentState {
+    let t0 = Instant::now();
+    let mut last: Option<AgentState> = None;
+    while t0.elapsed() < Duration::from_secs(5) {
+        if let Ok(Some(s)) = states.recv_timeout(Duration::from_millis(200)) {
+            let st: AgentState = protocol::decode(&s.payload().to_bytes()).unwrap();
+            let done = st.activity == "stopped";
+            last = Some(st);
+            if done {
+                break;
+            }
+        }
+    }
+    last.expect("state stream")
+}
+
 #[test]
 fn the_demo_runs_the_bimanual_transfer_and_succeeds() {
     let runs = temp_path("runs-demo");
@@ -153,30 +207,9 @@ fn killing_an_agent_mid_run_fails_the_run_and_the_other_hand_keeps_its_grasp() {
         .unwrap();
     let dep = deployment(&[pl, pr]);
     let runs = temp_path("runs-kill");
-    let mut orch = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "config/protocols/bimanual-transfer.toml",
-            "--embodiment",
-            "config/embodiments/humanoid.toml",
-            "--deployment",
-        ])
-        .arg(&dep)
-        .arg("--runs-dir")
-        .arg(&runs)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(orch.stdout.take().unwrap()).lines();
-    // Wait until the right hand has the pipette (its knob is being turned), then kill the left agent.
-    loop {
-        let l = lines.next().expect("orchestrator ended early").unwrap();
-        if l.contains("knob_radius") {
-            break;
-        }
-    }
+    let (mut orch, mut lines) = start_run(&dep, &runs);
+    // Wait until the right hand has the pipette (its knob is being turned).
+    wait_for(&mut lines, "knob_radius");
     left.0.kill().unwrap();
     let killed = Instant::now();
     let mut rest = String::new();
@@ -190,19 +223,7 @@ fn killing_an_agent_mid_run_fails_the_run_and_the_other_hand_keeps_its_grasp() {
     assert!(rest.contains("agent `left` lost"), "{rest}");
     assert!(took < Duration::from_secs(10), "aborted after {took:?}");
     // The right agent stopped and still holds the pipette, by its own account.
-    let t0 = Instant::now();
-    let mut last: Option<AgentState> = None;
-    while t0.elapsed() < Duration::from_secs(5) {
-        if let Ok(Some(s)) = states.recv_timeout(Duration::from_millis(200)) {
-            let st: AgentState = protocol::decode(&s.payload().to_bytes()).unwrap();
-            let done = st.activity == "stopped";
-            last = Some(st);
-            if done {
-                break;
-            }
-        }
-    }
-    let st = last.expect("state stream");
+    let st = until_stopped(&states);
     assert_eq!(st.activity, "stopped", "{st:?}");
     assert_eq!(st.holding.as_deref(), Some("pipette_single"), "{st:?}");
     assert!(
@@ -482,45 +503,13 @@ fn an_agent_whose_orchestrator_disappears_stops_and_keeps_its_grasp() {
         .unwrap();
     let dep = deployment(&[pl, pr]);
     let runs = temp_path("runs-orch-kill");
-    let mut orch = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "config/protocols/bimanual-transfer.toml",
-            "--embodiment",
-            "config/embodiments/humanoid.toml",
-            "--deployment",
-        ])
-        .arg(&dep)
-        .arg("--runs-dir")
-        .arg(&runs)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(orch.stdout.take().unwrap()).lines();
-    loop {
-        let l = lines.next().expect("orchestrator ended early").unwrap();
-        if l.contains("knob_radius") {
-            break;
-        }
-    }
+    let (mut orch, mut lines) = start_run(&dep, &runs);
+    // Wait until the right hand has the pipette (its knob is being turned).
+    wait_for(&mut lines, "knob_radius");
     orch.kill().unwrap();
     let _ = orch.wait();
     // The right hand was turning the pipette's knob: it stops, and holds the pipette.
-    let t0 = Instant::now();
-    let mut last: Option<AgentState> = None;
-    while t0.elapsed() < Duration::from_secs(5) {
-        if let Ok(Some(s)) = states.recv_timeout(Duration::from_millis(200)) {
-            let st: AgentState = protocol::decode(&s.payload().to_bytes()).unwrap();
-            let done = st.activity == "stopped";
-            last = Some(st);
-            if done {
-                break;
-            }
-        }
-    }
-    let st = last.expect("state stream");
+    let st = until_stopped(&states);
     assert_eq!(st.activity, "stopped", "{st:?}");
     assert_eq!(st.holding.as_deref(), Some("pipette_single"), "{st:?}");
     // The record of the interrupted run is there, up to the moment it was killed.
