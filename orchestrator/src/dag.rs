@@ -592,3 +592,78 @@ fn predict(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_ctx<R>(f: impl FnOnce(&Context) -> R) -> R {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        let mut hands = BTreeMap::new();
+        for h in ["left", "right"] {
+            let c = HandConfig::load(dir.join(format!("hands/{h}.toml"))).unwrap();
+            hands.insert(h.to_string(), c);
+        }
+        let names: Vec<String> = hands.keys().cloned().collect();
+        let emb = Embodiment::load(dir.join("embodiments/humanoid.toml"), &names).unwrap();
+        let lib = Library::load(&dir, &hands["left"].spec).unwrap();
+        let ws = Workstation::load(
+            dir.join("workstations/humanoid-bench.toml"),
+            &emb,
+            &lib.objects,
+        )
+        .unwrap();
+        f(&Context {
+            embodiment: &emb,
+            workstation: &ws,
+            library: &lib,
+            hands: &hands,
+        })
+    }
+
+    fn parse(text: &str) -> Result<Protocol, ProtocolError> {
+        with_ctx(|ctx| Protocol::parse(text, Path::new("p.toml"), ctx))
+    }
+
+    #[test]
+    fn the_timeline_and_critical_path_follow_the_longest_chain() {
+        let p = parse(
+            r#"
+name = "t"
+description = "waits only"
+[[nodes]]
+id = "a"
+wait_s = 2.0
+[[nodes]]
+id = "b"
+wait_s = 5.0
+[[nodes]]
+id = "c"
+wait_s = 1.0
+after = ["a", "b"]
+[[nodes]]
+id = "d"
+wait_s = 0.5
+after = ["a"]
+"#,
+        )
+        .unwrap();
+        assert_eq!(p.critical_path, ["b", "c"]);
+        assert!((p.predicted_makespan_s - 6.0).abs() < 1e-12);
+        assert!((p.serial_s - 8.5).abs() < 1e-12);
+        assert_eq!(p.predicted_start, [0.0, 0.0, 5.0, 2.0]);
+        assert_eq!(p.dependents(0), [2, 3]);
+    }
+
+    #[test]
+    fn structure_errors_are_named() {
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"a\"\nwait_s = 1.0\nafter = [\"zz\"]\n").unwrap_err();
+        assert!(e.to_string().contains("comes after `zz`"), "{e}");
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"a\"\nwait_s = 1.0\nafter = [\"b\"]\n[[nodes]]\nid = \"b\"\nwait_s = 1.0\nafter = [\"a\"]\n").unwrap_err();
+        assert!(e.to_string().contains("cycle"), "{e}");
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"a\"\nwait_s = 1.0\nhand = \"left\"\n").unwrap_err();
+        assert!(e.to_string().contains("exactly one of"), "{e}");
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"a\"\nrelease = \"left\"\n[[nodes]]\nid = \"b\"\narm = \"left\"\nobject = \"centrifuge_tube_50ml\"\n").unwrap_err();
+        assert!(e.to_string().contains("can run at the same time"), "{e}");
+    }
+}
