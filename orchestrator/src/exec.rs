@@ -387,6 +387,29 @@ pub async fn execute(
         }
         (Err(e), _) | (_, Err(e)) => fail = fail.or(Some(format!("zenoh: {e}"))),
     }
+    // Each agent's state changes (activity, object held, fault) go into the record too.
+    if let Ok(states) = session
+        .declare_subscriber(format!("{}/hand/*/state", protocol::ROOT))
+        .await
+    {
+        let record = record.clone();
+        bg.spawn(async move {
+            let mut last: HashMap<String, (String, Option<String>, Option<String>)> =
+                HashMap::new();
+            while let Ok(s) = states.recv_async().await {
+                let Ok(st) =
+                    protocol::decode::<tasks::protocol::AgentState>(&s.payload().to_bytes())
+                else {
+                    continue;
+                };
+                let now = (st.activity.clone(), st.holding.clone(), st.fault.clone());
+                if last.get(&st.hand) != Some(&now) {
+                    record.log("agent_state", &st);
+                    last.insert(st.hand.clone(), now);
+                }
+            }
+        });
+    }
     let arms: BTreeMap<String, SimArm> = emb
         .arms
         .iter()
