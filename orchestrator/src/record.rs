@@ -1,6 +1,6 @@
-//! The run record: `runs/<id>/events.jsonl` (every command, reply, event and node state change,
-//! one JSON object a line, flushed as written) and `summary.json` at the end, also when the run
-//! fails.
+//! The run record: `runs/<id>/events.jsonl` (every command, reply, event, node state change and
+//! agent state change, one JSON object a line, flushed as written) and `summary.json` at the end,
+//! also when the run fails.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
