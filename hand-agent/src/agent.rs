@@ -8,8 +8,8 @@
 //!
 //! Safety: a stop, or the commanding orchestrator's liveliness token going away, sets the abort
 //! flag; the move in progress ends, the hand goes to its safe hold (closing jaws keep squeezing)
-//! and no further step runs. Only an explicit `release` opens a gripper. A second agent for the
-//! same hand is refused at start.
+//! and no further step runs. Only an explicit `release` opens a gripper; a procedure on another
+//! object while one is held is refused. A second agent for the same hand is refused at start.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -186,11 +186,18 @@ pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
     let (obj, proc) = prepare(cfg, lib, req)?;
     let t0 = hand.clock().now();
     if let Some(bank) = bank {
-        let placed = bank
-            .lock()
-            .unwrap()
-            .world(cfg.spec.first_id)
-            .is_some_and(|w| w.spec.name == obj.name);
+        let (placed, other_held) = {
+            let b = bank.lock().unwrap();
+            match b.world(cfg.spec.first_id) {
+                Some(w) if w.spec.name == obj.name => (true, None),
+                Some(w) if w.lifted && !w.dropped => (false, Some(w.spec.name.clone())),
+                _ => (false, None),
+            }
+        };
+        if let Some(held) = other_held {
+            // Never let go of one object to take another: that takes an explicit release.
+            return Err(format!("hand holds `{held}`: release it first"));
+        }
         if !placed {
             let s = &cfg.spec;
             hand.execute(&[
@@ -781,6 +788,14 @@ pub async fn run_agent(
                 }
                 _ => None,
             };
+            let refusal = refusal.or_else(|| match &msg.command {
+                Command::RunProcedure { object, .. } => {
+                    let held = shared.state.lock().unwrap().holding.clone();
+                    held.filter(|h| h != object)
+                        .map(|h| format!("hand holds `{h}`: release it first"))
+                }
+                _ => None,
+            });
             if let Some(why) = refusal {
                 let r = reply(&name, &msg.id, Err(why), None);
                 let _ = q.reply(q.key_expr().clone(), protocol::encode(&r)).await;

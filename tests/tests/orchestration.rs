@@ -526,3 +526,34 @@ fn an_agent_whose_orchestrator_disappears_stops_and_keeps_its_grasp() {
     let _ = std::fs::remove_file(&dep);
     rt.block_on(async { sess.close().await }).unwrap();
 }
+
+#[test]
+fn a_hand_never_lets_go_of_one_object_to_take_another() {
+    // The continuous sequence without its release node: the pipette node would need the hand
+    // to drop the spray bottle. Validation (which simulates every hand node) refuses it.
+    let base =
+        std::fs::read_to_string(repo().join("config/protocols/continuous-sequence.toml")).unwrap();
+    let t = base
+        .replace(
+            "[[nodes]]\nid = \"put_back_spray\"\nrelease = \"left\"\nafter = [\"spray\"]\n\n",
+            "",
+        )
+        .replace("after = [\"put_back_spray\"]", "after = [\"spray\"]");
+    assert_ne!(t, base);
+    let f = temp_path("no-release.toml");
+    std::fs::write(&f, &t).unwrap();
+    let out = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .arg("check")
+        .arg(&f)
+        .args(["--embodiment", "config/embodiments/panda.toml"])
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_file(&f);
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("hand holds `alcohol_bottle`: release it first"),
+        "{e}"
+    );
+}
