@@ -139,23 +139,34 @@ enum ArmCmd {
 }
 
 /// Hand agent names: the `name` of every hand config.
-fn hand_names(config_dir: &Path) -> Result<Vec<String>> {
+/// Every hand config under `<config_dir>/hands`, by hand name.
+fn load_hands(config_dir: &Path) -> Result<std::collections::BTreeMap<String, HandConfig>> {
     let dir = config_dir.join("hands");
-    let mut names = vec![];
+    let mut hands = std::collections::BTreeMap::new();
     for e in std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))? {
         let p = e?.path();
         let is_hand = p.extension().is_some_and(|x| x == "toml")
             && !p.to_string_lossy().ends_with(".calibration.toml");
         if is_hand {
-            names.push(HandConfig::load(&p)?.spec.name);
+            let c = HandConfig::load(&p)?;
+            hands.insert(c.spec.name.clone(), c);
         }
     }
-    names.sort();
-    Ok(names)
+    Ok(hands)
+}
+
+/// Hand agent names: the `name` of every hand config.
+fn hand_names(config_dir: &Path) -> Result<Vec<String>> {
+    Ok(load_hands(config_dir)?.into_keys().collect())
 }
 
 fn embodiment(file: &Path, config_dir: &Path) -> Result<Embodiment> {
     Ok(Embodiment::load(file, &hand_names(config_dir)?)?)
+}
+
+fn arm_of<'a>(emb: &'a Embodiment, arm: &str) -> Result<&'a arm_adapters::Arm> {
+    emb.arm(arm)
+        .with_context(|| format!("embodiment `{}` has no arm `{arm}`", emb.name))
 }
 
 fn parse_joints(s: &str) -> Result<Vec<f64>> {
@@ -177,16 +188,7 @@ struct Loaded {
 }
 
 fn load_all(embodiment: &Path, workstation: Option<&Path>, config_dir: &Path) -> Result<Loaded> {
-    let mut hands = std::collections::BTreeMap::new();
-    for e in std::fs::read_dir(config_dir.join("hands"))? {
-        let p = e?.path();
-        if p.extension().is_some_and(|x| x == "toml")
-            && !p.to_string_lossy().ends_with(".calibration.toml")
-        {
-            let c = HandConfig::load(&p)?;
-            hands.insert(c.spec.name.clone(), c);
-        }
-    }
+    let hands = load_hands(config_dir)?;
     let names: Vec<String> = hands.keys().cloned().collect();
     let emb = Embodiment::load(embodiment, &names)?;
     let first = hands.values().next().context("no hand configs")?;
@@ -502,9 +504,7 @@ fn run(cli: Cli) -> Result<()> {
                 config_dir,
             } => {
                 let emb = embodiment(&e, &config_dir)?;
-                let a = emb
-                    .arm(&arm)
-                    .with_context(|| format!("embodiment `{}` has no arm `{arm}`", emb.name))?;
+                let a = arm_of(&emb, &arm)?;
                 let q = parse_joints(&joints)?;
                 if q.len() != a.chain.dof() {
                     bail!(
@@ -546,9 +546,7 @@ fn run(cli: Cli) -> Result<()> {
                 config_dir,
             } => {
                 let emb = embodiment(&e, &config_dir)?;
-                let a = emb
-                    .arm(&arm)
-                    .with_context(|| format!("embodiment `{}` has no arm `{arm}`", emb.name))?;
+                let a = arm_of(&emb, &arm)?;
                 let p = parse_pose(&pose)
                     .map_err(anyhow::Error::msg)
                     .context("--pose")?;

@@ -382,7 +382,6 @@ fn validation_refuses_bad_protocols_with_clear_messages() {
     let t = base.replacen("id = \"open_tube\"", "idd = \"open_tube\"", 1);
     let (ok, e) = check(&t, &[]);
     assert!(!ok && e.contains("field `idd`"), "{e}");
-    let _ = Path::new("");
 }
 
 fn ask(
