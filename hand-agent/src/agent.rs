@@ -11,7 +11,6 @@
 //! and no further step runs. Only an explicit `release` opens a gripper; a procedure on another
 //! object while one is held is refused. A second agent for the same hand is refused at start.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
@@ -19,6 +18,7 @@ use std::time::Duration;
 
 use tasks::config::BackendKind;
 use tasks::object::{Library, ObjectSpec, Operation};
+pub use tasks::protocol::ProcedureRequest;
 use tasks::protocol::{
     self, AgentEvent, AgentState, Command, Event, FromAgent, ToAgent, WireError, VERSION,
 };
@@ -105,16 +105,6 @@ pub struct AgentOptions {
     pub home_on_start: bool,
     /// If set, commands must carry this token; others are dropped and logged.
     pub token: Option<String>,
-}
-
-/// A procedure to run on a hand (the fields of [`Command::RunProcedure`]).
-#[derive(Debug, Clone, Default)]
-pub struct ProcedureRequest {
-    pub object: String,
-    pub procedure: Option<String>,
-    pub reverse: bool,
-    pub success: Option<Vec<tasks::object::Criterion>>,
-    pub params: BTreeMap<String, f64>,
 }
 
 /// How a procedure ended: the world's verdict (None without a simulated world), the reasons,
@@ -258,6 +248,29 @@ impl Shared {
     }
 }
 
+/// Publishes an event with the next sequence number and the current hand time.
+fn emit(
+    shared: &Shared,
+    out: &tokio::sync::mpsc::UnboundedSender<Out>,
+    id: Option<&str>,
+    event: Event,
+) {
+    let seq = {
+        let mut s = shared.seq.lock().unwrap();
+        *s += 1;
+        *s
+    };
+    let t_s = shared.state.lock().unwrap().t_s;
+    let _ = out.send(Out::Event(AgentEvent {
+        version: VERSION,
+        hand: shared.hand.clone(),
+        t_s,
+        seq,
+        id: id.map(str::to_string),
+        event,
+    }));
+}
+
 enum Out {
     State(AgentState),
     Event(AgentEvent),
@@ -297,20 +310,7 @@ struct Control {
 
 impl Control {
     fn event(&self, id: Option<&str>, event: Event) {
-        let seq = {
-            let mut s = self.shared.seq.lock().unwrap();
-            *s += 1;
-            *s
-        };
-        let t_s = self.shared.state.lock().unwrap().t_s;
-        let _ = self.out.send(Out::Event(AgentEvent {
-            version: VERSION,
-            hand: self.shared.hand.clone(),
-            t_s,
-            seq,
-            id: id.map(str::to_string),
-            event,
-        }));
+        emit(&self.shared, &self.out, id, event);
     }
 
     fn set_activity(&self, a: &str, step: Option<String>) {
@@ -329,13 +329,7 @@ impl Control {
     fn run_job(&mut self, job: Job) {
         let id = job.msg.id.clone();
         let res = match job.msg.command.clone() {
-            Command::RunProcedure {
-                object,
-                procedure,
-                reverse,
-                success,
-                params,
-            } => self.run_procedure(&id, &object, procedure, reverse, success, params),
+            Command::RunProcedure(req) => self.run_procedure(&id, &req),
             Command::Home => self.hand.home().map(|_| ()).map_err(|e| e.to_string()),
             Command::Move {
                 joint,
@@ -370,7 +364,7 @@ impl Control {
         let aborted = self.shared.abort.load(Ordering::SeqCst);
         match res {
             Ok(()) if !aborted => {
-                if !matches!(job.msg.command, Command::RunProcedure { .. }) {
+                if !matches!(job.msg.command, Command::RunProcedure(_)) {
                     self.event(
                         Some(&id),
                         Event::Finished {
@@ -394,22 +388,7 @@ impl Control {
         self.set_activity(act, None);
     }
 
-    fn run_procedure(
-        &mut self,
-        id: &str,
-        object: &str,
-        procedure: Option<String>,
-        reverse: bool,
-        success: Option<Vec<tasks::object::Criterion>>,
-        params: BTreeMap<String, f64>,
-    ) -> Result<(), String> {
-        let req = ProcedureRequest {
-            object: object.to_string(),
-            procedure,
-            reverse,
-            success,
-            params,
-        };
+    fn run_procedure(&mut self, id: &str, req: &ProcedureRequest) -> Result<(), String> {
         self.set_activity(&format!("running {id}"), None);
         let out = self.out.clone();
         let shared = self.shared.clone();
@@ -425,27 +404,14 @@ impl Control {
                 },
                 Progress::Measured { name, value } => Event::Measurement { name, value },
             };
-            let seq = {
-                let mut s = shared.seq.lock().unwrap();
-                *s += 1;
-                *s
-            };
-            let t_s = shared.state.lock().unwrap().t_s;
-            let _ = out.send(Out::Event(AgentEvent {
-                version: VERSION,
-                hand: shared.hand.clone(),
-                t_s,
-                seq,
-                id: Some(id.to_string()),
-                event: ev,
-            }));
+            emit(&shared, &out, Some(id), ev);
         };
         let done = execute_procedure(
             &mut self.hand,
             self.bank.as_ref(),
             &self.cfg,
             &self.lib,
-            &req,
+            req,
             &mut observe,
         )?;
         self.shared.state.lock().unwrap().holding = self.world_holding();
@@ -753,24 +719,7 @@ pub async fn run_agent(
             }
             // Refuse what cannot run before it reaches the hand: nothing changes.
             let refusal = match &msg.command {
-                Command::RunProcedure {
-                    object,
-                    procedure,
-                    reverse,
-                    success,
-                    params,
-                } => prepare(
-                    &check_cfg,
-                    &check_lib,
-                    &ProcedureRequest {
-                        object: object.clone(),
-                        procedure: procedure.clone(),
-                        reverse: *reverse,
-                        success: success.clone(),
-                        params: params.clone(),
-                    },
-                )
-                .err(),
+                Command::RunProcedure(req) => prepare(&check_cfg, &check_lib, req).err(),
                 Command::Move {
                     joint,
                     target_mm,
@@ -789,9 +738,9 @@ pub async fn run_agent(
                 _ => None,
             };
             let refusal = refusal.or_else(|| match &msg.command {
-                Command::RunProcedure { object, .. } => {
+                Command::RunProcedure(req) => {
                     let held = shared.state.lock().unwrap().holding.clone();
-                    held.filter(|h| h != object)
+                    held.filter(|h| *h != req.object)
                         .map(|h| format!("hand holds `{h}`: release it first"))
                 }
                 _ => None,

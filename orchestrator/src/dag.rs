@@ -34,11 +34,8 @@ use toml::Spanned;
 pub enum Action {
     Hand {
         hand: String,
-        object: String,
-        procedure: Option<String>,
-        reverse: bool,
-        success: Option<Vec<Criterion>>,
-        params: BTreeMap<String, f64>,
+        #[serde(flatten)]
+        request: ProcedureRequest,
     },
     Arm {
         arm: String,
@@ -233,11 +230,13 @@ impl Protocol {
                 holds.insert(format!("arm:{arm}"));
                 Action::Hand {
                     hand: h.clone(),
-                    object,
-                    procedure: n.procedure.clone(),
-                    reverse: n.reverse,
-                    success: n.success.clone(),
-                    params: n.params.clone(),
+                    request: ProcedureRequest {
+                        object,
+                        procedure: n.procedure.clone(),
+                        reverse: n.reverse,
+                        success: n.success.clone(),
+                        params: n.params.clone(),
+                    },
                 }
             } else if let Some(a) = &n.arm {
                 let arm = emb.arm(a).ok_or_else(|| {
@@ -535,14 +534,8 @@ fn predict(
                 }
                 n.predicted_s = longest;
             }
-            Action::Hand {
-                hand,
-                object,
-                procedure,
-                reverse,
-                success,
-                params,
-            } => {
+            Action::Hand { hand, request: req } => {
+                let object = req.object.clone();
                 let cfg = &ctx.hands[&hand];
                 if !sims.contains_key(&hand) {
                     let cal = backend::calibration(cfg)?;
@@ -554,13 +547,6 @@ fn predict(
                     sims.insert(hand.clone(), SimHand { hand: h, bank });
                 }
                 let sim = sims.get_mut(&hand).expect("inserted");
-                let req = ProcedureRequest {
-                    object: object.clone(),
-                    procedure,
-                    reverse,
-                    success,
-                    params,
-                };
                 let t0 = sim.hand.clock().now();
                 let done = execute_procedure(
                     &mut sim.hand,

@@ -220,21 +220,8 @@ impl Exec {
                 };
                 self.command_and_wait(i, attempt, hand, cmd).await
             }
-            Action::Hand {
-                hand,
-                object,
-                procedure,
-                reverse,
-                success,
-                params,
-            } => {
-                let cmd = Command::RunProcedure {
-                    object: object.clone(),
-                    procedure: procedure.clone(),
-                    reverse: *reverse,
-                    success: success.clone(),
-                    params: params.clone(),
-                };
+            Action::Hand { hand, request } => {
+                let cmd = Command::RunProcedure(request.clone());
                 self.command_and_wait(i, attempt, hand, cmd).await
             }
         }
@@ -602,19 +589,14 @@ pub async fn execute(
 
 pub fn describe(a: &Action) -> String {
     match a {
-        Action::Hand {
-            hand,
-            object,
-            reverse,
-            procedure,
-            ..
-        } => format!(
-            "hand {hand}: {}{object}{}",
-            procedure
+        Action::Hand { hand, request: r } => format!(
+            "hand {hand}: {}{}{}",
+            r.procedure
                 .as_ref()
                 .map(|p| format!("{p} on "))
                 .unwrap_or_default(),
-            if *reverse { " (reverse)" } else { "" }
+            r.object,
+            if r.reverse { " (reverse)" } else { "" }
         ),
         Action::Arm { arm, object, to } => format!("arm {arm}: {to} of {object}"),
         Action::Pair { pair } => format!("both arms: {pair}"),

@@ -61,25 +61,31 @@ pub struct ToAgent {
     pub command: Command,
 }
 
+/// A procedure to run on a hand: the payload of [`Command::RunProcedure`], and what the
+/// orchestrator's hand nodes and its predictor hold.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ProcedureRequest {
+    pub object: String,
+    /// Another procedure of the object's category (default: the object's own).
+    #[serde(default)]
+    pub procedure: Option<String>,
+    #[serde(default)]
+    pub reverse: bool,
+    /// Criteria judged from the world afterwards (default: the object's own).
+    #[serde(default)]
+    pub success: Option<Vec<Criterion>>,
+    /// Scalar parameter overrides (checked against the procedure's kinds and the hand).
+    #[serde(default)]
+    pub params: std::collections::BTreeMap<String, f64>,
+}
+
 /// What a hand agent can be asked to do.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Command {
     /// Run an object's procedure (or another procedure of the same category) to the end.
     /// Replies when it is accepted; progress and the verdict come as events.
-    RunProcedure {
-        object: String,
-        #[serde(default)]
-        procedure: Option<String>,
-        #[serde(default)]
-        reverse: bool,
-        /// Criteria judged from the world afterwards (default: the object's own).
-        #[serde(default)]
-        success: Option<Vec<Criterion>>,
-        /// Scalar parameter overrides (checked against the procedure's kinds and the hand).
-        #[serde(default)]
-        params: std::collections::BTreeMap<String, f64>,
-    },
+    RunProcedure(ProcedureRequest),
     /// Move one joint (mm, mm/s, effort 0..1000).
     Move {
         joint: usize,
@@ -225,13 +231,10 @@ mod tests {
             id: "n1".into(),
             run: Some("r".into()),
             token: None,
-            command: Command::RunProcedure {
+            command: Command::RunProcedure(ProcedureRequest {
                 object: "centrifuge_tube_50ml".into(),
-                procedure: None,
-                reverse: false,
-                success: None,
-                params: Default::default(),
-            },
+                ..Default::default()
+            }),
         };
         let b = encode(&m);
         assert_eq!(decode::<ToAgent>(&b).unwrap(), m);
