@@ -136,6 +136,14 @@ enum Command {
         /// Trust the calibration instead of homing at start.
         #[arg(long)]
         no_home: bool,
+        /// Stop (grasps kept) this long after the served run's last heartbeat (overrides the
+        /// deployment's `deadman_ms`; default 300).
+        #[arg(long)]
+        deadman_ms: Option<u64>,
+        /// Test hook: inject a fault into the control thread (panic-in-job, panic-always,
+        /// hang-in-job) to exercise its supervision. Never use it on a real hand.
+        #[arg(long, hide = true)]
+        inject_fault: Option<hand_agent::agent::FaultInjection>,
     },
     /// Run the object evaluation (Table I): every object, N trials, judged from the simulated world.
     Eval {
@@ -271,6 +279,8 @@ pub fn main() -> ExitCode {
             connect,
             multicast,
             no_home,
+            deadman_ms,
+            inject_fault,
         } => (|| -> Result<()> {
             let mut opts = hand_agent::agent::AgentOptions {
                 hand_file: config.clone().unwrap_or_default(),
@@ -287,9 +297,12 @@ pub fn main() -> ExitCode {
                     listen,
                     connect,
                     multicast,
+                    ..Default::default()
                 },
                 home_on_start: !no_home,
                 token: token.clone(),
+                deadman_ms: deadman_ms.unwrap_or(tasks::deploy::DEFAULT_DEADMAN_MS),
+                inject: inject_fault,
             };
             if let Some(d) = deployment {
                 let dep = tasks::deploy::Deployment::load(&d, &config_dir)?;
@@ -312,6 +325,10 @@ pub fn main() -> ExitCode {
                 opts.zenoh.mode = dep.zenoh.mode.clone();
                 opts.zenoh.multicast = dep.zenoh.multicast;
                 opts.time_scale = dep.time_scale;
+                opts.zenoh.lease_ms = dep.lease_ms;
+                if deadman_ms.is_none() {
+                    opts.deadman_ms = dep.deadman_ms;
+                }
                 if opts.token.is_none() {
                     opts.token = dep.token.clone();
                 }

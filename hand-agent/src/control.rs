@@ -15,10 +15,14 @@
 //! (`bite_mm` past the contact point) so a grasp stays held without tripping the overload
 //! cut-out. On any fault the moving joints stop where they are, except jaws that were closing,
 //! which keep squeezing: nothing here opens a gripper because something went wrong.
+//!
+//! A [`Monitor`] (the hand agent's actor) is asked after every tick's read and before its write
+//! whether the move goes on; a stop is applied in that same tick's write ([`Hand::hold_here`]).
+//! A servo that reports a fault or stays silent through the bus's retries is named in a typed
+//! error within that tick and gets no further goals (it is *disabled*) until [`Hand::reset`].
 
+use std::any::Any;
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use tasks::config::BackendKind;
@@ -26,7 +30,7 @@ use tasks::{Calibration, HandError, HandSpec, Joint, JOINT_COUNT};
 
 use crate::bus::{BusError, ServoBus};
 use crate::clock::Clock;
-use crate::feetech::table::{addr, position_write, Faults, Feedback};
+use crate::feetech::table::{addr, decode_sign_magnitude, position_write, u16_le, Faults, Feedback};
 
 /// Highest servo ID scanned for a second hand on the same bus (three ID blocks).
 pub const SCAN_MAX_ID: u8 = 20;
@@ -187,11 +191,50 @@ pub struct Snapshot {
     pub speed_mm_s: [f64; JOINT_COUNT],
     pub orders: [Order; JOINT_COUNT],
     pub contact: [bool; JOINT_COUNT],
+    pub disabled: [bool; JOINT_COUNT],
     pub ticks: u64,
 }
 
-/// Called after every control tick.
-pub type TickHook = Box<dyn FnMut(&Snapshot) + Send>;
+/// What a [`Monitor`] says after a tick's read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Verdict {
+    Continue,
+    /// Stop the move in progress now: the hold is written in this tick.
+    Stop(String),
+}
+
+/// What a [`Monitor`] says at a procedure step boundary.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Gate {
+    Go,
+    /// Hold here (ticking) and ask again.
+    Hold,
+    Stop(String),
+}
+
+/// Watches every tick of a hand and may stop it: the hand agent's actor implements this.
+pub trait Monitor: Send {
+    /// After the tick's read, before its write.
+    fn after_read(&mut self, snap: &Snapshot) -> Verdict;
+    /// Before each procedure step.
+    fn gate(&mut self) -> Gate {
+        Gate::Go
+    }
+    /// For [`Hand::monitor_mut`].
+    fn as_any(&mut self) -> &mut dyn Any;
+}
+
+/// What a connection found on servos that were already powered and enabled (a restart).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Inherited {
+    /// Torque was on: the servo's goal was kept, not replaced by its present position.
+    pub kept_goal: bool,
+    /// The servo was pushing against something (goal beyond the tolerance, current drawn).
+    pub loaded: bool,
+}
+
+/// Present current (6.5 mA units) above which a servo holding its goal is pushing on something.
+pub const LOADED_CURRENT: u16 = 60;
 
 /// One hand under contact-aware control.
 pub struct Hand<B, C> {
@@ -208,8 +251,12 @@ pub struct Hand<B, C> {
     next_tick: Duration,
     ticks: u64,
     contact: [bool; JOINT_COUNT],
-    abort: Option<(Arc<AtomicBool>, Arc<Mutex<String>>)>,
-    hook: Option<TickHook>,
+    /// Joints that get no goals (a fault or silence) until `reset`.
+    disabled: [bool; JOINT_COUNT],
+    inherited: [Inherited; JOINT_COUNT],
+    monitor: Option<Box<dyn Monitor>>,
+    /// A stop the monitor asked for, not yet seen by the move in progress.
+    pending_stop: Option<String>,
 }
 
 impl<B: ServoBus, C: Clock> Hand<B, C> {
@@ -252,12 +299,43 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             effort: 0,
             speed: 0,
         }; JOINT_COUNT];
+        let mut inherited = [Inherited::default(); JOINT_COUNT];
         for (j, &id) in ids.iter().enumerate() {
             let model = bus.read(id, addr::MODEL, 2)?;
             tracing::debug!(id, model = ?model.params, "servo found");
-            bus.write(id, addr::TORQUE_LIMIT, &spec.torque_limit.to_le_bytes())?;
             let fb = bus.read(id, Feedback::ADDR, Feedback::LEN)?;
-            let present = Feedback::parse(&fb.params).expect("6 bytes").position;
+            let present = Feedback::parse(&fb.params)
+                .ok_or_else(|| BusError::BadReply {
+                    id,
+                    why: "short feedback block".into(),
+                })?
+                .position;
+            let torque_on = bus.read(id, addr::TORQUE_ENABLE, 1)?.params.first() == Some(&1);
+            if torque_on {
+                // A restart: the servo is holding its goal (perhaps squeezing an object). Keep
+                // it exactly, so nothing moves and nothing is let go.
+                let g = bus.read(id, addr::GOAL_POSITION, 6)?;
+                let cur = bus.read(id, addr::PRESENT_CURRENT, 2)?;
+                let p = &g.params;
+                let (goal, torque, speed) = (
+                    decode_sign_magnitude(u16_le(&p[0..2]), 15),
+                    u16_le(&p[2..4]),
+                    decode_sign_magnitude(u16_le(&p[4..6]), 15),
+                );
+                let off = f64::from((goal - present).abs()) / spec.counts_per_mm;
+                let current = u16_le(&cur.params);
+                inherited[j] = Inherited {
+                    kept_goal: true,
+                    loaded: off > spec.joints[j].tolerance_mm && current >= LOADED_CURRENT,
+                };
+                orders[j] = Order {
+                    goal,
+                    effort: torque.clamp(spec.joints[j].effort_floor, spec.torque_limit),
+                    speed: speed.unsigned_abs().min(u32::from(u16::MAX)) as u16,
+                };
+                continue;
+            }
+            bus.write(id, addr::TORQUE_LIMIT, &spec.torque_limit.to_le_bytes())?;
             // Goal = present before torque on, or the servo snaps to its stale goal.
             let order = Order {
                 goal: present,
@@ -288,9 +366,21 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             next_tick: now,
             ticks: 0,
             contact: [false; JOINT_COUNT],
-            abort: None,
-            hook: None,
+            disabled: [false; JOINT_COUNT],
+            inherited,
+            monitor: None,
+            pending_stop: None,
         })
+    }
+
+    /// What the connection found on servos that were already enabled (a restart).
+    pub fn inherited(&self) -> &[Inherited; JOINT_COUNT] {
+        &self.inherited
+    }
+
+    /// Joints that get no goals until [`Hand::reset`].
+    pub fn disabled(&self) -> [bool; JOINT_COUNT] {
+        self.disabled
     }
 
     pub fn spec(&self) -> &HandSpec {
@@ -315,15 +405,14 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         self.zero
     }
 
-    /// A flag that, once set, ends the move in progress (and every later one) with
-    /// [`ControlError::Aborted`] and the reason; the hand goes to its safe hold.
-    pub fn set_abort(&mut self, flag: Arc<AtomicBool>, reason: Arc<Mutex<String>>) {
-        self.abort = Some((flag, reason));
+    /// Installs the monitor asked after every tick (see [`Monitor`]).
+    pub fn set_monitor(&mut self, m: Box<dyn Monitor>) {
+        self.monitor = Some(m);
     }
 
-    /// Called with a [`Snapshot`] after every control tick.
-    pub fn set_tick_hook(&mut self, hook: TickHook) {
-        self.hook = Some(hook);
+    /// The installed monitor, if it is a `T`.
+    pub fn monitor_mut<T: 'static>(&mut self) -> Option<&mut T> {
+        self.monitor.as_mut()?.as_any().downcast_mut::<T>()
     }
 
     /// Whether each joint's last move ended in contact.
@@ -331,10 +420,102 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         self.contact
     }
 
-    fn aborted(&self) -> Option<String> {
-        let (flag, why) = self.abort.as_ref()?;
-        flag.load(Ordering::SeqCst)
-            .then(|| why.lock().map(|w| w.clone()).unwrap_or_default())
+    /// Takes the stop the monitor asked for, if any (the hold is already written).
+    pub fn take_stop(&mut self) -> Option<String> {
+        self.pending_stop.take()
+    }
+
+    /// At a procedure step boundary: asks the monitor whether to go on, holding (ticking) while
+    /// it says hold.
+    pub fn step_gate(&mut self) -> Result<(), ControlError> {
+        loop {
+            if let Some(why) = self.take_stop() {
+                return Err(ControlError::Aborted(why));
+            }
+            match self.monitor.as_mut().map_or(Gate::Go, |m| m.gate()) {
+                Gate::Go => return Ok(()),
+                Gate::Stop(why) => {
+                    self.hold_here();
+                    self.write_orders()?;
+                    return Err(ControlError::Aborted(why));
+                }
+                Gate::Hold => self.tick()?,
+            }
+        }
+    }
+
+    /// Stops every joint where it is, except joints in contact and jaws that are closing, which
+    /// keep their squeeze. Changes the standing orders only; the next write sends them.
+    pub fn hold_here(&mut self) {
+        for j in 0..JOINT_COUNT {
+            let raw = self.fb[j].raw;
+            let js = &self.spec.joints[j];
+            let dir = f64::from(js.direction);
+            let closing = f64::from(self.orders[j].goal - raw) * dir < 0.0;
+            let keep = self.contact[j] || (js.role.is_jaw() && closing);
+            if !keep {
+                self.orders[j].goal = raw;
+            }
+        }
+    }
+
+    /// What the hand looks like now (from the last tick's feedback).
+    pub fn snapshot(&self) -> Snapshot {
+        self.snapshot_at(self.clock.now())
+    }
+
+    fn snapshot_at(&self, t: Duration) -> Snapshot {
+        Snapshot {
+            t,
+            q_mm: self.positions_mm().ok(),
+            speed_mm_s: std::array::from_fn(|j| self.window_speed(j).unwrap_or(0.0)),
+            orders: self.orders,
+            contact: self.contact,
+            disabled: self.disabled,
+            ticks: self.ticks,
+        }
+    }
+
+    /// Waits one control period (after a failed tick, so a fault does not spin).
+    pub fn wait_period(&mut self) {
+        let t = self.clock.now() + self.period;
+        self.next_tick = t;
+        self.clock.sleep_until(t);
+    }
+
+    /// Writes the standing orders now (outside a tick), e.g. a hold after a fault.
+    pub fn write_now(&mut self) -> Result<(), ControlError> {
+        self.write_orders()
+    }
+
+    /// Clears disabled joints after a fault: each must answer a ping with no fault bit. A servo
+    /// whose overload cut-out latched gets its torque toggled, unless it is a jaw that was
+    /// squeezing (that would let go): then the reset is refused.
+    pub fn reset(&mut self) -> Result<(), ControlError> {
+        let ids = self.spec.servo_ids();
+        let disabled = self.disabled;
+        for j in (0..JOINT_COUNT).filter(|&j| disabled[j]) {
+            let st = self.bus.ping(ids[j])?;
+            if !st.faults.is_empty() {
+                let squeezing = self.spec.joints[j].role.is_jaw() && self.contact[j];
+                if squeezing {
+                    return Err(ControlError::ServoFault {
+                        joint: j,
+                        id: ids[j],
+                        faults: st.faults,
+                    });
+                }
+                let fb = self.bus.read(ids[j], Feedback::ADDR, Feedback::LEN)?;
+                if let Some(f) = Feedback::parse(&fb.params) {
+                    self.orders[j].goal = f.position;
+                    self.fb[j].raw = f.position;
+                }
+                self.bus.write(ids[j], addr::TORQUE_ENABLE, &[0])?;
+                self.bus.write(ids[j], addr::TORQUE_ENABLE, &[1])?;
+            }
+            self.disabled[j] = false;
+        }
+        Ok(())
     }
 
     /// Uses known zeros (e.g. a calibration on a hand that has not lost power) without homing.
@@ -355,13 +536,20 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         }))
     }
 
-    /// One control tick: read all feedback, check faults and silence, write all standing
-    /// orders, then wait for the next tick.
+    /// One control tick: read all feedback, check faults and silence, ask the monitor, write all
+    /// standing orders, then wait for the next tick. A servo that faults or stays silent is
+    /// disabled (no further goals), the others are told to hold, and the error names it.
     pub fn tick(&mut self) -> Result<(), ControlError> {
         let ids = self.spec.servo_ids();
-        let replies = self.bus.sync_read(Feedback::ADDR, Feedback::LEN, &ids)?;
+        let live: Vec<usize> = (0..JOINT_COUNT).filter(|&j| !self.disabled[j]).collect();
+        if live.is_empty() {
+            return Err(ControlError::DeadBus { silent_s: 0.0 });
+        }
+        let live_ids: Vec<u8> = live.iter().map(|&j| ids[j]).collect();
+        let replies = self.bus.sync_read(Feedback::ADDR, Feedback::LEN, &live_ids)?;
         let now = self.clock.now();
-        for (j, r) in replies.iter().enumerate() {
+        let mut silent = vec![];
+        for (&j, r) in live.iter().zip(&replies) {
             match r
                 .as_ref()
                 .and_then(|s| Feedback::parse(&s.params).map(|f| (s, f)))
@@ -381,48 +569,50 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                         h.pop_front();
                     }
                 }
-                None => self.fb[j].fresh = false,
+                None => {
+                    self.fb[j].fresh = false;
+                    silent.push(j);
+                }
             }
         }
-        let dead = self.spec.control.dead_bus_s;
-        let silent: Vec<(usize, f64)> = (0..JOINT_COUNT)
-            .map(|j| (j, (now - self.last_reply[j]).as_secs_f64()))
-            .filter(|&(_, s)| s >= dead)
-            .collect();
-        if silent.len() == JOINT_COUNT {
-            return Err(ControlError::DeadBus {
-                silent_s: silent[0].1,
-            });
+        if !silent.is_empty() && silent.len() == live.len() {
+            let silent_s = (now - self.last_reply[silent[0]]).as_secs_f64();
+            return Err(ControlError::DeadBus { silent_s });
         }
-        if let Some(&(joint, silent_s)) = silent.first() {
+        if let Some(&joint) = silent.first() {
+            // Silent through the bus's retries: no further goals to it; the others hold.
+            let silent_s = (now - self.last_reply[joint]).as_secs_f64();
+            for &j in &silent {
+                self.disabled[j] = true;
+            }
+            self.hold_here();
+            self.write_orders()?;
             return Err(ControlError::ServoSilent {
                 joint,
                 id: ids[joint],
                 silent_s,
             });
         }
-        if let Some(j) = (0..JOINT_COUNT).find(|&j| !self.fb[j].faults.is_empty()) {
+        if let Some(j) = live.iter().copied().find(|&j| !self.fb[j].faults.is_empty()) {
+            self.disabled[j] = true;
+            self.hold_here();
+            self.write_orders()?;
             return Err(ControlError::ServoFault {
                 joint: j,
                 id: ids[j],
                 faults: self.fb[j].faults,
             });
         }
-        self.write_orders()?;
-        self.ticks += 1;
-        if self.hook.is_some() {
-            let snap = Snapshot {
-                t: now,
-                q_mm: self.positions_mm().ok(),
-                speed_mm_s: std::array::from_fn(|j| self.window_speed(j).unwrap_or(0.0)),
-                orders: self.orders,
-                contact: self.contact,
-                ticks: self.ticks,
-            };
-            if let Some(h) = self.hook.as_mut() {
-                h(&snap);
+        if self.monitor.is_some() {
+            let snap = self.snapshot_at(now);
+            let verdict = self.monitor.as_mut().map(|m| m.after_read(&snap));
+            if let Some(Verdict::Stop(why)) = verdict {
+                self.hold_here();
+                self.pending_stop.get_or_insert(why);
             }
         }
+        self.write_orders()?;
+        self.ticks += 1;
         self.next_tick += self.period;
         let now = self.clock.now();
         if self.next_tick < now {
@@ -434,6 +624,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
 
     fn write_orders(&mut self) -> Result<(), ControlError> {
         let items: Vec<(u8, Vec<u8>)> = (0..JOINT_COUNT)
+            .filter(|&j| !self.disabled[j])
             .map(|j| {
                 let o = self.orders[j];
                 let block = position_write(0, o.goal, o.effort, i32::from(o.speed));
@@ -444,11 +635,15 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         Ok(())
     }
 
-    /// Keeps every standing order for `d`.
+    /// Keeps every standing order for `d` (ends early with [`ControlError::Aborted`] if the
+    /// monitor stops the hand).
     pub fn hold(&mut self, d: Duration) -> Result<(), ControlError> {
-        let end = self.clock.now() + d;
+        let end = self.clock.now().saturating_add(d);
         while self.clock.now() < end {
             self.tick()?;
+            if let Some(why) = self.take_stop() {
+                return Err(ControlError::Aborted(why));
+            }
         }
         Ok(())
     }
@@ -487,6 +682,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                     speed,
                 };
                 self.history[joint].clear();
+                self.contact[joint] = false;
                 let dist_mm =
                     f64::from((goal - self.fb[joint].raw).abs()) / self.spec.counts_per_mm;
                 let speed_mm_s = f64::from(speed) / self.spec.counts_per_mm;
@@ -497,7 +693,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                     kind,
                     tol_counts: tol_mm * self.spec.counts_per_mm,
                     start: now,
-                    deadline: now + Duration::from_secs_f64(budget),
+                    deadline: now.saturating_add(Duration::try_from_secs_f64(budget).unwrap_or(Duration::MAX)),
                     stall_ticks: 0,
                     done: None,
                 }
@@ -505,12 +701,12 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             .collect();
         let result = self.run_until_done(&mut active, &c);
         if result.is_err() {
-            self.safe_hold(&active);
+            self.hold_here();
+            if let Err(e) = self.write_orders() {
+                tracing::warn!("could not write the safe hold: {e}");
+            }
         }
         result?;
-        for a in &active {
-            self.contact[a.joint] = a.done.is_some_and(|(c, _)| c);
-        }
         Ok(active
             .iter()
             .map(|a| {
@@ -527,10 +723,10 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
     ) -> Result<(), ControlError> {
         let cpm = self.spec.counts_per_mm;
         while active.iter().any(|a| a.done.is_none()) {
-            if let Some(why) = self.aborted() {
+            self.tick()?;
+            if let Some(why) = self.take_stop() {
                 return Err(ControlError::Aborted(why));
             }
-            self.tick()?;
             let now = self.clock.now();
             for slot in active.iter_mut() {
                 let a = *slot;
@@ -564,6 +760,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                             "stall ends the move"
                         );
                         slot.done = Some((true, raw));
+                        self.contact[a.joint] = true;
                         // Bounded bite: hold the goal a little past the contact point.
                         let bite = (c.bite_mm * cpm).round() as i32;
                         let toward = (a.goal - raw).signum();
@@ -593,22 +790,6 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
     fn mm_of(&self, j: Joint, raw: i32) -> f64 {
         let z = self.zero.map_or(0, |z| z[j]);
         self.spec.counts_to_mm(j, raw, z)
-    }
-
-    /// After a fault: moving joints stop where they are, closing jaws keep squeezing.
-    fn safe_hold(&mut self, active: &[Active]) {
-        for a in active.iter().filter(|a| a.done.is_none()) {
-            let j = a.joint;
-            let raw = self.fb[j].raw;
-            let dir = f64::from(self.spec.joints[j].direction);
-            let closing = f64::from(a.goal - raw) * dir < 0.0;
-            if !(self.spec.joints[j].role.is_jaw() && closing) {
-                self.orders[j].goal = raw;
-            }
-        }
-        if let Err(e) = self.write_orders() {
-            tracing::warn!("could not write the safe hold: {e}");
-        }
     }
 
     /// Moves joints (in mm) under the contact rule. Every target, speed and effort is checked

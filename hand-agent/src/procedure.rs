@@ -22,6 +22,9 @@ use crate::control::{ControlError, Hand, JointMove, MoveKind};
 /// Most iterations a `repeat` may ask for (a runaway formula is refused, not run).
 pub const MAX_REPEAT: f64 = 200.0;
 
+/// Longest timed hold a step may ask for (s).
+pub const MAX_HOLD_S: f64 = 3600.0;
+
 /// Why a procedure stopped, with the step's line in its file.
 #[derive(Debug, thiserror::Error)]
 pub enum ProcedureError {
@@ -169,25 +172,36 @@ impl Runner<'_> {
                     }
                 }
                 Step::Primitive {
+                    primitive,
                     moves,
                     gripper,
                     seconds,
                     line,
-                    ..
                 } => {
                     let ctl = |e: ControlError| ProcedureError::Control {
                         file: self.file.clone(),
                         line: *line,
                         source: e,
                     };
+                    // Pause and stop take effect here, between steps.
+                    hand.step_gate().map_err(ctl)?;
+                    (self.observe)(Progress::StepStarted {
+                        line: *line,
+                        primitive: primitive.key().to_string(),
+                    });
                     if let Some(s) = seconds {
                         let mut scope = self.scope.clone();
                         self.proc.derive_into(&mut scope);
                         let secs = s
                             .eval(&scope)
                             .map_err(|m| self.eval_err(*line, format!("seconds: {m}")))?;
-                        hand.hold(Duration::from_secs_f64(secs.max(0.0)))
-                            .map_err(ctl)?;
+                        if !(0.0..=MAX_HOLD_S).contains(&secs) {
+                            return Err(self.eval_err(
+                                *line,
+                                format!("seconds {secs} is outside 0..={MAX_HOLD_S}"),
+                            ));
+                        }
+                        hand.hold(Duration::from_secs_f64(secs)).map_err(ctl)?;
                     }
                     if moves.is_empty() {
                         self.steps_run += 1;

@@ -274,7 +274,7 @@ fn overload_trip_is_reported_and_the_other_grasp_stays_held() {
 }
 
 #[test]
-fn dead_bus_is_a_fault_after_half_a_second() {
+fn a_dead_bus_is_a_fault_in_the_tick_that_finds_it() {
     let (mut h, bank) = homed(|_, _| {});
     h.hold(Duration::from_millis(200)).unwrap();
     let t0 = h.clock().now();
@@ -284,7 +284,8 @@ fn dead_bus_is_a_fault_after_half_a_second() {
     let e = h.hold(Duration::from_secs(5)).unwrap_err();
     let after = (h.clock().now() - t0).as_secs_f64();
     assert!(matches!(e, ControlError::DeadBus { .. }), "{e}");
-    assert!((0.45..0.6).contains(&after), "{after}");
+    // Silent through the bus's retries in one sync-read: typed at once, not half a second later.
+    assert!(after < 0.1, "{after}");
 }
 
 #[test]

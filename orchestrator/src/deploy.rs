@@ -11,5 +11,6 @@ pub fn zenoh_options(d: &Deployment) -> ZenohOptions {
         listen: d.zenoh.listen.clone(),
         connect: d.zenoh.connect.clone(),
         multicast: d.zenoh.multicast,
+        lease_ms: d.lease_ms,
     }
 }

@@ -49,8 +49,23 @@ pub struct Deployment {
     pub discovery_timeout_s: f64,
     /// If set, agents drop commands that do not carry it.
     pub token: Option<String>,
+    /// An agent executing or holding for a run stops (grasps kept) this long after the run's
+    /// last heartbeat.
+    pub deadman_ms: u64,
+    /// How often an orchestrator publishes its run's heartbeat.
+    pub heartbeat_hz: f64,
+    /// zenoh's link lease (`transport/link/tx/lease`): a silent peer is declared lost after it.
+    /// Keep-alives go out four times per lease.
+    pub lease_ms: u64,
     pub agents: Vec<AgentEntry>,
 }
+
+/// Default deadman: 300 ms (six heartbeats at 20 Hz).
+pub const DEFAULT_DEADMAN_MS: u64 = 300;
+/// Default heartbeat rate.
+pub const DEFAULT_HEARTBEAT_HZ: f64 = 20.0;
+/// Default zenoh lease: a lost peer is seen within about a second on a LAN.
+pub const DEFAULT_LEASE_MS: u64 = 1000;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -60,9 +75,15 @@ struct Raw {
     #[serde(default)]
     time_scale: Option<Spanned<f64>>,
     #[serde(default)]
-    discovery_timeout_s: Option<f64>,
+    discovery_timeout_s: Option<Spanned<f64>>,
     #[serde(default)]
     token: Option<String>,
+    #[serde(default)]
+    deadman_ms: Option<Spanned<u64>>,
+    #[serde(default)]
+    heartbeat_hz: Option<Spanned<f64>>,
+    #[serde(default)]
+    lease_ms: Option<Spanned<u64>>,
     agents: Vec<Spanned<RawAgent>>,
 }
 
@@ -116,6 +137,52 @@ impl Deployment {
             Some(t) => *t.get_ref(),
             None => 1.0,
         };
+        let discovery_timeout_s = match &raw.discovery_timeout_s {
+            Some(t) if !(t.get_ref().is_finite() && (0.1..=3600.0).contains(t.get_ref())) => {
+                return Err(src.error(
+                    t.span(),
+                    "discovery_timeout_s",
+                    "must be between 0.1 and 3600 seconds",
+                ))
+            }
+            Some(t) => *t.get_ref(),
+            None => 10.0,
+        };
+        let ranged = |v: &Option<Spanned<u64>>, field: &str, lo: u64, hi: u64, default: u64| {
+            match v {
+                Some(x) if !(lo..=hi).contains(x.get_ref()) => Err(src.error(
+                    x.span(),
+                    field,
+                    format!("must be between {lo} and {hi} ms"),
+                )),
+                Some(x) => Ok(*x.get_ref()),
+                None => Ok(default),
+            }
+        };
+        let deadman_ms = ranged(&raw.deadman_ms, "deadman_ms", 20, 60_000, DEFAULT_DEADMAN_MS)?;
+        let lease_ms = ranged(&raw.lease_ms, "lease_ms", 100, 600_000, DEFAULT_LEASE_MS)?;
+        let heartbeat_hz = match &raw.heartbeat_hz {
+            Some(h) if !(h.get_ref().is_finite() && (1.0..=1000.0).contains(h.get_ref())) => {
+                return Err(src.error(h.span(), "heartbeat_hz", "must be between 1 and 1000"))
+            }
+            Some(h) => *h.get_ref(),
+            None => DEFAULT_HEARTBEAT_HZ,
+        };
+        if 1000.0 / heartbeat_hz * 2.0 > deadman_ms as f64 {
+            let span = raw
+                .deadman_ms
+                .as_ref()
+                .map(|d| d.span())
+                .or(raw.heartbeat_hz.as_ref().map(|h| h.span()))
+                .unwrap_or(0..0);
+            return Err(src.error(
+                span,
+                "deadman_ms",
+                format!(
+                    "deadman {deadman_ms} ms is shorter than two heartbeats at {heartbeat_hz} Hz"
+                ),
+            ));
+        }
         let mut agents = vec![];
         for a in &raw.agents {
             let (span, r) = (a.span(), a.get_ref());
@@ -154,8 +221,11 @@ impl Deployment {
                 multicast: raw.zenoh.multicast,
             },
             time_scale,
-            discovery_timeout_s: raw.discovery_timeout_s.unwrap_or(10.0),
+            discovery_timeout_s,
             token: raw.token,
+            deadman_ms,
+            heartbeat_hz,
+            lease_ms,
             agents,
         })
     }
@@ -182,5 +252,14 @@ mod tests {
         let bad = text.replacen("hand = \"left\"", "hand = \"left\"\nbackend = \"usb\"", 1);
         let e = Deployment::parse(&bad, Path::new("d.toml"), &root).unwrap_err();
         assert_eq!(e.field(), Some("backend"), "{e}");
+        let bad = text.replace("discovery_timeout_s = 10.0", "discovery_timeout_s = -1");
+        let e = Deployment::parse(&bad, Path::new("d.toml"), &root).unwrap_err();
+        assert_eq!(e.field(), Some("discovery_timeout_s"), "{e}");
+        let bad = text.replace("deadman_ms = 300", "deadman_ms = 60");
+        let e = Deployment::parse(&bad, Path::new("d.toml"), &root).unwrap_err();
+        assert_eq!(e.field(), Some("deadman_ms"), "{e}");
+        assert!(e.to_string().contains("two heartbeats"), "{e}");
+        assert_eq!(d.deadman_ms, 300);
+        assert_eq!(d.lease_ms, 1000);
     }
 }

@@ -44,6 +44,27 @@ pub const ALL_HANDS_ALIVE: &str = "cartesian/v1/hand/*/alive";
 pub fn orchestrator_alive(run: &str) -> String {
     format!("{ROOT}/orchestrator/{run}/alive")
 }
+/// A run's heartbeat (the agents' deadman), published by its orchestrator.
+pub fn orchestrator_heartbeat(run: &str) -> String {
+    format!("{ROOT}/orchestrator/{run}/heartbeat")
+}
+/// Every run's heartbeat.
+pub const ALL_HEARTBEATS: &str = "cartesian/v1/orchestrator/*/heartbeat";
+/// Run control (pause, resume, abort) for one run: any zenoh client may put [`RunControl`] here.
+pub fn run_control(run: &str) -> String {
+    format!("{ROOT}/orchestrator/{run}/control")
+}
+/// The emergency stop: a put of [`EStop`] here stops every agent (latched until `reset`).
+pub const ESTOP: &str = "cartesian/v1/estop";
+
+/// The run id inside a `…/orchestrator/<run>/<what>` key expression.
+pub fn run_of_key<'a>(key: &'a str, what: &str) -> Option<&'a str> {
+    key.strip_prefix(ROOT)?
+        .strip_prefix("/orchestrator/")?
+        .strip_suffix(what)?
+        .strip_suffix('/')
+        .filter(|r| !r.is_empty() && !r.contains('/'))
+}
 
 /// A command to a hand agent.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -92,6 +113,9 @@ pub enum Command {
         target_mm: f64,
         speed_mm_s: f64,
         effort: u16,
+        /// Stop on contact before the target (a grasp): the joint keeps a bounded bite.
+        #[serde(default)]
+        probe: bool,
     },
     Home,
     /// Keep every standing order (the default when idle).
@@ -103,6 +127,127 @@ pub enum Command {
     /// Finish no further steps; keep every grasp.
     Stop,
     Status,
+    /// Finish the current primitive step, then hold until `resume` (grasps kept).
+    Pause,
+    /// Go on after a `pause`.
+    Resume,
+    /// Clear a latched e-stop, a fault or a stop, after the operator has checked the cell. Refused
+    /// while the e-stop is still being published. Moves nothing.
+    Reset,
+}
+
+impl Command {
+    /// Whether the command moves the hand (refused while stopped by an e-stop or a fault).
+    pub fn moves(&self) -> bool {
+        matches!(
+            self,
+            Command::RunProcedure(_)
+                | Command::Move { .. }
+                | Command::Home
+                | Command::Release { .. }
+        )
+    }
+}
+
+/// What a hand agent is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activity {
+    /// Connecting to the servos; not ready for commands.
+    Starting,
+    /// Homing at start or on command; not ready for commands.
+    Homing,
+    /// Ready; standing orders kept.
+    Idle,
+    /// Executing a command (`command` names it).
+    Running,
+    /// Holding at a step boundary until `resume`.
+    Paused,
+    /// Stopped (a stop, a lost run, a deadman, an abort); `reason` says why. Grasps kept.
+    Stopped,
+    /// Latched emergency stop: every motion command is refused until `reset`.
+    Estop,
+    /// A servo or control fault: motion refused until `reset`.
+    Fault,
+}
+
+impl Activity {
+    /// Whether the agent takes commands in this state (starting and homing answer `busy`).
+    pub fn ready(self) -> bool {
+        !matches!(self, Activity::Starting | Activity::Homing)
+    }
+}
+
+impl std::fmt::Display for Activity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = serde_json::to_value(self).ok();
+        write!(f, "{}", s.as_ref().and_then(|v| v.as_str()).unwrap_or("?"))
+    }
+}
+
+/// How a simulated world holds the object in the hand (from the world, not from the controller).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GripState {
+    pub object: String,
+    /// Friction capacity of the grippers on attached parts (N).
+    pub capacity_n: f64,
+    /// The object's weight (N).
+    pub weight_n: f64,
+    pub lifted: bool,
+    pub dropped: bool,
+}
+
+/// What a run's heartbeat says about the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunPhase {
+    Running,
+    Paused,
+    /// The run is over: agents holding for it need no more heartbeats.
+    Ended,
+}
+
+/// Published by a run's orchestrator on `…/orchestrator/<run>/heartbeat` (default 20 Hz).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Heartbeat {
+    pub version: u32,
+    pub run: String,
+    pub seq: u64,
+    pub phase: RunPhase,
+}
+
+/// A run-control request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunAction {
+    Pause,
+    Resume,
+    Abort,
+}
+
+/// Put on `…/orchestrator/<run>/control` by the CLI or any zenoh client.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunControl {
+    pub version: u32,
+    pub run: String,
+    pub action: RunAction,
+    #[serde(default)]
+    pub reason: Option<String>,
+    /// Who asked (free text: user@host, a certificate name).
+    #[serde(default)]
+    pub by: Option<String>,
+}
+
+/// Put on `cartesian/v1/estop` by anyone allowed to stop the cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EStop {
+    pub version: u32,
+    pub reason: String,
+    #[serde(default)]
+    pub by: Option<String>,
 }
 
 /// The reply to a command.
@@ -125,6 +270,12 @@ pub struct AgentState {
     pub hand: String,
     /// Hand time (s) on the agent's clock.
     pub t_s: f64,
+    /// Control ticks so far: increases every tick while the control thread lives.
+    #[serde(default)]
+    pub ticks: u64,
+    /// Whether the agent takes commands (not starting or homing).
+    #[serde(default)]
+    pub ready: bool,
     pub homed: bool,
     pub q_mm: [f64; JOINT_COUNT],
     pub speed_mm_s: [f64; JOINT_COUNT],
@@ -132,16 +283,37 @@ pub struct AgentState {
     pub effort: [u16; JOINT_COUNT],
     /// Joints whose last move ended in contact (their standing order is a bounded bite).
     pub contact: [bool; JOINT_COUNT],
-    /// What the agent is doing: "idle", "running <node>", "stopped", "fault".
-    pub activity: String,
+    /// Joints that get no goals (faulted or silent servos) until `reset`.
+    #[serde(default)]
+    pub disabled: [bool; JOINT_COUNT],
+    pub activity: Activity,
+    /// The command being executed, if any.
+    #[serde(default)]
+    pub command: Option<String>,
+    /// The run this agent is executing or holding for, if any.
+    #[serde(default)]
+    pub run: Option<String>,
+    /// Why the agent is stopped, latched or faulted.
+    #[serde(default)]
+    pub reason: Option<String>,
     /// Current procedure step (file:line), if any.
     #[serde(default)]
     pub step: Option<String>,
-    /// The object in the hand (simulated backends: whether the world says it is held).
+    /// The object in the hand (simulated backends: whether the world says it is held;
+    /// "unknown" after a restart found a loaded jaw).
     #[serde(default)]
     pub holding: Option<String>,
+    /// Jaws found squeezing at start ("base", "aux"): the agent did not home.
+    #[serde(default)]
+    pub loaded_jaws: Vec<String>,
+    /// The simulated world's grip on the object (sim and pty backends).
+    #[serde(default)]
+    pub grip: Option<GripState>,
     #[serde(default)]
     pub fault: Option<String>,
+    /// Wall milliseconds since the served run's last heartbeat, if it has one.
+    #[serde(default)]
+    pub heartbeat_age_ms: Option<f64>,
 }
 
 /// Something that happened.
@@ -184,10 +356,16 @@ pub enum Event {
     Fault {
         reason: String,
     },
-    /// Stopped (a stop command, or the commanding orchestrator went away); grasps kept.
+    /// Stopped (a stop command, an e-stop, a deadman, or the commanding orchestrator went
+    /// away); grasps kept.
     Stopped {
         reason: String,
     },
+    /// Holding at a step boundary (pause).
+    Paused,
+    Resumed,
+    /// A latched e-stop, a fault or a stop was cleared by `reset`.
+    Reset,
 }
 
 /// Why a payload was refused.

@@ -611,6 +611,17 @@ impl ObjectWorld {
         self.weight(dt);
     }
 
+    /// The grippers' friction capacity on attached parts and the object's weight (N): what
+    /// holds the object up, against what pulls it down.
+    pub fn support(&self) -> (f64, f64) {
+        let w = self.spec.mass_g / 1000.0 * G;
+        let cap: f64 = (0..2)
+            .filter(|&g| self.grips[g].is_some_and(|h| !self.parts[h.part].detached))
+            .map(|g| self.capacity(g))
+            .sum();
+        (cap, w)
+    }
+
     /// Friction capacity holding the object up, against its weight.
     fn weight(&mut self, dt: f64) {
         if self.dropped {

@@ -1,0 +1,609 @@
+//! The agent's control thread: one actor. It owns the hand, the [`Supervisor`] and the
+//! simulated world (if any); everything reaches it as a [`Msg`] in one mailbox, and everything it
+//! says leaves as an [`Out`] (state every tick, events, and its own end).
+//!
+//! The mailbox is drained inside every control tick (the [`Monitor`] hook between the tick's
+//! read and its write), so a stop, an e-stop or a lost deadman is written to the servos in the
+//! same tick it is seen, whether the hand is idle, homing, or in the middle of a move. Commands
+//! are answered from there too (`busy: homing` at once while homing).
+//!
+//! Panics and errors end in a hold at the servos: a panic in a job or a tick is caught, the hold
+//! is written, the supervisor goes to `fault` (motion refused until `reset`) and the thread ticks
+//! on, publishing a live `t_s`. If it cannot go on (three panics in a row, a bus dead for longer
+//! than `dead_bus_s`), it says why in [`Out::Ended`] and the process exits non-zero.
+
+use std::any::Any;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::mpsc::{Receiver, TryRecvError};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tasks::object::Library;
+use tasks::protocol::{
+    AgentState, Command, EStop, Event, FromAgent, GripState, Heartbeat, ToAgent, VERSION,
+};
+use tasks::{HandConfig, JOINT_COUNT};
+
+use super::request::{execute_procedure, ExecError};
+use super::supervisor::{Action, HomingPhase, Input, JobEnd, Settings, StepGate, Supervisor};
+use crate::backend::{self, AnyHand};
+use crate::control::{ControlError, Gate, JointMove, Monitor, Snapshot, Verdict};
+use crate::procedure::Progress;
+use crate::sim::ServoBank;
+
+/// Everything that reaches the control thread.
+#[derive(Debug)]
+pub enum Msg {
+    /// A command that passed the static checks; the reply goes back on `reply`.
+    Command {
+        msg: ToAgent,
+        reply: tokio::sync::oneshot::Sender<FromAgent>,
+    },
+    Heartbeat(Heartbeat),
+    /// An orchestrator run's liveliness token went away.
+    RunGone(String),
+    EStop(EStop),
+    /// Progress of the procedure this thread is running (posted by its own runner).
+    Progress { id: String, event: Event },
+    /// Stop, keep grasps, end the thread.
+    Shutdown,
+}
+
+/// Everything the control thread says.
+#[derive(Debug, Clone)]
+pub enum Out {
+    /// After every tick.
+    State(Box<AgentState>),
+    /// Stamped with a sequence number and the hand time by the publisher.
+    Event { id: Option<String>, event: Event },
+    /// The thread has ended (the process must exit; non-zero unless asked to shut down).
+    Ended { fatal: bool, why: String },
+}
+
+/// A fault to inject into the control thread, for tests of its supervision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultInjection {
+    /// Panic once, 20 ticks into the first command (as an overflowing parameter did).
+    PanicInJob,
+    /// Panic on every tick once a command has started (the thread cannot go on).
+    PanicAlways,
+    /// Hang forever 20 ticks into the first command (a stuck driver).
+    HangInJob,
+}
+
+impl std::str::FromStr for FaultInjection {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "panic-in-job" => Ok(Self::PanicInJob),
+            "panic-always" => Ok(Self::PanicAlways),
+            "hang-in-job" => Ok(Self::HangInJob),
+            _ => Err(format!(
+                "unknown fault `{s}` (panic-in-job, panic-always, hang-in-job)"
+            )),
+        }
+    }
+}
+
+/// What the control thread needs besides its hand.
+pub struct ActorConfig {
+    pub cfg: HandConfig,
+    pub lib: Library,
+    pub settings: Settings,
+    pub home_on_start: bool,
+    pub inject: Option<FaultInjection>,
+    /// Wall time (the deadman's clock), injected.
+    pub wall: Box<dyn Fn() -> Duration + Send>,
+}
+
+/// The supervisor and the mailbox, living inside the hand as its [`Monitor`].
+struct AgentMonitor {
+    sup: Supervisor,
+    inbox: Receiver<Msg>,
+    out: std::sync::mpsc::Sender<Out>,
+    wall: Box<dyn Fn() -> Duration + Send>,
+    world: Option<Arc<Mutex<ServoBank>>>,
+    first_id: u8,
+    hand: String,
+    loaded_jaws: Vec<String>,
+    step: Option<String>,
+    hold: Option<String>,
+    shutdown: bool,
+    inject: Option<FaultInjection>,
+    injected: bool,
+    job_ticks: u64,
+    last_q: [f64; JOINT_COUNT],
+    state: AgentState,
+    self_tx: std::sync::mpsc::Sender<Msg>,
+}
+
+impl AgentMonitor {
+    fn apply(&mut self, actions: Vec<Action>, reply: Option<tokio::sync::oneshot::Sender<FromAgent>>) {
+        let mut reply = reply;
+        for a in actions {
+            match a {
+                Action::Reply(mut r) => {
+                    r.state = Some(self.state.clone());
+                    if let Some(tx) = reply.take() {
+                        let _ = tx.send(r);
+                    }
+                }
+                Action::Hold(why) => {
+                    self.hold.get_or_insert(why);
+                }
+                Action::Event(id, event) => self.emit(id, event),
+            }
+        }
+    }
+
+    fn emit(&self, id: Option<String>, event: Event) {
+        let _ = self.out.send(Out::Event { id, event });
+    }
+
+    fn handle(&mut self, input: Input) {
+        let now = (self.wall)();
+        let acts = self.sup.handle(input, now);
+        self.apply(acts, None);
+    }
+
+    fn drain(&mut self) {
+        loop {
+            let m = match self.inbox.try_recv() {
+                Ok(m) => m,
+                Err(TryRecvError::Empty) => return,
+                Err(TryRecvError::Disconnected) => {
+                    self.shutdown = true;
+                    self.hold.get_or_insert("agent shutting down".into());
+                    return;
+                }
+            };
+            let now = (self.wall)();
+            match m {
+                Msg::Command { msg, reply } => {
+                    let acts = self.sup.handle(Input::Command(msg), now);
+                    self.apply(acts, Some(reply));
+                }
+                Msg::Heartbeat(h) => self.handle(Input::Heartbeat(h)),
+                Msg::RunGone(r) => self.handle(Input::RunGone(r)),
+                Msg::EStop(e) => self.handle(Input::EStop(e)),
+                Msg::Progress { id, event } => {
+                    match &event {
+                        Event::StepStarted { step } => self.step = Some(step.clone()),
+                        Event::StepFinished { .. } => {}
+                        _ => {}
+                    }
+                    self.emit(Some(id), event);
+                }
+                Msg::Shutdown => {
+                    self.shutdown = true;
+                    self.hold.get_or_insert("agent shutting down".into());
+                }
+            }
+        }
+    }
+
+    fn grip(&self) -> Option<GripState> {
+        let bank = self.world.as_ref()?.lock().unwrap_or_else(|e| e.into_inner());
+        let w = bank.world(self.first_id)?;
+        let (capacity_n, weight_n) = w.support();
+        Some(GripState {
+            object: w.spec.name.clone(),
+            capacity_n,
+            weight_n,
+            lifted: w.lifted,
+            dropped: w.dropped,
+        })
+    }
+
+    /// Builds and publishes the state for this snapshot.
+    fn publish(&mut self, snap: &Snapshot) {
+        let grip = self.grip();
+        if self.world.is_some() {
+            self.sup.holding = grip
+                .as_ref()
+                .filter(|g| g.lifted && !g.dropped)
+                .map(|g| g.object.clone());
+        }
+        if let Some(q) = snap.q_mm {
+            self.last_q = q;
+        }
+        let now = (self.wall)();
+        let job = self.sup.job();
+        if job.is_none() {
+            self.step = None;
+        }
+        self.state = AgentState {
+            version: VERSION,
+            hand: self.hand.clone(),
+            t_s: snap.t.as_secs_f64(),
+            ticks: snap.ticks,
+            ready: self.sup.activity().ready(),
+            homed: snap.q_mm.is_some(),
+            q_mm: self.last_q,
+            speed_mm_s: snap.speed_mm_s,
+            effort: std::array::from_fn(|j| snap.orders[j].effort),
+            contact: snap.contact,
+            disabled: snap.disabled,
+            activity: self.sup.activity(),
+            command: job.map(|j| j.id.clone()),
+            run: self.sup.run().map(str::to_string),
+            reason: self.sup.reason().map(str::to_string),
+            step: self.step.clone(),
+            holding: self.sup.holding.clone(),
+            loaded_jaws: self.loaded_jaws.clone(),
+            grip,
+            fault: self.sup.fault().map(str::to_string),
+            heartbeat_age_ms: self
+                .sup
+                .heartbeat_age(now)
+                .map(|d| d.as_secs_f64() * 1000.0),
+        };
+        let _ = self.out.send(Out::State(Box::new(self.state.clone())));
+    }
+
+    fn inject(&mut self) {
+        if self.sup.job().is_none() {
+            return;
+        }
+        self.job_ticks += 1;
+        match self.inject {
+            Some(FaultInjection::PanicAlways) => panic!("injected fault: panic on every tick"),
+            Some(FaultInjection::PanicInJob) if !self.injected && self.job_ticks >= 20 => {
+                self.injected = true;
+                panic!("injected fault: panic in a command");
+            }
+            Some(FaultInjection::HangInJob) if self.job_ticks >= 20 => loop {
+                std::thread::sleep(Duration::from_secs(3600));
+            },
+            _ => {}
+        }
+    }
+}
+
+impl Monitor for AgentMonitor {
+    fn after_read(&mut self, snap: &Snapshot) -> Verdict {
+        self.drain();
+        self.handle(Input::Tick);
+        self.publish(snap);
+        self.inject();
+        match self.hold.take() {
+            Some(why) => Verdict::Stop(why),
+            None => Verdict::Continue,
+        }
+    }
+
+    fn gate(&mut self) -> Gate {
+        let (g, acts) = self.sup.gate();
+        self.apply(acts, None);
+        match g {
+            StepGate::Go => Gate::Go,
+            StepGate::Hold => Gate::Hold,
+        }
+    }
+
+    fn as_any(&mut self) -> &mut dyn Any {
+        self
+    }
+}
+
+fn panic_text(p: &(dyn Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic".into())
+}
+
+fn mon(hand: &mut AnyHand) -> &mut AgentMonitor {
+    hand.monitor_mut::<AgentMonitor>()
+        .expect("the control thread installs its monitor before anything else")
+}
+
+/// Whether an error means the hardware (or its model) is in trouble, not the command.
+fn is_fault(e: &ControlError) -> bool {
+    matches!(
+        e,
+        ControlError::ServoFault { .. }
+            | ControlError::ServoSilent { .. }
+            | ControlError::DeadBus { .. }
+            | ControlError::Bus(_)
+    )
+}
+
+/// A connected hand, the simulated bank behind it (if any) and what keeps the backend alive.
+pub type Built = (AnyHand, Option<Arc<Mutex<ServoBank>>>, Box<dyn Any + Send>);
+
+/// The control thread's body. `build` connects the hand (it runs on this thread).
+pub fn run(
+    ac: ActorConfig,
+    (self_tx, inbox): (std::sync::mpsc::Sender<Msg>, Receiver<Msg>),
+    out: std::sync::mpsc::Sender<Out>,
+    build: impl FnOnce() -> anyhow::Result<Built>,
+) {
+    let out2 = out.clone();
+    let r = catch_unwind(AssertUnwindSafe(move || body(ac, self_tx, inbox, out2, build)));
+    let (fatal, why) = match r {
+        Ok(Ok(())) => (false, "shut down".to_string()),
+        Ok(Err(e)) => (true, format!("{e:#}")),
+        Err(p) => (true, format!("control thread panicked: {}", panic_text(&*p))),
+    };
+    let _ = out.send(Out::Ended { fatal, why });
+}
+
+fn body(
+    ac: ActorConfig,
+    self_tx: std::sync::mpsc::Sender<Msg>,
+    inbox: Receiver<Msg>,
+    out: std::sync::mpsc::Sender<Out>,
+    build: impl FnOnce() -> anyhow::Result<Built>,
+) -> anyhow::Result<()> {
+    let (mut hand, bank, _keep) = build()?;
+    let name = ac.cfg.spec.name.clone();
+    let loaded: Vec<String> = [(0usize, "base"), (4, "aux")]
+        .into_iter()
+        .filter(|&(j, _)| hand.inherited()[j].loaded)
+        .map(|(_, g)| g.to_string())
+        .collect();
+    hand.set_monitor(Box::new(AgentMonitor {
+        sup: Supervisor::new(ac.settings.clone()),
+        inbox,
+        out,
+        wall: ac.wall,
+        world: bank.clone(),
+        first_id: ac.cfg.spec.first_id,
+        hand: name.clone(),
+        loaded_jaws: loaded.clone(),
+        step: None,
+        hold: None,
+        shutdown: false,
+        inject: ac.inject,
+        injected: false,
+        job_ticks: 0,
+        last_q: [0.0; JOINT_COUNT],
+        state: super::initial_state(&name),
+        self_tx,
+    }));
+    let cal_zero = backend::calibration(&ac.cfg)
+        .ok()
+        .flatten()
+        .map(|c| c.zero_counts);
+    if !loaded.is_empty() {
+        tracing::warn!(
+            "hand `{name}`: jaw(s) {loaded:?} are squeezing something at start: not homing, \
+             holding kept (holding: unknown); home only on command"
+        );
+        if let Some(z) = cal_zero {
+            hand.set_zero(z);
+        }
+        mon(&mut hand).handle(Input::Homing(HomingPhase::SkippedLoaded));
+    } else if ac.home_on_start {
+        mon(&mut hand).handle(Input::Homing(HomingPhase::Started));
+        match hand.home() {
+            Ok(_) => {}
+            Err(ControlError::Aborted(why)) => {
+                tracing::warn!("homing at start stopped: {why}; the hand is not homed")
+            }
+            Err(e) => anyhow::bail!("homing: {e}"),
+        }
+        hand.take_stop();
+        mon(&mut hand).handle(Input::Homing(HomingPhase::Done));
+    } else {
+        if let Some(z) = cal_zero {
+            hand.set_zero(z);
+        }
+        mon(&mut hand).handle(Input::Homing(HomingPhase::Done));
+    }
+    let mut ctl = Control {
+        cfg: ac.cfg,
+        lib: ac.lib,
+        bank,
+        panics: 0,
+        dead_since: None,
+    };
+    loop {
+        if mon(&mut hand).shutdown {
+            let _ = hand.write_now();
+            return Ok(());
+        }
+        match catch_unwind(AssertUnwindSafe(|| hand.tick())) {
+            Ok(Ok(())) => {
+                hand.take_stop();
+                ctl.panics = 0;
+                ctl.dead_since = None;
+            }
+            Ok(Err(e)) => ctl.on_error(&mut hand, e)?,
+            Err(p) => ctl.on_panic(&mut hand, &panic_text(&*p))?,
+        }
+        if mon(&mut hand).sup.take_reset() {
+            if let Err(e) = hand.reset() {
+                mon(&mut hand).handle(Input::Fault(format!("reset: {e}")));
+            }
+        }
+        if let Some(job) = mon(&mut hand).sup.take_job_to_start() {
+            ctl.run_job(&mut hand, job)?;
+        }
+    }
+}
+
+/// The job runner's own state.
+struct Control {
+    cfg: HandConfig,
+    lib: Library,
+    bank: Option<Arc<Mutex<ServoBank>>>,
+    panics: u32,
+    dead_since: Option<Duration>,
+}
+
+impl Control {
+    /// A tick failed: a fault (the hold is written), or, for a bus dead too long, the end.
+    fn on_error(&mut self, hand: &mut AnyHand, e: ControlError) -> anyhow::Result<()> {
+        let now = hand.clock().now();
+        if let ControlError::DeadBus { .. } = e {
+            let since = *self.dead_since.get_or_insert(now);
+            if (now - since).as_secs_f64() >= self.cfg.spec.control.dead_bus_s {
+                anyhow::bail!("the servo bus is dead: {e}; the control thread cannot go on");
+            }
+        }
+        tracing::error!("hand `{}`: {e}", self.cfg.spec.name);
+        let m = mon(hand);
+        m.handle(Input::Fault(e.to_string()));
+        m.drain();
+        let snap = hand.snapshot();
+        mon(hand).publish(&snap);
+        hand.wait_period();
+        Ok(())
+    }
+
+    /// A panic on the control thread: hold at the servos, go to `fault`, go on if possible.
+    fn on_panic(&mut self, hand: &mut AnyHand, msg: &str) -> anyhow::Result<()> {
+        self.panics += 1;
+        tracing::error!("control thread panicked: {msg}; holding");
+        let held = catch_unwind(AssertUnwindSafe(|| {
+            hand.hold_here();
+            hand.write_now()
+        }));
+        if !matches!(held, Ok(Ok(()))) {
+            tracing::error!("could not write the hold after a panic");
+        }
+        if self.panics >= 3 {
+            anyhow::bail!("control thread panicked {} times in a row: {msg}", self.panics);
+        }
+        mon(hand).handle(Input::Fault(format!("control thread panicked: {msg}")));
+        let snap = hand.snapshot();
+        mon(hand).publish(&snap);
+        hand.wait_period();
+        Ok(())
+    }
+
+    fn run_job(&mut self, hand: &mut AnyHand, job: ToAgent) -> anyhow::Result<()> {
+        let id = job.id.clone();
+        mon(hand).job_ticks = 0;
+        if let Some(why) = mon(hand).sup.stop_reason().map(str::to_string) {
+            // Stopped before it started.
+            mon(hand).emit(Some(id), Event::Stopped { reason: why });
+            mon(hand).handle(Input::JobEnded(JobEnd::Stopped));
+            return Ok(());
+        }
+        let r = catch_unwind(AssertUnwindSafe(|| self.execute(hand, &job)));
+        hand.take_stop();
+        let stop = mon(hand).sup.stop_reason().map(str::to_string);
+        let (end, event) = match r {
+            Ok(Ok(ev)) => (JobEnd::Finished, ev),
+            Ok(Err(e)) => {
+                if let Some(c) = e.control().filter(|c| is_fault(c)) {
+                    mon(hand).handle(Input::Fault(c.to_string()));
+                }
+                match stop {
+                    Some(why) => (JobEnd::Stopped, Event::Stopped { reason: why }),
+                    None => (JobEnd::Failed(e.to_string()), Event::Failed {
+                        reason: e.to_string(),
+                    }),
+                }
+            }
+            Err(p) => {
+                let msg = panic_text(&*p);
+                self.on_panic(hand, &msg)?;
+                let why = format!("control thread panicked: {msg}");
+                (JobEnd::Failed(why.clone()), Event::Failed { reason: why })
+            }
+        };
+        if self.bank.is_none() {
+            let opened = match &job.command {
+                Command::Home => true,
+                Command::Release { gripper } => gripper == "both",
+                _ => false,
+            };
+            if opened && end == JobEnd::Finished {
+                mon(hand).sup.holding = None;
+                mon(hand).loaded_jaws.clear();
+            }
+        }
+        mon(hand).emit(Some(id), event);
+        mon(hand).handle(Input::JobEnded(end));
+        Ok(())
+    }
+
+    /// Runs one accepted command to its end.
+    fn execute(&mut self, hand: &mut AnyHand, job: &ToAgent) -> Result<Event, ExecError> {
+        let ok = Event::Finished {
+            success: Some(true),
+            reasons: vec![],
+            hand_s: 0.0,
+        };
+        match &job.command {
+            Command::RunProcedure(req) => {
+                let tx = mon(hand).inbox_sender();
+                let id = job.id.clone();
+                let mut observe = |p: Progress, file: &str| {
+                    let event = match p {
+                        Progress::StepStarted { line, primitive } => Event::StepStarted {
+                            step: format!("{file}:{line} {primitive}"),
+                        },
+                        Progress::StepFinished { line } => Event::StepFinished {
+                            step: format!("{file}:{line}"),
+                        },
+                        Progress::Measured { name, value } => Event::Measurement { name, value },
+                    };
+                    if let Some(tx) = &tx {
+                        let _ = tx.send(Msg::Progress {
+                            id: id.clone(),
+                            event,
+                        });
+                    }
+                };
+                let done = execute_procedure(
+                    hand,
+                    self.bank.as_ref(),
+                    &self.cfg,
+                    &self.lib,
+                    req,
+                    &mut observe,
+                )?;
+                Ok(Event::Finished {
+                    success: done.success,
+                    reasons: done.reasons,
+                    hand_s: done.hand_s,
+                })
+            }
+            Command::Home => {
+                hand.home()?;
+                Ok(ok)
+            }
+            Command::Move {
+                joint,
+                target_mm,
+                speed_mm_s,
+                effort,
+                probe,
+            } => {
+                let m = if *probe {
+                    JointMove::probe(*joint, *target_mm, *speed_mm_s, *effort)
+                } else {
+                    JointMove::free(*joint, *target_mm, *speed_mm_s, *effort)
+                };
+                hand.execute(&[m])?;
+                Ok(ok)
+            }
+            Command::Release { gripper } => {
+                let joints: &[usize] = match gripper.as_str() {
+                    "base" => &[0],
+                    "aux" => &[4],
+                    _ => &[0, 4],
+                };
+                let moves: Vec<JointMove> = joints
+                    .iter()
+                    .map(|&j| JointMove::free(j, self.cfg.spec.joints[j].max_mm, 30.0, 300))
+                    .collect();
+                hand.execute(&moves)?;
+                Ok(ok)
+            }
+            _ => Ok(ok),
+        }
+    }
+}
+
+impl AgentMonitor {
+    /// A sender into this actor's own mailbox, for its procedure runner's progress.
+    fn inbox_sender(&self) -> Option<std::sync::mpsc::Sender<Msg>> {
+        Some(self.self_tx.clone())
+    }
+}

@@ -1,0 +1,162 @@
+//! One procedure request on one hand: the checks that refuse it before anything moves
+//! ([`prepare`]), and running it on a homed hand with the simulated world's verdict
+//! ([`execute_procedure`]). The agent's control thread and the orchestrator's predictor share it.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tasks::object::{Library, ObjectSpec, Operation};
+use tasks::protocol::ProcedureRequest;
+use tasks::HandConfig;
+
+use crate::control::{ControlError, Hand, JointMove};
+use crate::eval::pads;
+use crate::procedure::{self, Progress, ProcedureError};
+use crate::sim::world::ObjectWorld;
+use crate::sim::ServoBank;
+
+/// Why a request did not run to its verdict.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecError {
+    /// Refused before anything moved.
+    #[error("{0}")]
+    Refused(String),
+    #[error(transparent)]
+    Control(#[from] ControlError),
+    #[error(transparent)]
+    Procedure(#[from] ProcedureError),
+}
+
+impl ExecError {
+    /// The hand-level error under it, if any (a fault, a stop, a refusal by the controller).
+    pub fn control(&self) -> Option<&ControlError> {
+        match self {
+            ExecError::Control(c) => Some(c),
+            ExecError::Procedure(p) => p.control(),
+            ExecError::Refused(_) => None,
+        }
+    }
+}
+
+/// How a procedure ended: the world's verdict (None without a simulated world), the reasons,
+/// and the hand time it took.
+#[derive(Debug, Clone)]
+pub struct Done {
+    pub success: Option<bool>,
+    pub reasons: Vec<String>,
+    pub hand_s: f64,
+}
+
+/// Checks a request against the library and the hand: the object, the procedure, parameter
+/// overrides (kinds and ranges), reversibility and every measurement-free target. Nothing moves.
+pub fn prepare(
+    cfg: &HandConfig,
+    lib: &Library,
+    req: &ProcedureRequest,
+) -> Result<(ObjectSpec, tasks::procedure::Procedure), String> {
+    let mut obj: ObjectSpec = lib
+        .objects
+        .iter()
+        .find(|o| o.name == req.object)
+        .cloned()
+        .ok_or_else(|| format!("unknown object `{}`", req.object))?;
+    let pname = req
+        .procedure
+        .clone()
+        .unwrap_or_else(|| obj.procedure.clone());
+    let proc = lib
+        .procedures
+        .get(&pname)
+        .cloned()
+        .ok_or_else(|| format!("unknown procedure `{pname}`"))?;
+    for (k, v) in &req.params {
+        let kind = proc
+            .params
+            .get(k)
+            .ok_or_else(|| format!("procedure `{pname}` has no parameter `{k}`"))?;
+        kind.check(*v, &cfg.spec)
+            .map_err(|m| format!("parameter `{k}`: {m}"))?;
+        obj.params.insert(k.clone(), *v);
+    }
+    if let Some(k) = proc.params.keys().find(|k| !obj.params.contains_key(*k)) {
+        return Err(format!(
+            "object `{}` lacks parameter `{k}` of procedure `{pname}`",
+            req.object
+        ));
+    }
+    if req.reverse {
+        if !proc.reversible {
+            return Err(format!("procedure `{pname}` is not reversible"));
+        }
+        obj.operation = Operation::Reverse;
+    }
+    procedure::precheck(&proc, &obj, &cfg.spec).map_err(|e| e.to_string())?;
+    Ok((obj, proc))
+}
+
+/// Runs a request on a homed hand: on a simulated backend the object is put in the world first
+/// (once: the arm has presented it), and the world judges the result.
+pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
+    hand: &mut Hand<B, C>,
+    bank: Option<&Arc<Mutex<ServoBank>>>,
+    cfg: &HandConfig,
+    lib: &Library,
+    req: &ProcedureRequest,
+    observe: &mut dyn FnMut(Progress, &str),
+) -> Result<Done, ExecError> {
+    let (obj, proc) = prepare(cfg, lib, req).map_err(ExecError::Refused)?;
+    let t0 = hand.clock().now();
+    if let Some(bank) = bank {
+        let (placed, other_held) = {
+            let b = bank.lock().unwrap_or_else(|e| e.into_inner());
+            match b.world(cfg.spec.first_id) {
+                Some(w) if w.spec.name == obj.name => (true, None),
+                Some(w) if w.lifted && !w.dropped => (false, Some(w.spec.name.clone())),
+                _ => (false, None),
+            }
+        };
+        if let Some(held) = other_held {
+            // Never let go of one object to take another: that takes an explicit release.
+            return Err(ExecError::Refused(format!(
+                "hand holds `{held}`: release it first"
+            )));
+        }
+        if !placed {
+            let s = &cfg.spec;
+            hand.execute(&[
+                JointMove::free(0, s.joints[0].max_mm, 40.0, 300),
+                JointMove::free(4, s.joints[4].max_mm, 40.0, 300),
+            ])?;
+            bank.lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .place_object(s.first_id, ObjectWorld::new(obj.clone(), pads(cfg)));
+        }
+    }
+    let file = proc.file.display().to_string();
+    let outcome = procedure::run_observed(hand, &proc, &obj, &mut |p| observe(p, &file));
+    if let Some(e) = outcome.error {
+        return Err(e.into());
+    }
+    // Let the grasp settle, then ask the world.
+    hand.hold(Duration::from_millis(300))?;
+    let hand_s = (hand.clock().now() - t0).as_secs_f64();
+    let (success, reasons) = match bank {
+        Some(bank) => {
+            let b = bank.lock().unwrap_or_else(|e| e.into_inner());
+            match b.world(cfg.spec.first_id) {
+                Some(w) => {
+                    let why = w.judge_with(req.success.as_deref().unwrap_or(&obj.success));
+                    (Some(why.is_empty()), why)
+                }
+                None => (Some(false), vec!["no object in the simulated world".into()]),
+            }
+        }
+        None => (None, vec![]),
+    };
+    Ok(Done {
+        success,
+        reasons,
+        hand_s,
+    })
+}
+

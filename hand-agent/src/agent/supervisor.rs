@@ -1,0 +1,753 @@
+//! The agent's supervisor: a pure state machine (no I/O, no clock, no threads) that decides what
+//! the hand agent does with each input, in the quinn-proto style: the control thread feeds it
+//! [`Input`]s with the current wall time and carries out the [`Action`]s it returns.
+//!
+//! It owns the agent's safety rules:
+//! - a motion command is refused while starting or homing (`busy: homing`), while another
+//!   command runs, under a latched e-stop or a fault, for a run that was stopped, for another run
+//!   while a live run holds the hand, and for another object while one is held;
+//! - a run whose heartbeat is silent for the deadman, or whose liveliness goes away, stops the
+//!   hand (grasps kept) and is never served again: nothing resumes when heartbeats come back;
+//! - an e-stop latches: motion is refused until `reset`, and `reset` is refused while the e-stop
+//!   is still being published;
+//! - a stop of any kind is a hold at the servos (the control thread writes it within the tick):
+//!   only an explicit `release` command opens a jaw.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use tasks::protocol::{
+    Activity, Command, EStop, Event, FromAgent, Heartbeat, RunPhase, ToAgent, VERSION,
+};
+
+/// The supervisor's fixed settings.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub hand: String,
+    /// Stop this long after the served run's last heartbeat.
+    pub deadman: Duration,
+    /// A `reset` is refused until the e-stop has been silent this long.
+    pub estop_clear: Duration,
+}
+
+/// Everything that can happen to the supervisor.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Input {
+    /// A command that passed the static checks (version, token, object, limits).
+    Command(ToAgent),
+    Heartbeat(Heartbeat),
+    /// An orchestrator run's liveliness token went away.
+    RunGone(String),
+    EStop(EStop),
+    /// A control tick happened (deadman check).
+    Tick,
+    /// Homing at start begins or ends (`Ok(true)`: done; `Ok(false)`: skipped because a jaw
+    /// was found loaded; `Err`: it failed).
+    Homing(HomingPhase),
+    /// The command being executed ended.
+    JobEnded(JobEnd),
+    /// The hand reported a fault (a servo fault, a silent servo, a bus error, a panic).
+    Fault(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum HomingPhase {
+    Started,
+    Done,
+    /// Skipped: the hand holds something (a restart found loaded jaws).
+    SkippedLoaded,
+}
+
+/// How a job ended, as the control thread saw it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobEnd {
+    Finished,
+    Failed(String),
+    /// It stopped because the supervisor asked it to.
+    Stopped,
+}
+
+/// What the control thread must do.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// The reply to the command just handled.
+    Reply(FromAgent),
+    /// Hold now: moving joints get their present position as goal, squeezes are kept. The move
+    /// in progress, if any, ends with this reason.
+    Hold(String),
+    /// Publish this event (the command id, if it concerns one).
+    Event(Option<String>, Event),
+}
+
+/// What the hand should do at a procedure step boundary.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StepGate {
+    Go,
+    Hold,
+}
+
+#[derive(Debug, Clone)]
+struct Link {
+    run: String,
+    last_heartbeat: Duration,
+    phase: RunPhase,
+}
+
+#[derive(Debug, Clone)]
+struct Latch {
+    reason: String,
+    last_seen: Duration,
+}
+
+/// How many stopped runs are remembered (their commands refused).
+const STOPPED_RUNS: usize = 64;
+
+/// The agent's one status, owned by the control thread.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    s: Settings,
+    activity: Activity,
+    reason: Option<String>,
+    /// The command being executed (or accepted and about to start).
+    job: Option<ToAgent>,
+    started: bool,
+    /// Why the running job must stop (set once).
+    stop: Option<String>,
+    link: Option<Link>,
+    stopped_runs: VecDeque<(String, String)>,
+    estop: Option<Latch>,
+    fault: Option<String>,
+    paused: bool,
+    gate_holding: bool,
+    /// The object the hand holds, as the world (or a restart) says.
+    pub holding: Option<String>,
+    /// Whether a `reset` was accepted and the hand must re-enable its servos.
+    reset_pending: bool,
+}
+
+impl Supervisor {
+    pub fn new(s: Settings) -> Self {
+        Supervisor {
+            s,
+            activity: Activity::Starting,
+            reason: None,
+            job: None,
+            started: false,
+            stop: None,
+            link: None,
+            stopped_runs: VecDeque::new(),
+            estop: None,
+            fault: None,
+            paused: false,
+            gate_holding: false,
+            holding: None,
+            reset_pending: false,
+        }
+    }
+
+    pub fn activity(&self) -> Activity {
+        self.activity
+    }
+    pub fn reason(&self) -> Option<&str> {
+        self.reason.as_deref()
+    }
+    pub fn fault(&self) -> Option<&str> {
+        self.fault.as_deref()
+    }
+    /// The command being executed.
+    pub fn job(&self) -> Option<&ToAgent> {
+        self.job.as_ref()
+    }
+    /// The run the agent executes or holds for.
+    pub fn run(&self) -> Option<&str> {
+        self.link.as_ref().map(|l| l.run.as_str())
+    }
+    /// Wall time since the served run's last heartbeat.
+    pub fn heartbeat_age(&self, now: Duration) -> Option<Duration> {
+        self.link
+            .as_ref()
+            .map(|l| now.saturating_sub(l.last_heartbeat))
+    }
+    pub fn estop_latched(&self) -> bool {
+        self.estop.is_some()
+    }
+
+    /// The accepted command the control thread should start now, once.
+    pub fn take_job_to_start(&mut self) -> Option<ToAgent> {
+        if self.started {
+            return None;
+        }
+        let j = self.job.clone()?;
+        self.started = true;
+        Some(j)
+    }
+
+    /// Whether a reset was accepted (once).
+    pub fn take_reset(&mut self) -> bool {
+        std::mem::take(&mut self.reset_pending)
+    }
+
+    /// Why the running job was asked to stop, if it was.
+    pub fn stop_reason(&self) -> Option<&str> {
+        self.stop.as_deref()
+    }
+
+    /// At a step boundary: hold while paused.
+    pub fn gate(&mut self) -> (StepGate, Vec<Action>) {
+        let mut out = vec![];
+        let id = self.job.as_ref().map(|j| j.id.clone());
+        if self.paused && self.stop.is_none() {
+            if !self.gate_holding {
+                self.gate_holding = true;
+                self.activity = Activity::Paused;
+                out.push(Action::Event(id, Event::Paused));
+            }
+            return (StepGate::Hold, out);
+        }
+        if self.gate_holding {
+            self.gate_holding = false;
+            if self.activity == Activity::Paused {
+                self.activity = Activity::Running;
+            }
+            out.push(Action::Event(id, Event::Resumed));
+        }
+        (StepGate::Go, out)
+    }
+
+    /// Handles one input at wall time `now`.
+    pub fn handle(&mut self, input: Input, now: Duration) -> Vec<Action> {
+        match input {
+            Input::Command(m) => self.command(m, now),
+            Input::Heartbeat(hb) => {
+                if let Some(l) = self.link.as_mut().filter(|l| l.run == hb.run) {
+                    l.last_heartbeat = now;
+                    l.phase = hb.phase;
+                    if hb.phase == RunPhase::Ended && self.job.is_none() {
+                        self.link = None;
+                    }
+                }
+                vec![]
+            }
+            Input::RunGone(run) => {
+                if self.run() == Some(run.as_str()) {
+                    self.trip(format!("orchestrator run `{run}` went away"))
+                } else {
+                    vec![]
+                }
+            }
+            Input::EStop(e) => {
+                let why = format!("e-stop: {}", e.reason);
+                let first = self.estop.is_none();
+                self.estop = Some(Latch {
+                    reason: why.clone(),
+                    last_seen: now,
+                });
+                self.activity = Activity::Estop;
+                self.reason = Some(why.clone());
+                self.paused = false;
+                self.forget_run(&why);
+                if !first {
+                    return vec![];
+                }
+                let mut out = vec![Action::Hold(why.clone())];
+                if self.job.is_some() {
+                    self.stop.get_or_insert(why);
+                } else {
+                    out.push(Action::Event(None, Event::Stopped { reason: why }));
+                }
+                out
+            }
+            Input::Tick => {
+                let Some(l) = &self.link else { return vec![] };
+                let age = now.saturating_sub(l.last_heartbeat);
+                if l.phase != RunPhase::Ended && age > self.s.deadman {
+                    let why = format!(
+                        "deadman: no heartbeat from run `{}` for {} ms (limit {} ms)",
+                        l.run,
+                        age.as_millis(),
+                        self.s.deadman.as_millis()
+                    );
+                    self.trip(why)
+                } else {
+                    vec![]
+                }
+            }
+            Input::Homing(HomingPhase::Started) => {
+                if self.activity == Activity::Starting || self.activity == Activity::Idle {
+                    self.activity = Activity::Homing;
+                }
+                vec![]
+            }
+            Input::Homing(HomingPhase::Done) => {
+                if self.activity == Activity::Homing || self.activity == Activity::Starting {
+                    self.activity = Activity::Idle;
+                }
+                vec![]
+            }
+            Input::Homing(HomingPhase::SkippedLoaded) => {
+                self.holding = Some("unknown".into());
+                if self.activity == Activity::Homing || self.activity == Activity::Starting {
+                    self.activity = Activity::Idle;
+                    self.reason = Some(
+                        "a jaw was squeezing at start: not homed, holding kept; home on command"
+                            .into(),
+                    );
+                }
+                vec![]
+            }
+            Input::JobEnded(end) => {
+                let stop = self.stop.take();
+                self.job = None;
+                self.started = false;
+                self.paused = false;
+                self.gate_holding = false;
+                if let Some(l) = &self.link {
+                    if l.phase == RunPhase::Ended {
+                        self.link = None;
+                    }
+                }
+                self.activity = if self.estop.is_some() {
+                    Activity::Estop
+                } else if self.fault.is_some() {
+                    Activity::Fault
+                } else if let Some(why) = stop {
+                    self.reason = Some(why);
+                    Activity::Stopped
+                } else {
+                    if let JobEnd::Stopped = end {
+                        self.reason = Some("stopped".into());
+                        Activity::Stopped
+                    } else {
+                        Activity::Idle
+                    }
+                };
+                vec![]
+            }
+            Input::Fault(why) => {
+                let first = self.fault.is_none();
+                self.fault = Some(why.clone());
+                if self.estop.is_none() {
+                    self.activity = Activity::Fault;
+                    self.reason = Some(why.clone());
+                }
+                if !first {
+                    return vec![];
+                }
+                self.forget_run(&format!("fault: {why}"));
+                if self.job.is_some() {
+                    self.stop.get_or_insert(format!("fault: {why}"));
+                }
+                vec![
+                    Action::Hold(format!("fault: {why}")),
+                    Action::Event(
+                        self.job.as_ref().map(|j| j.id.clone()),
+                        Event::Fault { reason: why },
+                    ),
+                ]
+            }
+        }
+    }
+
+    /// The served run is over for this hand (stopped, e-stopped, faulted): its commands are
+    /// refused from now on.
+    fn forget_run(&mut self, why: &str) -> bool {
+        let Some(l) = self.link.take() else {
+            return false;
+        };
+        self.stopped_runs.push_back((l.run, why.to_string()));
+        while self.stopped_runs.len() > STOPPED_RUNS {
+            self.stopped_runs.pop_front();
+        }
+        true
+    }
+
+    /// The served run is lost: stop, keep grasps, and never serve it again.
+    fn trip(&mut self, why: String) -> Vec<Action> {
+        if !self.forget_run(&why) {
+            return vec![];
+        }
+        self.paused = false;
+        let mut out = vec![Action::Hold(why.clone())];
+        if self.job.is_some() {
+            self.stop.get_or_insert(why);
+        } else {
+            if self.estop.is_none() && self.fault.is_none() {
+                self.activity = Activity::Stopped;
+                self.reason = Some(why.clone());
+            }
+            out.push(Action::Event(None, Event::Stopped { reason: why }));
+        }
+        out
+    }
+
+    fn reply(&self, id: &str, r: Result<(), String>) -> Action {
+        Action::Reply(FromAgent {
+            version: VERSION,
+            id: id.into(),
+            hand: self.s.hand.clone(),
+            ok: r.is_ok(),
+            error: r.err(),
+            state: None,
+        })
+    }
+
+    fn command(&mut self, m: ToAgent, now: Duration) -> Vec<Action> {
+        let id = m.id.clone();
+        match &m.command {
+            Command::Status | Command::Hold => vec![self.reply(&id, Ok(()))],
+            Command::Stop => {
+                let why = match &m.run {
+                    Some(r) => format!("stop command from run `{r}`"),
+                    None => "stop command".to_string(),
+                };
+                self.forget_run(&why);
+                let mut out = vec![self.reply(&id, Ok(())), Action::Hold(why.clone())];
+                if self.job.is_some() {
+                    self.stop.get_or_insert(why);
+                } else if self.activity.ready()
+                    && self.estop.is_none()
+                    && self.fault.is_none()
+                {
+                    self.activity = Activity::Stopped;
+                    self.reason = Some(why.clone());
+                    out.push(Action::Event(Some(id), Event::Stopped { reason: why }));
+                }
+                out
+            }
+            Command::Pause | Command::Resume => {
+                if let Some(r) = self.refuse_run(&m) {
+                    return vec![self.reply(&id, Err(r))];
+                }
+                self.paused = matches!(m.command, Command::Pause);
+                vec![self.reply(&id, Ok(()))]
+            }
+            Command::Reset => {
+                if self.job.is_some() {
+                    return vec![self.reply(&id, Err(self.busy()))];
+                }
+                if let Some(l) = &self.estop {
+                    let quiet = now.saturating_sub(l.last_seen);
+                    if quiet < self.s.estop_clear {
+                        return vec![self.reply(
+                            &id,
+                            Err(format!(
+                                "refused: the e-stop is still being published (last {} ms ago; \
+                                 reset needs {} ms of silence)",
+                                quiet.as_millis(),
+                                self.s.estop_clear.as_millis()
+                            )),
+                        )];
+                    }
+                }
+                self.estop = None;
+                self.fault = None;
+                self.reason = None;
+                self.paused = false;
+                self.reset_pending = true;
+                if self.activity.ready() {
+                    self.activity = Activity::Idle;
+                }
+                vec![self.reply(&id, Ok(())), Action::Event(Some(id), Event::Reset)]
+            }
+            _ => match self.refuse_motion(&m) {
+                Some(why) => vec![self.reply(&id, Err(why))],
+                None => {
+                    if let Some(run) = &m.run {
+                        if self.run() != Some(run.as_str()) {
+                            self.link = Some(Link {
+                                run: run.clone(),
+                                last_heartbeat: now,
+                                phase: RunPhase::Running,
+                            });
+                        }
+                    }
+                    self.job = Some(m);
+                    self.started = false;
+                    self.stop = None;
+                    self.paused = false;
+                    self.activity = Activity::Running;
+                    self.reason = None;
+                    vec![self.reply(&id, Ok(()))]
+                }
+            },
+        }
+    }
+
+    fn busy(&self) -> String {
+        match &self.job {
+            Some(j) => format!("busy: running `{}`", j.id),
+            None => format!("busy: {}", self.activity),
+        }
+    }
+
+    /// A run this agent stopped, or another run while a live one holds the hand.
+    fn refuse_run(&self, m: &ToAgent) -> Option<String> {
+        let run = m.run.as_deref()?;
+        if let Some((_, why)) = self.stopped_runs.iter().find(|(r, _)| r == run) {
+            return Some(format!(
+                "refused: run `{run}` was stopped ({why}); nothing resumes: start a new run"
+            ));
+        }
+        match &self.link {
+            Some(l) if l.run != run && l.phase != RunPhase::Ended => Some(format!(
+                "refused: hand `{}` serves run `{}`",
+                self.s.hand, l.run
+            )),
+            _ => None,
+        }
+    }
+
+    fn refuse_motion(&self, m: &ToAgent) -> Option<String> {
+        if let Some(l) = &self.estop {
+            return Some(format!("refused: {} is latched: reset first", l.reason));
+        }
+        if let Some(f) = &self.fault {
+            return Some(format!("refused: fault ({f}): reset first"));
+        }
+        if !self.activity.ready() || self.job.is_some() {
+            return Some(self.busy());
+        }
+        if let Some(r) = self.refuse_run(m) {
+            return Some(r);
+        }
+        if let Command::RunProcedure(req) = &m.command {
+            if let Some(h) = self.holding.as_deref().filter(|h| *h != req.object) {
+                return Some(format!("hand holds `{h}`: release it first"));
+            }
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use tasks::protocol::ProcedureRequest;
+
+    const MS: Duration = Duration::from_millis(1);
+
+    fn sup() -> Supervisor {
+        let mut s = Supervisor::new(Settings {
+            hand: "left".into(),
+            deadman: 300 * MS,
+            estop_clear: 1000 * MS,
+        });
+        s.handle(Input::Homing(HomingPhase::Started), Duration::ZERO);
+        s.handle(Input::Homing(HomingPhase::Done), Duration::ZERO);
+        s
+    }
+
+    fn cmd(id: &str, run: Option<&str>, command: Command) -> Input {
+        Input::Command(ToAgent {
+            version: VERSION,
+            id: id.into(),
+            run: run.map(str::to_string),
+            token: None,
+            command,
+        })
+    }
+
+    fn proc_cmd(id: &str, run: &str) -> Input {
+        cmd(
+            id,
+            Some(run),
+            Command::RunProcedure(ProcedureRequest {
+                object: "centrifuge_tube_50ml".into(),
+                ..Default::default()
+            }),
+        )
+    }
+
+    fn reply(a: &[Action]) -> &FromAgent {
+        a.iter()
+            .find_map(|a| match a {
+                Action::Reply(r) => Some(r),
+                _ => None,
+            })
+            .expect("a reply")
+    }
+
+    fn hb(run: &str, phase: RunPhase) -> Input {
+        Input::Heartbeat(Heartbeat {
+            version: VERSION,
+            run: run.into(),
+            seq: 0,
+            phase,
+        })
+    }
+
+    #[test]
+    fn homing_answers_busy_and_ready_accepts() {
+        let mut s = Supervisor::new(Settings {
+            hand: "left".into(),
+            deadman: 300 * MS,
+            estop_clear: 1000 * MS,
+        });
+        s.handle(Input::Homing(HomingPhase::Started), Duration::ZERO);
+        let a = s.handle(proc_cmd("a", "r"), MS);
+        assert_eq!(reply(&a).error.as_deref(), Some("busy: homing"));
+        s.handle(Input::Homing(HomingPhase::Done), MS);
+        assert!(reply(&s.handle(proc_cmd("a", "r"), MS)).ok);
+        assert_eq!(s.activity(), Activity::Running);
+        assert_eq!(s.take_job_to_start().unwrap().id, "a");
+        assert!(s.take_job_to_start().is_none());
+    }
+
+    #[test]
+    fn the_deadman_stops_a_job_and_the_run_is_never_served_again() {
+        let mut s = sup();
+        assert!(reply(&s.handle(proc_cmd("a", "r"), Duration::ZERO)).ok);
+        s.handle(hb("r", RunPhase::Running), 100 * MS);
+        assert!(s.handle(Input::Tick, 390 * MS).is_empty());
+        let a = s.handle(Input::Tick, 401 * MS);
+        assert!(matches!(&a[0], Action::Hold(w) if w.contains("deadman")), "{a:?}");
+        assert!(s.stop_reason().unwrap().contains("deadman"));
+        s.handle(Input::JobEnded(JobEnd::Stopped), 420 * MS);
+        assert_eq!(s.activity(), Activity::Stopped);
+        assert!(s.reason().unwrap().contains("run `r`"));
+        // Heartbeats come back: nothing resumes, and the run's commands are refused.
+        s.handle(hb("r", RunPhase::Running), 500 * MS);
+        assert_eq!(s.activity(), Activity::Stopped);
+        let a = s.handle(proc_cmd("b", "r"), 510 * MS);
+        assert!(reply(&a).error.as_deref().unwrap().contains("start a new run"));
+        // A new run may command the hand.
+        assert!(reply(&s.handle(proc_cmd("c", "r2"), 520 * MS)).ok);
+    }
+
+    #[test]
+    fn holding_for_a_run_trips_the_deadman_too_but_an_ended_run_does_not() {
+        let mut s = sup();
+        s.handle(proc_cmd("a", "r"), Duration::ZERO);
+        s.handle(Input::JobEnded(JobEnd::Finished), 50 * MS);
+        assert_eq!(s.activity(), Activity::Idle);
+        let a = s.handle(Input::Tick, 400 * MS);
+        assert!(matches!(&a[0], Action::Hold(_)));
+        assert_eq!(s.activity(), Activity::Stopped);
+        let mut s = sup();
+        s.handle(proc_cmd("a", "r"), Duration::ZERO);
+        s.handle(Input::JobEnded(JobEnd::Finished), 50 * MS);
+        s.handle(hb("r", RunPhase::Ended), 60 * MS);
+        assert!(s.handle(Input::Tick, 10_000 * MS).is_empty());
+        assert_eq!(s.activity(), Activity::Idle);
+    }
+
+    #[test]
+    fn an_estop_latches_until_a_reset_after_it_went_quiet() {
+        let mut s = sup();
+        s.handle(proc_cmd("a", "r"), Duration::ZERO);
+        let e = Input::EStop(EStop {
+            version: VERSION,
+            reason: "operator".into(),
+            by: None,
+        });
+        let a = s.handle(e.clone(), 10 * MS);
+        assert!(matches!(&a[0], Action::Hold(w) if w.contains("e-stop")));
+        s.handle(Input::JobEnded(JobEnd::Stopped), 20 * MS);
+        assert_eq!(s.activity(), Activity::Estop);
+        let a = s.handle(proc_cmd("b", "r2"), 30 * MS);
+        assert!(reply(&a).error.as_deref().unwrap().contains("latched"));
+        s.handle(e, 500 * MS);
+        let a = s.handle(cmd("x", None, Command::Reset), 900 * MS);
+        assert!(reply(&a)
+            .error
+            .as_deref()
+            .unwrap()
+            .contains("still being published"));
+        assert_eq!(s.activity(), Activity::Estop);
+        let a = s.handle(cmd("x", None, Command::Reset), 1600 * MS);
+        assert!(reply(&a).ok);
+        assert!(s.take_reset());
+        assert_eq!(s.activity(), Activity::Idle);
+        assert!(reply(&s.handle(proc_cmd("b", "r2"), 1700 * MS)).ok);
+    }
+
+    #[test]
+    fn pause_holds_at_the_step_boundary_and_resume_goes_on() {
+        let mut s = sup();
+        s.handle(proc_cmd("a", "r"), Duration::ZERO);
+        assert_eq!(s.gate().0, StepGate::Go);
+        s.handle(cmd("p", Some("r"), Command::Pause), MS);
+        assert_eq!(s.gate().0, StepGate::Hold);
+        assert_eq!(s.activity(), Activity::Paused);
+        s.handle(cmd("q", Some("r"), Command::Resume), 2 * MS);
+        assert_eq!(s.gate().0, StepGate::Go);
+        assert_eq!(s.activity(), Activity::Running);
+    }
+
+    #[test]
+    fn another_object_while_one_is_held_is_refused() {
+        let mut s = sup();
+        s.holding = Some("pipette_single".into());
+        let a = s.handle(proc_cmd("a", "r"), Duration::ZERO);
+        assert!(reply(&a).error.as_deref().unwrap().contains("release it first"));
+    }
+
+    #[test]
+    fn a_fault_refuses_motion_until_reset() {
+        let mut s = sup();
+        s.handle(proc_cmd("a", "r"), Duration::ZERO);
+        let a = s.handle(Input::Fault("joint 0 reports overload".into()), MS);
+        assert!(matches!(&a[0], Action::Hold(_)));
+        s.handle(Input::JobEnded(JobEnd::Failed("x".into())), 2 * MS);
+        assert_eq!(s.activity(), Activity::Fault);
+        let a = s.handle(proc_cmd("b", "r2"), 3 * MS);
+        assert!(reply(&a).error.as_deref().unwrap().contains("reset first"));
+        assert!(reply(&s.handle(cmd("x", None, Command::Reset), 4 * MS)).ok);
+        assert_eq!(s.activity(), Activity::Idle);
+    }
+
+    fn any_input() -> impl Strategy<Value = (u8, u64)> {
+        (0u8..9, 0u64..400)
+    }
+
+    proptest! {
+        /// Over random input sequences: after an e-stop no motion command is accepted until a
+        /// reset is; a lost heartbeat always ends in a hold within the deadman (checked at the
+        /// next tick); nothing but a command starts a job.
+        #[test]
+        fn safety_invariants_hold(seq in proptest::collection::vec(any_input(), 1..80)) {
+            let mut s = sup();
+            let mut now = Duration::ZERO;
+            let mut latched = false;
+            for (k, dt) in seq {
+                now += Duration::from_millis(dt);
+                let input = match k {
+                    0 => proc_cmd("a", "r"),
+                    1 => proc_cmd("b", "r2"),
+                    2 => hb("r", RunPhase::Running),
+                    3 => Input::Tick,
+                    4 => Input::EStop(EStop { version: VERSION, reason: "t".into(), by: None }),
+                    5 => cmd("x", None, Command::Reset),
+                    6 => Input::JobEnded(JobEnd::Finished),
+                    7 => cmd("s", None, Command::Stop),
+                    _ => Input::RunGone("r".into()),
+                };
+                let is_motion = matches!(&input, Input::Command(m) if m.command.moves());
+                let is_reset = matches!(&input, Input::Command(m) if m.command == Command::Reset);
+                let had_link_age = s.heartbeat_age(now);
+                let is_tick = input == Input::Tick;
+                let out = s.handle(input, now);
+                if matches!(k, 4) { latched = true; }
+                if is_reset && out.iter().any(|a| matches!(a, Action::Reply(r) if r.ok)) {
+                    latched = false;
+                }
+                if is_motion && latched {
+                    prop_assert!(out.iter().all(|a| !matches!(a, Action::Reply(r) if r.ok)));
+                }
+                if is_tick {
+                    if let Some(age) = had_link_age {
+                        if age > Duration::from_millis(300) {
+                            prop_assert!(out.iter().any(|a| matches!(a, Action::Hold(_)))
+                                || s.run().is_none());
+                            prop_assert!(s.run().is_none());
+                        }
+                    }
+                }
+                if s.estop_latched() {
+                    prop_assert_eq!(s.activity(), Activity::Estop);
+                }
+            }
+        }
+    }
+}
