@@ -30,7 +30,9 @@ use tasks::{Calibration, HandError, HandSpec, Joint, JOINT_COUNT};
 
 use crate::bus::{BusError, ServoBus};
 use crate::clock::Clock;
-use crate::feetech::table::{addr, decode_sign_magnitude, position_write, u16_le, Faults, Feedback};
+use crate::feetech::table::{
+    addr, decode_sign_magnitude, position_write, u16_le, Faults, Feedback,
+};
 
 /// Highest servo ID scanned for a second hand on the same bus (three ID blocks).
 pub const SCAN_MAX_ID: u8 = 20;
@@ -546,7 +548,9 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             return Err(ControlError::DeadBus { silent_s: 0.0 });
         }
         let live_ids: Vec<u8> = live.iter().map(|&j| ids[j]).collect();
-        let replies = self.bus.sync_read(Feedback::ADDR, Feedback::LEN, &live_ids)?;
+        let replies = self
+            .bus
+            .sync_read(Feedback::ADDR, Feedback::LEN, &live_ids)?;
         let now = self.clock.now();
         let mut silent = vec![];
         for (&j, r) in live.iter().zip(&replies) {
@@ -593,7 +597,11 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                 silent_s,
             });
         }
-        if let Some(j) = live.iter().copied().find(|&j| !self.fb[j].faults.is_empty()) {
+        if let Some(j) = live
+            .iter()
+            .copied()
+            .find(|&j| !self.fb[j].faults.is_empty())
+        {
             self.disabled[j] = true;
             self.hold_here();
             self.write_orders()?;
@@ -693,7 +701,9 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                     kind,
                     tol_counts: tol_mm * self.spec.counts_per_mm,
                     start: now,
-                    deadline: now.saturating_add(Duration::try_from_secs_f64(budget).unwrap_or(Duration::MAX)),
+                    deadline: now.saturating_add(
+                        Duration::try_from_secs_f64(budget).unwrap_or(Duration::MAX),
+                    ),
                     stall_ticks: 0,
                     done: None,
                 }

@@ -61,6 +61,9 @@ pub struct Node {
     pub action: Action,
     pub after: Vec<String>,
     pub retries: u32,
+    /// Robot seconds the node may take before the run is aborted: the predicted duration x the
+    /// protocol's `deadline_factor` + `deadline_margin_s`, or the node's own `deadline_s`.
+    pub deadline_s: f64,
     /// Resources held while it runs ("hand:left", "arm:left").
     pub holds: BTreeSet<String>,
     /// Predicted duration in robot time (s).
@@ -94,8 +97,17 @@ pub struct Protocol {
 struct RawProtocol {
     name: String,
     description: String,
+    #[serde(default)]
+    deadline_factor: Option<Spanned<f64>>,
+    #[serde(default)]
+    deadline_margin_s: Option<Spanned<f64>>,
     nodes: Vec<Spanned<RawNode>>,
 }
+
+/// Default node deadline: predicted duration x this ...
+pub const DEADLINE_FACTOR: f64 = 1.5;
+/// ... + this many robot seconds.
+pub const DEADLINE_MARGIN_S: f64 = 5.0;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -105,6 +117,8 @@ struct RawNode {
     after: Vec<String>,
     #[serde(default)]
     retries: u32,
+    #[serde(default)]
+    deadline_s: Option<f64>,
     // hand
     #[serde(default)]
     hand: Option<String>,
@@ -318,11 +332,17 @@ impl Protocol {
                 }
                 Action::Wait { seconds: s }
             };
+            if let Some(d) = n.deadline_s {
+                if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+                    return Err(err("deadline_s", "must be between 0 and 86400 s".into()).into());
+                }
+            }
             nodes.push(Node {
                 id: n.id.clone(),
                 action,
                 after: n.after.clone(),
                 retries: n.retries,
+                deadline_s: n.deadline_s.unwrap_or(0.0),
                 holds,
                 predicted_s: 0.0,
                 arm_targets: vec![],
@@ -374,6 +394,31 @@ impl Protocol {
         }
         let order: Vec<usize> = order.into_iter().map(|n| g[n]).collect();
         predict(file, ctx, &mut nodes, &order)?;
+        let positive = |v: &Option<Spanned<f64>>, field: &str, default: f64, lo: f64| match v {
+            Some(x) if !(x.get_ref().is_finite() && *x.get_ref() >= lo && *x.get_ref() <= 1e4) => {
+                Err(src.error(x.span(), field, format!("must be between {lo} and 10000")))
+            }
+            Some(x) => Ok(*x.get_ref()),
+            None => Ok(default),
+        };
+        let factor = positive(
+            &raw.deadline_factor,
+            "deadline_factor",
+            DEADLINE_FACTOR,
+            1.0,
+        )?;
+        let margin = positive(
+            &raw.deadline_margin_s,
+            "deadline_margin_s",
+            DEADLINE_MARGIN_S,
+            0.0,
+        )?;
+        for (rn, n) in raw.nodes.iter().zip(nodes.iter_mut()) {
+            n.deadline_s = rn
+                .get_ref()
+                .deadline_s
+                .unwrap_or(n.predicted_s * factor + margin);
+        }
         // Timeline: earliest starts, critical path.
         let mut start = vec![0.0; nodes.len()];
         let mut via: Vec<Option<usize>> = vec![None; nodes.len()];

@@ -1,11 +1,15 @@
-//! Executing a validated protocol over zenoh.
+//! Executing a validated protocol over zenoh: the I/O around the [`Scheduler`].
 //!
-//! Ready nodes (all dependencies succeeded) are dispatched at once: hand nodes as commands to
-//! their agents (progress and the verdict come back as events), arm and pair nodes on the
-//! simulated arms on robot time (wall time x the deployment's time scale), waits as waits. A
-//! failed node (after its retries) or a lost agent stops everything: running nodes are
-//! abandoned, every agent still there is told to stop (they keep their grasps), dependents are
-//! cancelled, and the run ends failed with the reason. Everything is written to the run record.
+//! The executor declares the run's liveliness token and publishes its heartbeat (the agents'
+//! deadman) at the deployment's rate, waits until every agent of the run is *ready* (saying which
+//! one it waits for), then feeds the scheduler: node tasks' ends (and panics), lost agents,
+//! deadlines, run-control requests on `…/orchestrator/<run>/control` and e-stops on
+//! `cartesian/v1/estop`. It carries out what the scheduler says: hand nodes become commands whose
+//! progress and verdict come back as events, arm and pair nodes move the simulated arms on robot
+//! time (wall time x the time scale, stopping at their next waypoint while paused), a stop goes
+//! to every agent still there (they keep their grasps). If this process itself was frozen for
+//! longer than the deadman (its heartbeat task sees the gap), the run aborts: the agents have
+//! stopped, and nothing resumes. Everything is written to the run record.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::{Arc, Mutex};
@@ -14,14 +18,18 @@ use std::time::{Duration, Instant};
 use arm_adapters::arm::{ArmController, SimArm};
 use arm_adapters::Embodiment;
 use serde::Serialize;
-use tasks::protocol::{self, AgentEvent, Command, Event, FromAgent, ToAgent, VERSION};
-use tokio::sync::mpsc;
+use tasks::protocol::{
+    self, AgentEvent, AgentState, Command, EStop, Event, FromAgent, Heartbeat, RunAction,
+    RunControl, RunPhase, ToAgent, VERSION,
+};
+use tokio::sync::{mpsc, watch};
 use tokio::task::JoinSet;
 use zenoh::sample::SampleKind;
 use zenoh::Session;
 
 use crate::dag::{Action, Protocol};
 use crate::record::Record;
+use crate::scheduler::{Input, NodeSpec, NodeStatus, Outcome, Output, Scheduler};
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -33,18 +41,20 @@ pub struct RunOptions {
     pub live: bool,
     /// The deployment's token, sent with every command.
     pub token: Option<String>,
+    pub heartbeat_hz: f64,
+    pub deadman: Duration,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct NodeResult {
     pub id: String,
-    /// succeeded, failed, cancelled or not-run.
-    pub status: String,
+    pub status: NodeStatus,
     /// Robot time from the run's start (s).
     pub start_s: Option<f64>,
     pub end_s: Option<f64>,
     pub predicted_start_s: f64,
     pub predicted_s: f64,
+    pub deadline_s: f64,
     pub attempts: u32,
     pub reason: Option<String>,
 }
@@ -55,7 +65,8 @@ pub struct Summary {
     pub protocol: String,
     pub embodiment: String,
     pub succeeded: bool,
-    pub reason: Option<String>,
+    #[serde(flatten)]
+    pub outcome: Outcome,
     pub nodes: Vec<NodeResult>,
     /// Robot time from the first start to the last end.
     pub makespan_s: f64,
@@ -70,8 +81,13 @@ pub struct Summary {
     pub abort_ms: Option<f64>,
 }
 
-enum Done {
-    Node(usize, Result<(), String>),
+impl Summary {
+    pub fn reason(&self) -> Option<&str> {
+        match &self.outcome {
+            Outcome::Succeeded => None,
+            Outcome::Failed(w) | Outcome::Aborted(w) => Some(w),
+        }
+    }
 }
 
 type Routes = Arc<Mutex<HashMap<String, mpsc::UnboundedSender<AgentEvent>>>>;
@@ -82,6 +98,13 @@ fn hands_of(p: &Protocol) -> BTreeSet<String> {
         .flat_map(|n| n.holds.iter())
         .filter_map(|r| r.strip_prefix("hand:").map(str::to_string))
         .collect()
+}
+
+fn hands_of_node(n: &crate::dag::Node) -> Vec<String> {
+    match &n.action {
+        Action::Hand { hand, .. } | Action::Release { hand } => vec![hand.clone()],
+        _ => vec![],
+    }
 }
 
 /// Waits until every hand's liveliness token is seen.
@@ -116,6 +139,50 @@ pub async fn discover(
             ));
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    Ok(())
+}
+
+/// Waits until every hand's agent says it is ready (not starting or homing), printing which one
+/// it waits for; bounded by `timeout` from `t0`.
+pub async fn wait_ready(
+    session: &Session,
+    hands: &BTreeSet<String>,
+    token: Option<String>,
+    t0: Instant,
+    timeout: Duration,
+    live: bool,
+) -> Result<(), String> {
+    let mut said: BTreeMap<String, String> = BTreeMap::new();
+    for h in hands {
+        loop {
+            let msg = ToAgent {
+                version: VERSION,
+                id: "ready?".into(),
+                run: None,
+                token: token.clone(),
+                command: Command::Status,
+            };
+            let why = match command(session, h, &msg, Duration::from_secs(2)).await {
+                Ok(r) => match r.state {
+                    Some(s) if s.ready => break,
+                    Some(s) => s.activity.to_string(),
+                    None => r.error.unwrap_or_else(|| "no state".into()),
+                },
+                Err(e) => e,
+            };
+            if t0.elapsed() > timeout {
+                return Err(format!(
+                    "agent `{h}` not ready after {:.1} s: {why}",
+                    timeout.as_secs_f64()
+                ));
+            }
+            if live && said.get(h) != Some(&why) {
+                println!("waiting for agent `{h}` ({why}) ...");
+                said.insert(h.clone(), why);
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
     }
     Ok(())
 }
@@ -161,6 +228,8 @@ struct Exec {
     run: String,
     live: bool,
     token: Option<String>,
+    /// True while the run is paused: arms stop at their next waypoint.
+    paused: watch::Receiver<bool>,
 }
 
 impl Exec {
@@ -174,44 +243,58 @@ impl Exec {
         }
     }
 
+    fn wall(&self, robot_s: f64) -> Duration {
+        Duration::try_from_secs_f64(robot_s / self.scale).unwrap_or(Duration::MAX)
+    }
+
+    /// Waits while the run is paused.
+    async fn unpaused(&self) {
+        let mut p = self.paused.clone();
+        let _ = p.wait_for(|paused| !paused).await;
+    }
+
     async fn run_node(self: Arc<Self>, i: usize, attempt: u32) -> Result<(), String> {
         let node = &self.proto.nodes[i];
         match &node.action {
             Action::Wait { seconds } => {
-                tokio::time::sleep(Duration::from_secs_f64(seconds / self.scale)).await;
+                tokio::time::sleep(self.wall(*seconds)).await;
                 Ok(())
             }
             Action::Arm { .. } | Action::Pair { .. } => {
-                // Every arm of the node moves at once; the node ends when the last arrives.
-                let mut longest: f64 = 0.0;
-                let mut plans = vec![];
-                for (arm, targets) in &node.arm_targets {
-                    plans.push((arm.clone(), targets.clone()));
-                }
-                let mut arms = self.arms.lock().await;
-                for (arm, targets) in &plans {
-                    let a = arms
-                        .get_mut(arm)
-                        .ok_or_else(|| format!("no simulated arm `{arm}`"))?;
-                    let mut t = self.robot_now();
-                    let mut total = 0.0;
-                    for q in targets {
-                        // Segments run back to back: start each when the last ends.
-                        while !a.state(t).settled {
-                            t += 0.001;
+                // Waypoint by waypoint, every arm of the node at once; a pause takes effect at
+                // the next waypoint.
+                let segments = node
+                    .arm_targets
+                    .iter()
+                    .map(|(_, t)| t.len())
+                    .max()
+                    .unwrap_or(0);
+                let mut total = 0.0;
+                for k in 0..segments {
+                    self.unpaused().await;
+                    let mut longest: f64 = 0.0;
+                    {
+                        let mut arms = self.arms.lock().await;
+                        for (arm, targets) in &node.arm_targets {
+                            let Some(q) = targets.get(k) else { continue };
+                            let a = arms
+                                .get_mut(arm)
+                                .ok_or_else(|| format!("no simulated arm `{arm}`"))?;
+                            let mut t = self.robot_now();
+                            while !a.state(t).settled {
+                                t += 0.001;
+                            }
+                            let d = a.move_to(q, t).map_err(|e| e.to_string())?;
+                            longest = longest.max(d);
                         }
-                        let d = a.move_to(q, t).map_err(|e| e.to_string())?;
-                        t += d;
-                        total += d;
                     }
-                    longest = longest.max(total);
+                    tokio::time::sleep(self.wall(longest)).await;
+                    total += longest;
                 }
-                drop(arms);
                 self.record.log(
                     "arm_motion",
-                    &serde_json::json!({"node": node.id, "robot_s": longest}),
+                    &serde_json::json!({"node": node.id, "robot_s": total}),
                 );
-                tokio::time::sleep(Duration::from_secs_f64(longest / self.scale)).await;
                 Ok(())
             }
             Action::Release { hand } => {
@@ -227,6 +310,16 @@ impl Exec {
         }
     }
 
+    fn msg(&self, id: String, command: Command) -> ToAgent {
+        ToAgent {
+            version: VERSION,
+            id,
+            run: Some(self.run.clone()),
+            token: self.token.clone(),
+            command,
+        }
+    }
+
     /// Sends node `i`'s command to `hand` and follows its events to the verdict.
     async fn command_and_wait(
         &self,
@@ -238,14 +331,11 @@ impl Exec {
         let node = &self.proto.nodes[i];
         let id = format!("{}/{}/{attempt}", self.run, node.id);
         let (tx, mut rx) = mpsc::unbounded_channel();
-        self.routes.lock().unwrap().insert(id.clone(), tx);
-        let msg = ToAgent {
-            version: VERSION,
-            id,
-            run: Some(self.run.clone()),
-            token: self.token.clone(),
-            command: cmd,
-        };
+        self.routes
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(id.clone(), tx);
+        let msg = self.msg(id, cmd);
         self.record.log(
             "command",
             &serde_json::json!({"hand": hand, "message": msg}),
@@ -276,11 +366,92 @@ impl Exec {
                 }
                 Event::Failed { reason } => return Err(reason),
                 Event::Stopped { reason } => return Err(format!("stopped: {reason}")),
+                Event::Paused => self.say(format!("paused {:<16} holding", node.id)),
                 _ => {}
             }
         }
         Err("event stream ended".into())
     }
+
+    /// Sends `cmd` to every hand in `hands` at once; logs each reply.
+    async fn to_all(&self, hands: &[String], what: &str, cmd: Command) {
+        let mut js = JoinSet::new();
+        for h in hands {
+            let (s, h) = (self.session.clone(), h.clone());
+            let msg = self.msg(format!("{}/{what}", self.run), cmd.clone());
+            js.spawn(async move {
+                let r = command(&s, &h, &msg, Duration::from_secs(2)).await;
+                (h, r)
+            });
+        }
+        while let Some(Ok((h, r))) = js.join_next().await {
+            let (ok, error) = match &r {
+                Ok(f) => (f.ok, f.error.clone()),
+                Err(e) => (false, Some(e.clone())),
+            };
+            self.record.log(
+                &format!("{what}_sent"),
+                &serde_json::json!({"hand": h, "ok": ok, "error": error}),
+            );
+        }
+    }
+}
+
+/// Publishes the run's heartbeat at `hz` until told to end; reports a gap longer than the
+/// deadman (this process was frozen: the agents have stopped) as an abort.
+fn heartbeat_task(
+    session: Session,
+    run: String,
+    hz: f64,
+    deadman: Duration,
+    mut phase: watch::Receiver<RunPhase>,
+    gap: mpsc::UnboundedSender<String>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let Ok(publisher) = session
+            .declare_publisher(protocol::orchestrator_heartbeat(&run))
+            .await
+        else {
+            let _ = gap.send("could not declare the heartbeat publisher".into());
+            return;
+        };
+        let period = Duration::from_secs_f64(1.0 / hz);
+        let mut seq = 0u64;
+        let mut last = Instant::now();
+        loop {
+            let p = *phase.borrow_and_update();
+            let hb = Heartbeat {
+                version: VERSION,
+                run: run.clone(),
+                seq,
+                phase: p,
+            };
+            seq += 1;
+            let _ = publisher.put(protocol::encode(&hb)).await;
+            if p == RunPhase::Ended {
+                return;
+            }
+            let _ = tokio::time::timeout(period, phase.changed()).await;
+            let since = last.elapsed();
+            last = Instant::now();
+            if since > deadman {
+                let _ = gap.send(format!(
+                    "this orchestrator was not running for {} ms (frozen?), longer than the \
+                     agents' deadman ({} ms): they have stopped; the run cannot go on",
+                    since.as_millis(),
+                    deadman.as_millis()
+                ));
+            }
+        }
+    })
+}
+
+/// Outside requests to the scheduler (run control, e-stop, loss, a frozen process).
+enum Outside {
+    Control(RunControl),
+    EStop(EStop),
+    Lost(String),
+    Frozen(String),
 }
 
 /// Runs `proto` to its end. The summary says whether every node succeeded.
@@ -293,7 +464,6 @@ pub async fn execute(
 ) -> Summary {
     let t_wall = Instant::now();
     let proto = Arc::new(proto);
-    let n = proto.nodes.len();
     let hands = hands_of(&proto);
     let mut results: Vec<NodeResult> = proto
         .nodes
@@ -301,17 +471,19 @@ pub async fn execute(
         .enumerate()
         .map(|(i, nd)| NodeResult {
             id: nd.id.clone(),
-            status: "not-run".into(),
+            status: NodeStatus::NotRun,
             start_s: None,
             end_s: None,
             predicted_start_s: proto.predicted_start[i],
             predicted_s: nd.predicted_s,
+            deadline_s: nd.deadline_s,
             attempts: 0,
             reason: None,
         })
         .collect();
     let mut fail: Option<String> = None;
-    let mut abort_ms = None;
+    let mut bg = JoinSet::new();
+    let (out_tx, mut out_rx) = mpsc::unbounded_channel::<Outside>();
 
     let token = session
         .liveliness()
@@ -320,35 +492,57 @@ pub async fn execute(
     if let Err(e) = &token {
         fail = Some(format!("zenoh: {e}"));
     }
-    if fail.is_none() {
-        if let Err(e) = discover(session, &hands, opts.discovery_timeout).await {
-            fail = Some(e);
-        }
+    let (phase_tx, phase_rx) = watch::channel(RunPhase::Running);
+    let (gap_tx, mut gap_rx) = mpsc::unbounded_channel::<String>();
+    let hb = heartbeat_task(
+        session.clone(),
+        opts.run_id.clone(),
+        opts.heartbeat_hz,
+        opts.deadman,
+        phase_rx,
+        gap_tx,
+    );
+    {
+        let o = out_tx.clone();
+        bg.spawn(async move {
+            while let Some(w) = gap_rx.recv().await {
+                let _ = o.send(Outside::Frozen(w));
+            }
+        });
     }
     // Events, routed to the node that caused them.
     let routes: Routes = Arc::new(Mutex::new(HashMap::new()));
-    let events = session
-        .declare_subscriber(format!("{}/hand/*/event", protocol::ROOT))
-        .await;
-    let (lost_tx, mut lost_rx) = mpsc::unbounded_channel::<String>();
-    let watch = session
-        .liveliness()
-        .declare_subscriber(protocol::ALL_HANDS_ALIVE)
-        .await;
-    let mut bg = JoinSet::new();
-    match (events, watch) {
-        (Ok(events), Ok(watch)) => {
+    let subs = (
+        session
+            .declare_subscriber(format!("{}/hand/*/event", protocol::ROOT))
+            .await,
+        session
+            .liveliness()
+            .declare_subscriber(protocol::ALL_HANDS_ALIVE)
+            .await,
+        session
+            .declare_subscriber(protocol::run_control(&opts.run_id))
+            .await,
+        session.declare_subscriber(protocol::ESTOP).await,
+        session
+            .declare_subscriber(format!("{}/hand/*/state", protocol::ROOT))
+            .await,
+    );
+    match subs {
+        (Ok(events), Ok(watch), Ok(control), Ok(estop), Ok(states)) => {
             let (routes, rec) = (routes.clone(), record.clone());
             bg.spawn(async move {
-                let record = rec;
                 while let Ok(s) = events.recv_async().await {
                     match protocol::decode::<AgentEvent>(&s.payload().to_bytes()) {
                         Ok(ev) => {
-                            record.log("event", &ev);
-                            let tx = ev
-                                .id
-                                .as_ref()
-                                .and_then(|id| routes.lock().unwrap().get(id).cloned());
+                            rec.log("event", &ev);
+                            let tx = ev.id.as_ref().and_then(|id| {
+                                routes
+                                    .lock()
+                                    .unwrap_or_else(|e| e.into_inner())
+                                    .get(id)
+                                    .cloned()
+                            });
                             if let Some(tx) = tx {
                                 let _ = tx.send(ev);
                             }
@@ -357,51 +551,102 @@ pub async fn execute(
                     }
                 }
             });
-            let record = record.clone();
+            let (o, rec) = (out_tx.clone(), record.clone());
             bg.spawn(async move {
                 while let Ok(s) = watch.recv_async().await {
                     if s.kind() == SampleKind::Delete {
                         let k = s.key_expr().as_str().to_string();
-                        record.log("agent_lost", &k);
+                        rec.log("agent_lost", &k);
                         let hand = k
                             .trim_start_matches(&format!("{}/hand/", protocol::ROOT))
                             .trim_end_matches("/alive")
                             .to_string();
-                        let _ = lost_tx.send(hand);
+                        let _ = o.send(Outside::Lost(hand));
+                    }
+                }
+            });
+            let (o, rec, run) = (out_tx.clone(), record.clone(), opts.run_id.clone());
+            bg.spawn(async move {
+                while let Ok(s) = control.recv_async().await {
+                    match protocol::decode::<RunControl>(&s.payload().to_bytes()) {
+                        Ok(c) if c.run == run => {
+                            rec.log("run_control", &c);
+                            let _ = o.send(Outside::Control(c));
+                        }
+                        Ok(c) => {
+                            tracing::warn!("refused run control for another run `{}`", c.run);
+                            rec.log("refused_run_control", &serde_json::json!({"run": c.run}));
+                        }
+                        Err(e) => {
+                            tracing::warn!("refused a run-control message: {e}");
+                            rec.log("refused_run_control", &e.to_string());
+                        }
+                    }
+                }
+            });
+            let (o, rec) = (out_tx.clone(), record.clone());
+            bg.spawn(async move {
+                while let Ok(s) = estop.recv_async().await {
+                    match protocol::decode::<EStop>(&s.payload().to_bytes()) {
+                        Ok(e) => {
+                            rec.log("estop", &e);
+                            let _ = o.send(Outside::EStop(e));
+                        }
+                        Err(e) => {
+                            tracing::warn!("refused an e-stop message: {e}");
+                            rec.log("refused_estop", &e.to_string());
+                        }
+                    }
+                }
+            });
+            // Each agent's state changes (activity, object held, fault) go into the record too.
+            let rec = record.clone();
+            bg.spawn(async move {
+                type Key = (String, Option<String>, Option<String>);
+                let mut last: HashMap<String, Key> = HashMap::new();
+                while let Ok(s) = states.recv_async().await {
+                    let Ok(st) = protocol::decode::<AgentState>(&s.payload().to_bytes()) else {
+                        continue;
+                    };
+                    let now = (
+                        st.activity.to_string(),
+                        st.holding.clone(),
+                        st.fault.clone(),
+                    );
+                    if last.get(&st.hand) != Some(&now) {
+                        rec.log("agent_state", &st);
+                        last.insert(st.hand.clone(), now);
                     }
                 }
             });
         }
-        (Err(e), _) | (_, Err(e)) => fail = fail.or(Some(format!("zenoh: {e}"))),
+        (Err(e), ..) | (_, Err(e), ..) | (.., Err(e), _, _) | (.., Err(e), _) | (.., Err(e)) => {
+            fail = fail.or(Some(format!("zenoh: {e}")))
+        }
     }
-    // Each agent's state changes (activity, object held, fault) go into the record too.
-    if let Ok(states) = session
-        .declare_subscriber(format!("{}/hand/*/state", protocol::ROOT))
+    if fail.is_none() {
+        let t0 = Instant::now();
+        if let Err(e) = discover(session, &hands, opts.discovery_timeout).await {
+            fail = Some(e);
+        } else if let Err(e) = wait_ready(
+            session,
+            &hands,
+            opts.token.clone(),
+            t0,
+            opts.discovery_timeout,
+            opts.live,
+        )
         .await
-    {
-        let record = record.clone();
-        bg.spawn(async move {
-            let mut last: HashMap<String, (String, Option<String>, Option<String>)> =
-                HashMap::new();
-            while let Ok(s) = states.recv_async().await {
-                let Ok(st) =
-                    protocol::decode::<tasks::protocol::AgentState>(&s.payload().to_bytes())
-                else {
-                    continue;
-                };
-                let now = (st.activity.clone(), st.holding.clone(), st.fault.clone());
-                if last.get(&st.hand) != Some(&now) {
-                    record.log("agent_state", &st);
-                    last.insert(st.hand.clone(), now);
-                }
-            }
-        });
+        {
+            fail = Some(e);
+        }
     }
     let arms: BTreeMap<String, SimArm> = emb
         .arms
         .iter()
         .map(|a| (a.name.clone(), SimArm::new(a.clone())))
         .collect();
+    let (paused_tx, paused_rx) = watch::channel(false);
     let exec = Arc::new(Exec {
         session: session.clone(),
         proto: proto.clone(),
@@ -413,147 +658,184 @@ pub async fn execute(
         run: opts.run_id.clone(),
         live: opts.live,
         token: opts.token.clone(),
+        paused: paused_rx,
     });
     record.log("run_started", &serde_json::json!({"run": opts.run_id, "protocol": proto.name, "embodiment": emb.name, "predicted_makespan_s": proto.predicted_makespan_s, "critical_path": proto.critical_path}));
 
-    let by_id: HashMap<&str, usize> = proto
+    let specs: Vec<NodeSpec> = proto
         .nodes
         .iter()
-        .enumerate()
-        .map(|(i, nd)| (nd.id.as_str(), i))
+        .map(|nd| {
+            let by_id: HashMap<&str, usize> = proto
+                .nodes
+                .iter()
+                .enumerate()
+                .map(|(i, x)| (x.id.as_str(), i))
+                .collect();
+            NodeSpec {
+                after: nd.after.iter().map(|d| by_id[d.as_str()]).collect(),
+                retries: nd.retries,
+                hands: hands_of_node(nd),
+                deadline: exec.wall(nd.deadline_s),
+            }
+        })
         .collect();
-    let mut running: JoinSet<Done> = JoinSet::new();
-    let mut state = vec![0u8; n]; // 0 pending, 1 running, 2 done, 3 failed, 4 cancelled
-    let mut attempts = vec![0u32; n];
-    let mut lost: BTreeSet<String> = BTreeSet::new();
-    while fail.is_none() {
-        // Dispatch every ready node.
-        for i in 0..n {
-            let ready = state[i] == 0
-                && proto.nodes[i]
-                    .after
-                    .iter()
-                    .all(|d| state[by_id[d.as_str()]] == 2);
-            if ready {
-                state[i] = 1;
-                attempts[i] += 1;
-                results[i].attempts = attempts[i];
-                if results[i].start_s.is_none() {
-                    results[i].start_s = Some(exec.robot_now());
+    let mut sched = Scheduler::new(specs);
+    let wall0 = Instant::now();
+    let mut running: JoinSet<(usize, u32, Result<(), String>)> = JoinSet::new();
+    let mut tasks: HashMap<tokio::task::Id, (usize, u32)> = HashMap::new();
+    let mut abort_ms = None;
+    let mut outputs: Vec<Output> = match &fail {
+        Some(why) => sched.handle(Input::Abort(why.clone()), wall0.elapsed()),
+        None => sched.handle(Input::Start, wall0.elapsed()),
+    };
+    loop {
+        // Carry out what the scheduler said.
+        for o in std::mem::take(&mut outputs) {
+            match o {
+                Output::Dispatch { node, attempt } => {
+                    let nd = &proto.nodes[node];
+                    results[node].attempts = attempt;
+                    results[node].start_s.get_or_insert(exec.robot_now());
+                    exec.say(format!("start  {:<16} {}", nd.id, describe(&nd.action)));
+                    record.log(
+                        "node_started",
+                        &serde_json::json!({"node": nd.id, "attempt": attempt}),
+                    );
+                    let e = exec.clone();
+                    let h = running
+                        .spawn(async move { (node, attempt, e.run_node(node, attempt).await) });
+                    tasks.insert(h.id(), (node, attempt));
                 }
-                exec.say(format!(
-                    "start  {:<16} {}",
-                    proto.nodes[i].id,
-                    describe(&proto.nodes[i].action)
-                ));
-                record.log(
-                    "node_started",
-                    &serde_json::json!({"node": proto.nodes[i].id, "attempt": attempts[i]}),
-                );
-                let (e, a) = (exec.clone(), attempts[i]);
-                running.spawn(async move { Done::Node(i, e.run_node(i, a).await) });
+                Output::Status {
+                    node,
+                    status,
+                    reason,
+                } => {
+                    let id = proto.nodes[node].id.clone();
+                    results[node].status = status;
+                    if status != NodeStatus::Running {
+                        if status != NodeStatus::Cancelled {
+                            results[node].end_s = Some(exec.robot_now());
+                        }
+                        results[node].reason = reason.clone();
+                    }
+                    match status {
+                        NodeStatus::Succeeded => {
+                            let d = results[node].end_s.unwrap_or(0.0)
+                                - results[node].start_s.unwrap_or(0.0);
+                            exec.say(format!(
+                                "done   {id:<16} {d:.1} s (predicted {:.1} s)",
+                                proto.nodes[node].predicted_s
+                            ));
+                        }
+                        NodeStatus::Failed => exec.say(format!(
+                            "FAILED {id:<16} {}",
+                            reason.clone().unwrap_or_default()
+                        )),
+                        _ => {}
+                    }
+                    if status != NodeStatus::Running {
+                        record.log(
+                            &format!("node_{}", status.to_string().replace('-', "_")),
+                            &serde_json::json!({"node": id, "reason": reason}),
+                        );
+                    }
+                }
+                Output::Retry { node, reason } => {
+                    let id = &proto.nodes[node].id;
+                    exec.say(format!("retry  {id:<16} {reason}"));
+                    record.log(
+                        "node_retry",
+                        &serde_json::json!({"node": id, "reason": reason}),
+                    );
+                }
+                Output::StopAll(why) => {
+                    let t_abort = Instant::now();
+                    running.abort_all();
+                    let still: Vec<String> = hands
+                        .iter()
+                        .filter(|h| !sched.lost().contains(h))
+                        .cloned()
+                        .collect();
+                    exec.to_all(&still, "stop", Command::Stop).await;
+                    abort_ms = Some(t_abort.elapsed().as_secs_f64() * 1000.0);
+                    exec.say(format!(
+                        "run stopped: {why}; every remaining hand told to hold"
+                    ));
+                }
+                Output::PauseAll => {
+                    let _ = paused_tx.send(true);
+                    let _ = phase_tx.send(RunPhase::Paused);
+                    let all: Vec<String> = hands.iter().cloned().collect();
+                    exec.to_all(&all, "pause", Command::Pause).await;
+                    exec.say(
+                        "PAUSED: hands hold after their current step, arms at their next waypoint"
+                            .into(),
+                    );
+                }
+                Output::ResumeAll => {
+                    let _ = paused_tx.send(false);
+                    let _ = phase_tx.send(RunPhase::Running);
+                    let all: Vec<String> = hands.iter().cloned().collect();
+                    exec.to_all(&all, "resume", Command::Resume).await;
+                    exec.say("resumed".into());
+                }
+                Output::Done(_) => {}
             }
         }
-        if state.iter().all(|s| *s == 2) {
+        if sched.outcome().is_some() {
             break;
         }
-        if running.is_empty() {
-            fail = Some("nothing can run: a dependency failed".into());
-            break;
-        }
-        tokio::select! {
-            done = running.join_next() => {
-                let Some(Ok(Done::Node(i, r))) = done else { continue };
-                let id = proto.nodes[i].id.clone();
-                match r {
-                    Ok(()) => {
-                        state[i] = 2;
-                        results[i].status = "succeeded".into();
-                        results[i].end_s = Some(exec.robot_now());
-                        let d = results[i].end_s.unwrap() - results[i].start_s.unwrap_or(0.0);
-                        exec.say(format!("done   {id:<16} {d:.1} s (predicted {:.1} s)", proto.nodes[i].predicted_s));
-                        record.log("node_succeeded", &serde_json::json!({"node": id}));
-                    }
-                    Err(why) if attempts[i] <= proto.nodes[i].retries => {
-                        exec.say(format!("retry  {id:<16} {why}"));
-                        record.log("node_retry", &serde_json::json!({"node": id, "reason": why}));
-                        state[i] = 0;
-                    }
-                    Err(why) => {
-                        state[i] = 3;
-                        results[i].status = "failed".into();
-                        results[i].end_s = Some(exec.robot_now());
-                        results[i].reason = Some(why.clone());
-                        exec.say(format!("FAILED {id:<16} {why}"));
-                        record.log("node_failed", &serde_json::json!({"node": id, "reason": why}));
-                        fail = Some(format!("node `{id}` failed: {why}"));
+        let deadline = sched.next_deadline();
+        let sleep_for = deadline
+            .map(|d| d.saturating_sub(wall0.elapsed()))
+            .unwrap_or(Duration::from_secs(3600));
+        let input = tokio::select! {
+            done = running.join_next_with_id() => match done {
+                Some(Ok((_, (node, attempt, result)))) => Input::Finished { node, attempt, result },
+                Some(Err(e)) => {
+                    let Some(&(node, attempt)) = tasks.get(&e.id()) else { continue };
+                    if e.is_cancelled() { continue }
+                    let message = e.try_into_panic().ok()
+                        .and_then(|p| p.downcast_ref::<&str>().map(|s| s.to_string())
+                            .or_else(|| p.downcast_ref::<String>().cloned()))
+                        .unwrap_or_else(|| "a panic".into());
+                    Input::Panicked { node, attempt, message }
+                }
+                None => {
+                    // Nothing running and nothing dispatched: wait for outside input.
+                    match out_rx.recv().await {
+                        Some(o) => outside_input(o, &exec),
+                        None => Input::Abort("internal channels closed".into()),
                     }
                 }
-            }
-            Some(hand) = lost_rx.recv() => {
-                if hands.contains(&hand) {
-                    lost.insert(hand.clone());
-                    fail = Some(format!("agent `{hand}` lost"));
-                    let hit: Vec<usize> = (0..n).filter(|&i| state[i] == 1 && proto.nodes[i].holds.contains(&format!("hand:{hand}"))).collect();
-                    for i in hit {
-                        state[i] = 3;
-                        results[i].status = "failed".into();
-                        results[i].end_s = Some(exec.robot_now());
-                        results[i].reason = Some(format!("agent `{hand}` lost"));
-                    }
-                    exec.say(format!("LOST   agent `{hand}`"));
-                }
-            }
-        }
+            },
+            Some(o) = out_rx.recv() => outside_input(o, &exec),
+            _ = tokio::time::sleep(sleep_for) => Input::Tick,
+        };
+        outputs = sched.handle(input, wall0.elapsed());
     }
-    if let Some(why) = &fail {
-        // Abort: abandon running nodes, tell every remaining agent to stop (grasps kept).
-        let t_abort = Instant::now();
-        running.abort_all();
-        for i in 0..n {
-            match state[i] {
-                1 => {
-                    results[i].status = "failed".into();
-                    results[i].end_s = Some(exec.robot_now());
-                    results[i]
-                        .reason
-                        .get_or_insert_with(|| format!("aborted: {why}"));
-                }
-                0 => {
-                    results[i].status = "cancelled".into();
-                    results[i].reason = Some(format!("not started: {why}"));
-                }
-                _ => {}
-            }
-        }
-        let mut stops = JoinSet::new();
-        for h in hands.iter().filter(|h| !lost.contains(*h)) {
-            let (s, h) = (session.clone(), h.clone());
-            let msg = ToAgent {
-                version: VERSION,
-                id: format!("{}/stop", opts.run_id),
-                run: Some(opts.run_id.clone()),
-                token: opts.token.clone(),
-                command: Command::Stop,
+    let outcome = sched
+        .outcome()
+        .cloned()
+        .unwrap_or(Outcome::Aborted("no outcome".into()));
+    if outcome != Outcome::Succeeded {
+        if let Some(w) = match &outcome {
+            Outcome::Failed(w) | Outcome::Aborted(w) => Some(w),
+            _ => None,
+        } {
+            let kind = if matches!(outcome, Outcome::Aborted(_)) {
+                "aborted"
+            } else {
+                "failed"
             };
-            stops.spawn(async move {
-                (
-                    h.clone(),
-                    command(&s, &h, &msg, Duration::from_secs(2)).await,
-                )
-            });
+            exec.say(format!("run {kind}: {w}"));
         }
-        while let Some(Ok((h, r))) = stops.join_next().await {
-            record.log(
-                "stop_sent",
-                &serde_json::json!({"hand": h, "ok": r.is_ok(), "error": r.err()}),
-            );
-        }
-        abort_ms = Some(t_abort.elapsed().as_secs_f64() * 1000.0);
-        exec.say(format!(
-            "run failed: {why}; every remaining hand told to hold"
-        ));
     }
+    running.abort_all();
+    let _ = phase_tx.send(RunPhase::Ended);
+    let _ = tokio::time::timeout(Duration::from_millis(500), hb).await;
     bg.abort_all();
     drop(token);
     let starts = results
@@ -570,8 +852,8 @@ pub async fn execute(
         run: opts.run_id.clone(),
         protocol: proto.name.clone(),
         embodiment: emb.name.clone(),
-        succeeded: fail.is_none(),
-        reason: fail,
+        succeeded: outcome == Outcome::Succeeded,
+        outcome,
         nodes: results,
         makespan_s: makespan,
         predicted_makespan_s: proto.predicted_makespan_s,
@@ -585,6 +867,33 @@ pub async fn execute(
     record.log("run_ended", &summary);
     let _ = record.summary(&summary);
     summary
+}
+
+fn outside_input(o: Outside, exec: &Exec) -> Input {
+    match o {
+        Outside::Control(c) => {
+            let by = c.by.clone().unwrap_or_else(|| "someone".into());
+            let why = c
+                .reason
+                .clone()
+                .unwrap_or_else(|| format!("{:?} by {by}", c.action));
+            exec.say(format!("run control: {:?} by {by}", c.action));
+            match c.action {
+                RunAction::Pause => Input::Pause(why),
+                RunAction::Resume => Input::Resume(why),
+                RunAction::Abort => Input::Abort(format!("aborted by {by}: {why}")),
+            }
+        }
+        Outside::EStop(e) => {
+            exec.say(format!("E-STOP: {}", e.reason));
+            Input::EStop(e.reason)
+        }
+        Outside::Lost(h) => {
+            exec.say(format!("LOST   agent `{h}`"));
+            Input::AgentLost(h)
+        }
+        Outside::Frozen(w) => Input::Abort(w),
+    }
 }
 
 pub fn describe(a: &Action) -> String {

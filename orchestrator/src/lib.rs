@@ -2,8 +2,10 @@
 //!
 //! - [`dag`]: protocol files as a petgraph DAG, validated (acyclic, resources, reachability,
 //!   parameters, a local simulation of every hand node) with a predicted timeline and critical path;
-//! - [`exec`]: dispatching ready nodes concurrently over zenoh, tracking them from events, aborting
-//!   to a safe hold on a failure or a lost agent;
+//! - [`scheduler`]: the run's pure state machine (dispatch, retries, deadlines, loss, pause,
+//!   resume, abort, e-stop);
+//! - [`exec`]: the I/O around it: zenoh commands, events, the run's heartbeat (the agents'
+//!   deadman), run control and e-stop subscriptions, node tasks and their deadlines;
 //! - [`deploy`]: deployment files (zenoh endpoints, agents, time scale);
 //! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`);
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
@@ -13,3 +15,4 @@ pub mod demo;
 pub mod deploy;
 pub mod exec;
 pub mod record;
+pub mod scheduler;

@@ -89,11 +89,119 @@ enum Command {
         #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
         config_dir: PathBuf,
     },
+    /// Pause a run: each hand finishes its current primitive step and holds, arms stop at their
+    /// next waypoint, nothing new is dispatched.
+    Pause(RunControlArgs),
+    /// Resume a paused run where it stood.
+    Resume(RunControlArgs),
+    /// Abort a run: everything stops, grasps are kept, the run ends `aborted`.
+    Abort(RunControlArgs),
+    /// Emergency stop: every agent stops within a control tick and latches until `reset`.
+    Estop {
+        #[arg(long, default_value = "operator e-stop")]
+        reason: String,
+        #[command(flatten)]
+        net: NetArgs,
+    },
+    /// Clear a hand's latched e-stop, fault or stop (after checking the cell). Refused while
+    /// the e-stop is still being published.
+    Reset {
+        #[arg(long)]
+        hand: String,
+        #[command(flatten)]
+        net: NetArgs,
+    },
     /// Arm kinematics and approach planning for an embodiment.
     Arm {
         #[command(subcommand)]
         cmd: ArmCmd,
     },
+}
+
+/// How to reach the cell: a deployment, or endpoints.
+#[derive(clap::Args, Clone)]
+struct NetArgs {
+    #[arg(long)]
+    deployment: Option<PathBuf>,
+    /// Zenoh endpoints to connect to (repeatable; instead of a deployment).
+    #[arg(long)]
+    connect: Vec<String>,
+    #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+    config_dir: PathBuf,
+}
+
+#[derive(clap::Args, Clone)]
+struct RunControlArgs {
+    /// The run id (printed when the run starts; also its record folder's name).
+    run: String,
+    #[arg(long)]
+    reason: Option<String>,
+    #[command(flatten)]
+    net: NetArgs,
+}
+
+impl NetArgs {
+    /// The zenoh options and the token.
+    fn resolve(&self) -> Result<(hand_agent::agent::ZenohOptions, Option<String>)> {
+        match &self.deployment {
+            Some(d) => {
+                let dep = orchestrator::deploy::Deployment::load(d, &self.config_dir)?;
+                Ok((orchestrator::deploy::zenoh_options(&dep), dep.token))
+            }
+            None if self.connect.is_empty() => {
+                bail!("give --deployment or --connect to reach the cell")
+            }
+            None => Ok((
+                hand_agent::agent::ZenohOptions {
+                    connect: self.connect.clone(),
+                    ..Default::default()
+                },
+                None,
+            )),
+        }
+    }
+}
+
+/// Who is asking (for the record): user@host.
+fn who() -> String {
+    let user = std::env::var("USER").unwrap_or_else(|_| "unknown".into());
+    let host = std::fs::read_to_string("/etc/hostname").unwrap_or_default();
+    format!("{user}@{}", host.trim())
+}
+
+/// Puts one message on a key expression and waits a moment so it is delivered.
+async fn put_once(
+    zenoh: &hand_agent::agent::ZenohOptions,
+    key: &str,
+    payload: Vec<u8>,
+) -> Result<()> {
+    let session = zenoh::open(zenoh.config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    // Let the session find its peers before publishing.
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    session
+        .put(key, payload)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    let _ = session.close().await;
+    Ok(())
+}
+
+fn run_control(a: RunControlArgs, action: tasks::protocol::RunAction) -> Result<()> {
+    let (z, _) = a.net.resolve()?;
+    let msg = tasks::protocol::RunControl {
+        version: tasks::protocol::VERSION,
+        run: a.run.clone(),
+        action,
+        reason: a.reason,
+        by: Some(who()),
+    };
+    let key = tasks::protocol::run_control(&a.run);
+    runtime()?.block_on(put_once(&z, &key, tasks::protocol::encode(&msg)))?;
+    println!("{action:?} sent to run `{}` on {key}", a.run);
+    Ok(())
 }
 
 #[derive(Subcommand)]
@@ -271,9 +379,10 @@ fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
         s.makespan_s, s.predicted_makespan_s, s.makespan_over_critical_path, s.serial_s, s.wall_s, s.time_scale
     );
     println!("record: {}", dir.display());
-    match &s.reason {
-        None => println!("run `{}` succeeded", s.run),
-        Some(r) => println!("run `{}` FAILED: {r}", s.run),
+    match &s.outcome {
+        orchestrator::scheduler::Outcome::Succeeded => println!("run `{}` succeeded", s.run),
+        orchestrator::scheduler::Outcome::Failed(r) => println!("run `{}` FAILED: {r}", s.run),
+        orchestrator::scheduler::Outcome::Aborted(r) => println!("run `{}` ABORTED: {r}", s.run),
     }
 }
 
@@ -291,13 +400,31 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .build()?)
 }
 
+/// The safety timing of a run.
+struct Timing {
+    time_scale: f64,
+    discovery_s: f64,
+    heartbeat_hz: f64,
+    deadman_ms: u64,
+}
+
+impl Timing {
+    fn of(d: &orchestrator::deploy::Deployment) -> Timing {
+        Timing {
+            time_scale: d.time_scale,
+            discovery_s: d.discovery_timeout_s,
+            heartbeat_hz: d.heartbeat_hz,
+            deadman_ms: d.deadman_ms,
+        }
+    }
+}
+
 async fn execute_on(
     zenoh: &hand_agent::agent::ZenohOptions,
     proto: orchestrator::dag::Protocol,
     emb: &Embodiment,
     runs_dir: &Path,
-    time_scale: f64,
-    discovery_s: f64,
+    timing: Timing,
     token: Option<String>,
 ) -> Result<orchestrator::exec::Summary> {
     let session = zenoh::open(zenoh.config()?)
@@ -305,12 +432,15 @@ async fn execute_on(
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let id = run_id(&proto.name);
     let record = std::sync::Arc::new(orchestrator::record::Record::create(runs_dir, &id)?);
+    println!("run `{id}` (pause, resume, abort: `orchestrator pause|resume|abort {id}`)");
     let opts = orchestrator::exec::RunOptions {
         run_id: id,
-        time_scale,
-        discovery_timeout: std::time::Duration::from_secs_f64(discovery_s),
+        time_scale: timing.time_scale,
+        discovery_timeout: std::time::Duration::from_secs_f64(timing.discovery_s),
         live: true,
         token,
+        heartbeat_hz: timing.heartbeat_hz,
+        deadman: std::time::Duration::from_millis(timing.deadman_ms),
     };
     let dir = record.dir.clone();
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
@@ -330,6 +460,9 @@ fn run(cli: Cli) -> Result<()> {
             agent_bin,
             runs_dir,
         } => {
+            if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
+                bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
+            }
             let emb_file =
                 embodiment.unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml"));
             let l = load_all(&emb_file, workstation.as_deref(), &config_dir)?;
@@ -373,13 +506,18 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             println!("agents on {}", zenoh.connect.join(", "));
+            let timing = Timing {
+                time_scale,
+                discovery_s: 10.0,
+                heartbeat_hz: tasks::deploy::DEFAULT_HEARTBEAT_HZ,
+                deadman_ms: tasks::deploy::DEFAULT_DEADMAN_MS,
+            };
             let s = runtime()?.block_on(execute_on(
                 &zenoh,
                 proto,
                 &l.emb,
                 &runs_dir,
-                time_scale,
-                10.0,
+                timing,
                 Some(token),
             ))?;
             drop(agents);
@@ -405,8 +543,7 @@ fn run(cli: Cli) -> Result<()> {
                 proto,
                 &l.emb,
                 &runs_dir,
-                dep.time_scale,
-                dep.discovery_timeout_s,
+                Timing::of(&dep),
                 dep.token.clone(),
             ))?;
             if !s.succeeded {
@@ -494,6 +631,58 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 let _ = session.close().await;
                 anyhow::Ok(())
+            })?;
+        }
+        Command::Pause(a) => run_control(a, tasks::protocol::RunAction::Pause)?,
+        Command::Resume(a) => run_control(a, tasks::protocol::RunAction::Resume)?,
+        Command::Abort(a) => run_control(a, tasks::protocol::RunAction::Abort)?,
+        Command::Estop { reason, net } => {
+            let (z, _) = net.resolve()?;
+            let msg = tasks::protocol::EStop {
+                version: tasks::protocol::VERSION,
+                reason,
+                by: Some(who()),
+            };
+            runtime()?.block_on(put_once(
+                &z,
+                tasks::protocol::ESTOP,
+                tasks::protocol::encode(&msg),
+            ))?;
+            println!("E-STOP sent on {}", tasks::protocol::ESTOP);
+        }
+        Command::Reset { hand, net } => {
+            let (z, token) = net.resolve()?;
+            runtime()?.block_on(async {
+                let session = zenoh::open(z.config()?)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+                tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+                let msg = tasks::protocol::ToAgent {
+                    version: tasks::protocol::VERSION,
+                    id: format!("reset-by-{}", who()),
+                    run: None,
+                    token,
+                    command: tasks::protocol::Command::Reset,
+                };
+                let r = orchestrator::exec::command(
+                    &session,
+                    &hand,
+                    &msg,
+                    std::time::Duration::from_secs(3),
+                )
+                .await
+                .map_err(anyhow::Error::msg);
+                let _ = session.close().await;
+                match r? {
+                    r if r.ok => {
+                        println!("hand `{hand}` reset");
+                        anyhow::Ok(())
+                    }
+                    r => bail!(
+                        "hand `{hand}` refused the reset: {}",
+                        r.error.unwrap_or_default()
+                    ),
+                }
             })?;
         }
         Command::Arm { cmd } => match cmd {

@@ -148,18 +148,21 @@ impl Deployment {
             Some(t) => *t.get_ref(),
             None => 10.0,
         };
-        let ranged = |v: &Option<Spanned<u64>>, field: &str, lo: u64, hi: u64, default: u64| {
-            match v {
-                Some(x) if !(lo..=hi).contains(x.get_ref()) => Err(src.error(
-                    x.span(),
-                    field,
-                    format!("must be between {lo} and {hi} ms"),
-                )),
-                Some(x) => Ok(*x.get_ref()),
-                None => Ok(default),
+        let ranged = |v: &Option<Spanned<u64>>, field: &str, lo: u64, hi: u64, default: u64| match v
+        {
+            Some(x) if !(lo..=hi).contains(x.get_ref()) => {
+                Err(src.error(x.span(), field, format!("must be between {lo} and {hi} ms")))
             }
+            Some(x) => Ok(*x.get_ref()),
+            None => Ok(default),
         };
-        let deadman_ms = ranged(&raw.deadman_ms, "deadman_ms", 20, 60_000, DEFAULT_DEADMAN_MS)?;
+        let deadman_ms = ranged(
+            &raw.deadman_ms,
+            "deadman_ms",
+            20,
+            60_000,
+            DEFAULT_DEADMAN_MS,
+        )?;
         let lease_ms = ranged(&raw.lease_ms, "lease_ms", 100, 600_000, DEFAULT_LEASE_MS)?;
         let heartbeat_hz = match &raw.heartbeat_hz {
             Some(h) if !(h.get_ref().is_finite() && (1.0..=1000.0).contains(h.get_ref())) => {

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use system_tests::{bin, repo, temp_path, Proc};
-use tasks::protocol::{self, AgentState, FromAgent};
+use tasks::protocol::{self, Activity, AgentState, FromAgent};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -132,7 +132,7 @@ fn until_stopped(
     while t0.elapsed() < Duration::from_secs(5) {
         if let Ok(Some(s)) = states.recv_timeout(Duration::from_millis(200)) {
             let st: AgentState = protocol::decode(&s.payload().to_bytes()).unwrap();
-            let done = st.activity == "stopped";
+            let done = st.activity == Activity::Stopped;
             last = Some(st);
             if done {
                 break;
@@ -225,7 +225,7 @@ fn killing_an_agent_mid_run_fails_the_run_and_the_other_hand_keeps_its_grasp() {
     assert!(took < Duration::from_secs(10), "aborted after {took:?}");
     // The right agent stopped and still holds the pipette, by its own account.
     let st = until_stopped(&states);
-    assert_eq!(st.activity, "stopped", "{st:?}");
+    assert_eq!(st.activity, Activity::Stopped, "{st:?}");
     assert_eq!(st.holding.as_deref(), Some("pipette_single"), "{st:?}");
     assert!(
         st.effort[0] > 0 && st.contact[0],
@@ -439,7 +439,7 @@ fn an_agent_from_a_deployment_refuses_unauthenticated_and_impossible_commands() 
     let r = ask(&rt, &sess, "left", status("\"s3cret\""));
     assert!(r.ok, "{r:?}");
     let before = r.state.unwrap();
-    assert_eq!(before.activity, "idle");
+    assert_eq!(before.activity, Activity::Idle);
     // Impossible commands get an error reply and change nothing.
     let run = |obj: &str, params: &str| {
         format!(
@@ -483,7 +483,7 @@ fn an_agent_from_a_deployment_refuses_unauthenticated_and_impossible_commands() 
     );
     let r = ask(&rt, &sess, "left", status("\"s3cret\""));
     let after = r.state.unwrap();
-    assert_eq!(after.activity, "idle");
+    assert_eq!(after.activity, Activity::Idle);
     assert!(
         (after.q_mm[3] - before.q_mm[3]).abs() < 0.5,
         "nothing moved"
@@ -510,7 +510,7 @@ fn an_agent_whose_orchestrator_disappears_stops_and_keeps_its_grasp() {
     let _ = orch.wait();
     // The right hand was turning the pipette's knob: it stops, and holds the pipette.
     let st = until_stopped(&states);
-    assert_eq!(st.activity, "stopped", "{st:?}");
+    assert_eq!(st.activity, Activity::Stopped, "{st:?}");
     assert_eq!(st.holding.as_deref(), Some("pipette_single"), "{st:?}");
     // The record of the interrupted run is there, up to the moment it was killed.
     let dir = std::fs::read_dir(&runs)

@@ -44,7 +44,10 @@ pub enum Msg {
     RunGone(String),
     EStop(EStop),
     /// Progress of the procedure this thread is running (posted by its own runner).
-    Progress { id: String, event: Event },
+    Progress {
+        id: String,
+        event: Event,
+    },
     /// Stop, keep grasps, end the thread.
     Shutdown,
 }
@@ -118,7 +121,11 @@ struct AgentMonitor {
 }
 
 impl AgentMonitor {
-    fn apply(&mut self, actions: Vec<Action>, reply: Option<tokio::sync::oneshot::Sender<FromAgent>>) {
+    fn apply(
+        &mut self,
+        actions: Vec<Action>,
+        reply: Option<tokio::sync::oneshot::Sender<FromAgent>>,
+    ) {
         let mut reply = reply;
         for a in actions {
             match a {
@@ -183,7 +190,11 @@ impl AgentMonitor {
     }
 
     fn grip(&self) -> Option<GripState> {
-        let bank = self.world.as_ref()?.lock().unwrap_or_else(|e| e.into_inner());
+        let bank = self
+            .world
+            .as_ref()?
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
         let w = bank.world(self.first_id)?;
         let (capacity_n, weight_n) = w.support();
         Some(GripState {
@@ -320,11 +331,16 @@ pub fn run(
     build: impl FnOnce() -> anyhow::Result<Built>,
 ) {
     let out2 = out.clone();
-    let r = catch_unwind(AssertUnwindSafe(move || body(ac, self_tx, inbox, out2, build)));
+    let r = catch_unwind(AssertUnwindSafe(move || {
+        body(ac, self_tx, inbox, out2, build)
+    }));
     let (fatal, why) = match r {
         Ok(Ok(())) => (false, "shut down".to_string()),
         Ok(Err(e)) => (true, format!("{e:#}")),
-        Err(p) => (true, format!("control thread panicked: {}", panic_text(&*p))),
+        Err(p) => (
+            true,
+            format!("control thread panicked: {}", panic_text(&*p)),
+        ),
     };
     let _ = out.send(Out::Ended { fatal, why });
 }
@@ -465,7 +481,10 @@ impl Control {
             tracing::error!("could not write the hold after a panic");
         }
         if self.panics >= 3 {
-            anyhow::bail!("control thread panicked {} times in a row: {msg}", self.panics);
+            anyhow::bail!(
+                "control thread panicked {} times in a row: {msg}",
+                self.panics
+            );
         }
         mon(hand).handle(Input::Fault(format!("control thread panicked: {msg}")));
         let snap = hand.snapshot();
@@ -494,9 +513,12 @@ impl Control {
                 }
                 match stop {
                     Some(why) => (JobEnd::Stopped, Event::Stopped { reason: why }),
-                    None => (JobEnd::Failed(e.to_string()), Event::Failed {
-                        reason: e.to_string(),
-                    }),
+                    None => (
+                        JobEnd::Failed(e.to_string()),
+                        Event::Failed {
+                            reason: e.to_string(),
+                        },
+                    ),
                 }
             }
             Err(p) => {

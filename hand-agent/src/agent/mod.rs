@@ -126,7 +126,6 @@ pub struct AgentOptions {
     pub inject: Option<FaultInjection>,
 }
 
-
 /// The state before the first tick.
 pub(crate) fn initial_state(hand: &str) -> AgentState {
     AgentState {

@@ -11,7 +11,7 @@ use tasks::HandConfig;
 
 use crate::control::{ControlError, Hand, JointMove};
 use crate::eval::pads;
-use crate::procedure::{self, Progress, ProcedureError};
+use crate::procedure::{self, ProcedureError, Progress};
 use crate::sim::world::ObjectWorld;
 use crate::sim::ServoBank;
 
@@ -159,4 +159,3 @@ pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
         hand_s,
     })
 }
-

@@ -404,10 +404,7 @@ impl Supervisor {
                 let mut out = vec![self.reply(&id, Ok(())), Action::Hold(why.clone())];
                 if self.job.is_some() {
                     self.stop.get_or_insert(why);
-                } else if self.activity.ready()
-                    && self.estop.is_none()
-                    && self.fault.is_none()
-                {
+                } else if self.activity.ready() && self.estop.is_none() && self.fault.is_none() {
                     self.activity = Activity::Stopped;
                     self.reason = Some(why.clone());
                     out.push(Action::Event(Some(id), Event::Stopped { reason: why }));
@@ -447,7 +444,10 @@ impl Supervisor {
                 if self.activity.ready() {
                     self.activity = Activity::Idle;
                 }
-                vec![self.reply(&id, Ok(())), Action::Event(Some(id), Event::Reset)]
+                vec![
+                    self.reply(&id, Ok(())),
+                    Action::Event(Some(id), Event::Reset),
+                ]
             }
             _ => match self.refuse_motion(&m) {
                 Some(why) => vec![self.reply(&id, Err(why))],
@@ -601,7 +601,10 @@ mod tests {
         s.handle(hb("r", RunPhase::Running), 100 * MS);
         assert!(s.handle(Input::Tick, 390 * MS).is_empty());
         let a = s.handle(Input::Tick, 401 * MS);
-        assert!(matches!(&a[0], Action::Hold(w) if w.contains("deadman")), "{a:?}");
+        assert!(
+            matches!(&a[0], Action::Hold(w) if w.contains("deadman")),
+            "{a:?}"
+        );
         assert!(s.stop_reason().unwrap().contains("deadman"));
         s.handle(Input::JobEnded(JobEnd::Stopped), 420 * MS);
         assert_eq!(s.activity(), Activity::Stopped);
@@ -610,7 +613,11 @@ mod tests {
         s.handle(hb("r", RunPhase::Running), 500 * MS);
         assert_eq!(s.activity(), Activity::Stopped);
         let a = s.handle(proc_cmd("b", "r"), 510 * MS);
-        assert!(reply(&a).error.as_deref().unwrap().contains("start a new run"));
+        assert!(reply(&a)
+            .error
+            .as_deref()
+            .unwrap()
+            .contains("start a new run"));
         // A new run may command the hand.
         assert!(reply(&s.handle(proc_cmd("c", "r2"), 520 * MS)).ok);
     }
@@ -680,7 +687,11 @@ mod tests {
         let mut s = sup();
         s.holding = Some("pipette_single".into());
         let a = s.handle(proc_cmd("a", "r"), Duration::ZERO);
-        assert!(reply(&a).error.as_deref().unwrap().contains("release it first"));
+        assert!(reply(&a)
+            .error
+            .as_deref()
+            .unwrap()
+            .contains("release it first"));
     }
 
     #[test]

@@ -1,0 +1,510 @@
+//! The run's scheduler: a pure state machine (no I/O, no clock, no tasks), mini-redis style. The
+//! executor feeds it [`Input`]s with the wall time and carries out the [`Output`]s: dispatching
+//! nodes, stopping or pausing every agent, ending the run.
+//!
+//! Rules: a node is dispatched when all its dependencies succeeded, never twice at once, and
+//! again only as a retry after it failed (up to its `retries`). Every dispatch has a deadline;
+//! a node past it, a failed node without retries left, a lost agent, a panicked node task, an
+//! abort or an e-stop end the run: running nodes are marked, pending ones cancelled, and every
+//! agent is told to stop (grasps kept). While paused nothing is dispatched and deadlines do not
+//! run; resume continues the DAG where it stood.
+
+use std::time::Duration;
+
+use serde::Serialize;
+
+/// What the scheduler needs to know of a node.
+#[derive(Debug, Clone)]
+pub struct NodeSpec {
+    pub after: Vec<usize>,
+    pub retries: u32,
+    /// Hands the node commands (a lost agent fails it).
+    pub hands: Vec<String>,
+    /// Wall time a dispatch may take.
+    pub deadline: Duration,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NodeStatus {
+    NotRun,
+    Running,
+    Succeeded,
+    Failed,
+    /// Running when the run was aborted (or e-stopped).
+    Aborted,
+    /// Never started: the run ended first.
+    Cancelled,
+}
+
+impl std::fmt::Display for NodeStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = serde_json::to_value(self).ok();
+        write!(f, "{}", s.as_ref().and_then(|v| v.as_str()).unwrap_or("?"))
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[serde(tag = "outcome", content = "reason", rename_all = "snake_case")]
+pub enum Outcome {
+    Succeeded,
+    Failed(String),
+    Aborted(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Input {
+    Start,
+    /// A node's task ended.
+    Finished {
+        node: usize,
+        attempt: u32,
+        result: Result<(), String>,
+    },
+    /// A node's task panicked.
+    Panicked {
+        node: usize,
+        attempt: u32,
+        message: String,
+    },
+    AgentLost(String),
+    /// Time passed (deadlines are checked).
+    Tick,
+    Pause(String),
+    Resume(String),
+    Abort(String),
+    EStop(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Output {
+    Dispatch {
+        node: usize,
+        attempt: u32,
+    },
+    /// A node's status changed (with the reason for failures, aborts and cancellations).
+    Status {
+        node: usize,
+        status: NodeStatus,
+        reason: Option<String>,
+    },
+    /// A failed node will be dispatched again.
+    Retry {
+        node: usize,
+        reason: String,
+    },
+    /// Tell every remaining agent to stop (grasps kept); abandon running nodes.
+    StopAll(String),
+    PauseAll,
+    ResumeAll,
+    Done(Outcome),
+}
+
+#[derive(Debug, Clone)]
+pub struct Scheduler {
+    nodes: Vec<NodeSpec>,
+    status: Vec<NodeStatus>,
+    attempts: Vec<u32>,
+    deadline_at: Vec<Option<Duration>>,
+    paused_at: Option<Duration>,
+    lost: Vec<String>,
+    outcome: Option<Outcome>,
+}
+
+impl Scheduler {
+    pub fn new(nodes: Vec<NodeSpec>) -> Self {
+        let n = nodes.len();
+        Scheduler {
+            nodes,
+            status: vec![NodeStatus::NotRun; n],
+            attempts: vec![0; n],
+            deadline_at: vec![None; n],
+            paused_at: None,
+            lost: vec![],
+            outcome: None,
+        }
+    }
+
+    pub fn status(&self, i: usize) -> NodeStatus {
+        self.status[i]
+    }
+    pub fn attempts(&self, i: usize) -> u32 {
+        self.attempts[i]
+    }
+    pub fn outcome(&self) -> Option<&Outcome> {
+        self.outcome.as_ref()
+    }
+    pub fn paused(&self) -> bool {
+        self.paused_at.is_some()
+    }
+    /// Agents seen lost (not told to stop).
+    pub fn lost(&self) -> &[String] {
+        &self.lost
+    }
+    /// The earliest deadline of a running node (the executor wakes then with [`Input::Tick`]).
+    pub fn next_deadline(&self) -> Option<Duration> {
+        if self.paused_at.is_some() || self.outcome.is_some() {
+            return None;
+        }
+        self.deadline_at.iter().flatten().min().copied()
+    }
+
+    pub fn handle(&mut self, input: Input, now: Duration) -> Vec<Output> {
+        let mut out = vec![];
+        if self.outcome.is_some() {
+            return out;
+        }
+        match input {
+            Input::Start => self.dispatch(now, &mut out),
+            Input::Finished {
+                node,
+                attempt,
+                result,
+            } => {
+                if self.status[node] != NodeStatus::Running || self.attempts[node] != attempt {
+                    return out; // a stale attempt
+                }
+                self.deadline_at[node] = None;
+                match result {
+                    Ok(()) => {
+                        self.status[node] = NodeStatus::Succeeded;
+                        out.push(Output::Status {
+                            node,
+                            status: NodeStatus::Succeeded,
+                            reason: None,
+                        });
+                        if self.status.iter().all(|s| *s == NodeStatus::Succeeded) {
+                            self.outcome = Some(Outcome::Succeeded);
+                            out.push(Output::Done(Outcome::Succeeded));
+                        } else {
+                            self.dispatch(now, &mut out);
+                        }
+                    }
+                    Err(why) if attempt <= self.nodes[node].retries => {
+                        self.status[node] = NodeStatus::NotRun;
+                        out.push(Output::Retry { node, reason: why });
+                        self.dispatch(now, &mut out);
+                    }
+                    Err(why) => self.fail(node, why, &mut out),
+                }
+            }
+            Input::Panicked {
+                node,
+                attempt,
+                message,
+            } => {
+                if self.status[node] == NodeStatus::Running && self.attempts[node] == attempt {
+                    self.fail(node, format!("node task panicked: {message}"), &mut out);
+                }
+            }
+            Input::AgentLost(hand) => {
+                let involved = self.nodes.iter().any(|n| n.hands.contains(&hand));
+                if !involved {
+                    return out;
+                }
+                self.lost.push(hand.clone());
+                let why = format!("agent `{hand}` lost");
+                for i in 0..self.nodes.len() {
+                    if self.status[i] == NodeStatus::Running && self.nodes[i].hands.contains(&hand)
+                    {
+                        self.status[i] = NodeStatus::Failed;
+                        out.push(Output::Status {
+                            node: i,
+                            status: NodeStatus::Failed,
+                            reason: Some(why.clone()),
+                        });
+                    }
+                }
+                self.end(Outcome::Failed(why), &mut out);
+            }
+            Input::Tick => {
+                if self.paused_at.is_some() {
+                    return out;
+                }
+                let late =
+                    (0..self.nodes.len()).find(|&i| self.deadline_at[i].is_some_and(|d| d <= now));
+                if let Some(i) = late {
+                    let why = format!(
+                        "past its deadline of {:.1} s (wall)",
+                        self.nodes[i].deadline.as_secs_f64()
+                    );
+                    self.status[i] = NodeStatus::Failed;
+                    self.deadline_at[i] = None;
+                    out.push(Output::Status {
+                        node: i,
+                        status: NodeStatus::Failed,
+                        reason: Some(why.clone()),
+                    });
+                    self.end(Outcome::Aborted(format!("node {i} {why}")), &mut out);
+                }
+            }
+            Input::Pause(_) => {
+                if self.paused_at.is_none() {
+                    self.paused_at = Some(now);
+                    out.push(Output::PauseAll);
+                }
+            }
+            Input::Resume(_) => {
+                if let Some(p) = self.paused_at.take() {
+                    let d = now.saturating_sub(p);
+                    for dl in self.deadline_at.iter_mut().flatten() {
+                        *dl += d;
+                    }
+                    out.push(Output::ResumeAll);
+                    self.dispatch(now, &mut out);
+                }
+            }
+            Input::Abort(why) => self.end(Outcome::Aborted(why), &mut out),
+            Input::EStop(why) => self.end(Outcome::Aborted(format!("e-stop: {why}")), &mut out),
+        }
+        out
+    }
+
+    fn dispatch(&mut self, now: Duration, out: &mut Vec<Output>) {
+        if self.paused_at.is_some() {
+            return;
+        }
+        for i in 0..self.nodes.len() {
+            let ready = self.status[i] == NodeStatus::NotRun
+                && self.nodes[i]
+                    .after
+                    .iter()
+                    .all(|&d| self.status[d] == NodeStatus::Succeeded);
+            if ready {
+                self.status[i] = NodeStatus::Running;
+                self.attempts[i] += 1;
+                self.deadline_at[i] = Some(now + self.nodes[i].deadline);
+                out.push(Output::Status {
+                    node: i,
+                    status: NodeStatus::Running,
+                    reason: None,
+                });
+                out.push(Output::Dispatch {
+                    node: i,
+                    attempt: self.attempts[i],
+                });
+            }
+        }
+    }
+
+    fn fail(&mut self, node: usize, why: String, out: &mut Vec<Output>) {
+        self.status[node] = NodeStatus::Failed;
+        self.deadline_at[node] = None;
+        out.push(Output::Status {
+            node,
+            status: NodeStatus::Failed,
+            reason: Some(why.clone()),
+        });
+        self.end(Outcome::Failed(format!("node {node} failed: {why}")), out);
+    }
+
+    fn end(&mut self, outcome: Outcome, out: &mut Vec<Output>) {
+        let why = match &outcome {
+            Outcome::Succeeded => String::new(),
+            Outcome::Failed(w) | Outcome::Aborted(w) => w.clone(),
+        };
+        for i in 0..self.nodes.len() {
+            let (status, reason) = match self.status[i] {
+                NodeStatus::Running => (NodeStatus::Aborted, format!("aborted: {why}")),
+                NodeStatus::NotRun => (NodeStatus::Cancelled, format!("not started: {why}")),
+                _ => continue,
+            };
+            self.status[i] = status;
+            self.deadline_at[i] = None;
+            out.push(Output::Status {
+                node: i,
+                status,
+                reason: Some(reason),
+            });
+        }
+        out.push(Output::StopAll(why));
+        self.outcome = Some(outcome.clone());
+        out.push(Output::Done(outcome));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const S: Duration = Duration::from_secs(1);
+
+    /// a -> c, b -> c (c after both); a and b on hands left and right.
+    fn sched(retries: u32) -> Scheduler {
+        let n = |after: Vec<usize>, hand: &str| NodeSpec {
+            after,
+            retries,
+            hands: vec![hand.into()],
+            deadline: 10 * S,
+        };
+        Scheduler::new(vec![
+            n(vec![], "left"),
+            n(vec![], "right"),
+            n(vec![0, 1], "left"),
+        ])
+    }
+
+    fn dispatched(o: &[Output]) -> Vec<usize> {
+        o.iter()
+            .filter_map(|o| match o {
+                Output::Dispatch { node, .. } => Some(*node),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn done(o: &[Output]) -> Option<&Outcome> {
+        o.iter().find_map(|o| match o {
+            Output::Done(d) => Some(d),
+            _ => None,
+        })
+    }
+
+    fn fin(node: usize, attempt: u32, ok: bool) -> Input {
+        Input::Finished {
+            node,
+            attempt,
+            result: if ok { Ok(()) } else { Err("no".into()) },
+        }
+    }
+
+    #[test]
+    fn ready_nodes_run_concurrently_and_the_run_succeeds() {
+        let mut s = sched(0);
+        assert_eq!(dispatched(&s.handle(Input::Start, Duration::ZERO)), [0, 1]);
+        assert!(dispatched(&s.handle(fin(0, 1, true), S)).is_empty());
+        assert_eq!(dispatched(&s.handle(fin(1, 1, true), S)), [2]);
+        assert_eq!(
+            done(&s.handle(fin(2, 1, true), S)),
+            Some(&Outcome::Succeeded)
+        );
+    }
+
+    #[test]
+    fn a_failure_is_retried_then_ends_the_run() {
+        let mut s = sched(1);
+        s.handle(Input::Start, Duration::ZERO);
+        let o = s.handle(fin(0, 1, false), S);
+        assert!(o.iter().any(|o| matches!(o, Output::Retry { node: 0, .. })));
+        assert_eq!(dispatched(&o), [0]);
+        assert_eq!(s.attempts(0), 2);
+        // A stale report of the first attempt changes nothing.
+        assert!(s.handle(fin(0, 1, true), S).is_empty());
+        let o = s.handle(fin(0, 2, false), S);
+        assert!(matches!(done(&o), Some(Outcome::Failed(_))));
+        assert!(o.iter().any(|o| matches!(o, Output::StopAll(_))));
+        assert_eq!(s.status(1), NodeStatus::Aborted);
+        assert_eq!(s.status(2), NodeStatus::Cancelled);
+    }
+
+    #[test]
+    fn a_lost_agent_fails_its_nodes_and_stops_the_others() {
+        let mut s = sched(3);
+        s.handle(Input::Start, Duration::ZERO);
+        let o = s.handle(Input::AgentLost("left".into()), S);
+        assert_eq!(s.status(0), NodeStatus::Failed);
+        assert_eq!(s.status(1), NodeStatus::Aborted);
+        assert!(o.iter().any(|o| matches!(o, Output::StopAll(_))));
+        assert_eq!(s.lost(), ["left".to_string()]);
+        assert!(s.handle(Input::AgentLost("nobody".into()), S).is_empty());
+    }
+
+    #[test]
+    fn a_node_past_its_deadline_aborts_the_run() {
+        let mut s = sched(0);
+        s.handle(Input::Start, Duration::ZERO);
+        assert_eq!(s.next_deadline(), Some(10 * S));
+        assert!(s.handle(Input::Tick, 9 * S).is_empty());
+        let o = s.handle(Input::Tick, 10 * S);
+        assert!(matches!(done(&o), Some(Outcome::Aborted(w)) if w.contains("deadline")));
+        assert_eq!(s.status(0), NodeStatus::Failed);
+    }
+
+    #[test]
+    fn pause_holds_dispatch_and_deadlines_and_resume_continues() {
+        let mut s = sched(0);
+        s.handle(Input::Start, Duration::ZERO);
+        assert_eq!(s.handle(Input::Pause("op".into()), S), [Output::PauseAll]);
+        assert!(dispatched(&s.handle(fin(0, 1, true), 2 * S)).is_empty());
+        assert!(dispatched(&s.handle(fin(1, 1, true), 2 * S)).is_empty());
+        assert!(
+            s.handle(Input::Tick, 60 * S).is_empty(),
+            "no deadline while paused"
+        );
+        let o = s.handle(Input::Resume("op".into()), 61 * S);
+        assert_eq!(o[0], Output::ResumeAll);
+        assert_eq!(dispatched(&o), [2]);
+        assert_eq!(s.next_deadline(), Some(71 * S));
+    }
+
+    #[test]
+    fn abort_and_estop_end_the_run_aborted() {
+        let mut s = sched(0);
+        s.handle(Input::Start, Duration::ZERO);
+        let o = s.handle(Input::Abort("operator".into()), S);
+        assert_eq!(done(&o), Some(&Outcome::Aborted("operator".into())));
+        assert!(
+            s.handle(fin(0, 1, true), S).is_empty(),
+            "nothing after the end"
+        );
+        let mut s = sched(0);
+        s.handle(Input::Start, Duration::ZERO);
+        let o = s.handle(Input::EStop("button".into()), S);
+        assert!(matches!(done(&o), Some(Outcome::Aborted(w)) if w.starts_with("e-stop")));
+    }
+
+    #[test]
+    fn a_panicked_node_task_fails_the_run_instead_of_staying_running() {
+        let mut s = sched(5);
+        s.handle(Input::Start, Duration::ZERO);
+        let o = s.handle(
+            Input::Panicked {
+                node: 1,
+                attempt: 1,
+                message: "boom".into(),
+            },
+            S,
+        );
+        assert_eq!(s.status(1), NodeStatus::Failed);
+        assert!(matches!(done(&o), Some(Outcome::Failed(w)) if w.contains("panicked")));
+    }
+
+    proptest! {
+        /// A node is never dispatched while it runs, and only after its dependencies succeeded;
+        /// once the run ends nothing is dispatched.
+        #[test]
+        fn never_dispatched_twice(seq in proptest::collection::vec((0u8..7, 0usize..3, any::<bool>()), 1..60)) {
+            let mut s = sched(2);
+            let mut now = Duration::ZERO;
+            let mut running = [false; 3];
+            let out = s.handle(Input::Start, now);
+            for n in dispatched(&out) { running[n] = true; }
+            for (k, node, ok) in seq {
+                now += S;
+                let ended = s.outcome().is_some();
+                let input = match k {
+                    0 | 1 | 2 => fin(node, s.attempts(node), ok),
+                    3 => Input::Tick,
+                    4 => Input::Pause("p".into()),
+                    5 => Input::Resume("p".into()),
+                    _ => Input::AgentLost(if ok { "left".into() } else { "x".into() }),
+                };
+                if let Input::Finished { node, .. } = &input {
+                    if s.status(*node) == NodeStatus::Running { running[*node] = false; }
+                }
+                let out = s.handle(input, now);
+                for n in dispatched(&out) {
+                    prop_assert!(!ended);
+                    prop_assert!(!running[n], "node {} dispatched twice", n);
+                    running[n] = true;
+                    if n == 2 {
+                        prop_assert_eq!(s.status(0), NodeStatus::Succeeded);
+                        prop_assert_eq!(s.status(1), NodeStatus::Succeeded);
+                    }
+                }
+            }
+        }
+    }
+}
