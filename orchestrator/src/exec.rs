@@ -793,6 +793,10 @@ pub async fn execute(
             .unwrap_or(Duration::from_secs(3600));
         let input = tokio::select! {
             done = running.join_next_with_id() => match done {
+                Some(Ok((_, (_, _, Err(why))))) if why.starts_with("stopped: e-stop: ") => {
+                    // The agent saw the e-stop first: the run is aborted, as for any e-stop.
+                    Input::EStop(why.trim_start_matches("stopped: e-stop: ").to_string())
+                }
                 Some(Ok((_, (node, attempt, result)))) => Input::Finished { node, attempt, result },
                 Some(Err(e)) => {
                     let Some(&(node, attempt)) = tasks.get(&e.id()) else { continue };

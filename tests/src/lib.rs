@@ -1,6 +1,7 @@
 //! Helpers for the end-to-end tests: locating and spawning the workspace's binaries, temporary
 //! paths, and waiting for a child to become ready. The tests themselves live in `tests/tests/`.
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -86,4 +87,144 @@ pub fn emulator(link: &Path, args: &[&str]) -> Proc {
         std::thread::sleep(Duration::from_millis(10));
     }
     p
+}
+
+/// A loopback port that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Starts `hand-agent run` for `hand` and waits for "ready".
+pub fn agent(hand: &str, port: u16, scale: f64) -> Proc {
+    agent_with(hand, port, scale, &[])
+}
+
+/// [`agent`] with extra arguments.
+pub fn agent_with(hand: &str, port: u16, scale: f64, extra: &[&str]) -> Proc {
+    let mut child = Command::new(bin("hand-agent"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "--hand",
+            hand,
+            "--config",
+            &format!("config/hands/{hand}.toml"),
+        ])
+        .args([
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--time-scale",
+            &scale.to_string(),
+        ])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let out = child.stdout.take().unwrap();
+    let mut lines = BufReader::new(out).lines();
+    let t0 = Instant::now();
+    loop {
+        let l = lines.next().expect("agent exited").unwrap();
+        if l.contains("ready") {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60));
+    }
+    std::thread::spawn(move || for _ in lines {});
+    Proc(child)
+}
+
+/// A deployment file for agents on these loopback ports (time scale 10).
+pub fn deployment(ports: &[u16]) -> std::path::PathBuf {
+    let f = temp_path(&format!("deploy-{}.toml", ports[0]));
+    let connect: Vec<String> = ports
+        .iter()
+        .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
+        .collect();
+    std::fs::write(
+        &f,
+        format!(
+            "name = \"test\"\ntime_scale = 10.0\n[zenoh]\nconnect = [{}]\n[[agents]]\nhand = \"left\"\nconfig = \"hands/left.toml\"\n[[agents]]\nhand = \"right\"\nconfig = \"hands/right.toml\"\n",
+            connect.join(", ")
+        ),
+    )
+    .unwrap();
+    f
+}
+
+/// A zenoh session connected to a loopback port.
+pub fn session(port: u16) -> (tokio::runtime::Runtime, zenoh::Session) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let s = rt.block_on(async {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
+            .unwrap();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        zenoh::open(c).await.unwrap()
+    });
+    (rt, s)
+}
+
+/// Starts `orchestrator run` of the bimanual transfer on the deployment; returns the child and
+/// its stdout lines.
+pub fn start_run(dep: &Path, runs: &Path) -> (std::process::Child, Lines) {
+    let mut orch = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "config/protocols/bimanual-transfer.toml",
+            "--embodiment",
+            "config/embodiments/humanoid.toml",
+            "--deployment",
+        ])
+        .arg(dep)
+        .arg("--runs-dir")
+        .arg(runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(orch.stdout.take().unwrap()).lines();
+    (orch, lines)
+}
+
+pub type Lines = std::io::Lines<BufReader<std::process::ChildStdout>>;
+
+/// Reads lines until one contains `needle`.
+pub fn wait_for(lines: &mut Lines, needle: &str) {
+    loop {
+        let l = lines.next().expect("orchestrator ended early").unwrap();
+        if l.contains(needle) {
+            return;
+        }
+    }
+}
+
+/// Sends a raw command payload to a hand and decodes the reply.
+pub fn ask(
+    rt: &tokio::runtime::Runtime,
+    sess: &zenoh::Session,
+    hand: &str,
+    payload: String,
+) -> tasks::protocol::FromAgent {
+    rt.block_on(async {
+        let r = sess
+            .get(tasks::protocol::hand_cmd(hand))
+            .payload(payload)
+            .timeout(Duration::from_secs(3))
+            .await
+            .unwrap();
+        let r = r.recv_async().await.unwrap();
+        tasks::protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
+    })
 }

@@ -4,124 +4,14 @@
 //! version mismatch; a hand claimed twice.
 
 use std::io::{BufRead, BufReader};
-use std::path::Path;
+
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use system_tests::{bin, repo, temp_path, Proc};
+use system_tests::{
+    agent, ask, bin, deployment, free_port, repo, session, start_run, temp_path, wait_for, Proc,
+};
 use tasks::protocol::{self, Activity, AgentState, FromAgent};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// Starts `hand-agent run` for `hand` and waits for "ready".
-fn agent(hand: &str, port: u16, scale: f64) -> Proc {
-    let mut child = Command::new(bin("hand-agent"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "--hand",
-            hand,
-            "--config",
-            &format!("config/hands/{hand}.toml"),
-        ])
-        .args([
-            "--listen",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--time-scale",
-            &scale.to_string(),
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let out = child.stdout.take().unwrap();
-    let mut lines = BufReader::new(out).lines();
-    let t0 = Instant::now();
-    loop {
-        let l = lines.next().expect("agent exited").unwrap();
-        if l.contains("ready") {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(60));
-    }
-    std::thread::spawn(move || for _ in lines {});
-    Proc(child)
-}
-
-fn deployment(ports: &[u16]) -> std::path::PathBuf {
-    let f = temp_path(&format!("deploy-{}.toml", ports[0]));
-    let connect: Vec<String> = ports
-        .iter()
-        .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
-        .collect();
-    std::fs::write(
-        &f,
-        format!(
-            "name = \"test\"\ntime_scale = 10.0\n[zenoh]\nconnect = [{}]\n[[agents]]\nhand = \"left\"\nconfig = \"hands/left.toml\"\n[[agents]]\nhand = \"right\"\nconfig = \"hands/right.toml\"\n",
-            connect.join(", ")
-        ),
-    )
-    .unwrap();
-    f
-}
-
-fn session(port: u16) -> (tokio::runtime::Runtime, zenoh::Session) {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    let s = rt.block_on(async {
-        let mut c = zenoh::Config::default();
-        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
-            .unwrap();
-        c.insert_json5("scouting/multicast/enabled", "false")
-            .unwrap();
-        zenoh::open(c).await.unwrap()
-    });
-    (rt, s)
-}
-
-/// Starts `orchestrator run` of the bimanual transfer on the deployment; returns the child and
-/// its stdout lines.
-fn start_run(dep: &Path, runs: &Path) -> (std::process::Child, Lines) {
-    let mut orch = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "config/protocols/bimanual-transfer.toml",
-            "--embodiment",
-            "config/embodiments/humanoid.toml",
-            "--deployment",
-        ])
-        .arg(dep)
-        .arg("--runs-dir")
-        .arg(runs)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let lines = BufReader::new(orch.stdout.take().unwrap()).lines();
-    (orch, lines)
-}
-
-type Lines = std::io::Lines<BufReader<std::process::ChildStdout>>;
-
-/// Reads lines until one contains `needle`.
-fn wait_for(lines: &mut Lines, needle: &str) {
-    loop {
-        let l = lines.next().expect("orchestrator ended early").unwrap();
-        if l.contains(needle) {
-            return;
-        }
-    }
-}
 
 /// The last state a hand published within 5 s, stopping early once it reports "stopped".
 fn until_stopped(
@@ -382,24 +272,6 @@ fn validation_refuses_bad_protocols_with_clear_messages() {
     let t = base.replacen("id = \"open_tube\"", "idd = \"open_tube\"", 1);
     let (ok, e) = check(&t, &[]);
     assert!(!ok && e.contains("field `idd`"), "{e}");
-}
-
-fn ask(
-    rt: &tokio::runtime::Runtime,
-    sess: &zenoh::Session,
-    hand: &str,
-    payload: String,
-) -> FromAgent {
-    rt.block_on(async {
-        let r = sess
-            .get(protocol::hand_cmd(hand))
-            .payload(payload)
-            .timeout(Duration::from_secs(3))
-            .await
-            .unwrap();
-        let r = r.recv_async().await.unwrap();
-        protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
-    })
 }
 
 #[test]

@@ -253,12 +253,17 @@ impl AgentMonitor {
     }
 
     fn inject(&mut self) {
-        if self.sup.job().is_none() {
+        if self.sup.job().is_none()
+            && !(self.injected && self.inject == Some(FaultInjection::PanicAlways))
+        {
             return;
         }
         self.job_ticks += 1;
         match self.inject {
-            Some(FaultInjection::PanicAlways) => panic!("injected fault: panic on every tick"),
+            Some(FaultInjection::PanicAlways) => {
+                self.injected = true;
+                panic!("injected fault: panic on every tick")
+            }
             Some(FaultInjection::PanicInJob) if !self.injected && self.job_ticks >= 20 => {
                 self.injected = true;
                 panic!("injected fault: panic in a command");

@@ -117,7 +117,8 @@ pub struct Supervisor {
     stopped_runs: VecDeque<(String, String)>,
     estop: Option<Latch>,
     fault: Option<String>,
-    paused: bool,
+    /// Paused by this run (a job of that run holds at its next step boundary).
+    paused: Option<Option<String>>,
     gate_holding: bool,
     /// The object the hand holds, as the world (or a restart) says.
     pub holding: Option<String>,
@@ -138,7 +139,7 @@ impl Supervisor {
             stopped_runs: VecDeque::new(),
             estop: None,
             fault: None,
-            paused: false,
+            paused: None,
             gate_holding: false,
             holding: None,
             reset_pending: false,
@@ -196,7 +197,9 @@ impl Supervisor {
     pub fn gate(&mut self) -> (StepGate, Vec<Action>) {
         let mut out = vec![];
         let id = self.job.as_ref().map(|j| j.id.clone());
-        if self.paused && self.stop.is_none() {
+        let job_run = self.job.as_ref().map(|j| j.run.clone());
+        let paused = self.paused.is_some() && self.paused == job_run;
+        if paused && self.stop.is_none() {
             if !self.gate_holding {
                 self.gate_holding = true;
                 self.activity = Activity::Paused;
@@ -244,7 +247,7 @@ impl Supervisor {
                 });
                 self.activity = Activity::Estop;
                 self.reason = Some(why.clone());
-                self.paused = false;
+                self.paused = None;
                 self.forget_run(&why);
                 if !first {
                     return vec![];
@@ -299,7 +302,6 @@ impl Supervisor {
                 let stop = self.stop.take();
                 self.job = None;
                 self.started = false;
-                self.paused = false;
                 self.gate_holding = false;
                 if let Some(l) = &self.link {
                     if l.phase == RunPhase::Ended {
@@ -366,7 +368,7 @@ impl Supervisor {
         if !self.forget_run(&why) {
             return vec![];
         }
-        self.paused = false;
+        self.paused = None;
         let mut out = vec![Action::Hold(why.clone())];
         if self.job.is_some() {
             self.stop.get_or_insert(why);
@@ -415,7 +417,7 @@ impl Supervisor {
                 if let Some(r) = self.refuse_run(&m) {
                     return vec![self.reply(&id, Err(r))];
                 }
-                self.paused = matches!(m.command, Command::Pause);
+                self.paused = matches!(m.command, Command::Pause).then(|| m.run.clone());
                 vec![self.reply(&id, Ok(()))]
             }
             Command::Reset => {
@@ -439,7 +441,7 @@ impl Supervisor {
                 self.estop = None;
                 self.fault = None;
                 self.reason = None;
-                self.paused = false;
+                self.paused = None;
                 self.reset_pending = true;
                 if self.activity.ready() {
                     self.activity = Activity::Idle;
@@ -461,10 +463,12 @@ impl Supervisor {
                             });
                         }
                     }
+                    if self.paused.as_ref().is_some_and(|p| *p != m.run) {
+                        self.paused = None;
+                    }
                     self.job = Some(m);
                     self.started = false;
                     self.stop = None;
-                    self.paused = false;
                     self.activity = Activity::Running;
                     self.reason = None;
                     vec![self.reply(&id, Ok(()))]

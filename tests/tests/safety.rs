@@ -1,0 +1,411 @@
+//! Safety under faults, end to end with the real binaries: a frozen orchestrator (SIGSTOP) is
+//! caught by the agents' deadman and nothing resumes after SIGCONT; an e-stop latches every
+//! agent until a reset, which is refused while the e-stop is fresh; pause and resume from the
+//! CLI; a control thread that panics holds and reports `fault` with a live clock; one that hangs
+//! withdraws the agent's token and exits non-zero; an agent restarted while its jaw squeezes an
+//! object does not home and keeps the grasp; an agent still homing answers `busy: homing`.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use system_tests::{
+    agent, agent_with, ask, bin, deployment, emulator, free_port, repo, session, start_run,
+    temp_path, wait_for, Lines, Proc,
+};
+use tasks::protocol::{self, Activity, AgentState};
+
+/// A hand's decoded state stream (unbounded: the test reads it at its own pace).
+struct Sub {
+    _sub: zenoh::pubsub::Subscriber<()>,
+    rx: std::sync::mpsc::Receiver<AgentState>,
+}
+
+fn states(rt: &tokio::runtime::Runtime, s: &zenoh::Session, hand: &str) -> Sub {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let sub = rt
+        .block_on(async {
+            s.declare_subscriber(protocol::hand_state(hand))
+                .callback(move |s| {
+                    if let Ok(st) = protocol::decode::<AgentState>(&s.payload().to_bytes()) {
+                        let _ = tx.send(st);
+                    }
+                })
+                .await
+        })
+        .unwrap();
+    Sub { _sub: sub, rx }
+}
+
+/// Reads states until `pred` holds (or `within` passes).
+fn until(sub: &Sub, within: Duration, pred: impl Fn(&AgentState) -> bool) -> Option<AgentState> {
+    let t0 = Instant::now();
+    while t0.elapsed() < within {
+        if let Ok(st) = sub.rx.recv_timeout(Duration::from_millis(100)) {
+            if pred(&st) {
+                return Some(st);
+            }
+        }
+    }
+    None
+}
+
+/// The latest state (drains what is queued, then waits for a fresh one).
+fn latest(sub: &Sub) -> AgentState {
+    while sub.rx.try_recv().is_ok() {}
+    sub.rx
+        .recv_timeout(Duration::from_secs(3))
+        .expect("a state")
+}
+
+fn cmd(id: &str, command: &str) -> String {
+    format!(r#"{{"version":1,"id":"{id}","command":{command}}}"#)
+}
+
+const TUBE: &str = r#"{"kind":"run_procedure","object":"centrifuge_tube_50ml"}"#;
+
+fn rest(lines: Lines) -> String {
+    lines
+        .map_while(Result::ok)
+        .fold(String::new(), |a, l| a + &l + "\n")
+}
+
+fn run_id(lines: &mut Lines) -> String {
+    loop {
+        let l = lines.next().expect("orchestrator ended early").unwrap();
+        if let Some(r) = l.strip_prefix("run `") {
+            return r.split('`').next().unwrap().to_string();
+        }
+    }
+}
+
+#[test]
+fn a_frozen_orchestrator_is_caught_by_the_deadman_and_nothing_resumes() {
+    let (pl, pr) = (free_port(), free_port());
+    let _left = agent("left", pl, 10.0);
+    let _right = agent("right", pr, 10.0);
+    let (rt, sess) = session(pr);
+    let (sl, sr) = (states(&rt, &sess, "left"), states(&rt, &sess, "right"));
+    let dep = deployment(&[pl, pr]);
+    let runs = temp_path("runs-freeze");
+    let (mut orch, mut lines) = start_run(&dep, &runs);
+    // The right hand turns the pipette's knob while the left opens the tube: freeze now.
+    wait_for(&mut lines, "knob_radius");
+    kill(Pid::from_raw(orch.id() as i32), Signal::SIGSTOP).unwrap();
+    let frozen = Instant::now();
+    for (hand, sub) in [("left", &sl), ("right", &sr)] {
+        let st = until(sub, Duration::from_secs(5), |s| {
+            s.activity == Activity::Stopped
+        })
+        .unwrap_or_else(|| panic!("{hand} never stopped"));
+        let why = st.reason.clone().unwrap_or_default();
+        assert!(why.contains("deadman"), "{hand}: {st:?}");
+        eprintln!(
+            "{hand} stopped {:?} after the freeze: {why}",
+            frozen.elapsed()
+        );
+    }
+    // Heartbeats come back: nothing resumes.
+    kill(Pid::from_raw(orch.id() as i32), Signal::SIGCONT).unwrap();
+    let out = rest(lines);
+    let status = orch.wait().unwrap();
+    assert!(!status.success(), "{out}");
+    assert!(out.contains("ABORTED") || out.contains("FAILED"), "{out}");
+    std::thread::sleep(Duration::from_millis(500));
+    for (hand, sub) in [("left", &sl), ("right", &sr)] {
+        let st = latest(sub);
+        assert_eq!(st.activity, Activity::Stopped, "{hand}: {st:?}");
+        let q0 = st.q_mm;
+        std::thread::sleep(Duration::from_millis(500));
+        let st = latest(sub);
+        assert_eq!(st.activity, Activity::Stopped, "{hand}: {st:?}");
+        for j in 0..7 {
+            assert!(
+                (st.q_mm[j] - q0[j]).abs() < 0.2,
+                "{hand} joint {j} moved: {st:?}"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn an_estop_latches_every_agent_until_a_reset_after_it_went_quiet() {
+    let (pl, pr) = (free_port(), free_port());
+    let _left = agent("left", pl, 10.0);
+    let _right = agent("right", pr, 10.0);
+    let (rt, sess) = session(pl);
+    let (sl, sr) = (states(&rt, &sess, "left"), states(&rt, &sess, "right"));
+    let dep = deployment(&[pl, pr]);
+    let runs = temp_path("runs-estop");
+    let (mut orch, mut lines) = start_run(&dep, &runs);
+    wait_for(&mut lines, "start  prepare_pipette");
+    let estop = Command::new(bin("orchestrator"))
+        .args(["estop", "--reason", "test button", "--deployment"])
+        .arg(&dep)
+        .arg("--config-dir")
+        .arg(repo().join("config"))
+        .output()
+        .unwrap();
+    assert!(estop.status.success(), "{estop:?}");
+    for (hand, sub) in [("left", &sl), ("right", &sr)] {
+        let st = until(sub, Duration::from_secs(3), |s| {
+            s.activity == Activity::Estop
+        })
+        .unwrap_or_else(|| panic!("{hand} did not latch"));
+        assert!(st.reason.unwrap().contains("test button"));
+    }
+    let out = rest(lines);
+    assert!(!orch.wait().unwrap().success());
+    assert!(out.contains("ABORTED: e-stop: test button"), "{out}");
+    // Motion is refused while latched.
+    let r = ask(&rt, &sess, "left", cmd("m", TUBE));
+    assert!(
+        !r.ok && r.error.as_deref().unwrap().contains("latched"),
+        "{r:?}"
+    );
+    let reset = |hand: &str| {
+        Command::new(bin("orchestrator"))
+            .args(["reset", "--hand", hand, "--deployment"])
+            .arg(&dep)
+            .arg("--config-dir")
+            .arg(repo().join("config"))
+            .output()
+            .unwrap()
+    };
+    // Right after the e-stop: still being published, refused.
+    let o = reset("left");
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("still being published"),
+        "{o:?}"
+    );
+    std::thread::sleep(Duration::from_millis(1200));
+    let o = reset("left");
+    assert!(o.status.success(), "{o:?}");
+    let st = until(&sl, Duration::from_secs(2), |s| {
+        s.activity == Activity::Idle
+    });
+    assert!(st.is_some(), "left is idle after the reset");
+    // The right hand is still latched.
+    assert_eq!(latest(&sr).activity, Activity::Estop);
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn pause_holds_the_hands_and_resume_finishes_the_run() {
+    let (pl, pr) = (free_port(), free_port());
+    let _left = agent("left", pl, 10.0);
+    let _right = agent("right", pr, 10.0);
+    let (rt, sess) = session(pr);
+    let sr = states(&rt, &sess, "right");
+    let dep = deployment(&[pl, pr]);
+    let runs = temp_path("runs-pause");
+    let (mut orch, mut lines) = start_run(&dep, &runs);
+    let run = run_id(&mut lines);
+    wait_for(&mut lines, "start  prepare_pipette");
+    let ctl = |what: &str| {
+        let o = Command::new(bin("orchestrator"))
+            .args([what, &run, "--deployment"])
+            .arg(&dep)
+            .arg("--config-dir")
+            .arg(repo().join("config"))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{o:?}");
+    };
+    ctl("pause");
+    let st = until(&sr, Duration::from_secs(5), |s| {
+        s.activity == Activity::Paused
+    })
+    .expect("right hand paused at a step boundary");
+    let q = st.q_mm;
+    std::thread::sleep(Duration::from_millis(800));
+    let st = latest(&sr);
+    assert_eq!(st.activity, Activity::Paused, "{st:?}");
+    for j in 0..7 {
+        assert!(
+            (st.q_mm[j] - q[j]).abs() < 0.2,
+            "joint {j} moved while paused"
+        );
+    }
+    ctl("resume");
+    let out = rest(lines);
+    assert!(orch.wait().unwrap().success(), "{out}");
+    assert!(out.contains("PAUSED") && out.contains("resumed"), "{out}");
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn a_panicking_control_thread_holds_and_reports_a_fault_with_a_live_clock() {
+    let p = free_port();
+    let _a = agent_with("left", p, 10.0, &["--inject-fault", "panic-in-job"]);
+    let (rt, sess) = session(p);
+    let s = states(&rt, &sess, "left");
+    let r = ask(&rt, &sess, "left", cmd("a", TUBE));
+    assert!(r.ok, "{r:?}");
+    let st = until(&s, Duration::from_secs(5), |s| {
+        s.activity == Activity::Fault
+    })
+    .expect("fault state");
+    assert!(st.fault.as_deref().unwrap().contains("panicked"), "{st:?}");
+    let t0 = st.t_s;
+    std::thread::sleep(Duration::from_millis(500));
+    let st = latest(&s);
+    assert!(st.t_s > t0 + 1.0, "t_s still advances: {t0} -> {}", st.t_s);
+    assert_eq!(st.activity, Activity::Fault);
+    let r = ask(&rt, &sess, "left", cmd("b", TUBE));
+    assert!(
+        !r.ok && r.error.as_deref().unwrap().contains("reset first"),
+        "{r:?}"
+    );
+    let r = ask(&rt, &sess, "left", cmd("c", r#"{"kind":"reset"}"#));
+    assert!(r.ok, "{r:?}");
+    assert!(until(&s, Duration::from_secs(2), |s| s.activity == Activity::Idle).is_some());
+}
+
+#[test]
+fn a_control_thread_that_cannot_go_on_withdraws_the_token_and_exits_non_zero() {
+    for fault in ["hang-in-job", "panic-always"] {
+        let p = free_port();
+        let mut a = agent_with("left", p, 10.0, &["--inject-fault", fault]);
+        let (rt, sess) = session(p);
+        let watcher = rt
+            .block_on(async {
+                sess.liveliness()
+                    .declare_subscriber(protocol::hand_alive("left"))
+                    .history(true)
+                    .await
+            })
+            .unwrap();
+        let r = ask(&rt, &sess, "left", cmd("a", TUBE));
+        assert!(r.ok, "{r:?}");
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = a.0.try_wait().unwrap() {
+                break s;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "{fault}: still alive"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        assert!(!status.success(), "{fault}: {status:?}");
+        // The token went away with it.
+        let mut gone = false;
+        while let Ok(Some(s)) = watcher.recv_timeout(Duration::from_secs(2)) {
+            if s.kind() == zenoh::sample::SampleKind::Delete {
+                gone = true;
+                break;
+            }
+        }
+        assert!(gone, "{fault}: liveliness token withdrawn");
+    }
+}
+
+#[test]
+fn an_agent_still_homing_answers_busy_at_once() {
+    let p = free_port();
+    // Time scale 1: homing takes seconds of wall time.
+    let child = Command::new(bin("hand-agent"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "--hand",
+            "left",
+            "--config",
+            "config/hands/left.toml",
+        ])
+        .args([
+            "--listen",
+            &format!("tcp/127.0.0.1:{p}"),
+            "--time-scale",
+            "1",
+        ])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let _a = Proc(child);
+    let (rt, sess) = session(p);
+    let t0 = Instant::now();
+    loop {
+        let r = rt.block_on(async {
+            let r = sess
+                .get(protocol::hand_cmd("left"))
+                .payload(cmd("a", TUBE))
+                .timeout(Duration::from_millis(500))
+                .await
+                .unwrap();
+            r.recv_async().await.ok()
+        });
+        if let Some(r) = r {
+            let r: tasks::protocol::FromAgent =
+                protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap();
+            let e = r.error.unwrap_or_default();
+            assert!(e.starts_with("busy: "), "{e}");
+            if e == "busy: homing" {
+                break;
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "no reply while homing"
+        );
+    }
+}
+
+#[test]
+fn an_agent_restarted_while_squeezing_does_not_home_and_keeps_the_grasp() {
+    let link = temp_path("restart.pty");
+    let _emu = emulator(&link, &["--object", "0=29"]);
+    let start = |port: u16| {
+        agent_with(
+            "left",
+            port,
+            1.0,
+            &["--backend", "serial", "--port", link.to_str().unwrap()],
+        )
+    };
+    let p = free_port();
+    let mut first = start(p);
+    let (rt, sess) = session(p);
+    let s = states(&rt, &sess, "left");
+    // Close the base jaw on the 29 mm object (a probe: it stops on contact and bites).
+    let grasp =
+        r#"{"kind":"move","joint":0,"target_mm":5.0,"speed_mm_s":20.0,"effort":400,"probe":true}"#;
+    let r = ask(&rt, &sess, "left", cmd("g", grasp));
+    assert!(r.ok, "{r:?}");
+    let st = until(&s, Duration::from_secs(20), |s| {
+        s.activity == Activity::Idle && s.contact[0]
+    })
+    .expect("grasped");
+    let q_before = st.q_mm[0];
+    assert!(
+        (13.0..16.0).contains(&q_before),
+        "jaw on the object: {st:?}"
+    );
+    first.0.kill().unwrap();
+    let _ = first.0.wait();
+    drop(s);
+    rt.block_on(async { sess.close().await }).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    // Started again on the same servos: it finds the jaw squeezing and does not home.
+    let p2 = free_port();
+    let _second = start(p2);
+    let (rt, sess) = session(p2);
+    let s = states(&rt, &sess, "left");
+    let st = latest(&s);
+    assert_eq!(st.loaded_jaws, ["base"], "{st:?}");
+    assert_eq!(st.holding.as_deref(), Some("unknown"), "{st:?}");
+    assert!(st.ready, "{st:?}");
+    std::thread::sleep(Duration::from_secs(1));
+    let st = latest(&s);
+    assert!(
+        (st.q_mm[0] - q_before).abs() < 0.3,
+        "jaw kept its grasp: {q_before} -> {}",
+        st.q_mm[0]
+    );
+    let _ = std::fs::remove_file(&link);
+}
