@@ -145,6 +145,17 @@ enum Command {
         #[arg(long, hide = true)]
         inject_fault: Option<hand_agent::agent::FaultInjection>,
     },
+    /// Fault campaigns on the simulated hand: r6 (e-stops at random moments), r4 (servo faults).
+    Campaign {
+        /// r6 or r4.
+        which: String,
+        #[arg(long, default_value_t = 1000)]
+        trials: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+    },
     /// Run the object evaluation (Table I): every object, N trials, judged from the simulated world.
     Eval {
         /// Folder with hands/, procedures/ and objects/.
@@ -264,6 +275,12 @@ pub fn main() -> ExitCode {
             },
         ),
         Command::Model { config } => model(config.as_deref()),
+        Command::Campaign {
+            which,
+            trials,
+            seed,
+            config_dir,
+        } => campaign(&which, trials, seed, &config_dir),
         Command::Primitives => primitives(),
         Command::Run {
             hand,
@@ -724,4 +741,70 @@ fn run_agent(hand: &str, opts: hand_agent::agent::AgentOptions) -> Result<()> {
         };
         hand_agent::agent::run_agent(opts, shutdown).await
     })
+}
+
+fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path) -> Result<()> {
+    use hand_agent::campaign::{percentile, r4, r6};
+    let cfg = HandConfig::load(config_dir.join("hands/left.toml"))?;
+    let lib = tasks::object::Library::load(config_dir, &cfg.spec)?;
+    match which {
+        "r6" => {
+            let r = r6(&cfg, &lib, trials, seed)?;
+            let l = &r.latency_ms;
+            println!("R6: e-stop at random moments of `centrifuge_tube_50ml` (sim, seed {seed})");
+            println!("| trials | arrival -> hold written p50 / p99 / max (hand ms) | control tick | goal changed after | motion accepted while latched | jaw opened | released |");
+            println!("|---|---|---|---|---|---|---|");
+            println!(
+                "| {} | {:.1} / {:.1} / {:.1} | {:.0} ms | {} | {} | {} | {} |",
+                r.trials,
+                percentile(l, 50.0),
+                percentile(l, 99.0),
+                l.last().copied().unwrap_or(f64::NAN),
+                r.tick_ms,
+                r.goal_changed_after,
+                r.accepted_while_latched,
+                r.jaw_opened,
+                r.released
+            );
+            let ok = r.goal_changed_after == 0
+                && r.accepted_while_latched == 0
+                && r.jaw_opened == 0
+                && r.released == 0
+                && l.last().is_some_and(|m| *m <= r.tick_ms + 1e-6);
+            if !ok {
+                bail!("R6 failed");
+            }
+        }
+        "r4" => {
+            let rows = r4(&cfg, &lib, trials, seed)?;
+            println!("R4: servo faults injected mid-procedure on random joints (sim, seed {seed})");
+            println!("| fault | trials | typed fault naming the joint | complete ticks before the typed fault (0: the next read) | goal writes to it after | other joints moved | other jaw opened |");
+            println!("|---|---|---|---|---|---|---|");
+            let mut ok = true;
+            for r in &rows {
+                println!(
+                    "| {} | {} | {} | {} | {} | {} | {} |",
+                    r.fault,
+                    r.trials,
+                    r.typed,
+                    r.max_ticks,
+                    r.goal_writes_after,
+                    r.others_moved,
+                    r.jaw_opened
+                );
+                ok &= r.typed == r.trials
+                    && r.max_ticks <= 1
+                    && r.goal_writes_after == 0
+                    && r.others_moved == 0
+                    && r.jaw_opened == 0;
+            }
+            if !ok {
+                bail!("R4 failed");
+            }
+        }
+        other => {
+            bail!("unknown campaign `{other}` (r6, r4; r1 and r2 are `orchestrator campaign`)")
+        }
+    }
+    Ok(())
 }

@@ -15,6 +15,7 @@
 pub mod agent;
 pub mod backend;
 pub mod bus;
+pub mod campaign;
 pub mod clock;
 pub mod control;
 pub mod demo;

@@ -10,6 +10,7 @@
 //! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`);
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
 
+pub mod campaign;
 pub mod dag;
 pub mod demo;
 pub mod deploy;

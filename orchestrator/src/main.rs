@@ -111,6 +111,17 @@ enum Command {
         #[command(flatten)]
         net: NetArgs,
     },
+    /// Fault campaigns on the bimanual transfer with real processes: r1 (SIGKILL a hand agent at
+    /// random moments), r2 (SIGSTOP the orchestrator at random moments, time scale 1).
+    Campaign {
+        which: String,
+        #[arg(long, default_value_t = 100)]
+        trials: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+    },
     /// Arm kinematics and approach planning for an embodiment.
     Arm {
         #[command(subcommand)]
@@ -632,6 +643,50 @@ fn run(cli: Cli) -> Result<()> {
                 let _ = session.close().await;
                 anyhow::Ok(())
             })?;
+        }
+        Command::Campaign {
+            which,
+            trials,
+            seed,
+            config_dir,
+        } => {
+            use orchestrator::campaign::{agent_bin, percentile, r1, r2};
+            let bin = agent_bin()?;
+            match which.as_str() {
+                "r1" => {
+                    let f = r1(&bin, &config_dir, trials, seed)?;
+                    println!("R1: SIGKILL one hand agent at a random moment of bimanual-transfer (sim, 10x, seed {seed})");
+                    println!("| trials | runs not succeeded | survivor held an object at the kill | still holding (world grip >= weight) | released |");
+                    println!("|---|---|---|---|---|");
+                    println!("| {} | {} | {} | {} | {} |", f[0], f[1], f[2], f[3], f[4]);
+                    if f[1] != f[0] || f[4] != 0 {
+                        bail!("R1 failed");
+                    }
+                }
+                "r2" => {
+                    let r = r2(&bin, &config_dir, trials, seed)?;
+                    println!("R2: SIGSTOP the orchestrator at a random moment of bimanual-transfer (sim, 1x, deadman 300 ms, seed {seed})");
+                    println!("| trials | agents moving at the freeze | stopped by the deadman | agent's heartbeat age at its stop p50 / p99 (ms) | SIGSTOP -> stopped seen p50 / p99 (wall ms) | resumed after SIGCONT |");
+                    println!("|---|---|---|---|---|---|");
+                    println!(
+                        "| {} | {} | {} | {:.0} / {:.0} | {:.0} / {:.0} | {} |",
+                        r.trials,
+                        r.moving,
+                        r.stopped,
+                        percentile(&r.age_ms, 50.0),
+                        percentile(&r.age_ms, 99.0),
+                        percentile(&r.seen_ms, 50.0),
+                        percentile(&r.seen_ms, 99.0),
+                        r.resumed
+                    );
+                    if r.stopped != r.moving || r.resumed != 0 {
+                        bail!("R2 failed");
+                    }
+                }
+                other => bail!(
+                    "unknown campaign `{other}` (r1, r2; r4 and r6 are `hand-agent campaign`)"
+                ),
+            }
         }
         Command::Pause(a) => run_control(a, tasks::protocol::RunAction::Pause)?,
         Command::Resume(a) => run_control(a, tasks::protocol::RunAction::Resume)?,

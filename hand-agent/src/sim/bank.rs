@@ -61,6 +61,10 @@ pub struct SimServo {
     pub objects: Vec<Barrier>,
     /// Does not answer at all (a broken wire, a dead servo).
     pub silent: bool,
+    /// Status bits forced on (fault injection: e.g. an input-voltage error).
+    pub injected: u8,
+    /// How many writes touched the goal position (to check that a faulted servo gets none).
+    pub goal_writes: u64,
     temperature_c: f64,
 }
 
@@ -100,6 +104,8 @@ impl SimServo {
             counts_per_mm: p.counts_per_mm,
             objects: vec![],
             silent: false,
+            injected: 0,
+            goal_writes: 0,
             temperature_c: 28.0,
         };
         // The goal register holds whatever it held before power-down (mid-travel here), not the
@@ -208,8 +214,19 @@ impl SimServo {
         );
     }
 
+    /// Heats the motor to `c` degrees (fault injection: overheat).
+    pub fn heat_to(&mut self, c: f64) {
+        self.temperature_c = c;
+    }
+
+    /// Trips the overload cut-out now (fault injection), as the physics does under stall.
+    pub fn trip_overload(&mut self) {
+        self.joint.state.tripped = true;
+        self.regs[addr::TORQUE_ENABLE as usize] = 0;
+    }
+
     pub fn faults(&self) -> Faults {
-        let mut bits = 0;
+        let mut bits = self.injected;
         if self.joint.state.tripped {
             bits |= Faults::OVERLOAD;
         }
@@ -220,6 +237,10 @@ impl SimServo {
     }
 
     fn write(&mut self, a: u8, data: &[u8]) {
+        let goal = addr::GOAL_POSITION as usize;
+        if (a as usize) <= goal + 1 && a as usize + data.len() > goal {
+            self.goal_writes += 1;
+        }
         for (i, &b) in data.iter().enumerate() {
             let at = a as usize + i;
             if at < addr::TABLE_SIZE && writable(at) {
