@@ -293,14 +293,7 @@ pub fn r2(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Resu
     Ok(r)
 }
 
-/// The p-th percentile of sorted values.
-pub fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
+pub use hand_agent::campaign::percentile;
 
 /// Where the binaries are.
 pub fn agent_bin() -> Result<PathBuf> {

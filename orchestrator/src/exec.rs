@@ -673,6 +673,7 @@ pub async fn execute(
                 .map(|(i, x)| (x.id.as_str(), i))
                 .collect();
             NodeSpec {
+                id: nd.id.clone(),
                 after: nd.after.iter().map(|d| by_id[d.as_str()]).collect(),
                 retries: nd.retries,
                 hands: hands_of_node(nd),

@@ -16,6 +16,8 @@ use serde::Serialize;
 /// What the scheduler needs to know of a node.
 #[derive(Debug, Clone)]
 pub struct NodeSpec {
+    /// For messages.
+    pub id: String,
     pub after: Vec<usize>,
     pub retries: u32,
     /// Hands the node commands (a lost agent fails it).
@@ -236,7 +238,8 @@ impl Scheduler {
                         status: NodeStatus::Failed,
                         reason: Some(why.clone()),
                     });
-                    self.end(Outcome::Aborted(format!("node {i} {why}")), &mut out);
+                    let id = self.nodes[i].id.clone();
+                    self.end(Outcome::Aborted(format!("node `{id}` {why}")), &mut out);
                 }
             }
             Input::Pause(_) => {
@@ -296,7 +299,8 @@ impl Scheduler {
             status: NodeStatus::Failed,
             reason: Some(why.clone()),
         });
-        self.end(Outcome::Failed(format!("node {node} failed: {why}")), out);
+        let id = self.nodes[node].id.clone();
+        self.end(Outcome::Failed(format!("node `{id}` failed: {why}")), out);
     }
 
     fn end(&mut self, outcome: Outcome, out: &mut Vec<Output>) {
@@ -334,6 +338,7 @@ mod tests {
     /// a -> c, b -> c (c after both); a and b on hands left and right.
     fn sched(retries: u32) -> Scheduler {
         let n = |after: Vec<usize>, hand: &str| NodeSpec {
+            id: format!("after{after:?}"),
             after,
             retries,
             hands: vec![hand.into()],

@@ -5,6 +5,7 @@
 //! withdraws the agent's token and exits non-zero; an agent restarted while its jaw squeezes an
 //! object does not home and keeps the grasp; an agent still homing answers `busy: homing`.
 
+use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -408,4 +409,151 @@ fn an_agent_restarted_while_squeezing_does_not_home_and_keeps_the_grasp() {
         st.q_mm[0]
     );
     let _ = std::fs::remove_file(&link);
+}
+
+/// Starts `orchestrator run` of a protocol file on the deployment.
+fn start_protocol(
+    protocol: &std::path::Path,
+    dep: &std::path::Path,
+    runs: &std::path::Path,
+) -> (std::process::Child, Lines) {
+    let mut orch = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .arg("run")
+        .arg(protocol)
+        .args([
+            "--embodiment",
+            "config/embodiments/humanoid.toml",
+            "--deployment",
+        ])
+        .arg(dep)
+        .arg("--runs-dir")
+        .arg(runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(orch.stdout.take().unwrap()).lines();
+    (orch, lines)
+}
+
+#[test]
+fn a_node_past_its_deadline_aborts_the_run_and_the_record_says_why() {
+    let (pl, pr) = (free_port(), free_port());
+    let _left = agent("left", pl, 10.0);
+    let _right = agent("right", pr, 10.0);
+    let (rt, sess) = session(pl);
+    let sl = states(&rt, &sess, "left");
+    // open_tube takes 8.6 s of robot time and grasps the tube after about 2.6 s: give it 4.5 s.
+    let text = std::fs::read_to_string(repo().join("config/protocols/bimanual-transfer.toml"))
+        .unwrap()
+        .replacen(
+            "id = \"open_tube\"",
+            "id = \"open_tube\"\ndeadline_s = 4.5",
+            1,
+        );
+    let proto = temp_path("deadline.toml");
+    std::fs::write(&proto, text).unwrap();
+    let dep = deployment(&[pl, pr]);
+    let runs = temp_path("runs-deadline");
+    let (mut orch, lines) = start_protocol(&proto, &dep, &runs);
+    let out = rest(lines);
+    assert!(!orch.wait().unwrap().success(), "{out}");
+    assert!(out.contains("ABORTED") && out.contains("deadline"), "{out}");
+    let st = until(&sl, Duration::from_secs(3), |s| {
+        s.activity == Activity::Stopped
+    })
+    .expect("left stopped");
+    assert!(st.contact[0], "the base jaw keeps its grasp: {st:?}\n{out}");
+    let dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["outcome"], "aborted", "{summary}");
+    let node = &summary["nodes"][1];
+    assert_eq!(node["id"], "open_tube");
+    assert_eq!(node["status"], "failed", "{summary}");
+    assert!(
+        node["reason"].as_str().unwrap().contains("deadline"),
+        "{summary}"
+    );
+    let _ = std::fs::remove_dir_all(&runs);
+    let _ = std::fs::remove_file(&proto);
+}
+
+#[test]
+fn abort_from_the_cli_stops_everything_and_keeps_the_grasps() {
+    let (pl, pr) = (free_port(), free_port());
+    let _left = agent("left", pl, 10.0);
+    let _right = agent("right", pr, 10.0);
+    let (rt, sess) = session(pr);
+    let sr = states(&rt, &sess, "right");
+    let dep = deployment(&[pl, pr]);
+    let runs = temp_path("runs-abort");
+    let (mut orch, mut lines) = start_run(&dep, &runs);
+    let run = run_id(&mut lines);
+    wait_for(&mut lines, "knob_radius");
+    let o = Command::new(bin("orchestrator"))
+        .args(["abort", &run, "--reason", "test", "--deployment"])
+        .arg(&dep)
+        .arg("--config-dir")
+        .arg(repo().join("config"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{o:?}");
+    let out = rest(lines);
+    assert!(!orch.wait().unwrap().success());
+    assert!(out.contains("ABORTED: aborted by"), "{out}");
+    let st = until(&sr, Duration::from_secs(3), |s| {
+        s.activity == Activity::Stopped
+    })
+    .expect("right stopped");
+    assert_eq!(st.holding.as_deref(), Some("pipette_single"), "{st:?}");
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn bad_estops_and_heartbeats_are_refused_and_change_nothing() {
+    let p = free_port();
+    let _a = agent("left", p, 10.0);
+    let (rt, sess) = session(p);
+    let s = states(&rt, &sess, "left");
+    rt.block_on(async {
+        std::thread::sleep(Duration::from_millis(300));
+        for bad in [
+            r#"{"version":2,"reason":"other version"}"#,
+            r#"{"reason":"no version"}"#,
+            "not json",
+            r#"{"version":1,"reason":"x","extra":1}"#,
+        ] {
+            sess.put(protocol::ESTOP, bad).await.unwrap();
+        }
+        // A heartbeat whose run does not match its key, and one that does not parse.
+        sess.put(
+            protocol::orchestrator_heartbeat("r1"),
+            r#"{"version":1,"run":"r2","seq":0,"phase":"running"}"#,
+        )
+        .await
+        .unwrap();
+        sess.put(protocol::orchestrator_heartbeat("r1"), "{]")
+            .await
+            .unwrap();
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let st = latest(&s);
+    assert_eq!(st.activity, Activity::Idle, "{st:?}");
+    assert!(st.reason.is_none(), "{st:?}");
+    // A good e-stop does latch (the channel works).
+    rt.block_on(async {
+        sess.put(protocol::ESTOP, r#"{"version":1,"reason":"real"}"#)
+            .await
+            .unwrap()
+    });
+    assert!(until(&s, Duration::from_secs(2), |s| s.activity
+        == Activity::Estop)
+    .is_some());
 }
