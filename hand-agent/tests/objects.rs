@@ -263,3 +263,141 @@ fn a_tube_opened_then_closed_by_the_same_hand_is_seated_again() {
     assert_eq!(d.success, Some(true), "{:?}", d.reasons);
     assert!(!w.parts[1].detached && w.lifted && !w.dropped);
 }
+
+/// Each command is judged on the world's record since it started: a second dispense that
+/// never presses the plunger fails, although the first one pressed it.
+#[test]
+fn a_second_command_is_judged_on_its_own_record_not_the_first_ones() {
+    use hand_agent::agent::execute_procedure;
+    use tasks::protocol::ProcedureRequest;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+    let cfg = tasks::HandConfig::load(dir.join("hands/right.toml")).unwrap();
+    let lib = tasks::object::Library::load(&dir, &cfg.spec).unwrap();
+    let cal = hand_agent::backend::calibration(&cfg).unwrap();
+    let bank = std::sync::Arc::new(std::sync::Mutex::new(hand_agent::backend::sim_bank(
+        &cfg,
+        cal.as_ref(),
+    )));
+    let mut hand = hand_agent::backend::connect_sim(&cfg, bank.clone()).unwrap();
+    hand.home().unwrap();
+    let dispense = |press: Option<f64>| {
+        let mut req = ProcedureRequest {
+            object: "pipette_single".into(),
+            procedure: Some("pipette_dispense".into()),
+            success: Some(
+                lib.objects
+                    .iter()
+                    .find(|o| o.name == "pipette_single")
+                    .unwrap()
+                    .success
+                    .iter()
+                    .filter(|c| c.part == "plunger")
+                    .cloned()
+                    .collect(),
+            ),
+            ..Default::default()
+        };
+        if let Some(p) = press {
+            req.params.insert("press_mm".into(), p);
+        }
+        req
+    };
+    let prepare = ProcedureRequest {
+        object: "pipette_single".into(),
+        procedure: Some("pipette_prepare".into()),
+        success: Some(
+            lib.objects
+                .iter()
+                .find(|o| o.name == "pipette_single")
+                .unwrap()
+                .success
+                .iter()
+                .filter(|c| c.part == "knob")
+                .cloned()
+                .collect(),
+        ),
+        ..Default::default()
+    };
+    let mut none = |_: hand_agent::procedure::Progress, _: &str| {};
+    let d = execute_procedure(&mut hand, Some(&bank), &cfg, &lib, &prepare, &mut none).unwrap();
+    assert_eq!(d.success, Some(true), "{:?}", d.reasons);
+    let d = execute_procedure(
+        &mut hand,
+        Some(&bank),
+        &cfg,
+        &lib,
+        &dispense(None),
+        &mut none,
+    )
+    .unwrap();
+    assert_eq!(d.success, Some(true), "{:?}", d.reasons);
+    // Sabotaged: no press at all.
+    let d = execute_procedure(
+        &mut hand,
+        Some(&bank),
+        &cfg,
+        &lib,
+        &dispense(Some(0.0)),
+        &mut none,
+    )
+    .unwrap();
+    assert_eq!(d.success, Some(false));
+    assert!(
+        d.reasons.iter().any(|r| r.contains("min_displacement_mm")),
+        "{:?}",
+        d.reasons
+    );
+}
+
+/// A criterion that cannot be judged fails closed, at the boundary and at the judge.
+#[test]
+fn criteria_that_cannot_be_judged_are_refused() {
+    use tasks::object::Criterion;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+    let cfg = tasks::HandConfig::load(dir.join("hands/left.toml")).unwrap();
+    let lib = tasks::object::Library::load(&dir, &cfg.spec).unwrap();
+    let c = |part: &str, quantity: &str, min: Option<f64>, max: Option<f64>| Criterion {
+        part: part.into(),
+        quantity: quantity.into(),
+        min,
+        max,
+        means: "t".into(),
+    };
+    let req = |crit: Criterion| tasks::protocol::ProcedureRequest {
+        object: "centrifuge_tube_50ml".into(),
+        success: Some(vec![crit]),
+        ..Default::default()
+    };
+    for (crit, want) in [
+        (c("nope", "turns", Some(1.0), None), "no part named `nope`"),
+        (
+            c("cap", "depth_mm", Some(1.0), None),
+            "has no quantity `depth_mm`",
+        ),
+        (c("cap", "turns", None, None), "neither `min` nor `max`"),
+        (
+            c("cap", "turns", Some(f64::NAN), None),
+            "not a finite number",
+        ),
+    ] {
+        let e = hand_agent::agent::prepare(&cfg, &lib, &req(crit)).unwrap_err();
+        assert!(e.contains(want), "{e}");
+    }
+    // angle_deg needs a pivot arm on the part.
+    let syringe = lib
+        .objects
+        .iter()
+        .find(|o| o.name == "syringe_20ml")
+        .unwrap();
+    let plunger = syringe
+        .parts
+        .iter()
+        .find(|p| p.mechanism.is_some())
+        .unwrap()
+        .name
+        .clone();
+    let e = c(&plunger, "angle_deg", Some(1.0), None)
+        .validate(&syringe.parts)
+        .unwrap_err();
+    assert!(e.to_string().contains("angle_deg"), "{e}");
+}

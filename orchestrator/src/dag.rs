@@ -61,6 +61,8 @@ pub struct Node {
     pub action: Action,
     pub after: Vec<String>,
     pub retries: u32,
+    /// A completion nothing could judge (hardware without a world) fails this node.
+    pub verify: bool,
     /// Robot seconds the node may take before the run is aborted: the predicted duration x the
     /// protocol's `deadline_factor` + `deadline_margin_s`, or the node's own `deadline_s`.
     pub deadline_s: f64,
@@ -119,6 +121,8 @@ struct RawNode {
     retries: u32,
     #[serde(default)]
     deadline_s: Option<f64>,
+    #[serde(default)]
+    verify: bool,
     // hand
     #[serde(default)]
     hand: Option<String>,
@@ -342,6 +346,7 @@ impl Protocol {
                 action,
                 after: n.after.clone(),
                 retries: n.retries,
+                verify: n.verify,
                 deadline_s: n.deadline_s.unwrap_or(0.0),
                 holds,
                 predicted_s: 0.0,

@@ -29,7 +29,7 @@ use zenoh::Session;
 
 use crate::dag::{Action, Protocol};
 use crate::record::Record;
-use crate::scheduler::{Input, NodeSpec, NodeStatus, Outcome, Output, Scheduler};
+use crate::scheduler::{Completion, Input, NodeSpec, NodeStatus, Outcome, Output, Scheduler};
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -85,6 +85,7 @@ impl Summary {
     pub fn reason(&self) -> Option<&str> {
         match &self.outcome {
             Outcome::Succeeded => None,
+            Outcome::Unverified => Some("completed, but not verified: nothing could judge it"),
             Outcome::Failed(w) | Outcome::Aborted(w) => Some(w),
         }
     }
@@ -253,12 +254,12 @@ impl Exec {
         let _ = p.wait_for(|paused| !paused).await;
     }
 
-    async fn run_node(self: Arc<Self>, i: usize, attempt: u32) -> Result<(), String> {
+    async fn run_node(self: Arc<Self>, i: usize, attempt: u32) -> Result<Completion, String> {
         let node = &self.proto.nodes[i];
         match &node.action {
             Action::Wait { seconds } => {
                 tokio::time::sleep(self.wall(*seconds)).await;
-                Ok(())
+                Ok(Completion::Verified)
             }
             Action::Arm { .. } | Action::Pair { .. } => {
                 // Waypoint by waypoint, every arm of the node at once; a pause takes effect at
@@ -295,7 +296,8 @@ impl Exec {
                     "arm_motion",
                     &serde_json::json!({"node": node.id, "robot_s": total}),
                 );
-                Ok(())
+                // The arms are simulated: where they went is known.
+                Ok(Completion::Verified)
             }
             Action::Release { hand } => {
                 let cmd = Command::Release {
@@ -327,7 +329,7 @@ impl Exec {
         attempt: u32,
         hand: &str,
         cmd: Command,
-    ) -> Result<(), String> {
+    ) -> Result<Completion, String> {
         let node = &self.proto.nodes[i];
         let id = format!("{}/{}/{attempt}", self.run, node.id);
         let (tx, mut rx) = mpsc::unbounded_channel();
@@ -357,7 +359,13 @@ impl Exec {
                     success, reasons, ..
                 } => {
                     return match success {
-                        Some(true) | None => Ok(()),
+                        Some(true) => Ok(Completion::Verified),
+                        None if node.verify => Err(
+                            "completed but not verified, and this node must be verified (no \
+                             world to judge it)"
+                                .into(),
+                        ),
+                        None => Ok(Completion::Unverified),
                         Some(false) => Err(format!(
                             "the simulated world says no: {}",
                             reasons.join("; ")
@@ -683,7 +691,7 @@ pub async fn execute(
         .collect();
     let mut sched = Scheduler::new(specs);
     let wall0 = Instant::now();
-    let mut running: JoinSet<(usize, u32, Result<(), String>)> = JoinSet::new();
+    let mut running: JoinSet<(usize, u32, Result<Completion, String>)> = JoinSet::new();
     let mut tasks: HashMap<tokio::task::Id, (usize, u32)> = HashMap::new();
     let mut abort_ms = None;
     let mut outputs: Vec<Output> = match &fail {
@@ -730,6 +738,9 @@ pub async fn execute(
                                 proto.nodes[node].predicted_s
                             ));
                         }
+                        NodeStatus::Unverified => exec.say(format!(
+                            "done?  {id:<16} completed, NOT VERIFIED (no world to judge it)"
+                        )),
                         NodeStatus::Failed => exec.say(format!(
                             "FAILED {id:<16} {}",
                             reason.clone().unwrap_or_default()

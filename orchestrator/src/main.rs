@@ -392,8 +392,21 @@ fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
     println!("record: {}", dir.display());
     match &s.outcome {
         orchestrator::scheduler::Outcome::Succeeded => println!("run `{}` succeeded", s.run),
+        orchestrator::scheduler::Outcome::Unverified => println!(
+            "run `{}` completed, UNVERIFIED: no world judged its hand nodes (hardware)",
+            s.run
+        ),
         orchestrator::scheduler::Outcome::Failed(r) => println!("run `{}` FAILED: {r}", s.run),
         orchestrator::scheduler::Outcome::Aborted(r) => println!("run `{}` ABORTED: {r}", s.run),
+    }
+}
+
+/// Why a run's exit status is not success.
+fn not_success(s: &orchestrator::exec::Summary) -> &'static str {
+    match s.outcome {
+        orchestrator::scheduler::Outcome::Unverified => "the run completed but is unverified",
+        orchestrator::scheduler::Outcome::Aborted(_) => "the run was aborted",
+        _ => "the run failed",
     }
 }
 
@@ -401,7 +414,18 @@ fn run_id(protocol: &str) -> String {
     let t = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default();
-    format!("{protocol}-{}-{}", t.as_secs(), std::process::id())
+    // A run id is a key-expression chunk and a folder name: keep it to [A-Za-z0-9_-].
+    let name: String = protocol
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    format!("{name}-{}-{}", t.as_secs(), std::process::id())
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
@@ -533,7 +557,7 @@ fn run(cli: Cli) -> Result<()> {
             ))?;
             drop(agents);
             if !s.succeeded {
-                bail!("the run failed");
+                bail!("{}", not_success(&s));
             }
         }
         Command::Run {
@@ -558,7 +582,7 @@ fn run(cli: Cli) -> Result<()> {
                 dep.token.clone(),
             ))?;
             if !s.succeeded {
-                bail!("the run failed");
+                bail!("{}", not_success(&s));
             }
         }
         Command::Check {

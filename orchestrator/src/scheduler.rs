@@ -26,17 +26,36 @@ pub struct NodeSpec {
     pub deadline: Duration,
 }
 
+/// How a node's work ended when it ended well.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Completion {
+    /// Judged done (by the simulated world, or a simulated arm).
+    Verified,
+    /// Completed, but nothing could judge it (hardware without a world).
+    Unverified,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum NodeStatus {
     NotRun,
     Running,
     Succeeded,
+    /// Completed on hardware; nobody verified it. Dependents may go on; the run is not called a
+    /// success.
+    Unverified,
     Failed,
     /// Running when the run was aborted (or e-stopped).
     Aborted,
     /// Never started: the run ended first.
     Cancelled,
+}
+
+impl NodeStatus {
+    /// Completed (verified or not): dependents may start.
+    pub fn done(self) -> bool {
+        matches!(self, NodeStatus::Succeeded | NodeStatus::Unverified)
+    }
 }
 
 impl std::fmt::Display for NodeStatus {
@@ -51,6 +70,8 @@ impl std::fmt::Display for NodeStatus {
 #[serde(tag = "outcome", content = "reason", rename_all = "snake_case")]
 pub enum Outcome {
     Succeeded,
+    /// Every node completed, but some were not verified (hardware).
+    Unverified,
     Failed(String),
     Aborted(String),
 }
@@ -62,7 +83,7 @@ pub enum Input {
     Finished {
         node: usize,
         attempt: u32,
-        result: Result<(), String>,
+        result: Result<Completion, String>,
     },
     /// A node's task panicked.
     Panicked {
@@ -169,16 +190,26 @@ impl Scheduler {
                 }
                 self.deadline_at[node] = None;
                 match result {
-                    Ok(()) => {
-                        self.status[node] = NodeStatus::Succeeded;
+                    Ok(c) => {
+                        let status = match c {
+                            Completion::Verified => NodeStatus::Succeeded,
+                            Completion::Unverified => NodeStatus::Unverified,
+                        };
+                        self.status[node] = status;
                         out.push(Output::Status {
                             node,
-                            status: NodeStatus::Succeeded,
-                            reason: None,
+                            status,
+                            reason: (c == Completion::Unverified)
+                                .then(|| "completed, not verified (no world to judge it)".into()),
                         });
-                        if self.status.iter().all(|s| *s == NodeStatus::Succeeded) {
-                            self.outcome = Some(Outcome::Succeeded);
-                            out.push(Output::Done(Outcome::Succeeded));
+                        if self.status.iter().all(|s| s.done()) {
+                            let o = if self.status.contains(&NodeStatus::Unverified) {
+                                Outcome::Unverified
+                            } else {
+                                Outcome::Succeeded
+                            };
+                            self.outcome = Some(o.clone());
+                            out.push(Output::Done(o));
                         } else {
                             self.dispatch(now, &mut out);
                         }
@@ -270,10 +301,7 @@ impl Scheduler {
         }
         for i in 0..self.nodes.len() {
             let ready = self.status[i] == NodeStatus::NotRun
-                && self.nodes[i]
-                    .after
-                    .iter()
-                    .all(|&d| self.status[d] == NodeStatus::Succeeded);
+                && self.nodes[i].after.iter().all(|&d| self.status[d].done());
             if ready {
                 self.status[i] = NodeStatus::Running;
                 self.attempts[i] += 1;
@@ -305,7 +333,7 @@ impl Scheduler {
 
     fn end(&mut self, outcome: Outcome, out: &mut Vec<Output>) {
         let why = match &outcome {
-            Outcome::Succeeded => String::new(),
+            Outcome::Succeeded | Outcome::Unverified => String::new(),
             Outcome::Failed(w) | Outcome::Aborted(w) => w.clone(),
         };
         for i in 0..self.nodes.len() {
@@ -371,7 +399,11 @@ mod tests {
         Input::Finished {
             node,
             attempt,
-            result: if ok { Ok(()) } else { Err("no".into()) },
+            result: if ok {
+                Ok(Completion::Verified)
+            } else {
+                Err("no".into())
+            },
         }
     }
 
@@ -385,6 +417,22 @@ mod tests {
             done(&s.handle(fin(2, 1, true), S)),
             Some(&Outcome::Succeeded)
         );
+    }
+
+    #[test]
+    fn unverified_completions_let_dependents_run_but_the_run_is_not_a_success() {
+        let mut s = sched(0);
+        s.handle(Input::Start, Duration::ZERO);
+        let unverified = |node| Input::Finished {
+            node,
+            attempt: 1,
+            result: Ok(Completion::Unverified),
+        };
+        s.handle(unverified(0), S);
+        assert_eq!(dispatched(&s.handle(fin(1, 1, true), S)), [2]);
+        let o = s.handle(fin(2, 1, true), S);
+        assert_eq!(done(&o), Some(&Outcome::Unverified));
+        assert_eq!(s.status(0), NodeStatus::Unverified);
     }
 
     #[test]

@@ -186,6 +186,65 @@ pub struct Criterion {
     pub means: String,
 }
 
+/// Why a success criterion cannot be judged.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CriterionError {
+    #[error("no part named `{0}`")]
+    NoPart(String),
+    #[error("part `{part}` has no quantity `{quantity}`; it has {has:?}")]
+    NoQuantity {
+        part: String,
+        quantity: String,
+        has: Vec<&'static str>,
+    },
+    #[error("criterion on `{0}` has neither `min` nor `max`: it could never fail")]
+    NoBound(String),
+    #[error("criterion on `{0}` has a bound that is not a finite number")]
+    NotFinite(String),
+}
+
+impl Criterion {
+    /// Checks that the criterion can be judged on an object with these parts: the part exists,
+    /// its mechanism has the quantity, and there is a finite `min` or `max`. Refused criteria
+    /// never reach the judge (objects, protocol nodes and wire overrides alike).
+    pub fn validate(&self, parts: &[Part]) -> Result<(), CriterionError> {
+        let part = parts
+            .iter()
+            .find(|p| p.name == self.part)
+            .ok_or_else(|| CriterionError::NoPart(self.part.clone()))?;
+        let mut has: Vec<&'static str> = part
+            .mechanism
+            .as_ref()
+            .map_or(vec![], |m| m.quantities().to_vec());
+        // An angle needs the pivot arm that turns a displacement into one.
+        if let Some(Mechanism::Linear {
+            pivot_arm_mm: None, ..
+        }) = &part.mechanism
+        {
+            has.retain(|q| *q != "angle_deg");
+        }
+        if !has.contains(&self.quantity.as_str()) {
+            return Err(CriterionError::NoQuantity {
+                part: self.part.clone(),
+                quantity: self.quantity.clone(),
+                has,
+            });
+        }
+        if self.min.is_none() && self.max.is_none() {
+            return Err(CriterionError::NoBound(self.part.clone()));
+        }
+        if self
+            .min
+            .iter()
+            .chain(self.max.iter())
+            .any(|v| !v.is_finite())
+        {
+            return Err(CriterionError::NotFinite(self.part.clone()));
+        }
+        Ok(())
+    }
+}
+
 /// How the arm presents the hand to the object (the paper: "a predefined grasp pose").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -382,24 +441,13 @@ impl ObjectSpec {
             ));
         }
         for c in &raw.success {
-            let crit = c.get_ref();
-            let Some(part) = parts.iter().find(|p| p.name == crit.part) else {
-                return Err(src.error(
-                    c.span(),
-                    "success.part",
-                    format!("no part named `{}`", crit.part),
-                ));
-            };
-            let q = part.mechanism.as_ref().map_or(&[][..], |m| m.quantities());
-            if !q.contains(&crit.quantity.as_str()) {
-                return Err(src.error(
-                    c.span(),
-                    "success.quantity",
-                    format!(
-                        "part `{}` has no quantity `{}`; it has {q:?}",
-                        crit.part, crit.quantity
-                    ),
-                ));
+            if let Err(e) = c.get_ref().validate(&parts) {
+                let field = match e {
+                    CriterionError::NoPart(_) => "success.part",
+                    CriterionError::NoQuantity { .. } => "success.quantity",
+                    CriterionError::NoBound(_) | CriterionError::NotFinite(_) => "success.min",
+                };
+                return Err(src.error(c.span(), field, e.to_string()));
             }
         }
         if raw.success.is_empty() {

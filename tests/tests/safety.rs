@@ -557,3 +557,57 @@ fn bad_estops_and_heartbeats_are_refused_and_change_nothing() {
         == Activity::Estop)
     .is_some());
 }
+
+#[test]
+fn completions_on_hardware_are_unverified_never_succeeded() {
+    // An agent on a serial device (here the emulator's pty) has no world to judge its work.
+    let link = temp_path("unverified.pty");
+    let _emu = emulator(&link, &[]);
+    let (pl, pr) = (free_port(), free_port());
+    let _left = agent_with(
+        "left",
+        pl,
+        1.0,
+        &["--backend", "serial", "--port", link.to_str().unwrap()],
+    );
+    // Hardware runs on the wall clock: time scale 1.
+    let dep = deployment(&[pl, pr]);
+    let text = std::fs::read_to_string(&dep).unwrap();
+    std::fs::write(&dep, text.replace("time_scale = 10.0", "time_scale = 1.0")).unwrap();
+    let body = "name = \"release only\"\ndescription = \"t\"\n[[nodes]]\nid = \"let_go\"\nrelease = \"left\"\n";
+    for (verify, outcome, status) in [
+        (false, "unverified", "unverified"),
+        (true, "failed", "failed"),
+    ] {
+        let proto = temp_path(&format!("unverified-{verify}.toml"));
+        let text = if verify {
+            body.replace("release = \"left\"", "release = \"left\"\nverify = true")
+        } else {
+            body.to_string()
+        };
+        std::fs::write(&proto, text).unwrap();
+        let runs = temp_path(&format!("runs-unverified-{verify}"));
+        let (mut orch, lines) = start_protocol(&proto, &dep, &runs);
+        let out = rest(lines);
+        assert!(!orch.wait().unwrap().success(), "{out}");
+        let dir = std::fs::read_dir(&runs)
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path();
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["outcome"], outcome, "{summary}\n{out}");
+        assert_eq!(summary["succeeded"], false);
+        assert_eq!(summary["nodes"][0]["status"], status, "{summary}");
+        if verify {
+            assert!(out.contains("must be verified"), "{out}");
+        } else {
+            assert!(out.contains("UNVERIFIED"), "{out}");
+        }
+        let _ = std::fs::remove_dir_all(&runs);
+        let _ = std::fs::remove_file(&proto);
+    }
+    let _ = std::fs::remove_file(&link);
+}

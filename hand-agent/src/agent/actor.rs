@@ -551,8 +551,9 @@ impl Control {
 
     /// Runs one accepted command to its end.
     fn execute(&mut self, hand: &mut AnyHand, job: &ToAgent) -> Result<Event, ExecError> {
+        // On simulated servos the joints' truth is known; on hardware nothing verified it.
         let ok = Event::Finished {
-            success: Some(true),
+            success: self.bank.is_some().then_some(true),
             reasons: vec![],
             hand_s: 0.0,
         };

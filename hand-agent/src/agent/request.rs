@@ -84,6 +84,12 @@ pub fn prepare(
             req.object
         ));
     }
+    if let Some(cs) = &req.success {
+        for c in cs {
+            c.validate(&obj.parts)
+                .map_err(|e| format!("success criterion: {e}"))?;
+        }
+    }
     if req.reverse {
         if !proc.reversible {
             return Err(format!("procedure `{pname}` is not reversible"));
@@ -130,6 +136,16 @@ pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
             bank.lock()
                 .unwrap_or_else(|e| e.into_inner())
                 .place_object(s.first_id, ObjectWorld::new(obj.clone(), pads(cfg)));
+        }
+    }
+    if let Some(bank) = bank {
+        // Judge this command on what happens from now on, not on an earlier run's extremes.
+        if let Some(w) = bank
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .world_mut(cfg.spec.first_id)
+        {
+            w.begin_command();
         }
     }
     let file = proc.file.display().to_string();

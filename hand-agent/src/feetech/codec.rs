@@ -51,7 +51,11 @@ impl Frame {
         }
     }
 
-    /// Wire bytes of this frame. Panics only if params exceed the protocol's length byte.
+    /// Most parameter bytes one frame can carry (the length byte counts them plus 2).
+    pub const MAX_PARAMS: usize = 253;
+
+    /// Wire bytes of this frame. Parameters beyond [`Frame::MAX_PARAMS`] cannot be sent and are
+    /// cut (callers check first: the emulator stays silent instead of answering such a read).
     pub fn encode(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(self.params.len() + 6);
         self.encode_into(&mut out);
@@ -59,10 +63,11 @@ impl Frame {
     }
 
     pub fn encode_into(&self, out: &mut Vec<u8>) {
-        let len = u8::try_from(self.params.len() + 2).expect("packet params fit one length byte");
+        let params = &self.params[..self.params.len().min(Self::MAX_PARAMS)];
+        let len = params.len() as u8 + 2;
         out.extend_from_slice(&[0xFF, 0xFF, self.id, len, self.code]);
-        out.extend_from_slice(&self.params);
-        out.push(checksum(self.id, len, self.code, &self.params));
+        out.extend_from_slice(params);
+        out.push(checksum(self.id, len, self.code, params));
     }
 
     /// Interprets a frame received from a servo as a status packet.

@@ -340,6 +340,14 @@ impl ServoBank {
         }
     }
 
+    /// The world of the hand whose first servo ID is `first_id`, to change it.
+    pub fn world_mut(&mut self, first_id: u8) -> Option<&mut ObjectWorld> {
+        self.worlds
+            .iter_mut()
+            .find(|(id, _)| *id == first_id)
+            .map(|(_, w)| w)
+    }
+
     /// Places an object's world in the hand whose first servo ID is `first_id`.
     pub fn place_object(&mut self, first_id: u8, world: ObjectWorld) {
         self.worlds.retain(|(id, _)| *id != first_id);
@@ -425,6 +433,14 @@ impl ServoBank {
                 .filter(|s| s.id() == *id && !s.silent)
                 .map(|s| s.status(vec![]))
                 .collect(),
+            // A read whose reply cannot fit one status packet is not answered (as a real servo
+            // that cannot serve it stays silent); the bus survives it.
+            Instruction::Read { len, .. } | Instruction::SyncRead { len, .. }
+                if usize::from(*len) > Frame::MAX_PARAMS =>
+            {
+                self.malformed += 1;
+                vec![]
+            }
             Instruction::Read { id, addr, len } => self
                 .servos
                 .iter_mut()
@@ -498,6 +514,26 @@ mod tests {
         let mut d = FrameDecoder::new();
         d.push(bytes);
         std::iter::from_fn(|| d.next_frame()).collect()
+    }
+
+    #[test]
+    fn a_read_too_long_for_one_packet_gets_silence_and_the_bank_serves_on() {
+        let c = tasks::HandConfig::load(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/hands/left.toml"
+        ))
+        .unwrap();
+        let mut b = crate::backend::sim_bank(&c, None);
+        // FF FF 00 04 02 00 FE chk: servo 0, 254 bytes from address 0.
+        let read = Instruction::Read {
+            id: 0,
+            addr: 0,
+            len: 254,
+        }
+        .encode();
+        assert!(b.handle_bytes(&read).is_empty());
+        let ping = Instruction::Ping { id: 0 }.encode();
+        assert!(!b.handle_bytes(&ping).is_empty(), "still answers a ping");
     }
 
     #[test]

@@ -64,6 +64,8 @@ pub struct PartState {
     pub fallen: bool,
     /// Seconds the fingertips spent slipping on this part while driving it.
     pub slip_s: f64,
+    /// Rotary: turns when the current command began (its verdict counts turns since then).
+    pub turns_base: f64,
 }
 
 /// What a gripper holds this step.
@@ -653,16 +655,38 @@ impl ObjectWorld {
         }
     }
 
+    /// Starts the record a new command is judged on: the running extremes (displacement,
+    /// travel) start again from where each part is, a rotary part counts turns from here, and
+    /// earlier notes are dropped. States (a thread's turns, detached, lifted) carry on.
+    pub fn begin_command(&mut self) {
+        for (i, st) in self.parts.iter_mut().enumerate() {
+            st.max_disp_mm = st.disp_mm;
+            st.min_disp_mm = st.disp_mm;
+            st.max_travel_mm = st.travel_mm;
+            st.slip_s = 0.0;
+            if let Some(Mechanism::Rotary { .. }) = self.spec.parts[i].mechanism {
+                st.turns_base = st.turns;
+            }
+        }
+        self.events.clear();
+    }
+
     /// A world quantity of a part, by the name success criteria use.
     pub fn quantity(&self, part: &str, q: &str) -> Option<f64> {
         let i = self.spec.parts.iter().position(|p| p.name == part)?;
         let s = &self.parts[i];
+        let rotary = matches!(self.spec.parts[i].mechanism, Some(Mechanism::Rotary { .. }));
+        let turns = if rotary {
+            s.turns - s.turns_base
+        } else {
+            s.turns
+        };
         Some(match q {
-            "turns" => s.turns,
+            "turns" => turns,
             "depth_mm" => match self.spec.parts[i].mechanism {
                 Some(Mechanism::Rotary {
                     depth_per_rev_mm, ..
-                }) => s.turns * depth_per_rev_mm,
+                }) => turns * depth_per_rev_mm,
                 _ => return None,
             },
             "displacement_mm" => s.disp_mm,
@@ -737,8 +761,18 @@ impl ObjectWorld {
         }
     }
 
+    /// The failure reason of one criterion, if it fails. A criterion that cannot be judged
+    /// fails (with that reason): verdicts fail closed.
     fn check(&self, c: &Criterion) -> Option<String> {
-        let v = self.quantity(&c.part, &c.quantity)?;
+        if let Err(e) = c.validate(&self.spec.parts) {
+            return Some(format!("cannot be judged: {e}"));
+        }
+        let Some(v) = self.quantity(&c.part, &c.quantity) else {
+            return Some(format!(
+                "cannot be judged: the world has no `{}` of `{}`",
+                c.quantity, c.part
+            ));
+        };
         let low = c.min.is_some_and(|m| v < m);
         let high = c.max.is_some_and(|m| v > m);
         (low || high).then(|| {
