@@ -321,6 +321,9 @@ pub fn main() -> ExitCode {
                 deadman_ms: deadman_ms.unwrap_or(tasks::deploy::DEFAULT_DEADMAN_MS),
                 inject: inject_fault,
             };
+            if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
+                bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
+            }
             if let Some(d) = deployment {
                 let dep = tasks::deploy::Deployment::load(&d, &config_dir)?;
                 let e = dep
@@ -388,6 +391,9 @@ pub fn main() -> ExitCode {
 }
 
 fn demo(config: Option<&Path>, bus: BusKind, hold: f64, json: Option<&Path>) -> Result<()> {
+    if !(hold.is_finite() && (0.0..=3600.0).contains(&hold)) {
+        bail!("--hold {hold}: must be between 0 and 3600 seconds");
+    }
     let (cfg, cal) = load(config)?;
     let world = DemoWorld::default();
     let mut bank = backend::sim_bank(&cfg, cal.as_ref());

@@ -119,6 +119,20 @@ fn last_of(seen: &Seen, hand: &str, before: Option<Instant>) -> Option<(Instant,
         .cloned()
 }
 
+/// Waits until a hand reports its first command running (the run has started).
+fn wait_started(seen: &Seen, within: Duration) -> Result<Instant> {
+    let t0 = Instant::now();
+    while t0.elapsed() < within {
+        let v = seen.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((t, _)) = v.iter().find(|(_, s)| s.run.is_some()) {
+            return Ok(*t);
+        }
+        drop(v);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    anyhow::bail!("the run did not start within {:.0} s", within.as_secs_f64())
+}
+
 fn held(s: &AgentState) -> bool {
     s.grip
         .as_ref()
@@ -167,10 +181,10 @@ pub fn r1(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Resu
         } else {
             ("right", "left")
         };
-        // The run lasts about 3.5 s wall at 10x (after discovery): kill within it.
-        let at = Duration::from_secs_f64(0.3 + 3.3 * uniform(seed, 2 * i as u64 + 1));
-        let t0 = Instant::now();
-        while t0.elapsed() < at {
+        // The run lasts about 3.5 s wall at 10x from its first command: kill within it.
+        let started = wait_started(&t.seen, Duration::from_secs(60))?;
+        let at = Duration::from_secs_f64(3.0 * uniform(seed, 2 * i as u64 + 1));
+        while started.elapsed() < at {
             std::thread::sleep(Duration::from_millis(5));
         }
         let killed = Instant::now();
@@ -194,8 +208,13 @@ pub fn r1(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Resu
             }
         }
         eprintln!(
-            "R1 trial {i}: killed {vname} at {:.2} s; survivor {sname} {}",
+            "R1 trial {i}: killed {vname} {:.2} s into the run; run {}; survivor {sname} {}",
             at.as_secs_f64(),
+            match status {
+                Some(s) if s.success() => "SUCCEEDED",
+                Some(_) => "ended not succeeded",
+                None => "did not end",
+            },
             match (was, still) {
                 (true, true) => "held its object and still holds it",
                 (true, false) => "LET GO",

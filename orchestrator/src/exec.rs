@@ -830,6 +830,23 @@ pub async fn execute(
             Some(o) = out_rx.recv() => outside_input(o, &exec),
             _ = tokio::time::sleep(sleep_for) => Input::Tick,
         };
+        // A run succeeds only if every agent of it is still there at its end.
+        if let Input::Finished {
+            node,
+            result: Ok(_),
+            ..
+        } = &input
+        {
+            if sched.last_one(*node) {
+                if let Some(h) = missing_agent(session, &hands).await {
+                    exec.say(format!(
+                        "LOST   agent `{h}` (not there at the end of the run)"
+                    ));
+                    outputs = sched.handle(Input::AgentLost(h), wall0.elapsed());
+                    continue;
+                }
+            }
+        }
         outputs = sched.handle(input, wall0.elapsed());
     }
     let outcome = sched
@@ -883,6 +900,26 @@ pub async fn execute(
     record.log("run_ended", &summary);
     let _ = record.summary(&summary);
     summary
+}
+
+/// A hand of the run whose liveliness token is gone, if any.
+async fn missing_agent(session: &Session, hands: &BTreeSet<String>) -> Option<String> {
+    let replies = session
+        .liveliness()
+        .get(protocol::ALL_HANDS_ALIVE)
+        .timeout(Duration::from_millis(500))
+        .await
+        .ok()?;
+    let mut alive = BTreeSet::new();
+    while let Ok(r) = replies.recv_async().await {
+        if let Ok(s) = r.result() {
+            alive.insert(s.key_expr().as_str().to_string());
+        }
+    }
+    hands
+        .iter()
+        .find(|h| !alive.contains(&protocol::hand_alive(h)))
+        .cloned()
 }
 
 fn outside_input(o: Outside, exec: &Exec) -> Input {

@@ -165,6 +165,11 @@ impl Scheduler {
     pub fn lost(&self) -> &[String] {
         &self.lost
     }
+    /// Whether `node` finishing well would end the run (every other node is done).
+    pub fn last_one(&self, node: usize) -> bool {
+        (0..self.nodes.len()).all(|i| i == node || self.status[i].done())
+    }
+
     /// The earliest deadline of a running node (the executor wakes then with [`Input::Tick`]).
     pub fn next_deadline(&self) -> Option<Duration> {
         if self.paused_at.is_some() || self.outcome.is_some() {
@@ -538,7 +543,7 @@ mod tests {
                 now += S;
                 let ended = s.outcome().is_some();
                 let input = match k {
-                    0 | 1 | 2 => fin(node, s.attempts(node), ok),
+                    0..=2 => fin(node, s.attempts(node), ok),
                     3 => Input::Tick,
                     4 => Input::Pause("p".into()),
                     5 => Input::Resume("p".into()),

@@ -121,11 +121,8 @@ fn a_frozen_orchestrator_is_caught_by_the_deadman_and_nothing_resumes() {
         std::thread::sleep(Duration::from_millis(500));
         let st = latest(sub);
         assert_eq!(st.activity, Activity::Stopped, "{hand}: {st:?}");
-        for j in 0..7 {
-            assert!(
-                (st.q_mm[j] - q0[j]).abs() < 0.2,
-                "{hand} joint {j} moved: {st:?}"
-            );
+        for (j, (a, b)) in st.q_mm.iter().zip(q0).enumerate() {
+            assert!((a - b).abs() < 0.2, "{hand} joint {j} moved: {st:?}");
         }
     }
     let _ = std::fs::remove_dir_all(&runs);
@@ -225,11 +222,8 @@ fn pause_holds_the_hands_and_resume_finishes_the_run() {
     std::thread::sleep(Duration::from_millis(800));
     let st = latest(&sr);
     assert_eq!(st.activity, Activity::Paused, "{st:?}");
-    for j in 0..7 {
-        assert!(
-            (st.q_mm[j] - q[j]).abs() < 0.2,
-            "joint {j} moved while paused"
-        );
+    for (j, (a, b)) in st.q_mm.iter().zip(q).enumerate() {
+        assert!((a - b).abs() < 0.2, "joint {j} moved while paused");
     }
     ctl("resume");
     let out = rest(lines);

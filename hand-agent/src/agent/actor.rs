@@ -132,7 +132,7 @@ impl AgentMonitor {
                 Action::Reply(mut r) => {
                     r.state = Some(self.state.clone());
                     if let Some(tx) = reply.take() {
-                        let _ = tx.send(r);
+                        let _ = tx.send(*r);
                     }
                 }
                 Action::Hold(why) => {

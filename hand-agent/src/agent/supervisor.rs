@@ -71,7 +71,7 @@ pub enum JobEnd {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Action {
     /// The reply to the command just handled.
-    Reply(FromAgent),
+    Reply(Box<FromAgent>),
     /// Hold now: moving joints get their present position as goal, squeezes are kept. The move
     /// in progress, if any, ends with this reason.
     Hold(String),
@@ -383,14 +383,14 @@ impl Supervisor {
     }
 
     fn reply(&self, id: &str, r: Result<(), String>) -> Action {
-        Action::Reply(FromAgent {
+        Action::Reply(Box::new(FromAgent {
             version: VERSION,
             id: id.into(),
             hand: self.s.hand.clone(),
             ok: r.is_ok(),
             error: r.err(),
             state: None,
-        })
+        }))
     }
 
     fn command(&mut self, m: ToAgent, now: Duration) -> Vec<Action> {

@@ -1,0 +1,77 @@
+//! The pure crates stay pure: `tasks` and `arm-adapters` never depend, even transitively, on an
+//! I/O runtime, a network stack, a serial port or raw system calls (ARCHITECTURE, invariant 1).
+//! Read from `cargo metadata`, so a new dependency that breaks the rule fails here.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::process::Command;
+
+use system_tests::repo;
+
+const FORBIDDEN: [&str; 4] = ["tokio", "zenoh", "serialport", "nix"];
+
+#[test]
+fn tasks_and_arm_adapters_depend_on_no_io_runtime() {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .current_dir(repo())
+        .args(["metadata", "--format-version", "1", "--locked"])
+        .output()
+        .expect("cargo metadata");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let m: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let names: BTreeMap<String, String> = m["packages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["id"].as_str().unwrap().to_string(),
+                p["name"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    // Normal (non-dev) dependency edges of every package.
+    let mut edges: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for n in m["resolve"]["nodes"].as_array().unwrap() {
+        let id = n["id"].as_str().unwrap().to_string();
+        let deps = n["deps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|d| {
+                d["dep_kinds"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .any(|k| k["kind"].is_null())
+            })
+            .map(|d| d["pkg"].as_str().unwrap().to_string())
+            .collect();
+        edges.insert(id, deps);
+    }
+    for root in ["tasks", "arm-adapters"] {
+        let start = names
+            .iter()
+            .find(|(_, n)| n.as_str() == root)
+            .map(|(id, _)| id.clone())
+            .unwrap();
+        let mut seen = BTreeSet::new();
+        let mut stack = vec![start];
+        while let Some(id) = stack.pop() {
+            if !seen.insert(id.clone()) {
+                continue;
+            }
+            let name = &names[&id];
+            assert!(
+                !FORBIDDEN.contains(&name.as_str()),
+                "`{root}` depends on `{name}`: it must stay pure"
+            );
+            stack.extend(edges.get(&id).cloned().unwrap_or_default());
+        }
+        assert!(seen.len() > 3, "{root}: walked {} packages", seen.len());
+    }
+}
