@@ -380,7 +380,9 @@ fn criteria_that_cannot_be_judged_are_refused() {
             "not a finite number",
         ),
     ] {
-        let e = hand_agent::agent::prepare(&cfg, &lib, &req(crit)).unwrap_err();
+        let e = hand_agent::agent::prepare(&cfg, &lib, &req(crit))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(want), "{e}");
     }
     // angle_deg needs a pivot arm on the part.
@@ -400,4 +402,27 @@ fn criteria_that_cannot_be_judged_are_refused() {
         .validate(&syringe.parts)
         .unwrap_err();
     assert!(e.to_string().contains("angle_deg"), "{e}");
+}
+
+/// Every parameter kind is bounded: an overflowing duration is refused before it is accepted.
+#[test]
+fn out_of_range_parameters_are_refused_at_the_boundary() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+    let cfg = tasks::HandConfig::load(dir.join("hands/left.toml")).unwrap();
+    let lib = tasks::object::Library::load(&dir, &cfg.spec).unwrap();
+    for (v, want) in [
+        (1e20, "duration"),
+        (-1.0, "duration"),
+        (f64::NAN, "duration"),
+    ] {
+        let mut req = tasks::protocol::ProcedureRequest {
+            object: "drill".into(),
+            ..Default::default()
+        };
+        req.params.insert("hold_s".into(), v);
+        let e = hand_agent::agent::prepare(&cfg, &lib, &req)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("hold_s") && e.contains(want), "{e}");
+    }
 }

@@ -301,7 +301,7 @@ impl Exec {
             }
             Action::Release { hand } => {
                 let cmd = Command::Release {
-                    gripper: "both".into(),
+                    gripper: tasks::protocol::Jaws::Both,
                 };
                 self.command_and_wait(i, attempt, hand, cmd).await
             }

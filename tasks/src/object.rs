@@ -386,7 +386,7 @@ impl ObjectSpec {
                 ));
             };
             kind.check(*v.get_ref(), hand)
-                .map_err(|msg| src.error(v.span(), &format!("params.{name}"), msg))?;
+                .map_err(|msg| src.error(v.span(), &format!("params.{name}"), msg.to_string()))?;
             params.insert(name.clone(), *v.get_ref());
         }
         if let Some(missing) = proc.params.keys().find(|k| !params.contains_key(*k)) {

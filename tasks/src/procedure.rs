@@ -50,15 +50,32 @@ pub enum ParamKind {
     Number,
 }
 
+/// A parameter value outside its kind's range (the message names the range).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct ParamError(pub String);
+
+/// Longest hold a `seconds` parameter may ask for.
+pub const MAX_SECONDS: f64 = 3600.0;
+/// Longest length an `mm` parameter may give (the hand is about 100 mm across).
+pub const MAX_MM: f64 = 500.0;
+/// Most revolutions a `revs` parameter may ask for, either way.
+pub const MAX_REVS: f64 = 100.0;
+/// Largest magnitude of a plain `number`.
+pub const MAX_NUMBER: f64 = 1e6;
+
 impl ParamKind {
-    /// Checks a value against the hand; the message says what range was broken.
-    pub fn check(self, v: f64, hand: &HandSpec) -> Result<(), String> {
+    /// Checks a value against the hand; the message says what range was broken. Every kind is
+    /// bounded, so nothing downstream (durations, loop counts) can overflow.
+    pub fn check(self, v: f64, hand: &HandSpec) -> Result<(), ParamError> {
         let j = &hand.joints;
         let within = |lo: f64, hi: f64, what: &str| {
             if v.is_finite() && v >= lo && v <= hi {
                 Ok(())
             } else {
-                Err(format!("{v} is outside the {what} range [{lo}, {hi}]"))
+                Err(ParamError(format!(
+                    "{v} is outside the {what} range [{lo}, {hi}]"
+                )))
             }
         };
         match self {
@@ -71,13 +88,15 @@ impl ParamKind {
                 if v > 0.0 && v <= max {
                     Ok(())
                 } else {
-                    Err(format!("{v} is outside the speed range (0, {max}] mm/s"))
+                    Err(ParamError(format!(
+                        "{v} is outside the speed range (0, {max}] mm/s"
+                    )))
                 }
             }
-            ParamKind::Mm | ParamKind::Seconds => within(0.0, f64::INFINITY, "non-negative"),
-            ParamKind::Revs | ParamKind::Number => {
-                within(f64::NEG_INFINITY, f64::INFINITY, "finite")
-            }
+            ParamKind::Mm => within(0.0, MAX_MM, "length (mm)"),
+            ParamKind::Seconds => within(0.0, MAX_SECONDS, "duration (s)"),
+            ParamKind::Revs => within(-MAX_REVS, MAX_REVS, "revolutions"),
+            ParamKind::Number => within(-MAX_NUMBER, MAX_NUMBER, "number"),
         }
     }
 }

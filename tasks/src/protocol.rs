@@ -122,7 +122,7 @@ pub enum Command {
     Hold,
     /// Open a gripper's jaw to its maximum: the only command that lets go of an object.
     Release {
-        gripper: String,
+        gripper: Jaws,
     },
     /// Finish no further steps; keep every grasp.
     Stop,
@@ -146,6 +146,26 @@ impl Command {
                 | Command::Home
                 | Command::Release { .. }
         )
+    }
+}
+
+/// Which jaws a `release` opens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Jaws {
+    Base,
+    Aux,
+    Both,
+}
+
+impl Jaws {
+    /// The jaw joints (q0 base, q4 aux).
+    pub fn joints(self) -> &'static [usize] {
+        match self {
+            Jaws::Base => &[0],
+            Jaws::Aux => &[4],
+            Jaws::Both => &[0, 4],
+        }
     }
 }
 

@@ -536,7 +536,7 @@ impl Control {
         if self.bank.is_none() {
             let opened = match &job.command {
                 Command::Home => true,
-                Command::Release { gripper } => gripper == "both",
+                Command::Release { gripper } => *gripper == tasks::protocol::Jaws::Both,
                 _ => false,
             };
             if opened && end == JobEnd::Finished {
@@ -612,12 +612,8 @@ impl Control {
                 Ok(ok)
             }
             Command::Release { gripper } => {
-                let joints: &[usize] = match gripper.as_str() {
-                    "base" => &[0],
-                    "aux" => &[4],
-                    _ => &[0, 4],
-                };
-                let moves: Vec<JointMove> = joints
+                let moves: Vec<JointMove> = gripper
+                    .joints()
                     .iter()
                     .map(|&j| JointMove::free(j, self.cfg.spec.joints[j].max_mm, 30.0, 300))
                     .collect();

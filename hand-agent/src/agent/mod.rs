@@ -37,7 +37,7 @@ use crate::control::Hand;
 use crate::emulator::EmulatorThread;
 pub use actor::FaultInjection;
 use actor::{ActorConfig, Built, Msg, Out};
-pub use request::{execute_procedure, prepare, Done, ExecError};
+pub use request::{execute_procedure, prepare, Done, ExecError, RequestError};
 pub use tasks::protocol::ProcedureRequest;
 
 /// How long the actor may take to answer a command before the agent calls it stalled.
@@ -219,7 +219,7 @@ fn id_of(bytes: &[u8]) -> String {
 /// Refuses what cannot run before it reaches the hand (nothing changes).
 fn static_check(cfg: &HandConfig, lib: &Library, cmd: &Command) -> Option<String> {
     match cmd {
-        Command::RunProcedure(req) => prepare(cfg, lib, req).err(),
+        Command::RunProcedure(req) => prepare(cfg, lib, req).err().map(|e| e.to_string()),
         Command::Move {
             joint,
             target_mm,
@@ -231,9 +231,6 @@ fn static_check(cfg: &HandConfig, lib: &Library, cmd: &Command) -> Option<String
             .check_move(*joint, *target_mm, *speed_mm_s, *effort)
             .err()
             .map(|e| e.to_string()),
-        Command::Release { gripper } if !["base", "aux", "both"].contains(&gripper.as_str()) => {
-            Some(format!("unknown gripper `{gripper}` (base, aux, both)"))
-        }
         _ => None,
     }
 }

@@ -15,12 +15,43 @@ use crate::procedure::{self, ProcedureError, Progress};
 use crate::sim::world::ObjectWorld;
 use crate::sim::ServoBank;
 
+/// Why a request is refused before anything moves.
+#[derive(Debug, thiserror::Error)]
+pub enum RequestError {
+    #[error("unknown object `{0}`")]
+    UnknownObject(String),
+    #[error("unknown procedure `{0}`")]
+    UnknownProcedure(String),
+    #[error("procedure `{procedure}` has no parameter `{param}`")]
+    NoParam { procedure: String, param: String },
+    #[error("parameter `{param}`: {source}")]
+    BadParam {
+        param: String,
+        #[source]
+        source: tasks::procedure::ParamError,
+    },
+    #[error("object `{object}` lacks parameter `{param}` of procedure `{procedure}`")]
+    MissingParam {
+        object: String,
+        param: String,
+        procedure: String,
+    },
+    #[error("procedure `{0}` is not reversible")]
+    NotReversible(String),
+    #[error("success criterion: {0}")]
+    Criterion(#[from] tasks::object::CriterionError),
+    #[error(transparent)]
+    Precheck(#[from] ProcedureError),
+    #[error("hand holds `{0}`: release it first")]
+    Holds(String),
+}
+
 /// Why a request did not run to its verdict.
 #[derive(Debug, thiserror::Error)]
 pub enum ExecError {
     /// Refused before anything moved.
-    #[error("{0}")]
-    Refused(String),
+    #[error(transparent)]
+    Refused(#[from] RequestError),
     #[error(transparent)]
     Control(#[from] ControlError),
     #[error(transparent)]
@@ -33,6 +64,7 @@ impl ExecError {
         match self {
             ExecError::Control(c) => Some(c),
             ExecError::Procedure(p) => p.control(),
+            ExecError::Refused(RequestError::Precheck(p)) => p.control(),
             ExecError::Refused(_) => None,
         }
     }
@@ -53,13 +85,13 @@ pub fn prepare(
     cfg: &HandConfig,
     lib: &Library,
     req: &ProcedureRequest,
-) -> Result<(ObjectSpec, tasks::procedure::Procedure), String> {
+) -> Result<(ObjectSpec, tasks::procedure::Procedure), RequestError> {
     let mut obj: ObjectSpec = lib
         .objects
         .iter()
         .find(|o| o.name == req.object)
         .cloned()
-        .ok_or_else(|| format!("unknown object `{}`", req.object))?;
+        .ok_or_else(|| RequestError::UnknownObject(req.object.clone()))?;
     let pname = req
         .procedure
         .clone()
@@ -68,35 +100,38 @@ pub fn prepare(
         .procedures
         .get(&pname)
         .cloned()
-        .ok_or_else(|| format!("unknown procedure `{pname}`"))?;
+        .ok_or_else(|| RequestError::UnknownProcedure(pname.clone()))?;
     for (k, v) in &req.params {
-        let kind = proc
-            .params
-            .get(k)
-            .ok_or_else(|| format!("procedure `{pname}` has no parameter `{k}`"))?;
+        let kind = proc.params.get(k).ok_or_else(|| RequestError::NoParam {
+            procedure: pname.clone(),
+            param: k.clone(),
+        })?;
         kind.check(*v, &cfg.spec)
-            .map_err(|m| format!("parameter `{k}`: {m}"))?;
+            .map_err(|source| RequestError::BadParam {
+                param: k.clone(),
+                source,
+            })?;
         obj.params.insert(k.clone(), *v);
     }
     if let Some(k) = proc.params.keys().find(|k| !obj.params.contains_key(*k)) {
-        return Err(format!(
-            "object `{}` lacks parameter `{k}` of procedure `{pname}`",
-            req.object
-        ));
+        return Err(RequestError::MissingParam {
+            object: req.object.clone(),
+            param: k.clone(),
+            procedure: pname,
+        });
     }
     if let Some(cs) = &req.success {
         for c in cs {
-            c.validate(&obj.parts)
-                .map_err(|e| format!("success criterion: {e}"))?;
+            c.validate(&obj.parts)?;
         }
     }
     if req.reverse {
         if !proc.reversible {
-            return Err(format!("procedure `{pname}` is not reversible"));
+            return Err(RequestError::NotReversible(pname));
         }
         obj.operation = Operation::Reverse;
     }
-    procedure::precheck(&proc, &obj, &cfg.spec).map_err(|e| e.to_string())?;
+    procedure::precheck(&proc, &obj, &cfg.spec)?;
     Ok((obj, proc))
 }
 
@@ -110,7 +145,7 @@ pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
     req: &ProcedureRequest,
     observe: &mut dyn FnMut(Progress, &str),
 ) -> Result<Done, ExecError> {
-    let (obj, proc) = prepare(cfg, lib, req).map_err(ExecError::Refused)?;
+    let (obj, proc) = prepare(cfg, lib, req)?;
     let t0 = hand.clock().now();
     if let Some(bank) = bank {
         let (placed, other_held) = {
@@ -123,9 +158,7 @@ pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
         };
         if let Some(held) = other_held {
             // Never let go of one object to take another: that takes an explicit release.
-            return Err(ExecError::Refused(format!(
-                "hand holds `{held}`: release it first"
-            )));
+            return Err(RequestError::Holds(held).into());
         }
         if !placed {
             let s = &cfg.spec;
