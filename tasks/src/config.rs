@@ -94,11 +94,13 @@ impl Source<'_> {
     pub fn toml_error(&self, err: &toml::de::Error) -> ConfigError {
         let span = err.span().unwrap_or(0..0);
         let message = err.message().trim().to_string();
-        // "unknown variant `x`" quotes the value, not the field: take the key on that line.
-        let quoted = if message.starts_with("unknown variant") {
-            None
-        } else {
+        // Only "missing field `x`" and "unknown field `x`" quote the field; other messages quote
+        // a value (`-5`, a variant) or a token: then the key is the one on the error's line.
+        let quoted = if message.starts_with("missing field") || message.starts_with("unknown field")
+        {
             backquoted(&message)
+        } else {
+            None
         };
         let field = quoted
             .or_else(|| self.key_at(span.start))

@@ -146,6 +146,35 @@ impl Expr {
         };
         let node = evalexpr::build_operator_tree::<DefaultNumericTypes>(&text)
             .map_err(|e| src.error(span.clone(), field, format!("bad formula `{text}`: {e}")))?;
+        // A tree can parse and still be no formula ("a +* 2": an operator short of operands, a
+        // string, a tuple): evaluate it once with every name at 1 and refuse anything but a number.
+        let mut ctx = HashMapContext::<DefaultNumericTypes>::new();
+        for n in node.iter_read_variable_identifiers() {
+            let _ = ctx.set_value(n.to_string(), Value::from_float(1.0));
+        }
+        match node.eval_with_context(&ctx) {
+            Ok(Value::Float(_) | Value::Int(_)) => {}
+            Ok(other) => {
+                return Err(src.error(
+                    span,
+                    field,
+                    format!("bad formula `{text}`: it gives {other}, not a number"),
+                ))
+            }
+            Err(e) => {
+                let shape = matches!(
+                    e,
+                    evalexpr::EvalexprError::WrongOperatorArgumentAmount { .. }
+                        | evalexpr::EvalexprError::WrongFunctionArgumentAmount { .. }
+                        | evalexpr::EvalexprError::ExpectedNumber { .. }
+                        | evalexpr::EvalexprError::ExpectedFloat { .. }
+                        | evalexpr::EvalexprError::ExpectedTuple { .. }
+                );
+                if shape {
+                    return Err(src.error(span, field, format!("bad formula `{text}`: {e}")));
+                }
+            }
+        }
         Ok(Expr { text, node, span })
     }
 

@@ -482,13 +482,19 @@ impl ServoBank {
                 }
                 vec![]
             }
-            // REG_WRITE/ACTION/RESET/RECOVERY are acknowledged (unicast) but not emulated.
-            Instruction::Other { id, code, .. } => self
-                .servos
-                .iter()
-                .filter(|s| s.id() == *id && answer(s, *id) && *code != inst::ACTION)
-                .map(|s| s.status(vec![]))
-                .collect(),
+            // REG_WRITE/RESET/RECOVERY are acknowledged (unicast) but not emulated; ACTION is
+            // broadcast (no reply); an instruction code the servo does not know gets silence.
+            Instruction::Other { id, code, .. } => {
+                let known = matches!(*code, inst::REG_WRITE | inst::RECOVERY | inst::RESET);
+                if !known {
+                    self.malformed += 1;
+                }
+                self.servos
+                    .iter()
+                    .filter(|s| known && s.id() == *id && answer(s, *id))
+                    .map(|s| s.status(vec![]))
+                    .collect()
+            }
         }
     }
 }
