@@ -388,6 +388,7 @@ mod tests {
         let (mut bus, _) = sim(Noise {
             corrupt_every: 3,
             garbage_every: 2,
+            ..Default::default()
         });
         let ids: Vec<u8> = (0..7).collect();
         for _ in 0..20 {

@@ -87,6 +87,9 @@ enum Command {
         /// Put garbage bytes before every Nth reply burst.
         #[arg(long, default_value_t = 0)]
         garbage_every: u32,
+        /// Bit-error rate on the line, both ways (e.g. 1e-3).
+        #[arg(long, default_value_t = 0.0)]
+        ber: f64,
     },
     /// Print the hand model: joints, limits, Jacobian, workspace boxes, rack force.
     Model {
@@ -262,18 +265,27 @@ pub fn main() -> ExitCode {
             silent,
             corrupt_every,
             garbage_every,
-        } => emulate(
-            &link,
-            config.as_deref(),
-            &first_ids,
-            &objects,
-            stiffness,
-            &silent,
-            Noise {
-                corrupt_every,
-                garbage_every,
-            },
-        ),
+            ber,
+        } => {
+            if !(ber.is_finite() && (0.0..=0.1).contains(&ber)) {
+                eprintln!("hand-agent: --ber {ber}: must be between 0 and 0.1");
+                return ExitCode::FAILURE;
+            }
+            emulate(
+                &link,
+                config.as_deref(),
+                &first_ids,
+                &objects,
+                stiffness,
+                &silent,
+                Noise {
+                    corrupt_every,
+                    garbage_every,
+                    ber,
+                    seed: 1,
+                },
+            )
+        }
         Command::Model { config } => model(config.as_deref()),
         Command::Campaign {
             which,

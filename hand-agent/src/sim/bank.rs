@@ -272,6 +272,30 @@ pub struct Noise {
     pub corrupt_every: u32,
     /// Every Nth reply burst is preceded by garbage bytes (0: never).
     pub garbage_every: u32,
+    /// Bit-error rate on the line, both ways: each bit of every byte received and sent flips
+    /// with this probability (seeded, reproducible).
+    pub ber: f64,
+    /// Seed of the bit errors.
+    pub seed: u64,
+}
+
+/// Flips each bit of `bytes` with probability `ber` (splitmix64 stream in `state`).
+fn flip_bits(bytes: &mut [u8], ber: f64, state: &mut u64) -> u64 {
+    let mut flipped = 0;
+    for b in bytes.iter_mut() {
+        for bit in 0..8 {
+            *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = *state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            if ((z >> 11) as f64 / (1u64 << 53) as f64) < ber {
+                *b ^= 1 << bit;
+                flipped += 1;
+            }
+        }
+    }
+    flipped
 }
 
 /// Several simulated servos on one bus.
@@ -288,6 +312,9 @@ pub struct ServoBank {
     /// Instructions acted on, and frames dropped as malformed.
     pub handled: u64,
     pub malformed: u64,
+    /// Bits the line noise flipped.
+    pub bits_flipped: u64,
+    noise_state: u64,
 }
 
 impl ServoBank {
@@ -392,6 +419,20 @@ impl ServoBank {
 
     /// Takes received bytes; returns the reply bytes, if any.
     pub fn handle_bytes(&mut self, bytes: &[u8]) -> Vec<u8> {
+        if self.noise.ber > 0.0 {
+            if self.noise_state == 0 {
+                self.noise_state = self.noise.seed ^ 0x5EED;
+            }
+            let mut noisy = bytes.to_vec();
+            self.bits_flipped += flip_bits(&mut noisy, self.noise.ber, &mut self.noise_state);
+            let mut out = self.serve(&noisy);
+            self.bits_flipped += flip_bits(&mut out, self.noise.ber, &mut self.noise_state);
+            return out;
+        }
+        self.serve(bytes)
+    }
+
+    fn serve(&mut self, bytes: &[u8]) -> Vec<u8> {
         self.decoder.push(bytes);
         let mut out = Vec::new();
         while let Some(frame) = self.decoder.next_frame() {
