@@ -9,77 +9,14 @@
 //! `cargo bench -p orchestrator --bench system`; `BENCH_N` sets the round trips (default 2000).
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use tasks::protocol::{self, ToAgent, VERSION};
 
-fn target_bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let mut dir = exe.parent().unwrap().to_path_buf();
-    if dir.file_name().is_some_and(|n| n == "deps") {
-        dir = dir.parent().unwrap().to_path_buf();
-    }
-    if std::env::var_os("SYSTEM_TESTS_NO_BUILD").is_some() && dir.join(name).exists() {
-        return dir.join(name);
-    }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut cmd = Command::new(cargo);
-    cmd.current_dir(&root)
-        .args(["build", "--quiet", "-p", name, "--bin", name]);
-    if dir.file_name().is_some_and(|n| n == "release") {
-        cmd.arg("--release");
-    }
-    assert!(cmd.status().unwrap().success());
-    dir.join(name)
-}
-
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn agent(bin: &Path, hand: &str, port: u16) -> Kill {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let mut c = Command::new(bin)
-        .current_dir(&root)
-        .args([
-            "run",
-            "--hand",
-            hand,
-            "--config",
-            &format!("config/hands/{hand}.toml"),
-            "--listen",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--time-scale",
-            "10",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(c.stdout.take().unwrap()).lines();
-    while let Some(Ok(l)) = lines.next() {
-        if l.contains("ready") {
-            break;
-        }
-    }
-    std::thread::spawn(move || for _ in lines {});
-    Kill(c)
-}
+/// The binaries, free ports and agents come from the shared dev-support crate.
+use system_tests::{agent, bin as target_bin, free_port};
 
 fn rss_kb(pid: u32) -> u64 {
     std::fs::read_to_string(format!("/proc/{pid}/status"))
@@ -112,13 +49,13 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(2000);
-    let hand_agent = target_bin("hand-agent");
+    let _ = target_bin("hand-agent");
     let orch = target_bin("orchestrator");
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
 
     // 1. Round trips.
     let p = free_port();
-    let a = agent(&hand_agent, "left", p);
+    let a = agent("left", p, 10.0);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -206,8 +143,8 @@ fn main() {
 
     // 3. Kill-to-abort.
     let (pl, pr) = (free_port(), free_port());
-    let mut left = agent(&hand_agent, "left", pl);
-    let _right = agent(&hand_agent, "right", pr);
+    let mut left = agent("left", pl, 10.0);
+    let _right = agent("right", pr, 10.0);
     let dep = std::env::temp_dir().join(format!("bench-deploy-{}.toml", std::process::id()));
     std::fs::write(
         &dep,
