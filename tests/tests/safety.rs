@@ -605,3 +605,55 @@ fn completions_on_hardware_are_unverified_never_succeeded() {
     }
     let _ = std::fs::remove_file(&link);
 }
+
+#[test]
+fn after_a_run_the_same_agent_judges_a_new_command_on_its_own_record() {
+    let (pl, pr) = (free_port(), free_port());
+    let _left = agent("left", pl, 10.0);
+    let _right = agent("right", pr, 10.0);
+    let dep = deployment(&[pl, pr]);
+    let runs = temp_path("runs-twice");
+    let (mut orch, lines) = start_run(&dep, &runs);
+    let out = rest(lines);
+    assert!(orch.wait().unwrap().success(), "the run: {out}");
+    // The run pressed the plunger. Now a dispense that never presses it, on the same agent and
+    // the same world (a validation-time simulation cannot see this hand's world).
+    let (rt, sess) = session(pr);
+    let (tx, rx) = std::sync::mpsc::channel();
+    let _sub = rt
+        .block_on(async {
+            sess.declare_subscriber(protocol::hand_event("right"))
+                .callback(move |s| {
+                    if let Ok(e) =
+                        protocol::decode::<tasks::protocol::AgentEvent>(&s.payload().to_bytes())
+                    {
+                        let _ = tx.send(e);
+                    }
+                })
+                .await
+        })
+        .unwrap();
+    let cmd = r#"{"version":1,"id":"again","command":{"kind":"run_procedure","object":"pipette_single","procedure":"pipette_dispense","params":{"press_mm":0.0},"success":[{"part":"plunger","quantity":"min_displacement_mm","max":-9.0,"means":"plunger pressed to the first stop"}]}}"#;
+    let r = ask(&rt, &sess, "right", cmd.into());
+    assert!(r.ok, "{r:?}");
+    let t0 = Instant::now();
+    let verdict = loop {
+        let e = rx.recv_timeout(Duration::from_secs(10)).expect("an event");
+        if e.id.as_deref() != Some("again") {
+            continue;
+        }
+        if let tasks::protocol::Event::Finished {
+            success, reasons, ..
+        } = e.event
+        {
+            break (success, reasons);
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20));
+    };
+    assert_eq!(verdict.0, Some(false), "{verdict:?}");
+    assert!(
+        verdict.1.iter().any(|r| r.contains("min_displacement_mm")),
+        "{verdict:?}"
+    );
+    let _ = std::fs::remove_dir_all(&runs);
+}

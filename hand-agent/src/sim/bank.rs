@@ -243,6 +243,11 @@ impl SimServo {
         }
         for (i, &b) in data.iter().enumerate() {
             let at = a as usize + i;
+            // IDs 254 (broadcast) and 255 (a header byte) cannot be a servo's: a real servo
+            // keeps its ID (found by the fuzzer: a servo at 255 made its replies undecodable).
+            if at == addr::ID as usize && b > 253 {
+                continue;
+            }
             if at < addr::TABLE_SIZE && writable(at) {
                 self.regs[at] = b;
                 if at == addr::TORQUE_ENABLE as usize {
@@ -561,6 +566,26 @@ mod tests {
         let mut d = FrameDecoder::new();
         d.push(bytes);
         std::iter::from_fn(|| d.next_frame()).collect()
+    }
+
+    /// Inputs the fuzzer found (kept in `tests/fuzz-regressions/`): every reply decodes.
+    #[test]
+    fn fuzz_regressions_give_replies_that_decode() {
+        let c = tasks::HandConfig::load(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/hands/left.toml"
+        ))
+        .unwrap();
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fuzz-regressions");
+        for e in std::fs::read_dir(dir).unwrap() {
+            let data = std::fs::read(e.unwrap().path()).unwrap();
+            let mut b = crate::backend::sim_bank(&c, None);
+            let out = b.handle_bytes(&data);
+            let mut d = FrameDecoder::new();
+            d.push(&out);
+            while d.next_frame().is_some() {}
+            assert_eq!(d.stats.bad_checksums, 0);
+        }
     }
 
     #[test]
