@@ -148,7 +148,7 @@ fn the_cap_procedure_runs_in_reverse_to_close() {
     }
     o.success = vec![Criterion {
         part: "cap".into(),
-        quantity: "turns".into(),
+        quantity: tasks::object::Quantity::Turns,
         min: None,
         max: Some(SEATED_TURNS),
         means: "cap seated".into(),
@@ -249,7 +249,7 @@ fn a_tube_opened_then_closed_by_the_same_hand_is_seated_again() {
         params: [("lift_mm".to_string(), 0.0)].into_iter().collect(),
         success: Some(vec![Criterion {
             part: "cap".into(),
-            quantity: "turns".into(),
+            quantity: tasks::object::Quantity::Turns,
             min: None,
             max: Some(SEATED_TURNS),
             means: "cap seated".into(),
@@ -358,7 +358,7 @@ fn criteria_that_cannot_be_judged_are_refused() {
     let lib = tasks::object::Library::load(&dir, &cfg.spec).unwrap();
     let c = |part: &str, quantity: &str, min: Option<f64>, max: Option<f64>| Criterion {
         part: part.into(),
-        quantity: quantity.into(),
+        quantity: serde_json::from_value(serde_json::Value::String(quantity.into())).unwrap(),
         min,
         max,
         means: "t".into(),

@@ -131,20 +131,47 @@ pub enum Mechanism {
     },
 }
 
+/// A world quantity a success criterion reads (shared by the object files and the world).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Quantity {
+    /// Thread: turns out from seated; rotary: turns since the command began.
+    Turns,
+    /// Rotary: depth driven since the command began (turns x depth per rev).
+    DepthMm,
+    DisplacementMm,
+    MaxDisplacementMm,
+    MinDisplacementMm,
+    /// 1 when the part is off its mechanism, else 0.
+    Detached,
+    TravelMm,
+    MaxTravelMm,
+    /// Linear with a pivot arm: the angle the displacement makes.
+    AngleDeg,
+}
+
+impl std::fmt::Display for Quantity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = serde_json::to_value(self).ok();
+        write!(f, "{}", s.as_ref().and_then(|v| v.as_str()).unwrap_or("?"))
+    }
+}
+
 impl Mechanism {
     /// World quantities this mechanism exposes to success criteria.
-    pub fn quantities(&self) -> &'static [&'static str] {
+    pub fn quantities(&self) -> &'static [Quantity] {
+        use Quantity::*;
         match self {
-            Mechanism::Thread { .. } => &["turns", "detached"],
-            Mechanism::Rotary { .. } => &["turns", "depth_mm"],
+            Mechanism::Thread { .. } => &[Turns, Detached],
+            Mechanism::Rotary { .. } => &[Turns, DepthMm],
             Mechanism::Linear { .. } => &[
-                "displacement_mm",
-                "max_displacement_mm",
-                "min_displacement_mm",
-                "detached",
-                "angle_deg",
+                DisplacementMm,
+                MaxDisplacementMm,
+                MinDisplacementMm,
+                Detached,
+                AngleDeg,
             ],
-            Mechanism::Squeeze { .. } => &["travel_mm", "max_travel_mm"],
+            Mechanism::Squeeze { .. } => &[TravelMm, MaxTravelMm],
         }
     }
 }
@@ -177,7 +204,7 @@ fn default_stiffness() -> f64 {
 #[serde(deny_unknown_fields)]
 pub struct Criterion {
     pub part: String,
-    pub quantity: String,
+    pub quantity: Quantity,
     #[serde(default)]
     pub min: Option<f64>,
     #[serde(default)]
@@ -194,8 +221,8 @@ pub enum CriterionError {
     #[error("part `{part}` has no quantity `{quantity}`; it has {has:?}")]
     NoQuantity {
         part: String,
-        quantity: String,
-        has: Vec<&'static str>,
+        quantity: Quantity,
+        has: Vec<Quantity>,
     },
     #[error("criterion on `{0}` has neither `min` nor `max`: it could never fail")]
     NoBound(String),
@@ -212,7 +239,7 @@ impl Criterion {
             .iter()
             .find(|p| p.name == self.part)
             .ok_or_else(|| CriterionError::NoPart(self.part.clone()))?;
-        let mut has: Vec<&'static str> = part
+        let mut has: Vec<Quantity> = part
             .mechanism
             .as_ref()
             .map_or(vec![], |m| m.quantities().to_vec());
@@ -221,12 +248,12 @@ impl Criterion {
             pivot_arm_mm: None, ..
         }) = &part.mechanism
         {
-            has.retain(|q| *q != "angle_deg");
+            has.retain(|q| *q != Quantity::AngleDeg);
         }
-        if !has.contains(&self.quantity.as_str()) {
+        if !has.contains(&self.quantity) {
             return Err(CriterionError::NoQuantity {
                 part: self.part.clone(),
-                quantity: self.quantity.clone(),
+                quantity: self.quantity,
                 has,
             });
         }

@@ -99,6 +99,11 @@ impl Slot {
     }
 }
 
+/// A step commanding slots its primitive does not allow (the message names the slot).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct SlotError(pub String);
+
 /// The eleven entries of the paper's Table II.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -232,11 +237,11 @@ impl Primitive {
     }
 
     /// Checks the slots a step commands: names the first one that is wrong.
-    pub fn check_slots(self, used: &BTreeSet<Slot>) -> Result<(), String> {
+    pub fn check_slots(self, used: &BTreeSet<Slot>) -> Result<(), SlotError> {
         let r = self.slots();
         for s in r.required {
             if !used.contains(s) {
-                return Err(format!("{} needs `{}`", self.key(), s.key()));
+                return Err(SlotError(format!("{} needs `{}`", self.key(), s.key())));
             }
         }
         let extra: Vec<&Slot> = used
@@ -244,14 +249,18 @@ impl Primitive {
             .filter(|s| !r.required.contains(s) && !r.one_of.contains(s))
             .collect();
         if let Some(s) = extra.first() {
-            return Err(format!("{} does not move `{}`", self.key(), s.key()));
+            return Err(SlotError(format!(
+                "{} does not move `{}`",
+                self.key(),
+                s.key()
+            )));
         }
         if !r.one_of.is_empty() && used.iter().filter(|s| r.one_of.contains(s)).count() != 1 {
-            return Err(format!(
+            return Err(SlotError(format!(
                 "{} moves exactly one of {:?}",
                 self.key(),
                 r.one_of.iter().map(|s| s.key()).collect::<Vec<_>>()
-            ));
+            )));
         }
         Ok(())
     }
@@ -391,11 +400,11 @@ mod tests {
         let e = Primitive::DualGrasp
             .check_slots(&set(&[Slot::Jaw]))
             .unwrap_err();
-        assert!(e.contains("other_jaw"), "{e}");
+        assert!(e.0.contains("other_jaw"), "{e}");
         let e = Primitive::VerticalOpenClose
             .check_slots(&set(&[Slot::Separation, Slot::A]))
             .unwrap_err();
-        assert!(e.contains("`a`"), "{e}");
+        assert!(e.0.contains("`a`"), "{e}");
         assert!(Primitive::PointPushPull
             .check_slots(&set(&[Slot::A, Slot::B]))
             .is_err());

@@ -50,6 +50,11 @@ pub enum ParamKind {
     Number,
 }
 
+/// A formula that could not be evaluated (the message names the formula).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct EvalError(pub String);
+
 /// A parameter value outside its kind's range (the message names the range).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{0}")]
@@ -187,21 +192,23 @@ impl Expr {
     }
 
     /// Evaluates against `scope` (derived values must already be in it).
-    pub fn eval(&self, scope: &Scope) -> Result<f64, String> {
+    pub fn eval(&self, scope: &Scope) -> Result<f64, EvalError> {
         let mut ctx = HashMapContext::<DefaultNumericTypes>::new();
         for (k, v) in &scope.values {
             ctx.set_value(k.clone(), Value::from_float(*v))
-                .map_err(|e| e.to_string())?;
+                .map_err(|e| EvalError(e.to_string()))?;
         }
         let v = self
             .node
             .eval_with_context(&ctx)
-            .map_err(|e| format!("`{}`: {e}", self.text))?;
-        let x = v.as_number().map_err(|e| format!("`{}`: {e}", self.text))?;
+            .map_err(|e| EvalError(format!("`{}`: {e}", self.text)))?;
+        let x = v
+            .as_number()
+            .map_err(|e| EvalError(format!("`{}`: {e}", self.text)))?;
         if x.is_finite() {
             Ok(x)
         } else {
-            Err(format!("`{}` is not finite ({x})", self.text))
+            Err(EvalError(format!("`{}` is not finite ({x})", self.text)))
         }
     }
 }
@@ -518,7 +525,7 @@ impl Loader<'_> {
         }
         primitive
             .check_slots(&used)
-            .map_err(|m| err(self, "primitive", m))?;
+            .map_err(|m| err(self, "primitive", m.to_string()))?;
         let seconds = match table.get("seconds") {
             Some(v) if primitive == Primitive::StaticHold => Some(self.expr(&span, v, "seconds")?),
             Some(_) => {

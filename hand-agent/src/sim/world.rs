@@ -13,7 +13,7 @@
 //! sweeping, only contact when the jaw closes on the part its band overlaps.
 
 use serde::Serialize;
-use tasks::object::{Criterion, Mechanism, ObjectSpec};
+use tasks::object::{Criterion, Mechanism, ObjectSpec, Quantity};
 use tasks::JOINT_COUNT;
 
 use super::physics::{Barrier, Load};
@@ -672,7 +672,7 @@ impl ObjectWorld {
     }
 
     /// A world quantity of a part, by the name success criteria use.
-    pub fn quantity(&self, part: &str, q: &str) -> Option<f64> {
+    pub fn quantity(&self, part: &str, q: Quantity) -> Option<f64> {
         let i = self.spec.parts.iter().position(|p| p.name == part)?;
         let s = &self.parts[i];
         let rotary = matches!(self.spec.parts[i].mechanism, Some(Mechanism::Rotary { .. }));
@@ -682,27 +682,26 @@ impl ObjectWorld {
             s.turns
         };
         Some(match q {
-            "turns" => turns,
-            "depth_mm" => match self.spec.parts[i].mechanism {
+            Quantity::Turns => turns,
+            Quantity::DepthMm => match self.spec.parts[i].mechanism {
                 Some(Mechanism::Rotary {
                     depth_per_rev_mm, ..
                 }) => turns * depth_per_rev_mm,
                 _ => return None,
             },
-            "displacement_mm" => s.disp_mm,
-            "max_displacement_mm" => s.max_disp_mm,
-            "min_displacement_mm" => s.min_disp_mm,
-            "detached" => f64::from(u8::from(s.detached)),
-            "travel_mm" => s.travel_mm,
-            "max_travel_mm" => s.max_travel_mm,
-            "angle_deg" => match self.spec.parts[i].mechanism {
+            Quantity::DisplacementMm => s.disp_mm,
+            Quantity::MaxDisplacementMm => s.max_disp_mm,
+            Quantity::MinDisplacementMm => s.min_disp_mm,
+            Quantity::Detached => f64::from(u8::from(s.detached)),
+            Quantity::TravelMm => s.travel_mm,
+            Quantity::MaxTravelMm => s.max_travel_mm,
+            Quantity::AngleDeg => match self.spec.parts[i].mechanism {
                 Some(Mechanism::Linear {
                     pivot_arm_mm: Some(l),
                     ..
                 }) => (s.disp_mm / l).clamp(-1.0, 1.0).asin().to_degrees(),
                 _ => return None,
             },
-            _ => return None,
         })
     }
 
@@ -767,7 +766,7 @@ impl ObjectWorld {
         if let Err(e) = c.validate(&self.spec.parts) {
             return Some(format!("cannot be judged: {e}"));
         }
-        let Some(v) = self.quantity(&c.part, &c.quantity) else {
+        let Some(v) = self.quantity(&c.part, c.quantity) else {
             return Some(format!(
                 "cannot be judged: the world has no `{}` of `{}`",
                 c.quantity, c.part
