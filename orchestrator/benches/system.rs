@@ -67,6 +67,8 @@ fn main() {
             .unwrap();
         c.insert_json5("scouting/multicast/enabled", "false")
             .unwrap();
+        c.insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]")
+            .unwrap();
         let s = zenoh::open(c).await.unwrap();
         tokio::time::sleep(Duration::from_millis(500)).await;
         let msg = ToAgent {

@@ -170,6 +170,8 @@ pub fn session(port: u16) -> (tokio::runtime::Runtime, zenoh::Session) {
             .unwrap();
         c.insert_json5("scouting/multicast/enabled", "false")
             .unwrap();
+        c.insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]")
+            .unwrap();
         zenoh::open(c).await.unwrap()
     });
     (rt, s)

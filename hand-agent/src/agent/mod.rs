@@ -88,16 +88,16 @@ impl ZenohOptions {
                 .map_err(|e| anyhow::anyhow!("zenoh config `{k}` = {v}: {e}"))
         };
         set(&mut c, "mode", serde_json::to_string(&self.mode)?)?;
-        // With no endpoint given, zenoh's default (any free port) is kept, so peers that learn
-        // of this one by gossip (e.g. `orchestrator pause` reaching a running orchestrator
-        // through the agents) can connect to it.
-        if !self.listen.is_empty() {
-            set(
-                &mut c,
-                "listen/endpoints",
-                serde_json::to_string(&self.listen)?,
-            )?;
-        }
+        // With no endpoint given, listen on a free loopback port (not on every interface), so
+        // local peers that learn of this one by gossip (e.g. `orchestrator pause` reaching a
+        // running orchestrator through the agents) can connect to it. A deployment across
+        // computers gives the orchestrator's `listen` explicitly.
+        let listen = if self.listen.is_empty() {
+            vec!["tcp/127.0.0.1:0".to_string()]
+        } else {
+            self.listen.clone()
+        };
+        set(&mut c, "listen/endpoints", serde_json::to_string(&listen)?)?;
         set(
             &mut c,
             "connect/endpoints",
