@@ -799,12 +799,17 @@ pub async fn execute(
         if sched.outcome().is_some() {
             break;
         }
+        // Wake at least every 50 ms, so a gap longer than the deadman between two wakes can only
+        // mean this process was frozen (or starved): then the agents have stopped, and whatever
+        // woke the loop must not dispatch anything.
         let deadline = sched.next_deadline();
         let sleep_for = deadline
             .map(|d| d.saturating_sub(wall0.elapsed()))
-            .unwrap_or(Duration::from_secs(3600));
+            .unwrap_or(Duration::from_secs(3600))
+            .min(Duration::from_millis(50));
+        let waiting = Instant::now();
         let input = tokio::select! {
-            done = running.join_next_with_id() => match done {
+            done = running.join_next_with_id(), if !running.is_empty() => match done {
                 Some(Ok((_, (_, _, Err(why))))) if why.starts_with("stopped: e-stop: ") => {
                     // The agent saw the e-stop first: the run is aborted, as for any e-stop.
                     Input::EStop(why.trim_start_matches("stopped: e-stop: ").to_string())
@@ -819,17 +824,22 @@ pub async fn execute(
                         .unwrap_or_else(|| "a panic".into());
                     Input::Panicked { node, attempt, message }
                 }
-                None => {
-                    // Nothing running and nothing dispatched: wait for outside input.
-                    match out_rx.recv().await {
-                        Some(o) => outside_input(o, &exec),
-                        None => Input::Abort("internal channels closed".into()),
-                    }
-                }
+                None => Input::Tick,
             },
             Some(o) = out_rx.recv() => outside_input(o, &exec),
             _ = tokio::time::sleep(sleep_for) => Input::Tick,
         };
+        let gap = waiting.elapsed();
+        if gap > opts.deadman {
+            let why = format!(
+                "this orchestrator was not running for {} ms (frozen?), longer than the agents' \
+                 deadman ({} ms): they have stopped; the run cannot go on",
+                gap.as_millis(),
+                opts.deadman.as_millis()
+            );
+            outputs = sched.handle(Input::Abort(why), wall0.elapsed());
+            continue;
+        }
         // A run succeeds only if every agent of it is still there at its end.
         if let Input::Finished {
             node,

@@ -107,8 +107,16 @@ fn a_frozen_orchestrator_is_caught_by_the_deadman_and_nothing_resumes() {
             frozen.elapsed()
         );
     }
-    // Heartbeats come back: nothing resumes.
+    // Heartbeats come back: nothing resumes, not even for a moment.
+    while sl.rx.try_recv().is_ok() {}
+    while sr.rx.try_recv().is_ok() {}
     kill(Pid::from_raw(orch.id() as i32), Signal::SIGCONT).unwrap();
+    for (hand, sub) in [("left", &sl), ("right", &sr)] {
+        let ran = until(sub, Duration::from_millis(1500), |s| {
+            s.activity == Activity::Running
+        });
+        assert!(ran.is_none(), "{hand} ran again after SIGCONT: {ran:?}");
+    }
     let out = rest(lines);
     let status = orch.wait().unwrap();
     assert!(!status.success(), "{out}");
