@@ -51,8 +51,10 @@ impl Frame {
         }
     }
 
-    /// Most parameter bytes one frame can carry (the length byte counts them plus 2).
-    pub const MAX_PARAMS: usize = 253;
+    /// Most parameter bytes one frame carries: the decoder accepts lengths up to [`MAX_LEN`]
+    /// (the length byte counts the parameters plus 2). Found by the fuzzer: a 253-byte reply
+    /// (length byte 0xFF) could not be decoded.
+    pub const MAX_PARAMS: usize = MAX_LEN as usize - 2;
 
     /// Wire bytes of this frame. Parameters beyond [`Frame::MAX_PARAMS`] cannot be sent and are
     /// cut (callers check first: the emulator stays silent instead of answering such a read).
