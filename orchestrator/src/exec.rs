@@ -93,6 +93,38 @@ impl Summary {
 
 type Routes = Arc<Mutex<HashMap<String, mpsc::UnboundedSender<AgentEvent>>>>;
 
+/// Why a command got no usable reply.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum CommandError {
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("agent `{hand}` did not answer within {timeout_s:.1} s")]
+    NoReply { hand: String, timeout_s: f64 },
+    #[error("agent `{hand}` replied with an error: {message}")]
+    ErrorReply { hand: String, message: String },
+    #[error("agent `{hand}`: {source}")]
+    Decode {
+        hand: String,
+        #[source]
+        source: protocol::WireError,
+    },
+}
+
+/// Why the agents of a run could not be had.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum DiscoveryError {
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("agent(s) not found after {timeout_s:.1} s: {missing}")]
+    NotFound { timeout_s: f64, missing: String },
+    #[error("agent `{hand}` not ready after {timeout_s:.1} s: {why}")]
+    NotReady {
+        hand: String,
+        timeout_s: f64,
+        why: String,
+    },
+}
+
 fn hands_of(p: &Protocol) -> BTreeSet<String> {
     p.nodes
         .iter()
@@ -113,7 +145,7 @@ pub async fn discover(
     session: &Session,
     hands: &BTreeSet<String>,
     timeout: Duration,
-) -> Result<(), String> {
+) -> Result<(), DiscoveryError> {
     let t0 = Instant::now();
     let mut missing: BTreeSet<String> = hands.clone();
     while !missing.is_empty() {
@@ -122,7 +154,7 @@ pub async fn discover(
             .get(protocol::ALL_HANDS_ALIVE)
             .timeout(Duration::from_millis(300))
             .await
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| DiscoveryError::Zenoh(e.to_string()))?;
         while let Ok(r) = replies.recv_async().await {
             if let Ok(s) = r.result() {
                 let k = s.key_expr().as_str();
@@ -133,11 +165,10 @@ pub async fn discover(
             break;
         }
         if t0.elapsed() > timeout {
-            return Err(format!(
-                "agent(s) not found after {:.1} s: {}",
-                timeout.as_secs_f64(),
-                missing.into_iter().collect::<Vec<_>>().join(", ")
-            ));
+            return Err(DiscoveryError::NotFound {
+                timeout_s: timeout.as_secs_f64(),
+                missing: missing.into_iter().collect::<Vec<_>>().join(", "),
+            });
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
@@ -153,7 +184,7 @@ pub async fn wait_ready(
     t0: Instant,
     timeout: Duration,
     live: bool,
-) -> Result<(), String> {
+) -> Result<(), DiscoveryError> {
     let mut said: BTreeMap<String, String> = BTreeMap::new();
     for h in hands {
         loop {
@@ -170,13 +201,14 @@ pub async fn wait_ready(
                     Some(s) => s.activity.to_string(),
                     None => r.error.unwrap_or_else(|| "no state".into()),
                 },
-                Err(e) => e,
+                Err(e) => e.to_string(),
             };
             if t0.elapsed() > timeout {
-                return Err(format!(
-                    "agent `{h}` not ready after {:.1} s: {why}",
-                    timeout.as_secs_f64()
-                ));
+                return Err(DiscoveryError::NotReady {
+                    hand: h.clone(),
+                    timeout_s: timeout.as_secs_f64(),
+                    why,
+                });
             }
             if live && said.get(h) != Some(&why) {
                 println!("waiting for agent `{h}` ({why}) ...");
@@ -194,27 +226,30 @@ pub async fn command(
     hand: &str,
     msg: &ToAgent,
     timeout: Duration,
-) -> Result<FromAgent, String> {
+) -> Result<FromAgent, CommandError> {
     let replies = session
         .get(protocol::hand_cmd(hand))
         .payload(protocol::encode(msg))
         .timeout(timeout)
         .await
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| CommandError::Zenoh(e.to_string()))?;
     match replies.recv_async().await {
         Ok(r) => match r.result() {
-            Ok(s) => {
-                protocol::decode::<FromAgent>(&s.payload().to_bytes()).map_err(|e| e.to_string())
-            }
-            Err(e) => Err(format!(
-                "agent `{hand}` replied with an error: {}",
-                e.payload().try_to_string().unwrap_or_default()
-            )),
+            Ok(s) => protocol::decode::<FromAgent>(&s.payload().to_bytes()).map_err(|source| {
+                CommandError::Decode {
+                    hand: hand.into(),
+                    source,
+                }
+            }),
+            Err(e) => Err(CommandError::ErrorReply {
+                hand: hand.into(),
+                message: e.payload().try_to_string().unwrap_or_default().to_string(),
+            }),
         },
-        Err(_) => Err(format!(
-            "agent `{hand}` did not answer within {:.1} s",
-            timeout.as_secs_f64()
-        )),
+        Err(_) => Err(CommandError::NoReply {
+            hand: hand.into(),
+            timeout_s: timeout.as_secs_f64(),
+        }),
     }
 }
 
@@ -342,7 +377,9 @@ impl Exec {
             "command",
             &serde_json::json!({"hand": hand, "message": msg}),
         );
-        let reply = command(&self.session, hand, &msg, Duration::from_secs(5)).await?;
+        let reply = command(&self.session, hand, &msg, Duration::from_secs(5))
+            .await
+            .map_err(|e| e.to_string())?;
         self.record.log("reply", &reply);
         if !reply.ok {
             return Err(format!(
@@ -395,7 +432,7 @@ impl Exec {
         while let Some(Ok((h, r))) = js.join_next().await {
             let (ok, error) = match &r {
                 Ok(f) => (f.ok, f.error.clone()),
-                Err(e) => (false, Some(e.clone())),
+                Err(e) => (false, Some(e.to_string())),
             };
             self.record.log(
                 &format!("{what}_sent"),
@@ -635,7 +672,7 @@ pub async fn execute(
     if fail.is_none() {
         let t0 = Instant::now();
         if let Err(e) = discover(session, &hands, opts.discovery_timeout).await {
-            fail = Some(e);
+            fail = Some(e.to_string());
         } else if let Err(e) = wait_ready(
             session,
             &hands,
@@ -646,7 +683,7 @@ pub async fn execute(
         )
         .await
         {
-            fail = Some(e);
+            fail = Some(e.to_string());
         }
     }
     let arms: BTreeMap<String, SimArm> = emb
