@@ -180,11 +180,20 @@ pub fn session(port: u16) -> (tokio::runtime::Runtime, zenoh::Session) {
 /// Starts `orchestrator run` of the bimanual transfer on the deployment; returns the child and
 /// its stdout lines.
 pub fn start_run(dep: &Path, runs: &Path) -> (std::process::Child, Lines) {
+    start_protocol(
+        &repo().join("config/protocols/bimanual-transfer.toml"),
+        dep,
+        runs,
+    )
+}
+
+/// Starts `orchestrator run` of a protocol file on the humanoid and the deployment.
+pub fn start_protocol(protocol: &Path, dep: &Path, runs: &Path) -> (std::process::Child, Lines) {
     let mut orch = Command::new(bin("orchestrator"))
         .current_dir(repo())
+        .arg("run")
+        .arg(protocol)
         .args([
-            "run",
-            "config/protocols/bimanual-transfer.toml",
             "--embodiment",
             "config/embodiments/humanoid.toml",
             "--deployment",
@@ -198,6 +207,18 @@ pub fn start_run(dep: &Path, runs: &Path) -> (std::process::Child, Lines) {
         .unwrap();
     let lines = BufReader::new(orch.stdout.take().unwrap()).lines();
     (orch, lines)
+}
+
+/// Runs an `orchestrator` command against a deployment (`orchestrator ARGS --deployment D`).
+pub fn orchestrator_on(dep: &Path, args: &[&str]) -> std::process::Output {
+    Command::new(bin("orchestrator"))
+        .args(args)
+        .arg("--deployment")
+        .arg(dep)
+        .arg("--config-dir")
+        .arg(repo().join("config"))
+        .output()
+        .unwrap()
 }
 
 pub type Lines = std::io::Lines<BufReader<std::process::ChildStdout>>;

@@ -5,15 +5,14 @@
 //! withdraws the agent's token and exits non-zero; an agent restarted while its jaw squeezes an
 //! object does not home and keeps the grasp; an agent still homing answers `busy: homing`.
 
-use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use system_tests::{
-    agent, agent_with, ask, bin, deployment, emulator, free_port, repo, session, start_run,
-    temp_path, wait_for, Lines, Proc,
+    agent, agent_with, ask, bin, deployment, emulator, free_port, orchestrator_on, repo, session,
+    start_protocol, start_run, temp_path, wait_for, Lines, Proc,
 };
 use tasks::protocol::{self, Activity, AgentState};
 
@@ -147,13 +146,7 @@ fn an_estop_latches_every_agent_until_a_reset_after_it_went_quiet() {
     let runs = temp_path("runs-estop");
     let (mut orch, mut lines) = start_run(&dep, &runs);
     wait_for(&mut lines, "start  prepare_pipette");
-    let estop = Command::new(bin("orchestrator"))
-        .args(["estop", "--reason", "test button", "--deployment"])
-        .arg(&dep)
-        .arg("--config-dir")
-        .arg(repo().join("config"))
-        .output()
-        .unwrap();
+    let estop = orchestrator_on(&dep, &["estop", "--reason", "test button"]);
     assert!(estop.status.success(), "{estop:?}");
     for (hand, sub) in [("left", &sl), ("right", &sr)] {
         let st = until(sub, Duration::from_secs(3), |s| {
@@ -171,15 +164,7 @@ fn an_estop_latches_every_agent_until_a_reset_after_it_went_quiet() {
         !r.ok && r.error.as_deref().unwrap().contains("latched"),
         "{r:?}"
     );
-    let reset = |hand: &str| {
-        Command::new(bin("orchestrator"))
-            .args(["reset", "--hand", hand, "--deployment"])
-            .arg(&dep)
-            .arg("--config-dir")
-            .arg(repo().join("config"))
-            .output()
-            .unwrap()
-    };
+    let reset = |hand: &str| orchestrator_on(&dep, &["reset", "--hand", hand]);
     // Right after the e-stop: still being published, refused.
     let o = reset("left");
     assert!(!o.status.success());
@@ -212,13 +197,7 @@ fn pause_holds_the_hands_and_resume_finishes_the_run() {
     let run = run_id(&mut lines);
     wait_for(&mut lines, "start  prepare_pipette");
     let ctl = |what: &str| {
-        let o = Command::new(bin("orchestrator"))
-            .args([what, &run, "--deployment"])
-            .arg(&dep)
-            .arg("--config-dir")
-            .arg(repo().join("config"))
-            .output()
-            .unwrap();
+        let o = orchestrator_on(&dep, &[what, &run]);
         assert!(o.status.success(), "{o:?}");
     };
     ctl("pause");
@@ -413,32 +392,6 @@ fn an_agent_restarted_while_squeezing_does_not_home_and_keeps_the_grasp() {
     let _ = std::fs::remove_file(&link);
 }
 
-/// Starts `orchestrator run` of a protocol file on the deployment.
-fn start_protocol(
-    protocol: &std::path::Path,
-    dep: &std::path::Path,
-    runs: &std::path::Path,
-) -> (std::process::Child, Lines) {
-    let mut orch = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .arg("run")
-        .arg(protocol)
-        .args([
-            "--embodiment",
-            "config/embodiments/humanoid.toml",
-            "--deployment",
-        ])
-        .arg(dep)
-        .arg("--runs-dir")
-        .arg(runs)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let lines = BufReader::new(orch.stdout.take().unwrap()).lines();
-    (orch, lines)
-}
-
 #[test]
 fn a_node_past_its_deadline_aborts_the_run_and_the_record_says_why() {
     let (pl, pr) = (free_port(), free_port());
@@ -499,13 +452,7 @@ fn abort_from_the_cli_stops_everything_and_keeps_the_grasps() {
     let (mut orch, mut lines) = start_run(&dep, &runs);
     let run = run_id(&mut lines);
     wait_for(&mut lines, "knob_radius");
-    let o = Command::new(bin("orchestrator"))
-        .args(["abort", &run, "--reason", "test", "--deployment"])
-        .arg(&dep)
-        .arg("--config-dir")
-        .arg(repo().join("config"))
-        .output()
-        .unwrap();
+    let o = orchestrator_on(&dep, &["abort", &run, "--reason", "test"]);
     assert!(o.status.success(), "{o:?}");
     let out = rest(lines);
     assert!(!orch.wait().unwrap().success());
