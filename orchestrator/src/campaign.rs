@@ -287,7 +287,7 @@ pub fn r2(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Resu
                     }
                     break;
                 }
-                prev_age = s.heartbeat_age_ms;
+                prev_age = s.heartbeat_age_ms.or(prev_age);
             }
         }
         let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGCONT);
