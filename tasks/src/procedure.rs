@@ -309,9 +309,14 @@ impl Loader<'_> {
     fn region(&self, within: &Range<usize>) -> Range<usize> {
         let text = self.src.text;
         let start = within.start.min(text.len());
-        let end = text[start + 1.min(text.len() - start)..]
+        // The first char boundary after `start` (found by the fuzzer: a file starting with a
+        // byte-order mark put `start + 1` inside a character).
+        let from = (start + 1..=text.len())
+            .find(|&i| text.is_char_boundary(i))
+            .unwrap_or(text.len());
+        let end = text[from..]
             .find("\n[[step]]")
-            .map_or(text.len(), |i| start + 1 + i);
+            .map_or(text.len(), |i| from + i);
         start..end.max(within.end.min(text.len()))
     }
 
