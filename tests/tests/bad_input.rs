@@ -12,17 +12,26 @@ use std::time::{Duration, Instant};
 use system_tests::{agent_with, ask, bin, emulator, free_port, repo, session, temp_path};
 use tasks::protocol::{self, AgentState};
 
+/// The hand and library the object files are checked against (loaded once).
+fn context() -> &'static (tasks::HandConfig, tasks::object::Library) {
+    static C: std::sync::OnceLock<(tasks::HandConfig, tasks::object::Library)> =
+        std::sync::OnceLock::new();
+    C.get_or_init(|| {
+        let dir = repo().join("config");
+        let hand = tasks::HandConfig::load(dir.join("hands/left.toml")).unwrap();
+        let lib = tasks::object::Library::load(&dir, &hand.spec).unwrap();
+        (hand, lib)
+    })
+}
+
 /// Parses one bad file with the parser of its folder; the error's text.
 fn refusal(kind: &str, file: &Path) -> String {
     let dir = repo().join("config");
-    let hand = tasks::HandConfig::load(dir.join("hands/left.toml")).unwrap();
+    let (hand, lib) = context();
     let r = match kind {
         "hands" => tasks::HandConfig::load(file).map(|_| ()),
         "procedures" => tasks::procedure::Procedure::load(file).map(|_| ()),
-        "objects" => {
-            let lib = tasks::object::Library::load(&dir, &hand.spec).unwrap();
-            tasks::object::ObjectSpec::load(file, &lib.procedures, &hand.spec).map(|_| ())
-        }
+        "objects" => tasks::object::ObjectSpec::load(file, &lib.procedures, &hand.spec).map(|_| ()),
         "deployments" => tasks::deploy::Deployment::load(file, &dir).map(|_| ()),
         other => panic!("no parser for `{other}`"),
     };
