@@ -280,21 +280,25 @@ fn a_second_command_is_judged_on_its_own_record_not_the_first_ones() {
     )));
     let mut hand = hand_agent::backend::connect_sim(&cfg, bank.clone()).unwrap();
     hand.home().unwrap();
+    // The pipette's own criteria on one part (as the protocol's nodes use them).
+    let criteria = |part: &str| -> Vec<tasks::object::Criterion> {
+        let pipette = lib
+            .objects
+            .iter()
+            .find(|o| o.name == "pipette_single")
+            .unwrap();
+        pipette
+            .success
+            .iter()
+            .filter(|c| c.part == part)
+            .cloned()
+            .collect()
+    };
     let dispense = |press: Option<f64>| {
         let mut req = ProcedureRequest {
             object: "pipette_single".into(),
             procedure: Some("pipette_dispense".into()),
-            success: Some(
-                lib.objects
-                    .iter()
-                    .find(|o| o.name == "pipette_single")
-                    .unwrap()
-                    .success
-                    .iter()
-                    .filter(|c| c.part == "plunger")
-                    .cloned()
-                    .collect(),
-            ),
+            success: Some(criteria("plunger")),
             ..Default::default()
         };
         if let Some(p) = press {
@@ -305,17 +309,7 @@ fn a_second_command_is_judged_on_its_own_record_not_the_first_ones() {
     let prepare = ProcedureRequest {
         object: "pipette_single".into(),
         procedure: Some("pipette_prepare".into()),
-        success: Some(
-            lib.objects
-                .iter()
-                .find(|o| o.name == "pipette_single")
-                .unwrap()
-                .success
-                .iter()
-                .filter(|c| c.part == "knob")
-                .cloned()
-                .collect(),
-        ),
+        success: Some(criteria("knob")),
         ..Default::default()
     };
     let mut none = |_: hand_agent::procedure::Progress, _: &str| {};
