@@ -139,6 +139,24 @@ pub fn agent_with(hand: &str, port: u16, scale: f64, extra: &[&str]) -> Proc {
     Proc(child)
 }
 
+/// Two simulated hand agents, `left` and `right`, at 10x on free loopback ports; killed on drop.
+pub struct Cell {
+    pub agents: [Proc; 2],
+    pub ports: [u16; 2],
+}
+
+/// Starts [`Cell`]'s two agents and waits until both are ready.
+pub fn two_agents() -> Cell {
+    let ports = [free_port(), free_port()];
+    Cell {
+        agents: [
+            agent("left", ports[0], 10.0),
+            agent("right", ports[1], 10.0),
+        ],
+        ports,
+    }
+}
+
 /// A deployment file for agents on these loopback ports (time scale 10).
 pub fn deployment(ports: &[u16]) -> std::path::PathBuf {
     let f = temp_path(&format!("deploy-{}.toml", ports[0]));

@@ -9,7 +9,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use system_tests::{
-    agent, ask, bin, deployment, free_port, repo, session, start_run, temp_path, wait_for, Proc,
+    agent, ask, bin, deployment, free_port, repo, session, start_run, temp_path, two_agents,
+    wait_for, Proc,
 };
 use tasks::protocol::{self, Activity, AgentState, FromAgent};
 
@@ -366,9 +367,8 @@ fn an_agent_from_a_deployment_refuses_unauthenticated_and_impossible_commands() 
 
 #[test]
 fn an_agent_whose_orchestrator_disappears_stops_and_keeps_its_grasp() {
-    let (pl, pr) = (free_port(), free_port());
-    let _left = agent("left", pl, 10.0);
-    let _right = agent("right", pr, 10.0);
+    let cell = two_agents();
+    let [pl, pr] = cell.ports;
     let (rt, sess) = session(pr);
     let states = rt
         .block_on(async { sess.declare_subscriber(protocol::hand_state("right")).await })

@@ -12,7 +12,7 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use system_tests::{
     agent, agent_with, ask, bin, deployment, emulator, free_port, orchestrator_on, repo, session,
-    start_protocol, start_run, temp_path, wait_for, Lines, Proc,
+    start_protocol, start_run, temp_path, two_agents, wait_for, Lines, Proc,
 };
 use tasks::protocol::{self, Activity, AgentState};
 
@@ -82,9 +82,8 @@ fn run_id(lines: &mut Lines) -> String {
 
 #[test]
 fn a_frozen_orchestrator_is_caught_by_the_deadman_and_nothing_resumes() {
-    let (pl, pr) = (free_port(), free_port());
-    let _left = agent("left", pl, 10.0);
-    let _right = agent("right", pr, 10.0);
+    let cell = two_agents();
+    let [pl, pr] = cell.ports;
     let (rt, sess) = session(pr);
     let (sl, sr) = (states(&rt, &sess, "left"), states(&rt, &sess, "right"));
     let dep = deployment(&[pl, pr]);
@@ -137,9 +136,8 @@ fn a_frozen_orchestrator_is_caught_by_the_deadman_and_nothing_resumes() {
 
 #[test]
 fn an_estop_latches_every_agent_until_a_reset_after_it_went_quiet() {
-    let (pl, pr) = (free_port(), free_port());
-    let _left = agent("left", pl, 10.0);
-    let _right = agent("right", pr, 10.0);
+    let cell = two_agents();
+    let [pl, pr] = cell.ports;
     let (rt, sess) = session(pl);
     let (sl, sr) = (states(&rt, &sess, "left"), states(&rt, &sess, "right"));
     let dep = deployment(&[pl, pr]);
@@ -186,9 +184,8 @@ fn an_estop_latches_every_agent_until_a_reset_after_it_went_quiet() {
 
 #[test]
 fn pause_holds_the_hands_and_resume_finishes_the_run() {
-    let (pl, pr) = (free_port(), free_port());
-    let _left = agent("left", pl, 10.0);
-    let _right = agent("right", pr, 10.0);
+    let cell = two_agents();
+    let [pl, pr] = cell.ports;
     let (rt, sess) = session(pr);
     let sr = states(&rt, &sess, "right");
     let dep = deployment(&[pl, pr]);
@@ -394,9 +391,8 @@ fn an_agent_restarted_while_squeezing_does_not_home_and_keeps_the_grasp() {
 
 #[test]
 fn a_node_past_its_deadline_aborts_the_run_and_the_record_says_why() {
-    let (pl, pr) = (free_port(), free_port());
-    let _left = agent("left", pl, 10.0);
-    let _right = agent("right", pr, 10.0);
+    let cell = two_agents();
+    let [pl, pr] = cell.ports;
     let (rt, sess) = session(pl);
     let sl = states(&rt, &sess, "left");
     // open_tube takes 8.6 s of robot time and grasps the tube after about 2.6 s: give it 4.5 s.
@@ -442,9 +438,8 @@ fn a_node_past_its_deadline_aborts_the_run_and_the_record_says_why() {
 
 #[test]
 fn abort_from_the_cli_stops_everything_and_keeps_the_grasps() {
-    let (pl, pr) = (free_port(), free_port());
-    let _left = agent("left", pl, 10.0);
-    let _right = agent("right", pr, 10.0);
+    let cell = two_agents();
+    let [pl, pr] = cell.ports;
     let (rt, sess) = session(pr);
     let sr = states(&rt, &sess, "right");
     let dep = deployment(&[pl, pr]);
@@ -563,9 +558,8 @@ fn completions_on_hardware_are_unverified_never_succeeded() {
 
 #[test]
 fn after_a_run_the_same_agent_judges_a_new_command_on_its_own_record() {
-    let (pl, pr) = (free_port(), free_port());
-    let _left = agent("left", pl, 10.0);
-    let _right = agent("right", pr, 10.0);
+    let cell = two_agents();
+    let [pl, pr] = cell.ports;
     let dep = deployment(&[pl, pr]);
     let runs = temp_path("runs-twice");
     let (mut orch, lines) = start_run(&dep, &runs);
