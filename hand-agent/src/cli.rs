@@ -351,13 +351,15 @@ pub fn main() -> ExitCode {
                         hand_agent::agent::Backend::Serial(p.clone())
                     }
                 };
-                if opts.zenoh.listen.is_empty() {
-                    opts.zenoh.listen = e.listen.clone();
+                let mut z = hand_agent::net::options_for(
+                    &dep,
+                    &tasks::deploy::Role::Agent(hand.clone()),
+                )?;
+                if !opts.zenoh.listen.is_empty() {
+                    z.listen = opts.zenoh.listen.clone();
                 }
-                opts.zenoh.mode = dep.zenoh.mode.clone();
-                opts.zenoh.multicast = dep.zenoh.multicast;
+                opts.zenoh = z;
                 opts.time_scale = dep.time_scale;
-                opts.zenoh.lease_ms = dep.lease_ms;
                 if deadman_ms.is_none() {
                     opts.deadman_ms = dep.deadman_ms;
                 }

@@ -10,7 +10,8 @@
 //! - [`backend`]: building a connected hand from a config (simulated or serial);
 //! - [`procedure`]: running a procedure file's primitives on a hand;
 //! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
-//! - [`agent`]: the hand as a zenoh peer (commands, state, events, liveliness, safety).
+//! - [`agent`]: the hand as a zenoh peer (commands, state, events, liveliness, safety);
+//! - [`net`]: zenoh session settings of a deployment's roles (TLS, access control).
 
 pub mod agent;
 pub mod backend;
@@ -22,5 +23,6 @@ pub mod demo;
 pub mod emulator;
 pub mod eval;
 pub mod feetech;
+pub mod net;
 pub mod procedure;
 pub mod sim;

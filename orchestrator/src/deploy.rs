@@ -2,15 +2,9 @@
 //! one into the orchestrator's zenoh settings.
 
 use hand_agent::agent::ZenohOptions;
-pub use tasks::deploy::{AgentEntry, BackendSpec, Deployment};
+pub use tasks::deploy::{AgentEntry, BackendSpec, Deployment, Role};
 
-/// The orchestrator's session settings from a deployment.
-pub fn zenoh_options(d: &Deployment) -> ZenohOptions {
-    ZenohOptions {
-        mode: d.zenoh.mode.clone(),
-        listen: d.zenoh.listen.clone(),
-        connect: d.zenoh.connect.clone(),
-        multicast: d.zenoh.multicast,
-        lease_ms: d.lease_ms,
-    }
+/// The orchestrator's session settings from a deployment (its certificate checked).
+pub fn zenoh_options(d: &Deployment) -> Result<ZenohOptions, tasks::config::ConfigError> {
+    hand_agent::net::options_for(d, &Role::Orchestrator)
 }

@@ -6,11 +6,13 @@
 //!   resume, abort, e-stop);
 //! - [`exec`]: the I/O around it: zenoh commands, events, the run's heartbeat (the agents'
 //!   deadman), run control and e-stop subscriptions, node tasks and their deadlines;
-//! - [`deploy`]: deployment files (zenoh endpoints, agents, time scale);
+//! - [`deploy`]: deployment files (zenoh endpoints, agents, time scale, router, TLS, access control);
+//! - [`certs`]: `orchestrator certs`, a CA and one certificate per role (rcgen);
 //! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`);
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
 
 pub mod campaign;
+pub mod certs;
 pub mod dag;
 pub mod demo;
 pub mod deploy;

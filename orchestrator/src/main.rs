@@ -81,13 +81,30 @@ enum Command {
     },
     /// List live hand agents and their state.
     Agents {
+        #[command(flatten)]
+        net: NetArgs,
+    },
+    /// The deployment's zenoh router (every process its client), with the deployment's TLS
+    /// and access control. `--print-config` writes the equivalent JSON5 for a stock `zenohd`.
+    Router {
         #[arg(long)]
-        deployment: Option<PathBuf>,
-        /// Zenoh endpoints to connect to (repeatable; instead of a deployment).
-        #[arg(long)]
-        connect: Vec<String>,
+        deployment: PathBuf,
         #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
         config_dir: PathBuf,
+        #[arg(long)]
+        print_config: bool,
+    },
+    /// Issue a CA (reused if DIR has one) and a certificate per name, for mutual TLS. Names are
+    /// roles: router, orchestrator, operator, agent-<hand>.
+    Certs {
+        #[arg(long)]
+        out: PathBuf,
+        /// Comma-separated common names.
+        #[arg(long, value_delimiter = ',', required = true)]
+        names: Vec<String>,
+        /// Validity in days from now (negative: already expired, for refusal tests).
+        #[arg(long, default_value_t = 365, allow_hyphen_values = true)]
+        days: i64,
     },
     /// Pause a run: each hand finishes its current primitive step and holds, arms stop at their
     /// next waypoint, nothing new is dispatched.
@@ -139,6 +156,9 @@ struct NetArgs {
     connect: Vec<String>,
     #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
     config_dir: PathBuf,
+    /// Which of the deployment's roles (certificates) this process is: orchestrator or operator.
+    #[arg(long, default_value = "orchestrator")]
+    role: String,
 }
 
 #[derive(clap::Args, Clone)]
@@ -156,8 +176,13 @@ impl NetArgs {
     fn resolve(&self) -> Result<(hand_agent::agent::ZenohOptions, Option<String>)> {
         match &self.deployment {
             Some(d) => {
+                let role = match self.role.as_str() {
+                    "orchestrator" => tasks::deploy::Role::Orchestrator,
+                    "operator" => tasks::deploy::Role::Operator,
+                    r => bail!("--role {r}: must be orchestrator or operator"),
+                };
                 let dep = orchestrator::deploy::Deployment::load(d, &self.config_dir)?;
-                Ok((orchestrator::deploy::zenoh_options(&dep), dep.token))
+                Ok((hand_agent::net::options_for(&dep, &role)?, dep.token))
             }
             None if self.connect.is_empty() => {
                 bail!("give --deployment or --connect to reach the cell")
@@ -171,6 +196,27 @@ impl NetArgs {
             )),
         }
     }
+}
+
+/// Runs the deployment's router until SIGINT/SIGTERM. Exits non-zero if it cannot listen.
+async fn router(z: &hand_agent::agent::ZenohOptions) -> Result<()> {
+    let session = zenoh::open(z.config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh router: {e}"))?;
+    println!(
+        "router {} listening on {}{}{}",
+        session.zid(),
+        z.listen.join(", "),
+        if z.tls.is_some() { " (mutual TLS)" } else { "" },
+        if z.acl.is_some() { " (access control on)" } else { "" },
+    );
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+    let _ = session.close().await;
+    Ok(())
 }
 
 /// Who is asking (for the record): user@host.
@@ -572,7 +618,7 @@ fn run(cli: Cli) -> Result<()> {
             let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
             let proto = protocol(&pfile, &l)?;
             print_plan(&proto);
-            let z = orchestrator::deploy::zenoh_options(&dep);
+            let z = orchestrator::deploy::zenoh_options(&dep)?;
             let s = runtime()?.block_on(execute_on(
                 &z,
                 proto,
@@ -596,24 +642,33 @@ fn run(cli: Cli) -> Result<()> {
             print_plan(&proto);
             println!("protocol `{}` is valid on `{}`", proto.name, l.emb.name);
         }
-        Command::Agents {
+        Command::Router {
             deployment,
-            connect,
             config_dir,
+            print_config,
         } => {
-            let token = match &deployment {
-                Some(d) => orchestrator::deploy::Deployment::load(d, &config_dir)?.token,
-                None => None,
-            };
-            let zenoh = match deployment {
-                Some(d) => orchestrator::deploy::zenoh_options(
-                    &orchestrator::deploy::Deployment::load(&d, &config_dir)?,
-                ),
-                None => hand_agent::agent::ZenohOptions {
-                    connect,
-                    ..Default::default()
-                },
-            };
+            let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
+            let z = hand_agent::net::options_for(&dep, &tasks::deploy::Role::Router)?;
+            if print_config {
+                use std::io::Write;
+                writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&z.json())?)
+                    .context("writing the config")?;
+                return Ok(());
+            }
+            runtime()?.block_on(router(&z))?;
+        }
+        Command::Certs { out, names, days } => {
+            let files = orchestrator::certs::issue(&orchestrator::certs::Request {
+                out,
+                names,
+                days,
+            })?;
+            for f in files {
+                println!("wrote {}", f.display());
+            }
+        }
+        Command::Agents { net } => {
+            let (zenoh, token) = net.resolve()?;
             runtime()?.block_on(async {
                 let session = zenoh::open(zenoh.config()?)
                     .await

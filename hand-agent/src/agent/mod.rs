@@ -38,6 +38,7 @@ use crate::emulator::EmulatorThread;
 pub use actor::FaultInjection;
 use actor::{ActorConfig, Built, Msg, Out};
 pub use request::{execute_procedure, prepare, Done, ExecError, RequestError};
+pub use crate::net::ZenohOptions;
 pub use tasks::protocol::ProcedureRequest;
 
 /// How long the actor may take to answer a command before the agent calls it stalled.
@@ -54,64 +55,6 @@ pub enum Backend {
     Pty,
     /// A real serial device.
     Serial(PathBuf),
-}
-
-/// Zenoh session settings.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ZenohOptions {
-    /// "peer" (default) or "client" (of a router).
-    pub mode: String,
-    pub listen: Vec<String>,
-    pub connect: Vec<String>,
-    pub multicast: bool,
-    /// zenoh's link lease in ms (keep-alives four times per lease).
-    pub lease_ms: u64,
-}
-
-impl Default for ZenohOptions {
-    fn default() -> Self {
-        ZenohOptions {
-            mode: "peer".into(),
-            listen: vec![],
-            connect: vec![],
-            multicast: false,
-            lease_ms: tasks::deploy::DEFAULT_LEASE_MS,
-        }
-    }
-}
-
-impl ZenohOptions {
-    pub fn config(&self) -> anyhow::Result<zenoh::Config> {
-        let mut c = zenoh::Config::default();
-        let set = |c: &mut zenoh::Config, k: &str, v: String| {
-            c.insert_json5(k, &v)
-                .map_err(|e| anyhow::anyhow!("zenoh config `{k}` = {v}: {e}"))
-        };
-        set(&mut c, "mode", serde_json::to_string(&self.mode)?)?;
-        // With no endpoint given, listen on a free loopback port (not on every interface), so
-        // local peers that learn of this one by gossip (e.g. `orchestrator pause` reaching a
-        // running orchestrator through the agents) can connect to it. A deployment across
-        // computers gives the orchestrator's `listen` explicitly.
-        let listen = if self.listen.is_empty() {
-            vec!["tcp/127.0.0.1:0".to_string()]
-        } else {
-            self.listen.clone()
-        };
-        set(&mut c, "listen/endpoints", serde_json::to_string(&listen)?)?;
-        set(
-            &mut c,
-            "connect/endpoints",
-            serde_json::to_string(&self.connect)?,
-        )?;
-        set(
-            &mut c,
-            "scouting/multicast/enabled",
-            self.multicast.to_string(),
-        )?;
-        set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
-        set(&mut c, "transport/link/tx/keep_alive", "4".into())?;
-        Ok(c)
-    }
 }
 
 #[derive(Debug, Clone)]

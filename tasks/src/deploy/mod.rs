@@ -3,7 +3,12 @@
 //! second: 1 on real hardware, faster for simulated hands), an optional shared token commands
 //! must carry, and per hand agent its config, backend and listen endpoints. Both the
 //! orchestrator and `hand-agent run --deployment` read it, so one file describes a deployment
-//! across several computers. Errors name the file, line and field.
+//! across several computers. Optional sections make it a secured deployment: `[router]` (every
+//! process a zenoh client of one router), `[tls]` (mutual TLS, one certificate per role) and
+//! `[acl]` (which roles may command hands and publish the e-stop). Errors name the file, line
+//! and field; certificate files are checked ([`tls`]) before a session opens.
+
+pub mod tls;
 
 use std::path::{Path, PathBuf};
 
@@ -11,6 +16,57 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use crate::config::{read, ConfigError, Source};
+pub use tls::{TlsError, TlsFiles};
+
+/// Who a process is in a deployment. Its certificate's common name is [`Role::cn`], and the
+/// access-control lists name roles by it.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum Role {
+    Router,
+    Orchestrator,
+    /// A person's tools: e-stop, pause, status.
+    Operator,
+    /// The agent of one hand.
+    Agent(String),
+}
+
+impl Role {
+    pub fn cn(&self) -> String {
+        match self {
+            Role::Router => "router".into(),
+            Role::Orchestrator => "orchestrator".into(),
+            Role::Operator => "operator".into(),
+            Role::Agent(h) => format!("agent-{h}"),
+        }
+    }
+}
+
+/// The router every process is a client of.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RouterSpec {
+    /// Where the router listens (on its own computer).
+    pub listen: Vec<String>,
+    /// What clients dial to reach it (defaults to `listen`).
+    pub connect: Vec<String>,
+}
+
+/// Mutual TLS: one CA; each role's certificate `<certs>/<cn>.pem` and key `<certs>/<cn>-key.pem`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TlsSpec {
+    pub ca: PathBuf,
+    pub certs: PathBuf,
+    /// Where `[tls]` is in the file, for errors found when the files are checked.
+    at: (usize, usize),
+}
+
+/// Access control, enforced by zenoh on the router and on each agent. Subjects are roles.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AclSpec {
+    /// Roles that may command hands, declare run tokens and publish heartbeats.
+    pub command: Vec<Role>,
+    /// Roles that may publish the e-stop and run control.
+    pub estop: Vec<Role>,
+}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZenohSpec {
@@ -58,6 +114,9 @@ pub struct Deployment {
     /// Keep-alives go out four times per lease.
     pub lease_ms: u64,
     pub agents: Vec<AgentEntry>,
+    pub router: Option<RouterSpec>,
+    pub tls: Option<TlsSpec>,
+    pub acl: Option<AclSpec>,
 }
 
 /// Default deadman: 300 ms (six heartbeats at 20 Hz).
@@ -85,6 +144,35 @@ struct Raw {
     #[serde(default)]
     lease_ms: Option<Spanned<u64>>,
     agents: Vec<Spanned<RawAgent>>,
+    #[serde(default)]
+    router: Option<RawRouter>,
+    #[serde(default)]
+    tls: Option<Spanned<RawTls>>,
+    #[serde(default)]
+    acl: Option<RawAcl>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRouter {
+    listen: Vec<Spanned<String>>,
+    #[serde(default)]
+    connect: Vec<Spanned<String>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTls {
+    ca: PathBuf,
+    certs: PathBuf,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAcl {
+    command: Vec<Spanned<String>>,
+    #[serde(default)]
+    estop: Vec<Spanned<String>>,
 }
 
 #[derive(Deserialize)]
@@ -93,9 +181,9 @@ struct RawZenoh {
     #[serde(default)]
     mode: Option<Spanned<String>>,
     #[serde(default)]
-    listen: Vec<String>,
+    listen: Vec<Spanned<String>>,
     #[serde(default)]
-    connect: Vec<String>,
+    connect: Vec<Spanned<String>>,
     #[serde(default)]
     multicast: bool,
 }
@@ -108,7 +196,7 @@ struct RawAgent {
     #[serde(default)]
     backend: Option<String>,
     #[serde(default)]
-    listen: Vec<String>,
+    listen: Vec<Spanned<String>>,
 }
 
 impl Deployment {
@@ -127,9 +215,51 @@ impl Deployment {
                     format!("zenoh mode must be peer or client, not `{}`", m.get_ref()),
                 ))
             }
+            Some(m) if raw.router.is_some() && m.get_ref() != "client" => {
+                return Err(src.error(
+                    m.span(),
+                    "mode",
+                    "with a [router], every process is its client (peers would bypass its access control)",
+                ))
+            }
             Some(m) => m.get_ref().clone(),
+            None if raw.router.is_some() => "client".into(),
             None => "peer".into(),
         };
+        let secure = raw.tls.is_some();
+        let endpoints = |list: &[Spanned<String>], field: &str| -> Result<Vec<String>, ConfigError> {
+            list.iter()
+                .map(|e| {
+                    check_endpoint(e.get_ref(), secure)
+                        .map(|()| e.get_ref().clone())
+                        .map_err(|why| src.error(e.span(), field, why))
+                })
+                .collect()
+        };
+        let listen = endpoints(&raw.zenoh.listen, "listen")?;
+        let connect = endpoints(&raw.zenoh.connect, "connect")?;
+        let router = match &raw.router {
+            None => None,
+            Some(r) => {
+                let listen = endpoints(&r.listen, "router.listen")?;
+                if listen.is_empty() {
+                    return Err(src.error(0..0, "router.listen", "the router needs an endpoint"));
+                }
+                let connect = endpoints(&r.connect, "router.connect")?;
+                Some(RouterSpec {
+                    connect: if connect.is_empty() { listen.clone() } else { connect },
+                    listen,
+                })
+            }
+        };
+        let tls = raw.tls.as_ref().map(|t| {
+            let base = file.parent().unwrap_or(Path::new("."));
+            TlsSpec {
+                ca: base.join(&t.get_ref().ca),
+                certs: base.join(&t.get_ref().certs),
+                at: src.line_col(t.span().start),
+            }
+        });
         let time_scale = match &raw.time_scale {
             Some(t) if !(t.get_ref().is_finite() && *t.get_ref() > 0.0) => {
                 return Err(src.error(t.span(), "time_scale", "must be a positive number"))
@@ -189,6 +319,17 @@ impl Deployment {
         let mut agents = vec![];
         for a in &raw.agents {
             let (span, r) = (a.span(), a.get_ref());
+            let listen = endpoints(&r.listen, "listen")?;
+            if router.is_some() && !listen.is_empty() {
+                return Err(src.error(
+                    r.listen[0].span(),
+                    "listen",
+                    format!(
+                        "agent `{}`: with a [router], agents are its clients and do not listen",
+                        r.hand
+                    ),
+                ));
+            }
             let backend = match r.backend.as_deref() {
                 None | Some("sim") => BackendSpec::Sim,
                 Some("pty") => BackendSpec::Pty,
@@ -211,16 +352,58 @@ impl Deployment {
                 hand: r.hand.clone(),
                 config: config_dir.join(&r.config),
                 backend,
-                listen: r.listen.clone(),
+                listen,
             });
         }
+        let acl = match &raw.acl {
+            None => None,
+            Some(a) => {
+                if tls.is_none() {
+                    return Err(src.error(
+                        a.command.first().map(|c| c.span()).unwrap_or(0..0),
+                        "acl",
+                        "access control names certificate common names: it needs [tls]",
+                    ));
+                }
+                let known: Vec<Role> = [Role::Router, Role::Orchestrator, Role::Operator]
+                    .into_iter()
+                    .chain(agents.iter().map(|a| Role::Agent(a.hand.clone())))
+                    .collect();
+                let roles = |list: &[Spanned<String>], field: &str| {
+                    list.iter()
+                        .map(|n| {
+                            known.iter().find(|r| r.cn() == *n.get_ref()).cloned().ok_or_else(
+                                || {
+                                    src.error(
+                                        n.span(),
+                                        field,
+                                        format!(
+                                            "unknown role `{}` (roles: {})",
+                                            n.get_ref(),
+                                            known.iter().map(Role::cn).collect::<Vec<_>>().join(", ")
+                                        ),
+                                    )
+                                },
+                            )
+                        })
+                        .collect::<Result<Vec<_>, _>>()
+                };
+                Some(AclSpec {
+                    command: roles(&a.command, "acl.command")?,
+                    estop: roles(&a.estop, "acl.estop")?,
+                })
+            }
+        };
         Ok(Deployment {
             name: raw.name,
             file: file.to_path_buf(),
             zenoh: ZenohSpec {
                 mode,
-                listen: raw.zenoh.listen,
-                connect: raw.zenoh.connect,
+                listen,
+                connect: match (&router, connect.is_empty()) {
+                    (Some(r), true) => r.connect.clone(),
+                    _ => connect,
+                },
                 multicast: raw.zenoh.multicast,
             },
             time_scale,
@@ -230,12 +413,71 @@ impl Deployment {
             heartbeat_hz,
             lease_ms,
             agents,
+            router,
+            tls,
+            acl,
         })
     }
 
     pub fn agent(&self, hand: &str) -> Option<&AgentEntry> {
         self.agents.iter().find(|a| a.hand == hand)
     }
+
+    /// Every role of this deployment.
+    pub fn roles(&self) -> Vec<Role> {
+        let mut r = vec![Role::Orchestrator, Role::Operator];
+        if self.router.is_some() {
+            r.insert(0, Role::Router);
+        }
+        r.extend(self.agents.iter().map(|a| Role::Agent(a.hand.clone())));
+        r
+    }
+
+    /// The certificate files of one role, checked (see [`tls::check`]); `None` without `[tls]`.
+    pub fn tls_files(&self, role: &Role) -> Result<Option<TlsFiles>, ConfigError> {
+        let Some(t) = &self.tls else { return Ok(None) };
+        let cn = role.cn();
+        let files = TlsFiles {
+            ca: t.ca.clone(),
+            cert: t.certs.join(format!("{cn}.pem")),
+            key: t.certs.join(format!("{cn}-key.pem")),
+        };
+        tls::check(&files, &cn).map_err(|e| ConfigError::Invalid {
+            file: self.file.clone(),
+            line: t.at.0,
+            column: t.at.1,
+            field: "tls".into(),
+            message: e.to_string(),
+        })?;
+        Ok(Some(files))
+    }
+}
+
+/// `tcp/<host>:<port>` or `tls/<host>:<port>` (only `tls` in a deployment with `[tls]`).
+pub fn check_endpoint(e: &str, secure: bool) -> Result<(), String> {
+    let Some((proto, addr)) = e.split_once('/') else {
+        return Err(format!("endpoint `{e}` is not <protocol>/<host>:<port>"));
+    };
+    match (proto, secure) {
+        ("tls", true) | ("tcp", false) => {}
+        ("tcp", true) => {
+            return Err(format!(
+                "endpoint `{e}`: this deployment uses [tls], so every endpoint is tls/..."
+            ))
+        }
+        ("tls", false) => return Err(format!("endpoint `{e}`: tls/ needs a [tls] section")),
+        _ => return Err(format!("endpoint `{e}`: protocol must be tcp or tls, not `{proto}`")),
+    }
+    let Some((host, port)) = addr.rsplit_once(':') else {
+        return Err(format!("endpoint `{e}` has no :<port>"));
+    };
+    if host.is_empty() || host.contains(['/', ' ', '#', '?']) {
+        return Err(format!("endpoint `{e}`: bad host `{host}`"));
+    }
+    if port.parse::<u16>().is_err() {
+        return Err(format!("endpoint `{e}`: port `{port}` is not 0..65535"));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

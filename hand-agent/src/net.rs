@@ -1,0 +1,235 @@
+//! zenoh session settings for every process of a deployment: mode, endpoints, lease, mutual TLS
+//! and access control. [`ZenohOptions::json`] is the zenoh configuration as JSON (what
+//! `orchestrator router --print-config` writes for a stock `zenohd`); [`options_for`] builds a
+//! role's options from a deployment, checking its certificate first; [`access_control`] turns
+//! the deployment's `[acl]` into zenoh's `access_control` section. Everything here is pure
+//! except reading the certificate files.
+
+use serde_json::{json, Value};
+use tasks::deploy::{AclSpec, Deployment, Role, TlsFiles};
+use tasks::protocol::ROOT;
+
+/// Zenoh session settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ZenohOptions {
+    /// "peer" (default), "client" (of a router) or "router".
+    pub mode: String,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    pub multicast: bool,
+    /// zenoh's link lease in ms (keep-alives four times per lease).
+    pub lease_ms: u64,
+    /// Mutual TLS with these files.
+    pub tls: Option<TlsFiles>,
+    /// zenoh's `access_control` section, enforced by this session.
+    pub acl: Option<Value>,
+}
+
+impl Default for ZenohOptions {
+    fn default() -> Self {
+        ZenohOptions {
+            mode: "peer".into(),
+            listen: vec![],
+            connect: vec![],
+            multicast: false,
+            lease_ms: tasks::deploy::DEFAULT_LEASE_MS,
+            tls: None,
+            acl: None,
+        }
+    }
+}
+
+impl ZenohOptions {
+    /// The zenoh configuration as JSON.
+    pub fn json(&self) -> Value {
+        // With no endpoint given, a peer listens on a free loopback port (not on every
+        // interface), so local peers that learn of it by gossip (e.g. `orchestrator pause`
+        // reaching a running orchestrator through the agents) can connect to it. A client
+        // does not listen.
+        let listen = match (self.listen.is_empty(), self.mode.as_str()) {
+            (true, "client") => vec![],
+            (true, _) => vec!["tcp/127.0.0.1:0".to_string()],
+            (false, _) => self.listen.clone(),
+        };
+        let mut c = json!({
+            "mode": self.mode,
+            "listen": { "endpoints": listen },
+            "connect": { "endpoints": self.connect },
+            "scouting": { "multicast": { "enabled": self.multicast } },
+            "transport": { "link": { "tx": { "lease": self.lease_ms, "keep_alive": 4 } } },
+        });
+        if let Some(t) = &self.tls {
+            let (ca, cert, key) = (
+                t.ca.display().to_string(),
+                t.cert.display().to_string(),
+                t.key.display().to_string(),
+            );
+            c["transport"]["link"]["tls"] = json!({
+                "root_ca_certificate": ca,
+                "listen_certificate": cert,
+                "listen_private_key": key,
+                "connect_certificate": cert,
+                "connect_private_key": key,
+                "enable_mtls": true,
+                // Certificates name roles, not hosts: identity is checked by the CA and the
+                // common name (access control), so DHCP-assigned addresses keep working.
+                "verify_name_on_connect": false,
+                "close_link_on_expiration": true,
+            });
+        }
+        if let Some(acl) = &self.acl {
+            c["access_control"] = acl.clone();
+        }
+        c
+    }
+
+    pub fn config(&self) -> anyhow::Result<zenoh::Config> {
+        zenoh::Config::from_json5(&self.json().to_string())
+            .map_err(|e| anyhow::anyhow!("zenoh config: {e}"))
+    }
+}
+
+/// A role's session in a deployment: its mode and endpoints, its certificate (checked now) and,
+/// for the router and the agents, the access control they enforce.
+pub fn options_for(
+    dep: &Deployment,
+    role: &Role,
+) -> Result<ZenohOptions, tasks::config::ConfigError> {
+    let tls = dep.tls_files(role)?;
+    let (mode, listen, connect) = match (role, &dep.router) {
+        (Role::Router, Some(r)) => ("router".to_string(), r.listen.clone(), vec![]),
+        (Role::Router, None) => ("router".to_string(), dep.zenoh.listen.clone(), vec![]),
+        (Role::Agent(h), Some(r)) => {
+            let _ = h;
+            ("client".to_string(), vec![], r.connect.clone())
+        }
+        (Role::Agent(h), None) => (
+            dep.zenoh.mode.clone(),
+            dep.agent(h).map(|a| a.listen.clone()).unwrap_or_default(),
+            vec![],
+        ),
+        (Role::Operator, _) => (dep.zenoh.mode.clone(), vec![], dep.zenoh.connect.clone()),
+        (Role::Orchestrator, _) => (
+            dep.zenoh.mode.clone(),
+            dep.zenoh.listen.clone(),
+            dep.zenoh.connect.clone(),
+        ),
+    };
+    let enforces = matches!(role, Role::Router | Role::Agent(_));
+    Ok(ZenohOptions {
+        mode,
+        listen,
+        connect,
+        multicast: dep.zenoh.multicast,
+        lease_ms: dep.lease_ms,
+        tls,
+        acl: match (&dep.acl, enforces) {
+            (Some(a), true) => Some(access_control(dep, a)),
+            _ => None,
+        },
+    })
+}
+
+const ALL_MESSAGES: [&str; 9] = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+];
+
+fn rule(id: &str, messages: &[&str], flow: &str, keys: &[String]) -> Value {
+    json!({ "id": id, "messages": messages, "flows": [flow], "permission": "allow", "key_exprs": keys })
+}
+
+fn subject(id: &str, roles: &[Role]) -> Value {
+    let cns: Vec<String> = roles.iter().map(Role::cn).collect();
+    json!({ "id": id, "cert_common_names": cns })
+}
+
+/// zenoh's `access_control` for a deployment. Default deny: a peer whose certificate names no
+/// role of the deployment gets nothing at all. Every role may observe (subscribe to state and
+/// events, query liveliness, ping, read event logs) and receive anything; an agent may publish
+/// and serve only its own hand's keys; only the `command` roles may query `…/hand/*/cmd`,
+/// declare `…/orchestrator/*/alive` and publish heartbeats; only the `estop` and `command`
+/// roles may publish the e-stop and run control. Messages arriving from the router are allowed
+/// (the router enforces the same rules on everyone it forwards for).
+pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
+    let k = |s: &str| format!("{ROOT}/{s}");
+    let mut rules = vec![
+        rule("receive", &ALL_MESSAGES, "egress", &["**".into()]),
+        rule(
+            "observe",
+            &[
+                "declare_subscriber",
+                "declare_liveliness_subscriber",
+                "liveliness_query",
+                "reply",
+            ],
+            "ingress",
+            &[k("**")],
+        ),
+        rule(
+            "ask",
+            &["query"],
+            "ingress",
+            &[k("hand/*/ping"), k("hand/*/events")],
+        ),
+        rule(
+            "command",
+            &["query", "liveliness_token", "put"],
+            "ingress",
+            &[
+                k("hand/*/cmd"),
+                k("orchestrator/*/alive"),
+                k("orchestrator/*/heartbeat"),
+            ],
+        ),
+        rule(
+            "estop",
+            &["put"],
+            "ingress",
+            &[k("estop"), k("orchestrator/*/control")],
+        ),
+        rule("forward", &ALL_MESSAGES, "ingress", &[k("**")]),
+    ];
+    let all = dep.roles();
+    let mut subjects = vec![
+        subject("all", &all),
+        subject("router", &[Role::Router]),
+        subject("command", &acl.command),
+    ];
+    let mut estop = acl.estop.clone();
+    estop.extend(acl.command.iter().cloned());
+    subjects.push(subject("estop", &estop));
+    let mut policies = vec![
+        json!({ "id": "everyone", "rules": ["receive", "observe", "ask"], "subjects": ["all"] }),
+        json!({ "id": "router", "rules": ["forward"], "subjects": ["router"] }),
+        json!({ "id": "command", "rules": ["command"], "subjects": ["command"] }),
+        json!({ "id": "estop", "rules": ["estop"], "subjects": ["estop"] }),
+    ];
+    for a in &dep.agents {
+        let id = Role::Agent(a.hand.clone()).cn();
+        let own = |s: &str| k(&format!("hand/{}/{s}", a.hand));
+        rules.push(rule(
+            &id,
+            &["put", "declare_queryable", "liveliness_token"],
+            "ingress",
+            &[own("**")],
+        ));
+        let _ = own;
+        subjects.push(subject(&id, &[Role::Agent(a.hand.clone())]));
+        policies.push(json!({ "id": id, "rules": [id], "subjects": [id] }));
+    }
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    })
+}

@@ -1,0 +1,183 @@
+//! `orchestrator certs`: one CA and one certificate per role, for mutual TLS between the
+//! processes of a deployment. Each certificate's common name is its role (`router`,
+//! `orchestrator`, `operator`, `agent-<hand>`), which is what access control matches. Files:
+//! `ca.pem`, `ca-key.pem`, and `<name>.pem` + `<name>-key.pem` per name; keys are written
+//! owner-only. An existing CA in the folder is reused, so a role can be added or renewed
+//! without re-issuing the others.
+
+use std::path::{Path, PathBuf};
+
+use rcgen::{
+    BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose,
+    IsCa, Issuer, KeyPair, KeyUsagePurpose,
+};
+use thiserror::Error;
+use time::{Duration, OffsetDateTime};
+
+#[derive(Debug, Error)]
+pub enum CertError {
+    #[error("{0}: {1}")]
+    Io(PathBuf, std::io::Error),
+    #[error("certificate generation: {0}")]
+    Gen(#[from] rcgen::Error),
+    #[error("`{0}` is not a usable name (letters, digits, - and _ only)")]
+    BadName(String),
+    #[error("{0}: exists but {1} is missing: delete both or neither")]
+    HalfCa(PathBuf, PathBuf),
+}
+
+/// What to issue.
+#[derive(Debug, Clone)]
+pub struct Request {
+    pub out: PathBuf,
+    pub names: Vec<String>,
+    /// Validity from now, in days. Negative: already expired (for tests of refusal).
+    pub days: i64,
+}
+
+fn write(path: &Path, text: &str, secret: bool) -> Result<(), CertError> {
+    std::fs::write(path, text).map_err(|e| CertError::Io(path.to_path_buf(), e))?;
+    if secret {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
+            .map_err(|e| CertError::Io(path.to_path_buf(), e))?;
+    }
+    Ok(())
+}
+
+fn dn(cn: &str) -> DistinguishedName {
+    let mut d = DistinguishedName::new();
+    d.push(DnType::CommonName, cn);
+    d.push(DnType::OrganizationName, "Cartesian Hand deployment");
+    d
+}
+
+/// Issues the certificates; returns the files written.
+pub fn issue(req: &Request) -> Result<Vec<PathBuf>, CertError> {
+    for n in &req.names {
+        if n.is_empty() || !n.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+            return Err(CertError::BadName(n.clone()));
+        }
+    }
+    std::fs::create_dir_all(&req.out).map_err(|e| CertError::Io(req.out.clone(), e))?;
+    let (ca_cert, ca_key) = (req.out.join("ca.pem"), req.out.join("ca-key.pem"));
+    let mut written = vec![];
+    let now = OffsetDateTime::now_utc();
+    let issuer = match (ca_cert.exists(), ca_key.exists()) {
+        (true, true) => {
+            let read = |p: &Path| {
+                std::fs::read_to_string(p).map_err(|e| CertError::Io(p.to_path_buf(), e))
+            };
+            let key = KeyPair::from_pem(&read(&ca_key)?)?;
+            Issuer::from_ca_cert_pem(&read(&ca_cert)?, key)?
+        }
+        (false, false) => {
+            let key = KeyPair::generate()?;
+            let mut p = CertificateParams::new(Vec::<String>::new())?;
+            p.distinguished_name = dn("cartesian-hand-ca");
+            p.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+            p.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
+            p.not_before = now - Duration::hours(1);
+            p.not_after = now + Duration::days(3650);
+            let cert = p.self_signed(&key)?;
+            write(&ca_cert, &cert.pem(), false)?;
+            write(&ca_key, &key.serialize_pem(), true)?;
+            written.extend([ca_cert.clone(), ca_key.clone()]);
+            Issuer::new(p, key)
+        }
+        (true, false) => return Err(CertError::HalfCa(ca_cert, ca_key)),
+        (false, true) => return Err(CertError::HalfCa(ca_key, ca_cert)),
+    };
+    for n in &req.names {
+        let key = KeyPair::generate()?;
+        // The name doubles as a DNS name, for tools that verify names.
+        let mut p = CertificateParams::new(vec![n.clone()])?;
+        p.distinguished_name = dn(n);
+        p.key_usages = vec![
+            KeyUsagePurpose::DigitalSignature,
+            KeyUsagePurpose::KeyEncipherment,
+        ];
+        p.extended_key_usages = vec![
+            ExtendedKeyUsagePurpose::ServerAuth,
+            ExtendedKeyUsagePurpose::ClientAuth,
+        ];
+        if req.days >= 0 {
+            p.not_before = now - Duration::hours(1);
+            p.not_after = now + Duration::days(req.days.max(1));
+        } else {
+            p.not_before = now + Duration::days(req.days) - Duration::days(1);
+            p.not_after = now + Duration::days(req.days);
+        }
+        let cert = p.signed_by(&key, &issuer)?;
+        let (c, k) = (
+            req.out.join(format!("{n}.pem")),
+            req.out.join(format!("{n}-key.pem")),
+        );
+        write(&c, &cert.pem(), false)?;
+        write(&k, &key.serialize_pem(), true)?;
+        written.extend([c, k]);
+    }
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tasks::deploy::{tls, TlsError, TlsFiles};
+
+    fn files(dir: &Path, n: &str) -> TlsFiles {
+        TlsFiles {
+            ca: dir.join("ca.pem"),
+            cert: dir.join(format!("{n}.pem")),
+            key: dir.join(format!("{n}-key.pem")),
+        }
+    }
+
+    #[test]
+    fn issued_certificates_pass_the_checks_and_bad_ones_are_named() {
+        let d = std::env::temp_dir().join(format!("certs-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let other = d.join("other");
+        let req = |out: &Path, names: &[&str], days| Request {
+            out: out.to_path_buf(),
+            names: names.iter().map(|s| s.to_string()).collect(),
+            days,
+        };
+        issue(&req(&d, &["orchestrator", "agent-left"], 30)).unwrap();
+        tls::check(&files(&d, "orchestrator"), "orchestrator").unwrap();
+        tls::check(&files(&d, "agent-left"), "agent-left").unwrap();
+        // The CA is reused: a later role is signed by the same CA.
+        issue(&req(&d, &["operator"], 30)).unwrap();
+        tls::check(&files(&d, "operator"), "operator").unwrap();
+        // Wrong common name for the role.
+        let e = tls::check(&files(&d, "operator"), "orchestrator").unwrap_err();
+        assert!(matches!(e, TlsError::WrongName { .. }), "{e}");
+        // A key that is not the certificate's.
+        let mut f = files(&d, "operator");
+        f.key = d.join("orchestrator-key.pem");
+        let e = tls::check(&f, "operator").unwrap_err();
+        assert!(matches!(e, TlsError::KeyMismatch { .. }), "{e}");
+        // Another CA.
+        issue(&req(&other, &["orchestrator"], 30)).unwrap();
+        let mut f = files(&other, "orchestrator");
+        f.ca = d.join("ca.pem");
+        let e = tls::check(&f, "orchestrator").unwrap_err();
+        assert!(matches!(e, TlsError::WrongCa { .. }), "{e}");
+        // Expired.
+        issue(&req(&d, &["agent-right"], -2)).unwrap();
+        let e = tls::check(&files(&d, "agent-right"), "agent-right").unwrap_err();
+        assert!(matches!(e, TlsError::NotValidNow { .. }), "{e}");
+        // Missing file, and a key where the certificate should be.
+        let e = tls::check(&files(&d, "nobody"), "nobody").unwrap_err();
+        assert!(matches!(e, TlsError::Read(..)), "{e}");
+        let mut f = files(&d, "operator");
+        f.cert = d.join("operator-key.pem");
+        let e = tls::check(&f, "operator").unwrap_err();
+        assert!(matches!(e, TlsError::NotACertificate(..)), "{e}");
+        assert!(matches!(
+            issue(&req(&d, &["a b"], 1)),
+            Err(CertError::BadName(_))
+        ));
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
