@@ -28,6 +28,7 @@ use zenoh::sample::SampleKind;
 use zenoh::Session;
 
 use crate::dag::{Action, Protocol};
+use crate::fill::{self, Shared};
 use crate::record::Record;
 use crate::scheduler::{Completion, Input, NodeSpec, NodeStatus, Outcome, Output, Scheduler};
 
@@ -43,6 +44,11 @@ pub struct RunOptions {
     pub token: Option<String>,
     pub heartbeat_hz: f64,
     pub deadman: Duration,
+    /// Per hand, the configuration fingerprint the orchestrator predicted with: an agent that
+    /// reports another is refused at discovery. Empty: not checked.
+    pub fingerprints: BTreeMap<String, BTreeMap<String, String>>,
+    /// At the end, how long to keep trying to read event logs of agents that do not answer.
+    pub fill_patience: Duration,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -79,6 +85,16 @@ pub struct Summary {
     pub time_scale: f64,
     /// Wall time from the failure (node or agent loss) being seen to every agent told to stop.
     pub abort_ms: Option<f64>,
+    /// Each agent's clock offset from this computer's (ms, ± uncertainty): the record's
+    /// `t_run_s` of agent events uses them.
+    pub clocks: BTreeMap<String, crate::clocks::Offset>,
+    /// Agent events in the record, and how many of them were fetched from agents' logs.
+    pub events: usize,
+    pub events_recovered: usize,
+    /// True if the record has every event of every agent of the run.
+    pub record_complete: bool,
+    /// What the record is missing, and why.
+    pub record_gaps: Vec<crate::seqs::Gap>,
 }
 
 impl Summary {
@@ -123,6 +139,8 @@ pub enum DiscoveryError {
         timeout_s: f64,
         why: String,
     },
+    #[error("agent `{hand}` runs another configuration than this orchestrator planned with: {files}")]
+    ConfigMismatch { hand: String, files: String },
 }
 
 fn hands_of(p: &Protocol) -> BTreeSet<String> {
@@ -184,6 +202,8 @@ pub async fn wait_ready(
     t0: Instant,
     timeout: Duration,
     live: bool,
+    books: &Shared,
+    fingerprints: &BTreeMap<String, BTreeMap<String, String>>,
 ) -> Result<(), DiscoveryError> {
     let mut said: BTreeMap<String, String> = BTreeMap::new();
     for h in hands {
@@ -195,9 +215,31 @@ pub async fn wait_ready(
                 token: token.clone(),
                 command: Command::Status,
             };
-            let why = match command(session, h, &msg, Duration::from_secs(2)).await {
+            let why = match command_clocked(session, h, &msg, Duration::from_secs(2), books).await
+            {
                 Ok(r) => match r.state {
-                    Some(s) if s.ready => break,
+                    Some(s) if s.ready => {
+                        if let (Some(want), Some(got)) = (fingerprints.get(h), &r.fingerprint) {
+                            let d = tasks::fingerprint::differences(want, got);
+                            if !d.is_empty() {
+                                return Err(DiscoveryError::ConfigMismatch {
+                                    hand: h.clone(),
+                                    files: d
+                                        .iter()
+                                        .map(|(f, why)| format!("{f} ({why})"))
+                                        .collect::<Vec<_>>()
+                                        .join(", "),
+                                });
+                            }
+                        }
+                        fill::lock(books).seqs.baseline(h, s.event_seq);
+                        // A few more round trips for the clock offset (the shortest wins).
+                        for _ in 0..4 {
+                            let _ = command_clocked(session, h, &msg, Duration::from_secs(1), books)
+                                .await;
+                        }
+                        break;
+                    }
                     Some(s) => s.activity.to_string(),
                     None => r.error.unwrap_or_else(|| "no state".into()),
                 },
@@ -218,6 +260,23 @@ pub async fn wait_ready(
         }
     }
     Ok(())
+}
+
+/// [`command`], with the round trip and the agent's clock given to the run's clock estimate.
+pub async fn command_clocked(
+    session: &Session,
+    hand: &str,
+    msg: &ToAgent,
+    timeout: Duration,
+    books: &Shared,
+) -> Result<FromAgent, CommandError> {
+    let t0 = hand_agent::agent::clock_s();
+    let r = command(session, hand, msg, timeout).await?;
+    let t1 = hand_agent::agent::clock_s();
+    if let Some(c) = r.clock_s {
+        fill::lock(books).clocks.sample(hand, t0, t1, c);
+    }
+    Ok(r)
 }
 
 /// Sends one command and returns the agent's reply.
@@ -266,6 +325,7 @@ struct Exec {
     token: Option<String>,
     /// True while the run is paused: arms stop at their next waypoint.
     paused: watch::Receiver<bool>,
+    books: Shared,
 }
 
 impl Exec {
@@ -377,7 +437,7 @@ impl Exec {
             "command",
             &serde_json::json!({"hand": hand, "message": msg}),
         );
-        let reply = command(&self.session, hand, &msg, Duration::from_secs(5))
+        let reply = command_clocked(&self.session, hand, &msg, Duration::from_secs(5), &self.books)
             .await
             .map_err(|e| e.to_string())?;
         self.record.log("reply", &reply);
@@ -555,8 +615,25 @@ pub async fn execute(
             }
         });
     }
-    // Events, routed to the node that caused them.
+    // Events, routed to the node that caused them, checked in to the run's books (live or
+    // fetched from an agent's log after a gap).
     let routes: Routes = Arc::new(Mutex::new(HashMap::new()));
+    let books: Shared = Arc::default();
+    let route: Arc<dyn Fn(&AgentEvent) + Send + Sync> = {
+        let routes = routes.clone();
+        Arc::new(move |ev: &AgentEvent| {
+            let tx = ev.id.as_ref().and_then(|id| {
+                routes
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .get(id)
+                    .cloned()
+            });
+            if let Some(tx) = tx {
+                let _ = tx.send(ev.clone());
+            }
+        })
+    };
     let subs = (
         session
             .declare_subscriber(format!("{}/hand/*/event", protocol::ROOT))
@@ -575,21 +652,13 @@ pub async fn execute(
     );
     match subs {
         (Ok(events), Ok(watch), Ok(control), Ok(estop), Ok(states)) => {
-            let (routes, rec) = (routes.clone(), record.clone());
+            let (route2, rec, b) = (route.clone(), record.clone(), books.clone());
             bg.spawn(async move {
                 while let Ok(s) = events.recv_async().await {
                     match protocol::decode::<AgentEvent>(&s.payload().to_bytes()) {
                         Ok(ev) => {
-                            rec.log("event", &ev);
-                            let tx = ev.id.as_ref().and_then(|id| {
-                                routes
-                                    .lock()
-                                    .unwrap_or_else(|e| e.into_inner())
-                                    .get(id)
-                                    .cloned()
-                            });
-                            if let Some(tx) = tx {
-                                let _ = tx.send(ev);
+                            if fill::check_in(&b, &rec, &ev, "event") {
+                                route2(&ev);
                             }
                         }
                         Err(e) => tracing::warn!("dropped an event on {}: {e}", s.key_expr()),
@@ -644,8 +713,14 @@ pub async fn execute(
                     }
                 }
             });
+            bg.spawn(fill::fill_loop(
+                session.clone(),
+                books.clone(),
+                record.clone(),
+                route.clone(),
+            ));
             // Each agent's state changes (activity, object held, fault) go into the record too.
-            let rec = record.clone();
+            let (rec, b) = (record.clone(), books.clone());
             bg.spawn(async move {
                 type Key = (String, Option<String>, Option<String>);
                 let mut last: HashMap<String, Key> = HashMap::new();
@@ -653,6 +728,7 @@ pub async fn execute(
                     let Ok(st) = protocol::decode::<AgentState>(&s.payload().to_bytes()) else {
                         continue;
                     };
+                    fill::lock(&b).seqs.advertise(&st.hand, st.event_seq);
                     let now = (
                         st.activity.to_string(),
                         st.holding.clone(),
@@ -680,6 +756,8 @@ pub async fn execute(
             t0,
             opts.discovery_timeout,
             opts.live,
+            &books,
+            &opts.fingerprints,
         )
         .await
         {
@@ -704,6 +782,7 @@ pub async fn execute(
         live: opts.live,
         token: opts.token.clone(),
         paused: paused_rx,
+        books: books.clone(),
     });
     record.log("run_started", &serde_json::json!({"run": opts.run_id, "protocol": proto.name, "embodiment": emb.name, "predicted_makespan_s": proto.predicted_makespan_s, "critical_path": proto.critical_path}));
 
@@ -727,6 +806,7 @@ pub async fn execute(
         })
         .collect();
     let mut sched = Scheduler::new(specs);
+    let fail_before_start = fail.is_some();
     let wall0 = Instant::now();
     let mut running: JoinSet<(usize, u32, Result<Completion, String>)> = JoinSet::new();
     let mut tasks: HashMap<tokio::task::Id, (usize, u32)> = HashMap::new();
@@ -918,6 +998,30 @@ pub async fn execute(
     let _ = tokio::time::timeout(Duration::from_millis(500), hb).await;
     bg.abort_all();
     drop(token);
+    let hand_list: Vec<String> = hands.iter().cloned().collect();
+    let record_gaps = if fail_before_start {
+        vec![]
+    } else {
+        fill::finish(session, &books, &record, &hand_list, opts.fill_patience).await
+    };
+    if !record_gaps.is_empty() {
+        exec.say(format!(
+            "the record is INCOMPLETE: {}",
+            record_gaps
+                .iter()
+                .map(|g| format!("{} seq {}..{}: {}", g.hand, g.from_seq, g.to_seq, g.why))
+                .collect::<Vec<_>>()
+                .join("; ")
+        ));
+    }
+    let (clocks, events, events_recovered) = {
+        let b = fill::lock(&books);
+        (
+            b.clocks.all(),
+            hand_list.iter().map(|h| b.seqs.count(h)).sum(),
+            b.recovered,
+        )
+    };
     let starts = results
         .iter()
         .filter_map(|r| r.start_s)
@@ -943,6 +1047,11 @@ pub async fn execute(
         wall_s: t_wall.elapsed().as_secs_f64(),
         time_scale: opts.time_scale,
         abort_ms,
+        clocks,
+        events,
+        events_recovered,
+        record_complete: record_gaps.is_empty() && !fail_before_start,
+        record_gaps,
     };
     record.log("run_ended", &summary);
     let _ = record.summary(&summary);

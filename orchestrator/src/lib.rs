@@ -8,14 +8,20 @@
 //!   deadman), run control and e-stop subscriptions, node tasks and their deadlines;
 //! - [`deploy`]: deployment files (zenoh endpoints, agents, time scale, router, TLS, access control);
 //! - [`certs`]: `orchestrator certs`, a CA and one certificate per role (rcgen);
+//! - [`seqs`]: which agent events the record has, and the gaps to fetch from agents' logs;
+//! - [`fill`]: the I/O that keeps the record complete (events checked in, gaps fetched);
+//! - [`clocks`]: each agent's clock offset from command round trips (one time base);
 //! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`);
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
 
 pub mod campaign;
 pub mod certs;
+pub mod clocks;
 pub mod dag;
 pub mod demo;
 pub mod deploy;
 pub mod exec;
+pub mod fill;
 pub mod record;
 pub mod scheduler;
+pub mod seqs;

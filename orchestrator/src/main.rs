@@ -487,6 +487,7 @@ struct Timing {
     discovery_s: f64,
     heartbeat_hz: f64,
     deadman_ms: u64,
+    fill_patience_s: f64,
 }
 
 impl Timing {
@@ -496,8 +497,20 @@ impl Timing {
             discovery_s: d.discovery_timeout_s,
             heartbeat_hz: d.heartbeat_hz,
             deadman_ms: d.deadman_ms,
+            fill_patience_s: d.record_patience_s,
         }
     }
+}
+
+/// Per hand, the fingerprint of the configuration this orchestrator plans with.
+fn fingerprints(
+    l: &Loaded,
+    config_dir: &Path,
+) -> Result<std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>> {
+    l.hands
+        .iter()
+        .map(|(h, c)| Ok((h.clone(), tasks::fingerprint::fingerprint(config_dir, &c.file)?)))
+        .collect()
 }
 
 async fn execute_on(
@@ -507,6 +520,7 @@ async fn execute_on(
     runs_dir: &Path,
     timing: Timing,
     token: Option<String>,
+    fingerprints: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
 ) -> Result<orchestrator::exec::Summary> {
     let session = zenoh::open(zenoh.config()?)
         .await
@@ -522,6 +536,8 @@ async fn execute_on(
         token,
         heartbeat_hz: timing.heartbeat_hz,
         deadman: std::time::Duration::from_millis(timing.deadman_ms),
+        fingerprints,
+        fill_patience: std::time::Duration::from_secs_f64(timing.fill_patience_s),
     };
     let dir = record.dir.clone();
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
@@ -592,6 +608,7 @@ fn run(cli: Cli) -> Result<()> {
                 discovery_s: 10.0,
                 heartbeat_hz: tasks::deploy::DEFAULT_HEARTBEAT_HZ,
                 deadman_ms: tasks::deploy::DEFAULT_DEADMAN_MS,
+                fill_patience_s: tasks::deploy::DEFAULT_RECORD_PATIENCE_S,
             };
             let s = runtime()?.block_on(execute_on(
                 &zenoh,
@@ -600,6 +617,7 @@ fn run(cli: Cli) -> Result<()> {
                 &runs_dir,
                 timing,
                 Some(token),
+                fingerprints(&l, &config_dir)?,
             ))?;
             drop(agents);
             if !s.succeeded {
@@ -626,6 +644,7 @@ fn run(cli: Cli) -> Result<()> {
                 &runs_dir,
                 Timing::of(&dep),
                 dep.token.clone(),
+                fingerprints(&l, &config_dir)?,
             ))?;
             if !s.succeeded {
                 bail!("{}", not_success(&s));
@@ -978,6 +997,14 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    // zenoh's TLS handshake failures are logged at debug level: keep them visible.
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh_link_tls=debug".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

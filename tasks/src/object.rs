@@ -510,7 +510,7 @@ pub struct Library {
     pub objects: Vec<ObjectSpec>,
 }
 
-fn toml_files(dir: &Path) -> Result<Vec<PathBuf>, ConfigError> {
+pub(crate) fn toml_files(dir: &Path) -> Result<Vec<PathBuf>, ConfigError> {
     let rd = std::fs::read_dir(dir).map_err(|source| ConfigError::Io {
         file: dir.to_path_buf(),
         source,

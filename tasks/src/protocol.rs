@@ -38,6 +38,11 @@ pub fn hand_state(hand: &str) -> String {
 pub fn hand_event(hand: &str) -> String {
     format!("{ROOT}/hand/{hand}/event")
 }
+/// A hand's bounded event log: a query with parameters `since=N` gets an [`EventLog`] of the
+/// events with `seq > N` it still keeps (how the orchestrator fills gaps after a partition).
+pub fn hand_events(hand: &str) -> String {
+    format!("{ROOT}/hand/{hand}/events")
+}
 /// Every hand agent's liveliness token.
 pub const ALL_HANDS_ALIVE: &str = "cartesian/v1/hand/*/alive";
 /// Liveliness token of an orchestrator run.
@@ -281,6 +286,14 @@ pub struct FromAgent {
     pub error: Option<String>,
     #[serde(default)]
     pub state: Option<AgentState>,
+    /// The agent computer's clock when it replied (UNIX seconds): with the round trip, the
+    /// orchestrator estimates each agent's clock offset.
+    #[serde(default)]
+    pub clock_s: Option<f64>,
+    /// With a `status` reply: sha256 of each configuration file the agent loaded (its hand file
+    /// and the object/procedure library), by path relative to the config folder.
+    #[serde(default)]
+    pub fingerprint: Option<std::collections::BTreeMap<String, String>>,
 }
 
 /// Published at the control rate.
@@ -334,6 +347,9 @@ pub struct AgentState {
     /// Wall milliseconds since the served run's last heartbeat, if it has one.
     #[serde(default)]
     pub heartbeat_age_ms: Option<f64>,
+    /// The `seq` of the last event this agent published (0: none yet).
+    #[serde(default)]
+    pub event_seq: u64,
 }
 
 /// Something that happened.
@@ -348,6 +364,29 @@ pub struct AgentEvent {
     #[serde(default)]
     pub id: Option<String>,
     pub event: Event,
+    /// The agent computer's clock when it was published (UNIX seconds).
+    #[serde(default)]
+    pub clock_s: Option<f64>,
+}
+
+/// The answer to a query on [`hand_events`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventLog {
+    pub version: u32,
+    pub hand: String,
+    /// The oldest `seq` still kept (events before it were dropped from the bounded log).
+    pub oldest: u64,
+    /// The last `seq` published.
+    pub last: u64,
+    pub events: Vec<AgentEvent>,
+}
+
+/// The `since=N` of an event-log query's parameters (`None`: absent or not a number).
+pub fn since_of(parameters: &str) -> Option<u64> {
+    parameters
+        .split(['&', ';'])
+        .find_map(|kv| kv.strip_prefix("since="))
+        .and_then(|v| v.parse().ok())
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

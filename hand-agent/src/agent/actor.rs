@@ -248,6 +248,8 @@ impl AgentMonitor {
                 .sup
                 .heartbeat_age(now)
                 .map(|d| d.as_secs_f64() * 1000.0),
+            // Stamped by the publisher, which numbers the events.
+            event_seq: 0,
         };
         let _ = self.out.send(Out::State(Box::new(self.state.clone())));
     }

@@ -11,9 +11,12 @@
 //!   `…/event`, declares the claim token `…/alive` before homing (a second agent for the hand is
 //!   refused), forwards heartbeats, run liveliness and e-stops to the actor, and watches the
 //!   control thread: if its state stream stops for a second or the thread ends, the agent
-//!   withdraws its token and exits non-zero. It is never a zombie that looks alive.
+//!   withdraws its token and exits non-zero. It is never a zombie that looks alive. Events are
+//!   kept in a bounded [`log`] served at `…/events?since=N`; replies carry this computer's
+//!   clock, and `status` replies the configuration [fingerprint](tasks::fingerprint).
 
 pub mod actor;
+pub mod log;
 pub mod request;
 pub mod supervisor;
 
@@ -98,6 +101,7 @@ pub(crate) fn initial_state(hand: &str) -> AgentState {
         grip: None,
         fault: None,
         heartbeat_age_ms: None,
+        event_seq: 0,
     }
 }
 
@@ -148,6 +152,8 @@ fn reply(hand: &str, id: &str, r: Result<(), String>, state: Option<AgentState>)
         ok: r.is_ok(),
         error: r.err(),
         state,
+        clock_s: None,
+        fingerprint: None,
     }
 }
 
@@ -178,6 +184,13 @@ fn static_check(cfg: &HandConfig, lib: &Library, cmd: &Command) -> Option<String
     }
 }
 
+/// This computer's clock, UNIX seconds.
+pub fn clock_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
 fn zerr(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("zenoh: {e}")
 }
@@ -190,6 +203,7 @@ pub async fn run_agent(
 ) -> anyhow::Result<()> {
     let cfg = HandConfig::load(&opts.hand_file)?;
     let lib = Library::load(&opts.config_dir, &cfg.spec)?;
+    let fingerprint = tasks::fingerprint::fingerprint(&opts.config_dir, &opts.hand_file)?;
     let name = cfg.spec.name.clone();
     let session = zenoh::open(opts.zenoh.config()?).await.map_err(zerr)?;
     // A second process claiming the same hand is refused.
@@ -248,8 +262,10 @@ pub async fn run_agent(
     let (ended_tx, mut ended_rx) = tokio::sync::mpsc::unbounded_channel::<(bool, String)>();
     let (ready_tx, ready_rx) = tokio::sync::oneshot::channel::<()>();
     let last_state = Arc::new(Mutex::new(None::<Instant>));
+    let events = Arc::new(Mutex::new(log::Log::default()));
     {
         let (latest, last_state, name) = (latest.clone(), last_state.clone(), name.clone());
+        let events = events.clone();
         let (stx, mut srx) = tokio::sync::mpsc::unbounded_channel::<Out>();
         // Bridge the actor's std channel to the async side.
         std::thread::Builder::new()
@@ -266,9 +282,10 @@ pub async fn run_agent(
             let mut ready = Some(ready_tx);
             while let Some(m) = srx.recv().await {
                 match m {
-                    Out::State(s) => {
+                    Out::State(mut s) => {
                         *last_state.lock().unwrap_or_else(|e| e.into_inner()) =
                             Some(Instant::now());
+                        s.event_seq = seq;
                         if s.ready {
                             if let Some(tx) = ready.take() {
                                 let _ = tx.send(());
@@ -291,8 +308,11 @@ pub async fn run_agent(
                             seq,
                             id,
                             event,
+                            clock_s: Some(clock_s()),
                         };
-                        if let Err(e) = event_pub.put(protocol::encode(&ev)).await {
+                        let bytes = protocol::encode(&ev);
+                        events.lock().unwrap_or_else(|e| e.into_inner()).push(ev);
+                        if let Err(e) = event_pub.put(bytes).await {
                             tracing::warn!("publish: {e}");
                         }
                     }
@@ -381,6 +401,20 @@ pub async fn run_agent(
             let _ = q.reply(q.key_expr().clone(), Vec::<u8>::new()).await;
         }
     });
+    let log_q = session
+        .declare_queryable(protocol::hand_events(&name))
+        .await
+        .map_err(zerr)?;
+    {
+        let (events, name) = (events.clone(), name.clone());
+        tokio::spawn(async move {
+            while let Ok(q) = log_q.recv_async().await {
+                let since = protocol::since_of(q.parameters().as_str()).unwrap_or(0);
+                let l = events.lock().unwrap_or_else(|e| e.into_inner()).since(&name, since);
+                let _ = q.reply(q.key_expr().clone(), protocol::encode(&l)).await;
+            }
+        });
+    }
     let queryable = session
         .declare_queryable(protocol::hand_cmd(&name))
         .await
@@ -393,7 +427,11 @@ pub async fn run_agent(
                     .payload()
                     .map(|p| p.to_bytes().to_vec())
                     .unwrap_or_default();
-                let r = handle_query(&bytes, &opts, &cfg, &lib, &name, &latest, &tx).await;
+                let mut r = handle_query(&bytes, &opts, &cfg, &lib, &name, &latest, &tx).await;
+                if r.ok && r.fingerprint.is_some() {
+                    r.fingerprint = Some(fingerprint.clone());
+                }
+                r.clock_s = Some(clock_s());
                 if let Err(e) = q.reply(q.key_expr().clone(), protocol::encode(&r)).await {
                     tracing::warn!("reply: {e}");
                 }
@@ -482,7 +520,12 @@ async fn handle_query(
     }
     let state = latest.lock().unwrap_or_else(|e| e.into_inner()).clone();
     match &msg.command {
-        Command::Status => return reply(name, &msg.id, Ok(()), Some(state)),
+        Command::Status => {
+            // The serving loop fills in the fingerprint.
+            let mut r = reply(name, &msg.id, Ok(()), Some(state));
+            r.fingerprint = Some(Default::default());
+            return r;
+        }
         c if !state.activity.ready() && !matches!(c, Command::Stop) => {
             return reply(
                 name,

@@ -390,6 +390,8 @@ impl Supervisor {
             ok: r.is_ok(),
             error: r.err(),
             state: None,
+            clock_s: None,
+            fingerprint: None,
         }))
     }
 

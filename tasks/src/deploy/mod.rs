@@ -113,6 +113,10 @@ pub struct Deployment {
     /// zenoh's link lease (`transport/link/tx/lease`): a silent peer is declared lost after it.
     /// Keep-alives go out four times per lease.
     pub lease_ms: u64,
+    /// At a run's end, how long the orchestrator keeps trying to read the event logs of agents
+    /// that do not answer (one behind a partition may come back) before it calls the record
+    /// incomplete.
+    pub record_patience_s: f64,
     pub agents: Vec<AgentEntry>,
     pub router: Option<RouterSpec>,
     pub tls: Option<TlsSpec>,
@@ -123,6 +127,8 @@ pub struct Deployment {
 pub const DEFAULT_DEADMAN_MS: u64 = 300;
 /// Default heartbeat rate.
 pub const DEFAULT_HEARTBEAT_HZ: f64 = 20.0;
+/// Default patience for event logs at a run's end.
+pub const DEFAULT_RECORD_PATIENCE_S: f64 = 3.0;
 /// Default zenoh lease: a lost peer is seen within about a second on a LAN.
 pub const DEFAULT_LEASE_MS: u64 = 1000;
 
@@ -143,6 +149,8 @@ struct Raw {
     heartbeat_hz: Option<Spanned<f64>>,
     #[serde(default)]
     lease_ms: Option<Spanned<u64>>,
+    #[serde(default)]
+    record_patience_s: Option<Spanned<f64>>,
     agents: Vec<Spanned<RawAgent>>,
     #[serde(default)]
     router: Option<RawRouter>,
@@ -294,6 +302,17 @@ impl Deployment {
             DEFAULT_DEADMAN_MS,
         )?;
         let lease_ms = ranged(&raw.lease_ms, "lease_ms", 100, 600_000, DEFAULT_LEASE_MS)?;
+        let record_patience_s = match &raw.record_patience_s {
+            Some(t) if !(t.get_ref().is_finite() && (0.0..=600.0).contains(t.get_ref())) => {
+                return Err(src.error(
+                    t.span(),
+                    "record_patience_s",
+                    "must be between 0 and 600 seconds",
+                ))
+            }
+            Some(t) => *t.get_ref(),
+            None => DEFAULT_RECORD_PATIENCE_S,
+        };
         let heartbeat_hz = match &raw.heartbeat_hz {
             Some(h) if !(h.get_ref().is_finite() && (1.0..=1000.0).contains(h.get_ref())) => {
                 return Err(src.error(h.span(), "heartbeat_hz", "must be between 1 and 1000"))
@@ -412,6 +431,7 @@ impl Deployment {
             deadman_ms,
             heartbeat_hz,
             lease_ms,
+            record_patience_s,
             agents,
             router,
             tls,
