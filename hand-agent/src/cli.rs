@@ -352,10 +352,8 @@ pub fn main() -> ExitCode {
                         hand_agent::agent::Backend::Serial(p.clone())
                     }
                 };
-                let mut z = hand_agent::net::options_for(
-                    &dep,
-                    &tasks::deploy::Role::Agent(hand.clone()),
-                )?;
+                let mut z =
+                    hand_agent::net::options_for(&dep, &tasks::deploy::Role::Agent(hand.clone()))?;
                 if !opts.zenoh.listen.is_empty() {
                     z.listen = opts.zenoh.listen.clone();
                 }

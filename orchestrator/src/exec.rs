@@ -49,6 +49,8 @@ pub struct RunOptions {
     pub fingerprints: BTreeMap<String, BTreeMap<String, String>>,
     /// At the end, how long to keep trying to read event logs of agents that do not answer.
     pub fill_patience: Duration,
+    /// This session is a client of a router (losing it cuts every agent off).
+    pub client: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -139,7 +141,9 @@ pub enum DiscoveryError {
         timeout_s: f64,
         why: String,
     },
-    #[error("agent `{hand}` runs another configuration than this orchestrator planned with: {files}")]
+    #[error(
+        "agent `{hand}` runs another configuration than this orchestrator planned with: {files}"
+    )]
     ConfigMismatch { hand: String, files: String },
 }
 
@@ -215,8 +219,7 @@ pub async fn wait_ready(
                 token: token.clone(),
                 command: Command::Status,
             };
-            let why = match command_clocked(session, h, &msg, Duration::from_secs(2), books).await
-            {
+            let why = match command_clocked(session, h, &msg, Duration::from_secs(2), books).await {
                 Ok(r) => match r.state {
                     Some(s) if s.ready => {
                         if let (Some(want), Some(got)) = (fingerprints.get(h), &r.fingerprint) {
@@ -235,8 +238,9 @@ pub async fn wait_ready(
                         fill::lock(books).seqs.baseline(h, s.event_seq);
                         // A few more round trips for the clock offset (the shortest wins).
                         for _ in 0..4 {
-                            let _ = command_clocked(session, h, &msg, Duration::from_secs(1), books)
-                                .await;
+                            let _ =
+                                command_clocked(session, h, &msg, Duration::from_secs(1), books)
+                                    .await;
                         }
                         break;
                     }
@@ -437,9 +441,15 @@ impl Exec {
             "command",
             &serde_json::json!({"hand": hand, "message": msg}),
         );
-        let reply = command_clocked(&self.session, hand, &msg, Duration::from_secs(5), &self.books)
-            .await
-            .map_err(|e| e.to_string())?;
+        let reply = command_clocked(
+            &self.session,
+            hand,
+            &msg,
+            Duration::from_secs(5),
+            &self.books,
+        )
+        .await
+        .map_err(|e| e.to_string())?;
         self.record.log("reply", &reply);
         if !reply.ok {
             return Err(format!(
@@ -557,6 +567,8 @@ enum Outside {
     EStop(EStop),
     Lost(String),
     Frozen(String),
+    /// A client's router is gone: every agent is cut off.
+    Cut(String),
 }
 
 /// Runs `proto` to its end. The summary says whether every node succeeded.
@@ -713,6 +725,23 @@ pub async fn execute(
                     }
                 }
             });
+            // A client reaches the agents only through its router: without one, every agent is
+            // cut off (zenoh keeps their liveliness tokens until it reconnects).
+            if opts.client {
+                let (o, rec, s) = (out_tx.clone(), record.clone(), session.clone());
+                bg.spawn(async move {
+                    loop {
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                        if s.info().routers_zid().await.next().is_none() {
+                            let why =
+                                "the router is unreachable: every agent is cut off".to_string();
+                            rec.log("router_lost", &why);
+                            let _ = o.send(Outside::Cut(why));
+                            return;
+                        }
+                    }
+                });
+            }
             bg.spawn(fill::fill_loop(
                 session.clone(),
                 books.clone(),
@@ -1102,6 +1131,10 @@ fn outside_input(o: Outside, exec: &Exec) -> Input {
             Input::AgentLost(h)
         }
         Outside::Frozen(w) => Input::Abort(w),
+        Outside::Cut(w) => {
+            exec.say(format!("LOST   {w}"));
+            Input::Abort(w)
+        }
     }
 }
 

@@ -54,7 +54,9 @@ pub async fn fetch(session: &Session, hand: &str, since: u64) -> Result<EventLog
         .map_err(|e| format!("zenoh: {e}"))?;
     match replies.recv_async().await {
         Ok(r) => match r.result() {
-            Ok(s) => protocol::decode::<EventLog>(&s.payload().to_bytes()).map_err(|e| e.to_string()),
+            Ok(s) => {
+                protocol::decode::<EventLog>(&s.payload().to_bytes()).map_err(|e| e.to_string())
+            }
             Err(e) => Err(format!(
                 "error reply: {}",
                 e.payload().try_to_string().unwrap_or_default()
@@ -147,11 +149,15 @@ pub async fn finish(
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
     let b = lock(books);
-    let mut gaps = b.seqs.gaps(|h| match (b.unreachable.get(h), b.oldest.get(h)) {
-        (Some(e), _) => format!("the agent's event log could not be read: {e}"),
-        (None, Some(o)) => format!("dropped from the agent's bounded log (it keeps from seq {o})"),
-        (None, None) => "never fetched".into(),
-    });
+    let mut gaps = b
+        .seqs
+        .gaps(|h| match (b.unreachable.get(h), b.oldest.get(h)) {
+            (Some(e), _) => format!("the agent's event log could not be read: {e}"),
+            (None, Some(o)) => {
+                format!("dropped from the agent's bounded log (it keeps from seq {o})")
+            }
+            (None, None) => "never fetched".into(),
+        });
     // A hand whose log never answered may have published events nobody saw.
     for h in &todo {
         if b.unreachable.contains_key(h) && !gaps.iter().any(|g| &g.hand == h) {

@@ -208,7 +208,11 @@ async fn router(z: &hand_agent::agent::ZenohOptions) -> Result<()> {
         session.zid(),
         z.listen.join(", "),
         if z.tls.is_some() { " (mutual TLS)" } else { "" },
-        if z.acl.is_some() { " (access control on)" } else { "" },
+        if z.acl.is_some() {
+            " (access control on)"
+        } else {
+            ""
+        },
     );
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     tokio::select! {
@@ -509,7 +513,12 @@ fn fingerprints(
 ) -> Result<std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>> {
     l.hands
         .iter()
-        .map(|(h, c)| Ok((h.clone(), tasks::fingerprint::fingerprint(config_dir, &c.file)?)))
+        .map(|(h, c)| {
+            Ok((
+                h.clone(),
+                tasks::fingerprint::fingerprint(config_dir, &c.file)?,
+            ))
+        })
         .collect()
 }
 
@@ -538,6 +547,7 @@ async fn execute_on(
         deadman: std::time::Duration::from_millis(timing.deadman_ms),
         fingerprints,
         fill_patience: std::time::Duration::from_secs_f64(timing.fill_patience_s),
+        client: zenoh.mode == "client",
     };
     let dir = record.dir.clone();
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
@@ -670,18 +680,19 @@ fn run(cli: Cli) -> Result<()> {
             let z = hand_agent::net::options_for(&dep, &tasks::deploy::Role::Router)?;
             if print_config {
                 use std::io::Write;
-                writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&z.json())?)
-                    .context("writing the config")?;
+                writeln!(
+                    std::io::stdout(),
+                    "{}",
+                    serde_json::to_string_pretty(&z.json())?
+                )
+                .context("writing the config")?;
                 return Ok(());
             }
             runtime()?.block_on(router(&z))?;
         }
         Command::Certs { out, names, days } => {
-            let files = orchestrator::certs::issue(&orchestrator::certs::Request {
-                out,
-                names,
-                days,
-            })?;
+            let files =
+                orchestrator::certs::issue(&orchestrator::certs::Request { out, names, days })?;
             for f in files {
                 println!("wrote {}", f.display());
             }

@@ -70,13 +70,23 @@ mod tests {
         assert!(a.len() > 30, "{}", a.len());
         assert!(differences(&a, &a).is_empty());
         let mut b = a.clone();
-        let k = b.keys().find(|k| k.starts_with("objects/")).unwrap().clone();
+        let k = b
+            .keys()
+            .find(|k| k.starts_with("objects/"))
+            .unwrap()
+            .clone();
         b.insert(k.clone(), "0".into());
         b.remove(HAND);
         b.insert("objects/extra.toml".into(), "1".into());
         let d = differences(&a, &b);
         assert!(d.contains(&(k, "differs")), "{d:?}");
-        assert!(d.contains(&(HAND.to_string(), "missing on the agent")), "{d:?}");
-        assert!(d.contains(&("objects/extra.toml".to_string(), "only on the agent")), "{d:?}");
+        assert!(
+            d.contains(&(HAND.to_string(), "missing on the agent")),
+            "{d:?}"
+        );
+        assert!(
+            d.contains(&("objects/extra.toml".to_string(), "only on the agent")),
+            "{d:?}"
+        );
     }
 }

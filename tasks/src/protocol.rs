@@ -323,7 +323,8 @@ pub struct AgentState {
     /// The command being executed, if any.
     #[serde(default)]
     pub command: Option<String>,
-    /// The run this agent is executing or holding for, if any.
+    /// The run this agent is executing or holding for, if any; while `stopped`, the run that
+    /// was stopped (never served again).
     #[serde(default)]
     pub run: Option<String>,
     /// Why the agent is stopped, latched or faulted.

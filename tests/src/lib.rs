@@ -1,5 +1,8 @@
 //! Helpers for the end-to-end tests: locating and spawning the workspace's binaries, temporary
-//! paths, and waiting for a child to become ready. The tests themselves live in `tests/tests/`.
+//! paths, and waiting for a child to become ready ([`net`]: certificates, secured deployments,
+//! network namespaces). The tests themselves live in `tests/tests/`.
+
+pub mod net;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};

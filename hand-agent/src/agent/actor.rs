@@ -20,7 +20,7 @@ use std::time::Duration;
 
 use tasks::object::Library;
 use tasks::protocol::{
-    AgentState, Command, EStop, Event, FromAgent, GripState, Heartbeat, ToAgent, VERSION,
+    Activity, AgentState, Command, EStop, Event, FromAgent, GripState, Heartbeat, ToAgent, VERSION,
 };
 use tasks::{HandConfig, JOINT_COUNT};
 
@@ -237,7 +237,15 @@ impl AgentMonitor {
             disabled: snap.disabled,
             activity: self.sup.activity(),
             command: job.map(|j| j.id.clone()),
-            run: self.sup.run().map(str::to_string),
+            // While stopped: the run that was stopped (it is never served again).
+            run: self
+                .sup
+                .run()
+                .or(match self.sup.activity() {
+                    Activity::Stopped => self.sup.last_stopped_run(),
+                    _ => None,
+                })
+                .map(str::to_string),
             reason: self.sup.reason().map(str::to_string),
             step: self.step.clone(),
             holding: self.sup.holding.clone(),

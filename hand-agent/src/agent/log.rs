@@ -74,7 +74,11 @@ mod tests {
         let tail = l.since("left", CAPACITY as u64 + 7);
         assert_eq!(
             tail.events.iter().map(|e| e.seq).collect::<Vec<_>>(),
-            [CAPACITY as u64 + 8, CAPACITY as u64 + 9, CAPACITY as u64 + 10]
+            [
+                CAPACITY as u64 + 8,
+                CAPACITY as u64 + 9,
+                CAPACITY as u64 + 10
+            ]
         );
         assert_eq!(tail.last, CAPACITY as u64 + 10);
     }

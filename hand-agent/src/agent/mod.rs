@@ -38,10 +38,10 @@ use crate::bus::{FeetechBus, MemoryLink};
 use crate::clock::{PacedClock, SimClock};
 use crate::control::Hand;
 use crate::emulator::EmulatorThread;
+pub use crate::net::ZenohOptions;
 pub use actor::FaultInjection;
 use actor::{ActorConfig, Built, Msg, Out};
 pub use request::{execute_procedure, prepare, Done, ExecError, RequestError};
-pub use crate::net::ZenohOptions;
 pub use tasks::protocol::ProcedureRequest;
 
 /// How long the actor may take to answer a command before the agent calls it stalled.
@@ -410,7 +410,10 @@ pub async fn run_agent(
         tokio::spawn(async move {
             while let Ok(q) = log_q.recv_async().await {
                 let since = protocol::since_of(q.parameters().as_str()).unwrap_or(0);
-                let l = events.lock().unwrap_or_else(|e| e.into_inner()).since(&name, since);
+                let l = events
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .since(&name, since);
                 let _ = q.reply(q.key_expr().clone(), protocol::encode(&l)).await;
             }
         });

@@ -163,6 +163,10 @@ impl Supervisor {
     pub fn run(&self) -> Option<&str> {
         self.link.as_ref().map(|l| l.run.as_str())
     }
+    /// The last run this hand stopped serving (stopped, e-stopped, faulted), if any.
+    pub fn last_stopped_run(&self) -> Option<&str> {
+        self.stopped_runs.back().map(|(r, _)| r.as_str())
+    }
     /// Wall time since the served run's last heartbeat.
     pub fn heartbeat_age(&self, now: Duration) -> Option<Duration> {
         self.link

@@ -235,15 +235,16 @@ impl Deployment {
             None => "peer".into(),
         };
         let secure = raw.tls.is_some();
-        let endpoints = |list: &[Spanned<String>], field: &str| -> Result<Vec<String>, ConfigError> {
-            list.iter()
-                .map(|e| {
-                    check_endpoint(e.get_ref(), secure)
-                        .map(|()| e.get_ref().clone())
-                        .map_err(|why| src.error(e.span(), field, why))
-                })
-                .collect()
-        };
+        let endpoints =
+            |list: &[Spanned<String>], field: &str| -> Result<Vec<String>, ConfigError> {
+                list.iter()
+                    .map(|e| {
+                        check_endpoint(e.get_ref(), secure)
+                            .map(|()| e.get_ref().clone())
+                            .map_err(|why| src.error(e.span(), field, why))
+                    })
+                    .collect()
+            };
         let listen = endpoints(&raw.zenoh.listen, "listen")?;
         let connect = endpoints(&raw.zenoh.connect, "connect")?;
         let router = match &raw.router {
@@ -255,7 +256,11 @@ impl Deployment {
                 }
                 let connect = endpoints(&r.connect, "router.connect")?;
                 Some(RouterSpec {
-                    connect: if connect.is_empty() { listen.clone() } else { connect },
+                    connect: if connect.is_empty() {
+                        listen.clone()
+                    } else {
+                        connect
+                    },
                     listen,
                 })
             }
@@ -391,19 +396,25 @@ impl Deployment {
                 let roles = |list: &[Spanned<String>], field: &str| {
                     list.iter()
                         .map(|n| {
-                            known.iter().find(|r| r.cn() == *n.get_ref()).cloned().ok_or_else(
-                                || {
+                            known
+                                .iter()
+                                .find(|r| r.cn() == *n.get_ref())
+                                .cloned()
+                                .ok_or_else(|| {
                                     src.error(
                                         n.span(),
                                         field,
                                         format!(
                                             "unknown role `{}` (roles: {})",
                                             n.get_ref(),
-                                            known.iter().map(Role::cn).collect::<Vec<_>>().join(", ")
+                                            known
+                                                .iter()
+                                                .map(Role::cn)
+                                                .collect::<Vec<_>>()
+                                                .join(", ")
                                         ),
                                     )
-                                },
-                            )
+                                })
                         })
                         .collect::<Result<Vec<_>, _>>()
                 };
@@ -486,7 +497,11 @@ pub fn check_endpoint(e: &str, secure: bool) -> Result<(), String> {
             ))
         }
         ("tls", false) => return Err(format!("endpoint `{e}`: tls/ needs a [tls] section")),
-        _ => return Err(format!("endpoint `{e}`: protocol must be tcp or tls, not `{proto}`")),
+        _ => {
+            return Err(format!(
+                "endpoint `{e}`: protocol must be tcp or tls, not `{proto}`"
+            ))
+        }
     }
     let Some((host, port)) = addr.rsplit_once(':') else {
         return Err(format!("endpoint `{e}` has no :<port>"));
