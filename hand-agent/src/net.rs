@@ -233,3 +233,60 @@ pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
         "policies": policies,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn the_lab_access_control_is_a_valid_zenoh_config_and_grants_what_the_file_says() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        let dep = Deployment::load(&root.join("deployments/lab-router.toml"), &root).unwrap();
+        let acl = access_control(&dep, dep.acl.as_ref().unwrap());
+        let opts = ZenohOptions {
+            mode: "router".into(),
+            listen: vec!["tls/127.0.0.1:0".into()],
+            acl: Some(acl.clone()),
+            ..Default::default()
+        };
+        opts.config().expect("zenoh accepts the access control");
+        assert_eq!(acl["default_permission"], "deny");
+        let subject = |id: &str| {
+            acl["subjects"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|s| s["id"] == id)
+                .unwrap()["cert_common_names"]
+                .clone()
+        };
+        assert_eq!(subject("command"), json!(["orchestrator"]));
+        assert_eq!(subject("estop"), json!(["operator", "orchestrator"]));
+        assert_eq!(subject("agent-left"), json!(["agent-left"]));
+        let all = subject("all");
+        for cn in [
+            "router",
+            "orchestrator",
+            "operator",
+            "agent-left",
+            "agent-right",
+        ] {
+            assert!(all.as_array().unwrap().contains(&json!(cn)), "{all}");
+        }
+        // An agent may serve only its own hand's keys.
+        let rule = acl["rules"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["id"] == "agent-left")
+            .unwrap()
+            .clone();
+        assert_eq!(rule["key_exprs"], json!(["cartesian/v1/hand/left/**"]));
+        // Without `[tls]` there are no certificates, and the agent's session is plain.
+        let local = Deployment::load(&root.join("deployments/local.toml"), &root).unwrap();
+        let z = options_for(&local, &Role::Agent("left".into())).unwrap();
+        assert!(z.tls.is_none() && z.acl.is_none());
+        assert_eq!(z.listen, ["tcp/127.0.0.1:7451"]);
+    }
+}

@@ -199,16 +199,21 @@ pub async fn discover(
 
 /// Waits until every hand's agent says it is ready (not starting or homing), printing which one
 /// it waits for; bounded by `timeout` from `t0`.
+/// Also checks each agent's configuration fingerprint against `opts.fingerprints`, takes the
+/// event baseline, and samples clock offsets.
 pub async fn wait_ready(
     session: &Session,
     hands: &BTreeSet<String>,
-    token: Option<String>,
     t0: Instant,
-    timeout: Duration,
-    live: bool,
+    opts: &RunOptions,
     books: &Shared,
-    fingerprints: &BTreeMap<String, BTreeMap<String, String>>,
 ) -> Result<(), DiscoveryError> {
+    let (token, timeout, live, fingerprints) = (
+        opts.token.clone(),
+        opts.discovery_timeout,
+        opts.live,
+        &opts.fingerprints,
+    );
     let mut said: BTreeMap<String, String> = BTreeMap::new();
     for h in hands {
         loop {
@@ -778,18 +783,7 @@ pub async fn execute(
         let t0 = Instant::now();
         if let Err(e) = discover(session, &hands, opts.discovery_timeout).await {
             fail = Some(e.to_string());
-        } else if let Err(e) = wait_ready(
-            session,
-            &hands,
-            opts.token.clone(),
-            t0,
-            opts.discovery_timeout,
-            opts.live,
-            &books,
-            &opts.fingerprints,
-        )
-        .await
-        {
+        } else if let Err(e) = wait_ready(session, &hands, t0, opts, &books).await {
             fail = Some(e.to_string());
         }
     }

@@ -93,7 +93,7 @@ fn agents_seen(c: &Cell) -> String {
     String::from_utf8_lossy(&out.stdout).to_string()
 }
 
-fn state_of<'a>(agents: &'a str, hand: &str) -> serde_json::Value {
+fn state_of(agents: &str, hand: &str) -> serde_json::Value {
     let line = agents
         .lines()
         .find(|l| l.starts_with(&format!("{hand}: {{")))

@@ -428,3 +428,46 @@ fn a_hand_never_lets_go_of_one_object_to_take_another() {
         "{e}"
     );
 }
+
+/// Copies `from` to `to` recursively (config folders: files and subfolders only).
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let dest = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_dir(&p, &dest);
+        } else {
+            std::fs::copy(&p, &dest).unwrap();
+        }
+    }
+}
+
+#[test]
+fn an_agent_with_another_object_library_is_refused_at_discovery_naming_hand_and_file() {
+    // The left agent's library differs by one object file (a comment line is enough).
+    let cfg = temp_path("other-config");
+    let _ = std::fs::remove_dir_all(&cfg);
+    copy_dir(&repo().join("config"), &cfg);
+    let f = cfg.join("objects/centrifuge_tube_50ml.toml");
+    let mut text = std::fs::read_to_string(&f).unwrap();
+    text.push_str("\n# edited on the left computer only\n");
+    std::fs::write(&f, text).unwrap();
+    let ports = [free_port(), free_port()];
+    let cfg_arg = cfg.to_string_lossy().to_string();
+    let _left = system_tests::agent_with("left", ports[0], 10.0, &["--config-dir", &cfg_arg]);
+    let _right = agent("right", ports[1], 10.0);
+    let dep = deployment(&ports);
+    let runs = temp_path("runs-fingerprint");
+    let (mut orch, lines) = start_run(&dep, &runs);
+    let out: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(!orch.wait().unwrap().success(), "the run must be refused");
+    let all = out.join("\n");
+    assert!(
+        all.contains("agent `left` runs another configuration than this orchestrator planned with: objects/centrifuge_tube_50ml.toml (differs)"),
+        "{all}"
+    );
+    // Nothing moved: no node started.
+    assert!(!all.contains("start  open_tube"), "{all}");
+    let _ = std::fs::remove_dir_all(&cfg);
+}
