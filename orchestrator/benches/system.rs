@@ -13,6 +13,9 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::pct;
 use tasks::protocol::{self, ToAgent, VERSION};
 
 /// The binaries, free ports and agents come from the shared dev-support crate.
@@ -27,11 +30,6 @@ fn rss_kb(pid: u32) -> u64 {
                 .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse().ok()))
         })
         .unwrap_or(0)
-}
-
-fn pct(v: &mut [f64], p: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p) as usize]
 }
 
 fn summary(runs: &Path) -> serde_json::Value {
@@ -78,28 +76,7 @@ fn main() {
             token: None,
             command: protocol::Command::Status,
         };
-        let (mut cmd, mut raw) = (vec![], vec![]);
-        for i in 0..n + 100 {
-            // Interleaved, so both see the same machine state.
-            let t = Instant::now();
-            let r = orchestrator::exec::command(&s, "left", &msg, Duration::from_secs(2))
-                .await
-                .unwrap();
-            assert!(r.ok);
-            let dc = t.elapsed().as_secs_f64() * 1e6;
-            let t = Instant::now();
-            let replies = s
-                .get(protocol::hand_ping("left"))
-                .timeout(Duration::from_secs(2))
-                .await
-                .unwrap();
-            let _ = replies.recv_async().await.unwrap();
-            let dr = t.elapsed().as_secs_f64() * 1e6;
-            if i >= 100 {
-                cmd.push(dc);
-                raw.push(dr);
-            }
-        }
+        let (cmd, raw) = common::round_trips(&s, "left", &msg, n).await;
         let _ = s.close().await;
         (cmd, raw)
     });

@@ -8,17 +8,16 @@
 //! topology (default 1000).
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+mod common;
+
+use std::time::Duration;
+
+use common::pct;
 
 use system_tests::free_port;
 use system_tests::net::{agent, lab, router, Host, Logged};
 use tasks::deploy::{Deployment, Role};
 use tasks::protocol::{self, ToAgent, VERSION};
-
-fn pct(v: &mut [f64], p: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p) as usize]
-}
 
 /// A deployment in `dir` for one topology; returns its file.
 fn deployment(
@@ -94,27 +93,7 @@ fn measure(dep: &Path, n: usize) -> Figures {
             token,
             command: protocol::Command::Status,
         };
-        let (mut cmd, mut raw) = (vec![], vec![]);
-        for i in 0..n + 100 {
-            let t = Instant::now();
-            let r = orchestrator::exec::command(&s, "left", &msg, Duration::from_secs(2))
-                .await
-                .unwrap();
-            assert!(r.ok, "{r:?}");
-            let dc = t.elapsed().as_secs_f64() * 1e6;
-            let t = Instant::now();
-            let replies = s
-                .get(protocol::hand_ping("left"))
-                .timeout(Duration::from_secs(2))
-                .await
-                .unwrap();
-            let _ = replies.recv_async().await.unwrap();
-            let dr = t.elapsed().as_secs_f64() * 1e6;
-            if i >= 100 {
-                cmd.push(dc);
-                raw.push(dr);
-            }
-        }
+        let (cmd, raw) = common::round_trips(&s, "left", &msg, n).await;
         let _ = s.close().await;
         (cmd, raw)
     });

@@ -232,7 +232,12 @@ pub fn start_protocol(protocol: &Path, dep: &Path, runs: &Path) -> (std::process
 
 /// Runs an `orchestrator` command against a deployment (`orchestrator ARGS --deployment D`).
 pub fn orchestrator_on(dep: &Path, args: &[&str]) -> std::process::Output {
-    Command::new(bin("orchestrator"))
+    on_deployment("orchestrator", args, dep)
+}
+
+/// Runs `PROGRAM ARGS --deployment D --config-dir <repo>/config` to its end.
+pub fn on_deployment(program: &str, args: &[&str], dep: &Path) -> std::process::Output {
+    Command::new(bin(program))
         .args(args)
         .arg("--deployment")
         .arg(dep)

@@ -6,12 +6,11 @@
 
 use std::collections::BTreeSet;
 use std::path::Path;
-use std::process::Command;
 use std::time::Duration;
 
 use hand_agent::net::ZenohOptions;
+use system_tests::free_port;
 use system_tests::net::{agent, certs, lab, router, Host};
-use system_tests::{bin, free_port, repo};
 use tasks::deploy::TlsFiles;
 use tasks::protocol::{self, Command as Cmd, EStop, ToAgent, VERSION};
 
@@ -311,17 +310,10 @@ fn r7_peers_without_a_role_certificate_get_nothing_through_the_router() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Runs `hand-agent run` / `orchestrator router|agents` on a deployment and returns (exit ok,
-/// stderr).
+/// Runs `hand-agent run` / `orchestrator router|agents` on a deployment, which must refuse;
+/// returns its stderr.
 fn refused(args: &[&str], dep: &Path, program: &str) -> String {
-    let out = Command::new(bin(program))
-        .args(args)
-        .arg("--deployment")
-        .arg(dep)
-        .arg("--config-dir")
-        .arg(repo().join("config"))
-        .output()
-        .unwrap();
+    let out = system_tests::on_deployment(program, args, dep);
     assert!(!out.status.success(), "{program} {args:?} should refuse");
     String::from_utf8_lossy(&out.stderr).to_string()
 }

@@ -1,0 +1,43 @@
+//! What the system benches share: percentiles, and interleaved round trips of a `status`
+//! command against a raw zenoh `get` on the same agent's ping queryable.
+
+use std::time::{Duration, Instant};
+
+use tasks::protocol::{self, ToAgent};
+
+pub fn pct(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p) as usize]
+}
+
+/// `n` command and `n` raw round trips to `hand` (µs), interleaved so both see the same machine
+/// state, after 100 of each to warm up.
+pub async fn round_trips(
+    s: &zenoh::Session,
+    hand: &str,
+    msg: &ToAgent,
+    n: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    let (mut cmd, mut raw) = (vec![], vec![]);
+    for i in 0..n + 100 {
+        let t = Instant::now();
+        let r = orchestrator::exec::command(s, hand, msg, Duration::from_secs(2))
+            .await
+            .unwrap();
+        assert!(r.ok, "{r:?}");
+        let dc = t.elapsed().as_secs_f64() * 1e6;
+        let t = Instant::now();
+        let replies = s
+            .get(protocol::hand_ping(hand))
+            .timeout(Duration::from_secs(2))
+            .await
+            .unwrap();
+        let _ = replies.recv_async().await.unwrap();
+        let dr = t.elapsed().as_secs_f64() * 1e6;
+        if i >= 100 {
+            cmd.push(dc);
+            raw.push(dr);
+        }
+    }
+    (cmd, raw)
+}
