@@ -44,6 +44,7 @@ fn start(
             config_dir,
             scale,
             Duration::from_secs(120),
+            None,
         )?);
     }
     let connect: Vec<String> = agents

@@ -1,6 +1,8 @@
 //! The one-command demo: free loopback ports, two `hand-agent run` processes on simulated
 //! backends listening on them, and the orchestrator connecting to both as a zenoh peer (no
-//! router, no multicast). The agents are killed when the demo ends, whatever happens.
+//! router, no multicast). With `--router`, an `orchestrator router` on a loopback port instead,
+//! every process its client. The agents (and the router) are killed when the demo ends,
+//! whatever happens.
 
 use std::io::{BufRead, BufReader};
 use std::net::TcpListener;
@@ -69,7 +71,31 @@ pub fn agent_binary(explicit: Option<&Path>) -> Result<PathBuf> {
     Ok(sibling)
 }
 
-/// Starts one agent and waits for it to say it is ready (homed and serving).
+/// Starts `orchestrator router` (this binary) on a free loopback port with a plain-TCP
+/// deployment written to `dir`; returns it once it listens, and its endpoint.
+pub fn spawn_router(dir: &Path, config_dir: &Path, timeout: Duration) -> Result<Agent> {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    std::fs::create_dir_all(dir)?;
+    let dep = dir.join("demo-router.toml");
+    std::fs::write(
+        &dep,
+        format!(
+            "name = \"demo-router\"\n[router]\nlisten = [\"{endpoint}\"]\n[zenoh]\nmode = \"client\"\n\
+             [[agents]]\nhand = \"left\"\nconfig = \"hands/left.toml\"\n\
+             [[agents]]\nhand = \"right\"\nconfig = \"hands/right.toml\"\n"
+        ),
+    )?;
+    let mut cmd = Command::new(std::env::current_exe()?);
+    cmd.arg("router")
+        .arg("--deployment")
+        .arg(&dep)
+        .arg("--config-dir")
+        .arg(config_dir);
+    wait_ready(cmd, "router", endpoint, "listening on", timeout)
+}
+
+/// Starts one agent and waits for it to say it is ready (homed and serving). With `router`,
+/// the agent is a client of it; else it listens on a free loopback port.
 pub fn spawn_agent(
     bin: &Path,
     hand: &str,
@@ -77,29 +103,43 @@ pub fn spawn_agent(
     config_dir: &Path,
     time_scale: f64,
     timeout: Duration,
+    router: Option<&str>,
 ) -> Result<Agent> {
-    let port = free_port()?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut child = Command::new(bin)
-        .args(["run", "--hand", hand, "--config"])
+    let endpoint = match router {
+        Some(r) => r.to_string(),
+        None => format!("tcp/127.0.0.1:{}", free_port()?),
+    };
+    let mut cmd = Command::new(bin);
+    cmd.args(["run", "--hand", hand, "--config"])
         .arg(hand_file)
         .arg("--config-dir")
         .arg(config_dir)
-        .args([
-            "--listen",
-            &endpoint,
-            "--time-scale",
-            &time_scale.to_string(),
-        ])
+        .args(["--time-scale", &time_scale.to_string()]);
+    match router {
+        Some(r) => cmd.args(["--mode", "client", "--connect", r]),
+        None => cmd.args(["--listen", &endpoint]),
+    };
+    wait_ready(cmd, hand, endpoint, "ready", timeout)
+}
+
+/// Spawns `cmd` and waits for a stdout line containing `needle`.
+fn wait_ready(
+    mut cmd: Command,
+    hand: &str,
+    endpoint: String,
+    needle: &'static str,
+    timeout: Duration,
+) -> Result<Agent> {
+    let mut child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
-        .with_context(|| format!("starting {}", bin.display()))?;
+        .with_context(|| format!("starting `{hand}`"))?;
     let stdout = child.stdout.take().expect("piped");
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            let ready = line.contains("ready");
+            let ready = line.contains(needle);
             let _ = tx.send(line);
             if ready {
                 break;
@@ -114,7 +154,7 @@ pub fn spawn_agent(
     };
     loop {
         match rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(l) if l.contains("ready") => return Ok(agent),
+            Ok(l) if l.contains(needle) => return Ok(agent),
             Ok(_) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) if t0.elapsed() < timeout => {}
             Err(_) => bail!(

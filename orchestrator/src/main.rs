@@ -54,6 +54,10 @@ enum Command {
         /// Where run records go.
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
+        /// Through a zenoh router (an `orchestrator router` process on loopback, every process
+        /// its client) instead of peer to peer.
+        #[arg(long)]
+        router: bool,
     },
     /// Run a protocol on agents that are already running (possibly on other computers).
     Run {
@@ -566,6 +570,7 @@ fn run(cli: Cli) -> Result<()> {
             config_dir,
             agent_bin,
             runs_dir,
+            router,
         } => {
             if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
                 bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
@@ -593,6 +598,20 @@ fn run(cli: Cli) -> Result<()> {
                     .as_nanos()
             );
             let mut agents = vec![];
+            let router_ep = if router {
+                let r = orchestrator::demo::spawn_router(
+                    &std::env::temp_dir()
+                        .join(format!("cartesian-demo-router-{}", std::process::id())),
+                    &config_dir,
+                    std::time::Duration::from_secs(20),
+                )?;
+                println!("router on {}", r.endpoint);
+                let ep = r.endpoint.clone();
+                agents.push(r);
+                Some(ep)
+            } else {
+                None
+            };
             for arm in &l.emb.arms {
                 let cfg = &l.hands[&arm.hand];
                 println!(
@@ -606,11 +625,19 @@ fn run(cli: Cli) -> Result<()> {
                     &config_dir,
                     time_scale,
                     std::time::Duration::from_secs(60),
+                    router_ep.as_deref(),
                 )?);
             }
-            let zenoh = hand_agent::agent::ZenohOptions {
-                connect: agents.iter().map(|a| a.endpoint.clone()).collect(),
-                ..Default::default()
+            let zenoh = match &router_ep {
+                Some(r) => hand_agent::agent::ZenohOptions {
+                    mode: "client".into(),
+                    connect: vec![r.clone()],
+                    ..Default::default()
+                },
+                None => hand_agent::agent::ZenohOptions {
+                    connect: agents.iter().map(|a| a.endpoint.clone()).collect(),
+                    ..Default::default()
+                },
             };
             println!("agents on {}", zenoh.connect.join(", "));
             let timing = Timing {

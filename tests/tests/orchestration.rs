@@ -471,3 +471,32 @@ fn an_agent_with_another_object_library_is_refused_at_discovery_naming_hand_and_
     assert!(!all.contains("start  open_tube"), "{all}");
     let _ = std::fs::remove_dir_all(&cfg);
 }
+
+#[test]
+fn the_demo_runs_through_a_router() {
+    let runs = temp_path("runs-demo-router");
+    let out = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .args(["demo", "--router", "--runs-dir"])
+        .arg(&runs)
+        .output()
+        .unwrap();
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{s}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(s.contains("router on tcp/127.0.0.1:"), "{s}");
+    let dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["succeeded"], true, "{summary}");
+    assert_eq!(summary["record_complete"], true, "{summary}");
+    std::fs::remove_dir_all(&runs).unwrap();
+}
