@@ -33,21 +33,29 @@ fn until_stopped(
     last.expect("state stream")
 }
 
-#[test]
-fn the_demo_runs_the_bimanual_transfer_and_succeeds() {
-    let runs = temp_path("runs-demo");
+/// Runs `orchestrator demo ARGS --runs-dir RUNS`, which must succeed; returns its stdout.
+fn demo(args: &[&str], runs: &std::path::Path) -> String {
     let out = Command::new(bin("orchestrator"))
         .current_dir(repo())
-        .args(["demo", "--runs-dir"])
-        .arg(&runs)
+        .arg("demo")
+        .args(args)
+        .arg("--runs-dir")
+        .arg(runs)
         .output()
         .unwrap();
-    let s = String::from_utf8_lossy(&out.stdout);
+    let s = String::from_utf8_lossy(&out.stdout).to_string();
     assert!(
         out.status.success(),
         "{s}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    s
+}
+
+#[test]
+fn the_demo_runs_the_bimanual_transfer_and_succeeds() {
+    let runs = temp_path("runs-demo");
+    let s = demo(&[], &runs);
     for node in [
         "open_tube",
         "prepare_pipette",
@@ -475,27 +483,9 @@ fn an_agent_with_another_object_library_is_refused_at_discovery_naming_hand_and_
 #[test]
 fn the_demo_runs_through_a_router() {
     let runs = temp_path("runs-demo-router");
-    let out = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .args(["demo", "--router", "--runs-dir"])
-        .arg(&runs)
-        .output()
-        .unwrap();
-    let s = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{s}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let s = demo(&["--router"], &runs);
     assert!(s.contains("router on tcp/127.0.0.1:"), "{s}");
-    let dir = std::fs::read_dir(&runs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = system_tests::net::summary(&runs);
     assert_eq!(summary["succeeded"], true, "{summary}");
     assert_eq!(summary["record_complete"], true, "{summary}");
     std::fs::remove_dir_all(&runs).unwrap();
