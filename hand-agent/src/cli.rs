@@ -242,13 +242,7 @@ fn load(config: Option<&Path>) -> Result<(HandConfig, Option<Calibration>)> {
 }
 
 pub fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,zenoh_link_tls=debug".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    hand_agent::net::init_logging();
     let cli = Cli::parse();
     let r = match cli.command {
         Command::Demo {

@@ -9,6 +9,18 @@ use serde_json::{json, Value};
 use tasks::deploy::{AclSpec, Deployment, Role, TlsFiles};
 use tasks::protocol::ROOT;
 
+/// Logging for the binaries: `RUST_LOG`, else warnings, plus zenoh's TLS link at debug level
+/// (it logs accepted connections with their certificate's common name, and some refusals, there).
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh_link_tls=debug".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+}
+
 /// Zenoh session settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZenohOptions {

@@ -1035,14 +1035,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    // zenoh's TLS handshake failures are logged at debug level: keep them visible.
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,zenoh_link_tls=debug".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    hand_agent::net::init_logging();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
