@@ -24,7 +24,12 @@ pub enum CertError {
     BadName(String),
     #[error("{0}: exists but {1} is missing: delete both or neither")]
     HalfCa(PathBuf, PathBuf),
+    #[error("--days {0}: must be between -{MAX_DAYS} and {MAX_DAYS}, and not 0")]
+    BadDays(i64),
 }
+
+/// Longest validity accepted (about 100 years), either way.
+pub const MAX_DAYS: i64 = 36_500;
 
 /// What to issue.
 #[derive(Debug, Clone)]
@@ -54,6 +59,9 @@ fn dn(cn: &str) -> DistinguishedName {
 
 /// Issues the certificates; returns the files written.
 pub fn issue(req: &Request) -> Result<Vec<PathBuf>, CertError> {
+    if req.days == 0 || !(-MAX_DAYS..=MAX_DAYS).contains(&req.days) {
+        return Err(CertError::BadDays(req.days));
+    }
     for n in &req.names {
         if n.is_empty()
             || !n
@@ -107,7 +115,7 @@ pub fn issue(req: &Request) -> Result<Vec<PathBuf>, CertError> {
         ];
         if req.days >= 0 {
             p.not_before = now - Duration::hours(1);
-            p.not_after = now + Duration::days(req.days.max(1));
+            p.not_after = now + Duration::days(req.days);
         } else {
             p.not_before = now + Duration::days(req.days) - Duration::days(1);
             p.not_after = now + Duration::days(req.days);
@@ -182,6 +190,12 @@ mod tests {
             issue(&req(&d, &["a b"], 1)),
             Err(CertError::BadName(_))
         ));
+        for days in [0, i64::MAX, i64::MIN, MAX_DAYS + 1, -MAX_DAYS - 1] {
+            assert!(
+                matches!(issue(&req(&d, &["ok"], days)), Err(CertError::BadDays(_))),
+                "{days}"
+            );
+        }
         let _ = std::fs::remove_dir_all(&d);
     }
 }

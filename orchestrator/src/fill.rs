@@ -160,15 +160,17 @@ pub async fn finish(
         });
     // A hand whose log never answered may have published events nobody saw.
     for h in &todo {
-        if b.unreachable.contains_key(h) && !gaps.iter().any(|g| &g.hand == h) {
+        let Some(e) = b.unreachable.get(h) else {
+            continue;
+        };
+        if !gaps.iter().any(|g| &g.hand == h) {
             let after = b.seqs.contiguous(h);
             gaps.push(Gap {
                 hand: h.clone(),
-                from_seq: after + 1,
+                from_seq: after.saturating_add(1),
                 to_seq: u64::MAX,
                 why: format!(
-                    "unknown: the agent's event log could not be read after seq {after}: {}",
-                    b.unreachable[h]
+                    "unknown: the agent's event log could not be read after seq {after}: {e}"
                 ),
             });
         }

@@ -62,12 +62,17 @@ impl Seqs {
             return vec![];
         };
         let mut out = vec![];
-        let mut next = h.base + 1;
-        for &s in h.seen.iter().chain(std::iter::once(&(h.high + 1))) {
+        // Seqs come off the wire: saturate rather than overflow at u64::MAX.
+        let mut next = h.base.saturating_add(1);
+        for &s in h
+            .seen
+            .iter()
+            .chain(std::iter::once(&h.high.saturating_add(1)))
+        {
             if s > next {
                 out.push((next, s - 1));
             }
-            next = next.max(s + 1);
+            next = next.max(s.saturating_add(1));
         }
         out
     }
@@ -75,7 +80,7 @@ impl Seqs {
     /// The last seq before the first gap (ask the agent's log for what follows).
     pub fn contiguous(&self, hand: &str) -> u64 {
         match self.missing(hand).first() {
-            Some((from, _)) => from - 1,
+            Some((from, _)) => from.saturating_sub(1),
             None => self.hands.get(hand).map_or(0, |h| h.high),
         }
     }
@@ -140,6 +145,20 @@ mod tests {
                 why: "right unreachable".into()
             }]
         );
+    }
+
+    #[test]
+    fn extreme_seqs_from_the_wire_do_not_overflow() {
+        let mut s = Seqs::default();
+        s.baseline("h", u64::MAX);
+        assert!(!s.observe("h", u64::MAX));
+        assert!(s.missing("h").is_empty());
+        let mut s = Seqs::default();
+        s.baseline("h", 0);
+        assert!(s.observe("h", u64::MAX));
+        s.advertise("h", u64::MAX);
+        assert_eq!(s.missing("h"), [(1, u64::MAX - 1)]);
+        assert_eq!(s.contiguous("h"), 0);
     }
 
     proptest! {

@@ -359,6 +359,27 @@ fn bad_command_lines_get_one_clear_line_and_a_non_zero_exit() {
         "give --deployment or --connect",
     );
     refused("orchestrator", &["campaign", "r9"], "unknown campaign");
+    let certs_dir = temp_path("bad-certs");
+    let out = certs_dir.to_string_lossy().to_string();
+    for days in ["99999999999999", "-99999999999999", "0"] {
+        refused(
+            "orchestrator",
+            &[
+                "certs",
+                "--out",
+                &out,
+                "--names",
+                "a",
+                &format!("--days={days}"),
+            ],
+            &format!("--days {days}: must be between"),
+        );
+    }
+    refused(
+        "orchestrator",
+        &["certs", "--out", &out, "--names", "a b"],
+        "not a usable name",
+    );
     let dep = temp_path("bad-dep.toml");
     std::fs::write(
         &dep,

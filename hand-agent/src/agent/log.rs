@@ -32,7 +32,10 @@ impl Log {
         EventLog {
             version: VERSION,
             hand: hand.into(),
-            oldest: self.events.front().map_or(self.last + 1, |e| e.seq),
+            oldest: self
+                .events
+                .front()
+                .map_or(self.last.saturating_add(1), |e| e.seq),
             last: self.last,
             events: self
                 .events
