@@ -194,6 +194,8 @@ pub struct Snapshot {
     pub orders: [Order; JOINT_COUNT],
     pub contact: [bool; JOINT_COUNT],
     pub disabled: [bool; JOINT_COUNT],
+    /// Each servo's present load from the last read (signed, 0.1 % of stall torque).
+    pub load: [i32; JOINT_COUNT],
     pub ticks: u64,
 }
 
@@ -474,6 +476,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             orders: self.orders,
             contact: self.contact,
             disabled: self.disabled,
+            load: std::array::from_fn(|j| self.feedback()[j].load),
             ticks: self.ticks,
         }
     }

@@ -199,6 +199,7 @@ pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
                 k("hand/*/cmd"),
                 k("orchestrator/*/alive"),
                 k("orchestrator/*/heartbeat"),
+                k("orchestrator/*/status"),
             ],
         ),
         rule(

@@ -20,7 +20,7 @@ use arm_adapters::Embodiment;
 use serde::Serialize;
 use tasks::protocol::{
     self, AgentEvent, AgentState, Command, EStop, Event, FromAgent, Heartbeat, RunAction,
-    RunControl, RunPhase, ToAgent, VERSION,
+    RunControl, RunPhase, RunStage, ToAgent, VERSION,
 };
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinSet;
@@ -30,6 +30,7 @@ use zenoh::Session;
 use crate::dag::{Action, Protocol};
 use crate::fill::{self, Shared};
 use crate::record::Record;
+use crate::status::{self, Board};
 use crate::scheduler::{Completion, Input, NodeSpec, NodeStatus, Outcome, Output, Scheduler};
 
 #[derive(Debug, Clone)]
@@ -335,6 +336,8 @@ struct Exec {
     /// True while the run is paused: arms stop at their next waypoint.
     paused: watch::Receiver<bool>,
     books: Shared,
+    /// The run's status snapshot (node states, arm progress) for live views.
+    board: Board,
 }
 
 impl Exec {
@@ -375,7 +378,12 @@ impl Exec {
                     .max()
                     .unwrap_or(0);
                 let mut total = 0.0;
+                let arms_of: Vec<&String> = node.arm_targets.iter().map(|(a, _)| a).collect();
                 for k in 0..segments {
+                    for a in &arms_of {
+                        let f = k as f64 / segments.max(1) as f64;
+                        self.board.arm(self.robot_now(), a, Some(&node.id), f);
+                    }
                     self.unpaused().await;
                     let mut longest: f64 = 0.0;
                     {
@@ -395,6 +403,9 @@ impl Exec {
                     }
                     tokio::time::sleep(self.wall(longest)).await;
                     total += longest;
+                }
+                for a in &arms_of {
+                    self.board.arm(self.robot_now(), a, None, 1.0);
                 }
                 self.record.log(
                     "arm_motion",
@@ -604,6 +615,15 @@ pub async fn execute(
         })
         .collect();
     let mut fail: Option<String> = None;
+    let arm_names: Vec<String> = emb.arms.iter().map(|a| a.name.clone()).collect();
+    let board = Board::new(status::initial(
+        &opts.run_id,
+        &proto,
+        &emb.name,
+        &arm_names,
+        opts.time_scale,
+    ));
+    let status_pub = tokio::spawn(board.clone().publish(session.clone()));
     let mut bg = JoinSet::new();
     let (out_tx, mut out_rx) = mpsc::unbounded_channel::<Outside>();
 
@@ -753,11 +773,13 @@ pub async fn execute(
                 record.clone(),
                 route.clone(),
             ));
-            // Each agent's state changes (activity, object held, fault) go into the record too.
+            // Each agent's state changes (activity, object held, fault) go into the record, and
+            // its state stream at STATE_RECORD_HZ of hand time (the report's joint plots).
             let (rec, b) = (record.clone(), books.clone());
             bg.spawn(async move {
                 type Key = (String, Option<String>, Option<String>);
                 let mut last: HashMap<String, Key> = HashMap::new();
+                let mut sampled: HashMap<String, f64> = HashMap::new();
                 while let Ok(s) = states.recv_async().await {
                     let Ok(st) = protocol::decode::<AgentState>(&s.payload().to_bytes()) else {
                         continue;
@@ -771,6 +793,15 @@ pub async fn execute(
                     if last.get(&st.hand) != Some(&now) {
                         rec.log("agent_state", &st);
                         last.insert(st.hand.clone(), now);
+                        sampled.insert(st.hand.clone(), st.t_s);
+                    } else {
+                        let due = sampled
+                            .get(&st.hand)
+                            .is_none_or(|t| st.t_s - t >= 1.0 / STATE_RECORD_HZ - 1e-9 || st.t_s < *t);
+                        if due {
+                            rec.log("state", &st);
+                            sampled.insert(st.hand.clone(), st.t_s);
+                        }
                     }
                 }
             });
@@ -806,8 +837,13 @@ pub async fn execute(
         token: opts.token.clone(),
         paused: paused_rx,
         books: books.clone(),
+        board: board.clone(),
     });
+    if fail.is_none() {
+        board.update(0.0, |s| s.stage = RunStage::Running);
+    }
     record.log("run_started", &serde_json::json!({"run": opts.run_id, "protocol": proto.name, "embodiment": emb.name, "predicted_makespan_s": proto.predicted_makespan_s, "critical_path": proto.critical_path}));
+    record.log("status", &board.snapshot());
 
     let specs: Vec<NodeSpec> = proto
         .nodes
@@ -846,6 +882,13 @@ pub async fn execute(
                     let nd = &proto.nodes[node];
                     results[node].attempts = attempt;
                     results[node].start_s.get_or_insert(exec.robot_now());
+                    let start = results[node].start_s;
+                    board.node(exec.robot_now(), node, |n| {
+                        n.status = NodeStatus::Running;
+                        n.attempt = attempt;
+                        n.start_s = start;
+                        n.reason = None;
+                    });
                     exec.say(format!("start  {:<16} {}", nd.id, describe(&nd.action)));
                     record.log(
                         "node_started",
@@ -869,6 +912,13 @@ pub async fn execute(
                         }
                         results[node].reason = reason.clone();
                     }
+                    let (end, why) = (results[node].end_s, results[node].reason.clone());
+                    board.node(exec.robot_now(), node, |n| {
+                        n.status = status;
+                        n.end_s = end;
+                        n.reason = why;
+                    });
+                    record.log("status", &board.snapshot());
                     match status {
                         NodeStatus::Succeeded => {
                             let d = results[node].end_s.unwrap_or(0.0)
@@ -918,6 +968,7 @@ pub async fn execute(
                 }
                 Output::PauseAll => {
                     let _ = paused_tx.send(true);
+                    board.update(exec.robot_now(), |s| s.stage = RunStage::Paused);
                     let _ = phase_tx.send(RunPhase::Paused);
                     let all: Vec<String> = hands.iter().cloned().collect();
                     exec.to_all(&all, "pause", Command::Pause).await;
@@ -928,6 +979,7 @@ pub async fn execute(
                 }
                 Output::ResumeAll => {
                     let _ = paused_tx.send(false);
+                    board.update(exec.robot_now(), |s| s.stage = RunStage::Running);
                     let _ = phase_tx.send(RunPhase::Running);
                     let all: Vec<String> = hands.iter().cloned().collect();
                     exec.to_all(&all, "resume", Command::Resume).await;
@@ -1076,10 +1128,33 @@ pub async fn execute(
         record_complete: record_gaps.is_empty() && !fail_before_start,
         record_gaps,
     };
+    board.update(exec.robot_now(), |s| {
+        (s.stage, s.reason) = match &summary.outcome {
+            Outcome::Succeeded => (RunStage::Succeeded, None),
+            Outcome::Unverified => (RunStage::Unverified, None),
+            Outcome::Failed(w) => (RunStage::Failed, Some(w.clone())),
+            Outcome::Aborted(w) => (RunStage::Aborted, Some(w.clone())),
+        }
+    });
+    let _ = tokio::time::timeout(Duration::from_secs(2), status_pub).await;
+    record.log("status", &board.snapshot());
     record.log("run_ended", &summary);
     let _ = record.summary(&summary);
+    match crate::report::write(&record.dir) {
+        Ok(w) if w.problems.is_empty() => {}
+        Ok(w) => tracing::warn!(
+            "{}: written from a damaged record: {}",
+            w.file.display(),
+            w.problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("; ")
+        ),
+        Err(e) => tracing::warn!("no report: {e}"),
+    }
     summary
 }
+
+/// The record keeps each hand's state stream at this rate of hand time (plus every change of
+/// activity, object held or fault).
+pub const STATE_RECORD_HZ: f64 = 10.0;
 
 /// A hand of the run whose liveliness token is gone, if any.
 async fn missing_agent(session: &Session, hands: &BTreeSet<String>) -> Option<String> {

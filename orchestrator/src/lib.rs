@@ -11,7 +11,9 @@
 //! - [`seqs`]: which agent events the record has, and the gaps to fetch from agents' logs;
 //! - [`fill`]: the I/O that keeps the record complete (events checked in, gaps fetched);
 //! - [`clocks`]: each agent's clock offset from command round trips (one time base);
+//! - [`status`]: the run's status board, published whole on `…/orchestrator/<run>/status`;
 //! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`);
+//! - [`report`]: `runs/<id>/report.html` from the record (Gantt, joint plots, verdicts);
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
 
 pub mod campaign;
@@ -23,5 +25,7 @@ pub mod deploy;
 pub mod exec;
 pub mod fill;
 pub mod record;
+pub mod report;
 pub mod scheduler;
 pub mod seqs;
+pub mod status;

@@ -143,6 +143,9 @@ enum Command {
         #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
         config_dir: PathBuf,
     },
+    /// Rewrite a run's self-contained report (`<RUN_DIR>/report.html`) from its record. Names
+    /// each file and line it could not read and renders the rest (exit status 1 then).
+    Report { run_dir: PathBuf },
     /// Arm kinematics and approach planning for an embodiment.
     Arm {
         #[command(subcommand)]
@@ -562,6 +565,19 @@ async fn execute_on(
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Report { run_dir } => {
+            let w = orchestrator::report::write(&run_dir)?;
+            println!("{}", w.file.display());
+            if !w.problems.is_empty() {
+                for p in &w.problems {
+                    eprintln!("{}: {p}", run_dir.display());
+                }
+                bail!(
+                    "the record is damaged or incomplete ({} problems); the report shows what could be read",
+                    w.problems.len()
+                );
+            }
+        }
         Command::Demo {
             protocol: pfile,
             embodiment,

@@ -35,35 +35,7 @@ pub enum Completion {
     Unverified,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum NodeStatus {
-    NotRun,
-    Running,
-    Succeeded,
-    /// Completed on hardware; nobody verified it. Dependents may go on; the run is not called a
-    /// success.
-    Unverified,
-    Failed,
-    /// Running when the run was aborted (or e-stopped).
-    Aborted,
-    /// Never started: the run ended first.
-    Cancelled,
-}
-
-impl NodeStatus {
-    /// Completed (verified or not): dependents may start.
-    pub fn done(self) -> bool {
-        matches!(self, NodeStatus::Succeeded | NodeStatus::Unverified)
-    }
-}
-
-impl std::fmt::Display for NodeStatus {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let s = serde_json::to_value(self).ok();
-        write!(f, "{}", s.as_ref().and_then(|v| v.as_str()).unwrap_or("?"))
-    }
-}
+pub use tasks::protocol::NodeStatus;
 
 /// How a run ended.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]

@@ -132,7 +132,7 @@ pub enum Mechanism {
 }
 
 /// A world quantity a success criterion reads (shared by the object files and the world).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Quantity {
     /// Thread: turns out from seated; rotary: turns since the command began.
@@ -200,7 +200,7 @@ fn default_stiffness() -> f64 {
 }
 
 /// A condition on the world's state at the end of a trial.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Criterion {
     pub part: String,

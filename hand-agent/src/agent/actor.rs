@@ -233,6 +233,7 @@ impl AgentMonitor {
             q_mm: self.last_q,
             speed_mm_s: snap.speed_mm_s,
             effort: std::array::from_fn(|j| snap.orders[j].effort),
+            load: snap.load,
             contact: snap.contact,
             disabled: snap.disabled,
             activity: self.sup.activity(),

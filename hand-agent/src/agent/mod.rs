@@ -89,6 +89,7 @@ pub(crate) fn initial_state(hand: &str) -> AgentState {
         q_mm: [0.0; JOINT_COUNT],
         speed_mm_s: [0.0; JOINT_COUNT],
         effort: [0; JOINT_COUNT],
+        load: [0; JOINT_COUNT],
         contact: [false; JOINT_COUNT],
         disabled: [false; JOINT_COUNT],
         activity: Activity::Starting,

@@ -7,10 +7,15 @@
 //! `…/hand/<name>/event`). Every message carries [`VERSION`]; a peer speaking another version is
 //! refused with an error that says both versions.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::object::Criterion;
 use crate::JOINT_COUNT;
+
+pub mod schema;
+mod status;
+pub use status::{ArmView, NodeStatus, NodeView, RunStage, RunStatus};
 
 /// Protocol version of every message.
 pub const VERSION: u32 = 1;
@@ -59,6 +64,12 @@ pub const ALL_HEARTBEATS: &str = "cartesian/v1/orchestrator/*/heartbeat";
 pub fn run_control(run: &str) -> String {
     format!("{ROOT}/orchestrator/{run}/control")
 }
+/// A run's status snapshots ([`RunStatus`]), published by its orchestrator.
+pub fn run_status(run: &str) -> String {
+    format!("{ROOT}/orchestrator/{run}/status")
+}
+/// Every run's status.
+pub const ALL_RUN_STATUS: &str = "cartesian/v1/orchestrator/*/status";
 /// The emergency stop: a put of [`EStop`] here stops every agent (latched until `reset`).
 pub const ESTOP: &str = "cartesian/v1/estop";
 
@@ -72,7 +83,7 @@ pub fn run_of_key<'a>(key: &'a str, what: &str) -> Option<&'a str> {
 }
 
 /// A command to a hand agent.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ToAgent {
     pub version: u32,
@@ -89,7 +100,7 @@ pub struct ToAgent {
 
 /// A procedure to run on a hand: the payload of [`Command::RunProcedure`], and what the
 /// orchestrator's hand nodes and its predictor hold.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ProcedureRequest {
     pub object: String,
     /// Another procedure of the object's category (default: the object's own).
@@ -106,7 +117,7 @@ pub struct ProcedureRequest {
 }
 
 /// What a hand agent can be asked to do.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Command {
     /// Run an object's procedure (or another procedure of the same category) to the end.
@@ -155,7 +166,7 @@ impl Command {
 }
 
 /// Which jaws a `release` opens.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Jaws {
     Base,
@@ -175,7 +186,7 @@ impl Jaws {
 }
 
 /// What a hand agent is doing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Activity {
     /// Connecting to the servos; not ready for commands.
@@ -211,7 +222,7 @@ impl std::fmt::Display for Activity {
 }
 
 /// How a simulated world holds the object in the hand (from the world, not from the controller).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct GripState {
     pub object: String,
     /// Friction capacity of the grippers on attached parts (N).
@@ -223,7 +234,7 @@ pub struct GripState {
 }
 
 /// What a run's heartbeat says about the run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RunPhase {
     Running,
@@ -233,7 +244,7 @@ pub enum RunPhase {
 }
 
 /// Published by a run's orchestrator on `…/orchestrator/<run>/heartbeat` (default 20 Hz).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Heartbeat {
     pub version: u32,
@@ -243,7 +254,7 @@ pub struct Heartbeat {
 }
 
 /// A run-control request.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RunAction {
     Pause,
@@ -252,7 +263,7 @@ pub enum RunAction {
 }
 
 /// Put on `…/orchestrator/<run>/control` by the CLI or any zenoh client.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunControl {
     pub version: u32,
@@ -266,7 +277,7 @@ pub struct RunControl {
 }
 
 /// Put on `cartesian/v1/estop` by anyone allowed to stop the cell.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EStop {
     pub version: u32,
@@ -276,7 +287,7 @@ pub struct EStop {
 }
 
 /// The reply to a command.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct FromAgent {
     pub version: u32,
     pub id: String,
@@ -297,7 +308,7 @@ pub struct FromAgent {
 }
 
 /// Published at the control rate.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct AgentState {
     pub version: u32,
     pub hand: String,
@@ -314,6 +325,9 @@ pub struct AgentState {
     pub speed_mm_s: [f64; JOINT_COUNT],
     /// Effort limit of each joint's standing order (0..1000).
     pub effort: [u16; JOINT_COUNT],
+    /// Each servo's present load from the last read (signed, 0.1 % of stall torque).
+    #[serde(default)]
+    pub load: [i32; JOINT_COUNT],
     /// Joints whose last move ended in contact (their standing order is a bounded bite).
     pub contact: [bool; JOINT_COUNT],
     /// Joints that get no goals (faulted or silent servos) until `reset`.
@@ -354,7 +368,7 @@ pub struct AgentState {
 }
 
 /// Something that happened.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct AgentEvent {
     pub version: u32,
     pub hand: String,
@@ -371,7 +385,7 @@ pub struct AgentEvent {
 }
 
 /// The answer to a query on [`hand_events`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct EventLog {
     pub version: u32,
     pub hand: String,
@@ -390,7 +404,7 @@ pub fn since_of(parameters: &str) -> Option<u64> {
         .and_then(|v| v.parse().ok())
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Event {
     StepStarted {
