@@ -630,10 +630,10 @@ fn predict(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn with_ctx<R>(f: impl FnOnce(&Context) -> R) -> R {
+    pub(crate) fn with_ctx<R>(f: impl FnOnce(&Context) -> R) -> R {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
         let mut hands = BTreeMap::new();
         for h in ["left", "right"] {

@@ -158,9 +158,12 @@ mod tests {
     #[test]
     fn the_demo_protocol_starts_with_every_node_not_run_and_its_critical_path_marked() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
-        let (proto, emb) = crate::demo::load_default(&root).unwrap();
-        let arms: Vec<String> = emb.arms.iter().map(|a| a.name.clone()).collect();
-        let s = initial("r", &proto, &emb.name, &arms, 10.0);
+        let (proto, arms) = crate::dag::tests::with_ctx(|ctx| {
+            let p = Protocol::load(root.join("protocols/bimanual-transfer.toml"), ctx).unwrap();
+            let arms: Vec<String> = ctx.embodiment.arms.iter().map(|a| a.name.clone()).collect();
+            (p, arms)
+        });
+        let s = initial("r", &proto, "humanoid", &arms, 10.0);
         assert_eq!(s.nodes.len(), proto.nodes.len());
         assert!(s.nodes.iter().all(|n| n.status == NodeStatus::NotRun));
         assert_eq!(
