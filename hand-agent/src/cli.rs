@@ -96,6 +96,18 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Print a URDF of the hand: 7 prismatic joints within the config's limits, fingertips and
+    /// pads as boxes (frames: see tasks/src/urdf.rs).
+    Urdf {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Attach the hand to an embodiment's flange with its mount: `panda` (the Panda's
+        /// `panda_link8`), or an embodiment file.
+        #[arg(long)]
+        mount: Option<String>,
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+    },
     /// Print the primitive vocabulary (Table II) and the actuation-state enumeration.
     Primitives,
     /// Serve one hand as a zenoh peer until killed (commands, state, events, liveliness).
@@ -282,6 +294,11 @@ pub fn main() -> ExitCode {
             )
         }
         Command::Model { config } => model(config.as_deref()),
+        Command::Urdf {
+            config,
+            mount,
+            config_dir,
+        } => urdf(config.as_deref(), mount.as_deref(), &config_dir),
         Command::Campaign {
             which,
             trials,
@@ -550,6 +567,38 @@ fn emulate(
         b.handled, b.malformed
     );
     Ok(())
+}
+
+fn urdf(config: Option<&Path>, mount: Option<&str>, config_dir: &Path) -> Result<()> {
+    let (cfg, _) = load(config)?;
+    let m = match mount {
+        None => None,
+        Some(m) => Some(mount_of(m, &cfg.spec.name, config_dir)?),
+    };
+    print!("{}", tasks::urdf::urdf(&cfg.spec, m.as_ref()));
+    Ok(())
+}
+
+/// The fixed mount of the hand on an embodiment's flange (`panda`: `embodiments/panda.toml`).
+fn mount_of(which: &str, hand: &str, config_dir: &Path) -> Result<tasks::urdf::Mount> {
+    let (file, parent) = match which {
+        "panda" => (config_dir.join("embodiments/panda.toml"), "panda_link8"),
+        f => (PathBuf::from(f), "flange"),
+    };
+    let emb = arm_adapters::Embodiment::load(&file, &[hand.to_string()])
+        .with_context(|| format!("--mount {which}"))?;
+    let arm = emb
+        .arms
+        .iter()
+        .find(|a| a.hand == hand)
+        .with_context(|| format!("--mount {which}: no arm of `{}` carries hand `{hand}`", emb.name))?;
+    let t = arm.mount.translation.vector;
+    let (r, p, y) = arm.mount.rotation.euler_angles();
+    Ok(tasks::urdf::Mount {
+        parent: parent.into(),
+        xyz: [t.x, t.y, t.z],
+        rpy: [r, p, y],
+    })
 }
 
 fn model(config: Option<&Path>) -> Result<()> {

@@ -14,6 +14,7 @@ pub mod object;
 pub mod primitive;
 pub mod procedure;
 pub mod protocol;
+pub mod urdf;
 
 pub use config::{Calibration, ConfigError, HandConfig};
 pub use hand::{HandError, HandSpec, Joint, JointRole, JOINT_COUNT};
