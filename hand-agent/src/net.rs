@@ -18,6 +18,8 @@ pub fn init_logging() {
                 .unwrap_or_else(|_| "warn,zenoh_link_tls=debug".into()),
         )
         .with_writer(std::io::stderr)
+        // Colour only for a person at a terminal: a log file or a pipe gets plain text.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
 }
 
