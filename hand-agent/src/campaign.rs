@@ -166,7 +166,9 @@ pub fn r6(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
         ..Default::default()
     };
     let first = cfg.spec.first_id;
+    let bar = crate::progress::bar(trials as u64, "R6 e-stops");
     for _ in 0..trials {
+        bar.inc(1);
         let (mut hand, bank) = setup(cfg)?;
         let start = crate::clock::Clock::now(hand.clock());
         // Arrival between two ticks, anywhere in the procedure.
@@ -278,6 +280,7 @@ pub fn r4(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
     };
     let first = cfg.spec.first_id;
     let mut rows = vec![];
+    let bar = crate::progress::bar(4 * trials as u64, "R4 faults");
     for f in [
         ServoFault::Overload,
         ServoFault::Overheat,
@@ -294,6 +297,7 @@ pub fn r4(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
             jaw_opened: 0,
         };
         for _ in 0..trials {
+            bar.inc(1);
             let (mut hand, bank) = setup(cfg)?;
             let start = crate::clock::Clock::now(hand.clock());
             let at = start + Duration::from_secs_f64(rng.random_range(0.5..6.0));

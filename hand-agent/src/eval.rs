@@ -260,13 +260,17 @@ pub fn evaluate(
     let wall = Instant::now();
     let mut objects = vec![];
     let mut sim_s = 0.0;
-    for obj in lib
+    let chosen: Vec<_> = lib
         .objects
         .iter()
         .filter(|o| opt.only.is_empty() || opt.only.contains(&o.name))
-    {
+        .collect();
+    let bar = crate::progress::bar((chosen.len() * opt.trials) as u64, "evaluation");
+    for obj in chosen {
         let mut results = vec![];
+        bar.set_message(obj.name.clone());
         for t in 0..opt.trials {
+            bar.inc(1);
             let mut rng = ChaCha8Rng::seed_from_u64(object_seed(opt.seed, &obj.name, t));
             let o = perturbed(obj, opt.perturb, &mut rng);
             let r = run_trial(cfg, lib, &o, opt.bus, opt.home)?;
@@ -292,6 +296,7 @@ pub fn evaluate(
             results,
         });
     }
+    bar.finish_and_clear();
     Ok(EvalReport {
         total_trials: objects.iter().map(|o| o.trials).sum(),
         total_successes: objects.iter().map(|o| o.successes).sum(),

@@ -25,4 +25,5 @@ pub mod eval;
 pub mod feetech;
 pub mod net;
 pub mod procedure;
+pub mod progress;
 pub mod sim;

@@ -42,3 +42,29 @@ fn an_agents_log_file_has_no_colour_codes() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The evaluation draws a progress bar for a person at a terminal (a pty from `script`), and
+/// nothing of it when its output goes to a pipe.
+#[test]
+fn progress_bars_show_on_a_terminal_and_stay_out_of_pipes() {
+    let bin = env!("CARGO_BIN_EXE_hand-agent");
+    let piped = Command::new(bin)
+        .args(["eval", "--trials", "1"])
+        .output()
+        .unwrap();
+    assert!(piped.status.success());
+    let all = [piped.stdout, piped.stderr].concat();
+    let all = String::from_utf8_lossy(&all);
+    assert!(!all.contains("evaluation ["), "a bar in a pipe:\n{all}");
+    assert!(!all.contains('\u{1b}'), "escapes in a pipe");
+    if Command::new("script").arg("--version").output().is_err() {
+        println!("SKIPPED the terminal half: no `script` (util-linux) to make a pty");
+        return;
+    }
+    let tty = Command::new("script")
+        .args(["-qec", &format!("{bin} eval --trials 1"), "/dev/null"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&tty.stdout);
+    assert!(out.contains("evaluation ["), "no bar on a terminal:\n{out}");
+}

@@ -172,7 +172,9 @@ fn rt() -> Result<tokio::runtime::Runtime> {
 pub fn r1(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Result<[usize; 5]> {
     let rt = rt()?;
     let mut f = [0usize; 5];
+    let bar = hand_agent::progress::bar(trials as u64, "R1 SIGKILL");
     for i in 0..trials {
+        bar.inc(1);
         let dir = std::env::temp_dir().join(format!("r1-{}-{i}", std::process::id()));
         std::fs::create_dir_all(&dir)?;
         let mut t = start(&rt, agent_bin, config_dir, 10.0, &dir)?;
@@ -255,7 +257,9 @@ pub fn r2(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Resu
         age_ms: vec![],
         resumed: 0,
     };
+    let bar = hand_agent::progress::bar(trials as u64, "R2 SIGSTOP");
     for i in 0..trials {
+        bar.inc(1);
         let dir = std::env::temp_dir().join(format!("r2-{}-{i}", std::process::id()));
         std::fs::create_dir_all(&dir)?;
         let mut t = start(&rt, agent_bin, config_dir, 1.0, &dir)?;
