@@ -624,6 +624,10 @@ pub async fn execute(
         opts.time_scale,
     ));
     let status_pub = tokio::spawn(board.clone().publish(session.clone()));
+    // The state recorder outlives the run by a little: each hand's state after the end (held,
+    // stopped, latched) belongs in the record.
+    let mut states_task: Option<tokio::task::JoinHandle<()>> = None;
+    let activities: Arc<Mutex<HashMap<String, tasks::protocol::Activity>>> = Arc::default();
     let mut bg = JoinSet::new();
     let (out_tx, mut out_rx) = mpsc::unbounded_channel::<Outside>();
 
@@ -775,8 +779,8 @@ pub async fn execute(
             ));
             // Each agent's state changes (activity, object held, fault) go into the record, and
             // its state stream at STATE_RECORD_HZ of hand time (the report's joint plots).
-            let (rec, b) = (record.clone(), books.clone());
-            bg.spawn(async move {
+            let (rec, b, acts) = (record.clone(), books.clone(), activities.clone());
+            states_task = Some(tokio::spawn(async move {
                 type Key = (String, Option<String>, Option<String>);
                 let mut last: HashMap<String, Key> = HashMap::new();
                 let mut sampled: HashMap<String, f64> = HashMap::new();
@@ -785,6 +789,9 @@ pub async fn execute(
                         continue;
                     };
                     fill::lock(&b).seqs.advertise(&st.hand, st.event_seq);
+                    acts.lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .insert(st.hand.clone(), st.activity);
                     let now = (
                         st.activity.to_string(),
                         st.holding.clone(),
@@ -804,7 +811,7 @@ pub async fn execute(
                         }
                     }
                 }
-            });
+            }));
         }
         (Err(e), ..) | (_, Err(e), ..) | (.., Err(e), _, _) | (.., Err(e), _) | (.., Err(e)) => {
             fail = fail.or(Some(format!("zenoh: {e}")))
@@ -1079,6 +1086,10 @@ pub async fn execute(
     } else {
         fill::finish(session, &books, &record, &hand_list, opts.fill_patience).await
     };
+    settle(&activities, &hand_list, Duration::from_secs(1)).await;
+    if let Some(t) = states_task {
+        t.abort();
+    }
     if !record_gaps.is_empty() {
         exec.say(format!(
             "the record is INCOMPLETE: {}",
@@ -1150,6 +1161,28 @@ pub async fn execute(
         Err(e) => tracing::warn!("no report: {e}"),
     }
     summary
+}
+
+/// Waits (at most `patience`) until no hand of the run is still running a command, so the
+/// record ends with each hand's state after the run.
+async fn settle(
+    acts: &Mutex<HashMap<String, tasks::protocol::Activity>>,
+    hands: &[String],
+    patience: Duration,
+) {
+    let t0 = Instant::now();
+    while t0.elapsed() < patience {
+        let busy = {
+            let a = acts.lock().unwrap_or_else(|e| e.into_inner());
+            hands
+                .iter()
+                .any(|h| a.get(h) == Some(&tasks::protocol::Activity::Running))
+        };
+        if !busy {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }
 
 /// The record keeps each hand's state stream at this rate of hand time (plus every change of

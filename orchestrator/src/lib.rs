@@ -14,6 +14,7 @@
 //! - [`status`]: the run's status board, published whole on `…/orchestrator/<run>/status`;
 //! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`);
 //! - [`report`]: `runs/<id>/report.html` from the record (Gantt, joint plots, verdicts);
+//! - [`view`]: the live web page of a run (axum, Server-Sent Events), live or replayed;
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
 
 pub mod campaign;
@@ -29,3 +30,4 @@ pub mod report;
 pub mod scheduler;
 pub mod seqs;
 pub mod status;
+pub mod view;

@@ -58,6 +58,8 @@ enum Command {
         /// its client) instead of peer to peer.
         #[arg(long)]
         router: bool,
+        #[command(flatten)]
+        serve: ServeArgs,
     },
     /// Run a protocol on agents that are already running (possibly on other computers).
     Run {
@@ -72,6 +74,8 @@ enum Command {
         config_dir: PathBuf,
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
+        #[command(flatten)]
+        serve: ServeArgs,
     },
     /// Validate a protocol and print its predicted timeline; nothing moves.
     Check {
@@ -143,6 +147,32 @@ enum Command {
         #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
         config_dir: PathBuf,
     },
+    /// Serve the live web page of the cell's runs as a separate zenoh client (default role
+    /// operator). Read-only unless --control.
+    View {
+        #[command(flatten)]
+        net: NetArgs,
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        listen: String,
+        /// Enable the pause, resume, abort and e-stop buttons (for this computer; remote
+        /// browsers need the token printed at start).
+        #[arg(long)]
+        control: bool,
+    },
+    /// Play a run record back into the live view (read-only).
+    Replay {
+        run_dir: PathBuf,
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        serve: String,
+        /// Times the recorded pace.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Exit when the record has been played (default: serve until Ctrl-C).
+        #[arg(long)]
+        exit_at_end: bool,
+        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        config_dir: PathBuf,
+    },
     /// Rewrite a run's self-contained report (`<RUN_DIR>/report.html`) from its record. Names
     /// each file and line it could not read and renders the rest (exit status 1 then).
     Report { run_dir: PathBuf },
@@ -163,9 +193,21 @@ struct NetArgs {
     connect: Vec<String>,
     #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
     config_dir: PathBuf,
-    /// Which of the deployment's roles (certificates) this process is: orchestrator or operator.
-    #[arg(long, default_value = "orchestrator")]
-    role: String,
+    /// Which of the deployment's roles (certificates) this process is: orchestrator or operator
+    /// (default: orchestrator; operator for `view`).
+    #[arg(long)]
+    role: Option<String>,
+}
+
+/// The live view of a run.
+#[derive(clap::Args, Clone)]
+struct ServeArgs {
+    /// Serve the live web page of this run on ADDR (e.g. 127.0.0.1:8080).
+    #[arg(long, value_name = "ADDR")]
+    serve: Option<String>,
+    /// With --serve: enable the pause, resume, abort and e-stop buttons.
+    #[arg(long, requires = "serve")]
+    control: bool,
 }
 
 #[derive(clap::Args, Clone)]
@@ -181,9 +223,16 @@ struct RunControlArgs {
 impl NetArgs {
     /// The zenoh options and the token.
     fn resolve(&self) -> Result<(hand_agent::agent::ZenohOptions, Option<String>)> {
+        self.resolve_as("orchestrator")
+    }
+
+    fn resolve_as(
+        &self,
+        default_role: &str,
+    ) -> Result<(hand_agent::agent::ZenohOptions, Option<String>)> {
         match &self.deployment {
             Some(d) => {
-                let role = match self.role.as_str() {
+                let role = match self.role.as_deref().unwrap_or(default_role) {
                     "orchestrator" => tasks::deploy::Role::Orchestrator,
                     "operator" => tasks::deploy::Role::Operator,
                     r => bail!("--role {r}: must be orchestrator or operator"),
@@ -537,10 +586,28 @@ async fn execute_on(
     timing: Timing,
     token: Option<String>,
     fingerprints: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
+    serve: (&ServeArgs, &Loaded),
 ) -> Result<orchestrator::exec::Summary> {
     let session = zenoh::open(zenoh.config()?)
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let _view = match &serve.0.serve {
+        Some(addr) => {
+            let v = orchestrator::view::live(
+                session.clone(),
+                addr,
+                serve.0.control,
+                &operator_name("orchestrator"),
+                orchestrator::view::travel(&serve.1.hands),
+                &format!("Cartesian Hand — {}", proto.name),
+            )
+            .await
+            .with_context(|| format!("--serve {addr}"))?;
+            println!("live view: {}", v.url());
+            Some(v)
+        }
+        None => None,
+    };
     let id = run_id(&proto.name);
     let record = std::sync::Arc::new(orchestrator::record::Record::create(runs_dir, &id)?);
     println!("run `{id}` (pause, resume, abort: `orchestrator pause|resume|abort {id}`)");
@@ -563,8 +630,115 @@ async fn execute_on(
     Ok(s)
 }
 
+/// Who presses a view's buttons: the role, the OS user and the host.
+fn operator_name(role: &str) -> String {
+    let user = std::env::var("USER")
+        .or_else(|_| std::env::var("LOGNAME"))
+        .unwrap_or_else(|_| {
+            use std::os::unix::fs::MetadataExt;
+            std::fs::metadata("/proc/self")
+                .map(|m| format!("uid {}", m.uid()))
+                .unwrap_or_else(|_| "?".into())
+        });
+    let host = std::fs::read_to_string("/etc/hostname")
+        .map(|h| h.trim().to_string())
+        .unwrap_or_else(|_| "?".into());
+    format!("{role} {user}@{host}")
+}
+
+/// Waits for SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term => {}
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::View {
+            net,
+            listen,
+            control,
+        } => {
+            let (z, _) = net.resolve_as("operator")?;
+            let hands = load_hands(&net.config_dir)?;
+            let role = net.role.clone().unwrap_or_else(|| "operator".into());
+            runtime()?.block_on(async {
+                let session = zenoh::open(z.config()?)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+                let v = orchestrator::view::live(
+                    session.clone(),
+                    &listen,
+                    control,
+                    &operator_name(&role),
+                    orchestrator::view::travel(&hands),
+                    "Cartesian Hand — live view",
+                )
+                .await
+                .with_context(|| format!("--listen {listen}"))?;
+                println!(
+                    "live view: {} ({})",
+                    v.url(),
+                    if control { "control ON" } else { "read-only" }
+                );
+                shutdown_signal().await;
+                let _ = session.close().await;
+                anyhow::Ok(())
+            })?;
+        }
+        Command::Replay {
+            run_dir,
+            serve,
+            speed,
+            exit_at_end,
+            config_dir,
+        } => {
+            if !(speed.is_finite() && (0.01..=10000.0).contains(&speed)) {
+                bail!("--speed {speed}: must be between 0.01 and 10000");
+            }
+            let file = run_dir.join("events.jsonl");
+            let text = std::fs::read_to_string(&file)
+                .with_context(|| format!("reading {}", file.display()))?;
+            let run = run_dir
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default();
+            let hands = load_hands(&config_dir)?;
+            runtime()?.block_on(async {
+                let v = orchestrator::view::replay(
+                    text,
+                    &run,
+                    &serve,
+                    speed,
+                    orchestrator::view::travel(&hands),
+                )
+                .await
+                .with_context(|| format!("--serve {serve}"))?;
+                println!("replay of {run} at {speed}x: {}", v.url());
+                let mut rx = v.hub.subscribe();
+                if exit_at_end {
+                    while let Ok(m) = rx.recv().await {
+                        if matches!(m, orchestrator::view::hub::ViewMsg::ReplayEnded { .. }) {
+                            println!("replay ended");
+                            break;
+                        }
+                    }
+                } else {
+                    shutdown_signal().await;
+                }
+                anyhow::Ok(())
+            })?;
+        }
         Command::Report { run_dir } => {
             let w = orchestrator::report::write(&run_dir)?;
             println!("{}", w.file.display());
@@ -587,6 +761,7 @@ fn run(cli: Cli) -> Result<()> {
             agent_bin,
             runs_dir,
             router,
+            serve,
         } => {
             if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
                 bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
@@ -671,6 +846,7 @@ fn run(cli: Cli) -> Result<()> {
                 timing,
                 Some(token),
                 fingerprints(&l, &config_dir)?,
+                (&serve, &l),
             ))?;
             drop(agents);
             if !s.succeeded {
@@ -684,6 +860,7 @@ fn run(cli: Cli) -> Result<()> {
             deployment,
             config_dir,
             runs_dir,
+            serve,
         } => {
             let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
             let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
@@ -698,6 +875,7 @@ fn run(cli: Cli) -> Result<()> {
                 Timing::of(&dep),
                 dep.token.clone(),
                 fingerprints(&l, &config_dir)?,
+                (&serve, &l),
             ))?;
             if !s.succeeded {
                 bail!("{}", not_success(&s));

@@ -2,6 +2,7 @@
 //! paths, and waiting for a child to become ready ([`net`]: certificates, secured deployments,
 //! network namespaces). The tests themselves live in `tests/tests/`.
 
+pub mod browser;
 pub mod net;
 
 use std::io::{BufRead, BufReader};

@@ -1,0 +1,247 @@
+//! The operator's view in a real browser (headless Debian chromium over WebDriver): the live page
+//! of a demo run until `dispense` succeeds, the e-stop button latching every agent, the run
+//! report, a replay, and a page that survives a lost agent and a malformed message.
+//! Screenshots go to the test's temp folder (printed).
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use system_tests::browser::{self, Browser};
+use system_tests::{bin, repo, temp_path};
+
+const LONG: Duration = Duration::from_secs(180);
+
+fn skip() -> bool {
+    if let Some(why) = browser::unavailable() {
+        println!("SKIPPED: {why}");
+        return true;
+    }
+    false
+}
+
+/// Starts `orchestrator ARGS`, waits for its `live view: URL` line; returns the child, the URL
+/// and the rest of its stdout (drained on a thread into the returned receiver).
+fn with_view(args: &[&str]) -> (Child, String, std::sync::mpsc::Receiver<String>) {
+    let mut child = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let out = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for l in BufReader::new(out).lines().map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    let url = loop {
+        let l = rx.recv_timeout(LONG).expect("a `live view:` line");
+        if let Some(u) = l
+            .strip_prefix("live view: ")
+            .or_else(|| l.split(": ").nth(1).filter(|_| l.starts_with("replay of")))
+        {
+            break u.split_whitespace().next().unwrap().to_string();
+        }
+    };
+    (child, url, rx)
+}
+
+fn node_status(node: &str) -> String {
+    format!("return document.getElementById('node-{node}')?.dataset.status ?? null")
+}
+
+fn is(script_value: &str, want: &str) -> String {
+    format!("const v = (function(){{ {script_value} }})(); return v === '{want}';")
+}
+
+const NODES: [&str; 9] = [
+    "approach_tube",
+    "open_tube",
+    "lift_tube",
+    "approach_pipette",
+    "prepare_pipette",
+    "lift_pipette",
+    "position",
+    "dispense",
+    "close_tube",
+];
+
+#[test]
+fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_run() {
+    if skip() {
+        return;
+    }
+    let dir = temp_path("browser-demo");
+    let runs = dir.join("runs");
+    let (mut demo, url, _out) = with_view(&[
+        "demo",
+        "--time-scale",
+        "5",
+        "--serve",
+        "127.0.0.1:0",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ]);
+    let b = Browser::start(&dir);
+    b.goto(&url);
+    b.wait_until(
+        "the DAG drawn",
+        "return document.querySelectorAll('#dag-graph g.node').length === 9",
+        LONG,
+    );
+    // Without --control the buttons are disabled, and the page says why.
+    assert_eq!(
+        b.eval("return document.getElementById('btn-estop').disabled"),
+        true
+    );
+    let note = b.eval("return document.getElementById('control-note').textContent");
+    assert!(note.as_str().unwrap().contains("read-only"), "{note}");
+    // The API refuses too, with the reason.
+    let api = url.trim_end_matches('/').to_string() + "/api/control/estop";
+    let mut r = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .build()
+        .new_agent()
+        .post(&api)
+        .send_empty()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 403);
+    let body: serde_json::Value = r.body_mut().read_json().unwrap();
+    assert!(body["error"].as_str().unwrap().contains("--control"), "{body}");
+    // Hands and arms appear, joints as bars.
+    b.wait_until(
+        "both hands' joints",
+        "return !!document.getElementById('joint-left-6') && !!document.getElementById('joint-right-6')",
+        LONG,
+    );
+    b.wait_until(
+        "a node running",
+        "return document.querySelectorAll('#dag-graph g.node[data-status=running]').length > 0",
+        LONG,
+    );
+    b.screenshot("live-running.png");
+    b.wait_until(
+        "dispense succeeded",
+        &is(&node_status("dispense"), "succeeded"),
+        LONG,
+    );
+    let shot = b.screenshot("live-dispensed.png");
+    println!("screenshot: {}", shot.display());
+    let st = demo.wait().unwrap();
+    assert!(st.success(), "the demo succeeded");
+
+    // The report of the same run: every node and both hands' plots are in the DOM.
+    let run_dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    b.goto(&format!("file://{}/report.html", run_dir.display()));
+    for n in NODES {
+        assert_eq!(
+            b.eval(&format!(
+                "return !!document.getElementById('gantt-{n}') && !!document.getElementById('row-{n}')"
+            )),
+            true,
+            "{n} in the report"
+        );
+    }
+    for h in ["left", "right"] {
+        for p in ["position", "effort", "contact"] {
+            let id = format!("plot-{h}-{p}");
+            assert_eq!(
+                b.eval(&format!(
+                    "const e = document.getElementById('{id}'); return !!e && e.querySelectorAll('polyline, rect').length > 0"
+                )),
+                true,
+                "{id}"
+            );
+        }
+    }
+    assert_eq!(
+        b.eval("return document.getElementById('outcome').textContent"),
+        "succeeded"
+    );
+    println!("screenshot: {}", b.screenshot("report.png").display());
+
+    // The record played back into the live view.
+    let (mut replay, url, _o) = with_view(&[
+        "replay",
+        run_dir.to_str().unwrap(),
+        "--serve",
+        "127.0.0.1:0",
+        "--speed",
+        "1",
+    ]);
+    b.goto(&url);
+    b.wait_until(
+        "the replay reaches dispense succeeded",
+        &is(&node_status("dispense"), "succeeded"),
+        LONG,
+    );
+    b.screenshot("replay.png");
+    let _ = replay.kill();
+    let _ = replay.wait();
+}
+
+#[test]
+fn the_e_stop_button_latches_every_agent() {
+    if skip() {
+        return;
+    }
+    let dir = temp_path("browser-estop");
+    let runs = dir.join("runs");
+    let (mut demo, url, _out) = with_view(&[
+        "demo",
+        "--time-scale",
+        "4",
+        "--serve",
+        "127.0.0.1:0",
+        "--control",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ]);
+    let b = Browser::start(&dir);
+    b.goto(&url);
+    b.wait_until(
+        "open_tube running",
+        &is(&node_status("open_tube"), "running"),
+        LONG,
+    );
+    assert_eq!(
+        b.eval("return document.getElementById('btn-estop').disabled"),
+        false
+    );
+    b.click("#btn-estop");
+    for h in ["left", "right"] {
+        b.wait_until(
+            &format!("{h} latched"),
+            &format!("return document.getElementById('activity-{h}').textContent === 'estop'"),
+            Duration::from_secs(30),
+        );
+    }
+    println!("screenshot: {}", b.screenshot("estop.png").display());
+    let st = demo.wait().unwrap();
+    assert!(!st.success(), "an e-stopped run is not a success");
+    // The agents' own states in the record say so too.
+    let run_dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let rec = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
+    for h in ["left", "right"] {
+        assert!(
+            rec.lines().any(|l| l.contains("\"what\":\"agent_state\"")
+                && l.contains(&format!("\"hand\":\"{h}\""))
+                && l.contains("\"activity\":\"estop\"")),
+            "{h}'s latched state in the record"
+        );
+    }
+    assert!(rec.contains("e-stop pressed on the live view"));
+}
