@@ -849,7 +849,7 @@ pub async fn execute(
     if fail.is_none() {
         board.update(0.0, |s| s.stage = RunStage::Running);
     }
-    record.log("run_started", &serde_json::json!({"run": opts.run_id, "protocol": proto.name, "embodiment": emb.name, "predicted_makespan_s": proto.predicted_makespan_s, "critical_path": proto.critical_path}));
+    record.log("run_started", &serde_json::json!({"run": opts.run_id, "start_unix": record.start_unix, "protocol": proto.name, "embodiment": emb.name, "predicted_makespan_s": proto.predicted_makespan_s, "critical_path": proto.critical_path}));
     record.log("status", &board.snapshot());
 
     let specs: Vec<NodeSpec> = proto
@@ -1159,6 +1159,9 @@ pub async fn execute(
             w.problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("; ")
         ),
         Err(e) => tracing::warn!("no report: {e}"),
+    }
+    if let Err(e) = crate::mcap::write(&record.dir, &opts.run_id) {
+        tracing::warn!("no MCAP recording: {e}");
     }
     summary
 }

@@ -13,6 +13,7 @@
 //! - [`clocks`]: each agent's clock offset from command round trips (one time base);
 //! - [`status`]: the run's status board, published whole on `…/orchestrator/<run>/status`;
 //! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`);
+//! - [`mcap`]: `runs/<id>/run.mcap`, the record as MCAP channels with JSON Schemas;
 //! - [`report`]: `runs/<id>/report.html` from the record (Gantt, joint plots, verdicts);
 //! - [`view`]: the live web page of a run (axum, Server-Sent Events), live or replayed;
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
@@ -25,6 +26,7 @@ pub mod demo;
 pub mod deploy;
 pub mod exec;
 pub mod fill;
+pub mod mcap;
 pub mod record;
 pub mod report;
 pub mod scheduler;

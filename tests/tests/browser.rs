@@ -245,3 +245,72 @@ fn the_e_stop_button_latches_every_agent() {
     }
     assert!(rec.contains("e-stop pressed on the live view"));
 }
+
+#[test]
+fn a_separate_view_process_survives_a_malformed_message_and_a_lost_agent() {
+    if skip() {
+        return;
+    }
+    let dir = temp_path("browser-view");
+    let mut cell = system_tests::two_agents();
+    let [p1, p2] = cell.ports;
+    let (mut view, url, _out) = with_view(&[
+        "view",
+        "--connect",
+        &format!("tcp/127.0.0.1:{p1}"),
+        "--connect",
+        &format!("tcp/127.0.0.1:{p2}"),
+        "--listen",
+        "127.0.0.1:0",
+    ]);
+    let b = Browser::start(&dir);
+    b.goto(&url);
+    for h in ["left", "right"] {
+        b.wait_until(
+            &format!("{h} idle"),
+            &format!("return document.getElementById('activity-{h}')?.textContent === 'idle'"),
+            LONG,
+        );
+    }
+    // Read-only by default.
+    assert_eq!(
+        b.eval("return document.getElementById('btn-abort').disabled"),
+        true
+    );
+    // Garbage on a hand's state key and on a run's status key.
+    let (rt, s) = system_tests::session(p1);
+    rt.block_on(async {
+        s.put("cartesian/v1/hand/left/state", "{not json").await.unwrap();
+        s.put("cartesian/v1/orchestrator/x/status", "{\"version\":1}")
+            .await
+            .unwrap();
+    });
+    b.wait_until(
+        "the malformed messages shown",
+        "const t = document.getElementById('log').textContent; \
+         return t.includes('malformed message on cartesian/v1/hand/left/state') \
+             && t.includes('malformed message on cartesian/v1/orchestrator/x/status')",
+        Duration::from_secs(30),
+    );
+    // The right agent dies: the page says so; the left keeps updating (not marked stale).
+    drop(cell.agents[1].0.kill());
+    b.wait_until(
+        "right shown lost",
+        "return document.getElementById('lost-right').textContent.startsWith('LOST')",
+        Duration::from_secs(30),
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    assert_eq!(
+        b.eval("return document.getElementById('lost-left').textContent"),
+        "",
+        "the live hand is still live"
+    );
+    assert_eq!(
+        b.eval("return document.getElementById('activity-left').textContent"),
+        "idle"
+    );
+    println!("screenshot: {}", b.screenshot("view-lost.png").display());
+    let _ = view.kill();
+    let _ = view.wait();
+    drop(s);
+}

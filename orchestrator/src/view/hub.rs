@@ -152,15 +152,16 @@ mod tests {
     use super::*;
 
     fn state(hand: &str, t: f64) -> AgentState {
-        let mut s = crate::view::hub::tests::blank(hand);
+        let mut s = blank(hand);
         s.t_s = t;
         s
     }
 
     pub(crate) fn blank(hand: &str) -> AgentState {
+        let (z, e, c) = ([0.0f64; 7], [0u16; 7], [false; 7]);
         serde_json::from_value(serde_json::json!({
             "version": 1, "hand": hand, "t_s": 0.0, "homed": true,
-            "q_mm": [0.0; 7], "speed_mm_s": [0.0; 7], "effort": [0; 7], "contact": [false; 7],
+            "q_mm": z, "speed_mm_s": z, "effort": e, "contact": c,
             "activity": "idle"
         }))
         .unwrap()
