@@ -587,11 +587,12 @@ fn mount_of(which: &str, hand: &str, config_dir: &Path) -> Result<tasks::urdf::M
     };
     let emb = arm_adapters::Embodiment::load(&file, &[hand.to_string()])
         .with_context(|| format!("--mount {which}"))?;
-    let arm = emb
-        .arms
-        .iter()
-        .find(|a| a.hand == hand)
-        .with_context(|| format!("--mount {which}: no arm of `{}` carries hand `{hand}`", emb.name))?;
+    let arm = emb.arms.iter().find(|a| a.hand == hand).with_context(|| {
+        format!(
+            "--mount {which}: no arm of `{}` carries hand `{hand}`",
+            emb.name
+        )
+    })?;
     let t = arm.mount.translation.vector;
     let (r, p, y) = arm.mount.rotation.euler_angles();
     Ok(tasks::urdf::Mount {

@@ -16,7 +16,10 @@ fn an_agents_log_file_has_no_colour_codes() {
         .port();
     let mut child = Command::new(env!("CARGO_BIN_EXE_hand-agent"))
         .args(["run", "--hand", "left", "--time-scale", "20", "--config"])
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/hands/left.toml"))
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../config/hands/left.toml"
+        ))
         .arg("--listen")
         .arg(format!("tcp/127.0.0.1:{port}"))
         .env("RUST_LOG", "info")

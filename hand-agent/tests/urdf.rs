@@ -16,14 +16,21 @@ fn urdf(args: &[&str]) -> urdf_rs::Robot {
         .args(args)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     urdf_rs::read_from_string(&String::from_utf8(out.stdout).unwrap()).expect("urdf-rs parses it")
 }
 
 /// The pose of `link` in the root frame at joint values `q` (by joint name; mimics followed).
 fn fk(robot: &urdf_rs::Robot, q: &HashMap<String, f64>, link: &str) -> Isometry3<f64> {
-    let by_child: HashMap<&str, &urdf_rs::Joint> =
-        robot.joints.iter().map(|j| (j.child.link.as_str(), j)).collect();
+    let by_child: HashMap<&str, &urdf_rs::Joint> = robot
+        .joints
+        .iter()
+        .map(|j| (j.child.link.as_str(), j))
+        .collect();
     let mut t = Isometry3::identity();
     let mut at = link;
     while let Some(j) = by_child.get(at) {
@@ -35,9 +42,7 @@ fn fk(robot: &urdf_rs::Robot, q: &HashMap<String, f64>, link: &str) -> Isometry3
         let motion = match &j.joint_type {
             urdf_rs::JointType::Prismatic => {
                 let v = match &j.mimic {
-                    Some(m) => {
-                        q[&m.joint] * m.multiplier.unwrap_or(1.0) + m.offset.unwrap_or(0.0)
-                    }
+                    Some(m) => q[&m.joint] * m.multiplier.unwrap_or(1.0) + m.offset.unwrap_or(0.0),
                     None => q[&j.name],
                 };
                 let a = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
@@ -58,8 +63,9 @@ fn check(robot: &urdf_rs::Robot, base: Isometry3<f64>) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let mut worst: f64 = 0.0;
     for _ in 0..1000 {
-        let q: [f64; JOINT_COUNT] =
-            std::array::from_fn(|j| rng.random_range(spec.joints[j].min_mm..=spec.joints[j].max_mm));
+        let q: [f64; JOINT_COUNT] = std::array::from_fn(|j| {
+            rng.random_range(spec.joints[j].min_mm..=spec.joints[j].max_mm)
+        });
         let named: HashMap<String, f64> = spec
             .joints
             .iter()
@@ -93,7 +99,10 @@ fn the_urdf_fingertips_are_the_models_within_a_nanometre() {
     }
     for tip in tasks::urdf::TIP_LINKS {
         let l = robot.links.iter().find(|l| l.name == tip).unwrap();
-        assert!(matches!(l.visual[0].geometry, urdf_rs::Geometry::Box { .. }));
+        assert!(matches!(
+            l.visual[0].geometry,
+            urdf_rs::Geometry::Box { .. }
+        ));
         assert!(robot.links.iter().any(|l| l.name == format!("{tip}_pad")));
     }
     check(&robot, Isometry3::identity());

@@ -30,8 +30,8 @@ use zenoh::Session;
 use crate::dag::{Action, Protocol};
 use crate::fill::{self, Shared};
 use crate::record::Record;
-use crate::status::{self, Board};
 use crate::scheduler::{Completion, Input, NodeSpec, NodeStatus, Outcome, Output, Scheduler};
+use crate::status::{self, Board};
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -802,9 +802,9 @@ pub async fn execute(
                         last.insert(st.hand.clone(), now);
                         sampled.insert(st.hand.clone(), st.t_s);
                     } else {
-                        let due = sampled
-                            .get(&st.hand)
-                            .is_none_or(|t| st.t_s - t >= 1.0 / STATE_RECORD_HZ - 1e-9 || st.t_s < *t);
+                        let due = sampled.get(&st.hand).is_none_or(|t| {
+                            st.t_s - t >= 1.0 / STATE_RECORD_HZ - 1e-9 || st.t_s < *t
+                        });
                         if due {
                             rec.log("state", &st);
                             sampled.insert(st.hand.clone(), st.t_s);
@@ -1156,7 +1156,11 @@ pub async fn execute(
         Ok(w) => tracing::warn!(
             "{}: written from a damaged record: {}",
             w.file.display(),
-            w.problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("; ")
+            w.problems
+                .iter()
+                .map(|p| p.to_string())
+                .collect::<Vec<_>>()
+                .join("; ")
         ),
         Err(e) => tracing::warn!("no report: {e}"),
     }

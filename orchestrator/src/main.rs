@@ -548,6 +548,8 @@ struct Timing {
     heartbeat_hz: f64,
     deadman_ms: u64,
     fill_patience_s: f64,
+    /// The deployment's shared command token.
+    token: Option<String>,
 }
 
 impl Timing {
@@ -558,6 +560,7 @@ impl Timing {
             heartbeat_hz: d.heartbeat_hz,
             deadman_ms: d.deadman_ms,
             fill_patience_s: d.record_patience_s,
+            token: d.token.clone(),
         }
     }
 }
@@ -584,7 +587,6 @@ async fn execute_on(
     emb: &Embodiment,
     runs_dir: &Path,
     timing: Timing,
-    token: Option<String>,
     fingerprints: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
     serve: (&ServeArgs, &Loaded),
 ) -> Result<orchestrator::exec::Summary> {
@@ -616,7 +618,7 @@ async fn execute_on(
         time_scale: timing.time_scale,
         discovery_timeout: std::time::Duration::from_secs_f64(timing.discovery_s),
         live: true,
-        token,
+        token: timing.token,
         heartbeat_hz: timing.heartbeat_hz,
         deadman: std::time::Duration::from_millis(timing.deadman_ms),
         fingerprints,
@@ -837,6 +839,7 @@ fn run(cli: Cli) -> Result<()> {
                 heartbeat_hz: tasks::deploy::DEFAULT_HEARTBEAT_HZ,
                 deadman_ms: tasks::deploy::DEFAULT_DEADMAN_MS,
                 fill_patience_s: tasks::deploy::DEFAULT_RECORD_PATIENCE_S,
+                token: Some(token),
             };
             let s = runtime()?.block_on(execute_on(
                 &zenoh,
@@ -844,7 +847,6 @@ fn run(cli: Cli) -> Result<()> {
                 &l.emb,
                 &runs_dir,
                 timing,
-                Some(token),
                 fingerprints(&l, &config_dir)?,
                 (&serve, &l),
             ))?;
@@ -873,7 +875,6 @@ fn run(cli: Cli) -> Result<()> {
                 &l.emb,
                 &runs_dir,
                 Timing::of(&dep),
-                dep.token.clone(),
                 fingerprints(&l, &config_dir)?,
                 (&serve, &l),
             ))?;

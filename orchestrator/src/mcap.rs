@@ -56,7 +56,13 @@ pub fn channel_of(run: &str, what: &str, data: &Value) -> (String, &'static str,
             .map(str::to_string)
     };
     let on = |h: Option<String>, tail: &str, schema: &'static str, msg: &Value| {
-        h.map(|h| (format!("{}/hand/{h}/{tail}", protocol::ROOT), schema, msg.clone()))
+        h.map(|h| {
+            (
+                format!("{}/hand/{h}/{tail}", protocol::ROOT),
+                schema,
+                msg.clone(),
+            )
+        })
     };
     let typed = match what {
         "state" | "agent_state" => on(hand(), "state", "AgentState", data),
@@ -175,15 +181,28 @@ mod tests {
     #[test]
     fn lines_go_to_their_key_expressions() {
         let (t, s, _) = channel_of("r", "state", &json!({"hand": "left"}));
-        assert_eq!((t.as_str(), s), ("cartesian/v1/hand/left/state", "AgentState"));
-        let (t, s, m) = channel_of("r", "command", &json!({"hand": "right", "message": {"id": "x"}}));
+        assert_eq!(
+            (t.as_str(), s),
+            ("cartesian/v1/hand/left/state", "AgentState")
+        );
+        let (t, s, m) = channel_of(
+            "r",
+            "command",
+            &json!({"hand": "right", "message": {"id": "x"}}),
+        );
         assert_eq!((t.as_str(), s), ("cartesian/v1/hand/right/cmd", "ToAgent"));
         assert_eq!(m, json!({"id": "x"}));
         let (t, s, _) = channel_of("r", "status", &json!({}));
-        assert_eq!((t.as_str(), s), ("cartesian/v1/orchestrator/r/status", "RunStatus"));
+        assert_eq!(
+            (t.as_str(), s),
+            ("cartesian/v1/orchestrator/r/status", "RunStatus")
+        );
         // A hand name that is no key chunk, or none: the catch-all channel.
         let (t, s, m) = channel_of("r", "state", &json!({"hand": "a/b"}));
-        assert_eq!((t.as_str(), s), ("cartesian/v1/orchestrator/r/record", "RecordLine"));
+        assert_eq!(
+            (t.as_str(), s),
+            ("cartesian/v1/orchestrator/r/record", "RecordLine")
+        );
         assert_eq!(m["what"], "state");
     }
 
@@ -199,7 +218,14 @@ mod tests {
         )
         .unwrap();
         let w = write(&dir, "r").unwrap();
-        assert_eq!(w, Written { messages: 2, channels: 2, skipped: 1 });
+        assert_eq!(
+            w,
+            Written {
+                messages: 2,
+                channels: 2,
+                skipped: 1
+            }
+        );
         let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
         let msgs: Vec<_> = mcap::MessageStream::new(&bytes)
             .unwrap()
@@ -208,7 +234,10 @@ mod tests {
         assert_eq!(msgs[1].channel.topic, "cartesian/v1/estop");
         assert_eq!(msgs[1].log_time, 1_000_500_000_000);
         let schema = msgs[1].channel.schema.as_ref().unwrap();
-        assert_eq!((schema.name.as_str(), schema.encoding.as_str()), ("EStop", "jsonschema"));
+        assert_eq!(
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("EStop", "jsonschema")
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

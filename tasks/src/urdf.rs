@@ -116,25 +116,97 @@ pub fn urdf(spec: &HandSpec, mount: Option<&Mount>) -> String {
     // Base gripper.
     empty(&mut o, "base_jaw_right");
     empty(&mut o, "base_jaw_left");
-    prismatic(&mut o, &j[0].name, "hand_base", "base_jaw_right", [0.0, 1.0, 0.0], &j[0], None);
+    prismatic(
+        &mut o,
+        &j[0].name,
+        "hand_base",
+        "base_jaw_right",
+        [0.0, 1.0, 0.0],
+        &j[0],
+        None,
+    );
     let m0 = format!("{}_mirror", j[0].name);
-    prismatic(&mut o, &m0, "hand_base", "base_jaw_left", [0.0, -1.0, 0.0], &j[0], Some(&j[0].name));
+    prismatic(
+        &mut o,
+        &m0,
+        "hand_base",
+        "base_jaw_left",
+        [0.0, -1.0, 0.0],
+        &j[0],
+        Some(&j[0].name),
+    );
     tip(&mut o, "base_tip_left", -1.0);
-    prismatic(&mut o, &j[1].name, "base_jaw_left", "base_tip_left", [1.0, 0.0, 0.0], &j[1], None);
+    prismatic(
+        &mut o,
+        &j[1].name,
+        "base_jaw_left",
+        "base_tip_left",
+        [1.0, 0.0, 0.0],
+        &j[1],
+        None,
+    );
     tip(&mut o, "base_tip_right", 1.0);
-    prismatic(&mut o, &j[2].name, "base_jaw_right", "base_tip_right", [1.0, 0.0, 0.0], &j[2], None);
+    prismatic(
+        &mut o,
+        &j[2].name,
+        "base_jaw_right",
+        "base_tip_right",
+        [1.0, 0.0, 0.0],
+        &j[2],
+        None,
+    );
     // Auxiliary gripper on the separation axis.
     empty(&mut o, "aux_stage");
-    prismatic(&mut o, &j[3].name, "hand_base", "aux_stage", [0.0, 0.0, 1.0], &j[3], None);
+    prismatic(
+        &mut o,
+        &j[3].name,
+        "hand_base",
+        "aux_stage",
+        [0.0, 0.0, 1.0],
+        &j[3],
+        None,
+    );
     empty(&mut o, "aux_jaw_right");
     empty(&mut o, "aux_jaw_left");
-    prismatic(&mut o, &j[4].name, "aux_stage", "aux_jaw_right", [0.0, 1.0, 0.0], &j[4], None);
+    prismatic(
+        &mut o,
+        &j[4].name,
+        "aux_stage",
+        "aux_jaw_right",
+        [0.0, 1.0, 0.0],
+        &j[4],
+        None,
+    );
     let m4 = format!("{}_mirror", j[4].name);
-    prismatic(&mut o, &m4, "aux_stage", "aux_jaw_left", [0.0, -1.0, 0.0], &j[4], Some(&j[4].name));
+    prismatic(
+        &mut o,
+        &m4,
+        "aux_stage",
+        "aux_jaw_left",
+        [0.0, -1.0, 0.0],
+        &j[4],
+        Some(&j[4].name),
+    );
     tip(&mut o, "aux_tip_left", -1.0);
-    prismatic(&mut o, &j[5].name, "aux_jaw_left", "aux_tip_left", [1.0, 0.0, 0.0], &j[5], None);
+    prismatic(
+        &mut o,
+        &j[5].name,
+        "aux_jaw_left",
+        "aux_tip_left",
+        [1.0, 0.0, 0.0],
+        &j[5],
+        None,
+    );
     tip(&mut o, "aux_tip_right", 1.0);
-    prismatic(&mut o, &j[6].name, "aux_jaw_right", "aux_tip_right", [1.0, 0.0, 0.0], &j[6], None);
+    prismatic(
+        &mut o,
+        &j[6].name,
+        "aux_jaw_right",
+        "aux_tip_right",
+        [1.0, 0.0, 0.0],
+        &j[6],
+        None,
+    );
     let _ = writeln!(o, "</robot>");
     o
 }

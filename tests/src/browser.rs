@@ -140,7 +140,11 @@ impl Browser {
             .and_then(|x| x.as_str())
             .unwrap_or_else(|| panic!("no element {css}: {v}"))
             .to_string();
-        let r = post(&self.http, &self.url(&format!("/element/{id}/click")), &json!({}));
+        let r = post(
+            &self.http,
+            &self.url(&format!("/element/{id}/click")),
+            &json!({}),
+        );
         assert!(r["value"].is_null(), "click on {css}: {r}");
     }
 

@@ -110,7 +110,10 @@ fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_r
         .unwrap();
     assert_eq!(r.status().as_u16(), 403);
     let body: serde_json::Value = r.body_mut().read_json().unwrap();
-    assert!(body["error"].as_str().unwrap().contains("--control"), "{body}");
+    assert!(
+        body["error"].as_str().unwrap().contains("--control"),
+        "{body}"
+    );
     // Hands and arms appear, joints as bars.
     b.wait_until(
         "both hands' joints",
@@ -280,7 +283,9 @@ fn a_separate_view_process_survives_a_malformed_message_and_a_lost_agent() {
     // Garbage on a hand's state key and on a run's status key.
     let (rt, s) = system_tests::session(p1);
     rt.block_on(async {
-        s.put("cartesian/v1/hand/left/state", "{not json").await.unwrap();
+        s.put("cartesian/v1/hand/left/state", "{not json")
+            .await
+            .unwrap();
         s.put("cartesian/v1/orchestrator/x/status", "{\"version\":1}")
             .await
             .unwrap();

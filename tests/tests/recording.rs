@@ -27,8 +27,17 @@ fn demo_record(tag: &str) -> PathBuf {
         .arg(&runs)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
-    std::fs::read_dir(&runs).unwrap().next().unwrap().unwrap().path()
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path()
 }
 
 #[test]
@@ -82,14 +91,20 @@ fn a_runs_mcap_reads_in_foxglove_s_reader_and_a_damaged_record_still_reports() {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "a damaged record is not reported as clean");
+    assert!(
+        !out.status.success(),
+        "a damaged record is not reported as clean"
+    );
     assert!(
         err.contains(&format!("events.jsonl:{lines}: the last line is cut off")),
         "{err}"
     );
     assert!(err.contains("summary.json: missing"), "{err}");
     let html = std::fs::read_to_string(bad.join("report.html")).unwrap();
-    assert!(html.contains("id=\"gantt-dispense\""), "the rest still renders");
+    assert!(
+        html.contains("id=\"gantt-dispense\""),
+        "the rest still renders"
+    );
     assert!(html.contains("id=\"plot-left-position\""));
     assert!(html.contains("This record is damaged or incomplete"));
 
@@ -100,5 +115,8 @@ fn a_runs_mcap_reads_in_foxglove_s_reader_and_a_damaged_record_still_reports() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("/nonexistent/run: no such run record"), "{err}");
+    assert!(
+        err.contains("/nonexistent/run: no such run record"),
+        "{err}"
+    );
 }

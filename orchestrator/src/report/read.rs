@@ -292,15 +292,22 @@ mod tests {
 
     #[test]
     fn a_cut_off_last_line_and_a_garbage_line_are_named_and_the_rest_is_read() {
-        let ev = "{\"t_wall_s\":0.1,\"what\":\"estop\",\"data\":{\"version\":1,\"reason\":\"r\"}}\n\
+        let ev =
+            "{\"t_wall_s\":0.1,\"what\":\"estop\",\"data\":{\"version\":1,\"reason\":\"r\"}}\n\
                   not json\n\
                   {\"t_wall_s\":0.2,\"what\":\"estop\",\"data\":{\"ver";
         let r = read(ev, None, "x");
         assert_eq!(r.notices.len(), 1);
         let p: Vec<String> = r.problems.iter().map(|p| p.to_string()).collect();
         assert!(p[0].starts_with("events.jsonl:2: not JSON"), "{p:?}");
-        assert!(p[1].starts_with("events.jsonl:3: the last line is cut off"), "{p:?}");
-        assert!(p.iter().any(|x| x.starts_with("summary.json: missing")), "{p:?}");
+        assert!(
+            p[1].starts_with("events.jsonl:3: the last line is cut off"),
+            "{p:?}"
+        );
+        assert!(
+            p.iter().any(|x| x.starts_with("summary.json: missing")),
+            "{p:?}"
+        );
         assert!(p.iter().any(|x| x.contains("no status line")), "{p:?}");
     }
 

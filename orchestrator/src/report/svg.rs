@@ -118,7 +118,11 @@ pub fn gantt(s: &RunStatus, t_max: f64) -> String {
             id = esc(&n.id),
             what = esc(&n.what),
             st = n.status,
-            why = n.reason.as_deref().map(|r| format!(": {}", esc(r))).unwrap_or_default(),
+            why = n
+                .reason
+                .as_deref()
+                .map(|r| format!(": {}", esc(r)))
+                .unwrap_or_default(),
             ty = y + 17.0,
             label = esc(&label),
             px0 = px(n.predicted_start_s),
@@ -145,7 +149,10 @@ pub fn gantt(s: &RunStatus, t_max: f64) -> String {
             NodeStatus::Failed | NodeStatus::Aborted | NodeStatus::Cancelled => Some(format!(
                 "{}{}",
                 n.status,
-                n.reason.as_deref().map(|r| format!(": {r}")).unwrap_or_default()
+                n.reason
+                    .as_deref()
+                    .map(|r| format!(": {r}"))
+                    .unwrap_or_default()
             )),
             _ => None,
         };
@@ -169,6 +176,9 @@ pub fn gantt(s: &RunStatus, t_max: f64) -> String {
     out
 }
 
+/// One joint's value in a sample.
+type Series<'a> = &'a dyn Fn(&Sample, usize) -> f64;
+
 /// One hand's joints over robot time: positions (mm) with contact marks, and each servo's load
 /// against its standing order's effort limit (% of stall torque).
 pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
@@ -180,8 +190,8 @@ pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
                  lo: f64,
                  hi: f64,
                  unit: &str,
-                 series: &dyn Fn(&Sample, usize) -> f64,
-                 dashed: Option<&dyn Fn(&Sample, usize) -> f64>| {
+                 series: Series,
+                 dashed: Option<Series>| {
         let (h, pad) = (240.0, 24.0);
         let py = |v: f64| pad + (1.0 - (v.clamp(lo, hi) - lo) / (hi - lo)) * (h - 2.0 * pad);
         let mut o = format!(

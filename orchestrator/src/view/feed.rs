@@ -41,7 +41,7 @@ pub async fn zenoh(session: Session, hub: Arc<Hub>) -> Result<(), zenoh::Error> 
             s = states.recv_async() => {
                 let Ok(s) = s else { break };
                 match protocol::decode::<AgentState>(&s.payload().to_bytes()) {
-                    Ok(st) => ViewMsg::State(st),
+                    Ok(st) => ViewMsg::State(Box::new(st)),
                     Err(e) => malformed(s.key_expr().as_str(), &e),
                 }
             }
@@ -78,7 +78,9 @@ pub fn from_record_line(what: &str, data: &serde_json::Value) -> Option<ViewMsg>
     let v = data.clone();
     match what {
         "status" => serde_json::from_value(v).ok().map(ViewMsg::Status),
-        "state" | "agent_state" => serde_json::from_value(v).ok().map(ViewMsg::State),
+        "state" | "agent_state" => serde_json::from_value(v)
+            .ok()
+            .map(|s| ViewMsg::State(Box::new(s))),
         "event" | "event_recovered" => serde_json::from_value(v).ok().map(ViewMsg::Event),
         "agent_lost" => data.as_str().map(|k| ViewMsg::Lost {
             hand: hand_of(k, "alive"),

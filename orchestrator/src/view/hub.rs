@@ -16,18 +16,31 @@ use tokio::sync::broadcast;
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum ViewMsg {
     Status(RunStatus),
-    State(AgentState),
+    State(Box<AgentState>),
     Event(AgentEvent),
     /// A hand's liveliness token appeared.
-    Alive { hand: String },
+    Alive {
+        hand: String,
+    },
     /// A hand's liveliness token went away (process gone, or cut off).
-    Lost { hand: String },
+    Lost {
+        hand: String,
+    },
     /// A message that did not parse: shown, and dropped.
-    Malformed { key: String, error: String },
+    Malformed {
+        key: String,
+        error: String,
+    },
     /// What an operator did from a page (or was refused).
-    Control { action: String, ok: bool, detail: String },
+    Control {
+        action: String,
+        ok: bool,
+        detail: String,
+    },
     /// A replay reached the end of its record.
-    ReplayEnded { run: String },
+    ReplayEnded {
+        run: String,
+    },
 }
 
 /// Events kept for a page that connects late.
@@ -89,7 +102,7 @@ impl Hub {
                     None => true,
                     Some((t, old)) => *old != k || now.saturating_sub(*t) >= STATE_PERIOD,
                 };
-                l.states.insert(s.hand.clone(), s.clone());
+                l.states.insert(s.hand.clone(), (**s).clone());
                 l.alive.insert(s.hand.clone(), true);
                 if !due {
                     return false;
@@ -125,7 +138,12 @@ impl Hub {
     pub fn snapshot(&self) -> Vec<ViewMsg> {
         let l = self.latest.lock().unwrap_or_else(|e| e.into_inner());
         let mut out: Vec<ViewMsg> = l.status.iter().cloned().map(ViewMsg::Status).collect();
-        out.extend(l.states.values().cloned().map(ViewMsg::State));
+        out.extend(
+            l.states
+                .values()
+                .cloned()
+                .map(|s| ViewMsg::State(Box::new(s))),
+        );
         for (hand, alive) in &l.alive {
             if !alive {
                 out.push(ViewMsg::Lost { hand: hand.clone() });
@@ -171,17 +189,27 @@ mod tests {
     fn states_are_throttled_but_a_change_of_activity_always_goes_out() {
         let hub = Hub::default();
         let ms = Duration::from_millis;
-        assert!(hub.publish(ViewMsg::State(state("left", 0.0)), ms(0)));
-        assert!(!hub.publish(ViewMsg::State(state("left", 0.02)), ms(10)));
+        assert!(hub.publish(ViewMsg::State(Box::new(state("left", 0.0))), ms(0)));
+        assert!(!hub.publish(ViewMsg::State(Box::new(state("left", 0.02))), ms(10)));
         let mut e = state("left", 0.04);
         e.activity = tasks::protocol::Activity::Estop;
-        assert!(hub.publish(ViewMsg::State(e), ms(20)), "a latch is never throttled");
-        assert!(!hub.publish(ViewMsg::State(state_like_estop("left")), ms(30)));
-        assert!(hub.publish(ViewMsg::State(state_like_estop("left")), ms(80)));
+        assert!(
+            hub.publish(ViewMsg::State(Box::new(e)), ms(20)),
+            "a latch is never throttled"
+        );
+        assert!(!hub.publish(ViewMsg::State(Box::new(state_like_estop("left"))), ms(30)));
+        assert!(hub.publish(ViewMsg::State(Box::new(state_like_estop("left"))), ms(80)));
         // The snapshot has the newest state even when it was not forwarded.
-        assert!(hub.publish(ViewMsg::Lost { hand: "left".into() }, ms(90)));
+        assert!(hub.publish(
+            ViewMsg::Lost {
+                hand: "left".into()
+            },
+            ms(90)
+        ));
         let snap = hub.snapshot();
-        assert!(matches!(&snap[0], ViewMsg::State(s) if s.activity == tasks::protocol::Activity::Estop));
+        assert!(
+            matches!(&snap[0], ViewMsg::State(s) if s.activity == tasks::protocol::Activity::Estop)
+        );
         assert!(matches!(&snap[1], ViewMsg::Lost { hand } if hand == "left"));
     }
 

@@ -62,7 +62,10 @@ pub fn router(state: ViewState) -> Router {
 }
 
 /// Binds `addr` and serves until the task is dropped. Returns the bound address.
-pub async fn serve(addr: &str, state: ViewState) -> std::io::Result<(SocketAddr, tokio::task::JoinHandle<()>)> {
+pub async fn serve(
+    addr: &str,
+    state: ViewState,
+) -> std::io::Result<(SocketAddr, tokio::task::JoinHandle<()>)> {
     let listener = tokio::net::TcpListener::bind(addr).await?;
     let bound = listener.local_addr()?;
     let app = router(state).into_make_service_with_connect_info::<SocketAddr>();
@@ -165,7 +168,12 @@ async fn control(
         ),
         "pause" | "resume" | "abort" => {
             let Some(run) = s.hub.run() else {
-                return refuse(&s, StatusCode::CONFLICT, &action, "no run to control yet".into());
+                return refuse(
+                    &s,
+                    StatusCode::CONFLICT,
+                    &action,
+                    "no run to control yet".into(),
+                );
             };
             let a = match action.as_str() {
                 "pause" => RunAction::Pause,
@@ -208,4 +216,97 @@ async fn control(
         s.started.elapsed(),
     );
     Json(json!({"ok": true, "key": key})).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::body::Body;
+    use axum::extract::connect_info::MockConnectInfo;
+    use axum::http::Request;
+    use tower::ServiceExt;
+
+    async fn session() -> Session {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        c.insert_json5("listen/endpoints", "[]").unwrap();
+        zenoh::open(c).await.unwrap()
+    }
+
+    fn state(control: Control) -> ViewState {
+        ViewState {
+            hub: Arc::new(Hub::default()),
+            control,
+            travel: BTreeMap::new(),
+            title: "t".into(),
+            started: Instant::now(),
+        }
+    }
+
+    async fn press(
+        s: &ViewState,
+        from: [u8; 4],
+        action: &str,
+        token: Option<&str>,
+    ) -> (u16, serde_json::Value) {
+        let app = router(s.clone()).layer(MockConnectInfo(SocketAddr::from((from, 4000))));
+        let mut req = Request::post(format!("/api/control/{action}"));
+        if let Some(t) = token {
+            req = req.header("authorization", format!("Bearer {t}"));
+        }
+        let r = app.oneshot(req.body(Body::empty()).unwrap()).await.unwrap();
+        let code = r.status().as_u16();
+        let body = axum::body::to_bytes(r.into_body(), 1 << 16).await.unwrap();
+        (code, serde_json::from_slice(&body).unwrap())
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn buttons_work_only_with_control_and_only_for_local_or_authenticated_users() {
+        let off = state(Control::Off(crate::view::READ_ONLY.into()));
+        let (code, body) = press(&off, [127, 0, 0, 1], "estop", None).await;
+        assert_eq!(code, 403);
+        assert!(
+            body["error"].as_str().unwrap().contains("--control"),
+            "{body}"
+        );
+
+        let z = session().await;
+        let sub = z.declare_subscriber(protocol::ESTOP).await.unwrap();
+        let on = state(Control::On {
+            session: z.clone(),
+            by: "operator test".into(),
+            token: "secret".into(),
+        });
+        // Remote without, or with a wrong, token: refused, nothing published.
+        assert_eq!(press(&on, [10, 0, 0, 5], "estop", None).await.0, 401);
+        assert_eq!(
+            press(&on, [10, 0, 0, 5], "estop", Some("guess")).await.0,
+            401
+        );
+        assert!(sub.try_recv().unwrap().is_none());
+        // Remote with the token, and local without one: published, naming who.
+        assert_eq!(
+            press(&on, [10, 0, 0, 5], "estop", Some("secret")).await.0,
+            200
+        );
+        let s = sub.recv_async().await.unwrap();
+        let e: EStop = protocol::decode(&s.payload().to_bytes()).unwrap();
+        assert!(e.by.unwrap().contains("10.0.0.5"));
+        assert_eq!(press(&on, [127, 0, 0, 1], "estop", None).await.0, 200);
+        // Run control needs a run; unknown controls are named.
+        assert_eq!(press(&on, [127, 0, 0, 1], "pause", None).await.0, 409);
+        let (code, body) = press(&on, [127, 0, 0, 1], "reboot", None).await;
+        assert_eq!(code, 404);
+        assert!(body["error"].as_str().unwrap().contains("reboot"));
+        // Every refusal and every press is shown on the page.
+        let notes = on
+            .hub
+            .snapshot()
+            .into_iter()
+            .filter(|m| matches!(m, ViewMsg::Control { .. }))
+            .count();
+        assert_eq!(notes, 6);
+        z.close().await.unwrap();
+    }
 }

@@ -26,7 +26,10 @@ pub fn schemas() -> Vec<(&'static str, serde_json::Value)> {
 
 /// The schema of one message type, if it is one.
 pub fn schema(name: &str) -> Option<serde_json::Value> {
-    schemas().into_iter().find(|(n, _)| *n == name).map(|(_, s)| s)
+    schemas()
+        .into_iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, s)| s)
 }
 
 #[cfg(test)]
