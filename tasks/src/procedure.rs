@@ -322,6 +322,11 @@ impl Loader<'_> {
 
     /// Finds the byte span of `key = ...` (whose line holds `value`, if given) in a step.
     fn locate_value(&self, within: &Range<usize>, key: &str, value: Option<&str>) -> Range<usize> {
+        // An empty key (`[[step.""]]`, found by the fuzzer) matches everywhere and would never
+        // advance the search: it has no place of its own.
+        if key.is_empty() {
+            return within.clone();
+        }
         let region = self.region(within);
         let text = &self.src.text[region.clone()];
         let mut off = 0;
@@ -423,7 +428,12 @@ impl Loader<'_> {
             |this: &Self, key: &str, msg: String| this.src.error(this.locate(&span, key), key, msg);
         for k in table.keys() {
             if !STEP_KEYS.contains(&k.as_str()) && Slot::from_key(k).is_none() {
-                return Err(err(self, k, format!("unknown key `{k}` in a step")));
+                let shown = if k.is_empty() { "\"\"" } else { k.as_str() };
+                return Err(err(
+                    self,
+                    k,
+                    format!("unknown key `{shown}` in a step (a step takes {STEP_KEYS:?} and joint slots)"),
+                ));
             }
         }
         let mut d = parent.clone();
