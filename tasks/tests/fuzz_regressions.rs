@@ -23,3 +23,24 @@ fn fuzz_regressions_do_not_panic_any_parser() {
         f,
     );
 }
+
+/// An input that hung the procedure loader (an empty key under a step: its key search never
+/// advanced). It must be refused, and soon.
+#[test]
+fn an_empty_step_key_is_refused_without_hanging() {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fuzz-regressions/procedure-empty-step-key"),
+    )
+    .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let r = tasks::procedure::Procedure::parse(&text, Path::new("fuzz.toml"));
+        let _ = tx.send(r.err().map(|e| e.to_string()));
+    });
+    let err = rx
+        .recv_timeout(std::time::Duration::from_secs(10))
+        .expect("the loader answered within 10 s")
+        .expect("refused");
+    assert!(err.contains("unknown key `\"\"` in a step"), "{err}");
+}
