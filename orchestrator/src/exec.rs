@@ -1079,17 +1079,21 @@ pub async fn execute(
     let _ = phase_tx.send(RunPhase::Ended);
     let _ = tokio::time::timeout(Duration::from_millis(500), hb).await;
     bg.abort_all();
-    drop(token);
+    // Each hand's state after the end (held, stopped, latched) belongs in the record: wait
+    // until none is still running a command, then stop recording states. Before the run's
+    // token goes: what the agents do because it went is not this run's record.
     let hand_list: Vec<String> = hands.iter().cloned().collect();
+    settle(&activities, &hand_list, Duration::from_secs(1)).await;
+    if let Some(t) = states_task {
+        t.abort();
+    }
+    drop(token);
     let record_gaps = if fail_before_start {
         vec![]
     } else {
         fill::finish(session, &books, &record, &hand_list, opts.fill_patience).await
     };
-    settle(&activities, &hand_list, Duration::from_secs(1)).await;
-    if let Some(t) = states_task {
-        t.abort();
-    }
+
     if !record_gaps.is_empty() {
         exec.say(format!(
             "the record is INCOMPLETE: {}",

@@ -276,23 +276,29 @@ fn a_separate_view_process_survives_a_malformed_message_and_a_lost_agent() {
         b.eval("return document.getElementById('btn-abort').disabled"),
         true
     );
-    // Garbage on a hand's state key and on a run's status key.
+    // Garbage on a hand's state key and on a run's status key, put until the view has it (a
+    // fresh session's first puts may go out before zenoh has routed them to the view).
     let (rt, s) = system_tests::session(p1);
-    rt.block_on(async {
-        s.put("cartesian/v1/hand/left/state", "{not json")
-            .await
-            .unwrap();
-        s.put("cartesian/v1/orchestrator/x/status", "{\"version\":1}")
-            .await
-            .unwrap();
-    });
-    b.wait_until(
-        "the malformed messages shown",
-        "const t = document.getElementById('log').textContent; \
+    let shown = "const t = document.getElementById('log').textContent; \
          return t.includes('malformed message on cartesian/v1/hand/left/state') \
-             && t.includes('malformed message on cartesian/v1/orchestrator/x/status')",
-        Duration::from_secs(30),
-    );
+             && t.includes('malformed message on cartesian/v1/orchestrator/x/status')";
+    let mut seen = false;
+    for _ in 0..100 {
+        rt.block_on(async {
+            s.put("cartesian/v1/hand/left/state", "{not json")
+                .await
+                .unwrap();
+            s.put("cartesian/v1/orchestrator/x/status", "{\"version\":1}")
+                .await
+                .unwrap();
+        });
+        std::thread::sleep(Duration::from_millis(300));
+        if b.eval(shown) == serde_json::Value::Bool(true) {
+            seen = true;
+            break;
+        }
+    }
+    assert!(seen, "the view shows the malformed messages");
     // The right agent dies: the page says so; the left keeps updating (not marked stale).
     drop(cell.agents[1].0.kill());
     b.wait_until(
