@@ -347,7 +347,13 @@ impl Exec {
 
     fn say(&self, msg: String) {
         if self.live {
-            println!("[{:>7.2} s] {msg}", self.robot_now());
+            // A closed stdout (a dropped terminal, a reader gone) must not end the run.
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stdout().lock(),
+                "[{:>7.2} s] {msg}",
+                self.robot_now()
+            );
         }
     }
 

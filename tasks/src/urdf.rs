@@ -113,49 +113,34 @@ pub fn urdf(spec: &HandSpec, mount: Option<&Mount>) -> String {
             r#"  <joint name="{pad}_fixed" type="fixed"><parent link="{name}"/><child link="{pad}"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>"#
         );
     };
-    // Base gripper.
-    empty(&mut o, "base_jaw_right");
-    empty(&mut o, "base_jaw_left");
-    prismatic(
-        &mut o,
-        &j[0].name,
-        "hand_base",
-        "base_jaw_right",
-        [0.0, 1.0, 0.0],
-        &j[0],
-        None,
-    );
-    let m0 = format!("{}_mirror", j[0].name);
-    prismatic(
-        &mut o,
-        &m0,
-        "hand_base",
-        "base_jaw_left",
-        [0.0, -1.0, 0.0],
-        &j[0],
-        Some(&j[0].name),
-    );
-    tip(&mut o, "base_tip_left", -1.0);
-    prismatic(
-        &mut o,
-        &j[1].name,
-        "base_jaw_left",
-        "base_tip_left",
-        [1.0, 0.0, 0.0],
-        &j[1],
-        None,
-    );
-    tip(&mut o, "base_tip_right", 1.0);
-    prismatic(
-        &mut o,
-        &j[2].name,
-        "base_jaw_right",
-        "base_tip_right",
-        [1.0, 0.0, 0.0],
-        &j[2],
-        None,
-    );
-    // Auxiliary gripper on the separation axis.
+    // One gripper: its jaw joint moves the right carriage (+y) and, mirrored, the left one
+    // (-y); each carriage carries a fingertip on its slide (x).
+    let gripper = |o: &mut String, side: &str, parent: &str, jaw: usize, tips: [usize; 2]| {
+        let (right, left) = (format!("{side}_jaw_right"), format!("{side}_jaw_left"));
+        empty(o, &right);
+        empty(o, &left);
+        let js = &j[jaw];
+        prismatic(o, &js.name, parent, &right, [0.0, 1.0, 0.0], js, None);
+        let mirror = format!("{}_mirror", js.name);
+        prismatic(
+            o,
+            &mirror,
+            parent,
+            &left,
+            [0.0, -1.0, 0.0],
+            js,
+            Some(&js.name),
+        );
+        for (carriage, t, sign, name) in [
+            (&left, tips[0], -1.0, format!("{side}_tip_left")),
+            (&right, tips[1], 1.0, format!("{side}_tip_right")),
+        ] {
+            tip(o, &name, sign);
+            prismatic(o, &j[t].name, carriage, &name, [1.0, 0.0, 0.0], &j[t], None);
+        }
+    };
+    gripper(&mut o, "base", "hand_base", 0, [1, 2]);
+    // The auxiliary gripper rides the separation axis.
     empty(&mut o, "aux_stage");
     prismatic(
         &mut o,
@@ -166,47 +151,7 @@ pub fn urdf(spec: &HandSpec, mount: Option<&Mount>) -> String {
         &j[3],
         None,
     );
-    empty(&mut o, "aux_jaw_right");
-    empty(&mut o, "aux_jaw_left");
-    prismatic(
-        &mut o,
-        &j[4].name,
-        "aux_stage",
-        "aux_jaw_right",
-        [0.0, 1.0, 0.0],
-        &j[4],
-        None,
-    );
-    let m4 = format!("{}_mirror", j[4].name);
-    prismatic(
-        &mut o,
-        &m4,
-        "aux_stage",
-        "aux_jaw_left",
-        [0.0, -1.0, 0.0],
-        &j[4],
-        Some(&j[4].name),
-    );
-    tip(&mut o, "aux_tip_left", -1.0);
-    prismatic(
-        &mut o,
-        &j[5].name,
-        "aux_jaw_left",
-        "aux_tip_left",
-        [1.0, 0.0, 0.0],
-        &j[5],
-        None,
-    );
-    tip(&mut o, "aux_tip_right", 1.0);
-    prismatic(
-        &mut o,
-        &j[6].name,
-        "aux_jaw_right",
-        "aux_tip_right",
-        [1.0, 0.0, 0.0],
-        &j[6],
-        None,
-    );
+    gripper(&mut o, "aux", "aux_stage", 4, [5, 6]);
     let _ = writeln!(o, "</robot>");
     o
 }

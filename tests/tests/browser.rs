@@ -49,6 +49,33 @@ fn with_view(args: &[&str]) -> (Child, String, std::sync::mpsc::Receiver<String>
     (child, url, rx)
 }
 
+/// A demo at `scale` serving its live page (`--control` if asked), a browser on the page, and
+/// the demo's runs folder.
+fn demo_page(tag: &str, scale: &str, control: bool) -> (Child, Browser, std::path::PathBuf) {
+    let dir = temp_path(tag);
+    let runs = dir.join("runs");
+    let mut args = vec!["demo", "--time-scale", scale, "--serve", "127.0.0.1:0"];
+    if control {
+        args.push("--control");
+    }
+    let runs_s = runs.to_string_lossy().to_string();
+    args.extend(["--runs-dir", &runs_s]);
+    let (demo, url, _out) = with_view(&args);
+    let b = Browser::start(&dir);
+    b.goto(&url);
+    (demo, b, runs)
+}
+
+/// The one run record in `runs`.
+fn the_run(runs: &std::path::Path) -> std::path::PathBuf {
+    std::fs::read_dir(runs)
+        .unwrap()
+        .next()
+        .expect("a run record")
+        .unwrap()
+        .path()
+}
+
 fn node_status(node: &str) -> String {
     format!("return document.getElementById('node-{node}')?.dataset.status ?? null")
 }
@@ -74,19 +101,8 @@ fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_r
     if skip() {
         return;
     }
-    let dir = temp_path("browser-demo");
-    let runs = dir.join("runs");
-    let (mut demo, url, _out) = with_view(&[
-        "demo",
-        "--time-scale",
-        "5",
-        "--serve",
-        "127.0.0.1:0",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-    ]);
-    let b = Browser::start(&dir);
-    b.goto(&url);
+    let (mut demo, b, runs) = demo_page("browser-demo", "5", false);
+    let url = b.eval("return location.href").as_str().unwrap().to_string();
     b.wait_until(
         "the DAG drawn",
         "return document.querySelectorAll('#dag-graph g.node').length === 9",
@@ -132,12 +148,7 @@ fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_r
     assert!(st.success(), "the demo succeeded");
 
     // The report of the same run: every node and both hands' plots are in the DOM.
-    let run_dir = std::fs::read_dir(&runs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let run_dir = the_run(&runs);
     b.goto(&format!("file://{}/report.html", run_dir.display()));
     for n in NODES {
         assert_eq!(
@@ -191,20 +202,7 @@ fn the_e_stop_button_latches_every_agent() {
     if skip() {
         return;
     }
-    let dir = temp_path("browser-estop");
-    let runs = dir.join("runs");
-    let (mut demo, url, _out) = with_view(&[
-        "demo",
-        "--time-scale",
-        "2",
-        "--serve",
-        "127.0.0.1:0",
-        "--control",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-    ]);
-    let b = Browser::start(&dir);
-    b.goto(&url);
+    let (mut demo, b, runs) = demo_page("browser-estop", "2", true);
     // Any moment of the run (the page may connect late on a loaded machine).
     b.wait_until(
         "the run running",
@@ -227,12 +225,7 @@ fn the_e_stop_button_latches_every_agent() {
     let st = demo.wait().unwrap();
     assert!(!st.success(), "an e-stopped run is not a success");
     // The agents' own states in the record say so too.
-    let run_dir = std::fs::read_dir(&runs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let run_dir = the_run(&runs);
     let rec = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
     for h in ["left", "right"] {
         assert!(
