@@ -12,6 +12,9 @@
 //! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
 //! - [`agent`]: the hand as a zenoh peer (commands, state, events, liveliness, safety);
 //! - [`net`]: zenoh session settings of a deployment's roles (TLS, access control).
+//!
+//! The feature `net` (default) brings zenoh: [`net`] and the agent's zenoh side. Without it the
+//! library is the hand alone; the fuzz targets build it so.
 
 pub mod agent;
 pub mod backend;
@@ -23,6 +26,7 @@ pub mod demo;
 pub mod emulator;
 pub mod eval;
 pub mod feetech;
+#[cfg(feature = "net")]
 pub mod net;
 pub mod procedure;
 pub mod progress;
