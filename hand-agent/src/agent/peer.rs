@@ -7,7 +7,6 @@
 //! in a bounded [`log`](super::log) served at `…/events?since=N`; replies carry this computer's
 //! clock, and `status` replies the configuration [fingerprint](tasks::fingerprint).
 
-
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -21,14 +20,14 @@ use tasks::protocol::{
 use tasks::{HandConfig, JOINT_COUNT};
 use zenoh::sample::SampleKind;
 
+pub use super::actor::FaultInjection;
+use super::actor::{ActorConfig, Built, Msg, Out};
 use crate::backend;
 use crate::bus::{FeetechBus, MemoryLink};
 use crate::clock::{PacedClock, SimClock};
 use crate::control::Hand;
 use crate::emulator::EmulatorThread;
 pub use crate::net::ZenohOptions;
-pub use super::actor::FaultInjection;
-use super::actor::{ActorConfig, Built, Msg, Out};
 
 /// How long the actor may take to answer a command before the agent calls it stalled.
 const ACTOR_REPLY: Duration = Duration::from_secs(2);
@@ -62,7 +61,6 @@ pub struct AgentOptions {
     /// For tests of the supervision: a fault injected into the control thread.
     pub inject: Option<FaultInjection>,
 }
-
 
 fn build_hand(opts: &AgentOptions, cfg: &HandConfig) -> anyhow::Result<Built> {
     let cal = backend::calibration(cfg)?;
