@@ -14,14 +14,14 @@ use std::time::{Duration, Instant};
 use tasks::config::BackendKind;
 use tasks::object::Library;
 use tasks::protocol::{
-    self, Activity, AgentEvent, AgentState, Command, EStop, FromAgent, Heartbeat, ToAgent,
-    WireError, VERSION,
+    self, AgentEvent, AgentState, Command, EStop, FromAgent, Heartbeat, ToAgent, WireError, VERSION,
 };
-use tasks::{HandConfig, JOINT_COUNT};
+use tasks::HandConfig;
 use zenoh::sample::SampleKind;
 
 pub use super::actor::FaultInjection;
 use super::actor::{ActorConfig, Built, Msg, Out};
+use super::{actor, log, prepare, supervisor};
 use crate::backend;
 use crate::bus::{FeetechBus, MemoryLink};
 use crate::clock::{PacedClock, SimClock};
