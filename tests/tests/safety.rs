@@ -604,5 +604,31 @@ fn after_a_run_the_same_agent_judges_a_new_command_on_its_own_record() {
         verdict.1.iter().any(|r| r.contains("min_displacement_mm")),
         "{verdict:?}"
     );
+    // A press with too weak a grip on the button: the finished event names the physical cause,
+    // as `eval` does (the same world, the same words).
+    let cmd = r#"{"version":1,"id":"weak","command":{"kind":"run_procedure","object":"pipette_single","procedure":"pipette_dispense","params":{"grip_effort":160},"success":[{"part":"plunger","quantity":"min_displacement_mm","max":-9.0,"means":"plunger pressed to the first stop"}]}}"#;
+    let r = ask(&rt, &sess, "right", cmd.into());
+    assert!(r.ok, "{r:?}");
+    let verdict = loop {
+        let e = rx.recv_timeout(Duration::from_secs(10)).expect("an event");
+        if e.id.as_deref() != Some("weak") {
+            continue;
+        }
+        if let tasks::protocol::Event::Finished {
+            success, reasons, ..
+        } = e.event
+        {
+            break (success, reasons);
+        }
+        assert!(t0.elapsed() < Duration::from_secs(40));
+    };
+    assert_eq!(verdict.0, Some(false), "{verdict:?}");
+    assert!(
+        verdict
+            .1
+            .iter()
+            .any(|r| r.contains("grip slid along `plunger`") && r.contains("friction capacity")),
+        "{verdict:?}"
+    );
     let _ = std::fs::remove_dir_all(&runs);
 }

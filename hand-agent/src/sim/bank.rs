@@ -8,7 +8,8 @@
 
 use tasks::{HandSpec, JOINT_COUNT};
 
-use super::physics::{Barrier, Command, JointPhysics, Load, ServoModel};
+use super::diagnosis::JointObs;
+use super::physics::{Barrier, BarrierKind, Command, JointPhysics, Load, ServoModel};
 use super::world::ObjectWorld;
 use crate::feetech::codec::{inst, Frame, FrameDecoder, Instruction, BROADCAST};
 use crate::feetech::table::{addr, encode_sign_magnitude, u16_le, Faults, MODEL_HL3915};
@@ -354,6 +355,7 @@ impl ServoBank {
                 at_mm: width_mm / 2.0,
                 blocks_below: true,
                 stiffness_n_per_mm,
+                kind: BarrierKind::Fixture,
             }];
         }
     }
@@ -414,6 +416,22 @@ impl ServoBank {
             let q1: [f64; JOINT_COUNT] =
                 std::array::from_fn(|j| self.servos[idx[j]].joint.state.x_mm);
             world.advance(&q, &q1, STEP_S);
+            let obs: [JointObs; JOINT_COUNT] = std::array::from_fn(|j| {
+                let s = &self.servos[idx[j]];
+                let cmd = s.command();
+                JointObs {
+                    x_mm: s.joint.state.x_mm,
+                    v_mm_s: s.joint.state.v_mm_s,
+                    goal_mm: cmd.goal_mm,
+                    effort: if cmd.torque_enabled && !s.joint.state.tripped {
+                        cmd.effort_fraction
+                    } else {
+                        0.0
+                    },
+                    held: s.joint.state.held,
+                }
+            });
+            world.observe(&obs, STEP_S);
         }
         for (i, s) in self.servos.iter_mut().enumerate() {
             if !in_world[i] {

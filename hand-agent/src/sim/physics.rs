@@ -8,6 +8,10 @@
 //! semi-implicit in the spring terms, so stiff contacts are stable at a 1 ms step. Sustained
 //! high force at a stall trips the overload cut-out, which latches until torque is toggled.
 //! Time is whatever the caller passes in: this module has no clock.
+//!
+//! Each step also reports what held the joint ([`Held`]): the barrier pushing back hardest
+//! against the motor, whether the motor was at its effort cap, and the friction and loads it
+//! worked against, so the world can say why a joint stopped short of its goal.
 
 /// Parameters of the simulated servo and transmission (the world's truth, not the driver's).
 #[derive(Debug, Clone, PartialEq)]
@@ -41,6 +45,20 @@ impl ServoModel {
     }
 }
 
+/// What a barrier is, for saying what stopped a joint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BarrierKind {
+    /// The joint's own end of travel (its rack's hard stop).
+    #[default]
+    Travel,
+    /// A part of the object, met by the pads (index into the object's parts).
+    Part(usize),
+    /// A mechanism's end stop, felt through the part that is held (index into the parts).
+    EndStop(usize),
+    /// Something placed between the jaws by a test rig, not an object's part.
+    Fixture,
+}
+
 /// Something that blocks a joint: a hard stop or an object between the jaws.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Barrier {
@@ -49,6 +67,7 @@ pub struct Barrier {
     /// True if it blocks motion toward smaller positions (an object between closing jaws).
     pub blocks_below: bool,
     pub stiffness_n_per_mm: f64,
+    pub kind: BarrierKind,
 }
 
 impl Barrier {
@@ -77,6 +96,25 @@ pub struct Load {
     pub drag_n: f64,
     /// A steady force (N, positive toward larger positions): a spring's return, a preload.
     pub bias_n: f64,
+    /// The part whose mechanism puts this load on the joint, if any.
+    pub part: Option<usize>,
+}
+
+/// What held the joint during its last step: how hard the motor pushed, whether that was its
+/// cap, and what pushed back.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Held {
+    /// Motor force (N, signed like positions).
+    pub motor_n: f64,
+    /// The motor was at its effort cap (the position loop asked for more).
+    pub capped: bool,
+    /// The barrier in contact pushing hardest against the motor, and its force (N).
+    pub barrier: Option<(BarrierKind, f64)>,
+    /// The joint's own Coulomb friction (N) and its position loop's gain.
+    pub friction_n: f64,
+    pub kp_n_per_mm: f64,
+    /// The world's load on the joint this step.
+    pub load: Load,
 }
 
 /// What the servo's registers ask of the joint this step.
@@ -101,6 +139,8 @@ pub struct JointState {
     pub motor_force_n: f64,
     pub overload_s: f64,
     pub tripped: bool,
+    /// What held the joint during the last step.
+    pub held: Held,
 }
 
 /// One joint: its travel, friction and state.
@@ -153,18 +193,26 @@ impl JointPhysics {
                 at_mm: 0.0,
                 blocks_below: true,
                 stiffness_n_per_mm: m.stop_stiffness_n_per_mm,
+                kind: BarrierKind::Travel,
             },
             Barrier {
                 at_mm: self.travel_mm,
                 blocks_below: false,
                 stiffness_n_per_mm: m.stop_stiffness_n_per_mm,
+                kind: BarrierKind::Travel,
             },
         ];
         let (mut contact, mut k_contact) = (0.0, 0.0);
+        let mut against: Option<(BarrierKind, f64)> = None;
         for b in stops.iter().chain(objects) {
             let (f, k) = b.force(s.x_mm);
             contact += f;
             k_contact += k;
+            // A barrier pushing against the motor's push is what holds the joint back.
+            if f != 0.0 && f.signum() != motor.signum() && against.is_none_or(|(_, a)| f.abs() > a)
+            {
+                against = Some((b.kind, f.abs()));
+            }
         }
         let net = motor + contact + load.bias_n;
         let friction = self.friction_n + load.drag_n.max(0.0);
@@ -191,6 +239,14 @@ impl JointPhysics {
         s.x_mm += v * dt;
         s.v_mm_s = v;
         s.motor_force_n = motor;
+        s.held = Held {
+            motor_n: motor,
+            capped: enabled && k_motor == 0.0 && cap > 0.0,
+            barrier: against,
+            friction_n: self.friction_n,
+            kp_n_per_mm: m.kp_n_per_mm,
+            load,
+        };
         let straining = motor.abs() >= m.overload_fraction * m.stall_force_n && v.abs() < 1.0;
         s.overload_s = if straining {
             s.overload_s + dt
@@ -266,6 +322,7 @@ mod tests {
             at_mm: 15.0,
             blocks_below: true,
             stiffness_n_per_mm: 100.0,
+            kind: BarrierKind::Fixture,
         };
         let mut j = joint(30.0);
         run(&mut j, &cmd(0.0, 0.3, 20.0), &[obj], 2.0);
@@ -280,11 +337,60 @@ mod tests {
     }
 
     #[test]
+    fn each_step_says_what_held_the_joint() {
+        // Against its own end of travel.
+        let mut j = joint(10.0);
+        run(&mut j, &cmd(-20.0, 0.3, 60.0), &[], 1.0);
+        let h = j.state.held;
+        assert!(h.capped, "{h:?}");
+        assert_eq!(h.barrier.map(|b| b.0), Some(BarrierKind::Travel), "{h:?}");
+        // Against a part between the jaws.
+        let part = Barrier {
+            at_mm: 15.0,
+            blocks_below: true,
+            stiffness_n_per_mm: 100.0,
+            kind: BarrierKind::Part(2),
+        };
+        let mut j = joint(30.0);
+        run(&mut j, &cmd(0.0, 0.3, 20.0), &[part], 2.0);
+        assert_eq!(
+            j.state.held.barrier.map(|b| b.0),
+            Some(BarrierKind::Part(2))
+        );
+        // A barrier on the far side does not hold it back.
+        let behind = Barrier {
+            at_mm: 40.0,
+            blocks_below: false,
+            stiffness_n_per_mm: 100.0,
+            kind: BarrierKind::EndStop(1),
+        };
+        let mut j = joint(30.0);
+        run(&mut j, &cmd(20.0, 0.3, 20.0), &[behind], 2.0);
+        assert_eq!(j.state.held.barrier, None);
+        assert!(!j.state.held.capped, "reached its goal: {:?}", j.state.held);
+        // A stall: a load stronger than the capped motor, no barrier.
+        let mut j = joint(30.0);
+        let spring = Load {
+            drag_n: 0.0,
+            bias_n: 60.0,
+            part: Some(3),
+        };
+        for _ in 0..1000 {
+            j.step(DT, &cmd(10.0, 0.3, 20.0), &[], spring);
+        }
+        let h = j.state.held;
+        assert!(h.capped && h.barrier.is_none(), "{h:?}");
+        assert_eq!(h.load.part, Some(3));
+        assert!(j.state.v_mm_s.abs() < 1e-9 && (j.state.x_mm - 30.0).abs() < 1e-9);
+    }
+
+    #[test]
     fn deep_goal_trips_overload_in_about_three_seconds_and_latches() {
         let obj = Barrier {
             at_mm: 15.0,
             blocks_below: true,
             stiffness_n_per_mm: 100.0,
+            kind: BarrierKind::Fixture,
         };
         let mut j = joint(15.0);
         let deep = cmd(0.0, 0.55, 20.0);

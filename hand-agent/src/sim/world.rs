@@ -16,7 +16,8 @@ use serde::Serialize;
 use tasks::object::{Criterion, Mechanism, ObjectSpec, Quantity};
 use tasks::JOINT_COUNT;
 
-use super::physics::{Barrier, Load};
+use super::diagnosis::{Diagnosis, Interference, JointObs, Slip, SlipKind};
+use super::physics::{Barrier, BarrierKind, Load};
 
 /// Standard gravity.
 const G: f64 = 9.81;
@@ -66,6 +67,9 @@ pub struct PartState {
     pub slip_s: f64,
     /// Rotary: turns when the current command began (its verdict counts turns since then).
     pub turns_base: f64,
+    /// Linear, held against the body at an end of its range: how far the separation has pushed
+    /// past that end stop (mm, signed like the displacement); the stop pushes back by it.
+    pub over_mm: f64,
 }
 
 /// What a gripper holds this step.
@@ -88,9 +92,20 @@ pub struct ObjectWorld {
     pub events: Vec<String>,
     /// Whether a gripper has ever pressed on each part.
     pub held_ever: Vec<bool>,
+    /// What held joints short, which pads slipped or met two parts, during this command.
+    pub diagnosis: Diagnosis,
     pub t_s: f64,
     lift_s: f64,
     drop_s: f64,
+}
+
+/// What a gripper's pads overlap: the part the jaw closes on, by how much, and a second part.
+#[derive(Debug, Clone, Copy)]
+struct Met {
+    part: usize,
+    overlap_mm: f64,
+    also: Option<usize>,
+    band: [f64; 2],
 }
 
 /// A gripper's joints: (jaw, fingertip a, fingertip b).
@@ -120,6 +135,7 @@ impl ObjectWorld {
             lifted: false,
             dropped: false,
             events: vec![],
+            diagnosis: Diagnosis::default(),
             t_s: 0.0,
             lift_s: 0.0,
             drop_s: 0.0,
@@ -143,29 +159,41 @@ impl ObjectWorld {
         [p.z_mm[0] + dz, p.z_mm[1] + dz]
     }
 
-    /// The part a gripper's pads would close on: the widest one inside its band and pads.
-    fn candidate(&self, g: usize, q: &[f64; JOINT_COUNT]) -> Option<usize> {
+    /// The part a gripper's pads would close on (the widest one inside its band and pads) with
+    /// its overlap, the next widest if the pads meet a second part, and the band.
+    fn candidate(&self, g: usize, q: &[f64; JOINT_COUNT]) -> Option<Met> {
         let (_, a, b) = GRIPPERS[g];
         let z0 = if g == 0 { 0.0 } else { q[3] };
         let band = [z0, z0 + self.pads.height_mm];
         let covers = |qi: f64, x: f64| {
             x >= qi + PAD_MARGIN_MM && x <= qi + self.pads.length_mm - PAD_MARGIN_MM
         };
-        (0..self.spec.parts.len())
-            .filter(|&i| {
+        let mut met: Vec<(usize, f64)> = (0..self.spec.parts.len())
+            .filter_map(|i| {
                 let z = self.part_z(i);
                 let overlap = band[1].min(z[1]) - band[0].max(z[0]);
                 let x = self.spec.parts[i].x_mm;
                 // A detached part that fell off is gone; one let go just above its seat dropped
                 // back onto it and is still there.
                 let gone = self.parts[i].fallen && self.grips[g].is_none_or(|h| h.part != i);
-                overlap >= MIN_OVERLAP_MM && covers(q[a], x) && covers(q[b], x) && !gone
+                (overlap >= MIN_OVERLAP_MM && covers(q[a], x) && covers(q[b], x) && !gone)
+                    .then_some((i, overlap))
             })
-            .max_by(|&i, &j| {
-                self.spec.parts[i]
-                    .diameter_mm
-                    .total_cmp(&self.spec.parts[j].diameter_mm)
-            })
+            .collect();
+        // Widest first; among equals the last listed (as `max_by` picked before).
+        met.sort_by(|&(i, _), &(j, _)| {
+            self.spec.parts[j]
+                .diameter_mm
+                .total_cmp(&self.spec.parts[i].diameter_mm)
+                .then(j.cmp(&i))
+        });
+        let &(part, overlap_mm) = met.first()?;
+        Some(Met {
+            part,
+            overlap_mm,
+            also: met.get(1).map(|m| m.0),
+            band,
+        })
     }
 
     /// Jaw barriers, bias and grip normal force for gripper `g` on part `i` at jaw position `x`.
@@ -184,11 +212,13 @@ impl ObjectWorld {
                     blocks_below: true,
                     // travel = 2 (r - x): force = k * travel
                     stiffness_n_per_mm: 2.0 * spring_n_per_mm,
+                    kind: BarrierKind::Part(i),
                 };
                 let stop = Barrier {
                     at_mm: hard,
                     blocks_below: true,
                     stiffness_n_per_mm: p.stiffness_n_per_mm,
+                    kind: BarrierKind::EndStop(i),
                 };
                 let inside = x < r;
                 let bias = if inside { preload_n } else { 0.0 };
@@ -204,6 +234,7 @@ impl ObjectWorld {
                     Load {
                         drag_n: 0.0,
                         bias_n: bias,
+                        part: Some(i),
                     },
                     n,
                 )
@@ -213,6 +244,7 @@ impl ObjectWorld {
                     at_mm: r,
                     blocks_below: true,
                     stiffness_n_per_mm: p.stiffness_n_per_mm,
+                    kind: BarrierKind::Part(i),
                 }],
                 Load::default(),
                 (p.stiffness_n_per_mm * (r - x)).max(0.0),
@@ -244,7 +276,9 @@ impl ObjectWorld {
         let mut out: [(Vec<Barrier>, Load); JOINT_COUNT] = Default::default();
         for g in 0..2 {
             let jaw = GRIPPERS[g].0;
-            self.grips[g] = self.candidate(g, q).map(|i| {
+            let met = self.candidate(g, q);
+            let before = self.grips[g].filter(|h| h.normal_n > 0.0);
+            self.grips[g] = met.map(|Met { part: i, .. }| {
                 let (bars, load, n) = self.jaw_contact(i, q[jaw]);
                 out[jaw] = (bars, load);
                 Grip {
@@ -252,6 +286,19 @@ impl ObjectWorld {
                     normal_n: n,
                 }
             });
+            // Interference: pads that held one part meet a wider one and close on it instead.
+            if let (Some(m), Some(grip), Some(was)) = (met, self.grips[g], before) {
+                if m.also == Some(was.part) && m.part != was.part && grip.normal_n > 0.0 {
+                    self.diagnosis.interfere(Interference {
+                        gripper: g,
+                        closed_on: m.part,
+                        overlap_mm: m.overlap_mm,
+                        also: was.part,
+                        band_mm: m.band,
+                        part_z_mm: self.part_z(m.part),
+                    });
+                }
+            }
         }
         for g in 0..2 {
             let Some(grip) = self.grips[g] else { continue };
@@ -262,12 +309,15 @@ impl ObjectWorld {
             if let Some((drag, _)) = self.rotary_drag(g, grip.part, v[a] - v[b]) {
                 out[a].1.drag_n += drag;
                 out[b].1.drag_n += drag;
+                out[a].1.part = Some(grip.part);
+                out[b].1.part = Some(grip.part);
             }
         }
         if let Some((bars, load)) = self.linear_load(q) {
             out[3].0.extend(bars);
             out[3].1.drag_n += load.drag_n;
             out[3].1.bias_n += load.bias_n;
+            out[3].1.part = load.part;
         }
         out
     }
@@ -361,23 +411,18 @@ impl ObjectWorld {
     /// Returns barriers and load on q3, and remembers nothing (advance recomputes).
     fn linear_load(&self, q: &[f64; JOINT_COUNT]) -> Option<(Vec<Barrier>, Load)> {
         let (i, s, range, cfg) = self.linear_pair()?;
-        let st = &self.parts[i];
-        let d = st.disp_mm;
+        // Past an end stop the stop is where the part met it, behind the joint by the overtravel.
+        let d = self.parts[i].disp_mm + self.parts[i].over_mm;
         let cap = self.pair_capacity(i)?;
-        let (friction, spring, preload, hold) = cfg;
-        let f_part = -(spring * d
-            + if d.abs() > 1e-9 {
-                preload.copysign(d)
-            } else {
-                0.0
-            });
-        let need = friction + hold + f_part.abs();
+        let (friction, _, _, hold) = cfg;
+        let (need, f_part) = self.linear_need(i, cfg);
         if need > cap {
             return Some((
                 vec![],
                 Load {
                     drag_n: cap,
                     bias_n: 0.0,
+                    part: Some(i),
                 },
             ));
         }
@@ -391,16 +436,19 @@ impl ObjectWorld {
                     at_mm: qmin,
                     blocks_below: true,
                     stiffness_n_per_mm: stiff,
+                    kind: BarrierKind::EndStop(i),
                 },
                 Barrier {
                     at_mm: qmax,
                     blocks_below: false,
                     stiffness_n_per_mm: stiff,
+                    kind: BarrierKind::EndStop(i),
                 },
             ],
             Load {
                 drag_n: friction + hold,
                 bias_n: s * f_part,
+                part: Some(i),
             },
         ))
     }
@@ -447,6 +495,42 @@ impl ObjectWorld {
         }
     }
 
+    /// The force a linear part needs to move (friction, press fit, spring and preload), and the
+    /// part's own force along its axis.
+    fn linear_need(&self, i: usize, cfg: (f64, f64, f64, f64)) -> (f64, f64) {
+        let d = self.parts[i].disp_mm;
+        let (friction, spring, preload, hold) = cfg;
+        let f_part = -(spring * d
+            + if d.abs() > 1e-9 {
+                preload.copysign(d)
+            } else {
+                0.0
+            });
+        (friction + hold + f_part.abs(), f_part)
+    }
+
+    /// The weaker of the two grips of a linear pair that slid, with its capacity and the load.
+    fn linear_slip(&self, i: usize) -> Option<Slip> {
+        let (_, _, _, cfg) = self.linear_pair()?;
+        let body = self.body()?;
+        let gb = self.gripper_on(body)?;
+        let gp = self.gripper_on(i)?;
+        let g = if self.capacity(gb) <= self.capacity(gp) {
+            gb
+        } else {
+            gp
+        };
+        Some(Slip {
+            gripper: g,
+            part: self.grips[g]?.part,
+            kind: SlipKind::Along,
+            capacity: self.capacity(g),
+            load: self.linear_need(i, cfg).0,
+            normal_n: self.grips[g]?.normal_n,
+            for_s: 0.0,
+        })
+    }
+
     fn pair_capacity(&self, i: usize) -> Option<f64> {
         let body = self.body()?;
         let gb = self.gripper_on(body)?;
@@ -480,12 +564,27 @@ impl ObjectWorld {
             };
             let r = self.spec.parts[i].diameter_mm / 2.0;
             if !stuck {
-                self.parts[i].slip_s += dt;
-                if self.parts[i].slip_s > 0.5 {
-                    let name = self.spec.parts[i].name.clone();
-                    let who = if g == 0 { "base" } else { "aux" };
-                    self.note(format!("{who} fingertips slipped on `{name}`"));
+                if let Some((t, react)) = self.rotary_torques(g, i, dd < 0.0) {
+                    let cap = self.capacity(g) * r / 1000.0;
+                    let (kind, capacity) = if cap <= react {
+                        (SlipKind::Turning, cap)
+                    } else {
+                        (SlipKind::BodyTurned, react)
+                    };
+                    self.diagnosis.slip(
+                        Slip {
+                            gripper: g,
+                            part: i,
+                            kind,
+                            capacity,
+                            load: t,
+                            normal_n: grip.normal_n,
+                            for_s: 0.0,
+                        },
+                        dt,
+                    );
                 }
+                self.parts[i].slip_s += dt;
                 continue;
             }
             let dturns = dd / (2.0 * r) / std::f64::consts::TAU;
@@ -555,7 +654,9 @@ impl ObjectWorld {
                 .is_some_and(|(bars, _)| !bars.is_empty());
             if stuck {
                 let st = &mut self.parts[i];
-                st.disp_mm = (st.disp_mm + s * dq3).clamp(range[0], range[1]);
+                let raw = st.disp_mm + st.over_mm + s * dq3;
+                st.disp_mm = raw.clamp(range[0], range[1]);
+                st.over_mm = raw - st.disp_mm;
                 st.max_disp_mm = st.max_disp_mm.max(st.disp_mm);
                 st.min_disp_mm = st.min_disp_mm.min(st.disp_mm);
                 if let Some(Mechanism::Linear {
@@ -568,6 +669,10 @@ impl ObjectWorld {
                     }
                 }
             } else if dq3.abs() > 1e-9 {
+                self.parts[i].over_mm = 0.0;
+                if let Some(slip) = self.linear_slip(i) {
+                    self.diagnosis.slip(slip, dt);
+                }
                 tracing::trace!(
                     part = i,
                     d = self.parts[i].disp_mm,
@@ -575,17 +680,14 @@ impl ObjectWorld {
                     "linear coupling slips"
                 );
                 self.parts[i].slip_s += dt;
-                if self.parts[i].slip_s > 0.3 {
-                    let name = self.spec.parts[i].name.clone();
-                    self.note(format!(
-                        "grip slipped along `{name}` while the separation moved"
-                    ));
-                }
             }
         }
         // Springs return parts that nothing holds against the body; squeeze travel follows the jaw.
         for i in 0..self.parts.len() {
             let coupled = self.linear_pair().is_some_and(|(p, ..)| p == i);
+            if !coupled {
+                self.parts[i].over_mm = 0.0;
+            }
             match self.spec.parts[i].mechanism {
                 Some(Mechanism::Linear {
                     spring_n_per_mm,
@@ -669,6 +771,12 @@ impl ObjectWorld {
             }
         }
         self.events.clear();
+        self.diagnosis.clear();
+    }
+
+    /// Takes one physics step's joints (after [`ObjectWorld::advance`]) for the diagnosis.
+    pub fn observe(&mut self, joints: &[JointObs; JOINT_COUNT], dt: f64) {
+        self.diagnosis.observe(self.t_s, dt, joints);
     }
 
     /// A world quantity of a part, by the name success criteria use.
@@ -733,6 +841,7 @@ impl ObjectWorld {
         why.dedup();
         if !why.is_empty() {
             why.extend(self.events.iter().cloned());
+            why.extend(self.diagnosis.lines(&self.spec));
         }
         why
     }
