@@ -184,9 +184,13 @@ enum Command {
         /// Write the results as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
-        /// Seeded initial-configuration error: pose=MM,size=PCT.
-        #[arg(long, value_parser = parse_perturb)]
+        /// Seeded variation per trial, overriding the holder's defaults (pose=0.5 mm, tilt=1 deg,
+        /// size=1 %, noise=1 count): e.g. pose=3,size=5.
+        #[arg(long, value_parser = parse_perturb, conflicts_with = "exact")]
         perturb: Option<Perturb>,
+        /// No variation: every trial replays the nominal one exactly.
+        #[arg(long)]
+        exact: bool,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         #[arg(long, value_enum, default_value = "sim")]
@@ -206,7 +210,7 @@ enum Command {
 const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
 
 fn parse_perturb(s: &str) -> Result<Perturb, String> {
-    let mut p = Perturb::default();
+    let mut p = Perturb::HOLDER;
     for kv in s.split(',').filter(|kv| !kv.trim().is_empty()) {
         let (k, v) = kv
             .split_once('=')
@@ -218,7 +222,14 @@ fn parse_perturb(s: &str) -> Result<Perturb, String> {
         match k.trim() {
             "pose" => p.pose_mm = v,
             "size" => p.size_pct = v,
-            other => return Err(format!("unknown perturbation `{other}` (pose, size)")),
+            "tilt" => p.tilt_deg = v,
+            "noise" if v.fract() == 0.0 && v <= 100.0 => p.noise_counts = v as u8,
+            "noise" => return Err(format!("`{kv}`: a whole number of counts, at most 100")),
+            other => {
+                return Err(format!(
+                    "unknown perturbation `{other}` (pose, size, tilt, noise)"
+                ))
+            }
         }
     }
     Ok(p)
@@ -392,13 +403,18 @@ pub fn main() -> ExitCode {
             only,
             sweep,
             no_home,
+            exact,
         } => eval(EvalArgs {
             no_home,
             config_dir,
             hand,
             trials,
             json,
-            perturb: perturb.unwrap_or_default(),
+            perturb: if exact {
+                Perturb::EXACT
+            } else {
+                perturb.unwrap_or(Perturb::HOLDER)
+            },
             seed,
             bus,
             only,
@@ -751,7 +767,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         for mm in 0..=5 {
             let p = Perturb {
                 pose_mm: f64::from(mm),
-                size_pct: a.perturb.size_pct,
+                ..a.perturb
             };
             let r = evaluation::evaluate(&cfg, &lib, &opt(p))?;
             println!(

@@ -2,8 +2,10 @@
 //! initial configuration with fixed parameters, judged from the simulated world's state.
 //!
 //! A trial powers up a fresh simulated hand, homes it, opens both grippers for the arm's
-//! approach, places the object (optionally with seeded pose and size error), runs the object's
-//! procedure, and asks the world whether the operation happened.
+//! approach, places the object, runs the object's procedure, and asks the world whether the
+//! operation happened. Every trial draws seeded variation ([`Perturb::HOLDER`] by default):
+//! where the holder puts the object, how it leans, how big each part came out of the mould,
+//! and the servos' sensor jitter; [`Perturb::EXACT`] replays the nominal trial.
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -23,13 +25,45 @@ use crate::emulator::EmulatorThread;
 use crate::sim::world::{ObjectWorld, Pads};
 use crate::sim::ServoBank;
 
-/// Seeded error added to each trial's initial configuration.
+/// Seeded variation added to each trial's initial configuration (`Default`: none).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Perturb {
     /// Object placement error, uniform in a disc of this radius in the x-z plane.
     pub pose_mm: f64,
-    /// Object size error: every diameter scaled by up to +-this percent.
+    /// Object size error: each part's diameter scaled by its own draw within +-this percent.
     pub size_pct: f64,
+    /// The object's axis leans by up to +-this many degrees in the x-z plane, about its seat.
+    #[serde(default)]
+    pub tilt_deg: f64,
+    /// Each position read of each servo is off by a whole count in [-n, n].
+    #[serde(default)]
+    pub noise_counts: u8,
+}
+
+impl Perturb {
+    /// No variation: the nominal trial, replayed exactly (`eval --exact`).
+    pub const EXACT: Perturb = Perturb {
+        pose_mm: 0.0,
+        size_pct: 0.0,
+        tilt_deg: 0.0,
+        noise_counts: 0,
+    };
+
+    /// What varies between real trials on a bench (the `eval` default), chosen as: a holder
+    /// puts the object within +-0.5 mm and +-1 degree of its seat; moulded lab plastics and glass
+    /// come within about +-1 % of their nominal diameter; the HLS servos' 12-bit magnetic
+    /// encoders jitter by about one count.
+    pub const HOLDER: Perturb = Perturb {
+        pose_mm: 0.5,
+        size_pct: 1.0,
+        tilt_deg: 1.0,
+        noise_counts: 1,
+    };
+
+    /// True if nothing varies.
+    pub fn is_exact(&self) -> bool {
+        *self == Perturb::EXACT
+    }
 }
 
 /// Which bus the hand talks over.
@@ -101,7 +135,7 @@ pub fn pads(cfg: &HandConfig) -> Pads {
     }
 }
 
-/// Applies seeded pose and size error to an object.
+/// Applies seeded pose, lean and size error to an object (the sensor noise is the bank's).
 pub fn perturbed(obj: &ObjectSpec, p: Perturb, rng: &mut ChaCha8Rng) -> ObjectSpec {
     let mut o = obj.clone();
     if p.pose_mm > 0.0 {
@@ -114,10 +148,22 @@ pub fn perturbed(obj: &ObjectSpec, p: Perturb, rng: &mut ChaCha8Rng) -> ObjectSp
             part.z_mm = [part.z_mm[0] + dz, part.z_mm[1] + dz];
         }
     }
-    if p.size_pct > 0.0 {
-        let s = 1.0 + rng.random_range(-1.0..1.0f64) * p.size_pct / 100.0;
+    if p.tilt_deg > 0.0 {
+        // A lean about the seat (the object frame's origin, grasp_xyz_mm[2] below the base pads):
+        // each part's centre moves along x by its height above the seat times tan(lean).
+        let lean = rng
+            .random_range(-p.tilt_deg..=p.tilt_deg)
+            .to_radians()
+            .tan();
+        let seat_z = -o.approach.grasp_xyz_mm[2];
         for part in &mut o.parts {
-            part.diameter_mm *= s;
+            let zc = 0.5 * (part.z_mm[0] + part.z_mm[1]);
+            part.x_mm += (zc - seat_z) * lean;
+        }
+    }
+    if p.size_pct > 0.0 {
+        for part in &mut o.parts {
+            part.diameter_mm *= 1.0 + rng.random_range(-1.0..1.0f64) * p.size_pct / 100.0;
         }
     }
     o
@@ -140,9 +186,10 @@ struct Rig {
     _emu: Option<EmulatorThread>,
 }
 
-fn rig(cfg: &HandConfig, bus: EvalBus, tag: &str) -> Result<Rig, EvalError> {
+fn rig(cfg: &HandConfig, bus: EvalBus, tag: &str, noise: (u8, u64)) -> Result<Rig, EvalError> {
     let cal = backend::calibration(cfg)?;
-    let bank = backend::sim_bank(cfg, cal.as_ref());
+    let mut bank = backend::sim_bank(cfg, cal.as_ref());
+    bank.set_sensor_noise(noise.0, noise.1);
     match bus {
         EvalBus::Sim => {
             let bank = Arc::new(Mutex::new(bank));
@@ -167,7 +214,7 @@ fn rig(cfg: &HandConfig, bus: EvalBus, tag: &str) -> Result<Rig, EvalError> {
     }
 }
 
-/// Runs one trial of `obj` (already perturbed).
+/// Runs one trial of `obj` (already perturbed) with exact sensors.
 pub fn run_trial(
     cfg: &HandConfig,
     lib: &Library,
@@ -175,8 +222,20 @@ pub fn run_trial(
     bus: EvalBus,
     home: bool,
 ) -> Result<TrialResult, EvalError> {
+    run_trial_with(cfg, lib, obj, bus, home, (0, 0))
+}
+
+/// Runs one trial of `obj` (already perturbed); `noise` is the sensors' (counts, seed).
+pub fn run_trial_with(
+    cfg: &HandConfig,
+    lib: &Library,
+    obj: &ObjectSpec,
+    bus: EvalBus,
+    home: bool,
+    noise: (u8, u64),
+) -> Result<TrialResult, EvalError> {
     let proc = &lib.procedures[&obj.procedure];
-    let mut rig = rig(cfg, bus, &obj.name)?;
+    let mut rig = rig(cfg, bus, &obj.name, noise)?;
     let hand = &mut rig.hand;
     let t0 = hand.clock().now();
     let mut reasons = vec![];
@@ -271,9 +330,11 @@ pub fn evaluate(
         bar.set_message(obj.name.clone());
         for t in 0..opt.trials {
             bar.inc(1);
-            let mut rng = ChaCha8Rng::seed_from_u64(object_seed(opt.seed, &obj.name, t));
+            let seed = object_seed(opt.seed, &obj.name, t);
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let o = perturbed(obj, opt.perturb, &mut rng);
-            let r = run_trial(cfg, lib, &o, opt.bus, opt.home)?;
+            let noise = (opt.perturb.noise_counts, seed);
+            let r = run_trial_with(cfg, lib, &o, opt.bus, opt.home, noise)?;
             sim_s += r.sim_s;
             results.push(r);
         }
@@ -307,6 +368,17 @@ pub fn evaluate(
         seed: opt.seed,
         bus: opt.bus,
     })
+}
+
+/// What varied between trials, in words.
+pub fn describe(p: &Perturb) -> String {
+    if p.is_exact() {
+        return "exact replay (nothing varies between trials)".into();
+    }
+    format!(
+        "varied trials: pose +-{} mm, lean +-{} deg, size +-{} %, sensor +-{} count",
+        p.pose_mm, p.tilt_deg, p.size_pct, p.noise_counts
+    )
 }
 
 /// The report as a table laid out like the paper's Table I.
@@ -346,13 +418,12 @@ pub fn table(r: &EvalReport) -> String {
         "Total", r.total_successes, r.total_trials
     ));
     s.push_str(&format!(
-        "wall {:.2} s, simulated {:.1} s ({:.0}x real time), bus {:?}, pose error {} mm, size error {} %, seed {}\n",
+        "wall {:.2} s, simulated {:.1} s ({:.0}x real time), bus {:?}, {}, seed {}\n",
         r.wall_s,
         r.sim_s,
         r.sim_s / r.wall_s.max(1e-9),
         r.bus,
-        r.perturb.pose_mm,
-        r.perturb.size_pct,
+        describe(&r.perturb),
         r.seed
     ));
     s

@@ -209,6 +209,7 @@ fn perturbation_is_seeded_and_bounded() {
     let p = Perturb {
         pose_mm: 3.0,
         size_pct: 5.0,
+        ..Perturb::EXACT
     };
     let a = perturbed(&o, p, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7));
     let b = perturbed(&o, p, &mut rand_chacha::ChaCha8Rng::seed_from_u64(7));
@@ -218,6 +219,35 @@ fn perturbation_is_seeded_and_bounded() {
     assert!((dx * dx + dz * dz).sqrt() <= 3.0 + 1e-9);
     let s = a.parts[0].diameter_mm / o.parts[0].diameter_mm;
     assert!((0.95..=1.05).contains(&s));
+    // The holder's default: a lean moves each part by its height above the seat, at most
+    // tan(1 deg) of it, on top of the 0.5 mm placement.
+    let h = perturbed(
+        &o,
+        Perturb::HOLDER,
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(7),
+    );
+    let seat = -o.approach.grasp_xyz_mm[2];
+    for (p, q) in h.parts.iter().zip(&o.parts) {
+        let above = 0.5 * (q.z_mm[0] + q.z_mm[1]) - seat;
+        let bound = 0.5 + above.abs() * 1f64.to_radians().tan() + 1e-9;
+        assert!(
+            (p.x_mm - q.x_mm).abs() <= bound,
+            "{} moved {} mm",
+            p.name,
+            p.x_mm - q.x_mm
+        );
+        assert!((p.diameter_mm / q.diameter_mm - 1.0).abs() <= 0.01 + 1e-12);
+    }
+    assert_ne!(h.parts, o.parts, "the default varies");
+    assert_eq!(
+        perturbed(
+            &o,
+            Perturb::EXACT,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(7)
+        )
+        .parts,
+        o.parts
+    );
 }
 
 #[test]
@@ -419,4 +449,42 @@ fn out_of_range_parameters_are_refused_at_the_boundary() {
             .to_string();
         assert!(e.contains("hold_s") && e.contains(want), "{e}");
     }
+}
+
+#[test]
+fn trials_vary_by_default_and_replay_exactly_on_request() {
+    let (cfg, lib) = setup();
+    let opt = |perturb| EvalOptions {
+        trials: 3,
+        perturb,
+        seed: 1,
+        bus: EvalBus::Sim,
+        only: vec!["centrifuge_tube_50ml".into()],
+        home: true,
+    };
+    let fingerprint = |r: &hand_agent::eval::EvalReport| -> Vec<String> {
+        r.objects[0]
+            .results
+            .iter()
+            .map(|t| format!("{:?} {}", t.measured, t.sim_s))
+            .collect()
+    };
+    let varied = evaluate(&cfg, &lib, &opt(Perturb::HOLDER)).unwrap();
+    assert_eq!(
+        varied.total_successes, 3,
+        "{:?}",
+        varied.objects[0].failure_reasons
+    );
+    let v = fingerprint(&varied);
+    assert!(v[0] != v[1] && v[1] != v[2] && v[0] != v[2], "{v:#?}");
+    let exact = evaluate(&cfg, &lib, &opt(Perturb::EXACT)).unwrap();
+    let e = fingerprint(&exact);
+    assert!(e.iter().all(|x| *x == e[0]), "{e:#?}");
+    // Sensor jitter alone also makes trials differ (the measured cap radius moves by counts).
+    let noise_only = Perturb {
+        noise_counts: 1,
+        ..Perturb::EXACT
+    };
+    let n = fingerprint(&evaluate(&cfg, &lib, &opt(noise_only)).unwrap());
+    assert!(n[0] != n[1], "{n:#?}");
 }

@@ -66,6 +66,10 @@ pub struct SimServo {
     pub injected: u8,
     /// How many writes touched the goal position (to check that a faulted servo gets none).
     pub goal_writes: u64,
+    /// Present-position sensor noise: each read is off by a uniform whole count in
+    /// [-n, n] (a magnetic encoder's last-bit jitter), seeded.
+    pub sensor_noise_counts: u8,
+    sensor_state: u64,
     temperature_c: f64,
 }
 
@@ -107,6 +111,8 @@ impl SimServo {
             silent: false,
             injected: 0,
             goal_writes: 0,
+            sensor_noise_counts: 0,
+            sensor_state: 0,
             temperature_c: 28.0,
         };
         // The goal register holds whatever it held before power-down (mid-travel here), not the
@@ -181,7 +187,7 @@ impl SimServo {
         let s = self.joint.state;
         let cps = self.counts_per_mm;
         let dir = f64::from(self.direction);
-        let pos = self.mm_to_raw(s.x_mm);
+        let pos = self.mm_to_raw(s.x_mm) + self.sensor_jitter();
         let speed = (dir * s.v_mm_s * cps).round() as i32;
         // Present_Load is not a force signal on these servos: ~0 at rest, ~1000 in free motion.
         let load_mag = (s.v_mm_s.abs() / (0.6 * self.joint.model.no_load_speed_mm_s) * 1000.0)
@@ -213,6 +219,16 @@ impl SimServo {
             addr::PRESENT_CURRENT,
             (20.0 + 400.0 * frac).round() as u16,
         );
+    }
+
+    /// This read's sensor error in counts (0 without noise).
+    fn sensor_jitter(&mut self) -> i32 {
+        let n = i32::from(self.sensor_noise_counts);
+        if n == 0 {
+            return 0;
+        }
+        let r = splitmix64(&mut self.sensor_state);
+        (r % (2 * n as u64 + 1)) as i32 - n
     }
 
     /// Heats the motor to `c` degrees (fault injection: overheat).
@@ -285,16 +301,21 @@ pub struct Noise {
     pub seed: u64,
 }
 
+/// The next number of a splitmix64 stream.
+fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
 /// Flips each bit of `bytes` with probability `ber` (splitmix64 stream in `state`).
 fn flip_bits(bytes: &mut [u8], ber: f64, state: &mut u64) -> u64 {
     let mut flipped = 0;
     for b in bytes.iter_mut() {
         for bit in 0..8 {
-            *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = *state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
+            let z = splitmix64(state);
             if ((z >> 11) as f64 / (1u64 << 53) as f64) < ber {
                 *b ^= 1 << bit;
                 flipped += 1;
@@ -337,6 +358,14 @@ impl ServoBank {
 
     pub fn time_s(&self) -> f64 {
         self.t_s
+    }
+
+    /// Gives every servo's position sensor a seeded jitter of up to `counts` either way.
+    pub fn set_sensor_noise(&mut self, counts: u8, seed: u64) {
+        for s in &mut self.servos {
+            s.sensor_noise_counts = counts;
+            s.sensor_state = seed ^ (u64::from(s.id()) << 56) ^ 0x5E45_0A15;
+        }
     }
 
     pub fn servo(&self, id: u8) -> Option<&SimServo> {
