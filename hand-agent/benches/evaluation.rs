@@ -1,4 +1,4 @@
-//! Benchmark of the 350-trial evaluation (35 objects x 10 trials on the in-memory bus), with a
+//! Benchmark of the 350-trial evaluation (35 objects x 10 varied trials on the in-memory bus), with a
 //! baseline measured in the same run: the same hand holding still for the same simulated time
 //! with no object in it (bus, control loop and servo physics only). Prints wall time, simulated
 //! time over wall time, and the evaluation's cost against the baseline.
@@ -24,7 +24,7 @@ fn main() {
         .unwrap_or(10);
     let opt = EvalOptions {
         trials,
-        perturb: Perturb::default(),
+        perturb: Perturb::HOLDER,
         seed: 1,
         bus: EvalBus::Sim,
         only: vec![],

@@ -1,4 +1,6 @@
-//! Command-line parsing and the subcommands of the `hand-agent` binary.
+//! Command-line parsing and the subcommands of the `hand-agent` binary ([`tune`] in its own file).
+
+mod tune;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -205,11 +207,13 @@ enum Command {
         #[arg(long)]
         no_home: bool,
     },
+    /// Find an object's procedure parameters in simulation, from its category's template.
+    Tune(tune::TuneArgs),
 }
 
-const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
+pub(crate) const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
 
-fn parse_perturb(s: &str) -> Result<Perturb, String> {
+pub(crate) fn parse_perturb(s: &str) -> Result<Perturb, String> {
     let mut p = Perturb::HOLDER;
     for kv in s.split(',').filter(|kv| !kv.trim().is_empty()) {
         let (k, v) = kv
@@ -268,6 +272,12 @@ pub fn main() -> ExitCode {
     hand_agent::net::init_logging();
     let cli = Cli::parse();
     let r = match cli.command {
+        Command::Tune(a) => {
+            return tune::run(a).unwrap_or_else(|e| {
+                eprintln!("hand-agent: {e:#}");
+                ExitCode::FAILURE
+            })
+        }
         Command::Demo {
             config,
             bus,

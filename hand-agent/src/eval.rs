@@ -178,6 +178,8 @@ pub enum EvalError {
     Emulator(#[from] crate::emulator::EmulatorError),
     #[error(transparent)]
     Config(#[from] tasks::ConfigError),
+    #[error("{0}")]
+    Harness(String),
 }
 
 struct Rig {

@@ -10,6 +10,7 @@
 //! - [`backend`]: building a connected hand from a config (simulated or serial);
 //! - [`procedure`]: running a procedure file's primitives on a hand;
 //! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
+//! - [`tune`]: finding a new object's procedure parameters in simulation from a template;
 //! - [`agent`]: the hand as a zenoh peer (commands, state, events, liveliness, safety);
 //! - [`net`]: zenoh session settings of a deployment's roles (TLS, access control).
 //!
@@ -31,3 +32,4 @@ pub mod net;
 pub mod procedure;
 pub mod progress;
 pub mod sim;
+pub mod tune;

@@ -70,6 +70,9 @@ pub struct PartState {
     /// Linear, held against the body at an end of its range: how far the separation has pushed
     /// past that end stop (mm, signed like the displacement); the stop pushes back by it.
     pub over_mm: f64,
+    /// Thread: turns the cap was turned open after it came free (how much the procedure's
+    /// turns exceeded what the thread needed).
+    pub spare_turns: f64,
 }
 
 /// What a gripper holds this step.
@@ -604,7 +607,11 @@ impl ObjectWorld {
                         st.turns = engaged_turns;
                         st.z_offset_mm = 0.0;
                     }
-                    if st.detached || !pressed {
+                    if st.detached {
+                        st.spare_turns += dturns.max(0.0);
+                        continue;
+                    }
+                    if !pressed {
                         continue;
                     }
                     st.turns = (st.turns + dturns).max(0.0);

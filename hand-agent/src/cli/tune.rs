@@ -1,0 +1,143 @@
+//! `hand-agent tune`: the tuner's command line (search, report, the copy it writes, `--write`).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use hand_agent::eval::Perturb;
+use hand_agent::tune::{self, write, TuneOptions};
+use tasks::HandConfig;
+
+/// `hand-agent tune`'s arguments.
+#[derive(clap::Args)]
+pub struct TuneArgs {
+    /// The object to tune (its file under <config-dir>/objects/).
+    #[arg(long)]
+    object: String,
+    /// Folder with hands/, procedures/, objects/ and templates/.
+    #[arg(long, default_value = super::DEFAULT_CONFIG_DIR)]
+    config_dir: PathBuf,
+    /// Hand file (default: <config-dir>/hands/left.toml).
+    #[arg(long)]
+    hand: Option<PathBuf>,
+    /// Variation each candidate is scored under (default pose=2,size=5, and the holder's
+    /// lean of 1 deg and sensor noise of 1 count).
+    #[arg(long, value_parser = parse)]
+    perturb: Option<Perturb>,
+    /// Trials per candidate, and for the final check on fresh seeds.
+    #[arg(long, default_value_t = 10)]
+    trials: usize,
+    /// Simulated trials the search may spend (the final check not counted).
+    #[arg(long, default_value_t = 400)]
+    budget: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads for a candidate's trials.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Where to write the tuned copy of the object file (default runs/tune/<object>.toml).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also overwrite the object file itself (only if the result succeeds in 9 of 10).
+    #[arg(long)]
+    write: bool,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn parse(s: &str) -> Result<Perturb, String> {
+    let base = TuneOptions::default().perturb;
+    let p = super::parse_perturb(s)?;
+    // Keys not given keep the tuner's defaults, not the evaluation's.
+    let given = |k: &str| s.split(',').any(|kv| kv.trim().starts_with(k));
+    Ok(Perturb {
+        pose_mm: if given("pose") {
+            p.pose_mm
+        } else {
+            base.pose_mm
+        },
+        size_pct: if given("size") {
+            p.size_pct
+        } else {
+            base.size_pct
+        },
+        tilt_deg: if given("tilt") {
+            p.tilt_deg
+        } else {
+            base.tilt_deg
+        },
+        noise_counts: if given("noise") {
+            p.noise_counts
+        } else {
+            base.noise_counts
+        },
+    })
+}
+
+pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
+    if a.trials == 0 || a.threads == 0 {
+        bail!("--trials and --threads must be at least 1");
+    }
+    if a.budget < a.trials {
+        bail!(
+            "--budget {} is less than one candidate's --trials {}",
+            a.budget,
+            a.trials
+        );
+    }
+    let hand_file = a
+        .hand
+        .clone()
+        .unwrap_or_else(|| a.config_dir.join("hands/left.toml"));
+    let cfg = HandConfig::load(&hand_file)?;
+    let lib = tasks::object::Library::load(&a.config_dir, &cfg.spec)?;
+    let Some(obj) = lib.objects.iter().find(|o| o.name == a.object) else {
+        bail!(
+            "no object named `{}` in {}",
+            a.object,
+            a.config_dir.join("objects").display()
+        );
+    };
+    let opt = TuneOptions {
+        perturb: a.perturb.unwrap_or(TuneOptions::default().perturb),
+        trials: a.trials,
+        budget: a.budget,
+        seed: a.seed,
+        threads: a.threads,
+    };
+    let r = tune::tune(&cfg, &lib, &a.config_dir, &a.object, &opt)?;
+    print!("{}", tune::text(&r));
+    println!("perturbation: {}", hand_agent::eval::describe(&opt.perturb));
+    let text = std::fs::read_to_string(&obj.file)
+        .with_context(|| format!("reading {}", obj.file.display()))?;
+    let tuned = write::rewrite_params(&text, &r.params)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", obj.file.display()))?;
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/tune").join(format!("{}.toml", r.object)));
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    std::fs::write(&out, &tuned).with_context(|| format!("writing {}", out.display()))?;
+    println!("tuned copy: {}", out.display());
+    if let Some(j) = &a.json {
+        std::fs::write(j, serde_json::to_string_pretty(&r)?)
+            .with_context(|| format!("writing {}", j.display()))?;
+    }
+    if !r.good() {
+        eprintln!(
+            "tune: `{}` does not reach 9 of 10 under this perturbation; the object file is unchanged",
+            r.object
+        );
+        return Ok(std::process::ExitCode::from(1));
+    }
+    if a.write {
+        std::fs::write(&obj.file, &tuned)
+            .with_context(|| format!("writing {}", obj.file.display()))?;
+        println!("wrote {}", obj.file.display());
+    } else {
+        println!("object file unchanged (add --write to replace its [params])");
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}

@@ -1,0 +1,186 @@
+//! Tuning templates (`config/templates/<procedure>.toml`): the neutral starting values a new
+//! object of a category begins from (never the shipped object's own), which of them the search
+//! moves and within what bounds, and which separations are placed from the object's geometry
+//! (the aux pads centred on a part, or high on a part both grippers hold).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use tasks::object::ObjectSpec;
+use tasks::procedure::{ParamKind, Procedure};
+use tasks::HandSpec;
+
+use super::search::Dim;
+
+/// Why a template cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum TemplateError {
+    #[error("{file}: {source}")]
+    Io {
+        file: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{file}: {msg}")]
+    Parse { file: PathBuf, msg: String },
+    #[error("{file}: {msg}")]
+    Invalid { file: PathBuf, msg: String },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTemplate {
+    procedure: String,
+    params: BTreeMap<String, f64>,
+    #[serde(default)]
+    search: Vec<String>,
+    #[serde(default)]
+    place: BTreeMap<String, String>,
+    #[serde(default)]
+    bounds: BTreeMap<String, [f64; 2]>,
+}
+
+/// A loaded template.
+#[derive(Debug, Clone)]
+pub struct Template {
+    pub procedure: String,
+    pub params: BTreeMap<String, f64>,
+    pub search: Vec<String>,
+    pub place: BTreeMap<String, String>,
+    pub bounds: BTreeMap<String, [f64; 2]>,
+    pub file: PathBuf,
+}
+
+impl Template {
+    /// `<config>/templates/<procedure>.toml`, checked against the procedure.
+    pub fn load(config_dir: &Path, proc: &Procedure) -> Result<Template, TemplateError> {
+        let file = config_dir
+            .join("templates")
+            .join(format!("{}.toml", proc.name));
+        let text = std::fs::read_to_string(&file).map_err(|source| TemplateError::Io {
+            file: file.clone(),
+            source,
+        })?;
+        Self::parse(&text, &file, proc)
+    }
+
+    pub fn parse(text: &str, file: &Path, proc: &Procedure) -> Result<Template, TemplateError> {
+        let bad = |msg: String| TemplateError::Invalid {
+            file: file.to_path_buf(),
+            msg,
+        };
+        let raw: RawTemplate = toml::from_str(text).map_err(|e| TemplateError::Parse {
+            file: file.to_path_buf(),
+            msg: e.to_string(),
+        })?;
+        if raw.procedure != proc.name {
+            return Err(bad(format!(
+                "template is for procedure `{}`, not `{}`",
+                raw.procedure, proc.name
+            )));
+        }
+        for k in proc.params.keys() {
+            if !raw.params.contains_key(k) && !raw.place.contains_key(k) {
+                return Err(bad(format!(
+                    "parameter `{k}` has neither a starting value nor a placement"
+                )));
+            }
+        }
+        let names = raw
+            .params
+            .keys()
+            .chain(raw.place.keys())
+            .chain(raw.search.iter())
+            .chain(raw.bounds.keys());
+        for k in names {
+            if !proc.params.contains_key(k) {
+                return Err(bad(format!(
+                    "procedure `{}` has no parameter `{k}`",
+                    proc.name
+                )));
+            }
+        }
+        for (k, [lo, hi]) in &raw.bounds {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(bad(format!("bounds of `{k}`: [{lo}, {hi}] is not a range")));
+            }
+        }
+        Ok(Template {
+            procedure: raw.procedure,
+            params: raw.params,
+            search: raw.search,
+            place: raw.place,
+            bounds: raw.bounds,
+            file: file.to_path_buf(),
+        })
+    }
+
+    /// The starting point for `obj`: the template's values, separations placed from geometry.
+    pub fn start(
+        &self,
+        obj: &ObjectSpec,
+        proc: &Procedure,
+        hand: &HandSpec,
+    ) -> BTreeMap<String, f64> {
+        let mut p = self.params.clone();
+        for (k, role) in &self.place {
+            if let Some(ParamKind::SeparationMm) = proc.params.get(k) {
+                if let Some(v) = place_aux(obj, role, hand) {
+                    p.insert(k.clone(), v);
+                }
+            }
+        }
+        p
+    }
+
+    /// The dimensions the search moves, with bounds from the parameter's kind and the hand
+    /// (narrowed by the template's `bounds`).
+    pub fn dims(&self, proc: &Procedure, hand: &HandSpec) -> Vec<Dim> {
+        self.search
+            .iter()
+            .filter_map(|k| {
+                let kind = *proc.params.get(k)?;
+                let j = &hand.joints;
+                let (lo, hi, step, min_step, integer) = match kind {
+                    ParamKind::SeparationMm => (j[3].min_mm, j[3].max_mm, 2.0, 0.5, false),
+                    ParamKind::SlideMm => (j[1].min_mm, j[1].max_mm, 4.0, 1.0, false),
+                    ParamKind::JawMm => (j[0].min_mm, j[0].max_mm, 2.0, 0.5, false),
+                    ParamKind::Effort => (150.0, f64::from(hand.torque_limit), 50.0, 12.0, true),
+                    ParamKind::Speed => (5.0, 40.0, 5.0, 2.0, false),
+                    ParamKind::Revs => (0.0, 10.0, 0.25, 0.03, false),
+                    ParamKind::Mm => (0.0, 60.0, 2.0, 0.5, false),
+                    ParamKind::Seconds => (0.0, 3.0, 0.25, 0.1, false),
+                    ParamKind::Number => return None,
+                };
+                let [lo, hi] = self.bounds.get(k).copied().unwrap_or([lo, hi]);
+                Some(Dim {
+                    name: k.clone(),
+                    lo,
+                    hi,
+                    step,
+                    min_step,
+                    integer,
+                })
+            })
+            .collect()
+    }
+}
+
+/// A separation that puts the aux pads on the part `role` names (`moving`: the first part
+/// with a mechanism; else a part's name): centred on it, or, if the part reaches down into
+/// the base pads' band too (both grippers hold it), as high on it as the pads fit.
+pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
+    let part = if role == "moving" {
+        obj.parts.iter().find(|p| p.mechanism.is_some())?
+    } else {
+        obj.parts.iter().find(|p| p.name == role)?
+    };
+    let h = hand.fingertip.height_mm;
+    let [z0, z1] = part.z_mm;
+    let q3 = if z0 < h - 3.0 {
+        z1 - h - 2.0
+    } else {
+        0.5 * (z0 + z1) - h / 2.0
+    };
+    Some(q3.clamp(hand.joints[3].min_mm, hand.joints[3].max_mm))
+}

@@ -1,0 +1,203 @@
+//! The tuner: templates are checked, an impossible object is said to be impossible within its
+//! budget with the binding cause, and the command writes a copy but the object file only with
+//! `--write` and only when the result holds.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use hand_agent::tune::template::Template;
+use hand_agent::tune::{tune_with, TuneOptions};
+use tasks::object::{Library, ObjectSpec};
+use tasks::HandConfig;
+
+fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+fn setup() -> (HandConfig, Library) {
+    let cfg = HandConfig::load(config_dir().join("hands/left.toml")).unwrap();
+    let lib = Library::load(&config_dir(), &cfg.spec).unwrap();
+    (cfg, lib)
+}
+
+#[test]
+fn every_procedure_of_an_object_has_a_valid_template() {
+    let (_, lib) = setup();
+    for o in &lib.objects {
+        let proc = &lib.procedures[&o.procedure];
+        Template::load(&config_dir(), proc).unwrap_or_else(|e| panic!("{}: {e}", o.name));
+    }
+}
+
+#[test]
+fn bad_templates_are_refused_with_the_reason() {
+    let (_, lib) = setup();
+    let pump = &lib.procedures["pump"];
+    let good = std::fs::read_to_string(config_dir().join("templates/pump.toml")).unwrap();
+    let f = Path::new("templates/pump.toml");
+    let e = Template::parse(
+        &good.replace("procedure = \"pump\"", "procedure = \"cap\""),
+        f,
+        pump,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("not `pump`"), "{e}");
+    let e = Template::parse(&good.replace("stroke_mm = 10.0\n", ""), f, pump).unwrap_err();
+    assert!(e.to_string().contains("`stroke_mm` has neither"), "{e}");
+    let e = Template::parse(
+        &good.replace("speed = 20.0", "speed = 20.0\nsped = 3.0"),
+        f,
+        pump,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("no parameter `sped`"), "{e}");
+    let e = Template::parse(&good.replace("[450, 800]", "[800, 450]"), f, pump).unwrap_err();
+    assert!(e.to_string().contains("not a range"), "{e}");
+    let e = Template::parse("procedure = 3", f, pump).unwrap_err();
+    assert!(e.to_string().contains("templates/pump.toml"), "{e}");
+}
+
+#[test]
+fn the_start_comes_from_the_template_and_geometry_not_the_shipped_file() {
+    let (cfg, lib) = setup();
+    let o = lib
+        .objects
+        .iter()
+        .find(|o| o.name == "syringe_60ml")
+        .unwrap();
+    let proc = &lib.procedures["pump"];
+    let t = Template::load(&config_dir(), proc).unwrap();
+    let start = t.start(o, proc, &cfg.spec);
+    assert_eq!(start["stroke_mm"], 10.0, "the template's, not the file's");
+    // The aux pads centred on the plunger (or as close as the separation's travel allows).
+    let plunger = o.parts.iter().find(|p| p.mechanism.is_some()).unwrap();
+    let want = 0.5 * (plunger.z_mm[0] + plunger.z_mm[1]) - cfg.spec.fingertip.height_mm / 2.0;
+    let q3 = &cfg.spec.joints[3];
+    assert_eq!(start["separation_mm"], want.clamp(q3.min_mm, q3.max_mm));
+}
+
+#[test]
+fn an_object_no_parameters_can_handle_is_called_so_within_its_budget() {
+    let (cfg, lib) = setup();
+    // A cap far above anything the aux pads can reach.
+    let text = std::fs::read_to_string(config_dir().join("objects/centrifuge_tube_50ml.toml"))
+        .unwrap()
+        .replace("z_mm = [34.0, 50.0]", "z_mm = [134.0, 150.0]");
+    let o = ObjectSpec::parse(
+        &text,
+        Path::new("objects/x.toml"),
+        &lib.procedures,
+        &cfg.spec,
+    )
+    .unwrap();
+    let t = Template::load(&config_dir(), &lib.procedures["cap"]).unwrap();
+    let opt = TuneOptions {
+        trials: 2,
+        budget: 16,
+        ..TuneOptions::default()
+    };
+    let r = tune_with(&cfg, &lib, &o, &t, &opt, Instant::now()).unwrap();
+    assert!(!r.good(), "{r:?}");
+    assert!(
+        r.trials_spent <= opt.budget + opt.trials,
+        "{}",
+        r.trials_spent
+    );
+    assert!(!r.settled, "the budget ran out first");
+    let text = hand_agent::tune::text(&r);
+    assert!(text.contains("no parameter set found"), "{text}");
+    assert!(text.contains("no gripper ever held `cap`"), "{text}");
+}
+
+#[test]
+fn the_command_writes_a_copy_and_the_object_file_only_when_asked_and_good() {
+    // A scratch config: the object file the command may rewrite is a copy.
+    let dir = std::env::temp_dir().join(format!("tune-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    for sub in ["hands", "procedures", "objects", "templates"] {
+        std::fs::create_dir_all(dir.join(sub)).unwrap();
+        for e in std::fs::read_dir(config_dir().join(sub)).unwrap() {
+            let p = e.unwrap().path();
+            std::fs::copy(&p, dir.join(sub).join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let file = dir.join("objects/nasal_spray.toml");
+    let before = std::fs::read_to_string(&file).unwrap();
+    let out = dir.join("tuned.toml");
+    let run = |extra: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_hand-agent"))
+            .args([
+                "tune",
+                "--object",
+                "nasal_spray",
+                "--trials",
+                "2",
+                "--budget",
+                "20",
+            ])
+            .arg("--config-dir")
+            .arg(&dir)
+            .arg("--out")
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap();
+        let text =
+            String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+        (o.status, text)
+    };
+    let (status, text) = run(&[]);
+    assert!(
+        text.contains("[params]") && text.contains("simulated trials"),
+        "{text}"
+    );
+    assert!(out.exists(), "{text}");
+    let copy = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        copy.contains("[[parts]]") && copy.contains("sources"),
+        "the rest of the file is kept"
+    );
+    assert_eq!(
+        std::fs::read_to_string(&file).unwrap(),
+        before,
+        "unchanged without --write"
+    );
+    let (status_w, text_w) = run(&["--write"]);
+    assert_eq!(status.success(), status_w.success(), "{text}\n{text_w}");
+    if status_w.success() {
+        assert!(text_w.contains("wrote"), "{text_w}");
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), copy);
+    } else {
+        assert!(text_w.contains("the object file is unchanged"), "{text_w}");
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), before);
+    }
+    // Bad flags: a clear error, nothing written.
+    let o = Command::new(env!("CARGO_BIN_EXE_hand-agent"))
+        .args([
+            "tune",
+            "--object",
+            "nasal_spray",
+            "--trials",
+            "2",
+            "--budget",
+            "1",
+        ])
+        .arg("--config-dir")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && text.contains("--budget 1 is less than"),
+        "{text}"
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_hand-agent"))
+        .args(["tune", "--object", "no_such_thing", "--config-dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no object named `no_such_thing`"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
