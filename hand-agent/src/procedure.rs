@@ -209,6 +209,14 @@ impl Runner<'_> {
                         continue;
                     }
                     let planned = self.moves(moves, *gripper, *line)?;
+                    let targets: Vec<(tasks::primitive::Slot, f64)> = moves
+                        .iter()
+                        .zip(&planned)
+                        .map(|(m, (jm, _))| (m.slot, jm.target_mm))
+                        .collect();
+                    primitive
+                        .check_targets(&targets)
+                        .map_err(|e| self.eval_err(*line, e.to_string()))?;
                     let jm: Vec<JointMove> = planned.iter().map(|(m, _)| *m).collect();
                     let out = hand.execute(&jm).map_err(ctl)?;
                     for ((m, measure), (j, o)) in planned.iter().zip(&out) {

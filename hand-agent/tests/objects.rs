@@ -488,3 +488,21 @@ fn trials_vary_by_default_and_replay_exactly_on_request() {
     let n = fingerprint(&evaluate(&cfg, &lib, &opt(noise_only)).unwrap());
     assert!(n[0] != n[1], "{n:#?}");
 }
+
+#[test]
+fn a_dual_translate_that_would_turn_the_part_is_refused_before_it_moves() {
+    let (cfg, mut lib) = setup();
+    let file = config_dir().join("procedures/pump.toml");
+    let text = std::fs::read_to_string(&file).unwrap().replace(
+        "a = \"tip_mm\"\nb = \"tip_mm\"",
+        "a = \"tip_mm + 6\"\nb = \"tip_mm - 6\"",
+    );
+    let p = tasks::procedure::Procedure::parse(&text, &file).unwrap();
+    lib.procedures.insert("pump".into(), p);
+    let o = object(&lib, "syringe_20ml");
+    let r = trial(&cfg, &lib, &o);
+    assert!(!r.success);
+    let why = reasons(&r);
+    assert!(why.contains("would turn the part (a dual_rotate)"), "{why}");
+    assert!(why.contains("pump.toml:"), "names the file and line: {why}");
+}

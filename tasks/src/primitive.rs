@@ -121,6 +121,9 @@ pub enum Primitive {
     SqueezePushPull,
 }
 
+/// Fingertips of one gripper within this of each other are level (a pure translation).
+pub const LEVEL_MM: f64 = 0.5;
+
 /// How the slots of a primitive may be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SlotRule {
@@ -236,6 +239,40 @@ impl Primitive {
         js
     }
 
+    /// Checks what a step's targets do, once they are known (mm, by slot): a dual translate
+    /// keeps each gripper's two fingertips level with each other (its pads stay opposite, so
+    /// what they hold slides along x without turning); a dual rotate shears both grippers' pads
+    /// (each gripper's fingertips go to different places, so what each holds turns). A dual
+    /// translate whose targets would turn a part, or a dual rotate that turns nothing, is
+    /// refused before it moves.
+    pub fn check_targets(self, targets: &[(Slot, f64)]) -> Result<(), SlotError> {
+        let at = |s: Slot| targets.iter().find(|(t, _)| *t == s).map(|(_, v)| *v);
+        let pairs = [
+            (Slot::A, Slot::B, "its own"),
+            (Slot::OtherA, Slot::OtherB, "the other"),
+        ];
+        for (a, b, which) in pairs {
+            let (Some(va), Some(vb)) = (at(a), at(b)) else {
+                continue;
+            };
+            let shear = (va - vb).abs();
+            match self {
+                Primitive::DualTranslate if shear > LEVEL_MM => {
+                    return Err(SlotError(format!(
+                        "dual_translate moves {which} gripper's fingertips to {va} and {vb} mm: {shear:.2} mm apart would turn the part (a dual_rotate), not translate it"
+                    )))
+                }
+                Primitive::DualRotate if shear <= LEVEL_MM => {
+                    return Err(SlotError(format!(
+                        "dual_rotate moves {which} gripper's fingertips both to about {va} mm: level pads turn nothing (a dual_translate)"
+                    )))
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
     /// Checks the slots a step commands: names the first one that is wrong.
     pub fn check_slots(self, used: &BTreeSet<Slot>) -> Result<(), SlotError> {
         let r = self.slots();
@@ -329,6 +366,30 @@ pub fn enumerate_patterns() -> PatternCount {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn dual_translate_and_dual_rotate_allow_different_targets() {
+        use Slot::*;
+        let level = [(A, 32.0), (B, 32.0), (OtherA, 20.0), (OtherB, 20.2)];
+        let sheared = [(A, 40.0), (B, 24.0), (OtherA, 40.0), (OtherB, 24.0)];
+        assert!(Primitive::DualTranslate.check_targets(&level).is_ok());
+        let e = Primitive::DualTranslate
+            .check_targets(&sheared)
+            .unwrap_err();
+        assert!(e.0.contains("would turn the part"), "{e}");
+        assert!(Primitive::DualRotate.check_targets(&sheared).is_ok());
+        let e = Primitive::DualRotate.check_targets(&level).unwrap_err();
+        assert!(e.0.contains("turn nothing"), "{e}");
+        // One gripper sheared and the other level: a rotate that turns only one part is not a
+        // dual rotate either.
+        let half = [(A, 40.0), (B, 24.0), (OtherA, 30.0), (OtherB, 30.0)];
+        assert!(Primitive::DualRotate.check_targets(&half).is_err());
+        assert!(Primitive::DualTranslate.check_targets(&half).is_err());
+        // Other primitives are not constrained here.
+        assert!(Primitive::TranslatePivotTwist
+            .check_targets(&sheared)
+            .is_ok());
+    }
+
     use super::*;
 
     #[test]
