@@ -5,7 +5,7 @@
 //! evaluation of the shipped file, so each tuning's cost is a ratio to that.
 //!
 //! `cargo bench -p hand-agent --bench tune`; `BENCH_TRIALS` (per candidate, default 10),
-//! `BENCH_BUDGET` (trials per object, default 400), `BENCH_OBJECTS` (first N objects).
+//! `BENCH_BUDGET` (trials per object, default 1500), `BENCH_OBJECTS` (first N objects).
 
 use std::path::Path;
 use std::time::Instant;
@@ -29,7 +29,7 @@ fn main() {
     let trials = env("BENCH_TRIALS", 10);
     let opt = TuneOptions {
         trials,
-        budget: env("BENCH_BUDGET", 40 * trials),
+        budget: env("BENCH_BUDGET", 150 * trials),
         ..TuneOptions::default()
     };
     let n = env("BENCH_OBJECTS", lib.objects.len());

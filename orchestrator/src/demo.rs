@@ -31,14 +31,19 @@ pub fn free_port() -> Result<u16> {
     Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
-/// The `hand-agent` binary: next to this one, or built on the spot when run through cargo.
+/// The `hand-agent` binary: next to this one, or built on the spot when this process is
+/// `cargo run -p orchestrator` itself. Only then: a process that merely inherited `CARGO` (an
+/// orchestrator a test spawned under `cargo test`) must not start a build of its own, which
+/// resolves features for one package, differs from the workspace build and rebuilds much of
+/// it (minutes, and a swapped binary under the other tests).
 pub fn agent_binary(explicit: Option<&Path>) -> Result<PathBuf> {
     if let Some(p) = explicit {
         return Ok(p.to_path_buf());
     }
     let me = std::env::current_exe()?;
     let sibling = me.with_file_name("hand-agent");
-    if let Ok(cargo) = std::env::var("CARGO") {
+    let cargo_run = std::env::var("CARGO_PKG_NAME").as_deref() == Ok(env!("CARGO_PKG_NAME"));
+    if let (Ok(cargo), true) = (std::env::var("CARGO"), cargo_run) {
         // Under `cargo run`: make sure the sibling is current.
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut cmd = Command::new(cargo);

@@ -27,7 +27,7 @@ pub struct TuneArgs {
     #[arg(long, default_value_t = 10)]
     trials: usize,
     /// Simulated trials the search may spend (the final check not counted).
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 1500)]
     budget: usize,
     #[arg(long, default_value_t = 1)]
     seed: u64,

@@ -49,7 +49,7 @@ impl Default for TuneOptions {
                 ..Perturb::HOLDER
             },
             trials: 10,
-            budget: 400,
+            budget: 1500,
             seed: 1,
             threads: 2,
         }
@@ -140,17 +140,20 @@ fn slack(c: &Criterion, w: &ObjectWorld) -> f64 {
     .clamp(-1.0, 1.0)
 }
 
-/// A trial's margin: the tightest criterion's slack (and -1 if never lifted or dropped).
+/// A trial's margin in [-2, 1]: when every criterion is met, the tightest one's slack; when
+/// not, the criteria's mean slack less 1 (so a failure ranks below any success but still says
+/// which failure came closer); -2 if the object was never lifted or was dropped.
 fn margin(t: &TrialResult) -> f64 {
-    let Some(w) = &t.world else { return -1.0 };
+    let Some(w) = &t.world else { return -2.0 };
     if !w.lifted || w.dropped {
-        return -1.0;
+        return -2.0;
     }
-    w.spec
-        .success
-        .iter()
-        .map(|c| slack(c, w))
-        .fold(1.0, f64::min)
+    let s: Vec<f64> = w.spec.success.iter().map(|c| slack(c, w)).collect();
+    if s.iter().all(|v| *v >= 0.0) {
+        s.iter().copied().fold(1.0, f64::min)
+    } else {
+        s.iter().sum::<f64>() / s.len().max(1) as f64 - 1.0
+    }
 }
 
 fn seed_of(base: u64, k: usize) -> u64 {
@@ -303,7 +306,15 @@ pub fn tune_with(
     let mut candidates = 0;
     let mut best_trials: Vec<TrialResult> = vec![];
     let mut settled = false;
+    let mut since_better = 0;
     while spent + opt.trials <= opt.budget.max(opt.trials) {
+        // Every trial succeeds and a whole poll of every parameter both ways found no larger
+        // margin: good enough, stop spending.
+        let perfect = search.best().1.is_some_and(|b| b.successes == b.trials);
+        if perfect && since_better >= 2 * dims.len() {
+            settled = true;
+            break;
+        }
         let Some(x) = search.next() else {
             settled = true;
             break;
@@ -317,7 +328,12 @@ pub fn tune_with(
         let best = search.best().1;
         let hopeless = best.is_some_and(|b| {
             let fails = ts.iter().filter(|t| !t.success).count();
-            (fails as f64) > (1.0 - b.rate()) * opt.trials as f64
+            let worse_rate = (fails as f64) > (1.0 - b.rate()) * opt.trials as f64;
+            // Nothing succeeds yet: a screen that fails throughout with a smaller margin than
+            // the best's is not worth the rest of its trials.
+            let worse_margin =
+                b.successes == 0 && fails == ts.len() && score(&ts).margin < b.margin;
+            worse_rate || worse_margin
         });
         if !hopeless && screen < opt.trials {
             ts.extend(trials(cfg, lib, &o, opt, opt.seed, screen..opt.trials)?);
@@ -335,10 +351,11 @@ pub fn tune_with(
         };
         let improves = best.is_none_or(|b| s.beats(&b, search.eps)) && !hopeless;
         search.report(s);
+        since_better = if improves { 0 } else { since_better + 1 };
         if improves {
             best_trials = ts;
             // The binding cause points at a parameter: poll it first.
-            if let Some(i) = focus(&best_trials, &dims) {
+            if let Some(i) = focus(&best_trials, &dims, proc) {
                 search.focus(i);
             }
         }
@@ -384,22 +401,67 @@ pub fn tune_with(
     })
 }
 
-/// A parameter the best candidate's failures point at: the first searched dimension whose
-/// name shares a word with the most frequent cause (a slip on `cap` points at `cap_effort`,
-/// a stalled separation at `z_effort` or `separation_mm`).
-fn focus(ts: &[TrialResult], dims: &[search::Dim]) -> Option<usize> {
+/// A parameter the best candidate's failures point at, from the most frequent failed criterion
+/// or cause: a short turn points at a `revs` parameter, a short displacement at a length or a
+/// separation, a short squeeze at a jaw position or effort, a slip at an effort; among those,
+/// one named after the part comes first.
+fn focus(
+    ts: &[TrialResult],
+    dims: &[search::Dim],
+    proc: &tasks::procedure::Procedure,
+) -> Option<usize> {
+    use tasks::procedure::ParamKind as K;
     let (top, _) = causes(ts).into_iter().next()?;
-    let words: Vec<&str> = top
-        .split(|c: char| !c.is_ascii_alphanumeric() && c != '_')
-        .filter(|w| w.len() > 2)
-        .collect();
-    let hint = |d: &search::Dim| {
-        let stem = d.name.split('_').next().unwrap_or("");
-        words.contains(&stem)
-            || (top.contains("separation")
-                && (d.name.starts_with("z_") || d.name.contains("separation")))
+    let kinds: &[K] = if top.contains("slipped")
+        || top.contains("slid")
+        || top.contains("dropped")
+        || top.contains("never lifted")
+    {
+        &[K::Effort]
+    } else if top.contains(" turns is ") || top.contains(" depth_mm is ") {
+        &[K::Revs]
+    } else if top.contains("displacement_mm is ") || top.contains(" angle_deg is ") {
+        &[K::Mm, K::SeparationMm]
+    } else if top.contains("travel_mm is ") {
+        &[K::JawMm, K::Effort]
+    } else if top.contains("detached is ") {
+        // Which length or turn frees it depends on the mechanism: a press fit comes off by
+        // a lift; a child-safe thread turns only while pressed; a thread by its turns.
+        let part = top.split(' ').next().unwrap_or("");
+        match mechanism_of(ts, part) {
+            Some(Mechanism::Linear { .. }) => &[K::Mm],
+            Some(Mechanism::Thread { press_n, .. })
+                if *press_n > 0.0 && top.contains("turned 0.00") =>
+            {
+                &[K::Mm, K::Revs]
+            }
+            _ => &[K::Revs, K::Mm],
+        }
+    } else if top.contains("stalled") {
+        &[K::Effort]
+    } else if top.contains("overlapped") || top.contains("no gripper ever held") {
+        &[K::SeparationMm]
+    } else {
+        return None;
     };
-    dims.iter().position(hint)
+    let part = top.split(' ').next().unwrap_or("").trim_matches('`');
+    // In the order the kinds are listed; among one kind, a parameter named after the part first.
+    kinds.iter().find_map(|kind| {
+        let fits = |d: &search::Dim| proc.params.get(&d.name) == Some(kind);
+        dims.iter()
+            .position(|d| fits(d) && !part.is_empty() && d.name.starts_with(part))
+            .or_else(|| dims.iter().position(fits))
+    })
+}
+
+/// The mechanism of a part of the object these trials ran.
+fn mechanism_of<'a>(ts: &'a [TrialResult], part: &str) -> Option<&'a Mechanism> {
+    let w = ts.iter().find_map(|t| t.world.as_ref())?;
+    w.spec
+        .parts
+        .iter()
+        .find(|p| p.name == part)
+        .and_then(|p| p.mechanism.as_ref())
 }
 
 /// The tune report as text.

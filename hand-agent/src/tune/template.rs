@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use tasks::object::ObjectSpec;
+use tasks::object::{Mechanism, ObjectSpec, Quantity};
 use tasks::procedure::{ParamKind, Procedure};
 use tasks::HandSpec;
 
@@ -167,20 +167,98 @@ impl Template {
 }
 
 /// A separation that puts the aux pads on the part `role` names (`moving`: the first part
-/// with a mechanism; else a part's name): centred on it, or, if the part reaches down into
-/// the base pads' band too (both grippers hold it), as high on it as the pads fit.
+/// with a mechanism; else a part's name). The tuner's geometric model: a part both grippers
+/// hold (it reaches down into the base pads' band) is held as high as the pads fit; otherwise
+/// the separation is the one, on a 0.5 mm grid over its travel, that keeps the pads on the part
+/// with the most overlap while no wider part comes within reach of them, both where the part
+/// starts and where the task takes it (a linear part moves with the pads by its range in the
+/// task's direction; the other parts stay), with room for the ±2 mm a holder may be off.
+/// Among equals, the one nearest the part's centre.
 pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
-    let part = if role == "moving" {
-        obj.parts.iter().find(|p| p.mechanism.is_some())?
+    let (i, part) = if role == "moving" {
+        obj.parts
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.mechanism.is_some())?
     } else {
-        obj.parts.iter().find(|p| p.name == role)?
+        obj.parts.iter().enumerate().find(|(_, p)| p.name == role)?
     };
     let h = hand.fingertip.height_mm;
     let [z0, z1] = part.z_mm;
-    let q3 = if z0 < h - 3.0 {
-        z1 - h - 2.0
-    } else {
-        0.5 * (z0 + z1) - h / 2.0
+    let (lo, hi) = (hand.joints[3].min_mm, hand.joints[3].max_mm);
+    if z0 < h - 3.0 {
+        return Some((z1 - h - 2.0).clamp(lo, hi));
+    }
+    // How far the task moves the part (and the pads with it) along z: to its criterion's mark,
+    // or through its range in the task's direction.
+    let mark = obj
+        .success
+        .iter()
+        .filter(|c| c.part == part.name)
+        .find_map(|c| match c.quantity {
+            Quantity::MinDisplacementMm => c.max,
+            Quantity::MaxDisplacementMm => c.min,
+            _ => None,
+        });
+    let travel = match (&part.mechanism, task_direction(obj, &part.name)) {
+        (Some(Mechanism::Linear { .. }), _) if mark.is_some() => mark.unwrap_or_default(),
+        (Some(Mechanism::Linear { range_mm, .. }), Some(dir)) if dir < 0.0 => range_mm[0].min(0.0),
+        (Some(Mechanism::Linear { range_mm, .. }), Some(_)) => range_mm[1].max(0.0),
+        _ => 0.0,
     };
-    Some(q3.clamp(hand.joints[3].min_mm, hand.joints[3].max_mm))
+    const SLACK_MM: f64 = 2.0;
+    let overlap = |band: [f64; 2], z: [f64; 2]| band[1].min(z[1]) - band[0].max(z[0]);
+    // The separation itself must stay inside its travel on the way, with room for the position
+    // loop's dead band and the ±2 mm.
+    let reach = |q: f64| q >= lo + SLACK_MM && q <= hi - 2.0 * SLACK_MM;
+    let fitness = |q3: f64| -> Option<f64> {
+        let mut worst = f64::INFINITY;
+        if travel != 0.0 && !reach(q3 + travel) {
+            return None;
+        }
+        for d in [0.0, travel] {
+            let band = [q3 + d, q3 + d + h];
+            let on = overlap(band, [z0 + d, z1 + d]);
+            if on < 3.0 + SLACK_MM {
+                return None;
+            }
+            let wider_near = obj.parts.iter().enumerate().any(|(j, p)| {
+                j != i
+                    && p.diameter_mm >= part.diameter_mm
+                    && overlap(band, p.z_mm) > 3.0 - SLACK_MM
+            });
+            if wider_near {
+                return None;
+            }
+            worst = worst.min(on);
+        }
+        Some(worst)
+    };
+    let centre = 0.5 * (z0 + z1) - h / 2.0;
+    let steps = ((hi - lo) / 0.5).floor() as usize;
+    let best = (0..=steps)
+        .map(|k| lo + 0.5 * k as f64)
+        .filter_map(|q| fitness(q).map(|f| (q, f)))
+        .max_by(|a, b| {
+            a.1.total_cmp(&b.1)
+                .then((b.0 - centre).abs().total_cmp(&(a.0 - centre).abs()))
+        });
+    Some(best.map_or(centre, |(q, _)| q).clamp(lo, hi))
+}
+
+/// Which way the task moves a linear part: down (-1) if a criterion asks for a low minimum
+/// displacement, up (+1) for a high maximum, else the object's operation.
+fn task_direction(obj: &ObjectSpec, part: &str) -> Option<f64> {
+    let on = |q: Quantity| {
+        obj.success
+            .iter()
+            .any(|c| c.part == part && c.quantity == q)
+    };
+    if on(Quantity::MinDisplacementMm) {
+        Some(-1.0)
+    } else if on(Quantity::MaxDisplacementMm) {
+        Some(1.0)
+    } else {
+        Some(obj.operation.dir())
+    }
 }
