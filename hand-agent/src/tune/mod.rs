@@ -113,7 +113,17 @@ fn slack(c: &Criterion, w: &ObjectWorld) -> f64 {
         };
         let st = &w.parts[i];
         if !st.detached {
-            return -1.0;
+            // Graded, so the search can tell a near miss: the share of the way to freeing it.
+            return match w.spec.parts[i].mechanism {
+                Some(Mechanism::Thread { engaged_turns, .. }) if engaged_turns > 0.0 => {
+                    (st.turns / engaged_turns - 1.0).clamp(-1.0, 0.0) - 1e-3
+                }
+                Some(Mechanism::Linear {
+                    release_mm: Some(r),
+                    ..
+                }) if r.abs() > 0.0 => (st.max_disp_mm / r - 1.0).clamp(-1.0, 0.0) - 1e-3,
+                _ => -1.0,
+            };
         }
         return match w.spec.parts[i].mechanism {
             Some(Mechanism::Thread { engaged_turns, .. }) if engaged_turns > 0.0 => {

@@ -73,15 +73,22 @@ pub struct Search {
     /// Coordinates polled in a row without improvement.
     idle: usize,
     pending: Option<Vec<f64>>,
+    /// Times each coordinate's step was widened on a plateau (a probe that scored the same).
+    widened: Vec<u8>,
     /// Margin improvements smaller than this are noise.
     pub eps: f64,
 }
+
+/// A plateau (the same score both ways) widens a coordinate's step at most this many times,
+/// so a parameter that only matters past a threshold (a child-safe cap's press) is found.
+const WIDEN: u8 = 4;
 
 impl Search {
     /// A search from `start` (clamped into the bounds).
     pub fn new(dims: Vec<Dim>, start: &[f64]) -> Search {
         let best = dims.iter().zip(start).map(|(d, &v)| d.clamp(v)).collect();
         let steps = dims.iter().map(|d| d.step).collect();
+        let n = dims.len();
         Search {
             dims,
             best,
@@ -91,6 +98,7 @@ impl Search {
             dir: 1.0,
             idle: 0,
             pending: None,
+            widened: vec![0; n],
             eps: 1e-3,
         }
     }
@@ -140,6 +148,9 @@ impl Search {
                     self.pending = Some(x);
                     return self.pending.clone();
                 }
+                // At a bound: this direction is done, as if probed and no better.
+                self.advance(true);
+                continue;
             }
             self.advance(false);
         }
@@ -155,6 +166,7 @@ impl Search {
             self.best_score = Some(score);
             return;
         };
+        let flat = !best.beats(&score, self.eps);
         if score.beats(&best, self.eps) {
             let i = self.coord;
             self.best = x;
@@ -163,6 +175,12 @@ impl Search {
             let span = self.dims[i].hi - self.dims[i].lo;
             self.steps[i] = (self.steps[i] * 2.0).min(span / 2.0);
             self.idle = 0;
+        } else if flat && self.widened[self.coord] < WIDEN {
+            // The same score: look further this way before giving the direction up.
+            let i = self.coord;
+            let span = self.dims[i].hi - self.dims[i].lo;
+            self.steps[i] = (self.steps[i] * 2.0).min(span);
+            self.widened[i] += 1;
         } else {
             self.advance(true);
         }
@@ -271,6 +289,19 @@ mod tests {
     }
 
     #[test]
+    fn a_plateau_widens_the_step_until_the_threshold_is_found() {
+        // Nothing changes until p > 9 (a press that only counts past a depth); then it succeeds.
+        let dims = vec![dim("p", 0.0, 12.0, 1.0)];
+        let f = |x: &[f64]| Score {
+            successes: if x[0] > 9.0 { 10 } else { 0 },
+            trials: 10,
+            margin: if x[0] > 9.0 { 0.5 } else { -1.0 },
+        };
+        let (best, n) = run(Search::new(dims, &[0.0]), f, 200);
+        assert!(best[0] > 9.0, "{best:?} after {n}");
+    }
+
+    #[test]
     fn a_settled_search_proposes_nothing() {
         let f = |_: &[f64]| Score {
             successes: 0,
@@ -279,6 +310,10 @@ mod tests {
         };
         let (best, n) = run(Search::new(vec![dim("a", 0.0, 10.0, 1.0)], &[5.0]), f, 1000);
         assert_eq!(best, vec![5.0]);
-        assert!(n < 20, "{n}");
+        assert!(n < 40, "{n}");
+        // Started at a bound, it settles too (it used to poll the clamped side for ever).
+        let (best, n) = run(Search::new(vec![dim("a", 0.0, 10.0, 1.0)], &[0.0]), f, 1000);
+        assert_eq!(best, vec![0.0]);
+        assert!(n < 40, "{n}");
     }
 }
