@@ -111,7 +111,13 @@ fn a_wrong_parameter_shows_up_as_a_failure_with_its_reason() {
 #[test]
 fn the_pty_bus_gives_the_same_result_as_the_in_memory_bus() {
     // Exact trials: the transports are compared, not the sensor jitter (which each draws per read).
-    let args = ["--trials", "1", "--object", "centrifuge_tube_50ml", "--exact"];
+    let args = [
+        "--trials",
+        "1",
+        "--object",
+        "centrifuge_tube_50ml",
+        "--exact",
+    ];
     let (_, sim) = eval(&args, &temp_path("sim.json"));
     let mut pty_args = args.to_vec();
     pty_args.extend(["--bus", "pty"]);

@@ -301,8 +301,19 @@ pub fn tune_with(
     }
     let proc = &lib.procedures[&obj.procedure];
     let start = tpl.start(obj, proc, &cfg.spec);
+    if let Some(k) = proc.params.keys().find(|k| !start.contains_key(*k)) {
+        return Err(TuneError::Invalid(format!(
+            "{}: `{k}` is placed on `{}`, which `{}` does not have",
+            tpl.file.display(),
+            tpl.place.get(k).map_or("?", |r| r.as_str()),
+            obj.name
+        )));
+    }
     let dims = tpl.dims(proc, &cfg.spec);
-    let x0: Vec<f64> = dims.iter().map(|d| start[&d.name]).collect();
+    let x0: Vec<f64> = dims
+        .iter()
+        .map(|d| start.get(&d.name).copied().unwrap_or(d.lo))
+        .collect();
     let mut search = Search::new(dims.clone(), &x0);
     let point = |x: &[f64]| {
         let mut p = start.clone();
@@ -450,7 +461,7 @@ fn focus(
     } else if top.contains("stalled") {
         &[K::Effort]
     } else if top.contains("overlapped") || top.contains("no gripper ever held") {
-        &[K::SeparationMm]
+        &[K::SeparationMm, K::JawMm]
     } else {
         return None;
     };

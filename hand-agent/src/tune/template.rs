@@ -1,7 +1,7 @@
 //! Tuning templates (`config/templates/<procedure>.toml`): the neutral starting values a new
 //! object of a category begins from (never the shipped object's own), which of them the search
-//! moves and within what bounds, and which separations are placed from the object's geometry
-//! (the aux pads centred on a part, or high on a part both grippers hold).
+//! moves and within what bounds, and which separations and jaw openings are placed from the
+//! object's geometry (the aux pads on a part, a released jaw clear of it).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -124,10 +124,13 @@ impl Template {
     ) -> BTreeMap<String, f64> {
         let mut p = self.params.clone();
         for (k, role) in &self.place {
-            if let Some(ParamKind::SeparationMm) = proc.params.get(k) {
-                if let Some(v) = place_aux(obj, role, hand) {
-                    p.insert(k.clone(), v);
-                }
+            let v = match proc.params.get(k) {
+                Some(ParamKind::SeparationMm) => place_aux(obj, role, hand),
+                Some(ParamKind::JawMm) => open_jaw(obj, role, hand),
+                _ => None,
+            };
+            if let Some(v) = v {
+                p.insert(k.clone(), v);
             }
         }
         p
@@ -244,6 +247,18 @@ pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
                 .then((b.0 - centre).abs().total_cmp(&(a.0 - centre).abs()))
         });
     Some(best.map_or(centre, |(q, _)| q).clamp(lo, hi))
+}
+
+/// A jaw position that clears the part `role` names (its radius and 3 mm), within the jaw's
+/// travel: where a released jaw lets a squeezed part spring back fully.
+pub fn open_jaw(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
+    let part = if role == "moving" {
+        obj.parts.iter().find(|p| p.mechanism.is_some())?
+    } else {
+        obj.parts.iter().find(|p| p.name == role)?
+    };
+    let j = &hand.joints[4];
+    Some((part.diameter_mm / 2.0 + 3.0).clamp(j.min_mm, j.max_mm))
 }
 
 /// Which way the task moves a linear part: down (-1) if a criterion asks for a low minimum
