@@ -70,11 +70,20 @@ fn the_start_comes_from_the_template_and_geometry_not_the_shipped_file() {
     let t = Template::load(&config_dir(), proc).unwrap();
     let start = t.start(o, proc, &cfg.spec);
     assert_eq!(start["stroke_mm"], 10.0, "the template's, not the file's");
-    // The aux pads centred on the plunger (or as close as the separation's travel allows).
+    // The aux pads on the plunger where it starts and where the draw takes it (the 18 mm mark,
+    // pads and plunger moving together), with the separation inside its travel at the mark.
     let plunger = o.parts.iter().find(|p| p.mechanism.is_some()).unwrap();
-    let want = 0.5 * (plunger.z_mm[0] + plunger.z_mm[1]) - cfg.spec.fingertip.height_mm / 2.0;
-    let q3 = &cfg.spec.joints[3];
-    assert_eq!(start["separation_mm"], want.clamp(q3.min_mm, q3.max_mm));
+    let h = cfg.spec.fingertip.height_mm;
+    let q = start["separation_mm"];
+    let over = |d: f64| (q + d + h).min(plunger.z_mm[1] + d) - (q + d).max(plunger.z_mm[0] + d);
+    assert!(over(0.0) >= 5.0 && over(18.0) >= 5.0, "separation {q}");
+    assert!(
+        q + 18.0 <= cfg.spec.joints[3].max_mm - 4.0,
+        "separation {q}"
+    );
+    // The barrel below is narrower than the plunger: the jaw closes on the plunger anyway.
+    let barrel = &o.parts[0];
+    assert!(barrel.diameter_mm < plunger.diameter_mm);
 }
 
 #[test]

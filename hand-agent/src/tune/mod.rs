@@ -336,7 +336,7 @@ pub fn tune_with(
             settled = true;
             break;
         }
-        let Some(x) = search.next() else {
+        let Some(x) = search.propose() else {
             settled = true;
             break;
         };

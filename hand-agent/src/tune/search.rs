@@ -1,6 +1,6 @@
 //! The tuner's search, sans-IO: a pattern search (compass search with step doubling and
 //! halving) over a procedure's scalar parameters, each within its bounds. It proposes a point,
-//! is told the point's [`Score`], and proposes the next; it never runs anything itself, so it
+//! is told the point's [`Score`], and proposes the next ([`Search::propose`], [`Search::report`]); it never runs anything itself, so it
 //! is tested here against plain functions.
 
 use std::cmp::Ordering;
@@ -41,13 +41,6 @@ pub struct Score {
 impl Score {
     pub fn rate(&self) -> f64 {
         self.successes as f64 / self.trials.max(1) as f64
-    }
-
-    /// Success rate first, then margin.
-    pub fn cmp(&self, o: &Score) -> Ordering {
-        self.rate()
-            .total_cmp(&o.rate())
-            .then(self.margin.total_cmp(&o.margin))
     }
 
     /// Better by more than noise: a higher rate, or the same rate and a margin larger by `eps`.
@@ -126,7 +119,7 @@ impl Search {
     }
 
     /// The next point to score, or None when settled. The first point is the start.
-    pub fn next(&mut self) -> Option<Vec<f64>> {
+    pub fn propose(&mut self) -> Option<Vec<f64>> {
         if let Some(p) = &self.pending {
             return Some(p.clone());
         }
@@ -220,7 +213,7 @@ mod tests {
     /// Runs the search on `f` (higher is better) and returns the best point and evaluations.
     fn run(mut s: Search, f: impl Fn(&[f64]) -> Score, budget: usize) -> (Vec<f64>, usize) {
         let mut n = 0;
-        while let Some(x) = s.next() {
+        while let Some(x) = s.propose() {
             if n == budget {
                 break;
             }
@@ -272,7 +265,7 @@ mod tests {
         };
         let mut s = Search::new(vec![d], &[333.3]);
         let mut seen = vec![];
-        while let Some(x) = s.next() {
+        while let Some(x) = s.propose() {
             seen.push(x[0]);
             s.report(f(&x));
             if seen.len() > 100 {
