@@ -34,10 +34,11 @@ fn main() {
     };
     let n = env("BENCH_OBJECTS", lib.objects.len());
     println!(
-        "{:<30} {:>7} {:>7} {:>7} {:>6} {:>8} {:>8} {:>7}",
-        "object", "check", "search", "trials", "cands", "tune s", "eval s", "ratio"
+        "{:<30} {:>7} {:>7} {:>7} {:>6} {:>8} {:>8} {:>7} {:>8}",
+        "object", "check", "search", "trials", "cands", "tune s", "eval s", "ratio", "shipped"
     );
     let (mut good, mut spent, mut tune_s, mut eval_s) = (0, 0, 0.0, 0.0);
+    let mut shipped_good = 0;
     let wall = Instant::now();
     for obj in lib.objects.iter().take(n) {
         let proc = &lib.procedures[&obj.procedure];
@@ -56,7 +57,10 @@ fn main() {
             only: vec![obj.name.clone()],
             home: true,
         };
-        let _ = evaluate(&cfg, &lib, &base).unwrap();
+        let shipped = evaluate(&cfg, &lib, &base).unwrap();
+        if shipped.total_successes * 10 >= shipped.total_trials * 9 {
+            shipped_good += 1;
+        }
         let es = t1.elapsed().as_secs_f64() / opt.threads as f64;
         if r.good() {
             good += 1;
@@ -65,7 +69,7 @@ fn main() {
         tune_s += ts;
         eval_s += es;
         println!(
-            "{:<30} {:>4}/{:<2} {:>4}/{:<2} {:>7} {:>6} {:>8.1} {:>8.2} {:>6.0}x{}",
+            "{:<30} {:>4}/{:<2} {:>4}/{:<2} {:>7} {:>6} {:>8.1} {:>8.2} {:>6.0}x {:>4}/{:<3}{}",
             obj.name,
             r.check_successes,
             r.check_trials,
@@ -76,6 +80,8 @@ fn main() {
             ts,
             es,
             ts / es.max(1e-9),
+            shipped.total_successes,
+            shipped.total_trials,
             if r.good() {
                 String::new()
             } else {
@@ -83,6 +89,9 @@ fn main() {
             }
         );
     }
+    println!(
+        "the shipped files under the same perturbation: {shipped_good}/{n} objects at >= 9/10"
+    );
     println!(
         "{good}/{n} objects at >= 9/10 from templates; {spent} simulated trials; tuning {tune_s:.0} s wall, {:.1}x a {trials}-trial evaluation of the shipped files ({eval_s:.1} s); all {:.0} s",
         tune_s / eval_s.max(1e-9),

@@ -213,8 +213,13 @@ enum Command {
 
 pub(crate) const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
 
-pub(crate) fn parse_perturb(s: &str) -> Result<Perturb, String> {
-    let mut p = Perturb::HOLDER;
+fn parse_perturb(s: &str) -> Result<Perturb, String> {
+    parse_perturb_over(s, Perturb::HOLDER)
+}
+
+/// `KEY=VALUE,...` over `base`: the keys given replace base's figures, the others stay.
+pub(crate) fn parse_perturb_over(s: &str, base: Perturb) -> Result<Perturb, String> {
+    let mut p = base;
     for kv in s.split(',').filter(|kv| !kv.trim().is_empty()) {
         let (k, v) = kv
             .split_once('=')
@@ -744,13 +749,19 @@ struct EvalArgs {
     no_home: bool,
 }
 
-fn eval(a: EvalArgs) -> Result<()> {
-    let hand_file = a
-        .hand
-        .clone()
-        .unwrap_or_else(|| a.config_dir.join("hands/left.toml"));
+/// The hand file (default `<config-dir>/hands/left.toml`) and the library under `config_dir`.
+pub(crate) fn hand_and_library(
+    config_dir: &Path,
+    hand: Option<&Path>,
+) -> Result<(HandConfig, tasks::object::Library)> {
+    let hand_file = hand.map_or_else(|| config_dir.join("hands/left.toml"), Path::to_path_buf);
     let cfg = HandConfig::load(&hand_file)?;
-    let lib = tasks::object::Library::load(&a.config_dir, &cfg.spec)?;
+    let lib = tasks::object::Library::load(config_dir, &cfg.spec)?;
+    Ok((cfg, lib))
+}
+
+fn eval(a: EvalArgs) -> Result<()> {
+    let (cfg, lib) = hand_and_library(&a.config_dir, a.hand.as_deref())?;
     for o in &a.only {
         if !lib.objects.iter().any(|x| &x.name == o) {
             bail!(

@@ -1,22 +1,15 @@
 //! Failures name their physical cause, from the world: each cause provoked on purpose, and the
 //! new user's pump of issue 12 (efforts at the limit, stroke raised, still short) told why.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use hand_agent::eval::{run_trial, EvalBus, TrialResult};
 use hand_agent::sim::diagnosis::{SlipKind, Stop};
 use tasks::object::{Library, ObjectSpec};
 use tasks::HandConfig;
 
-fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
-}
-
-fn setup() -> (HandConfig, Library) {
-    let cfg = HandConfig::load(config_dir().join("hands/left.toml")).unwrap();
-    let lib = Library::load(&config_dir(), &cfg.spec).unwrap();
-    (cfg, lib)
-}
+mod common;
+use common::{config_dir, setup};
 
 fn parse(cfg: &HandConfig, lib: &Library, text: &str) -> ObjectSpec {
     ObjectSpec::parse(

@@ -2,8 +2,6 @@
 //! so, and wrong parameters fail for the right reason (slip, too few strokes, a missed part, an
 //! effort below the floor), with the reason in the result.
 
-use std::path::{Path, PathBuf};
-
 use hand_agent::eval::{
     evaluate, perturbed, run_trial, EvalBus, EvalOptions, Perturb, TrialResult,
 };
@@ -12,15 +10,8 @@ use rand::SeedableRng;
 use tasks::object::{Criterion, Library, Mechanism, ObjectSpec, Operation};
 use tasks::HandConfig;
 
-fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
-}
-
-fn setup() -> (HandConfig, Library) {
-    let cfg = HandConfig::load(config_dir().join("hands/left.toml")).unwrap();
-    let lib = Library::load(&config_dir(), &cfg.spec).unwrap();
-    (cfg, lib)
-}
+mod common;
+use common::{config_dir, setup};
 
 fn object(lib: &Library, name: &str) -> ObjectSpec {
     lib.objects.iter().find(|o| o.name == name).unwrap().clone()

@@ -2,24 +2,16 @@
 //! budget with the binding cause, and the command writes a copy but the object file only with
 //! `--write` and only when the result holds.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
 use hand_agent::tune::template::Template;
 use hand_agent::tune::{tune_with, TuneOptions};
-use tasks::object::{Library, ObjectSpec};
-use tasks::HandConfig;
+use tasks::object::ObjectSpec;
 
-fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
-}
-
-fn setup() -> (HandConfig, Library) {
-    let cfg = HandConfig::load(config_dir().join("hands/left.toml")).unwrap();
-    let lib = Library::load(&config_dir(), &cfg.spec).unwrap();
-    (cfg, lib)
-}
+mod common;
+use common::{config_dir, setup};
 
 #[test]
 fn every_procedure_of_an_object_has_a_valid_template() {

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use hand_agent::eval::Perturb;
 use hand_agent::tune::{self, write, TuneOptions};
-use tasks::HandConfig;
 
 /// `hand-agent tune`'s arguments.
 #[derive(clap::Args)]
@@ -46,32 +45,8 @@ pub struct TuneArgs {
 }
 
 fn parse(s: &str) -> Result<Perturb, String> {
-    let base = TuneOptions::default().perturb;
-    let p = super::parse_perturb(s)?;
     // Keys not given keep the tuner's defaults, not the evaluation's.
-    let given = |k: &str| s.split(',').any(|kv| kv.trim().starts_with(k));
-    Ok(Perturb {
-        pose_mm: if given("pose") {
-            p.pose_mm
-        } else {
-            base.pose_mm
-        },
-        size_pct: if given("size") {
-            p.size_pct
-        } else {
-            base.size_pct
-        },
-        tilt_deg: if given("tilt") {
-            p.tilt_deg
-        } else {
-            base.tilt_deg
-        },
-        noise_counts: if given("noise") {
-            p.noise_counts
-        } else {
-            base.noise_counts
-        },
-    })
+    super::parse_perturb_over(s, TuneOptions::default().perturb)
 }
 
 pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
@@ -85,12 +60,7 @@ pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
             a.trials
         );
     }
-    let hand_file = a
-        .hand
-        .clone()
-        .unwrap_or_else(|| a.config_dir.join("hands/left.toml"));
-    let cfg = HandConfig::load(&hand_file)?;
-    let lib = tasks::object::Library::load(&a.config_dir, &cfg.spec)?;
+    let (cfg, lib) = super::hand_and_library(&a.config_dir, a.hand.as_deref())?;
     let Some(obj) = lib.objects.iter().find(|o| o.name == a.object) else {
         bail!(
             "no object named `{}` in {}",
