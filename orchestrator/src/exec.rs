@@ -634,6 +634,8 @@ pub async fn execute(
     // stopped, latched) belongs in the record.
     let mut states_task: Option<tokio::task::JoinHandle<()>> = None;
     let activities: Arc<Mutex<HashMap<String, tasks::protocol::Activity>>> = Arc::default();
+    // Set when an e-stop reaches this run: the record then waits for every hand's latch.
+    let estopped = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut bg = JoinSet::new();
     let (out_tx, mut out_rx) = mpsc::unbounded_channel::<Outside>();
 
@@ -745,11 +747,12 @@ pub async fn execute(
                     }
                 }
             });
-            let (o, rec) = (out_tx.clone(), record.clone());
+            let (o, rec, flag) = (out_tx.clone(), record.clone(), estopped.clone());
             bg.spawn(async move {
                 while let Ok(s) = estop.recv_async().await {
                     match protocol::decode::<EStop>(&s.payload().to_bytes()) {
                         Ok(e) => {
+                            flag.store(true, std::sync::atomic::Ordering::SeqCst);
                             rec.log("estop", &e);
                             let _ = o.send(Outside::EStop(e));
                         }
@@ -1086,10 +1089,12 @@ pub async fn execute(
     let _ = tokio::time::timeout(Duration::from_millis(500), hb).await;
     bg.abort_all();
     // Each hand's state after the end (held, stopped, latched) belongs in the record: wait
-    // until none is still running a command, then stop recording states. Before the run's
-    // token goes: what the agents do because it went is not this run's record.
+    // until none is still running a command (and, after an e-stop, until every hand shows its
+    // latch: an idle hand gets the e-stop as late as a busy one), then stop recording states.
+    // Before the run's token goes: what the agents do because it went is not this run's record.
     let hand_list: Vec<String> = hands.iter().cloned().collect();
-    settle(&activities, &hand_list, Duration::from_secs(1)).await;
+    let latch = estopped.load(std::sync::atomic::Ordering::SeqCst);
+    settle(&activities, &hand_list, latch, Duration::from_secs(1)).await;
     if let Some(t) = states_task {
         t.abort();
     }
@@ -1180,20 +1185,24 @@ pub async fn execute(
     summary
 }
 
-/// Waits (at most `patience`) until no hand of the run is still running a command, so the
-/// record ends with each hand's state after the run.
+/// Waits (at most `patience`) until no hand of the run is still running a command and, with
+/// `latch` (an e-stop reached the run), every hand shows `estop`, so the record ends with each
+/// hand's state after the run.
 async fn settle(
     acts: &Mutex<HashMap<String, tasks::protocol::Activity>>,
     hands: &[String],
+    latch: bool,
     patience: Duration,
 ) {
+    use tasks::protocol::Activity;
     let t0 = Instant::now();
     while t0.elapsed() < patience {
         let busy = {
             let a = acts.lock().unwrap_or_else(|e| e.into_inner());
-            hands
-                .iter()
-                .any(|h| a.get(h) == Some(&tasks::protocol::Activity::Running))
+            hands.iter().any(|h| {
+                let now = a.get(h);
+                now == Some(&Activity::Running) || (latch && now != Some(&Activity::Estop))
+            })
         };
         if !busy {
             return;
