@@ -583,22 +583,26 @@ fn after_a_run_the_same_agent_judges_a_new_command_on_its_own_record() {
         })
         .unwrap();
     let cmd = r#"{"version":1,"id":"again","command":{"kind":"run_procedure","object":"pipette_single","procedure":"pipette_dispense","params":{"press_mm":0.0},"success":[{"part":"plunger","quantity":"min_displacement_mm","max":-9.0,"means":"plunger pressed to the first stop"}]}}"#;
+    // The `finished` event of command `id`: its verdict and reasons.
+    let finished = |id: &str| {
+        let t0 = Instant::now();
+        loop {
+            let e = rx.recv_timeout(Duration::from_secs(10)).expect("an event");
+            if e.id.as_deref() != Some(id) {
+                continue;
+            }
+            if let tasks::protocol::Event::Finished {
+                success, reasons, ..
+            } = e.event
+            {
+                break (success, reasons);
+            }
+            assert!(t0.elapsed() < Duration::from_secs(20));
+        }
+    };
     let r = ask(&rt, &sess, "right", cmd.into());
     assert!(r.ok, "{r:?}");
-    let t0 = Instant::now();
-    let verdict = loop {
-        let e = rx.recv_timeout(Duration::from_secs(10)).expect("an event");
-        if e.id.as_deref() != Some("again") {
-            continue;
-        }
-        if let tasks::protocol::Event::Finished {
-            success, reasons, ..
-        } = e.event
-        {
-            break (success, reasons);
-        }
-        assert!(t0.elapsed() < Duration::from_secs(20));
-    };
+    let verdict = finished("again");
     assert_eq!(verdict.0, Some(false), "{verdict:?}");
     assert!(
         verdict.1.iter().any(|r| r.contains("min_displacement_mm")),
@@ -609,19 +613,7 @@ fn after_a_run_the_same_agent_judges_a_new_command_on_its_own_record() {
     let cmd = r#"{"version":1,"id":"weak","command":{"kind":"run_procedure","object":"pipette_single","procedure":"pipette_dispense","params":{"grip_effort":160},"success":[{"part":"plunger","quantity":"min_displacement_mm","max":-9.0,"means":"plunger pressed to the first stop"}]}}"#;
     let r = ask(&rt, &sess, "right", cmd.into());
     assert!(r.ok, "{r:?}");
-    let verdict = loop {
-        let e = rx.recv_timeout(Duration::from_secs(10)).expect("an event");
-        if e.id.as_deref() != Some("weak") {
-            continue;
-        }
-        if let tasks::protocol::Event::Finished {
-            success, reasons, ..
-        } = e.event
-        {
-            break (success, reasons);
-        }
-        assert!(t0.elapsed() < Duration::from_secs(40));
-    };
+    let verdict = finished("weak");
     assert_eq!(verdict.0, Some(false), "{verdict:?}");
     assert!(
         verdict
