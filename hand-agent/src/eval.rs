@@ -236,7 +236,12 @@ pub fn run_trial_with(
     home: bool,
     noise: (u8, u64),
 ) -> Result<TrialResult, EvalError> {
-    let proc = &lib.procedures[&obj.procedure];
+    let proc = lib.procedures.get(&obj.procedure).ok_or_else(|| {
+        EvalError::Harness(format!(
+            "object `{}` names procedure `{}`, which the library does not have",
+            obj.name, obj.procedure
+        ))
+    })?;
     let mut rig = rig(cfg, bus, &obj.name, noise)?;
     let hand = &mut rig.hand;
     let t0 = hand.clock().now();

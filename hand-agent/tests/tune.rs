@@ -202,3 +202,16 @@ fn the_command_writes_a_copy_and_the_object_file_only_when_asked_and_good() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("no object named `no_such_thing`"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_object_whose_procedure_the_library_lacks_is_an_error_not_a_panic() {
+    let (cfg, lib) = setup();
+    let mut o = lib.objects[0].clone();
+    let t = Template::load(&config_dir(), &lib.procedures[&o.procedure]).unwrap();
+    o.procedure = "no_such_procedure".into();
+    let e = tune_with(&cfg, &lib, &o, &t, &TuneOptions::default(), Instant::now()).unwrap_err();
+    assert!(e.to_string().contains("`no_such_procedure`"), "{e}");
+    let e = hand_agent::eval::run_trial(&cfg, &lib, &o, hand_agent::eval::EvalBus::Sim, true)
+        .unwrap_err();
+    assert!(e.to_string().contains("does not have"), "{e}");
+}

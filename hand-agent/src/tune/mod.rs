@@ -228,6 +228,20 @@ fn score(ts: &[TrialResult]) -> Score {
     }
 }
 
+/// The object's procedure in the library (an object loaded with the library always has one; a
+/// caller's own object may not).
+fn procedure_of<'a>(
+    lib: &'a Library,
+    obj: &ObjectSpec,
+) -> Result<&'a tasks::procedure::Procedure, TuneError> {
+    lib.procedures.get(&obj.procedure).ok_or_else(|| {
+        TuneError::Invalid(format!(
+            "object `{}` names procedure `{}`, which the library does not have",
+            obj.name, obj.procedure
+        ))
+    })
+}
+
 /// The object with these parameters, checked against the procedure's kinds and the hand.
 fn with_params(
     obj: &ObjectSpec,
@@ -235,7 +249,7 @@ fn with_params(
     cfg: &HandConfig,
     params: &BTreeMap<String, f64>,
 ) -> Result<ObjectSpec, TuneError> {
-    let proc = &lib.procedures[&obj.procedure];
+    let proc = procedure_of(lib, obj)?;
     for (k, v) in params {
         let kind = proc
             .params
@@ -282,7 +296,7 @@ pub fn tune(
         .iter()
         .find(|o| o.name == name)
         .ok_or_else(|| TuneError::NoObject(name.into()))?;
-    let proc = &lib.procedures[&obj.procedure];
+    let proc = procedure_of(lib, obj)?;
     let tpl = Template::load(config_dir, proc)?;
     tune_with(cfg, lib, obj, &tpl, opt, wall)
 }
@@ -299,7 +313,7 @@ pub fn tune_with(
     if opt.trials == 0 {
         return Err(TuneError::Invalid("--trials must be at least 1".into()));
     }
-    let proc = &lib.procedures[&obj.procedure];
+    let proc = procedure_of(lib, obj)?;
     let start = tpl.start(obj, proc, &cfg.spec);
     if let Some(k) = proc.params.keys().find(|k| !start.contains_key(*k)) {
         return Err(TuneError::Invalid(format!(
