@@ -1,5 +1,7 @@
-//! Command-line parsing and the subcommands of the `hand-agent` binary ([`tune`] in its own file).
+//! Command-line parsing and the subcommands of the `hand-agent` binary ([`tune`] and [`setup`]
+//! in their own files).
 
+mod setup;
 mod tune;
 
 use std::path::{Path, PathBuf};
@@ -209,6 +211,9 @@ enum Command {
     },
     /// Find an object's procedure parameters in simulation, from its category's template.
     Tune(tune::TuneArgs),
+    /// Setup trials of an object on a live agent, judged by the operator (at most 5); writes
+    /// the object file once a trial is accepted, and setup.jsonl.
+    Setup(setup::SetupArgs),
 }
 
 pub(crate) const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
@@ -280,6 +285,12 @@ pub fn main() -> ExitCode {
         Command::Tune(a) => {
             return tune::run(a).unwrap_or_else(|e| {
                 eprintln!("hand-agent: {e:#}");
+                ExitCode::FAILURE
+            })
+        }
+        Command::Setup(a) => {
+            return setup::run(a).unwrap_or_else(|e| {
+                eprintln!("hand-agent setup: {e:#}");
                 ExitCode::FAILURE
             })
         }

@@ -31,5 +31,6 @@ pub mod feetech;
 pub mod net;
 pub mod procedure;
 pub mod progress;
+pub mod setup;
 pub mod sim;
 pub mod tune;

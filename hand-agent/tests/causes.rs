@@ -67,8 +67,15 @@ mechanism = {{ kind = "linear", range_mm = [-8.0, 0.0], friction_n = 2.0, spring
 [[success]]
 part = "actuator"
 quantity = "min_displacement_mm"
-max = -7.5
+at_most = "dispensed"
 means = "actuator pressed to 7.5 mm"
+
+[[figures]]
+part = "actuator"
+name = "dispensed"
+value = -7.5
+range = [-8.0, -7.0]
+estimate = "issue 12: the pump dispenses at 7.5 mm of its 8 mm"
 
 [approach]
 grasp_xyz_mm = [-70.0, 0.0, 60.0]

@@ -62,10 +62,11 @@ fn the_cap_is_measured_from_contact_and_really_comes_off() {
     // The aux jaw's contact position is the cap radius (34 mm cap, squeezed a little).
     let rad = r.measured["cap_radius"];
     assert!((16.0..17.0).contains(&rad), "cap radius {rad}");
-    assert_eq!(r.measured["strokes"], 2.0);
+    // ceil(max(1.6 revs x 2 pi r / span, 2 x 1.6)) = 4 strokes... or more for a short span.
+    assert!(r.measured["strokes"] >= 4.0, "{}", r.measured["strokes"]);
     let w = r.world.unwrap();
     let cap = &w.parts[1];
-    assert!(cap.detached && cap.turns >= 0.6, "{cap:?}");
+    assert!(cap.detached && cap.turns >= 1.0, "{cap:?}");
     assert!(w.lifted && !w.dropped);
 }
 
@@ -137,13 +138,13 @@ fn the_cap_procedure_runs_in_reverse_to_close() {
     if let Some(Mechanism::Thread { initial_turns, .. }) = &mut o.parts[1].mechanism {
         *initial_turns = 0.7; // resting on the thread, not yet seated
     }
-    o.success = vec![Criterion {
-        part: "cap".into(),
-        quantity: tasks::object::Quantity::Turns,
-        min: None,
-        max: Some(SEATED_TURNS),
-        means: "cap seated".into(),
-    }];
+    o.success = vec![Criterion::numeric(
+        "cap",
+        tasks::object::Quantity::Turns,
+        None,
+        Some(SEATED_TURNS),
+        "cap seated",
+    )];
     let r = trial(&cfg, &lib, &o);
     assert!(r.success, "{}", reasons(&r));
     let w = r.world.unwrap();
@@ -190,7 +191,7 @@ fn the_trigger_returns_only_when_released() {
     o.params.insert("open_mm".into(), d / 2.0 - 6.0);
     let r = trial(&cfg, &lib, &o);
     assert!(!r.success);
-    assert!(reasons(&r).contains("trigger returned"), "{}", reasons(&r));
+    assert!(reasons(&r).contains("reset point"), "{}", reasons(&r));
 }
 
 #[test]
@@ -268,13 +269,13 @@ fn a_tube_opened_then_closed_by_the_same_hand_is_seated_again() {
         object: "centrifuge_tube_50ml".into(),
         reverse: true,
         params: [("lift_mm".to_string(), 0.0)].into_iter().collect(),
-        success: Some(vec![Criterion {
-            part: "cap".into(),
-            quantity: tasks::object::Quantity::Turns,
-            min: None,
-            max: Some(SEATED_TURNS),
-            means: "cap seated".into(),
-        }]),
+        success: Some(vec![Criterion::numeric(
+            "cap",
+            tasks::object::Quantity::Turns,
+            None,
+            Some(SEATED_TURNS),
+            "cap seated",
+        )]),
         ..Default::default()
     };
     let d = execute_procedure(&mut hand, Some(&bank), &cfg, &lib, &close, &mut |_, _| {}).unwrap();
@@ -371,12 +372,14 @@ fn criteria_that_cannot_be_judged_are_refused() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
     let cfg = tasks::HandConfig::load(dir.join("hands/left.toml")).unwrap();
     let lib = tasks::object::Library::load(&dir, &cfg.spec).unwrap();
-    let c = |part: &str, quantity: &str, min: Option<f64>, max: Option<f64>| Criterion {
-        part: part.into(),
-        quantity: serde_json::from_value(serde_json::Value::String(quantity.into())).unwrap(),
-        min,
-        max,
-        means: "t".into(),
+    let c = |part: &str, quantity: &str, min: Option<f64>, max: Option<f64>| {
+        Criterion::numeric(
+            part,
+            serde_json::from_value(serde_json::Value::String(quantity.into())).unwrap(),
+            min,
+            max,
+            "t",
+        )
     };
     let req = |crit: Criterion| tasks::protocol::ProcedureRequest {
         object: "centrifuge_tube_50ml".into(),
@@ -414,7 +417,7 @@ fn criteria_that_cannot_be_judged_are_refused() {
         .name
         .clone();
     let e = c(&plunger, "angle_deg", Some(1.0), None)
-        .validate(&syringe.parts)
+        .validate(&syringe.parts, &syringe.figures)
         .unwrap_err();
     assert!(e.to_string().contains("angle_deg"), "{e}");
 }

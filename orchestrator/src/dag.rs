@@ -254,6 +254,8 @@ impl Protocol {
                         reverse: n.reverse,
                         success: n.success.clone(),
                         params: n.params.clone(),
+                        // A protocol goes on with what the arm presented, never a new unit.
+                        fresh: false,
                     },
                 }
             } else if let Some(a) = &n.arm {

@@ -8,6 +8,7 @@
 
 pub mod config;
 pub mod deploy;
+pub mod figure;
 pub mod fingerprint;
 pub mod hand;
 pub mod object;

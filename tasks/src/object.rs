@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use crate::config::{read, ConfigError, Source};
+use crate::figure::{resolve_all, Figure};
 use crate::hand::HandSpec;
 use crate::procedure::Procedure;
 
@@ -103,6 +104,10 @@ pub enum Mechanism {
         depth_per_rev_mm: f64,
         #[serde(default)]
         against_body: bool,
+        /// A screw: depth at which its head seats. The screw turns no further (the seated head
+        /// resists far more than any fingertip grip holds).
+        #[serde(default)]
+        seat_mm: Option<f64>,
     },
     /// A part that slides along z relative to the body: a plunger, a push-on cap, a pivoted
     /// handle pair (separation of the handles), a press button. Displacement is part minus body.
@@ -199,16 +204,27 @@ fn default_stiffness() -> f64 {
     80.0
 }
 
-/// A condition on the world's state at the end of a trial.
+/// A condition on the world's state at the end of a trial. Its bounds are numbers (`min`,
+/// `max`: a protocol's or a wire override's own) or figures of the part (`at_least`,
+/// `at_most`, `at` = within the figure's tolerance), which object files must use.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Criterion {
     pub part: String,
     pub quantity: Quantity,
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min: Option<f64>,
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max: Option<f64>,
+    /// The quantity is at least this figure of the part.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_least: Option<String>,
+    /// The quantity is at most this figure of the part.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_most: Option<String>,
+    /// The quantity is within this figure's tolerance of its value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at: Option<String>,
     /// What it means, for the report ("cap off the thread").
     pub means: String,
 }
@@ -228,13 +244,94 @@ pub enum CriterionError {
     NoBound(String),
     #[error("criterion on `{0}` has a bound that is not a finite number")]
     NotFinite(String),
+    #[error("part `{part}` has no figure `{figure}`; it has {has:?}")]
+    NoFigure {
+        part: String,
+        figure: String,
+        has: Vec<String>,
+    },
+    #[error("criterion on `{0}` gives its lower or upper bound twice (a number and a figure)")]
+    BoundTwice(String),
+    #[error("figure `{0}` has no tolerance, so `at` cannot use it")]
+    NoTolerance(String),
 }
 
 impl Criterion {
-    /// Checks that the criterion can be judged on an object with these parts: the part exists,
-    /// its mechanism has the quantity, and there is a finite `min` or `max`. Refused criteria
-    /// never reach the judge (objects, protocol nodes and wire overrides alike).
-    pub fn validate(&self, parts: &[Part]) -> Result<(), CriterionError> {
+    /// A criterion with numeric bounds (a protocol's or a wire override's own).
+    pub fn numeric(
+        part: &str,
+        quantity: Quantity,
+        min: Option<f64>,
+        max: Option<f64>,
+        means: &str,
+    ) -> Criterion {
+        Criterion {
+            part: part.into(),
+            quantity,
+            min,
+            max,
+            at_least: None,
+            at_most: None,
+            at: None,
+            means: means.into(),
+        }
+    }
+
+    /// The bounds (lower, upper) with the part's figures put in.
+    pub fn bounds(&self, figures: &[Figure]) -> Result<(Option<f64>, Option<f64>), CriterionError> {
+        let fig = |name: &str| {
+            figures
+                .iter()
+                .find(|f| f.part == self.part && f.name == name)
+                .ok_or_else(|| CriterionError::NoFigure {
+                    part: self.part.clone(),
+                    figure: name.to_string(),
+                    has: figures
+                        .iter()
+                        .filter(|f| f.part == self.part)
+                        .map(|f| f.name.clone())
+                        .collect(),
+                })
+        };
+        let mut lo = self.min;
+        let mut hi = self.max;
+        let set = |slot: &mut Option<f64>, v: f64| {
+            if slot.replace(v).is_some() {
+                Err(CriterionError::BoundTwice(self.part.clone()))
+            } else {
+                Ok(())
+            }
+        };
+        if let Some(n) = &self.at_least {
+            set(&mut lo, fig(n)?.value())?;
+        }
+        if let Some(n) = &self.at_most {
+            set(&mut hi, fig(n)?.value())?;
+        }
+        if let Some(n) = &self.at {
+            let f = fig(n)?;
+            let t = f
+                .tolerance
+                .ok_or_else(|| CriterionError::NoTolerance(n.clone()))?;
+            set(&mut lo, f.value() - t)?;
+            set(&mut hi, f.value() + t)?;
+        }
+        Ok((lo, hi))
+    }
+
+    /// The figures this criterion's bounds name.
+    pub fn figure_names(&self) -> impl Iterator<Item = &str> {
+        [&self.at_least, &self.at_most, &self.at]
+            .into_iter()
+            .flatten()
+            .map(String::as_str)
+    }
+
+    /// Checks that the criterion can be judged on an object with these parts and figures: the
+    /// part exists, its mechanism has the quantity, the figures it names exist, and there is a
+    /// finite lower or upper bound. Refused criteria never reach the judge (objects, protocol
+    /// nodes and wire overrides alike).
+    pub fn validate(&self, parts: &[Part], figures: &[Figure]) -> Result<(), CriterionError> {
         let part = parts
             .iter()
             .find(|p| p.name == self.part)
@@ -257,15 +354,11 @@ impl Criterion {
                 has,
             });
         }
-        if self.min.is_none() && self.max.is_none() {
+        let (lo, hi) = self.bounds(figures)?;
+        if lo.is_none() && hi.is_none() {
             return Err(CriterionError::NoBound(self.part.clone()));
         }
-        if self
-            .min
-            .iter()
-            .chain(self.max.iter())
-            .any(|v| !v.is_finite())
-        {
+        if lo.iter().chain(hi.iter()).any(|v| !v.is_finite()) {
             return Err(CriterionError::NotFinite(self.part.clone()));
         }
         Ok(())
@@ -321,6 +414,8 @@ pub struct ObjectSpec {
     pub success: Vec<Criterion>,
     pub approach: Approach,
     pub sources: Vec<String>,
+    /// The figures that decide success, each with its source or estimate and range.
+    pub figures: Vec<Figure>,
     #[serde(skip)]
     pub file: PathBuf,
 }
@@ -342,6 +437,8 @@ struct RawObject {
     params: BTreeMap<Spanned<String>, Spanned<f64>>,
     parts: Vec<Spanned<Part>>,
     success: Vec<Spanned<Criterion>>,
+    #[serde(default)]
+    figures: Vec<Spanned<Figure>>,
     approach: Approach,
 }
 
@@ -467,14 +564,35 @@ impl ObjectSpec {
                 "exactly one part (the body) must have no mechanism",
             ));
         }
+        let spans: Vec<_> = raw.figures.iter().map(|f| f.span()).collect();
+        let figures = resolve_all(
+            raw.figures.iter().map(|f| f.get_ref().clone()).collect(),
+            &parts,
+        )
+        .map_err(|(i, e)| {
+            src.error(
+                spans.get(i).cloned().unwrap_or(0..0),
+                "figures",
+                e.to_string(),
+            )
+        })?;
         for c in &raw.success {
-            if let Err(e) = c.get_ref().validate(&parts) {
+            let crit = c.get_ref();
+            if let Err(e) = crit.validate(&parts, &figures) {
                 let field = match e {
                     CriterionError::NoPart(_) => "success.part",
                     CriterionError::NoQuantity { .. } => "success.quantity",
-                    CriterionError::NoBound(_) | CriterionError::NotFinite(_) => "success.min",
+                    CriterionError::NoFigure { .. } | CriterionError::NoTolerance(_) => {
+                        "success.at"
+                    }
+                    CriterionError::NoBound(_)
+                    | CriterionError::NotFinite(_)
+                    | CriterionError::BoundTwice(_) => "success.min",
                 };
                 return Err(src.error(c.span(), field, e.to_string()));
+            }
+            if let Some(msg) = state_rule(crit, &parts, &figures) {
+                return Err(src.error(c.span(), "success", msg));
             }
         }
         if raw.success.is_empty() {
@@ -498,9 +616,43 @@ impl ObjectSpec {
             success: raw.success.iter().map(|c| c.get_ref().clone()).collect(),
             approach: raw.approach,
             sources: raw.sources,
+            figures,
             file: file.to_path_buf(),
         })
     }
+}
+
+/// An object file's criterion states the object's state: a bound names a figure of the part
+/// (with its source or estimate), and `detached` needs the figure that decides it. A bare number
+/// is how thresholds came to mirror commands (0.9 x the stroke); it is refused here. Returns
+/// the reason a criterion is refused.
+fn state_rule(c: &Criterion, parts: &[Part], figures: &[Figure]) -> Option<String> {
+    let has = |name: &str| figures.iter().any(|f| f.part == c.part && f.name == name);
+    if c.quantity == Quantity::Detached {
+        let mech = parts
+            .iter()
+            .find(|p| p.name == c.part)
+            .and_then(|p| p.mechanism.as_ref());
+        return match mech.and_then(Mechanism::detach_figure) {
+            Some(f) if !has(f) => Some(format!(
+                "`detached` on `{}` is decided by its `{f}`: add a [[figures]] entry for it \
+                 (part = \"{}\", name = \"{f}\", range, source or estimate)",
+                c.part, c.part
+            )),
+            Some(_) => None,
+            None => Some(format!(
+                "`{}` has no mechanism figure that decides `detached`",
+                c.part
+            )),
+        };
+    }
+    (c.min.is_some() || c.max.is_some()).then(|| {
+        format!(
+            "criterion on `{}` uses a bare number; an object's threshold must name a figure \
+             (`at_least`, `at_most` or `at`) that has a source or an estimate and a range",
+            c.part
+        )
+    })
 }
 
 /// The procedures and objects under a config folder (`procedures/`, `objects/`).

@@ -102,6 +102,18 @@ pub fn free_port() -> u16 {
         .port()
 }
 
+/// Copies the repository's hands, procedures, objects and templates into `dir` (a config folder
+/// a test may edit).
+pub fn copy_config(dir: &Path) {
+    for sub in ["hands", "procedures", "objects", "templates"] {
+        std::fs::create_dir_all(dir.join(sub)).unwrap();
+        for e in std::fs::read_dir(repo().join("config").join(sub)).unwrap() {
+            let p = e.unwrap().path();
+            std::fs::copy(&p, dir.join(sub).join(p.file_name().unwrap())).unwrap();
+        }
+    }
+}
+
 /// Starts `hand-agent run` for `hand` and waits for "ready".
 pub fn agent(hand: &str, port: u16, scale: f64) -> Proc {
     agent_with(hand, port, scale, &[])

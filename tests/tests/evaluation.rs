@@ -6,7 +6,7 @@ use std::path::Path;
 use std::process::Command;
 
 use serde_json::Value;
-use system_tests::{bin, repo, temp_path};
+use system_tests::{bin, copy_config, temp_path};
 
 fn eval(args: &[&str], json: &Path) -> (String, Value) {
     let out = Command::new(bin("hand-agent"))
@@ -87,7 +87,7 @@ fn a_wrong_parameter_shows_up_as_a_failure_with_its_reason() {
     let f = dir.join("objects/centrifuge_tube_50ml.toml");
     let t = std::fs::read_to_string(&f)
         .unwrap()
-        .replace("revs = 0.65", "revs = 0.2");
+        .replace("revs = 1.6", "revs = 0.2");
     std::fs::write(&f, t).unwrap();
     let json = temp_path("wrong.json");
     let dir_s = dir.to_string_lossy().to_string();
@@ -140,16 +140,6 @@ fn the_pty_bus_gives_the_same_result_as_the_in_memory_bus() {
         );
     }
     assert_eq!(m(&sim, "strokes"), m(&pty, "strokes"));
-}
-
-fn copy_config(dir: &Path) {
-    for sub in ["hands", "procedures", "objects"] {
-        std::fs::create_dir_all(dir.join(sub)).unwrap();
-        for e in std::fs::read_dir(repo().join("config").join(sub)).unwrap() {
-            let p = e.unwrap().path();
-            std::fs::copy(&p, dir.join(sub).join(p.file_name().unwrap())).unwrap();
-        }
-    }
 }
 
 #[test]

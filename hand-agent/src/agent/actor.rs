@@ -554,6 +554,11 @@ impl Control {
                 mon(hand).sup.holding = None;
                 mon(hand).loaded_jaws.clear();
             }
+            // Hardware has no world to ask: a procedure that ran to its end left its object in
+            // the grasp (every procedure ends holding), until a release of both jaws or a home.
+            if let (Command::RunProcedure(req), JobEnd::Finished) = (&job.command, &end) {
+                mon(hand).sup.holding = Some(req.object.clone());
+            }
         }
         mon(hand).emit(Some(id), event);
         mon(hand).handle(Input::JobEnded(end));

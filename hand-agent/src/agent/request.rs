@@ -122,7 +122,7 @@ pub fn prepare(
     }
     if let Some(cs) = &req.success {
         for c in cs {
-            c.validate(&obj.parts)?;
+            c.validate(&obj.parts, &obj.figures)?;
         }
     }
     if req.reverse {
@@ -151,8 +151,10 @@ pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
         let (placed, other_held) = {
             let b = bank.lock().unwrap_or_else(|e| e.into_inner());
             match b.world(cfg.spec.first_id) {
-                Some(w) if w.spec.name == obj.name => (true, None),
-                Some(w) if w.lifted && !w.dropped => (false, Some(w.spec.name.clone())),
+                Some(w) if w.lifted && !w.dropped && (req.fresh || w.spec.name != obj.name) => {
+                    (false, Some(w.spec.name.clone()))
+                }
+                Some(w) if w.spec.name == obj.name && !req.fresh => (true, None),
                 _ => (false, None),
             }
         };

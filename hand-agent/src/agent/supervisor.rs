@@ -521,7 +521,11 @@ impl Supervisor {
             return Some(r);
         }
         if let Command::RunProcedure(req) = &m.command {
-            if let Some(h) = self.holding.as_deref().filter(|h| *h != req.object) {
+            if let Some(h) = self
+                .holding
+                .as_deref()
+                .filter(|h| *h != req.object || req.fresh)
+            {
                 return Some(format!("hand holds `{h}`: release it first"));
             }
         }

@@ -325,6 +325,18 @@ impl ObjectWorld {
         out
     }
 
+    /// A screw whose head has reached its seat.
+    fn seated(&self, i: usize) -> bool {
+        match self.spec.parts[i].mechanism {
+            Some(Mechanism::Rotary {
+                depth_per_rev_mm,
+                seat_mm: Some(seat),
+                ..
+            }) => self.parts[i].turns * depth_per_rev_mm >= seat - 1e-9,
+            _ => false,
+        }
+    }
+
     /// The torque resisting rotation of part `i` now, and the torque the reacting grip can give.
     fn rotary_torques(&self, g: usize, i: usize, closing: bool) -> Option<(f64, f64)> {
         let p = &self.spec.parts[i];
@@ -375,7 +387,12 @@ impl ObjectWorld {
                 } else {
                     f64::INFINITY
                 };
-                Some((torque_nm + held_by_other, react))
+                let t = if self.seated(i) {
+                    SEATED_SCREW_NM
+                } else {
+                    torque_nm
+                };
+                Some((t + held_by_other, react))
             }
             _ => None,
         }
@@ -619,6 +636,13 @@ impl ObjectWorld {
                         st.detached = true;
                     }
                 }
+                Some(Mechanism::Rotary {
+                    depth_per_rev_mm,
+                    seat_mm: Some(seat),
+                    ..
+                }) if depth_per_rev_mm > 0.0 => {
+                    st.turns = (st.turns + dturns).min(seat / depth_per_rev_mm);
+                }
                 Some(Mechanism::Rotary { .. }) => st.turns += dturns,
                 _ => {}
             }
@@ -800,8 +824,17 @@ impl ObjectWorld {
             Quantity::Turns => turns,
             Quantity::DepthMm => match self.spec.parts[i].mechanism {
                 Some(Mechanism::Rotary {
-                    depth_per_rev_mm, ..
-                }) => turns * depth_per_rev_mm,
+                    depth_per_rev_mm,
+                    seat_mm,
+                    ..
+                }) => {
+                    // Depth since the command began; a seated head is at its seat exactly.
+                    let at = |t: f64| {
+                        let d = t * depth_per_rev_mm;
+                        seat_mm.map_or(d, |seat| if d >= seat - 1e-9 { seat } else { d })
+                    };
+                    at(s.turns) - at(s.turns_base)
+                }
                 _ => return None,
             },
             Quantity::DisplacementMm => s.disp_mm,
@@ -879,26 +912,35 @@ impl ObjectWorld {
     /// The failure reason of one criterion, if it fails. A criterion that cannot be judged
     /// fails (with that reason): verdicts fail closed.
     fn check(&self, c: &Criterion) -> Option<String> {
-        if let Err(e) = c.validate(&self.spec.parts) {
+        if let Err(e) = c.validate(&self.spec.parts, &self.spec.figures) {
             return Some(format!("cannot be judged: {e}"));
         }
+        let Ok((min, max)) = c.bounds(&self.spec.figures) else {
+            return Some(format!("cannot be judged: bounds of `{}`", c.part));
+        };
         let Some(v) = self.quantity(&c.part, c.quantity) else {
             return Some(format!(
                 "cannot be judged: the world has no `{}` of `{}`",
                 c.quantity, c.part
             ));
         };
-        let low = c.min.is_some_and(|m| v < m);
-        let high = c.max.is_some_and(|m| v > m);
+        let low = min.is_some_and(|m| v < m);
+        let high = max.is_some_and(|m| v > m);
         (low || high).then(|| {
-            let range = match (c.min, c.max) {
+            let range = match (min, max) {
                 (Some(a), Some(b)) => format!("[{a}, {b}]"),
                 (Some(a), None) => format!(">= {a}"),
                 (None, Some(b)) => format!("<= {b}"),
                 (None, None) => String::new(),
             };
+            let figures: Vec<&str> = c.figure_names().collect();
+            let from = if figures.is_empty() {
+                String::new()
+            } else {
+                format!(", figure {}", figures.join(", "))
+            };
             format!(
-                "{} {} is {v:.3}, needs {range} ({}){}",
+                "{} {} is {v:.3}, needs {range} ({}{from}){}",
                 c.part,
                 c.quantity,
                 c.means,
@@ -907,6 +949,10 @@ impl ObjectWorld {
         })
     }
 }
+
+/// A seated screw head against its surface: far beyond what fingertip friction can turn (a
+/// fingertip grip holds tenths of a N·m), so the grip slips instead.
+const SEATED_SCREW_NM: f64 = 5.0;
 
 /// A child-safe cap's press: this far down ...
 const PRESS_TRAVEL_MM: f64 = 2.0;

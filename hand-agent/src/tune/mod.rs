@@ -107,7 +107,10 @@ fn slack(c: &Criterion, w: &ObjectWorld) -> f64 {
     let Some(v) = w.quantity(&c.part, c.quantity) else {
         return -1.0;
     };
-    if c.quantity == Quantity::Detached && c.min.is_some_and(|m| m > 0.0) {
+    let Ok((min, max)) = c.bounds(&w.spec.figures) else {
+        return -1.0;
+    };
+    if c.quantity == Quantity::Detached && min.is_some_and(|m| m > 0.0) {
         let Some(i) = w.spec.parts.iter().position(|p| p.name == c.part) else {
             return -1.0;
         };
@@ -140,8 +143,8 @@ fn slack(c: &Criterion, w: &ObjectWorld) -> f64 {
         Quantity::Detached => 1.0,
         _ => b.abs().max(1.0),
     };
-    let lo = c.min.map(|m| (v - m) / scale(m));
-    let hi = c.max.map(|m| (m - v) / scale(m));
+    let lo = min.map(|m| (v - m) / scale(m));
+    let hi = max.map(|m| (m - v) / scale(m));
     match (lo, hi) {
         (Some(a), Some(b)) => a.min(b),
         (Some(a), None) | (None, Some(a)) => a,
@@ -315,6 +318,24 @@ pub fn tune_with(
     }
     let proc = procedure_of(lib, obj)?;
     let start = tpl.start(obj, proc, &cfg.spec);
+    tune_from(cfg, lib, obj, tpl, start, opt, wall)
+}
+
+/// Tunes `obj` from a given start point (setup trials go on from the last trial's parameters);
+/// the template gives the searched parameters and their bounds.
+pub fn tune_from(
+    cfg: &HandConfig,
+    lib: &Library,
+    obj: &ObjectSpec,
+    tpl: &Template,
+    start: BTreeMap<String, f64>,
+    opt: &TuneOptions,
+    wall: Instant,
+) -> Result<TuneReport, TuneError> {
+    if opt.trials == 0 {
+        return Err(TuneError::Invalid("--trials must be at least 1".into()));
+    }
+    let proc = procedure_of(lib, obj)?;
     if let Some(k) = proc.params.keys().find(|k| !start.contains_key(*k)) {
         return Err(TuneError::Invalid(format!(
             "{}: `{k}` is placed on `{}`, which `{}` does not have",

@@ -198,9 +198,10 @@ pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
         .success
         .iter()
         .filter(|c| c.part == part.name)
-        .find_map(|c| match c.quantity {
-            Quantity::MinDisplacementMm => c.max,
-            Quantity::MaxDisplacementMm => c.min,
+        .find_map(|c| match (c.quantity, c.bounds(&obj.figures).ok()?) {
+            (Quantity::MinDisplacementMm, (_, hi)) => hi,
+            (Quantity::MaxDisplacementMm, (lo, _)) => lo,
+            (Quantity::DisplacementMm, (Some(lo), Some(hi))) => Some((lo + hi) / 2.0),
             _ => None,
         });
     let travel = match (&part.mechanism, task_direction(obj, &part.name)) {

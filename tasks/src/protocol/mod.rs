@@ -114,6 +114,10 @@ pub struct ProcedureRequest {
     /// Scalar parameter overrides (checked against the procedure's kinds and the hand).
     #[serde(default)]
     pub params: std::collections::BTreeMap<String, f64>,
+    /// A new unit of the object is presented (a setup trial): a simulated backend places a
+    /// fresh one instead of going on with the last. Refused while the hand holds an object.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub fresh: bool,
 }
 
 /// What a hand agent can be asked to do.
