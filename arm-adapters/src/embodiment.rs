@@ -12,6 +12,7 @@ use serde::Deserialize;
 use tasks::config::{read, ConfigError, Source};
 use toml::Spanned;
 
+use crate::collision::{point, ArmGeometry, Capsule};
 use crate::kinematics::{Chain, Joint};
 use crate::pose::PoseSpec;
 
@@ -32,6 +33,8 @@ pub struct Arm {
     pub home: Vec<f64>,
     /// Fraction of the velocity limits used for moves (the facts file: 10 % on hardware).
     pub speed_scale: f64,
+    /// Capsules per link and the hand's, for collision checking.
+    pub geometry: ArmGeometry,
 }
 
 impl Arm {
@@ -53,11 +56,36 @@ pub struct Embodiment {
     pub description: String,
     pub file: PathBuf,
     pub arms: Vec<Arm>,
+    /// Fixed bodies (a humanoid's torso) in the workstation frame.
+    pub fixed: Vec<(String, Capsule)>,
+    /// Protocol roles (`tube_hand`, `pipette_hand`) to arm names: one protocol file runs on every
+    /// embodiment that maps its roles.
+    pub roles: std::collections::BTreeMap<String, String>,
 }
 
 impl Embodiment {
     pub fn arm(&self, name: &str) -> Option<&Arm> {
         self.arms.iter().find(|a| a.name == name)
+    }
+
+    /// The arm a protocol names: a role this embodiment maps, or an arm's own name.
+    pub fn arm_for(&self, role_or_arm: &str) -> Option<&Arm> {
+        match self.roles.get(role_or_arm) {
+            Some(a) => self.arm(a),
+            None => self.arm(role_or_arm),
+        }
+    }
+
+    /// The roles, as `role = arm` for messages.
+    pub fn roles_text(&self) -> String {
+        if self.roles.is_empty() {
+            return "none".into();
+        }
+        self.roles
+            .iter()
+            .map(|(r, a)| format!("{r} = {a}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 
@@ -67,6 +95,46 @@ struct RawEmbodiment {
     name: String,
     description: String,
     arms: Vec<Spanned<RawArm>>,
+    #[serde(default)]
+    fixed: Vec<Spanned<RawCapsule>>,
+    #[serde(default)]
+    roles: std::collections::BTreeMap<String, Spanned<String>>,
+}
+
+/// A capsule in a file: a segment and a radius (m).
+#[derive(Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawCapsule {
+    #[serde(default)]
+    name: String,
+    from_m: [f64; 3],
+    to_m: [f64; 3],
+    radius_m: f64,
+}
+
+impl RawCapsule {
+    fn capsule(&self) -> Result<Capsule, String> {
+        let finite = self.from_m.iter().chain(&self.to_m).all(|v| v.is_finite());
+        if !(finite && self.radius_m.is_finite() && self.radius_m > 0.0) {
+            return Err("a capsule needs finite from_m, to_m and a radius_m > 0".into());
+        }
+        Ok(Capsule {
+            a: point(self.from_m),
+            b: point(self.to_m),
+            radius: self.radius_m,
+        })
+    }
+}
+
+/// An arm's collision model in a file.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCollision {
+    /// One radius per link: base to the first joint, joint to joint, the last joint to the
+    /// flange (joints + 1 values).
+    link_radii_m: Vec<f64>,
+    /// The hand's envelope in the hand frame.
+    hand: RawCapsule,
 }
 
 #[derive(Deserialize, Clone, Copy, PartialEq, Eq)]
@@ -96,6 +164,9 @@ struct RawArm {
     #[serde(default = "default_scale")]
     speed_scale: f64,
     joints: Vec<Spanned<RawJoint>>,
+    /// Required: a motion is never planned without knowing what it could hit.
+    #[serde(default)]
+    collision: Option<Spanned<RawCollision>>,
 }
 
 fn default_scale() -> f64 {
@@ -303,6 +374,39 @@ impl Embodiment {
             if !(a.speed_scale > 0.0 && a.speed_scale <= 1.0) {
                 return Err(at("speed_scale", "must be in (0, 1]".into()));
             }
+            let Some(col) = &a.collision else {
+                return Err(at(
+                    "collision",
+                    "no collision geometry: add [arms.collision] with link_radii_m (one per \
+                     link: joints + 1) and hand = { from_m, to_m, radius_m }"
+                        .into(),
+                ));
+            };
+            let cerr = |field: &str, msg: String| {
+                src.error(col.span(), field, format!("arm `{}`: {msg}", a.name))
+            };
+            let c = col.get_ref();
+            if c.link_radii_m.len() != ARM_DOF + 1 {
+                return Err(cerr(
+                    "collision.link_radii_m",
+                    format!(
+                        "{} radii; the arm has {} links (base to joint 1, joint to joint, joint \
+                         {ARM_DOF} to the flange)",
+                        c.link_radii_m.len(),
+                        ARM_DOF + 1
+                    ),
+                ));
+            }
+            if c.link_radii_m.iter().any(|r| !(r.is_finite() && *r > 0.0)) {
+                return Err(cerr(
+                    "collision.link_radii_m",
+                    "every radius must be a number > 0".into(),
+                ));
+            }
+            let geometry = ArmGeometry {
+                link_radii_m: c.link_radii_m.clone(),
+                hand: c.hand.capsule().map_err(|m| cerr("collision.hand", m))?,
+            };
             arms.push(Arm {
                 name: a.name.clone(),
                 hand: a.hand.get_ref().clone(),
@@ -311,16 +415,41 @@ impl Embodiment {
                 mount: a.mount.to_isometry().map_err(|m| at("mount", m))?,
                 home,
                 speed_scale: a.speed_scale,
+                geometry,
             });
         }
         if arms.is_empty() {
             return Err(src.error(0..0, "arms", "an embodiment needs at least one arm"));
+        }
+        let mut fixed = vec![];
+        for f in &raw.fixed {
+            let c = f.get_ref();
+            if c.name.is_empty() {
+                return Err(src.error(f.span(), "fixed.name", "a fixed body needs a name"));
+            }
+            let cap = c
+                .capsule()
+                .map_err(|m| src.error(f.span(), "fixed", format!("`{}`: {m}", c.name)))?;
+            fixed.push((c.name.clone(), cap));
+        }
+        let mut roles = std::collections::BTreeMap::new();
+        for (role, arm) in &raw.roles {
+            if !arms.iter().any(|a| a.name == *arm.get_ref()) {
+                return Err(src.error(
+                    arm.span(),
+                    &format!("roles.{role}"),
+                    format!("role `{role}`: no arm `{}`", arm.get_ref()),
+                ));
+            }
+            roles.insert(role.clone(), arm.get_ref().clone());
         }
         Ok(Embodiment {
             name: raw.name,
             description: raw.description,
             file: file.to_path_buf(),
             arms,
+            fixed,
+            roles,
         })
     }
 }

@@ -126,6 +126,21 @@ impl Chain {
         t * self.tool
     }
 
+    /// The chain's polyline in the base frame: the base origin, each joint's origin and the
+    /// flange (`dof + 2` points; the links between them carry the collision capsules).
+    pub fn points(&self, q: &[f64]) -> Vec<nalgebra::Point3<f64>> {
+        let mut t = Isometry3::identity();
+        let mut out = Vec::with_capacity(self.dof() + 2);
+        out.push(nalgebra::Point3::origin());
+        for (j, &qi) in self.joints.iter().zip(q) {
+            t *= j.fixed;
+            out.push(nalgebra::Point3::from(t.translation.vector));
+            t *= UnitQuaternion::from_axis_angle(&j.axis, qi);
+        }
+        out.push(nalgebra::Point3::from((t * self.tool).translation.vector));
+        out
+    }
+
     /// Flange pose and the 6 x n geometric Jacobian (linear rows first) in the base frame.
     pub fn fk_jacobian(&self, q: &[f64]) -> (Isometry3<f64>, SMatrix<f64, 6, 7>) {
         let mut t = Isometry3::identity();

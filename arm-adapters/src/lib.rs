@@ -7,11 +7,14 @@
 //! - [`workstation`]: holders in the workstation frame, approach plans (pre-grasp, grasp, lift)
 //!   and two-hand relative poses;
 //! - [`arm`]: the arm controller interface and a simulated arm on caller-supplied time;
+//! - [`collision`]: capsule models, contacts with the bench, fixed bodies and the other arm, and a
+//!   conservative sweep along timed trajectories;
 //! - [`pose`]: poses in config files and in output.
 //!
 //! Pure computation plus file loading: no tokio, zenoh or serial port here.
 
 pub mod arm;
+pub mod collision;
 pub mod embodiment;
 pub mod kinematics;
 pub mod pose;

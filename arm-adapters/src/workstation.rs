@@ -45,6 +45,8 @@ pub struct PairPose {
 pub struct Workstation {
     pub name: String,
     pub file: PathBuf,
+    /// The bench top's height in the workstation frame (what the arms must not reach into).
+    pub bench_top_z_m: f64,
     pub holders: Vec<Holder>,
     pub pairs: Vec<PairPose>,
 }
@@ -54,6 +56,7 @@ pub struct Workstation {
 struct RawWorkstation {
     name: String,
     description: String,
+    bench_top_z_m: Spanned<f64>,
     #[serde(default)]
     holders: Vec<Spanned<RawHolder>>,
     #[serde(default)]
@@ -101,6 +104,14 @@ impl Workstation {
         let src = Source { file, text };
         let raw: RawWorkstation = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
         let _ = raw.description;
+        let bench_top_z_m = *raw.bench_top_z_m.get_ref();
+        if !bench_top_z_m.is_finite() {
+            return Err(src.error(
+                raw.bench_top_z_m.span(),
+                "bench_top_z_m",
+                "must be a number (m)",
+            ));
+        }
         let arm_ok = |a: &str| emb.arm(a).is_some();
         let arms = emb
             .arms
@@ -163,6 +174,7 @@ impl Workstation {
         Ok(Workstation {
             name: raw.name,
             file: file.to_path_buf(),
+            bench_top_z_m,
             holders,
             pairs,
         })

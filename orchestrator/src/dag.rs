@@ -153,6 +153,7 @@ struct RawNode {
 }
 
 /// Everything a protocol is checked against.
+#[derive(Clone, Copy)]
 pub struct Context<'a> {
     pub embodiment: &'a Embodiment,
     pub workstation: &'a Workstation,
@@ -193,6 +194,25 @@ impl Protocol {
                 .find(|a| a.hand == h)
                 .map(|a| a.name.clone())
         };
+        // A node names a role the embodiment maps (`tube_hand`), or an arm or a hand directly.
+        let hand_for = |h: &str| -> Option<String> {
+            match emb.roles.get(h) {
+                Some(arm) => emb.arm(arm).map(|a| a.hand.clone()),
+                None => ctx.hands.contains_key(h).then(|| h.to_string()),
+            }
+        };
+        let unknown = |what: &str, h: &str| {
+            format!(
+                "unknown {what} `{h}`: embodiment `{}` maps roles {} (arms: {})",
+                emb.name,
+                emb.roles_text(),
+                emb.arms
+                    .iter()
+                    .map(|a| a.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        };
         let mut nodes = vec![];
         let mut ids = BTreeSet::new();
         for rn in &raw.nodes {
@@ -215,9 +235,9 @@ impl Protocol {
             }
             let mut holds = BTreeSet::new();
             let action = if let Some(h) = &n.release {
-                if !ctx.hands.contains_key(h) {
-                    return Err(err("release", format!("unknown hand `{h}`")).into());
-                }
+                let Some(h) = &hand_for(h) else {
+                    return Err(err("release", unknown("hand or role", h)).into());
+                };
                 let arm = arm_of_hand(h).ok_or_else(|| {
                     err(
                         "release",
@@ -232,9 +252,9 @@ impl Protocol {
                     .object
                     .clone()
                     .ok_or_else(|| err("object", "a hand node needs `object`".into()))?;
-                if !ctx.hands.contains_key(h) {
-                    return Err(err("hand", format!("unknown hand `{h}`")).into());
-                }
+                let Some(h) = &hand_for(h) else {
+                    return Err(err("hand", unknown("hand or role", h)).into());
+                };
                 let arm = arm_of_hand(h).ok_or_else(|| {
                     err(
                         "hand",
@@ -259,9 +279,10 @@ impl Protocol {
                     },
                 }
             } else if let Some(a) = &n.arm {
-                let arm = emb.arm(a).ok_or_else(|| {
-                    err("arm", format!("embodiment `{}` has no arm `{a}`", emb.name))
-                })?;
+                let arm = emb
+                    .arm_for(a)
+                    .ok_or_else(|| err("arm", unknown("arm or role", a)))?;
+                let a = &arm.name;
                 let object = n.object.clone().ok_or_else(|| {
                     err(
                         "object",
@@ -439,6 +460,8 @@ impl Protocol {
                 }
             }
         }
+        // Every arm motion on that timeline, swept for collisions.
+        crate::sweep::check(ctx, &nodes, &start).map_err(|r| invalid(file, r.0))?;
         let (last, makespan) = (0..nodes.len())
             .map(|i| (i, start[i] + nodes[i].predicted_s))
             .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
@@ -703,5 +726,18 @@ after = ["a"]
         assert!(e.to_string().contains("exactly one of"), "{e}");
         let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"a\"\nrelease = \"left\"\n[[nodes]]\nid = \"b\"\narm = \"left\"\nobject = \"centrifuge_tube_50ml\"\n").unwrap_err();
         assert!(e.to_string().contains("can run at the same time"), "{e}");
+    }
+
+    #[test]
+    fn roles_resolve_to_the_embodiments_arms_and_an_unknown_one_lists_them() {
+        // `tube_hand` is the humanoid's left arm (and its hand `left`): the same resource.
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"a\"\nrelease = \"tube_hand\"\n[[nodes]]\nid = \"b\"\narm = \"left\"\nobject = \"centrifuge_tube_50ml\"\n").unwrap_err();
+        assert!(e.to_string().contains("can run at the same time"), "{e}");
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"a\"\narm = \"cap_hand\"\nobject = \"centrifuge_tube_50ml\"\n").unwrap_err();
+        let e = e.to_string();
+        assert!(
+            e.contains("unknown arm or role `cap_hand`") && e.contains("tube_hand = left"),
+            "{e}"
+        );
     }
 }

@@ -2,6 +2,8 @@
 //!
 //! - [`dag`]: protocol files as a petgraph DAG, validated (acyclic, resources, reachability,
 //!   parameters, a local simulation of every hand node) with a predicted timeline and critical path;
+//! - [`sweep`]: the predicted arm motions swept for collisions (arms, hands, held objects, the
+//!   bench top, a torso) before anything moves;
 //! - [`scheduler`]: the run's pure state machine (dispatch, retries, deadlines, loss, pause,
 //!   resume, abort, e-stop);
 //! - [`exec`]: the I/O around it: zenoh commands, events, the run's heartbeat (the agents'
@@ -32,4 +34,5 @@ pub mod report;
 pub mod scheduler;
 pub mod seqs;
 pub mod status;
+pub mod sweep;
 pub mod view;

@@ -229,8 +229,8 @@ fn validation_refuses_bad_protocols_with_clear_messages() {
     assert!(ok);
     // A cycle.
     let t = base.replacen(
-        "id = \"approach_tube\"\narm = \"left\"",
-        "id = \"approach_tube\"\nafter = [\"close_tube\"]\narm = \"left\"",
+        "id = \"approach_tube\"\narm = \"tube_hand\"",
+        "id = \"approach_tube\"\nafter = [\"close_tube\"]\narm = \"tube_hand\"",
         1,
     );
     let (ok, e) = check(&t, &[]);
@@ -239,8 +239,8 @@ fn validation_refuses_bad_protocols_with_clear_messages() {
     let t = base
         .replace("after = [\"approach_pipette\"]", "after = []")
         .replace(
-            "hand = \"right\"\nobject = \"pipette_single\"\nprocedure = \"pipette_prepare\"",
-            "hand = \"left\"\nobject = \"pipette_single\"\nprocedure = \"pipette_prepare\"",
+            "hand = \"pipette_hand\"\nobject = \"pipette_single\"\nprocedure = \"pipette_prepare\"",
+            "hand = \"tube_hand\"\nobject = \"pipette_single\"\nprocedure = \"pipette_prepare\"",
         );
     let (ok, e) = check(&t, &[]);
     assert!(
@@ -414,7 +414,7 @@ fn a_hand_never_lets_go_of_one_object_to_take_another() {
         std::fs::read_to_string(repo().join("config/protocols/continuous-sequence.toml")).unwrap();
     let t = base
         .replace(
-            "[[nodes]]\nid = \"put_back_spray\"\nrelease = \"left\"\nafter = [\"spray\"]\n\n",
+            "[[nodes]]\nid = \"put_back_spray\"\nrelease = \"spray_hand\"\nafter = [\"spray\"]\n\n",
             "",
         )
         .replace("after = [\"put_back_spray\"]", "after = [\"spray\"]");

@@ -1,0 +1,205 @@
+//! The protocol's arm motions swept for collisions before anything moves: each arm's moves on
+//! the predicted timeline (earliest starts), what its hand carries meanwhile (from the hand node
+//! that takes an object to the release of that hand), checked against the other arm, the bench
+//! top and the embodiment's fixed bodies by [`arm_adapters::collision::check`].
+
+use std::collections::BTreeMap;
+
+use arm_adapters::collision::{self, object_capsules, Capsule, Move, Scene, Timeline};
+use arm_adapters::JointTrajectory;
+
+use crate::dag::{Action, Context, Node};
+
+/// No point of an arm moves more than this between two checks (m).
+pub const RESOLUTION_M: f64 = 0.002;
+
+/// Why the motions were refused.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refusal(pub String);
+
+/// Sweeps the motions of `nodes` started at `start` (robot s); `Err` names the two bodies, the
+/// nodes and the time.
+pub fn check(ctx: &Context, nodes: &[Node], start: &[f64]) -> Result<(), Refusal> {
+    let emb = ctx.embodiment;
+    // When each hand takes and lets go of an object.
+    let mut holds: BTreeMap<String, Vec<(f64, Option<String>)>> = BTreeMap::new();
+    for (i, n) in nodes.iter().enumerate() {
+        match &n.action {
+            Action::Hand { hand, request } => holds
+                .entry(hand.clone())
+                .or_default()
+                .push((start[i] + n.predicted_s, Some(request.object.clone()))),
+            Action::Release { hand } => holds
+                .entry(hand.clone())
+                .or_default()
+                .push((start[i] + n.predicted_s, None)),
+            _ => {}
+        }
+    }
+    for v in holds.values_mut() {
+        v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    let caps: BTreeMap<&str, Vec<Capsule>> = ctx
+        .library
+        .objects
+        .iter()
+        .map(|o| (o.name.as_str(), object_capsules(o)))
+        .collect();
+    let held_at = |hand: &str, t: f64| -> Option<(String, Vec<Capsule>)> {
+        let obj = holds
+            .get(hand)?
+            .iter()
+            .take_while(|(at, _)| *at <= t + 1e-9)
+            .last()?
+            .1
+            .clone()?;
+        let c = caps.get(obj.as_str())?.clone();
+        Some((obj, c))
+    };
+    // Each arm's moves, in time order.
+    let mut order: Vec<usize> = (0..nodes.len()).collect();
+    order.sort_by(|&a, &b| start[a].total_cmp(&start[b]));
+    let mut timelines = vec![];
+    for arm in &emb.arms {
+        let mut q = arm.home.clone();
+        let mut moves = vec![];
+        for &i in &order {
+            let n = &nodes[i];
+            let Some((_, targets)) = n.arm_targets.iter().find(|(a, _)| *a == arm.name) else {
+                continue;
+            };
+            let mut t = start[i];
+            for target in targets {
+                let tr = JointTrajectory::plan(&arm.chain, &q, target, arm.speed_scale);
+                let d = tr.duration_s;
+                moves.push(Move {
+                    start_s: t,
+                    held: held_at(&arm.hand, t),
+                    trajectory: tr,
+                    by: n.id.clone(),
+                });
+                t += d;
+                q = target.clone();
+            }
+        }
+        // A hand that takes or lets go of something while its arm stands still: a zero-length
+        // move there carries the change.
+        if let Some(events) = holds.get(&arm.hand) {
+            for (t, _) in events {
+                let q_then = moves
+                    .iter()
+                    .rev()
+                    .find(|m| m.start_s + m.trajectory.duration_s <= *t)
+                    .map_or(arm.home.clone(), |m| m.trajectory.to.clone());
+                moves.push(Move {
+                    start_s: *t,
+                    held: held_at(&arm.hand, *t),
+                    trajectory: JointTrajectory {
+                        from: q_then.clone(),
+                        to: q_then,
+                        duration_s: 0.0,
+                    },
+                    by: "(hand)".into(),
+                });
+            }
+        }
+        moves.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        timelines.push(Timeline {
+            arm,
+            geometry: &arm.geometry,
+            start: arm.home.clone(),
+            moves,
+        });
+    }
+    let scene = Scene {
+        bench_top_z_m: ctx.workstation.bench_top_z_m,
+        fixed: emb.fixed.clone(),
+    };
+    match collision::check(&scene, &timelines, RESOLUTION_M) {
+        None => Ok(()),
+        Some(c) => {
+            let mut during: Vec<String> = c
+                .during
+                .iter()
+                .filter(|n| n.as_str() != "(hand)")
+                .map(|n| format!("`{n}`"))
+                .collect();
+            during.dedup();
+            let gap = if c.contact.distance_m < 0.0 {
+                format!("{:.0} mm into each other", -c.contact.distance_m * 1000.0)
+            } else {
+                format!(
+                    "{:.1} mm apart, within the sweep's {:.0} mm resolution",
+                    c.contact.distance_m * 1000.0,
+                    RESOLUTION_M * 1000.0
+                )
+            };
+            Err(Refusal(format!(
+                "{} and {} would collide at t = {:.2} s ({gap}) during node{} {}",
+                c.contact.a,
+                c.contact.b,
+                c.t_s,
+                if during.len() == 1 { "" } else { "s" },
+                if during.is_empty() {
+                    "(none: the starting poses)".to_string()
+                } else {
+                    during.join(" and ")
+                }
+            )))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use arm_adapters::workstation::Workstation;
+
+    use crate::dag::tests::with_ctx;
+    use crate::dag::{Context, Protocol};
+
+    fn config() -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+    }
+
+    #[test]
+    fn the_shipped_transfer_is_clear_and_a_pair_pose_that_drives_the_pipette_into_the_tube_is_refused(
+    ) {
+        with_ctx(|ctx| {
+            let file = config().join("protocols/bimanual-transfer.toml");
+            let text = std::fs::read_to_string(&file).unwrap();
+            Protocol::parse(&text, &file, ctx).unwrap();
+            // The tube hand 100 mm higher and the pipette hand where it was: 100 mm above the tube
+            // hand instead of 200 mm, the pipette runs into the open tube.
+            let wtext = std::fs::read_to_string(config().join("workstations/humanoid-bench.toml"))
+                .unwrap()
+                .replace(
+                    "first = { xyz_m = [0.20, 0.14, 0.10]",
+                    "first = { xyz_m = [0.20, 0.14, 0.20]",
+                )
+                .replace(
+                    "relative = { xyz_m = [0.07, -0.07, 0.20]",
+                    "relative = { xyz_m = [0.07, -0.07, 0.10]",
+                );
+            let ws = Workstation::parse(
+                &wtext,
+                Path::new("humanoid-bench.toml"),
+                ctx.embodiment,
+                &ctx.library.objects,
+            )
+            .unwrap();
+            let crossed = Context {
+                workstation: &ws,
+                ..*ctx
+            };
+            let e = Protocol::parse(&text, &file, &crossed)
+                .unwrap_err()
+                .to_string();
+            eprintln!("{e}");
+            assert!(e.contains("would collide at t = "), "{e}");
+            assert!(e.contains("arm `left`") && e.contains("arm `right`"), "{e}");
+            assert!(e.contains("`position`"), "{e}");
+        });
+    }
+}
