@@ -109,6 +109,25 @@ pub struct JointMove {
     pub tolerance_mm: Option<f64>,
 }
 
+/// The only moves that let go: the jaws of `gripper` opened to their travel, at 30 mm/s under
+/// a 300/1000 effort cap (an agent's `release`, the predictor's, the setup's).
+pub fn release_moves(spec: &tasks::HandSpec, gripper: tasks::protocol::Jaws) -> Vec<JointMove> {
+    gripper
+        .joints()
+        .iter()
+        .map(|&j| JointMove::free(j, spec.joints[j].max_mm, 30.0, 300))
+        .collect()
+}
+
+/// The arm's approach: both grippers wide open (40 mm/s, effort 300) before the object comes
+/// between them (the agent placing an object in its world, the evaluation, the predictor).
+pub fn approach_moves(spec: &tasks::HandSpec) -> Vec<JointMove> {
+    [0, 4]
+        .iter()
+        .map(|&j| JointMove::free(j, spec.joints[j].max_mm, 40.0, 300))
+        .collect()
+}
+
 impl JointMove {
     pub fn free(joint: Joint, target_mm: f64, speed_mm_s: f64, effort: u16) -> Self {
         JointMove {

@@ -20,7 +20,7 @@ use tasks::HandConfig;
 
 use crate::backend::{self, AnyHand};
 use crate::clock::Clock;
-use crate::control::{ControlError, JointMove};
+use crate::control::ControlError;
 use crate::emulator::EmulatorThread;
 use crate::sim::world::{ObjectWorld, Pads};
 use crate::sim::ServoBank;
@@ -257,10 +257,7 @@ pub fn run_trial_with(
         }
         // The arm's approach: both grippers wide open, then the object is between them.
         let s = hand.spec().clone();
-        hand.execute(&[
-            JointMove::free(0, s.joints[0].max_mm, 40.0, 300),
-            JointMove::free(4, s.joints[4].max_mm, 40.0, 300),
-        ])?;
+        hand.execute(&crate::control::approach_moves(&s))?;
         Ok(())
     })();
     match setup {

@@ -500,3 +500,29 @@ fn a_dual_translate_that_would_turn_the_part_is_refused_before_it_moves() {
     assert!(why.contains("would turn the part (a dual_rotate)"), "{why}");
     assert!(why.contains("pump.toml:"), "names the file and line: {why}");
 }
+
+#[test]
+fn the_simulated_hand_facade_runs_holds_and_releases() {
+    let (cfg, lib) = setup();
+    let mut h = hand_agent::sim::SimulatedHand::new(&cfg).unwrap();
+    h.home().unwrap();
+    assert_eq!(h.holding(), None);
+    let req = tasks::protocol::ProcedureRequest {
+        object: "drill".into(),
+        ..Default::default()
+    };
+    let t0 = h.now_s();
+    let v = h.run(&lib, &req).unwrap();
+    assert_eq!(v.success, Some(true), "{:?}", v.reasons);
+    assert!(h.now_s() > t0);
+    assert_eq!(h.holding().as_deref(), Some("drill"));
+    // Another object while one is held is refused; releasing both jaws lets go.
+    let other = tasks::protocol::ProcedureRequest {
+        object: "impact_driver".into(),
+        ..Default::default()
+    };
+    let e = h.run(&lib, &other).unwrap_err().to_string();
+    assert!(e.contains("drill"), "{e}");
+    h.release(tasks::protocol::Jaws::Both).unwrap();
+    assert_eq!(h.holding(), None);
+}

@@ -11,20 +11,19 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
 
 use arm_adapters::kinematics::{IkOptions, JointTrajectory};
 use arm_adapters::workstation::{grasp_frames, plan_pair, Workstation};
 use arm_adapters::Embodiment;
-use hand_agent::agent::{execute_procedure, ProcedureRequest};
-use hand_agent::backend;
-use hand_agent::clock::Clock;
+use hand_agent::agent::ProcedureRequest;
+use hand_agent::sim::SimulatedHand;
 use nalgebra::{Isometry3, Translation3};
 use petgraph::algo::{has_path_connecting, toposort};
 use petgraph::graph::{DiGraph, NodeIndex};
 use serde::{Deserialize, Serialize};
 use tasks::config::{read, ConfigError, Source};
 use tasks::object::{Criterion, Library};
+use tasks::protocol::Jaws;
 use tasks::HandConfig;
 use toml::Spanned;
 
@@ -511,11 +510,7 @@ fn predict(
         .map(|a| (a.name.clone(), a.home.clone()))
         .collect();
     // One simulated hand per hand, homed as its agent is at start.
-    struct SimHand {
-        hand: backend::AnyHand,
-        bank: Arc<Mutex<hand_agent::sim::ServoBank>>,
-    }
-    let mut sims: BTreeMap<String, SimHand> = BTreeMap::new();
+    let mut sims: BTreeMap<String, SimulatedHand> = BTreeMap::new();
     for &i in order {
         let n = &mut nodes[i];
         match n.action.clone() {
@@ -525,22 +520,10 @@ fn predict(
                 let cfg = &ctx.hands[&hand];
                 n.predicted_s = 2.0 * cfg.spec.joints[0].max_mm / 30.0 / 2.0 + 0.1;
                 if let Some(sim) = sims.get_mut(&hand) {
-                    let t0 = sim.hand.clock().now();
-                    let moves: Vec<_> = [0usize, 4]
-                        .iter()
-                        .map(|&j| {
-                            hand_agent::control::JointMove::free(
-                                j,
-                                cfg.spec.joints[j].max_mm,
-                                30.0,
-                                300,
-                            )
-                        })
-                        .collect();
-                    sim.hand
-                        .execute(&moves)
+                    let t0 = sim.now_s();
+                    sim.release(Jaws::Both)
                         .map_err(|e| invalid(file, format!("node `{}`: {e}", n.id)))?;
-                    n.predicted_s = (sim.hand.clock().now() - t0).as_secs_f64();
+                    n.predicted_s = sim.now_s() - t0;
                 }
             }
             Action::Arm { arm, object, to } => {
@@ -613,25 +596,15 @@ fn predict(
                 let object = req.object.clone();
                 let cfg = &ctx.hands[&hand];
                 if !sims.contains_key(&hand) {
-                    let cal = backend::calibration(cfg)?;
-                    let bank = Arc::new(Mutex::new(backend::sim_bank(cfg, cal.as_ref())));
-                    let mut h = backend::connect_sim(cfg, bank.clone())
+                    let mut h = SimulatedHand::new(cfg)
                         .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
                     h.home()
                         .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
-                    sims.insert(hand.clone(), SimHand { hand: h, bank });
+                    sims.insert(hand.clone(), h);
                 }
                 let sim = sims.get_mut(&hand).expect("inserted");
-                let t0 = sim.hand.clock().now();
-                let done = execute_procedure(
-                    &mut sim.hand,
-                    Some(&sim.bank),
-                    cfg,
-                    ctx.library,
-                    &req,
-                    &mut |_, _| {},
-                )
-                .map_err(|e| {
+                let t0 = sim.now_s();
+                let done = sim.run(ctx.library, &req).map_err(|e| {
                     invalid(
                         file,
                         format!("node `{}` (hand `{hand}`, `{object}`): {e}", n.id),
@@ -647,7 +620,7 @@ fn predict(
                         ),
                     ));
                 }
-                n.predicted_s = (sim.hand.clock().now() - t0).as_secs_f64();
+                n.predicted_s = sim.now_s() - t0;
             }
         }
     }

@@ -75,3 +75,37 @@ fn tasks_and_arm_adapters_depend_on_no_io_runtime() {
         assert!(seen.len() > 3, "{root}: walked {} packages", seen.len());
     }
 }
+
+/// The orchestrator reaches the simulated hand only through `hand_agent::sim::SimulatedHand`
+/// (issue 13): never the servo bank, the backends or joint moves, so the release and approach
+/// moves exist once, in `hand-agent`.
+#[test]
+fn the_orchestrator_uses_the_simulated_hand_facade_only() {
+    fn walk(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(&p, out);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    let mut files = vec![];
+    walk(&repo().join("orchestrator/src"), &mut files);
+    assert!(files.len() > 10, "{files:?}");
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap();
+        for (n, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or("");
+            for word in ["ServoBank", "hand_agent::backend", "JointMove", "backend::"] {
+                assert!(
+                    !code.contains(word),
+                    "{}:{}: names `{word}`; use hand_agent::sim::SimulatedHand",
+                    f.display(),
+                    n + 1
+                );
+            }
+        }
+    }
+}

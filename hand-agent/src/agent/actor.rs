@@ -628,12 +628,7 @@ impl Control {
                 Ok(ok)
             }
             Command::Release { gripper } => {
-                let moves: Vec<JointMove> = gripper
-                    .joints()
-                    .iter()
-                    .map(|&j| JointMove::free(j, self.cfg.spec.joints[j].max_mm, 30.0, 300))
-                    .collect();
-                hand.execute(&moves)?;
+                hand.execute(&crate::control::release_moves(&self.cfg.spec, *gripper))?;
                 Ok(ok)
             }
             _ => Ok(ok),

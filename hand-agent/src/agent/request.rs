@@ -9,7 +9,7 @@ use tasks::object::{Library, ObjectSpec, Operation};
 use tasks::protocol::ProcedureRequest;
 use tasks::HandConfig;
 
-use crate::control::{ControlError, Hand, JointMove};
+use crate::control::{ControlError, Hand};
 use crate::eval::pads;
 use crate::procedure::{self, ProcedureError, Progress};
 use crate::sim::world::ObjectWorld;
@@ -163,14 +163,10 @@ pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
             return Err(RequestError::Holds(held).into());
         }
         if !placed {
-            let s = &cfg.spec;
-            hand.execute(&[
-                JointMove::free(0, s.joints[0].max_mm, 40.0, 300),
-                JointMove::free(4, s.joints[4].max_mm, 40.0, 300),
-            ])?;
+            hand.execute(&crate::control::approach_moves(&cfg.spec))?;
             bank.lock()
                 .unwrap_or_else(|e| e.into_inner())
-                .place_object(s.first_id, ObjectWorld::new(obj.clone(), pads(cfg)));
+                .place_object(cfg.spec.first_id, ObjectWorld::new(obj.clone(), pads(cfg)));
         }
     }
     if let Some(bank) = bank {

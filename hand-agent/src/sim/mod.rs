@@ -1,11 +1,14 @@
 //! The simulated hand: joint physics ([`physics`]) behind a bank of emulated HLS servos that
 //! speaks the real protocol bytes ([`bank`]), and the object in the hand with its mechanisms
 //! ([`world`]), which says why a part did not get where the task needed it ([`diagnosis`]).
-//! Shared by the in-memory bus and the pty emulator.
+//! Shared by the in-memory bus and the pty emulator; [`SimulatedHand`] ([`hand`]) is the one API
+//! over all of it for code without an agent process.
 
 pub mod bank;
 pub mod diagnosis;
+pub mod hand;
 pub mod physics;
 pub mod world;
 
 pub use bank::{Noise, ServoBank, SimHandParams};
+pub use hand::{SimHandError, SimulatedHand, Verdict};
