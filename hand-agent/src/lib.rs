@@ -28,6 +28,8 @@ pub mod emulator;
 pub mod eval;
 pub mod feetech;
 #[cfg(feature = "net")]
+pub mod heartbeat;
+#[cfg(feature = "net")]
 pub mod net;
 pub mod procedure;
 pub mod progress;

@@ -19,8 +19,8 @@ use arm_adapters::arm::{ArmController, SimArm};
 use arm_adapters::Embodiment;
 use serde::Serialize;
 use tasks::protocol::{
-    self, AgentEvent, AgentState, Command, EStop, Event, FromAgent, Heartbeat, RunAction,
-    RunControl, RunPhase, RunStage, ToAgent, VERSION,
+    self, AgentEvent, AgentState, Command, EStop, Event, FromAgent, RunAction, RunControl,
+    RunPhase, RunStage, ToAgent, VERSION,
 };
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinSet;
@@ -553,24 +553,7 @@ fn heartbeat_task(
             return;
         };
         let period = Duration::from_secs_f64(1.0 / hz);
-        let mut seq = 0u64;
-        let mut last = Instant::now();
-        loop {
-            let p = *phase.borrow_and_update();
-            let hb = Heartbeat {
-                version: VERSION,
-                run: run.clone(),
-                seq,
-                phase: p,
-            };
-            seq += 1;
-            let _ = publisher.put(protocol::encode(&hb)).await;
-            if p == RunPhase::Ended {
-                return;
-            }
-            let _ = tokio::time::timeout(period, phase.changed()).await;
-            let since = last.elapsed();
-            last = Instant::now();
+        hand_agent::heartbeat::publish(&publisher, &run, period, &mut phase, |since| {
             if since > deadman {
                 let _ = gap.send(format!(
                     "this orchestrator was not running for {} ms (frozen?), longer than the \
@@ -579,7 +562,8 @@ fn heartbeat_task(
                     deadman.as_millis()
                 ));
             }
-        }
+        })
+        .await;
     })
 }
 

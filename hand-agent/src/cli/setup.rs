@@ -17,8 +17,7 @@ use hand_agent::setup::{
 use hand_agent::tune::{self, TuneOptions};
 use tasks::deploy::{Deployment, Role};
 use tasks::protocol::{
-    self, AgentEvent, Command, Event, FromAgent, Heartbeat, Jaws, ProcedureRequest, RunPhase,
-    ToAgent, VERSION,
+    self, AgentEvent, Command, Event, FromAgent, Jaws, ProcedureRequest, RunPhase, ToAgent, VERSION,
 };
 use tokio::sync::{mpsc, watch};
 use zenoh::Session;
@@ -268,22 +267,7 @@ async fn session(
     let period = Duration::from_secs_f64(1.0 / dep.heartbeat_hz);
     let hb_run = run.clone();
     let heartbeat = tokio::spawn(async move {
-        let mut seq = 0;
-        loop {
-            let p = *phase_rx.borrow_and_update();
-            let hb = Heartbeat {
-                version: VERSION,
-                run: hb_run.clone(),
-                seq,
-                phase: p,
-            };
-            seq += 1;
-            let _ = publisher.put(protocol::encode(&hb)).await;
-            if p == RunPhase::Ended {
-                return;
-            }
-            let _ = tokio::time::timeout(period, phase_rx.changed()).await;
-        }
+        hand_agent::heartbeat::publish(&publisher, &hb_run, period, &mut phase_rx, |_| {}).await;
     });
     let (etx, events) = mpsc::unbounded_channel();
     let sub = session

@@ -313,9 +313,6 @@ pub fn tune_with(
     opt: &TuneOptions,
     wall: Instant,
 ) -> Result<TuneReport, TuneError> {
-    if opt.trials == 0 {
-        return Err(TuneError::Invalid("--trials must be at least 1".into()));
-    }
     let proc = procedure_of(lib, obj)?;
     let start = tpl.start(obj, proc, &cfg.spec);
     tune_from(cfg, lib, obj, tpl, start, opt, wall)
