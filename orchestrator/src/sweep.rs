@@ -20,6 +20,13 @@ pub struct Refusal(pub String);
 /// Sweeps the motions of `nodes` started at `start` (robot s); `Err` names the two bodies, the
 /// nodes and the time.
 pub fn check(ctx: &Context, nodes: &[Node], start: &[f64]) -> Result<(), Refusal> {
+    if start.len() != nodes.len() {
+        return Err(Refusal(format!(
+            "{} start times for {} nodes: the timeline does not match the protocol",
+            start.len(),
+            nodes.len()
+        )));
+    }
     let emb = ctx.embodiment;
     // When each hand takes and lets go of an object.
     let mut holds: BTreeMap<String, Vec<(f64, Option<String>)>> = BTreeMap::new();
