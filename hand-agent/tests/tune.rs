@@ -215,3 +215,27 @@ fn an_object_whose_procedure_the_library_lacks_is_an_error_not_a_panic() {
         .unwrap_err();
     assert!(e.to_string().contains("does not have"), "{e}");
 }
+
+#[test]
+fn a_stacked_lid_is_held_clear_of_the_body_it_sits_on() {
+    // Petri dish: body 50 mm at z 18..30, lid 52.5 mm at z 30..38, pulled 5 mm to come off.
+    // The aux pads must not reach the body (it may turn out the wider one: sizes vary), and the
+    // lid's short pull, not its 40 mm range, bounds the separation.
+    let (cfg, lib) = setup();
+    let o = lib
+        .objects
+        .iter()
+        .find(|o| o.name == "petri_dish_50mm")
+        .unwrap();
+    let q3 = hand_agent::tune::template::place_aux(o, "moving", &cfg.spec).unwrap();
+    let h = cfg.spec.fingertip.height_mm;
+    assert!(
+        q3 >= 29.0,
+        "aux pads from {q3} mm reach the body (top 30 mm)"
+    );
+    assert!(
+        38.0 - q3.max(30.0) >= 5.0,
+        "aux pads from {q3} mm barely on the lid"
+    );
+    assert!(q3 + h > 38.0, "{q3}");
+}

@@ -173,9 +173,11 @@ impl Template {
 /// with a mechanism; else a part's name). The tuner's geometric model: a part both grippers
 /// hold (it reaches down into the base pads' band) is held as high as the pads fit; otherwise
 /// the separation is the one, on a 0.5 mm grid over its travel, that keeps the pads on the part
-/// with the most overlap while no wider part comes within reach of them, both where the part
+/// with the most overlap while no wider part (or one up to 10 % narrower: sizes vary) comes
+/// within reach of them, both where the part
 /// starts and where the task takes it (a linear part moves with the pads by its range in the
-/// task's direction; the other parts stay), with room for the ±2 mm a holder may be off.
+/// task's direction, a press-fit lid 2 mm past its release point; the other parts stay), with
+/// room for the ±2 mm a holder may be off.
 /// Among equals, the one nearest the part's centre.
 pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
     let (i, part) = if role == "moving" {
@@ -204,8 +206,20 @@ pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
             (Quantity::DisplacementMm, (Some(lo), Some(hi))) => Some((lo + hi) / 2.0),
             _ => None,
         });
+    // A press fit that comes off goes only a little past its release point, not its whole range.
+    let comes_off = obj
+        .success
+        .iter()
+        .any(|c| c.part == part.name && c.quantity == Quantity::Detached);
     let travel = match (&part.mechanism, task_direction(obj, &part.name)) {
         (Some(Mechanism::Linear { .. }), _) if mark.is_some() => mark.unwrap_or_default(),
+        (
+            Some(Mechanism::Linear {
+                release_mm: Some(r),
+                ..
+            }),
+            _,
+        ) if comes_off => r + 2.0,
         (Some(Mechanism::Linear { range_mm, .. }), Some(dir)) if dir < 0.0 => range_mm[0].min(0.0),
         (Some(Mechanism::Linear { range_mm, .. }), Some(_)) => range_mm[1].max(0.0),
         _ => 0.0,
@@ -226,9 +240,10 @@ pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
             if on < 3.0 + SLACK_MM {
                 return None;
             }
+            // Sizes vary (±5 % each): a part up to 10 % narrower may turn out the wider one.
             let wider_near = obj.parts.iter().enumerate().any(|(j, p)| {
                 j != i
-                    && p.diameter_mm >= part.diameter_mm
+                    && p.diameter_mm >= 0.9 * part.diameter_mm
                     && overlap(band, p.z_mm) > 3.0 - SLACK_MM
             });
             if wider_near {
