@@ -22,13 +22,13 @@ pub mod backend;
 pub mod bus;
 pub mod campaign;
 pub mod clock;
+#[cfg(feature = "net")]
+pub mod commander;
 pub mod control;
 pub mod demo;
 pub mod emulator;
 pub mod eval;
 pub mod feetech;
-#[cfg(feature = "net")]
-pub mod heartbeat;
 #[cfg(feature = "net")]
 pub mod net;
 pub mod procedure;

@@ -112,22 +112,7 @@ impl Summary {
 
 type Routes = Arc<Mutex<HashMap<String, mpsc::UnboundedSender<AgentEvent>>>>;
 
-/// Why a command got no usable reply.
-#[derive(Debug, Clone, thiserror::Error)]
-pub enum CommandError {
-    #[error("zenoh: {0}")]
-    Zenoh(String),
-    #[error("agent `{hand}` did not answer within {timeout_s:.1} s")]
-    NoReply { hand: String, timeout_s: f64 },
-    #[error("agent `{hand}` replied with an error: {message}")]
-    ErrorReply { hand: String, message: String },
-    #[error("agent `{hand}`: {source}")]
-    Decode {
-        hand: String,
-        #[source]
-        source: protocol::WireError,
-    },
-}
+pub use hand_agent::commander::{command, CommandError};
 
 /// Why the agents of a run could not be had.
 #[derive(Debug, Clone, thiserror::Error)]
@@ -287,39 +272,6 @@ pub async fn command_clocked(
         fill::lock(books).clocks.sample(hand, t0, t1, c);
     }
     Ok(r)
-}
-
-/// Sends one command and returns the agent's reply.
-pub async fn command(
-    session: &Session,
-    hand: &str,
-    msg: &ToAgent,
-    timeout: Duration,
-) -> Result<FromAgent, CommandError> {
-    let replies = session
-        .get(protocol::hand_cmd(hand))
-        .payload(protocol::encode(msg))
-        .timeout(timeout)
-        .await
-        .map_err(|e| CommandError::Zenoh(e.to_string()))?;
-    match replies.recv_async().await {
-        Ok(r) => match r.result() {
-            Ok(s) => protocol::decode::<FromAgent>(&s.payload().to_bytes()).map_err(|source| {
-                CommandError::Decode {
-                    hand: hand.into(),
-                    source,
-                }
-            }),
-            Err(e) => Err(CommandError::ErrorReply {
-                hand: hand.into(),
-                message: e.payload().try_to_string().unwrap_or_default().to_string(),
-            }),
-        },
-        Err(_) => Err(CommandError::NoReply {
-            hand: hand.into(),
-            timeout_s: timeout.as_secs_f64(),
-        }),
-    }
 }
 
 struct Exec {
@@ -553,7 +505,7 @@ fn heartbeat_task(
             return;
         };
         let period = Duration::from_secs_f64(1.0 / hz);
-        hand_agent::heartbeat::publish(&publisher, &run, period, &mut phase, |since| {
+        hand_agent::commander::publish(&publisher, &run, period, &mut phase, |since| {
             if since > deadman {
                 let _ = gap.send(format!(
                     "this orchestrator was not running for {} ms (frozen?), longer than the \

@@ -22,6 +22,9 @@ use tasks::protocol::{
 use tokio::sync::{mpsc, watch};
 use zenoh::Session;
 
+/// The longest a trial's procedure may be waited for (a day): beyond any procedure here.
+const MAX_TRIAL_S: f64 = 86_400.0;
+
 /// `hand-agent setup`'s arguments.
 #[derive(clap::Args)]
 pub struct SetupArgs {
@@ -51,7 +54,7 @@ pub struct SetupArgs {
     tune_trials: usize,
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Longest wait for a trial's procedure (s, agent time as it runs).
+    /// Longest wait for a trial's procedure (s, wall time; 1 to 86 400).
     #[arg(long, default_value_t = 600.0)]
     trial_timeout_s: f64,
 }
@@ -124,25 +127,13 @@ impl Link {
             token: self.token.clone(),
             command,
         };
-        let replies = self
-            .session
-            .get(protocol::hand_cmd(&self.hand))
-            .payload(protocol::encode(&msg))
-            .timeout(Duration::from_secs(10))
-            .await
-            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-        let reply = replies
-            .recv_async()
-            .await
-            .map_err(|_| anyhow::anyhow!("hand `{}` did not answer in 10 s", self.hand))?;
-        let sample = reply.result().map_err(|e| {
-            anyhow::anyhow!(
-                "hand `{}` answered with an error: {}",
-                self.hand,
-                e.payload().try_to_string().unwrap_or_default()
-            )
-        })?;
-        let r: FromAgent = protocol::decode(&sample.payload().to_bytes())?;
+        let r = hand_agent::commander::command(
+            &self.session,
+            &self.hand,
+            &msg,
+            Duration::from_secs(10),
+        )
+        .await?;
         Ok((id, r))
     }
 
@@ -218,8 +209,11 @@ pub fn run(a: SetupArgs) -> Result<ExitCode> {
     if a.tune_trials == 0 || a.budget < a.tune_trials {
         bail!("--tune-trials must be at least 1 and --budget at least --tune-trials");
     }
-    if !(a.trial_timeout_s.is_finite() && a.trial_timeout_s > 0.0) {
-        bail!("--trial-timeout-s must be a positive number of seconds");
+    if !(1.0..=MAX_TRIAL_S).contains(&a.trial_timeout_s) {
+        bail!(
+            "--trial-timeout-s {:e}: must be between 1 and {MAX_TRIAL_S} s",
+            a.trial_timeout_s
+        );
     }
     let dep = Deployment::load(&a.deployment, &a.config_dir)?;
     let entry = dep
@@ -267,7 +261,7 @@ async fn session(
     let period = Duration::from_secs_f64(1.0 / dep.heartbeat_hz);
     let hb_run = run.clone();
     let heartbeat = tokio::spawn(async move {
-        hand_agent::heartbeat::publish(&publisher, &hb_run, period, &mut phase_rx, |_| {}).await;
+        hand_agent::commander::publish(&publisher, &hb_run, period, &mut phase_rx, |_| {}).await;
     });
     let (etx, events) = mpsc::unbounded_channel();
     let sub = session
