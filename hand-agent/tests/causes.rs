@@ -319,3 +319,36 @@ fn a_weak_grip_on_the_pipette_button_is_named_by_the_agents_path_too() {
         done.reasons
     );
 }
+
+#[test]
+fn pads_mostly_on_the_cap_that_reach_a_wider_body_say_they_closed_on_it() {
+    // A jar whose body turns out wider than its cap (90 against 88 mm), with the aux pads set
+    // low enough to reach the body's top by about 4 mm: the jaw closes on the body, so the cap
+    // never turns, and the verdict says which pads met what.
+    let (cfg, lib) = setup();
+    let text = shipped("peanut_butter_jar")
+        .replace("diameter_mm = 85.0", "diameter_mm = 90.0")
+        .replace("separation_mm = 32.0", "separation_mm = 26.0");
+    let r = trial(&cfg, &lib, &parse(&cfg, &lib, &text));
+    assert!(!r.success);
+    assert!(has(&r, "turned 0.00 of 1 engaged turns"), "{:?}", r.reasons);
+    let w = r.world.as_ref().unwrap();
+    let i = w.diagnosis.interference.first().expect("interference");
+    assert_eq!((i.gripper, i.closed_on, i.also), (1, 0, 1), "{i:?}");
+    assert!(i.closing_on_mm.is_some_and(|on| on > i.overlap_mm), "{i:?}");
+    assert!(
+        has(&r, "aux pads (z ")
+            && has(&r, "were on `cap` by ")
+            && has(&r, "but reached `body` (z -60.0 to 30.0 mm)"),
+        "{:?}",
+        r.reasons
+    );
+    // The shipped jar (body 85 mm, pads from 32 mm) has none of it.
+    let r = trial(
+        &cfg,
+        &lib,
+        &parse(&cfg, &lib, &shipped("peanut_butter_jar")),
+    );
+    assert!(r.success, "{:?}", r.reasons);
+    assert!(r.world.unwrap().diagnosis.interference.is_empty());
+}

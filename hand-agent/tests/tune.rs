@@ -218,24 +218,48 @@ fn an_object_whose_procedure_the_library_lacks_is_an_error_not_a_panic() {
 
 #[test]
 fn a_stacked_lid_is_held_clear_of_the_body_it_sits_on() {
-    // Petri dish: body 50 mm at z 18..30, lid 52.5 mm at z 30..38, pulled 5 mm to come off.
+    // Petri dish: body 50 mm at z 18..30, lid 52.5 mm at z 30..38 in the hand frame, pulled 5 mm
+    // to come off; the base pads are a 32 mm band from z 0. At the file's grasp the lid's rim is
+    // 2 mm inside the base band: 2 mm of placement error puts the base pads on the (wider) lid,
+    // and nothing holds the body. The grasp is placed 2 mm higher on the object.
+    use hand_agent::tune::template::{place_aux, place_grasp, shift_grasp};
+    let (cfg, lib) = setup();
+    let h = cfg.spec.fingertip.height_mm;
+    let find = |n: &str| lib.objects.iter().find(|o| o.name == n).unwrap();
+    // The shipped file has the placed grasp; the grasp it had before is 2 mm lower.
+    let shipped = find("petri_dish_50mm");
+    assert_eq!(place_grasp(shipped, "body", &cfg.spec), Some(0.0));
+    let o = &shift_grasp(shipped, -2.0);
+    assert_eq!(o.parts[1].z_mm, [30.0, 38.0]);
+    let d = place_grasp(o, "body", &cfg.spec).unwrap();
+    assert_eq!(d, 2.0);
+    let p = shift_grasp(o, d);
+    assert_eq!(p.parts[1].z_mm, [32.0, 40.0]);
+    assert_eq!(p.approach.grasp_xyz_mm[2], o.approach.grasp_xyz_mm[2] - d);
+    assert!(h - p.parts[1].z_mm[0] <= 0.0, "lid clear of the base band");
     // The aux pads must not reach the body (it may turn out the wider one: sizes vary), and the
     // lid's short pull, not its 40 mm range, bounds the separation.
-    let (cfg, lib) = setup();
-    let o = lib
-        .objects
-        .iter()
-        .find(|o| o.name == "petri_dish_50mm")
-        .unwrap();
-    let q3 = hand_agent::tune::template::place_aux(o, "moving", &cfg.spec).unwrap();
-    let h = cfg.spec.fingertip.height_mm;
+    // The separation may stop anywhere within its goal tolerance of the placement.
+    let tol = cfg.spec.joints[3].tolerance_mm;
+    let q3 = place_aux(&p, "moving", &cfg.spec).unwrap();
     assert!(
-        q3 >= 29.0,
-        "aux pads from {q3} mm reach the body (top 30 mm)"
+        q3 - tol >= 32.0,
+        "aux pads from {q3} mm (± {tol}) reach the body (top 32 mm)"
     );
     assert!(
-        38.0 - q3.max(30.0) >= 5.0,
+        40.0 - q3.max(32.0) >= 5.0,
         "aux pads from {q3} mm barely on the lid"
     );
-    assert!(q3 + h > 38.0, "{q3}");
+    // A tube whose cap starts 2 mm above the base band keeps the file's grasp.
+    assert_eq!(
+        place_grasp(find("centrifuge_tube_50ml"), "body", &cfg.spec),
+        Some(0.0)
+    );
+    // A jar whose wider cap is 2 mm above its body: the aux pads stay off the body's top.
+    let j = find("peanut_butter_jar");
+    let q3 = place_aux(j, "moving", &cfg.spec).unwrap();
+    assert!(
+        q3 - tol >= 30.0,
+        "aux pads from {q3} mm (± {tol}) reach the body (top 30 mm)"
+    );
 }

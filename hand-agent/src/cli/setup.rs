@@ -331,6 +331,8 @@ async fn trials(
         budget: a.budget,
         seed: a.seed,
         threads: 1,
+        // The trials run the agent's object file: its grasp is the one the operator set up.
+        place_grasp: false,
         ..TuneOptions::default()
     };
     let mut model = Model::default();

@@ -74,6 +74,7 @@ pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
         budget: a.budget,
         seed: a.seed,
         threads: a.threads,
+        ..TuneOptions::default()
     };
     let r = tune::tune(&cfg, &lib, &a.config_dir, &a.object, &opt)?;
     print!("{}", tune::text(&r));
@@ -81,6 +82,7 @@ pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
     let text = std::fs::read_to_string(&obj.file)
         .with_context(|| format!("reading {}", obj.file.display()))?;
     let tuned = write::rewrite_params(&text, &r.params)
+        .and_then(|t| write::rewrite_grasp(&t, r.grasp_shift_mm))
         .map_err(|e| anyhow::anyhow!("{}: {e}", obj.file.display()))?;
     let out = a
         .out
@@ -107,7 +109,7 @@ pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
             .with_context(|| format!("writing {}", obj.file.display()))?;
         println!("wrote {}", obj.file.display());
     } else {
-        println!("object file unchanged (add --write to replace its [params])");
+        println!("object file unchanged (add --write to replace its [params] and grasp height)");
     }
     Ok(std::process::ExitCode::SUCCESS)
 }

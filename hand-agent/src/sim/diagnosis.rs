@@ -112,15 +112,19 @@ pub struct Slip {
     pub for_s: f64,
 }
 
-/// A gripper whose pads, holding one part, met a wider one and closed on it instead.
+/// A gripper whose pads met a wider part and closed on it instead of the one they were on:
+/// holding one part, they reached a wider one; or closing, they were mostly on one part but
+/// reached a wider one by less.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Interference {
     pub gripper: usize,
     /// The widest part in the pads' band, which the jaw closed on, and how far they overlap it.
     pub closed_on: usize,
     pub overlap_mm: f64,
-    /// The part the pads held until then.
+    /// The part the pads held until then, or (closing) the one they overlapped most.
     pub also: usize,
+    /// Met while closing (not while holding `also`): how far the pads overlapped `also`.
+    pub closing_on_mm: Option<f64>,
     /// The pads' band along z and the part's z range then (hand frame).
     pub band_mm: [f64; 2],
     pub part_z_mm: [f64; 2],
@@ -288,6 +292,22 @@ impl Diagnosis {
         let name = |i: usize| spec.parts.get(i).map_or("?", |p| p.name.as_str());
         let mut out = vec![];
         for i in &self.interference {
+            if let Some(on) = i.closing_on_mm {
+                out.push(format!(
+                    "{} pads (z {:.1} to {:.1} mm) were on `{}` by {:.1} mm but reached `{}` (z {:.1} to {:.1} mm) by {:.1} mm: the jaw closed on the wider `{}`",
+                    GRIPPER_NAMES[i.gripper],
+                    i.band_mm[0],
+                    i.band_mm[1],
+                    name(i.also),
+                    on,
+                    name(i.closed_on),
+                    i.part_z_mm[0],
+                    i.part_z_mm[1],
+                    i.overlap_mm,
+                    name(i.closed_on)
+                ));
+                continue;
+            }
             out.push(format!(
                 "{} pads (z {:.1} to {:.1} mm) overlapped `{}` (z {:.1} to {:.1} mm) by {:.1} mm while holding `{}`: the jaw closed on the wider `{}`",
                 GRIPPER_NAMES[i.gripper],

@@ -107,7 +107,7 @@ pub struct ObjectWorld {
 struct Met {
     part: usize,
     overlap_mm: f64,
-    also: Option<usize>,
+    also: Option<(usize, f64)>,
     band: [f64; 2],
 }
 
@@ -194,7 +194,7 @@ impl ObjectWorld {
         Some(Met {
             part,
             overlap_mm,
-            also: met.get(1).map(|m| m.0),
+            also: met.get(1).copied(),
             band,
         })
     }
@@ -289,14 +289,20 @@ impl ObjectWorld {
                     normal_n: n,
                 }
             });
-            // Interference: pads that held one part meet a wider one and close on it instead.
-            if let (Some(m), Some(grip), Some(was)) = (met, self.grips[g], before) {
-                if m.also == Some(was.part) && m.part != was.part && grip.normal_n > 0.0 {
+            // Interference: pads that held one part meet a wider one and close on it instead;
+            // or pads mostly on one part close on a wider one they only reach the edge of.
+            if let (Some(m), Some(grip), Some((also, also_mm))) =
+                (met, self.grips[g], met.and_then(|m| m.also))
+            {
+                let switched = before.is_some_and(|was| was.part == also && m.part != was.part);
+                let edge = before.is_none() && m.overlap_mm < also_mm;
+                if grip.normal_n > 0.0 && (switched || edge) {
                     self.diagnosis.interfere(Interference {
                         gripper: g,
                         closed_on: m.part,
                         overlap_mm: m.overlap_mm,
-                        also: was.part,
+                        also,
+                        closing_on_mm: edge.then_some(also_mm),
                         band_mm: m.band,
                         part_z_mm: self.part_z(m.part),
                     });

@@ -38,6 +38,9 @@ pub struct TuneOptions {
     pub seed: u64,
     /// Worker threads for a candidate's trials.
     pub threads: usize,
+    /// Place the grasp height from the geometry where the template names the part the base
+    /// pads hold (setup keeps the grasp the live object file has: its trials run that file).
+    pub place_grasp: bool,
 }
 
 impl Default for TuneOptions {
@@ -52,6 +55,7 @@ impl Default for TuneOptions {
             budget: 1500,
             seed: 1,
             threads: 2,
+            place_grasp: true,
         }
     }
 }
@@ -64,6 +68,8 @@ pub struct TuneReport {
     pub template: String,
     pub start: BTreeMap<String, f64>,
     pub params: BTreeMap<String, f64>,
+    /// How far the grasp raised the object in the hand (mm; 0: the file's grasp).
+    pub grasp_shift_mm: f64,
     /// The best candidate's score on the search's seeds.
     pub search_successes: usize,
     pub search_trials: usize,
@@ -314,8 +320,15 @@ pub fn tune_with(
     wall: Instant,
 ) -> Result<TuneReport, TuneError> {
     let proc = procedure_of(lib, obj)?;
-    let start = tpl.start(obj, proc, &cfg.spec);
-    tune_from(cfg, lib, obj, tpl, start, opt, wall)
+    let shift = match &tpl.grasp {
+        Some(part) if opt.place_grasp => template::place_grasp(obj, part, &cfg.spec).unwrap_or(0.0),
+        _ => 0.0,
+    };
+    let placed = template::shift_grasp(obj, shift);
+    let start = tpl.start(&placed, proc, &cfg.spec);
+    let mut r = tune_from(cfg, lib, &placed, tpl, start, opt, wall)?;
+    r.grasp_shift_mm = shift;
+    Ok(r)
 }
 
 /// Tunes `obj` from a given start point (setup trials go on from the last trial's parameters);
@@ -441,6 +454,7 @@ pub fn tune_from(
         template: tpl.file.display().to_string(),
         start,
         params,
+        grasp_shift_mm: 0.0,
         search_successes: best.successes,
         search_trials: best.trials,
         margin: best.margin,
@@ -532,6 +546,13 @@ pub fn text(r: &TuneReport) -> String {
         r.wall_s,
         if r.settled { "" } else { " (budget spent)" }
     );
+    if r.grasp_shift_mm != 0.0 {
+        s.push_str(&format!(
+            "grasp: the object sits {} mm {} in the hand than its file has it (parts' z and the approach's grasp z move with it)\n",
+            write::number(r.grasp_shift_mm.abs()),
+            if r.grasp_shift_mm > 0.0 { "higher" } else { "lower" }
+        ));
+    }
     s.push_str("[params]\n");
     for (k, v) in &r.params {
         let was = r.start.get(k).copied().unwrap_or(f64::NAN);

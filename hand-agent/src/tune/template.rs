@@ -38,6 +38,8 @@ struct RawTemplate {
     place: BTreeMap<String, String>,
     #[serde(default)]
     bounds: BTreeMap<String, [f64; 2]>,
+    #[serde(default)]
+    grasp: Option<String>,
 }
 
 /// A loaded template.
@@ -48,6 +50,9 @@ pub struct Template {
     pub search: Vec<String>,
     pub place: BTreeMap<String, String>,
     pub bounds: BTreeMap<String, [f64; 2]>,
+    /// The part the base pads hold: the grasp height is placed so they hold it clear of parts
+    /// as wide as it (see [`place_grasp`]). None keeps the object file's grasp.
+    pub grasp: Option<String>,
     pub file: PathBuf,
 }
 
@@ -111,6 +116,7 @@ impl Template {
             search: raw.search,
             place: raw.place,
             bounds: raw.bounds,
+            grasp: raw.grasp,
             file: file.to_path_buf(),
         })
     }
@@ -169,16 +175,65 @@ impl Template {
     }
 }
 
+/// The holder's placement error the geometric model leaves room for (mm).
+const SLACK_MM: f64 = 2.0;
+/// Pads close on a part they overlap by at least this much (the world's rule, mm).
+const MEETS_MM: f64 = 3.0;
+/// The most a part as wide as the held one may overlap a pad band at nominal: the ±2 mm must
+/// leave it 1 mm short of the world's 3 mm (so a gap, or touching).
+const CLEAR_MM: f64 = MEETS_MM - SLACK_MM - 1.0;
+
+/// How far to raise the object in the hand (mm, on a 0.5 mm grid; the hand goes that much
+/// lower) so the base pads, a band `[0, height]` in the hand frame, hold the part `role` names
+/// by at least 3 mm plus the ±2 mm, with every other part at least 90 % as wide (sizes vary)
+/// clear of the band by the same ±2 mm and 1 mm more. 0 if the grasp already does; the
+/// smallest change that does, else None (the grasp stays as the file has it). Parts that the
+/// task moves are checked where they start.
+pub fn place_grasp(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
+    let (i, held) = obj.parts.iter().enumerate().find(|(_, p)| p.name == role)?;
+    let h = hand.fingertip.height_mm;
+    let overlap = |z: [f64; 2], d: f64| h.min(z[1] + d) - 0.0f64.max(z[0] + d);
+    let fits = |d: f64| {
+        overlap(held.z_mm, d) >= MEETS_MM + SLACK_MM
+            && obj.parts.iter().enumerate().all(|(j, p)| {
+                j == i || p.diameter_mm < 0.9 * held.diameter_mm || overlap(p.z_mm, d) <= CLEAR_MM
+            })
+    };
+    // Nearest first: 0, +0.5, -0.5, +1, ... up to the pad height either way.
+    let steps = (2.0 * h).ceil() as usize;
+    (0..=2 * steps)
+        .map(|k| {
+            let m = 0.5 * k.div_ceil(2) as f64;
+            if k % 2 == 1 {
+                m
+            } else {
+                -m
+            }
+        })
+        .find(|&d| fits(d))
+}
+
+/// The object raised by `d` mm in the hand: every part's z (they are in the hand frame at
+/// grasp) and the seat the grasp pose names.
+pub fn shift_grasp(obj: &ObjectSpec, d: f64) -> ObjectSpec {
+    let mut o = obj.clone();
+    for p in &mut o.parts {
+        p.z_mm = [p.z_mm[0] + d, p.z_mm[1] + d];
+    }
+    o.approach.grasp_xyz_mm[2] -= d;
+    o
+}
+
 /// A separation that puts the aux pads on the part `role` names (`moving`: the first part
 /// with a mechanism; else a part's name). The tuner's geometric model: a part both grippers
 /// hold (it reaches down into the base pads' band) is held as high as the pads fit; otherwise
 /// the separation is the one, on a 0.5 mm grid over its travel, that keeps the pads on the part
 /// with the most overlap while no wider part (or one up to 10 % narrower: sizes vary) comes
-/// within reach of them, both where the part
-/// starts and where the task takes it (a linear part moves with the pads by its range in the
-/// task's direction, a press-fit lid 2 mm past its release point; the other parts stay), with
-/// room for the ±2 mm a holder may be off.
-/// Among equals, the one nearest the part's centre.
+/// within reach of them, both where the part starts and where the task takes it (a linear part
+/// moves with the pads by its range in the task's direction, a press-fit lid 2 mm past its
+/// release point; the other parts stay), with room for the ±2 mm a holder may be off and for
+/// the separation stopping anywhere within its goal tolerance (if no placement has room for
+/// that, the best without it). Among equals, the one nearest the part's centre.
 pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
     let (i, part) = if role == "moving" {
         obj.parts
@@ -191,6 +246,7 @@ pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
     let h = hand.fingertip.height_mm;
     let [z0, z1] = part.z_mm;
     let (lo, hi) = (hand.joints[3].min_mm, hand.joints[3].max_mm);
+    let tol = hand.joints[3].tolerance_mm;
     if z0 < h - 3.0 {
         return Some((z1 - h - 2.0).clamp(lo, hi));
     }
@@ -224,12 +280,11 @@ pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
         (Some(Mechanism::Linear { range_mm, .. }), Some(_)) => range_mm[1].max(0.0),
         _ => 0.0,
     };
-    const SLACK_MM: f64 = 2.0;
     let overlap = |band: [f64; 2], z: [f64; 2]| band[1].min(z[1]) - band[0].max(z[0]);
     // The separation itself must stay inside its travel on the way, with room for the position
     // loop's dead band and the ±2 mm.
     let reach = |q: f64| q >= lo + SLACK_MM && q <= hi - 2.0 * SLACK_MM;
-    let fitness = |q3: f64| -> Option<f64> {
+    let fitness = |q3: f64, tol: f64| -> Option<f64> {
         let mut worst = f64::INFINITY;
         if travel != 0.0 && !reach(q3 + travel) {
             return None;
@@ -237,14 +292,17 @@ pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
         for d in [0.0, travel] {
             let band = [q3 + d, q3 + d + h];
             let on = overlap(band, [z0 + d, z1 + d]);
-            if on < 3.0 + SLACK_MM {
+            if on < MEETS_MM + SLACK_MM {
                 return None;
             }
             // Sizes vary (±5 % each): a part up to 10 % narrower may turn out the wider one.
+            // The separation stops anywhere within `tol` of its goal: the band may sit that
+            // much lower or higher.
+            let wide = [band[0] - tol, band[1] + tol];
             let wider_near = obj.parts.iter().enumerate().any(|(j, p)| {
                 j != i
                     && p.diameter_mm >= 0.9 * part.diameter_mm
-                    && overlap(band, p.z_mm) > 3.0 - SLACK_MM
+                    && overlap(wide, p.z_mm) > CLEAR_MM
             });
             if wider_near {
                 return None;
@@ -255,13 +313,16 @@ pub fn place_aux(obj: &ObjectSpec, role: &str, hand: &HandSpec) -> Option<f64> {
     };
     let centre = 0.5 * (z0 + z1) - h / 2.0;
     let steps = ((hi - lo) / 0.5).floor() as usize;
-    let best = (0..=steps)
-        .map(|k| lo + 0.5 * k as f64)
-        .filter_map(|q| fitness(q).map(|f| (q, f)))
-        .max_by(|a, b| {
-            a.1.total_cmp(&b.1)
-                .then((b.0 - centre).abs().total_cmp(&(a.0 - centre).abs()))
-        });
+    // Robust to the separation's whole goal tolerance if any placement is; else to none of it.
+    let best = [tol, 0.0].into_iter().find_map(|t| {
+        (0..=steps)
+            .map(|k| lo + 0.5 * k as f64)
+            .filter_map(|q| fitness(q, t).map(|f| (q, f)))
+            .max_by(|a, b| {
+                a.1.total_cmp(&b.1)
+                    .then((b.0 - centre).abs().total_cmp(&(a.0 - centre).abs()))
+            })
+    });
     Some(best.map_or(centre, |(q, _)| q).clamp(lo, hi))
 }
 

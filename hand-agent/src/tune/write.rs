@@ -1,5 +1,6 @@
 //! Writing tuned parameters back: the object file's `[params]` table rewritten value by value,
-//! every other line (comments, geometry, criteria) kept as it was.
+//! and a placed grasp height as every part's `z_mm` and the approach's grasp z; every other line
+//! (comments, criteria, the rest of the geometry) kept as it was.
 
 use std::collections::BTreeMap;
 
@@ -62,6 +63,78 @@ pub fn rewrite_params(text: &str, params: &BTreeMap<String, f64>) -> Result<Stri
     Ok(out)
 }
 
+/// The numbers of a one-line `[a, b, ...]` array, or None.
+fn array(v: &str) -> Option<Vec<f64>> {
+    let v = v.trim().strip_prefix('[')?.strip_suffix(']')?;
+    v.split(',').map(|x| x.trim().parse().ok()).collect()
+}
+
+/// `text` with the object raised `d` mm in the hand: each `z_mm = [a, b]` line of a `[[parts]]`
+/// table gets `d` added, and the `[approach]` table's `grasp_xyz_mm = [x, y, z]` gets it taken
+/// from z. Nothing changes when `d` is 0. Fails if a line it must change is not a one-line array.
+pub fn rewrite_grasp(text: &str, d: f64) -> Result<String, String> {
+    if d == 0.0 {
+        return Ok(text.to_string());
+    }
+    let mut out = String::with_capacity(text.len());
+    let mut table = String::new();
+    let mut grasp = false;
+    for (n, line) in text.split_inclusive('\n').enumerate() {
+        let t = line.trim();
+        if t.starts_with('[') {
+            table = t.to_string();
+        }
+        let eol = if line.ends_with('\n') { "\n" } else { "" };
+        // The generated comment over a grasp pose names the seat's height: keep it true.
+        const SEAT: (&str, &str) = ("its seat ", " mm below the base pads");
+        if table == "[approach]" && t.starts_with('#') {
+            if let Some((head, rest)) = line.split_once(SEAT.0) {
+                if let Some((v, tail)) = rest.split_once(SEAT.1) {
+                    if let Ok(z) = v.trim().parse::<f64>() {
+                        out.push_str(&format!("{head}{}{:.1}{}{tail}", SEAT.0, z - d, SEAT.1));
+                        continue;
+                    }
+                }
+            }
+        }
+        let kv = t.split_once('=').map(|(k, v)| (k.trim(), v));
+        let (key, value) = match kv {
+            Some((k, v)) if k == "z_mm" && table == "[[parts]]" => (k, v),
+            Some((k, v)) if k == "grasp_xyz_mm" && table == "[approach]" => (k, v),
+            _ => {
+                out.push_str(line);
+                continue;
+            }
+        };
+        let (value, comment) = value.split_once('#').map_or((value, ""), |(v, c)| (v, c));
+        let bad = || format!("line {}: `{key}` is not a one-line array of numbers", n + 1);
+        let mut v = array(value).ok_or_else(bad)?;
+        if key == "z_mm" {
+            if v.len() != 2 {
+                return Err(bad());
+            }
+            v.iter_mut().for_each(|x| *x += d);
+        } else {
+            if v.len() != 3 {
+                return Err(bad());
+            }
+            v[2] -= d;
+            grasp = true;
+        }
+        let nums: Vec<String> = v.iter().map(|x| format!("{:.1}", x)).collect();
+        let comment = if comment.is_empty() {
+            String::new()
+        } else {
+            format!("  #{}", comment.trim_end())
+        };
+        out.push_str(&format!("{key} = [{}]{comment}{eol}", nums.join(", ")));
+    }
+    if !grasp {
+        return Err("the file has no [approach] grasp_xyz_mm".into());
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -84,6 +157,23 @@ mod tests {
             .unwrap_err()
             .contains("stroke_mm"));
         assert!(rewrite_params("a = 1\n", &p).is_err());
+    }
+
+    #[test]
+    fn a_grasp_height_moves_the_parts_and_the_seat_together() {
+        let text = "[[parts]]\nname = \"body\"\nz_mm = [18.0, 30.0]\n[[parts]]\nz_mm = [30.0, 38.0]  # lid\nmechanism = { z_mm = 1 }\n[approach]\n# its seat -18.0 mm below the base pads\ngrasp_xyz_mm = [-70.0, 0.0, -18.0]\n";
+        assert_eq!(rewrite_grasp(text, 0.0).unwrap(), text);
+        assert_eq!(
+            rewrite_grasp(text, 4.0).unwrap(),
+            "[[parts]]\nname = \"body\"\nz_mm = [22.0, 34.0]\n[[parts]]\nz_mm = [34.0, 42.0]  # lid\nmechanism = { z_mm = 1 }\n[approach]\n# its seat -22.0 mm below the base pads\ngrasp_xyz_mm = [-70.0, 0.0, -22.0]\n"
+        );
+        assert!(rewrite_grasp(
+            "[[parts]]\nz_mm = [1.0]\n[approach]\ngrasp_xyz_mm = [0, 0, 0]\n",
+            1.0
+        )
+        .unwrap_err()
+        .contains("line 2"));
+        assert!(rewrite_grasp("[[parts]]\nz_mm = [1.0, 2.0]\n", 1.0).is_err());
     }
 
     #[test]
