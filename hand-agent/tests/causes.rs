@@ -273,7 +273,7 @@ fn a_joint_at_the_end_of_its_travel_says_so() {
             .any(|s| s.joint == 3 && s.stop == Stop::Travel { upper: true }),
         "{s:?} (move: {moved:?})"
     );
-    let lines = w.diagnosis.lines(&w.spec);
+    let lines = w.diagnosis.lines(&w.spec, &w.spec.success);
     assert!(
         lines.iter().any(|l| l.starts_with("separation stopped at")
             && l.contains("at the far end of its travel")),

@@ -7,7 +7,7 @@
 //! Pure bookkeeping: no clock but the world's time, no I/O.
 
 use serde::Serialize;
-use tasks::object::{Mechanism, ObjectSpec};
+use tasks::object::{Criterion, Mechanism, ObjectSpec};
 use tasks::JOINT_COUNT;
 
 use super::physics::{BarrierKind, Held};
@@ -286,12 +286,19 @@ impl Diagnosis {
         v
     }
 
-    /// The causes in words, for a failed verdict. A jaw resting on the part it grasps is the
-    /// grasp, not a cause, unless the part is a squeeze mechanism (the jaw is what moves it).
-    pub fn lines(&self, spec: &ObjectSpec) -> Vec<String> {
+    /// The causes in words, for a failed verdict judged by `criteria`. A jaw resting on the
+    /// part it grasps is the grasp, not a cause, unless the part is a squeeze mechanism (the jaw
+    /// is what moves it). Pads that closed on the edge of a wider part count only if the task
+    /// does not work on that part but does on the one they were mostly on (an aux jaw meant
+    /// for a cap that closed on the body's rim; not one meant for an ejector above a plunger).
+    pub fn lines(&self, spec: &ObjectSpec, criteria: &[Criterion]) -> Vec<String> {
         let name = |i: usize| spec.parts.get(i).map_or("?", |p| p.name.as_str());
+        let judged = |i: usize| criteria.iter().any(|c| c.part == name(i));
         let mut out = vec![];
         for i in &self.interference {
+            if i.closing_on_mm.is_some() && (judged(i.closed_on) || !judged(i.also)) {
+                continue;
+            }
             if let Some(on) = i.closing_on_mm {
                 out.push(format!(
                     "{} pads (z {:.1} to {:.1} mm) were on `{}` by {:.1} mm but reached `{}` (z {:.1} to {:.1} mm) by {:.1} mm: the jaw closed on the wider `{}`",

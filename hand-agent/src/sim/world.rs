@@ -887,7 +887,7 @@ impl ObjectWorld {
         why.dedup();
         if !why.is_empty() {
             why.extend(self.events.iter().cloned());
-            why.extend(self.diagnosis.lines(&self.spec));
+            why.extend(self.diagnosis.lines(&self.spec, criteria));
         }
         why
     }

@@ -506,7 +506,10 @@ fn focus(
         }
     } else if top.contains("stalled") {
         &[K::Effort]
-    } else if top.contains("overlapped") || top.contains("no gripper ever held") {
+    } else if top.contains("overlapped")
+        || top.contains("but reached")
+        || top.contains("no gripper ever held")
+    {
         &[K::SeparationMm, K::JawMm]
     } else {
         return None;
