@@ -7,6 +7,7 @@
 //! - [`workstation`]: holders in the workstation frame, approach plans (pre-grasp, grasp, lift)
 //!   and two-hand relative poses;
 //! - [`arm`]: the arm controller interface and a simulated arm on caller-supplied time;
+//! - [`bench`]: the bench world: objects with poses, riding with the hand that holds them;
 //! - [`collision`]: capsule models, contacts with the bench, fixed bodies and the other arm, and a
 //!   conservative sweep along timed trajectories;
 //! - [`pose`]: poses in config files and in output.
@@ -14,6 +15,7 @@
 //! Pure computation plus file loading: no tokio, zenoh or serial port here.
 
 pub mod arm;
+pub mod bench;
 pub mod collision;
 pub mod embodiment;
 pub mod kinematics;

@@ -12,6 +12,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+use arm_adapters::bench::{Bench, ObjectPose};
 use arm_adapters::kinematics::{IkOptions, JointTrajectory};
 use arm_adapters::workstation::{grasp_frames, plan_pair, Workstation};
 use arm_adapters::Embodiment;
@@ -72,6 +73,8 @@ pub struct Node {
     /// Arm joint targets, for arm and pair nodes: (arm, waypoints).
     #[serde(skip)]
     pub arm_targets: Vec<(String, Vec<Vec<f64>>)>,
+    /// The predicted bench after this node: the objects out of their holders, with poses.
+    pub predicted_objects: Vec<ObjectPose>,
 }
 
 /// A validated protocol with its prediction.
@@ -373,6 +376,7 @@ impl Protocol {
                 holds,
                 predicted_s: 0.0,
                 arm_targets: vec![],
+                predicted_objects: vec![],
             });
         }
         // The graph.
@@ -511,6 +515,14 @@ fn predict(
         .collect();
     // One simulated hand per hand, homed as its agent is at start.
     let mut sims: BTreeMap<String, SimulatedHand> = BTreeMap::new();
+    // The bench world: what each hand takes rides with its arm from then on.
+    let mut bench = Bench::new(ctx.workstation, emb, &ctx.library.objects);
+    let arm_of_hand = |hand: &str| {
+        emb.arms
+            .iter()
+            .find(|a| a.hand == hand)
+            .map(|a| a.name.clone())
+    };
     for &i in order {
         let n = &mut nodes[i];
         match n.action.clone() {
@@ -524,6 +536,9 @@ fn predict(
                     sim.release(Jaws::Both)
                         .map_err(|e| invalid(file, format!("node `{}`: {e}", n.id)))?;
                     n.predicted_s = sim.now_s() - t0;
+                }
+                if let Some(arm) = arm_of_hand(&hand) {
+                    bench.let_go(&arm);
                 }
             }
             Action::Arm { arm, object, to } => {
@@ -567,6 +582,9 @@ fn predict(
                     q = s.q;
                     targets.push(q.clone());
                 }
+                bench
+                    .set_arm(&arm, &q)
+                    .map_err(|e| invalid(file, format!("node `{}`: {e}", n.id)))?;
                 arm_q.insert(arm.clone(), q);
                 n.predicted_s = total;
                 n.arm_targets = vec![(arm, targets)];
@@ -587,6 +605,9 @@ fn predict(
                     let d = JointTrajectory::plan(&a.chain, &arm_q[arm], &wp.joints, a.speed_scale)
                         .duration_s;
                     longest = longest.max(d);
+                    bench
+                        .set_arm(arm, &wp.joints)
+                        .map_err(|e| invalid(file, format!("node `{}`: {e}", n.id)))?;
                     arm_q.insert(arm.clone(), wp.joints.clone());
                     n.arm_targets.push((arm.clone(), vec![wp.joints.clone()]));
                 }
@@ -621,8 +642,19 @@ fn predict(
                     ));
                 }
                 n.predicted_s = sim.now_s() - t0;
+                // The hand's world holds the object: it rides with the arm, if the arm has the
+                // hand at the object's grasp (a hand on no arm works at a fixed station).
+                if let (Some(held), Some(arm)) = (sim.holding(), arm_of_hand(&hand)) {
+                    bench.take(&arm, &held).map_err(|e| {
+                        invalid(
+                            file,
+                            format!("node `{}` (hand `{hand}`, `{object}`): {e}", n.id),
+                        )
+                    })?;
+                }
             }
         }
+        n.predicted_objects = bench.moved();
     }
     Ok(())
 }
@@ -699,6 +731,31 @@ after = ["a"]
         assert!(e.to_string().contains("exactly one of"), "{e}");
         let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"a\"\nrelease = \"left\"\n[[nodes]]\nid = \"b\"\narm = \"left\"\nobject = \"centrifuge_tube_50ml\"\n").unwrap_err();
         assert!(e.to_string().contains("can run at the same time"), "{e}");
+    }
+
+    #[test]
+    fn a_hand_cannot_hold_what_its_arm_never_brought_it_to_and_held_objects_ride() {
+        // Opening the tube with the arm still at home: the hand's world would hold a tube that
+        // stands in its holder half a metre away.
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"open\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\n").unwrap_err();
+        let e = e.to_string();
+        assert!(
+            e.contains("node `open`") && e.contains("mm from the grasp its object file names"),
+            "{e}"
+        );
+        // Approached first, it is taken, and the lift carries it 50 mm up.
+        let p = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"to\"\narm = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nto = \"grasp\"\n[[nodes]]\nid = \"open\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nafter = [\"to\"]\n[[nodes]]\nid = \"up\"\narm = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nto = \"lift\"\nafter = [\"open\"]\n").unwrap();
+        assert!(p.nodes[0].predicted_objects.is_empty());
+        let held = &p.nodes[1].predicted_objects;
+        assert_eq!(held.len(), 1);
+        assert!(
+            matches!(&held[0].place, arm_adapters::bench::Place::Held { arm, .. } if arm == "left")
+        );
+        let up = &p.nodes[2].predicted_objects[0];
+        assert!(
+            (up.xyz_m[2] - held[0].xyz_m[2] - 0.05).abs() < 1e-3,
+            "{up:?}"
+        );
     }
 
     #[test]

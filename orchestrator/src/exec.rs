@@ -16,6 +16,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use arm_adapters::arm::{ArmController, SimArm};
+use arm_adapters::bench::{Bench, ObjectPose};
 use arm_adapters::Embodiment;
 use serde::Serialize;
 use tasks::protocol::{
@@ -52,6 +53,8 @@ pub struct RunOptions {
     pub fill_patience: Duration,
     /// This session is a client of a router (losing it cuts every agent off).
     pub client: bool,
+    /// The bench world at the start (objects in their holders, arms at home).
+    pub bench: Bench,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -79,6 +82,8 @@ pub struct Summary {
     pub nodes: Vec<NodeResult>,
     /// Robot time from the first start to the last end.
     pub makespan_s: f64,
+    /// The bench world at the end: the objects out of their holders, with poses.
+    pub objects: Vec<ObjectPose>,
     pub predicted_makespan_s: f64,
     pub critical_path: Vec<String>,
     pub makespan_over_critical_path: f64,
@@ -290,6 +295,43 @@ struct Exec {
     books: Shared,
     /// The run's status snapshot (node states, arm progress) for live views.
     board: Board,
+    /// The bench world: arms from their motions, objects riding with the hands that hold them.
+    bench: SharedBench,
+}
+
+/// The bench world, shared by the arm motions and the agents' state stream.
+type SharedBench = Arc<Mutex<Bench>>;
+
+/// What a hand's world now holds, on the bench: taken by the arm that carries the hand, or let
+/// go of. The record gets the change and the objects' poses; a hand that says it holds an
+/// object its arm is not at is said loudly (the bench does not pretend it follows).
+fn bench_holding(bench: &SharedBench, rec: &Record, arm: &str, holding: Option<&str>) {
+    let mut b = bench.lock().unwrap_or_else(|e| e.into_inner());
+    let held = b.held_by(arm).map(|o| o.name.clone());
+    if held.as_deref() == holding {
+        return;
+    }
+    if held.is_some() {
+        if let Some((object, place)) = b.let_go(arm) {
+            rec.log(
+                "object_released",
+                &serde_json::json!({"arm": arm, "object": object, "place": place}),
+            );
+        }
+    }
+    if let Some(o) = holding {
+        match b.take(arm, o) {
+            Ok(off) => rec.log(
+                "object_taken",
+                &serde_json::json!({"arm": arm, "object": o, "off_grasp_mm": off * 1000.0}),
+            ),
+            Err(e) => {
+                tracing::error!("bench world: {e}");
+                rec.log("bench_error", &e.to_string());
+            }
+        }
+    }
+    rec.log("objects", &b.moved());
 }
 
 impl Exec {
@@ -361,7 +403,18 @@ impl Exec {
                     }
                     tokio::time::sleep(self.wall(longest)).await;
                     total += longest;
+                    // The arms are at this waypoint: so is what their hands hold.
+                    let mut b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
+                    for (arm, targets) in &node.arm_targets {
+                        if let Some(q) = targets.get(k) {
+                            b.set_arm(arm, q).map_err(|e| e.to_string())?;
+                        }
+                    }
                 }
+                self.record.log(
+                    "objects",
+                    &self.bench.lock().unwrap_or_else(|e| e.into_inner()).moved(),
+                );
                 for a in &arms_of {
                     self.board.arm(self.robot_now(), a, None, 1.0);
                 }
@@ -566,6 +619,7 @@ pub async fn execute(
         opts.time_scale,
     ));
     let status_pub = tokio::spawn(board.clone().publish(session.clone()));
+    let bench: SharedBench = Arc::new(Mutex::new(opts.bench.clone()));
     // The state recorder outlives the run by a little: each hand's state after the end (held,
     // stopped, latched) belongs in the record.
     let mut states_task: Option<tokio::task::JoinHandle<()>> = None;
@@ -725,6 +779,12 @@ pub async fn execute(
             // Each agent's state changes (activity, object held, fault) go into the record, and
             // its state stream at STATE_RECORD_HZ of hand time (the report's joint plots).
             let (rec, b, acts) = (record.clone(), books.clone(), activities.clone());
+            let bench = bench.clone();
+            let arm_of: HashMap<String, String> = emb
+                .arms
+                .iter()
+                .map(|a| (a.hand.clone(), a.name.clone()))
+                .collect();
             states_task = Some(tokio::spawn(async move {
                 type Key = (String, Option<String>, Option<String>);
                 let mut last: HashMap<String, Key> = HashMap::new();
@@ -744,6 +804,12 @@ pub async fn execute(
                     );
                     if last.get(&st.hand) != Some(&now) {
                         rec.log("agent_state", &st);
+                        let before = last.get(&st.hand).map(|k| &k.1);
+                        if let Some(arm) = arm_of.get(&st.hand) {
+                            if before != Some(&st.holding) {
+                                bench_holding(&bench, &rec, arm, st.holding.as_deref());
+                            }
+                        }
                         last.insert(st.hand.clone(), now);
                         sampled.insert(st.hand.clone(), st.t_s);
                     } else {
@@ -790,6 +856,7 @@ pub async fn execute(
         paused: paused_rx,
         books: books.clone(),
         board: board.clone(),
+        bench: bench.clone(),
     });
     if fail.is_none() {
         board.update(0.0, |s| s.stage = RunStage::Running);
@@ -1077,6 +1144,7 @@ pub async fn execute(
         outcome,
         nodes: results,
         makespan_s: makespan,
+        objects: bench.lock().unwrap_or_else(|e| e.into_inner()).moved(),
         predicted_makespan_s: proto.predicted_makespan_s,
         critical_path: proto.critical_path.clone(),
         makespan_over_critical_path: makespan / proto.predicted_makespan_s.max(1e-9),

@@ -495,6 +495,20 @@ fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
         "makespan {:.1} s, predicted critical path {:.1} s, ratio {:.3}; one after another {:.1} s; wall {:.1} s at {}x",
         s.makespan_s, s.predicted_makespan_s, s.makespan_over_critical_path, s.serial_s, s.wall_s, s.time_scale
     );
+    for o in &s.objects {
+        let [x, y, z] = o.xyz_m;
+        let place = match &o.place {
+            arm_adapters::bench::Place::Holder => "in its holder".to_string(),
+            arm_adapters::bench::Place::Held { arm, .. } => format!("held by arm `{arm}`"),
+            arm_adapters::bench::Place::Bench { fell_m } => {
+                format!("on the bench (fell {:.0} mm)", fell_m * 1000.0)
+            }
+        };
+        println!(
+            "object {:<24} at ({x:.3}, {y:.3}, {z:.3}) m, {place}",
+            o.object
+        );
+    }
     println!("record: {}", dir.display());
     match &s.outcome {
         orchestrator::scheduler::Outcome::Succeeded => println!("run `{}` succeeded", s.run),
@@ -624,6 +638,7 @@ async fn execute_on(
         fingerprints,
         fill_patience: std::time::Duration::from_secs_f64(timing.fill_patience_s),
         client: zenoh.mode == "client",
+        bench: arm_adapters::bench::Bench::new(&serve.1.ws, emb, &serve.1.lib.objects),
     };
     let dir = record.dir.clone();
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
