@@ -7,15 +7,23 @@
 //! hand closed on it (the grasp transform of its object file, checked against where the hand
 //! really is). An object let go of stays where it was, back in its holder if it is there, else
 //! it falls onto the bench top if it was above it.
+//!
+//! Liquid lives here too ([`liquid`](self::Bench::stroke)): each vessel (an object's
+//! `[vessel]`, or a reservoir of the workstation) holds a volume, open or closed by its cap; a
+//! pipette holds what it drew. Where a pipette's tip is, relative to a vessel's mouth, comes from
+//! both objects' geometry and their poses ([`Bench::tip_in`]); the goal of a two-hand pose
+//! ([`Bench::tip_goal`]) too.
 
 use std::collections::BTreeMap;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
-use tasks::object::ObjectSpec;
+use tasks::liquid::Vessel;
+use tasks::object::{ObjectSpec, Quantity};
+use tasks::protocol::Reading;
 
 use crate::embodiment::{Arm, Embodiment};
-use crate::workstation::{grasp_frames, Workstation};
+use crate::workstation::{grasp_frames, Reservoir, Workstation};
 
 /// A hand may close on an object this far (m) from the grasp its object file names.
 pub const GRASP_TOLERANCE_M: f64 = 0.005;
@@ -48,6 +56,8 @@ pub struct BenchObject {
     pub place: Place,
     /// The hand frame in the object frame at grasp (the object file's approach).
     pub grasp: Isometry3<f64>,
+    /// The object file (geometry, vessel, pipette).
+    pub spec: ObjectSpec,
 }
 
 /// An object's pose, as the run record logs it.
@@ -81,13 +91,73 @@ pub enum BenchError {
     },
     #[error("`{object}` is already in the hand on arm `{by}`")]
     AlreadyHeld { object: String, by: String },
+    #[error("`{0}` is not a pipette (no [pipette] table in its object file)")]
+    NotPipette(String),
+    #[error("`{0}` is not a vessel (no [vessel] table, and no reservoir of that name)")]
+    NotVessel(String),
+    #[error("`{object}` is not in a hand: {why}")]
+    NotHeld { object: String, why: String },
 }
 
-/// The bench: objects, arms, bench top.
+/// The liquid state of the bench.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Liquid {
+    /// Each vessel's volume (µL), by object or reservoir name.
+    pub vessels: BTreeMap<String, f64>,
+    /// Vessels whose cap is on.
+    pub closed: Vec<String>,
+    /// Each pipette: the volume set by its knob, and what it holds (µL).
+    pub pipettes: BTreeMap<String, PipetteState>,
+    /// Liquid let out anywhere but into a vessel (µL).
+    pub spilled_ul: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PipetteState {
+    pub set_ul: f64,
+    pub holds_ul: f64,
+}
+
+/// Where a pipette's tip is relative to a vessel's mouth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TipPlace {
+    /// The tip's distance from the vessel's axis (mm).
+    pub lateral_mm: f64,
+    /// How far below the rim the tip is (mm; negative: above it).
+    pub depth_mm: f64,
+    /// Between the tip's axis (pointing out of the tip) and the vessel's axis pointing down.
+    pub angle_deg: f64,
+    /// The liquid's surface below the rim (mm).
+    pub surface_mm: f64,
+    /// The tip is inside the bore, below the rim, above the bottom.
+    pub inside: bool,
+    /// Inside and below the liquid's surface.
+    pub in_liquid: bool,
+    /// The bore's radius less the tip's (mm): how far off the axis the tip may be.
+    pub room_mm: f64,
+    /// The mouth is open (its cap off, or it has none).
+    pub open: bool,
+}
+
+/// What a pipette's stroke did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Stroke {
+    pub pipette: String,
+    /// Let out on the press (µL), and into which vessel (None: spilled).
+    pub dispensed_ul: f64,
+    pub into: Option<String>,
+    /// Drawn on the release (µL), and from which vessel.
+    pub drawn_ul: f64,
+    pub from: Option<String>,
+}
+
+/// The bench: objects, arms, bench top, reservoirs and liquid.
 #[derive(Debug, Clone)]
 pub struct Bench {
     pub bench_top_z_m: f64,
     pub objects: Vec<BenchObject>,
+    pub reservoirs: Vec<Reservoir>,
+    pub liquid: Liquid,
     arms: BTreeMap<String, (Arm, Vec<f64>)>,
 }
 
@@ -105,6 +175,7 @@ impl Bench {
                     holder: h.pose,
                     place: Place::Holder,
                     grasp: grasp_frames(&o.approach).0,
+                    spec: o.clone(),
                 })
             })
             .collect();
@@ -113,9 +184,33 @@ impl Bench {
             .iter()
             .map(|a| (a.name.clone(), (a.clone(), a.home.clone())))
             .collect();
+        let mut liquid = Liquid::default();
+        for o in &objects {
+            let o: &BenchObject = o;
+            if let Some(v) = &o.spec.vessel {
+                liquid.vessels.insert(o.name.clone(), v.liquid_ul);
+                if v.closed_by.is_some() {
+                    liquid.closed.push(o.name.clone());
+                }
+            }
+            if let Some(p) = &o.spec.pipette {
+                liquid.pipettes.insert(
+                    o.name.clone(),
+                    PipetteState {
+                        set_ul: p.set_ul,
+                        holds_ul: 0.0,
+                    },
+                );
+            }
+        }
+        for r in &ws.reservoirs {
+            liquid.vessels.insert(r.name.clone(), r.vessel.liquid_ul);
+        }
         Bench {
             bench_top_z_m: ws.bench_top_z_m,
             objects,
+            reservoirs: ws.reservoirs.clone(),
+            liquid,
             arms,
         }
     }
@@ -232,6 +327,222 @@ impl Bench {
             Place::Bench { fell_m }
         };
         Some((o.name.clone(), o.place.clone()))
+    }
+
+    /// A pipette's tip (workstation frame) and the direction it points (out of the tip).
+    pub fn tip(&self, pipette: &str) -> Result<(Point3<f64>, Vector3<f64>), BenchError> {
+        let o = self
+            .object(pipette)
+            .ok_or_else(|| BenchError::NoObject(pipette.into()))?;
+        let p = o
+            .spec
+            .pipette
+            .as_ref()
+            .ok_or_else(|| BenchError::NotPipette(pipette.into()))?;
+        let part = o
+            .spec
+            .parts
+            .iter()
+            .find(|q| q.name == p.tip_part)
+            .ok_or_else(|| BenchError::NotPipette(pipette.into()))?;
+        // Part coordinates are in the hand frame at grasp; the grasp takes them to the object's.
+        let local = Point3::new(
+            part.x_mm / 1000.0,
+            0.0,
+            (part.z_mm[0] - p.tip_length_mm) / 1000.0,
+        );
+        let f = o.pose * o.grasp;
+        Ok((f * local, -(f.rotation * Vector3::z())))
+    }
+
+    /// A vessel's rim centre (workstation frame), its axis pointing up out of it, its geometry
+    /// and the liquid in it.
+    pub fn mouth(&self, vessel: &str) -> Result<(Point3<f64>, Vector3<f64>, Vessel), BenchError> {
+        if let Some(r) = self.reservoirs.iter().find(|r| r.name == vessel) {
+            return Ok((r.rim * Point3::origin(), Vector3::z(), r.vessel.clone()));
+        }
+        let o = self
+            .object(vessel)
+            .ok_or_else(|| BenchError::NoObject(vessel.into()))?;
+        let v = o
+            .spec
+            .vessel
+            .as_ref()
+            .ok_or_else(|| BenchError::NotVessel(vessel.into()))?;
+        let part = o
+            .spec
+            .parts
+            .iter()
+            .find(|q| q.name == v.mouth_part)
+            .ok_or_else(|| BenchError::NotVessel(vessel.into()))?;
+        let f = o.pose * o.grasp;
+        let local = Point3::new(part.x_mm / 1000.0, 0.0, part.z_mm[1] / 1000.0);
+        Ok((f * local, f.rotation * Vector3::z(), v.clone()))
+    }
+
+    /// Where `pipette`'s tip is relative to `vessel`'s mouth.
+    pub fn tip_in(&self, pipette: &str, vessel: &str) -> Result<TipPlace, BenchError> {
+        let (tip, dir) = self.tip(pipette)?;
+        let (rim, up, v) = self.mouth(vessel)?;
+        let p = self
+            .object(pipette)
+            .and_then(|o| o.spec.pipette.clone())
+            .ok_or_else(|| BenchError::NotPipette(pipette.into()))?;
+        let d = tip - rim;
+        let depth = -d.dot(&up);
+        let lateral = (d + up * depth).norm();
+        let angle = dir.angle(&(-up)).to_degrees();
+        let liquid = self.liquid.vessels.get(vessel).copied().unwrap_or(0.0);
+        let surface = v.surface_below_rim_mm(liquid);
+        let room = (v.inner_diameter_mm - p.tip_diameter_mm) / 2.0;
+        let depth_mm = depth * 1000.0;
+        let open = !self.liquid.closed.iter().any(|c| c == vessel);
+        let inside = open && lateral * 1000.0 <= room && depth_mm > 0.0 && depth_mm <= v.depth_mm;
+        Ok(TipPlace {
+            lateral_mm: lateral * 1000.0,
+            depth_mm,
+            angle_deg: angle,
+            surface_mm: surface,
+            inside,
+            in_liquid: inside && depth_mm > surface,
+            room_mm: room,
+            open,
+        })
+    }
+
+    /// The hand frame for the arm holding `pipette` that puts its tip on `vessel`'s axis,
+    /// `depth_mm` below the rim, pointing down the axis, plus `offset_mm` (in the workstation
+    /// frame: a protocol's deliberate offset). The turn about the axis is the one of `seed` (the
+    /// hand frame a hand-written pose would give), brought onto the axis by the least rotation.
+    pub fn tip_goal(
+        &self,
+        pipette: &str,
+        vessel: &str,
+        depth_mm: f64,
+        offset_mm: [f64; 3],
+        seed: &Isometry3<f64>,
+    ) -> Result<Isometry3<f64>, BenchError> {
+        let o = self
+            .object(pipette)
+            .ok_or_else(|| BenchError::NoObject(pipette.into()))?;
+        let Place::Held { in_hand, .. } = &o.place else {
+            return Err(BenchError::NotHeld {
+                object: pipette.into(),
+                why: "no hand holds it".into(),
+            });
+        };
+        let (tip, dir) = self.tip(pipette)?;
+        let (rim, up, _) = self.mouth(vessel)?;
+        // The pipette as the seed would carry it, then turned so its tip points down the axis.
+        let at_seed = seed * in_hand;
+        let now = o.pose;
+        // The tip and its direction in the pipette's own frame.
+        let tip_local = now.inverse() * tip;
+        let dir_local = now.inverse().rotation * dir;
+        let seeded_dir = at_seed.rotation * dir_local;
+        let turn = UnitQuaternion::rotation_between(&seeded_dir, &(-up)).unwrap_or_else(|| {
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        });
+        let rot = turn * at_seed.rotation;
+        let off = Vector3::new(offset_mm[0], offset_mm[1], offset_mm[2]) / 1000.0;
+        let target = rim - up * (depth_mm / 1000.0) + off;
+        let t = target - rot * tip_local;
+        let pipette_pose = Isometry3::from_parts(Translation3::from(t), rot);
+        Ok(pipette_pose * in_hand.inverse())
+    }
+
+    /// What a hand's world reported at the end of a command on `object`: a cap that came off
+    /// opens its vessel, one back on closes it; a pipette's knob turns set its volume; its
+    /// plunger pressed to the first stop lets out what it holds where the tip is, and let back
+    /// to rest draws the set volume if the tip is in liquid (an empty pipette only).
+    pub fn report(&mut self, object: &str, readings: &[Reading]) -> Option<Stroke> {
+        let read = |part: &str, q: Quantity| {
+            readings
+                .iter()
+                .find(|r| r.part == part && r.quantity == q)
+                .map(|r| r.value)
+        };
+        let spec = self.object(object)?.spec.clone();
+        if let Some(v) = &spec.vessel {
+            if let Some(cap) = &v.closed_by {
+                if let Some(off) = read(cap, Quantity::Detached) {
+                    self.liquid.closed.retain(|n| n != object);
+                    if off < 0.5 {
+                        self.liquid.closed.push(object.into());
+                    }
+                }
+            }
+        }
+        let p = spec.pipette.as_ref()?;
+        let state = self.liquid.pipettes.get(object).copied()?;
+        let turns = read(&p.knob, Quantity::Turns).unwrap_or(0.0);
+        let set_ul = p.volume_after(state.set_ul, turns);
+        let first = p.first_stop_mm(&spec.parts);
+        let pressed = read(&p.plunger, Quantity::MinDisplacementMm)
+            .is_some_and(|d| first < 0.0 && d <= first + 0.5);
+        let at_rest = read(&p.plunger, Quantity::DisplacementMm).is_some_and(|d| d >= -0.5);
+        let mut stroke = Stroke {
+            pipette: object.into(),
+            dispensed_ul: 0.0,
+            into: None,
+            drawn_ul: 0.0,
+            from: None,
+        };
+        let mut holds = state.holds_ul;
+        if pressed {
+            // Out goes what it holds, into the vessel the tip is inside (if it is open).
+            let inside = self.vessel_of_tip(object, |t| t.inside);
+            if holds > 0.0 {
+                stroke.dispensed_ul = holds;
+                match inside {
+                    Some(v) => {
+                        let cap = self.capacity(&v);
+                        let now = self.liquid.vessels.entry(v.clone()).or_default();
+                        let fits = (cap - *now).max(0.0).min(holds);
+                        *now += fits;
+                        self.liquid.spilled_ul += holds - fits;
+                        stroke.into = Some(v);
+                    }
+                    None => self.liquid.spilled_ul += holds,
+                }
+                holds = 0.0;
+            }
+            if at_rest {
+                if let Some(v) = self.vessel_of_tip(object, |t| t.in_liquid) {
+                    let there = self.liquid.vessels.get(&v).copied().unwrap_or(0.0);
+                    let take = set_ul.min(there);
+                    self.liquid.vessels.insert(v.clone(), there - take);
+                    holds = take;
+                    stroke.drawn_ul = take;
+                    stroke.from = Some(v);
+                }
+            }
+        }
+        self.liquid.pipettes.insert(
+            object.into(),
+            PipetteState {
+                set_ul,
+                holds_ul: holds,
+            },
+        );
+        Some(stroke)
+    }
+
+    /// The open vessel whose mouth the tip of `pipette` is at, by `test`.
+    fn vessel_of_tip(&self, pipette: &str, test: impl Fn(&TipPlace) -> bool) -> Option<String> {
+        let names = self
+            .objects
+            .iter()
+            .filter(|o| o.spec.vessel.is_some())
+            .map(|o| o.name.clone())
+            .chain(self.reservoirs.iter().map(|r| r.name.clone()));
+        names
+            .filter(|n| !self.liquid.closed.contains(n))
+            .find(|n| self.tip_in(pipette, n).is_ok_and(|t| test(&t)))
+    }
+
+    fn capacity(&self, vessel: &str) -> f64 {
+        self.mouth(vessel).map_or(0.0, |(_, _, v)| v.volume_ul)
     }
 
     /// Every object's pose, for the run record.

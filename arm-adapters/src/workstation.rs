@@ -37,8 +37,24 @@ pub struct PairPose {
     pub second_arm: String,
     /// The first hand's frame in the workstation frame.
     pub first: Isometry3<f64>,
-    /// The second hand's frame in the first hand's frame.
+    /// The second hand's frame in the first hand's frame: a seed only (its rotation about the
+    /// mouth's axis is kept); the goal comes from the geometry.
     pub relative: Isometry3<f64>,
+    /// The object the second hand holds whose tip goes into ...
+    pub tip: String,
+    /// ... the mouth of the object the first hand holds ...
+    pub mouth: String,
+    /// ... this far below its rim.
+    pub depth_mm: f64,
+}
+
+/// A container standing on the bench (a reagent reservoir): always open.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reservoir {
+    pub name: String,
+    /// The centre of its rim in the workstation frame; its axis is the workstation's z.
+    pub rim: Isometry3<f64>,
+    pub vessel: tasks::liquid::Vessel,
 }
 
 #[derive(Debug, Clone)]
@@ -49,6 +65,7 @@ pub struct Workstation {
     pub bench_top_z_m: f64,
     pub holders: Vec<Holder>,
     pub pairs: Vec<PairPose>,
+    pub reservoirs: Vec<Reservoir>,
 }
 
 #[derive(Deserialize)]
@@ -61,6 +78,19 @@ struct RawWorkstation {
     holders: Vec<Spanned<RawHolder>>,
     #[serde(default)]
     pairs: Vec<Spanned<RawPair>>,
+    #[serde(default)]
+    reservoirs: Vec<Spanned<RawReservoir>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawReservoir {
+    name: String,
+    rim_xyz_m: [f64; 3],
+    inner_diameter_mm: f64,
+    depth_mm: f64,
+    volume_ul: f64,
+    liquid_ul: f64,
 }
 
 #[derive(Deserialize)]
@@ -82,6 +112,9 @@ struct RawPair {
     second_arm: String,
     first: PoseSpec,
     relative: PoseSpec,
+    tip: String,
+    mouth: String,
+    depth_mm: f64,
 }
 
 impl Workstation {
@@ -163,12 +196,99 @@ impl Workstation {
             }
             let pose =
                 |s: &PoseSpec, f: &str| s.to_isometry().map_err(|m| src.error(span.clone(), f, m));
+            let obj = |n: &str, f: &str| {
+                objects.iter().find(|o| o.name == n).ok_or_else(|| {
+                    src.error(
+                        span.clone(),
+                        f,
+                        format!("pair `{}`: unknown object `{n}`", r.name),
+                    )
+                })
+            };
+            if obj(&r.tip, "tip")?.pipette.is_none() {
+                return Err(src.error(
+                    span.clone(),
+                    "tip",
+                    format!(
+                        "pair `{}`: `{}` has no [pipette] table (its tip and volume scale)",
+                        r.name, r.tip
+                    ),
+                ));
+            }
+            let Some(v) = &obj(&r.mouth, "mouth")?.vessel else {
+                return Err(src.error(
+                    span.clone(),
+                    "mouth",
+                    format!(
+                        "pair `{}`: `{}` has no [vessel] table (its mouth, bore and volume)",
+                        r.name, r.mouth
+                    ),
+                ));
+            };
+            if !(r.depth_mm.is_finite() && r.depth_mm > 0.0 && r.depth_mm < v.depth_mm) {
+                return Err(src.error(
+                    span.clone(),
+                    "depth_mm",
+                    format!(
+                        "pair `{}`: {} mm is not inside `{}` (its rim is 0, its bottom {} mm down)",
+                        r.name, r.depth_mm, r.mouth, v.depth_mm
+                    ),
+                ));
+            }
             pairs.push(PairPose {
                 name: r.name.clone(),
                 first_arm: r.first_arm.clone(),
                 second_arm: r.second_arm.clone(),
                 first: pose(&r.first, "first")?,
                 relative: pose(&r.relative, "relative")?,
+                tip: r.tip.clone(),
+                mouth: r.mouth.clone(),
+                depth_mm: r.depth_mm,
+            });
+        }
+        let mut reservoirs = vec![];
+        for v in &raw.reservoirs {
+            let (span, r) = (v.span(), v.get_ref());
+            let vessel = tasks::liquid::Vessel {
+                mouth_part: "rim".into(),
+                closed_by: None,
+                inner_diameter_mm: r.inner_diameter_mm,
+                depth_mm: r.depth_mm,
+                volume_ul: r.volume_ul,
+                liquid_ul: r.liquid_ul,
+            };
+            // Checked as an object's vessel would be, against a wall 2 mm thick.
+            let wall = tasks::object::Part {
+                name: "rim".into(),
+                diameter_mm: r.inner_diameter_mm + 4.0,
+                z_mm: [0.0, r.depth_mm],
+                x_mm: 0.0,
+                stiffness_n_per_mm: 1000.0,
+                mechanism: None,
+            };
+            vessel.validate(std::slice::from_ref(&wall)).map_err(|e| {
+                src.error(
+                    span.clone(),
+                    e.field.trim_start_matches("vessel."),
+                    format!("reservoir `{}`: {}", r.name, e.msg),
+                )
+            })?;
+            if !r.rim_xyz_m.iter().all(|v| v.is_finite())
+                || r.rim_xyz_m[2] - r.depth_mm / 1000.0 < bench_top_z_m - 1e-9
+            {
+                return Err(src.error(
+                    span,
+                    "rim_xyz_m",
+                    format!(
+                        "reservoir `{}`: its bottom ({} mm below the rim) must stand on or above the bench top",
+                        r.name, r.depth_mm
+                    ),
+                ));
+            }
+            reservoirs.push(Reservoir {
+                name: r.name.clone(),
+                rim: Isometry3::translation(r.rim_xyz_m[0], r.rim_xyz_m[1], r.rim_xyz_m[2]),
+                vessel,
             });
         }
         Ok(Workstation {
@@ -177,6 +297,7 @@ impl Workstation {
             bench_top_z_m,
             holders,
             pairs,
+            reservoirs,
         })
     }
 }

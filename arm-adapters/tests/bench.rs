@@ -122,3 +122,79 @@ fn an_object_put_back_at_its_grasp_is_in_its_holder_again() {
         Err(BenchError::NoObject(_))
     ));
 }
+
+/// Puts `pipette`'s tip `depth_mm` below `vessel`'s rim on its axis (as an arm would).
+fn tip_into(b: &mut Bench, pipette: &str, vessel: &str, depth_mm: f64) {
+    let (rim, up, _) = b.mouth(vessel).unwrap();
+    let (tip, _) = b.tip(pipette).unwrap();
+    let target = rim - up * (depth_mm / 1000.0);
+    let i = b.objects.iter().position(|o| o.name == pipette).unwrap();
+    b.objects[i].pose.translation.vector += target - tip;
+}
+
+fn stroke(plunger_min: f64, plunger_now: f64) -> Vec<tasks::protocol::Reading> {
+    use tasks::object::Quantity;
+    vec![
+        tasks::protocol::Reading {
+            part: "plunger".into(),
+            quantity: Quantity::MinDisplacementMm,
+            value: plunger_min,
+        },
+        tasks::protocol::Reading {
+            part: "plunger".into(),
+            quantity: Quantity::DisplacementMm,
+            value: plunger_now,
+        },
+    ]
+}
+
+#[test]
+fn a_closed_tube_takes_nothing_an_open_one_takes_the_pipette_and_the_tip_draws_only_in_liquid() {
+    use tasks::object::Quantity;
+    let (emb, ws, lib) = world();
+    let mut b = Bench::new(&ws, &emb, &lib.objects);
+    let (tube, pip) = ("centrifuge_tube_50ml", "pipette_single");
+    assert!(
+        b.liquid.closed.iter().any(|c| c == tube),
+        "capped at the start"
+    );
+    b.liquid.pipettes.get_mut(pip).unwrap().holds_ul = 600.0;
+    tip_into(&mut b, pip, tube, 15.0);
+    let t = b.tip_in(pip, tube).unwrap();
+    assert!(!t.open && !t.inside && t.lateral_mm < 1e-6 && (t.depth_mm - 15.0).abs() < 1e-6);
+    // Pressed to the first stop (-10 mm) over the capped tube: out it goes, onto the cap.
+    let s = b.report(pip, &stroke(-10.2, 0.0)).unwrap();
+    assert_eq!(
+        (s.dispensed_ul, s.into.clone(), s.drawn_ul),
+        (600.0, None, 0.0)
+    );
+    assert_eq!(b.liquid.vessels[tube], 0.0);
+    assert_eq!(b.liquid.spilled_ul, 600.0);
+    // The tube hand's world says the cap came off: the tube is open.
+    let off = tasks::protocol::Reading {
+        part: "cap".into(),
+        quantity: Quantity::Detached,
+        value: 1.0,
+    };
+    assert!(b.report(tube, &[off]).is_none(), "a tube is no pipette");
+    assert!(b.liquid.closed.is_empty());
+    b.liquid.pipettes.get_mut(pip).unwrap().holds_ul = 600.0;
+    let s = b.report(pip, &stroke(-10.2, 0.0)).unwrap();
+    assert_eq!((s.dispensed_ul, s.into.as_deref()), (600.0, Some(tube)));
+    assert_eq!(b.liquid.vessels[tube], 600.0);
+    // Back at rest above the liquid: nothing drawn. Not pressed to the stop: nothing at all.
+    assert_eq!(s.drawn_ul, 0.0);
+    let s = b.report(pip, &stroke(-6.0, 0.0)).unwrap();
+    assert_eq!((s.dispensed_ul, s.drawn_ul), (0.0, 0.0));
+    // Down into the 1.1 mm of liquid at the bottom: a stroke draws the set volume, what is there.
+    let surface = b.tip_in(pip, tube).unwrap().surface_mm;
+    tip_into(&mut b, pip, tube, surface + 0.5);
+    assert!(b.tip_in(pip, tube).unwrap().in_liquid);
+    let s = b.report(pip, &stroke(-10.2, 0.0)).unwrap();
+    assert_eq!((s.drawn_ul, s.from.as_deref()), (500.0, Some(tube)));
+    assert_eq!(b.liquid.vessels[tube], 100.0);
+    // Pressed but still down at the end (not back at rest): it let out, it drew nothing.
+    let s = b.report(pip, &stroke(-10.2, -9.0)).unwrap();
+    assert_eq!((s.dispensed_ul, s.drawn_ul), (500.0, 0.0));
+    assert_eq!(b.liquid.vessels[tube], 600.0);
+}

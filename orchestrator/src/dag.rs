@@ -12,9 +12,9 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use arm_adapters::bench::{Bench, ObjectPose};
+use arm_adapters::bench::{Bench, Liquid, ObjectPose, TipPlace};
 use arm_adapters::kinematics::{IkOptions, JointTrajectory};
-use arm_adapters::workstation::{grasp_frames, plan_pair, Workstation};
+use arm_adapters::workstation::{grasp_frames, Workstation};
 use arm_adapters::Embodiment;
 use hand_agent::agent::ProcedureRequest;
 use hand_agent::sim::SimulatedHand;
@@ -45,6 +45,16 @@ pub enum Action {
     },
     Pair {
         pair: String,
+        /// A deliberate offset of the tip from the geometric goal (workstation frame, mm).
+        offset_mm: [f64; 3],
+    },
+    /// The arm puts the tip of the pipette its hand holds into a vessel (a reservoir).
+    Dip {
+        arm: String,
+        object: String,
+        vessel: String,
+        /// Below the rim; None: 5 mm below the liquid's surface.
+        depth_mm: Option<f64>,
     },
     Wait {
         seconds: f64,
@@ -75,6 +85,96 @@ pub struct Node {
     pub arm_targets: Vec<(String, Vec<Vec<f64>>)>,
     /// The predicted bench after this node: the objects out of their holders, with poses.
     pub predicted_objects: Vec<ObjectPose>,
+    /// A tip this node's motion puts into a vessel's mouth, checked by the world after it.
+    pub tip_check: Option<TipCheck>,
+    /// Liquid this node must leave in a vessel, judged by the bench world after it.
+    pub expect_liquid: Option<LiquidExpect>,
+    /// The predicted liquid after this node.
+    pub predicted_liquid: Liquid,
+}
+
+/// A tip goes into a mouth straight down its axis from this far above its goal (m).
+pub const APPROACH_M: f64 = 0.10;
+
+/// Largest angle between a tip's axis and the mouth's axis for the tip to count as in it.
+pub const TIP_ANGLE_TOL_DEG: f64 = 5.0;
+
+/// What a motion must achieve with a pipette's tip.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TipCheck {
+    pub pipette: String,
+    pub vessel: String,
+    /// In the liquid (drawing), or inside the mouth above the liquid (dispensing).
+    pub in_liquid: bool,
+}
+
+impl TipCheck {
+    /// None if the tip is where it must be; else what the world measured.
+    pub fn judge(&self, t: &TipPlace) -> Option<String> {
+        let mut why = vec![];
+        if !t.open {
+            why.push(format!(
+                "`{}` is closed (its cap is on): the tip cannot enter it",
+                self.vessel
+            ));
+        }
+        if t.angle_deg > TIP_ANGLE_TOL_DEG {
+            why.push(format!(
+                "tip axis {:.1} deg off the mouth's (at most {TIP_ANGLE_TOL_DEG})",
+                t.angle_deg
+            ));
+        }
+        if t.lateral_mm > t.room_mm {
+            why.push(format!(
+                "tip {:.1} mm off `{}`'s axis, beside its mouth (the bore leaves {:.1} mm)",
+                t.lateral_mm, self.vessel, t.room_mm
+            ));
+        }
+        if t.depth_mm <= 0.0 {
+            why.push(format!("tip {:.1} mm above the rim", -t.depth_mm));
+        }
+        if self.in_liquid && t.depth_mm <= t.surface_mm {
+            why.push(format!(
+                "tip {:.1} mm below the rim, above the liquid at {:.1} mm",
+                t.depth_mm, t.surface_mm
+            ));
+        }
+        if !self.in_liquid && t.depth_mm >= t.surface_mm {
+            why.push(format!(
+                "tip {:.1} mm below the rim, in the liquid (its surface at {:.1} mm)",
+                t.depth_mm, t.surface_mm
+            ));
+        }
+        (!why.is_empty()).then(|| {
+            format!(
+                "`{}`'s tip in `{}`: {}",
+                self.pipette,
+                self.vessel,
+                why.join("; ")
+            )
+        })
+    }
+}
+
+/// "The tube holds V ± tol µL", judged from the bench world.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LiquidExpect {
+    pub vessel: String,
+    pub ul: f64,
+    pub tolerance_ul: f64,
+}
+
+impl LiquidExpect {
+    pub fn judge(&self, liquid: &Liquid) -> Option<String> {
+        let v = liquid.vessels.get(&self.vessel).copied().unwrap_or(0.0);
+        ((v - self.ul).abs() > self.tolerance_ul).then(|| {
+            format!(
+                "`{}` holds {v:.1} µL, needs {} ± {} µL",
+                self.vessel, self.ul, self.tolerance_ul
+            )
+        })
+    }
 }
 
 /// A validated protocol with its prediction.
@@ -146,6 +246,16 @@ struct RawNode {
     // pair
     #[serde(default)]
     pair: Option<String>,
+    #[serde(default)]
+    offset_mm: Option<[f64; 3]>,
+    // dip (with arm + object)
+    #[serde(default)]
+    dip: Option<String>,
+    #[serde(default)]
+    depth_mm: Option<f64>,
+    // any node
+    #[serde(default)]
+    expect_liquid: Option<LiquidExpect>,
     // wait
     #[serde(default)]
     wait_s: Option<f64>,
@@ -214,6 +324,14 @@ impl Protocol {
                     .collect::<Vec<_>>()
                     .join(", ")
             )
+        };
+        let is_vessel = |v: &str| {
+            ctx.workstation.reservoirs.iter().any(|r| r.name == v)
+                || ctx
+                    .library
+                    .objects
+                    .iter()
+                    .any(|o| o.name == v && o.vessel.is_some())
         };
         let mut nodes = vec![];
         let mut ids = BTreeSet::new();
@@ -319,20 +437,65 @@ impl Protocol {
                         .into());
                     }
                 }
-                let to = n.to.clone().unwrap_or_else(|| "grasp".into());
-                if !["pre-grasp", "grasp", "lift"].contains(&to.as_str()) {
-                    return Err(err(
-                        "to",
-                        format!("`to` must be pre-grasp, grasp or lift, not `{to}`"),
-                    )
-                    .into());
-                }
-                holds.insert(format!("arm:{a}"));
-                holds.insert(format!("hand:{}", arm.hand));
-                Action::Arm {
-                    arm: a.clone(),
-                    object,
-                    to,
+                if let Some(vessel) = &n.dip {
+                    if n.to.is_some() {
+                        return Err(err(
+                            "to",
+                            "a dip node moves the tip into `dip`; it has no `to`".into(),
+                        )
+                        .into());
+                    }
+                    let obj = ctx.library.objects.iter().find(|o| o.name == object);
+                    if obj.is_none_or(|o| o.pipette.is_none()) {
+                        return Err(err(
+                            "object",
+                            format!("`{object}` has no [pipette] table (its tip and volume scale): it cannot dip"),
+                        )
+                        .into());
+                    }
+                    if !is_vessel(vessel) {
+                        return Err(err(
+                            "dip",
+                            format!(
+                                "`{vessel}` is neither a reservoir of workstation `{}` nor an object with a [vessel] table",
+                                ctx.workstation.name
+                            ),
+                        )
+                        .into());
+                    }
+                    if let Some(d) = n.depth_mm {
+                        if !(d.is_finite() && d > 0.0 && d <= 1000.0) {
+                            return Err(err(
+                                "depth_mm",
+                                "must be between 0 and 1000 mm below the rim".into(),
+                            )
+                            .into());
+                        }
+                    }
+                    holds.insert(format!("arm:{a}"));
+                    holds.insert(format!("hand:{}", arm.hand));
+                    Action::Dip {
+                        arm: a.clone(),
+                        object,
+                        vessel: vessel.clone(),
+                        depth_mm: n.depth_mm,
+                    }
+                } else {
+                    let to = n.to.clone().unwrap_or_else(|| "grasp".into());
+                    if !["pre-grasp", "grasp", "lift"].contains(&to.as_str()) {
+                        return Err(err(
+                            "to",
+                            format!("`to` must be pre-grasp, grasp or lift, not `{to}`"),
+                        )
+                        .into());
+                    }
+                    holds.insert(format!("arm:{a}"));
+                    holds.insert(format!("hand:{}", arm.hand));
+                    Action::Arm {
+                        arm: a.clone(),
+                        object,
+                        to,
+                    }
                 }
             } else if let Some(p) = &n.pair {
                 let pp = ctx
@@ -353,7 +516,14 @@ impl Protocol {
                         emb.arm(a).expect("checked by the workstation").hand
                     ));
                 }
-                Action::Pair { pair: p.clone() }
+                let offset_mm = n.offset_mm.unwrap_or([0.0; 3]);
+                if !offset_mm.iter().all(|v| v.is_finite() && v.abs() <= 500.0) {
+                    return Err(err("offset_mm", "each value must be within ±500 mm".into()).into());
+                }
+                Action::Pair {
+                    pair: p.clone(),
+                    offset_mm,
+                }
             } else {
                 let s = n.wait_s.unwrap_or(0.0);
                 if !(s.is_finite() && s >= 0.0) {
@@ -361,6 +531,35 @@ impl Protocol {
                 }
                 Action::Wait { seconds: s }
             };
+            if n.offset_mm.is_some() && n.pair.is_none() {
+                return Err(err("offset_mm", "`offset_mm` belongs to a pair node".into()).into());
+            }
+            if (n.dip.is_some() || n.depth_mm.is_some()) && n.arm.is_none() {
+                return Err(err("dip", "`dip` and `depth_mm` belong to an arm node".into()).into());
+            }
+            if n.depth_mm.is_some() && n.dip.is_none() {
+                return Err(err("depth_mm", "`depth_mm` needs `dip` (the vessel)".into()).into());
+            }
+            if let Some(x) = &n.expect_liquid {
+                if !is_vessel(&x.vessel) {
+                    return Err(err(
+                        "expect_liquid",
+                        format!(
+                            "`{}` is neither a reservoir nor an object with a [vessel] table",
+                            x.vessel
+                        ),
+                    )
+                    .into());
+                }
+                let ok = |v: f64| v.is_finite() && (0.0..=1e7).contains(&v);
+                if !(ok(x.ul) && ok(x.tolerance_ul) && x.tolerance_ul > 0.0) {
+                    return Err(err(
+                        "expect_liquid",
+                        "`ul` and `tolerance_ul` must be volumes (µL, tolerance > 0)".into(),
+                    )
+                    .into());
+                }
+            }
             if let Some(d) = n.deadline_s {
                 if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
                     return Err(err("deadline_s", "must be between 0 and 86400 s".into()).into());
@@ -377,6 +576,9 @@ impl Protocol {
                 predicted_s: 0.0,
                 arm_targets: vec![],
                 predicted_objects: vec![],
+                tip_check: None,
+                expect_liquid: n.expect_liquid.clone(),
+                predicted_liquid: Liquid::default(),
             });
         }
         // The graph.
@@ -589,29 +791,151 @@ fn predict(
                 n.predicted_s = total;
                 n.arm_targets = vec![(arm, targets)];
             }
-            Action::Pair { pair } => {
+            Action::Pair { pair, offset_mm } => {
                 let p = ctx
                     .workstation
                     .pairs
                     .iter()
                     .find(|x| x.name == pair)
                     .expect("checked");
-                let plan = plan_pair(ctx.workstation, emb, p)
-                    .map_err(|e| invalid(file, format!("node `{}`: {e}", n.id)))?;
-                let mut longest: f64 = 0.0;
-                n.arm_targets.clear();
-                for (arm, wp) in [(&p.first_arm, &plan.first), (&p.second_arm, &plan.second)] {
-                    let a = emb.arm(arm).expect("checked");
-                    let d = JointTrajectory::plan(&a.chain, &arm_q[arm], &wp.joints, a.speed_scale)
-                        .duration_s;
-                    longest = longest.max(d);
-                    bench
-                        .set_arm(arm, &wp.joints)
-                        .map_err(|e| invalid(file, format!("node `{}`: {e}", n.id)))?;
-                    arm_q.insert(arm.clone(), wp.joints.clone());
-                    n.arm_targets.push((arm.clone(), vec![wp.joints.clone()]));
+                let bad = |m: String| invalid(file, format!("node `{}`: pair `{pair}`: {m}", n.id));
+                for (arm, object) in [(&p.first_arm, &p.mouth), (&p.second_arm, &p.tip)] {
+                    let held = bench.held_by(arm).map(|o| o.name.clone());
+                    if held.as_deref() != Some(object.as_str()) {
+                        return Err(bad(format!(
+                            "arm `{arm}` must hold `{object}` here; it holds {}",
+                            held.map_or("nothing".into(), |h| format!("`{h}`"))
+                        )));
+                    }
                 }
+                // The first hand where the workstation puts it; the second where the geometry
+                // puts the tip, 'relative' only seeding its turn about the mouth's axis.
+                let a1 = emb.arm(&p.first_arm).expect("checked");
+                let q1 = a1
+                    .chain
+                    .ik(
+                        &a1.flange_target(&p.first),
+                        &arm_q[&p.first_arm],
+                        &a1.home,
+                        &opts,
+                    )
+                    .map_err(|e| bad(format!("arm `{}` cannot reach its pose: {e}", p.first_arm)))?
+                    .q;
+                bench
+                    .set_arm(&p.first_arm, &q1)
+                    .map_err(|e| bad(e.to_string()))?;
+                let goal = bench
+                    .tip_goal(
+                        &p.tip,
+                        &p.mouth,
+                        p.depth_mm,
+                        offset_mm,
+                        &(p.first * p.relative),
+                    )
+                    .map_err(|e| bad(e.to_string()))?;
+                // The tip comes down the mouth's axis from APPROACH_M above its goal.
+                let (_, up, _) = bench.mouth(&p.mouth).map_err(|e| bad(e.to_string()))?;
+                let above = Isometry3::from_parts(
+                    Translation3::from(goal.translation.vector + up * APPROACH_M),
+                    goal.rotation,
+                );
+                let a2 = emb.arm(&p.second_arm).expect("checked");
+                let mut q2 = arm_q[&p.second_arm].clone();
+                let mut second = vec![];
+                for (what, pose) in [("above", above), ("into", goal)] {
+                    q2 = a2
+                        .chain
+                        .ik(&a2.flange_target(&pose), &q2, &a2.home, &opts)
+                        .map_err(|e| {
+                            bad(format!(
+                                "arm `{}` cannot put `{}`'s tip {what} `{}`'s mouth: {e}",
+                                p.second_arm, p.tip, p.mouth
+                            ))
+                        })?
+                        .q;
+                    second.push(q2.clone());
+                }
+                bench
+                    .set_arm(&p.second_arm, &q2)
+                    .map_err(|e| bad(e.to_string()))?;
+                let check = TipCheck {
+                    pipette: p.tip.clone(),
+                    vessel: p.mouth.clone(),
+                    in_liquid: false,
+                };
+                verify_tip(&bench, &check).map_err(bad)?;
+                // Waypoint by waypoint, both arms at once: the node takes the slower of each.
+                let a1_d =
+                    JointTrajectory::plan(&a1.chain, &arm_q[&p.first_arm], &q1, a1.speed_scale)
+                        .duration_s;
+                let mut from = arm_q[&p.second_arm].clone();
+                let mut d2 = vec![];
+                for q in &second {
+                    d2.push(JointTrajectory::plan(&a2.chain, &from, q, a2.speed_scale).duration_s);
+                    from = q.clone();
+                }
+                let longest = a1_d.max(d2[0]) + d2[1..].iter().sum::<f64>();
+                arm_q.insert(p.first_arm.clone(), q1.clone());
+                arm_q.insert(p.second_arm.clone(), q2.clone());
+                n.arm_targets = vec![
+                    (p.first_arm.clone(), vec![q1]),
+                    (p.second_arm.clone(), second),
+                ];
+                n.tip_check = Some(check);
                 n.predicted_s = longest;
+            }
+            Action::Dip {
+                arm,
+                object,
+                vessel,
+                depth_mm,
+            } => {
+                let bad = |m: String| invalid(file, format!("node `{}`: {m}", n.id));
+                if bench.held_by(&arm).map(|o| o.name.as_str()) != Some(object.as_str()) {
+                    return Err(bad(format!("arm `{arm}` does not hold `{object}` here")));
+                }
+                let (_, _, v) = bench.mouth(&vessel).map_err(|e| bad(e.to_string()))?;
+                let liquid = bench.liquid.vessels.get(&vessel).copied().unwrap_or(0.0);
+                let depth = depth_mm.unwrap_or(v.surface_below_rim_mm(liquid) + 5.0);
+                let a = emb.arm(&arm).expect("checked");
+                let seed = bench.hand_frame(&arm).map_err(|e| bad(e.to_string()))?;
+                let goal = bench
+                    .tip_goal(&object, &vessel, depth, [0.0; 3], &seed)
+                    .map_err(|e| bad(e.to_string()))?;
+                // Above the vessel first, then straight down into it.
+                let above = Isometry3::from_parts(
+                    Translation3::from(
+                        goal.translation.vector + nalgebra::Vector3::z() * APPROACH_M,
+                    ),
+                    goal.rotation,
+                );
+                let mut q = arm_q[&arm].clone();
+                let mut targets = vec![];
+                let mut total = 0.0;
+                for (what, pose) in [("above", above), ("into", goal)] {
+                    let s = a
+                        .chain
+                        .ik(&a.flange_target(&pose), &q, &a.home, &opts)
+                        .map_err(|e| {
+                            bad(format!(
+                                "arm `{arm}` cannot put `{object}`'s tip {what} `{vessel}`: {e}"
+                            ))
+                        })?;
+                    total += JointTrajectory::plan(&a.chain, &q, &s.q, a.speed_scale).duration_s;
+                    q = s.q;
+                    targets.push(q.clone());
+                }
+                bench.set_arm(&arm, &q).map_err(|e| bad(e.to_string()))?;
+                let check = TipCheck {
+                    pipette: object.clone(),
+                    vessel: vessel.clone(),
+                    in_liquid: true,
+                };
+                verify_tip(&bench, &check).map_err(bad)?;
+                arm_q.insert(arm.clone(), q);
+                n.tip_check = Some(check);
+                n.predicted_s = total;
+                n.arm_targets = vec![(arm, targets)];
             }
             Action::Hand { hand, request: req } => {
                 let object = req.object.clone();
@@ -652,11 +976,33 @@ fn predict(
                         )
                     })?;
                 }
+                // What the hand's world did to the object: a cap off, liquid drawn or let out.
+                bench.report(&object, &done.readings);
             }
         }
         n.predicted_objects = bench.moved();
+        if let Some(x) = &n.expect_liquid {
+            if let Some(why) = x.judge(&bench.liquid) {
+                return Err(invalid(
+                    file,
+                    format!("node `{}` fails in simulation: {why}", n.id),
+                ));
+            }
+        }
+        n.predicted_liquid = bench.liquid.clone();
     }
     Ok(())
+}
+
+/// The world's check of a tip after a motion: Err with what it measured.
+pub fn verify_tip(bench: &Bench, check: &TipCheck) -> Result<TipPlace, String> {
+    let t = bench
+        .tip_in(&check.pipette, &check.vessel)
+        .map_err(|e| e.to_string())?;
+    match check.judge(&t) {
+        None => Ok(t),
+        Some(why) => Err(why),
+    }
 }
 
 #[cfg(test)]
@@ -756,6 +1102,87 @@ after = ["a"]
             (up.xyz_m[2] - held[0].xyz_m[2] - 0.05).abs() < 1e-3,
             "{up:?}"
         );
+    }
+
+    fn transfer() -> String {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        std::fs::read_to_string(dir.join("protocols/bimanual-transfer.toml")).unwrap()
+    }
+
+    #[test]
+    fn the_transfer_moves_the_set_volume_from_the_reservoir_into_the_tube() {
+        let p = parse(&transfer()).unwrap();
+        let at = |id: &str| {
+            let n = p.nodes.iter().find(|n| n.id == id).unwrap();
+            (n.predicted_liquid.clone(), n.tip_check.clone())
+        };
+        // 1.5 knob turns from 500 µL at 100 µL a turn (the simulated knob turns 1.475).
+        let (l, _) = at("aspirate");
+        let drawn = l.pipettes["pipette_single"].holds_ul;
+        assert!((drawn - 650.0).abs() <= 10.0, "{drawn}");
+        assert!((l.vessels["reservoir"] - (20_000.0 - drawn)).abs() < 1e-9);
+        let (l, tip) = at("dispense");
+        assert_eq!(l.vessels["centrifuge_tube_50ml"], drawn);
+        assert_eq!(l.pipettes["pipette_single"].holds_ul, 0.0);
+        assert_eq!(l.spilled_ul, 0.0);
+        assert!(tip.is_none());
+        let (_, tip) = at("position");
+        assert!(tip.is_some_and(|t| !t.in_liquid && t.vessel == "centrifuge_tube_50ml"));
+    }
+
+    #[test]
+    fn a_tip_beside_the_mouth_above_it_or_into_a_closed_tube_fails_the_position_check() {
+        let offset = |o: &str| {
+            transfer().replace(
+                "pair = \"pipette-over-tube\"\n",
+                &format!("pair = \"pipette-over-tube\"\noffset_mm = {o}\n"),
+            )
+        };
+        let e = parse(&offset("[20.0, 0.0, 0.0]")).unwrap_err().to_string();
+        assert!(
+            e.contains("node `position`")
+                && e.contains("tip 20.0 mm off `centrifuge_tube_50ml`'s axis, beside its mouth"),
+            "{e}"
+        );
+        let e = parse(&offset("[0.0, 0.0, 25.0]")).unwrap_err().to_string();
+        assert!(e.contains("tip 10.0 mm above the rim"), "{e}");
+        // Deep in: the tip would be below the rim and that is fine until it meets liquid; a
+        // 1 mm offset stays inside the 12.75 mm of room.
+        parse(&offset("[1.0, 0.0, 0.0]")).unwrap();
+        // The tube never opened (no turns, no lift; judged as still capped): nothing goes in.
+        let closed = transfer().replace(
+            "id = \"open_tube\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\n",
+            "id = \"open_tube\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nparams = { revs = 0.0, lift_mm = 0.0 }\nsuccess = [{ part = \"cap\", quantity = \"detached\", max = 0.0, means = \"cap still on\" }]\n",
+        );
+        assert_ne!(closed, transfer());
+        let e = parse(&closed).unwrap_err().to_string();
+        assert!(
+            e.contains("`centrifuge_tube_50ml` is closed (its cap is on): the tip cannot enter it"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn liquid_nodes_with_no_vessel_or_no_pipette_are_refused_with_the_field() {
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"d\"\narm = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\ndip = \"reservoir\"\n").unwrap_err().to_string();
+        assert!(
+            e.contains("p.toml:")
+                && e.contains("field `object`")
+                && e.contains("no [pipette] table"),
+            "{e}"
+        );
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"d\"\narm = \"pipette_hand\"\nobject = \"pipette_single\"\ndip = \"sink\"\n").unwrap_err().to_string();
+        assert!(
+            e.contains("field `dip`") && e.contains("`sink` is neither a reservoir"),
+            "{e}"
+        );
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"w\"\nwait_s = 1.0\nexpect_liquid = { vessel = \"pipette_single\", ul = 1.0, tolerance_ul = 1.0 }\n").unwrap_err().to_string();
+        assert!(e.contains("field `expect_liquid`"), "{e}");
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"w\"\nwait_s = 1.0\noffset_mm = [1.0, 0.0, 0.0]\n").unwrap_err().to_string();
+        assert!(e.contains("belongs to a pair node"), "{e}");
+        // Dipping before the hand holds the pipette.
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"d\"\narm = \"pipette_hand\"\nobject = \"pipette_single\"\ndip = \"reservoir\"\n").unwrap_err().to_string();
+        assert!(e.contains("does not hold `pipette_single`"), "{e}");
     }
 
     #[test]

@@ -84,6 +84,10 @@ pub struct Summary {
     pub makespan_s: f64,
     /// The bench world at the end: the objects out of their holders, with poses.
     pub objects: Vec<ObjectPose>,
+    /// The liquid at the end: each vessel's volume, each pipette's, what was spilled.
+    pub liquid: arm_adapters::bench::Liquid,
+    /// Each tip the run put into a mouth, as the world measured it after the motion.
+    pub tips: Vec<TipReport>,
     pub predicted_makespan_s: f64,
     pub critical_path: Vec<String>,
     pub makespan_over_critical_path: f64,
@@ -297,6 +301,21 @@ struct Exec {
     board: Board,
     /// The bench world: arms from their motions, objects riding with the hands that hold them.
     bench: SharedBench,
+    /// Each tip the run put into a mouth, as the world measured it.
+    tips: Tips,
+}
+
+type Tips = Arc<Mutex<Vec<(String, crate::dag::TipCheck, arm_adapters::bench::TipPlace)>>>;
+
+/// A tip in a mouth after a motion: how far off the axis, how deep, how tilted.
+#[derive(Debug, Clone, Serialize)]
+pub struct TipReport {
+    pub node: String,
+    pub pipette: String,
+    pub vessel: String,
+    pub lateral_mm: f64,
+    pub depth_mm: f64,
+    pub angle_deg: f64,
 }
 
 /// The bench world, shared by the arm motions and the agents' state stream.
@@ -368,7 +387,7 @@ impl Exec {
                 tokio::time::sleep(self.wall(*seconds)).await;
                 Ok(Completion::Verified)
             }
-            Action::Arm { .. } | Action::Pair { .. } => {
+            Action::Arm { .. } | Action::Pair { .. } | Action::Dip { .. } => {
                 // Waypoint by waypoint, every arm of the node at once; a pause takes effect at
                 // the next waypoint.
                 let segments = node
@@ -415,6 +434,24 @@ impl Exec {
                     "objects",
                     &self.bench.lock().unwrap_or_else(|e| e.into_inner()).moved(),
                 );
+                // A tip the motion put into a mouth: the world checks where it really is.
+                if let Some(check) = &node.tip_check {
+                    let b = self.bench.lock().unwrap_or_else(|e| e.into_inner()).clone();
+                    let got = crate::dag::verify_tip(&b, check);
+                    let place = b.tip_in(&check.pipette, &check.vessel).ok();
+                    self.record.log(
+                        "tip",
+                        &serde_json::json!({"node": node.id, "pipette": check.pipette, "vessel": check.vessel, "place": place, "ok": got.is_ok()}),
+                    );
+                    if let Some(t) = place {
+                        self.tips.lock().unwrap_or_else(|e| e.into_inner()).push((
+                            node.id.clone(),
+                            check.clone(),
+                            t,
+                        ));
+                    }
+                    got?;
+                }
                 for a in &arms_of {
                     self.board.arm(self.robot_now(), a, None, 1.0);
                 }
@@ -490,8 +527,27 @@ impl Exec {
                     self.say(format!("        {:<16} {name} = {value:.2} mm", node.id))
                 }
                 Event::Finished {
-                    success, reasons, ..
+                    success,
+                    reasons,
+                    readings,
+                    ..
                 } => {
+                    // What the hand's world did to its object, on the bench (liquid moved).
+                    if let Action::Hand { request, .. } = &node.action {
+                        let mut b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
+                        if let Some(stroke) = b.report(&request.object, &readings) {
+                            self.record.log("stroke", &stroke);
+                        }
+                        self.record.log("liquid", &b.liquid);
+                    }
+                    if success == Some(true) {
+                        if let Some(x) = &node.expect_liquid {
+                            let b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
+                            if let Some(why) = x.judge(&b.liquid) {
+                                return Err(format!("the bench world says no: {why}"));
+                            }
+                        }
+                    }
                     return match success {
                         Some(true) => Ok(Completion::Verified),
                         None if node.verify => Err(
@@ -620,6 +676,7 @@ pub async fn execute(
     ));
     let status_pub = tokio::spawn(board.clone().publish(session.clone()));
     let bench: SharedBench = Arc::new(Mutex::new(opts.bench.clone()));
+    let tips: Tips = Arc::default();
     // The state recorder outlives the run by a little: each hand's state after the end (held,
     // stopped, latched) belongs in the record.
     let mut states_task: Option<tokio::task::JoinHandle<()>> = None;
@@ -857,6 +914,7 @@ pub async fn execute(
         books: books.clone(),
         board: board.clone(),
         bench: bench.clone(),
+        tips: tips.clone(),
     });
     if fail.is_none() {
         board.update(0.0, |s| s.stage = RunStage::Running);
@@ -1136,6 +1194,8 @@ pub async fn execute(
     } else {
         0.0
     };
+    // One snapshot of the bench (a guard held in the literal below would lock it twice).
+    let end_bench = bench.lock().unwrap_or_else(|e| e.into_inner()).clone();
     let summary = Summary {
         run: opts.run_id.clone(),
         protocol: proto.name.clone(),
@@ -1144,7 +1204,21 @@ pub async fn execute(
         outcome,
         nodes: results,
         makespan_s: makespan,
-        objects: bench.lock().unwrap_or_else(|e| e.into_inner()).moved(),
+        objects: end_bench.moved(),
+        liquid: end_bench.liquid.clone(),
+        tips: tips
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .map(|(node, c, t)| TipReport {
+                node: node.clone(),
+                pipette: c.pipette.clone(),
+                vessel: c.vessel.clone(),
+                lateral_mm: t.lateral_mm,
+                depth_mm: t.depth_mm,
+                angle_deg: t.angle_deg,
+            })
+            .collect(),
         predicted_makespan_s: proto.predicted_makespan_s,
         critical_path: proto.critical_path.clone(),
         makespan_over_critical_path: makespan / proto.predicted_makespan_s.max(1e-9),
@@ -1282,7 +1356,13 @@ pub fn describe(a: &Action) -> String {
             if r.reverse { " (reverse)" } else { "" }
         ),
         Action::Arm { arm, object, to } => format!("arm {arm}: {to} of {object}"),
-        Action::Pair { pair } => format!("both arms: {pair}"),
+        Action::Pair { pair, .. } => format!("both arms: {pair}"),
+        Action::Dip {
+            arm,
+            object,
+            vessel,
+            ..
+        } => format!("arm {arm}: {object}'s tip into {vessel}"),
         Action::Wait { seconds } => format!("wait {seconds} s"),
         Action::Release { hand } => format!("hand {hand}: release (put the object back)"),
     }

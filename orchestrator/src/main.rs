@@ -509,6 +509,30 @@ fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
             o.object
         );
     }
+    for t in &s.tips {
+        println!(
+            "tip of {} in {} after `{}`: {:.2} mm off its axis, {:.1} mm below the rim, {:.2} deg",
+            t.pipette, t.vessel, t.node, t.lateral_mm, t.depth_mm, t.angle_deg
+        );
+    }
+    if !s.liquid.vessels.is_empty() {
+        let v: Vec<String> =
+            s.liquid
+                .vessels
+                .iter()
+                .map(|(k, v)| format!("{k} {v:.1} µL"))
+                .chain(
+                    s.liquid.pipettes.iter().map(|(k, p)| {
+                        format!("{k} holds {:.1} µL (set {:.1})", p.holds_ul, p.set_ul)
+                    }),
+                )
+                .collect();
+        println!(
+            "liquid: {}; spilled {:.1} µL",
+            v.join(", "),
+            s.liquid.spilled_ul
+        );
+    }
     println!("record: {}", dir.display());
     match &s.outcome {
         orchestrator::scheduler::Outcome::Succeeded => println!("run `{}` succeeded", s.run),

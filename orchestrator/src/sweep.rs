@@ -171,23 +171,19 @@ mod tests {
     }
 
     #[test]
-    fn the_shipped_transfer_is_clear_and_a_pair_pose_that_drives_the_pipette_into_the_tube_is_refused(
+    fn the_shipped_transfer_is_clear_and_a_pair_pose_that_drives_the_tube_into_the_bench_is_refused(
     ) {
         with_ctx(|ctx| {
             let file = config().join("protocols/bimanual-transfer.toml");
             let text = std::fs::read_to_string(&file).unwrap();
             Protocol::parse(&text, &file, ctx).unwrap();
-            // The tube hand 100 mm higher and the pipette hand where it was: 100 mm above the tube
-            // hand instead of 200 mm, the pipette runs into the open tube.
+            // The tube hand 50 mm lower: the tube it holds (its seat 60 mm below the hand) goes
+            // 10 mm into the bench top.
             let wtext = std::fs::read_to_string(config().join("workstations/humanoid-bench.toml"))
                 .unwrap()
                 .replace(
                     "first = { xyz_m = [0.20, 0.14, 0.10]",
-                    "first = { xyz_m = [0.20, 0.14, 0.20]",
-                )
-                .replace(
-                    "relative = { xyz_m = [0.07, -0.07, 0.20]",
-                    "relative = { xyz_m = [0.07, -0.07, 0.10]",
+                    "first = { xyz_m = [0.20, 0.14, 0.05]",
                 );
             let ws = Workstation::parse(
                 &wtext,
@@ -205,7 +201,10 @@ mod tests {
                 .to_string();
             eprintln!("{e}");
             assert!(e.contains("would collide at t = "), "{e}");
-            assert!(e.contains("arm `left`") && e.contains("arm `right`"), "{e}");
+            assert!(
+                e.contains("`centrifuge_tube_50ml` in arm `left`'s hand") && e.contains("bench"),
+                "{e}"
+            );
             assert!(e.contains("`position`"), "{e}");
         });
     }

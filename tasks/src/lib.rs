@@ -11,6 +11,7 @@ pub mod deploy;
 pub mod figure;
 pub mod fingerprint;
 pub mod hand;
+pub mod liquid;
 pub mod object;
 pub mod primitive;
 pub mod procedure;

@@ -18,6 +18,7 @@ use toml::Spanned;
 use crate::config::{read, ConfigError, Source};
 use crate::figure::{resolve_all, Figure};
 use crate::hand::HandSpec;
+use crate::liquid::{Pipette, Vessel};
 use crate::procedure::Procedure;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -416,6 +417,10 @@ pub struct ObjectSpec {
     pub sources: Vec<String>,
     /// The figures that decide success, each with its source or estimate and range.
     pub figures: Vec<Figure>,
+    /// A container's mouth, bore and volume, if it holds liquid.
+    pub vessel: Option<Vessel>,
+    /// A pipette's tip and volume scale, if it is one.
+    pub pipette: Option<Pipette>,
     #[serde(skip)]
     pub file: PathBuf,
 }
@@ -440,6 +445,10 @@ struct RawObject {
     #[serde(default)]
     figures: Vec<Spanned<Figure>>,
     approach: Approach,
+    #[serde(default)]
+    vessel: Option<Spanned<Vessel>>,
+    #[serde(default)]
+    pipette: Option<Spanned<Pipette>>,
 }
 
 fn forward() -> Spanned<Operation> {
@@ -602,6 +611,16 @@ impl ObjectSpec {
                 "an object needs at least one success criterion",
             ));
         }
+        if let Some(v) = &raw.vessel {
+            v.get_ref()
+                .validate(&parts)
+                .map_err(|e| src.error(v.span(), e.field, e.msg))?;
+        }
+        if let Some(p) = &raw.pipette {
+            p.get_ref()
+                .validate(&parts)
+                .map_err(|e| src.error(p.span(), e.field, e.msg))?;
+        }
         Ok(ObjectSpec {
             name: raw.name,
             label: raw.label,
@@ -617,6 +636,8 @@ impl ObjectSpec {
             approach: raw.approach,
             sources: raw.sources,
             figures,
+            vessel: raw.vessel.map(|v| v.into_inner()),
+            pipette: raw.pipette.map(|p| p.into_inner()),
             file: file.to_path_buf(),
         })
     }
@@ -820,5 +841,34 @@ mod tests {
             .replace("quantity = \"detached\"", "quantity = \"travel_mm\"");
         let e = parse_obj(&t).unwrap_err();
         assert_eq!(e.field(), Some("success.quantity"), "{e}");
+    }
+
+    #[test]
+    fn a_vessel_without_a_volume_or_a_pipette_without_a_scale_is_refused_with_line_and_field() {
+        let tube = shipped("centrifuge_tube_50ml");
+        let o = parse_obj(&tube).unwrap();
+        assert_eq!(o.vessel.as_ref().map(|v| v.volume_ul), Some(48_000.0));
+        let t = tube.replace("volume_ul = 48000.0\n", "");
+        let e = parse_obj(&t).unwrap_err();
+        assert!(e.to_string().contains("volume_ul"), "{e}");
+        assert_eq!(e.line(), Some(line_of(&t, "[vessel]")), "{e}");
+        let t = tube.replace("inner_diameter_mm = 26.5", "inner_diameter_mm = 31.0");
+        let e = parse_obj(&t).unwrap_err();
+        assert_eq!(e.field(), Some("vessel.inner_diameter_mm"), "{e}");
+        let t = tube.replace("liquid_ul = 0.0", "liquid_ul = 60000.0");
+        assert_eq!(parse_obj(&t).unwrap_err().field(), Some("vessel.liquid_ul"));
+        let t = tube.replace("closed_by = \"cap\"", "closed_by = \"lid\"");
+        assert_eq!(parse_obj(&t).unwrap_err().field(), Some("vessel.closed_by"));
+        let pip = shipped("pipette_single");
+        assert!(parse_obj(&pip).unwrap().pipette.is_some());
+        let t = pip.replace("ul_per_turn = 100.0\n", "");
+        let e = parse_obj(&t).unwrap_err();
+        assert!(e.to_string().contains("ul_per_turn"), "{e}");
+        let t = pip.replace("estimate = \"a 100-1000", "source = \"x\"\nestimate = \"a 100-1000");
+        assert_eq!(parse_obj(&t).unwrap_err().field(), Some("pipette.source"));
+        let t = pip.replace("knob = \"knob\"", "knob = \"body\"");
+        assert_eq!(parse_obj(&t).unwrap_err().field(), Some("pipette.knob"));
+        let t = pip.replace("set_ul = 500.0", "set_ul = 5000.0");
+        assert_eq!(parse_obj(&t).unwrap_err().field(), Some("pipette.set_ul"));
     }
 }

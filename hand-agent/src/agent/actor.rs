@@ -572,6 +572,7 @@ impl Control {
             success: self.bank.is_some().then_some(true),
             reasons: vec![],
             hand_s: 0.0,
+            readings: vec![],
         };
         match &job.command {
             Command::RunProcedure(req) => {
@@ -606,6 +607,7 @@ impl Control {
                     success: done.success,
                     reasons: done.reasons,
                     hand_s: done.hand_s,
+                    readings: done.readings,
                 })
             }
             Command::Home => {

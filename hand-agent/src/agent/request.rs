@@ -77,6 +77,8 @@ pub struct Done {
     pub success: Option<bool>,
     pub reasons: Vec<String>,
     pub hand_s: f64,
+    /// The world's part states at the end (simulated backends only).
+    pub readings: Vec<tasks::protocol::Reading>,
 }
 
 /// Checks a request against the library and the hand: the object, the procedure, parameter
@@ -187,22 +189,27 @@ pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
     // Let the grasp settle, then ask the world.
     hand.hold(Duration::from_millis(300))?;
     let hand_s = (hand.clock().now() - t0).as_secs_f64();
-    let (success, reasons) = match bank {
+    let (success, reasons, readings) = match bank {
         Some(bank) => {
             let b = bank.lock().unwrap_or_else(|e| e.into_inner());
             match b.world(cfg.spec.first_id) {
                 Some(w) => {
                     let why = w.judge_with(req.success.as_deref().unwrap_or(&obj.success));
-                    (Some(why.is_empty()), why)
+                    (Some(why.is_empty()), why, w.readings())
                 }
-                None => (Some(false), vec!["no object in the simulated world".into()]),
+                None => (
+                    Some(false),
+                    vec!["no object in the simulated world".into()],
+                    vec![],
+                ),
             }
         }
-        None => (None, vec![]),
+        None => (None, vec![], vec![]),
     };
     Ok(Done {
         success,
         reasons,
         hand_s,
+        readings,
     })
 }

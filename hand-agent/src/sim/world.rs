@@ -816,6 +816,36 @@ impl ObjectWorld {
         self.diagnosis.observe(self.t_s, dt, joints);
     }
 
+    /// Every part's state at the end of a command, for the bench world: whether it came off,
+    /// its turns (since the command began, for a rotary part) and its displacements.
+    pub fn readings(&self) -> Vec<tasks::protocol::Reading> {
+        let mut out = vec![];
+        for p in &self.spec.parts {
+            let qs: &[Quantity] = match p.mechanism {
+                None => continue,
+                Some(Mechanism::Thread { .. }) => &[Quantity::Detached, Quantity::Turns],
+                Some(Mechanism::Rotary { .. }) => &[Quantity::Turns],
+                Some(Mechanism::Linear { .. }) => &[
+                    Quantity::Detached,
+                    Quantity::DisplacementMm,
+                    Quantity::MinDisplacementMm,
+                    Quantity::MaxDisplacementMm,
+                ],
+                Some(Mechanism::Squeeze { .. }) => &[Quantity::TravelMm, Quantity::MaxTravelMm],
+            };
+            for &q in qs {
+                if let Some(value) = self.quantity(&p.name, q) {
+                    out.push(tasks::protocol::Reading {
+                        part: p.name.clone(),
+                        quantity: q,
+                        value,
+                    });
+                }
+            }
+        }
+        out
+    }
+
     /// A world quantity of a part, by the name success criteria use.
     pub fn quantity(&self, part: &str, q: Quantity) -> Option<f64> {
         let i = self.spec.parts.iter().position(|p| p.name == part)?;

@@ -388,6 +388,15 @@ pub struct AgentEvent {
     pub clock_s: Option<f64>,
 }
 
+/// One quantity of one part, read from the simulated world (the names success criteria use).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Reading {
+    pub part: String,
+    pub quantity: crate::object::Quantity,
+    pub value: f64,
+}
+
 /// The answer to a query on [`hand_events`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct EventLog {
@@ -427,6 +436,10 @@ pub enum Event {
         success: Option<bool>,
         reasons: Vec<String>,
         hand_s: f64,
+        /// The simulated world's state of each part at the end (none on hardware): what the
+        /// orchestrator's bench world learns (a cap off, a knob's turns, a plunger's stroke).
+        #[serde(default)]
+        readings: Vec<Reading>,
     },
     Failed {
         reason: String,
