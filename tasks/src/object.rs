@@ -864,7 +864,10 @@ mod tests {
         let t = pip.replace("ul_per_turn = 100.0\n", "");
         let e = parse_obj(&t).unwrap_err();
         assert!(e.to_string().contains("ul_per_turn"), "{e}");
-        let t = pip.replace("estimate = \"a 100-1000", "source = \"x\"\nestimate = \"a 100-1000");
+        let t = pip.replace(
+            "estimate = \"a 100-1000",
+            "source = \"x\"\nestimate = \"a 100-1000",
+        );
         assert_eq!(parse_obj(&t).unwrap_err().field(), Some("pipette.source"));
         let t = pip.replace("knob = \"knob\"", "knob = \"body\"");
         assert_eq!(parse_obj(&t).unwrap_err().field(), Some("pipette.knob"));

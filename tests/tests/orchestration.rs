@@ -96,6 +96,53 @@ fn the_demo_runs_the_bimanual_transfer_and_succeeds() {
 }
 
 #[test]
+fn the_transfer_moves_liquid_into_the_tube_on_the_humanoid_and_on_two_pandas() {
+    // Separate processes (two agents, the orchestrator) on each embodiment; the volumes and the
+    // tip's place are read from the bench world of the run, whose liquid moves only with the
+    // hands' world readings (knob turns, plunger strokes, the cap off) and the arms' poses.
+    for emb in ["humanoid", "dual-panda"] {
+        let runs = temp_path(&format!("runs-liquid-{emb}"));
+        let _ = std::fs::remove_dir_all(&runs);
+        let file = format!("config/embodiments/{emb}.toml");
+        let s = demo(&["--embodiment", &file], &runs);
+        assert!(s.contains("succeeded"), "{s}");
+        let dir = std::fs::read_dir(&runs)
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path();
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        let tube = summary["liquid"]["vessels"]["centrifuge_tube_50ml"]
+            .as_f64()
+            .unwrap();
+        let reservoir = summary["liquid"]["vessels"]["reservoir"].as_f64().unwrap();
+        assert!((tube - 650.0).abs() <= 10.0, "{emb}: tube holds {tube} uL");
+        assert!(
+            (reservoir + tube - 20_000.0).abs() < 1e-6,
+            "{emb}: {reservoir}"
+        );
+        assert_eq!(summary["liquid"]["spilled_ul"].as_f64(), Some(0.0));
+        let tips = summary["tips"].as_array().unwrap();
+        let pos = tips.iter().find(|t| t["node"] == "position").unwrap();
+        assert!(pos["lateral_mm"].as_f64().unwrap() < 1.0, "{emb}: {pos}");
+        assert!(
+            (pos["depth_mm"].as_f64().unwrap() - 15.0).abs() < 1.0,
+            "{emb}: {pos}"
+        );
+        assert!(s.contains("tip of pipette_single in centrifuge_tube_50ml after `position`"));
+        // The record has the objects' poses and each stroke.
+        let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+        assert!(events.contains("\"what\":\"objects\""), "{emb}");
+        assert!(events.contains("\"what\":\"stroke\""), "{emb}");
+        assert!(events.contains("\"what\":\"object_taken\""), "{emb}");
+        println!("{emb}: tube {tube:.1} uL, tip {pos}");
+        std::fs::remove_dir_all(&runs).unwrap();
+    }
+}
+
+#[test]
 fn killing_an_agent_mid_run_fails_the_run_and_the_other_hand_keeps_its_grasp() {
     let (pl, pr) = (free_port(), free_port());
     let mut left = agent("left", pl, 10.0);
