@@ -12,7 +12,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use arm_adapters::bench::{Bench, Liquid, ObjectPose, TipPlace};
+use arm_adapters::bench::{Bench, Liquid, ObjectPose, Place, TipPlace};
 use arm_adapters::kinematics::{IkOptions, JointTrajectory};
 use arm_adapters::workstation::{grasp_frames, Workstation};
 use arm_adapters::Embodiment;
@@ -40,7 +40,7 @@ pub enum Action {
     Arm {
         arm: String,
         object: String,
-        /// "pre-grasp", "grasp" (via pre-grasp) or "lift".
+        /// "pre-grasp", "grasp" (via pre-grasp), "lift" or "place" (the grasp pose straight).
         to: String,
     },
     Pair {
@@ -91,7 +91,12 @@ pub struct Node {
     pub expect_liquid: Option<LiquidExpect>,
     /// The predicted liquid after this node.
     pub predicted_liquid: Liquid,
+    /// A hand node that works its object while the holder supports it (not lifted first).
+    pub in_holder: bool,
 }
+
+/// The procedure that only grasps: the one hand node allowed on an object still in its holder.
+pub const GRASP: &str = "grasp";
 
 /// A tip goes into a mouth straight down its axis from this far above its goal (m).
 pub const APPROACH_M: f64 = 0.10;
@@ -256,6 +261,9 @@ struct RawNode {
     // any node
     #[serde(default)]
     expect_liquid: Option<LiquidExpect>,
+    // hand: the holder must support the object while the hand works it
+    #[serde(default)]
+    in_holder: bool,
     // wait
     #[serde(default)]
     wait_s: Option<f64>,
@@ -482,10 +490,10 @@ impl Protocol {
                     }
                 } else {
                     let to = n.to.clone().unwrap_or_else(|| "grasp".into());
-                    if !["pre-grasp", "grasp", "lift"].contains(&to.as_str()) {
+                    if !["pre-grasp", "grasp", "lift", "place"].contains(&to.as_str()) {
                         return Err(err(
                             "to",
-                            format!("`to` must be pre-grasp, grasp or lift, not `{to}`"),
+                            format!("`to` must be pre-grasp, grasp, lift or place (straight to the grasp pose, carrying the object: back into its holder), not `{to}`"),
                         )
                         .into());
                     }
@@ -579,6 +587,7 @@ impl Protocol {
                 tip_check: None,
                 expect_liquid: n.expect_liquid.clone(),
                 predicted_liquid: Liquid::default(),
+                in_holder: n.in_holder,
             });
         }
         // The graph.
@@ -771,6 +780,7 @@ fn predict(
                 };
                 let seq: Vec<&str> = match to.as_str() {
                     "grasp" => vec!["pre-grasp", "grasp"],
+                    "place" => vec!["grasp"],
                     other => vec![other],
                 };
                 let mut q = arm_q[&arm].clone();
@@ -940,6 +950,20 @@ fn predict(
             Action::Hand { hand, request: req } => {
                 let object = req.object.clone();
                 let cfg = &ctx.hands[&hand];
+                // The paper's order: grasp, lift, then work the object in the hand. Only a
+                // grasp, or a node that says the holder must support the object, works it there.
+                let in_its_holder = bench
+                    .object(&object)
+                    .is_some_and(|o| o.place == Place::Holder);
+                if in_its_holder && req.procedure.as_deref() != Some(GRASP) && !n.in_holder {
+                    return Err(invalid(
+                        file,
+                        format!(
+                            "node `{}` works `{object}` while it stands in its holder: grasp it (`procedure = \"{GRASP}\"`) and lift it (an arm node `to = \"lift\"`) first, or say `in_holder = true` if the holder must support it",
+                            n.id
+                        ),
+                    ));
+                }
                 if !sims.contains_key(&hand) {
                     let mut h = SimulatedHand::new(cfg)
                         .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
@@ -1081,16 +1105,17 @@ after = ["a"]
 
     #[test]
     fn a_hand_cannot_hold_what_its_arm_never_brought_it_to_and_held_objects_ride() {
-        // Opening the tube with the arm still at home: the hand's world would hold a tube that
-        // stands in its holder half a metre away.
-        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"open\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\n").unwrap_err();
+        // Opening the tube with the arm still at home (the holder to support it): the hand's
+        // world would hold a tube that stands in its holder a third of a metre away.
+        let e = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"open\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nin_holder = true\n").unwrap_err();
         let e = e.to_string();
         assert!(
             e.contains("node `open`") && e.contains("mm from the grasp its object file names"),
             "{e}"
         );
-        // Approached first, it is taken, and the lift carries it 50 mm up.
-        let p = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"to\"\narm = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nto = \"grasp\"\n[[nodes]]\nid = \"open\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nafter = [\"to\"]\n[[nodes]]\nid = \"up\"\narm = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nto = \"lift\"\nafter = [\"open\"]\n").unwrap();
+        // Approached, grasped, lifted: it is taken, and the lift carries it 50 mm up; then the
+        // hand works it in the air.
+        let p = parse("name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"to\"\narm = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nto = \"grasp\"\n[[nodes]]\nid = \"take\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nprocedure = \"grasp\"\nsuccess = []\nafter = [\"to\"]\n[[nodes]]\nid = \"up\"\narm = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nto = \"lift\"\nafter = [\"take\"]\n[[nodes]]\nid = \"open\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nafter = [\"up\"]\n").unwrap();
         assert!(p.nodes[0].predicted_objects.is_empty());
         let held = &p.nodes[1].predicted_objects;
         assert_eq!(held.len(), 1);
@@ -1102,6 +1127,20 @@ after = ["a"]
             (up.xyz_m[2] - held[0].xyz_m[2] - 0.05).abs() < 1e-3,
             "{up:?}"
         );
+    }
+
+    #[test]
+    fn a_hand_works_an_object_in_its_holder_only_if_the_node_says_the_holder_supports_it() {
+        let open_in_holder = "name = \"t\"\ndescription = \"\"\n[[nodes]]\nid = \"to\"\narm = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\n[[nodes]]\nid = \"open\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nafter = [\"to\"]\n";
+        let e = parse(open_in_holder).unwrap_err().to_string();
+        assert!(
+            e.contains("node `open` works `centrifuge_tube_50ml` while it stands in its holder")
+                && e.contains("procedure = \"grasp\"")
+                && e.contains("in_holder = true"),
+            "{e}"
+        );
+        parse(&open_in_holder.replace("after = [\"to\"]", "after = [\"to\"]\nin_holder = true"))
+            .unwrap();
     }
 
     fn transfer() -> String {

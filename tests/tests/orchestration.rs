@@ -461,10 +461,10 @@ fn a_hand_never_lets_go_of_one_object_to_take_another() {
         std::fs::read_to_string(repo().join("config/protocols/continuous-sequence.toml")).unwrap();
     let t = base
         .replace(
-            "[[nodes]]\nid = \"put_back_spray\"\nrelease = \"spray_hand\"\nafter = [\"spray\"]\n\n",
+            "[[nodes]]\nid = \"put_back_spray\"\nrelease = \"spray_hand\"\nafter = [\"place_spray\"]\n\n",
             "",
         )
-        .replace("after = [\"put_back_spray\"]", "after = [\"spray\"]");
+        .replace("after = [\"put_back_spray\"]", "after = [\"place_spray\"]");
     assert_ne!(t, base);
     let f = temp_path("no-release.toml");
     std::fs::write(&f, &t).unwrap();
