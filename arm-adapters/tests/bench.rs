@@ -198,3 +198,50 @@ fn a_closed_tube_takes_nothing_an_open_one_takes_the_pipette_and_the_tip_draws_o
     assert_eq!((s.dispensed_ul, s.drawn_ul), (500.0, 0.0));
     assert_eq!(b.liquid.vessels[tube], 600.0);
 }
+
+#[test]
+fn a_pair_or_reservoir_without_the_liquid_geometry_is_refused_with_line_and_field() {
+    let (emb, _, lib) = world();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/workstations");
+    let text = std::fs::read_to_string(dir.join("humanoid-bench.toml")).unwrap();
+    let parse = |t: &str| Workstation::parse(t, Path::new("w.toml"), &emb, &lib.objects);
+    parse(&text).unwrap();
+    let cases = [
+        (
+            text.replace(
+                "mouth = \"centrifuge_tube_50ml\"",
+                "mouth = \"glass_bottle_250ml\"",
+            ),
+            "field `mouth`",
+            "`glass_bottle_250ml` has no [vessel] table",
+        ),
+        (
+            text.replace("tip = \"pipette_single\"", "tip = \"marker_pen\""),
+            "field `tip`",
+            "`marker_pen` has no [pipette] table",
+        ),
+        (
+            text.replace("depth_mm = 15.0", "depth_mm = 200.0"),
+            "field `depth_mm`",
+            "is not inside `centrifuge_tube_50ml`",
+        ),
+        (
+            text.replace("liquid_ul = 20000.0", "liquid_ul = 90000.0"),
+            "field `liquid_ul`",
+            "reservoir `reservoir`",
+        ),
+        (
+            text.replace("inner_diameter_mm = 40.0", "inner_diameter_mm = -4.0"),
+            "field `inner_diameter_mm`",
+            "must be a positive number",
+        ),
+    ];
+    for (t, field, msg) in cases {
+        assert_ne!(t, text);
+        let e = parse(&t).unwrap_err().to_string();
+        assert!(
+            e.contains("w.toml:") && e.contains(field) && e.contains(msg),
+            "{e}"
+        );
+    }
+}

@@ -307,6 +307,9 @@ struct Exec {
 
 type Tips = Arc<Mutex<Vec<(String, crate::dag::TipCheck, arm_adapters::bench::TipPlace)>>>;
 
+/// The run's bench world follows moving arms at this period of robot time (s).
+pub const BENCH_TICK_S: f64 = 0.1;
+
 /// A tip in a mouth after a motion: how far off the axis, how deep, how tilted.
 #[derive(Debug, Clone, Serialize)]
 pub struct TipReport {
@@ -420,9 +423,25 @@ impl Exec {
                             longest = longest.max(d);
                         }
                     }
-                    tokio::time::sleep(self.wall(longest)).await;
+                    // The bench follows the arms at BENCH_TICK_S of robot time on the way (what
+                    // the hands hold rides along), and is at the waypoint at the end.
+                    let t_end = self.robot_now() + longest;
+                    loop {
+                        let now = self.robot_now();
+                        if now >= t_end {
+                            break;
+                        }
+                        tokio::time::sleep(self.wall(BENCH_TICK_S.min(t_end - now))).await;
+                        let t = self.robot_now().min(t_end);
+                        let mut arms = self.arms.lock().await;
+                        let mut b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
+                        for (arm, _) in &node.arm_targets {
+                            if let Some(a) = arms.get_mut(arm) {
+                                b.set_arm(arm, &a.state(t).q).map_err(|e| e.to_string())?;
+                            }
+                        }
+                    }
                     total += longest;
-                    // The arms are at this waypoint: so is what their hands hold.
                     let mut b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
                     for (arm, targets) in &node.arm_targets {
                         if let Some(q) = targets.get(k) {

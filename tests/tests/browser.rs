@@ -84,13 +84,18 @@ fn is(script_value: &str, want: &str) -> String {
     format!("const v = (function(){{ {script_value} }})(); return v === '{want}';")
 }
 
-const NODES: [&str; 9] = [
+const NODES: [&str; 14] = [
     "approach_tube",
-    "open_tube",
+    "grasp_tube",
     "lift_tube",
+    "open_tube",
     "approach_pipette",
-    "prepare_pipette",
+    "grasp_pipette",
     "lift_pipette",
+    "prepare_pipette",
+    "dip",
+    "aspirate",
+    "withdraw",
     "position",
     "dispense",
     "close_tube",
@@ -105,7 +110,10 @@ fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_r
     let url = b.eval("return location.href").as_str().unwrap().to_string();
     b.wait_until(
         "the DAG drawn",
-        "return document.querySelectorAll('#dag-graph g.node').length === 9",
+        &format!(
+            "return document.querySelectorAll('#dag-graph g.node').length === {}",
+            NODES.len()
+        ),
         LONG,
     );
     // Without --control the buttons are disabled, and the page says why.

@@ -425,8 +425,12 @@ fn a_node_past_its_deadline_aborts_the_run_and_the_record_says_why() {
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["outcome"], "aborted", "{summary}");
-    let node = &summary["nodes"][1];
-    assert_eq!(node["id"], "open_tube");
+    let node = summary["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["id"] == "open_tube")
+        .unwrap();
     assert_eq!(node["status"], "failed", "{summary}");
     assert!(
         node["reason"].as_str().unwrap().contains("deadline"),
