@@ -106,6 +106,8 @@ pub struct Liquid {
     pub vessels: BTreeMap<String, f64>,
     /// Vessels whose cap is on.
     pub closed: Vec<String>,
+    /// Vessels whose cap is off but still over the mouth (the hand holds it on the axis).
+    pub covered: Vec<String>,
     /// Each pipette: the volume set by its knob, and what it holds (µL).
     pub pipettes: BTreeMap<String, PipetteState>,
     /// Liquid let out anywhere but into a vessel (µL).
@@ -135,9 +137,14 @@ pub struct TipPlace {
     pub in_liquid: bool,
     /// The bore's radius less the tip's (mm): how far off the axis the tip may be.
     pub room_mm: f64,
-    /// The mouth is open (its cap off, or it has none).
+    /// The mouth is open (its cap off, or it has none) ...
     pub open: bool,
+    /// ... and nothing hangs over it (a cap that came off, still on the axis).
+    pub covered: bool,
 }
+
+/// A detached cap clears a mouth once carried this far beyond its own radius (mm).
+pub const CAP_CLEAR_MM: f64 = 2.0;
 
 /// What a pipette's stroke did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -397,7 +404,12 @@ impl Bench {
         let room = (v.inner_diameter_mm - p.tip_diameter_mm) / 2.0;
         let depth_mm = depth * 1000.0;
         let open = !self.liquid.closed.iter().any(|c| c == vessel);
-        let inside = open && lateral * 1000.0 <= room && depth_mm > 0.0 && depth_mm <= v.depth_mm;
+        let covered = self.liquid.covered.iter().any(|c| c == vessel);
+        let inside = open
+            && !covered
+            && lateral * 1000.0 <= room
+            && depth_mm > 0.0
+            && depth_mm <= v.depth_mm;
         Ok(TipPlace {
             lateral_mm: lateral * 1000.0,
             depth_mm,
@@ -407,6 +419,7 @@ impl Bench {
             in_liquid: inside && depth_mm > surface,
             room_mm: room,
             open,
+            covered,
         })
     }
 
@@ -467,8 +480,17 @@ impl Bench {
             if let Some(cap) = &v.closed_by {
                 if let Some(off) = read(cap, Quantity::Detached) {
                     self.liquid.closed.retain(|n| n != object);
+                    self.liquid.covered.retain(|n| n != object);
+                    let r = spec
+                        .parts
+                        .iter()
+                        .find(|p| &p.name == cap)
+                        .map_or(0.0, |p| p.diameter_mm / 2.0);
+                    let aside = read(cap, Quantity::AsideMm).unwrap_or(0.0).abs();
                     if off < 0.5 {
                         self.liquid.closed.push(object.into());
+                    } else if aside < r + CAP_CLEAR_MM {
+                        self.liquid.covered.push(object.into());
                     }
                 }
             }

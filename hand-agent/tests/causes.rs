@@ -352,3 +352,62 @@ fn pads_mostly_on_the_cap_that_reach_a_wider_body_say_they_closed_on_it() {
     assert!(r.success, "{:?}", r.reasons);
     assert!(r.world.unwrap().diagnosis.interference.is_empty());
 }
+
+#[test]
+fn a_cap_that_came_off_is_carried_aside_by_the_aux_fingertips_and_back_to_close() {
+    use hand_agent::sim::SimulatedHand;
+    use tasks::object::Quantity;
+    use tasks::protocol::ProcedureRequest;
+    let (cfg, lib) = setup();
+    let mut h = SimulatedHand::new(&cfg).unwrap();
+    h.home().unwrap();
+    let tube = "centrifuge_tube_50ml";
+    let aside = |v: &hand_agent::sim::hand::Verdict| {
+        v.readings
+            .iter()
+            .find(|r| r.part == "cap" && r.quantity == Quantity::AsideMm)
+            .map(|r| r.value)
+            .unwrap()
+    };
+    let open = h
+        .run(
+            &lib,
+            &ProcedureRequest {
+                object: tube.into(),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+    assert_eq!(open.success, Some(true), "{:?}", open.reasons);
+    assert!(aside(&open).abs() < 1.0, "the cap comes off on the axis");
+    let req = ProcedureRequest {
+        object: tube.into(),
+        procedure: Some("cap_aside".into()),
+        params: [("aside_mm".to_string(), 25.0)].into(),
+        success: Some(vec![]),
+        ..Default::default()
+    };
+    let moved = h.run(&lib, &req).unwrap();
+    assert_eq!(moved.success, Some(true), "{:?}", moved.reasons);
+    assert!((aside(&moved) - 25.0).abs() < 2.0, "{}", aside(&moved));
+    // Closing starts with the fingertips back at their place: the cap is over the mouth again
+    // and catches the thread.
+    let close = h
+        .run(
+            &lib,
+            &ProcedureRequest {
+                object: tube.into(),
+                reverse: true,
+                params: [("lift_mm".to_string(), 0.0)].into(),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+    assert!(aside(&close).abs() < 1e-9, "{}", aside(&close));
+    let detached = close
+        .readings
+        .iter()
+        .find(|r| r.part == "cap" && r.quantity == Quantity::Detached)
+        .unwrap();
+    assert_eq!(detached.value, 0.0, "{:?}", close.reasons);
+}

@@ -122,6 +122,11 @@ impl TipCheck {
                 "`{}` is closed (its cap is on): the tip cannot enter it",
                 self.vessel
             ));
+        } else if t.covered {
+            why.push(format!(
+                "the cap that came off `{}` is still over its mouth (carry it aside first: procedure `cap_aside`)",
+                self.vessel
+            ));
         }
         if t.angle_deg > TIP_ANGLE_TOL_DEG {
             why.push(format!(
@@ -1193,10 +1198,34 @@ after = ["a"]
             "id = \"open_tube\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\n",
             "id = \"open_tube\"\nhand = \"tube_hand\"\nobject = \"centrifuge_tube_50ml\"\nparams = { revs = 0.0, lift_mm = 0.0 }\nsuccess = [{ part = \"cap\", quantity = \"detached\", max = 0.0, means = \"cap still on\" }]\n",
         );
+        // (Its fingertips still slide aside: nothing comes with them.)
+        let closed = closed.replace(
+            "success = [{ part = \"cap\", quantity = \"aside_mm\", min = 20.0, means = \"cap clear of the mouth\" }]",
+            "success = []",
+        );
         assert_ne!(closed, transfer());
         let e = parse(&closed).unwrap_err().to_string();
         assert!(
             e.contains("`centrifuge_tube_50ml` is closed (its cap is on): the tip cannot enter it"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_cap_that_came_off_but_hangs_over_the_mouth_keeps_the_tip_out() {
+        let t = transfer();
+        let a = t.find("# The cap came off in the aux gripper").unwrap();
+        let b = t.find("[[nodes]]\nid = \"approach_pipette\"").unwrap();
+        let without = format!("{}{}", &t[..a], &t[b..]).replace(
+            "after = [\"cap_aside\", \"withdraw\"]",
+            "after = [\"open_tube\", \"withdraw\"]",
+        );
+        let e = parse(&without).unwrap_err().to_string();
+        assert!(
+            e.contains("node `position`")
+                && e.contains(
+                    "the cap that came off `centrifuge_tube_50ml` is still over its mouth"
+                ),
             "{e}"
         );
     }

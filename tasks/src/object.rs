@@ -154,6 +154,9 @@ pub enum Quantity {
     MaxTravelMm,
     /// Linear with a pivot arm: the angle the displacement makes.
     AngleDeg,
+    /// Thread: how far the detached cap was carried off the object's axis (mm, along the
+    /// fingertips' slide).
+    AsideMm,
 }
 
 impl std::fmt::Display for Quantity {
@@ -168,7 +171,7 @@ impl Mechanism {
     pub fn quantities(&self) -> &'static [Quantity] {
         use Quantity::*;
         match self {
-            Mechanism::Thread { .. } => &[Turns, Detached],
+            Mechanism::Thread { .. } => &[Turns, Detached, AsideMm],
             Mechanism::Rotary { .. } => &[Turns, DepthMm],
             Mechanism::Linear { .. } => &[
                 DisplacementMm,

@@ -84,11 +84,12 @@ fn is(script_value: &str, want: &str) -> String {
     format!("const v = (function(){{ {script_value} }})(); return v === '{want}';")
 }
 
-const NODES: [&str; 14] = [
+const NODES: [&str; 15] = [
     "approach_tube",
     "grasp_tube",
     "lift_tube",
     "open_tube",
+    "cap_aside",
     "approach_pipette",
     "grasp_pipette",
     "lift_pipette",

@@ -59,8 +59,10 @@ pub struct PartState {
     pub travel_mm: f64,
     pub max_travel_mm: f64,
     pub detached: bool,
-    /// A detached cap carried by the aux gripper: how far above its seat it is (mm).
+    /// A detached cap carried by the aux gripper: how far above its seat it is (mm) ...
     pub z_offset_mm: f64,
+    /// ... and how far off the object's axis, along the fingertips' slide (mm).
+    pub x_offset_mm: f64,
     /// A detached part let go of too high above its seat: it fell off.
     pub fallen: bool,
     /// Seconds the fingertips spent slipping on this part while driving it.
@@ -175,7 +177,7 @@ impl ObjectWorld {
             .filter_map(|i| {
                 let z = self.part_z(i);
                 let overlap = band[1].min(z[1]) - band[0].max(z[0]);
-                let x = self.spec.parts[i].x_mm;
+                let x = self.spec.parts[i].x_mm + self.parts[i].x_offset_mm;
                 // A detached part that fell off is gone; one let go just above its seat dropped
                 // back onto it and is still there.
                 let gone = self.parts[i].fallen && self.grips[g].is_none_or(|h| h.part != i);
@@ -624,11 +626,16 @@ impl ObjectWorld {
                     ..
                 }) => {
                     let pressed = press_n <= 0.0 || press >= press_n;
-                    if st.detached && dturns < 0.0 && st.z_offset_mm.abs() <= CAP_REST_MM {
+                    if st.detached
+                        && dturns < 0.0
+                        && st.z_offset_mm.abs() <= CAP_REST_MM
+                        && st.x_offset_mm.abs() <= CAP_REST_MM
+                    {
                         // A cap held on the mouth and turned closed catches the thread again.
                         st.detached = false;
                         st.turns = engaged_turns;
                         st.z_offset_mm = 0.0;
+                        st.x_offset_mm = 0.0;
                     }
                     if st.detached {
                         st.spare_turns += dturns.max(0.0);
@@ -653,13 +660,16 @@ impl ObjectWorld {
                 _ => {}
             }
         }
-        // A detached cap in the aux gripper moves with the separation axis.
+        // A detached cap in the aux gripper moves with the separation axis, and sideways with
+        // its two fingertips sliding together.
         if let Some(h) = self.grips[1].filter(|h| h.normal_n > 0.0) {
             let i = h.part;
             if self.parts[i].detached
                 && matches!(self.spec.parts[i].mechanism, Some(Mechanism::Thread { .. }))
             {
+                let (_, a, b) = GRIPPERS[1];
                 self.parts[i].z_offset_mm += q1[3] - q0[3];
+                self.parts[i].x_offset_mm += 0.5 * ((q1[a] - q0[a]) + (q1[b] - q0[b]));
             }
         }
         // A detached cap let go of drops onto the mouth if it was just above it, else falls off.
@@ -671,14 +681,14 @@ impl ObjectWorld {
                 .any(|h| h.part == i && h.normal_n > 0.0);
             let st = &mut self.parts[i];
             if st.detached && !held && !st.fallen {
-                if st.z_offset_mm <= CAP_DROP_MM {
+                if st.z_offset_mm <= CAP_DROP_MM && st.x_offset_mm.abs() <= CAP_REST_MM {
                     st.z_offset_mm = 0.0;
                 } else {
                     st.fallen = true;
                     let name = self.spec.parts[i].name.clone();
                     self.note(format!(
-                        "`{name}` let go of {:.0} mm above its seat: it fell off",
-                        self.parts[i].z_offset_mm
+                        "`{name}` let go of {:.0} mm above its seat and {:.0} mm off its axis: it fell off",
+                        self.parts[i].z_offset_mm, self.parts[i].x_offset_mm
                     ));
                 }
             }
@@ -823,7 +833,9 @@ impl ObjectWorld {
         for p in &self.spec.parts {
             let qs: &[Quantity] = match p.mechanism {
                 None => continue,
-                Some(Mechanism::Thread { .. }) => &[Quantity::Detached, Quantity::Turns],
+                Some(Mechanism::Thread { .. }) => {
+                    &[Quantity::Detached, Quantity::Turns, Quantity::AsideMm]
+                }
                 Some(Mechanism::Rotary { .. }) => &[Quantity::Turns],
                 Some(Mechanism::Linear { .. }) => &[
                     Quantity::Detached,
@@ -879,6 +891,7 @@ impl ObjectWorld {
             Quantity::Detached => f64::from(u8::from(s.detached)),
             Quantity::TravelMm => s.travel_mm,
             Quantity::MaxTravelMm => s.max_travel_mm,
+            Quantity::AsideMm => s.x_offset_mm,
             Quantity::AngleDeg => match self.spec.parts[i].mechanism {
                 Some(Mechanism::Linear {
                     pivot_arm_mm: Some(l),
