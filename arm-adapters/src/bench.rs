@@ -22,6 +22,7 @@ use tasks::liquid::Vessel;
 use tasks::object::{ObjectSpec, Quantity};
 use tasks::protocol::Reading;
 
+use crate::collision::{arm_bodies, object_capsules, Body, Capsule};
 use crate::embodiment::{Arm, Embodiment};
 use crate::workstation::{grasp_frames, Reservoir, Workstation};
 
@@ -245,6 +246,24 @@ impl Bench {
             .get(arm)
             .ok_or_else(|| BenchError::NoArm(arm.into()))?;
         Ok(a.hand_pose(q))
+    }
+
+    /// The arm's links, hand and what it carries now, as the collision model's capsules
+    /// (workstation frame, from forward kinematics).
+    pub fn bodies(&self, arm: &str) -> Result<Vec<(Body, Capsule)>, BenchError> {
+        let (a, q) = self
+            .arms
+            .get(arm)
+            .ok_or_else(|| BenchError::NoArm(arm.into()))?;
+        let held = self
+            .held_by(arm)
+            .map(|o| (o.name.clone(), object_capsules(&o.spec)));
+        Ok(arm_bodies(
+            a,
+            &a.geometry,
+            q,
+            held.as_ref().map(|(n, c)| (n.as_str(), c.as_slice())),
+        ))
     }
 
     /// What the hand on `arm` holds.

@@ -54,7 +54,14 @@ fn a_taken_object_rides_with_the_hand_and_falls_where_it_is_let_go() {
             .clone()
     };
     b.set_arm(&plan.arm, &q("grasp")).unwrap();
+    let bare = b.bodies(&plan.arm).unwrap().len();
     let off = b.take(&plan.arm, tube).unwrap();
+    // The arm's bodies now include the tube's parts, where the hand holds them.
+    let bodies = b.bodies(&plan.arm).unwrap();
+    assert_eq!(bodies.len(), bare + obj.parts.len());
+    let hand = b.hand_frame(&plan.arm).unwrap().translation.vector;
+    assert!(bodies.iter().any(|(body, c)| matches!(body, arm_adapters::collision::Body::Held { object, .. } if object == tube)
+        && (c.a.coords - hand).norm() < 0.2));
     assert!(
         off < 1e-3,
         "IK puts the hand within 1 mm of the grasp: {off}"
