@@ -183,8 +183,25 @@ fn a_closed_tube_takes_nothing_an_open_one_takes_the_pipette_and_the_tip_draws_o
         quantity: Quantity::Detached,
         value: 1.0,
     };
-    assert!(b.report(tube, &[off]).is_none(), "a tube is no pipette");
+    assert!(
+        b.report(tube, &[off.clone()]).is_none(),
+        "a tube is no pipette"
+    );
     assert!(b.liquid.closed.is_empty());
+    // ... but the aux gripper holds it right over the mouth: nothing can go in yet.
+    assert_eq!(b.liquid.covered, [tube]);
+    let t = b.tip_in(pip, tube).unwrap();
+    assert!(t.open && t.covered && !t.inside, "{t:?}");
+    let aside = |mm: f64| tasks::protocol::Reading {
+        part: "cap".into(),
+        quantity: Quantity::AsideMm,
+        value: mm,
+    };
+    // 17 mm aside is within the 17 mm cap's radius + 2 mm; 25 mm is clear.
+    b.report(tube, &[off.clone(), aside(17.0)]);
+    assert_eq!(b.liquid.covered, [tube]);
+    b.report(tube, &[off, aside(25.0)]);
+    assert!(b.liquid.covered.is_empty());
     b.liquid.pipettes.get_mut(pip).unwrap().holds_ul = 600.0;
     let s = b.report(pip, &stroke(-10.2, 0.0)).unwrap();
     assert_eq!((s.dispensed_ul, s.into.as_deref()), (600.0, Some(tube)));

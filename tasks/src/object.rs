@@ -791,7 +791,7 @@ mod tests {
         // Table I order: the home rows end with pump, then reorientation.
         let last: Vec<Category> = l.objects.iter().rev().take(2).map(|o| o.category).collect();
         assert_eq!(last, vec![Reorientation, Pump]);
-        assert_eq!(l.procedures.len(), 10);
+        assert_eq!(l.procedures.len(), 11);
         for o in &l.objects {
             assert!(
                 !o.sources.is_empty(),
