@@ -184,7 +184,7 @@ fn a_closed_tube_takes_nothing_an_open_one_takes_the_pipette_and_the_tip_draws_o
         value: 1.0,
     };
     assert!(
-        b.report(tube, &[off.clone()]).is_none(),
+        b.report(tube, std::slice::from_ref(&off)).is_none(),
         "a tube is no pipette"
     );
     assert!(b.liquid.closed.is_empty());

@@ -179,7 +179,8 @@ impl LiquidExpect {
     pub fn judge(&self, liquid: &Liquid) -> Option<String> {
         let v = liquid.vessels.get(&self.vessel).copied().unwrap_or(0.0);
         // Fail closed: a volume that is not a number is not within any tolerance.
-        (!((v - self.ul).abs() <= self.tolerance_ul)).then(|| {
+        let within = (v - self.ul).abs() <= self.tolerance_ul;
+        (!within).then(|| {
             format!(
                 "`{}` holds {v:.1} µL, needs {} ± {} µL",
                 self.vessel, self.ul, self.tolerance_ul
