@@ -94,6 +94,21 @@ pub fn emulator(link: &Path, args: &[&str]) -> Proc {
 }
 
 /// A loopback port that was free a moment ago.
+/// The one run record in `runs` (a test gives each run its own folder).
+pub fn the_run(runs: &Path) -> PathBuf {
+    std::fs::read_dir(runs)
+        .unwrap()
+        .next()
+        .expect("a run record")
+        .unwrap()
+        .path()
+}
+
+/// The `summary.json` of a run record.
+pub fn summary_of(run: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap()
+}
+
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()

@@ -8,7 +8,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use system_tests::browser::{self, Browser};
-use system_tests::{bin, repo, temp_path};
+use system_tests::{bin, repo, temp_path, the_run};
 
 const LONG: Duration = Duration::from_secs(180);
 
@@ -64,16 +64,6 @@ fn demo_page(tag: &str, scale: &str, control: bool) -> (Child, Browser, std::pat
     let b = Browser::start(&dir);
     b.goto(&url);
     (demo, b, runs)
-}
-
-/// The one run record in `runs`.
-fn the_run(runs: &std::path::Path) -> std::path::PathBuf {
-    std::fs::read_dir(runs)
-        .unwrap()
-        .next()
-        .expect("a run record")
-        .unwrap()
-        .path()
 }
 
 fn node_status(node: &str) -> String {

@@ -9,8 +9,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use system_tests::{
-    agent, ask, bin, deployment, free_port, repo, session, start_run, temp_path, two_agents,
-    wait_for, Proc,
+    agent, ask, bin, deployment, free_port, repo, session, start_run, summary_of, temp_path,
+    the_run, two_agents, wait_for, Proc,
 };
 use tasks::protocol::{self, Activity, AgentState, FromAgent};
 
@@ -70,14 +70,8 @@ fn the_demo_runs_the_bimanual_transfer_and_succeeds() {
     }
     assert!(s.contains("succeeded"), "{s}");
     // The run record.
-    let dir = std::fs::read_dir(&runs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let dir = the_run(&runs);
+    let summary = summary_of(&dir);
     assert_eq!(summary["succeeded"], true);
     let ratio = summary["makespan_over_critical_path"].as_f64().unwrap();
     // Speed is judged by the benchmark; here only that nothing finished faster than it can.
@@ -106,14 +100,8 @@ fn the_transfer_moves_liquid_into_the_tube_on_the_humanoid_and_on_two_pandas() {
         let file = format!("config/embodiments/{emb}.toml");
         let s = demo(&["--embodiment", &file], &runs);
         assert!(s.contains("succeeded"), "{s}");
-        let dir = std::fs::read_dir(&runs)
-            .unwrap()
-            .next()
-            .unwrap()
-            .unwrap()
-            .path();
-        let summary: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        let dir = the_run(&runs);
+        let summary = summary_of(&dir);
         let tube = summary["liquid"]["vessels"]["centrifuge_tube_50ml"]
             .as_f64()
             .unwrap();

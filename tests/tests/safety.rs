@@ -12,7 +12,7 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use system_tests::{
     agent, agent_with, ask, bin, deployment, emulator, free_port, orchestrator_on, repo, session,
-    start_protocol, start_run, temp_path, two_agents, wait_for, Lines, Proc,
+    start_protocol, start_run, summary_of, temp_path, the_run, two_agents, wait_for, Lines, Proc,
 };
 use tasks::protocol::{self, Activity, AgentState};
 
@@ -416,14 +416,8 @@ fn a_node_past_its_deadline_aborts_the_run_and_the_record_says_why() {
     })
     .expect("left stopped");
     assert!(st.contact[0], "the base jaw keeps its grasp: {st:?}\n{out}");
-    let dir = std::fs::read_dir(&runs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let dir = the_run(&runs);
+    let summary = summary_of(&dir);
     assert_eq!(summary["outcome"], "aborted", "{summary}");
     let node = summary["nodes"]
         .as_array()
@@ -538,14 +532,8 @@ fn completions_on_hardware_are_unverified_never_succeeded() {
         let (mut orch, lines) = start_protocol(&proto, &dep, &runs);
         let out = rest(lines);
         assert!(!orch.wait().unwrap().success(), "{out}");
-        let dir = std::fs::read_dir(&runs)
-            .unwrap()
-            .next()
-            .unwrap()
-            .unwrap()
-            .path();
-        let summary: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        let dir = the_run(&runs);
+        let summary = summary_of(&dir);
         assert_eq!(summary["outcome"], outcome, "{summary}\n{out}");
         assert_eq!(summary["succeeded"], false);
         assert_eq!(summary["nodes"][0]["status"], status, "{summary}");
