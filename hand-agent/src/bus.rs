@@ -150,6 +150,14 @@ impl Link for SerialLink {
     }
 }
 
+/// What one PING heard ([`FeetechBus::census`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Census {
+    pub replies: Vec<Status>,
+    /// Garbage bytes and bad checksums while listening.
+    pub garbled_bytes: u64,
+}
+
 /// Counters for diagnostics and benchmarks.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BusStats {
@@ -271,6 +279,62 @@ impl<L: Link> FeetechBus<L> {
             }
         }
         Ok(got)
+    }
+
+    /// One PING of `id`, listening for the whole `timeout`: every reply from that ID, and how
+    /// many bytes arrived that were not a valid packet (two servos answering at once garble
+    /// each other on a real bus). For scanning.
+    pub fn census(&mut self, id: u8, timeout: Duration) -> Result<Census, BusError> {
+        self.listen(&Instruction::Ping { id }, &[id], timeout)
+    }
+
+    /// Sends `ins` once and listens for the whole `timeout`: the replies from any of `ids`,
+    /// and the bytes that were no valid packet. For instructions whose reply may come from
+    /// either of two IDs (writing a servo's ID) or from several servos (a clash).
+    pub fn listen(
+        &mut self,
+        ins: &Instruction,
+        ids: &[u8],
+        timeout: Duration,
+    ) -> Result<Census, BusError> {
+        let bytes = ins.encode();
+        self.link.flush_input().map_err(|e| self.io(e))?;
+        self.decoder.clear();
+        let before = self.decoder.stats;
+        self.link.send(&bytes).map_err(|e| self.io(e))?;
+        self.stats.transactions += 1;
+        self.stats.tx_bytes += bytes.len() as u64;
+        let deadline = Instant::now() + timeout;
+        let mut replies = vec![];
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            let n = {
+                let (link, buf) = (&mut self.link, &mut self.buf);
+                link.recv(buf, left)
+            }
+            .map_err(|e| self.io(e))?;
+            if n == 0 {
+                break;
+            }
+            self.stats.rx_bytes += n as u64;
+            self.decoder.push(&self.buf[..n]);
+            while let Some(frame) = self.decoder.next_frame() {
+                if ids.contains(&frame.id) {
+                    replies.push(frame.as_status());
+                } else {
+                    self.stats.stray_replies += 1;
+                }
+            }
+        }
+        let after = self.decoder.stats;
+        Ok(Census {
+            replies,
+            garbled_bytes: after.garbage_bytes.saturating_sub(before.garbage_bytes)
+                + after.bad_checksums.saturating_sub(before.bad_checksums),
+        })
     }
 
     fn one(&mut self, ins: Instruction, id: u8) -> Result<Status, BusError> {

@@ -1,6 +1,7 @@
 //! Command-line parsing and the subcommands of the `hand-agent` binary ([`tune`] and [`setup`]
 //! in their own files).
 
+mod bringup;
 mod setup;
 mod tune;
 
@@ -94,6 +95,9 @@ enum Command {
         /// Bit-error rate on the line, both ways (e.g. 1e-3).
         #[arg(long, default_value_t = 0.0)]
         ber: f64,
+        /// Let hands' IDs overlap: two servos then answer one ID (to rehearse a clash for scan).
+        #[arg(long)]
+        allow_clash: bool,
     },
     /// Print the hand model: joints, limits, Jacobian, workspace boxes, rack force.
     Model {
@@ -214,6 +218,11 @@ enum Command {
     /// Setup trials of an object on a live agent, judged by the operator (at most 5); writes
     /// the object file once a trial is accepted, and setup.jsonl.
     Setup(setup::SetupArgs),
+    /// Find the servos on a bus: ping IDs 0..=253 at each baud, read each one's model,
+    /// position, supply voltage, temperature and status; name ID clashes.
+    Scan(bringup::ScanArgs),
+    /// Give one servo a new ID (identified first; EEPROM unlocked, written, locked, checked).
+    SetId(bringup::SetIdArgs),
 }
 
 pub(crate) const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
@@ -294,6 +303,18 @@ pub fn main() -> ExitCode {
                 ExitCode::FAILURE
             })
         }
+        Command::Scan(a) => {
+            return bringup::scan(a).unwrap_or_else(|e| {
+                eprintln!("hand-agent scan: {e:#}");
+                ExitCode::FAILURE
+            })
+        }
+        Command::SetId(a) => {
+            return bringup::set_id(a).unwrap_or_else(|e| {
+                eprintln!("hand-agent set-id: {e:#}");
+                ExitCode::FAILURE
+            })
+        }
         Command::Demo {
             config,
             bus,
@@ -310,6 +331,7 @@ pub fn main() -> ExitCode {
             corrupt_every,
             garbage_every,
             ber,
+            allow_clash,
         } => {
             if !(ber.is_finite() && (0.0..=0.1).contains(&ber)) {
                 eprintln!("hand-agent: --ber {ber}: must be between 0 and 0.1");
@@ -328,6 +350,7 @@ pub fn main() -> ExitCode {
                     ber,
                     seed: 1,
                 },
+                allow_clash,
             )
         }
         Command::Model { config } => model(config.as_deref()),
@@ -554,6 +577,7 @@ fn emulate(
     stiffness: f64,
     silent: &[u8],
     noise: Noise,
+    allow_clash: bool,
 ) -> Result<()> {
     let (cfg, cal) = load(config)?;
     let mut bank = ServoBank::new();
@@ -570,7 +594,10 @@ fn emulate(
     let mut ids: Vec<u8> = bank.servos.iter().map(|s| s.id()).collect();
     ids.sort_unstable();
     if ids.windows(2).any(|w| w[0] == w[1]) {
-        bail!("two emulated hands share servo IDs: {firsts:?} overlap");
+        if !allow_clash {
+            bail!("two emulated hands share servo IDs: {firsts:?} overlap (--allow-clash to rehearse an ID clash)");
+        }
+        eprintln!("hand-agent emulate: hands {firsts:?} overlap: those IDs answer twice");
     }
     for &(id, w) in objects {
         if bank.servo(id).is_none() {

@@ -33,6 +33,7 @@ pub mod feetech;
 pub mod net;
 pub mod procedure;
 pub mod progress;
+pub mod scan;
 pub mod setup;
 pub mod sim;
 pub mod tune;

@@ -93,7 +93,6 @@ pub fn emulator(link: &Path, args: &[&str]) -> Proc {
     p
 }
 
-/// A loopback port that was free a moment ago.
 /// The one run record in `runs` (a test gives each run its own folder).
 pub fn the_run(runs: &Path) -> PathBuf {
     std::fs::read_dir(runs)
@@ -109,6 +108,7 @@ pub fn summary_of(run: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap()
 }
 
+/// A loopback port that was free a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()

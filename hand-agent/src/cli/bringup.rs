@@ -1,0 +1,123 @@
+//! `hand-agent scan` and `hand-agent set-id`: the first things to run on a new hand's bus (the
+//! decisions are in [`hand_agent::scan`]; this opens the port and prints).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+
+use hand_agent::bus::{FeetechBus, SerialLink};
+use hand_agent::scan::{self, Found, LISTEN, MAX_ID};
+use tasks::config::BackendKind;
+
+#[derive(Args)]
+pub struct ScanArgs {
+    /// The serial device (a USB adapter, or an emulator's link).
+    #[arg(long)]
+    port: String,
+    /// Bauds to try, in order.
+    #[arg(long, value_delimiter = ',', default_values_t = [1_000_000u32, 500_000, 115_200])]
+    baud: Vec<u32>,
+    /// Also write what was found as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct SetIdArgs {
+    #[arg(long)]
+    port: String,
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// The servo's ID now.
+    #[arg(long)]
+    from: u8,
+    /// The ID to give it.
+    #[arg(long)]
+    to: u8,
+}
+
+fn open(port: &str, baud: u32) -> Result<FeetechBus<SerialLink>> {
+    if !(9_600..=4_000_000).contains(&baud) {
+        bail!("{baud} baud is not one a Feetech servo speaks (9 600 to 1 000 000)");
+    }
+    let link = SerialLink::open(port, baud, BackendKind::Hardware)
+        .with_context(|| format!("{port} is not a serial port this computer can open"))?;
+    Ok(FeetechBus::new(link, Duration::from_millis(20), 2))
+}
+
+fn line(f: &Found) -> String {
+    let opt = |v: Option<String>| v.unwrap_or_else(|| "-".into());
+    format!(
+        "{:>4} {:>8} {:>9} {:>7} {:>6}  {}",
+        f.id,
+        opt(f.model.map(|m| format!("{m:#06x}"))),
+        opt(f.position.map(|p| p.to_string())),
+        opt(f.voltage_v.map(|v| format!("{v:.1} V"))),
+        opt(f.temperature_c.map(|t| format!("{t} C"))),
+        match (&f.problem, f.faults.is_empty()) {
+            (Some(p), _) => format!("!! {p}"),
+            (None, true) => "ok".into(),
+            (None, false) => f.faults.join(", "),
+        }
+    )
+}
+
+pub fn scan(a: ScanArgs) -> Result<ExitCode> {
+    let mut all = vec![];
+    let mut problems = 0;
+    for &baud in &a.baud {
+        let mut bus = open(&a.port, baud)?;
+        let found = scan::scan(&mut bus, 0..=MAX_ID, LISTEN)
+            .with_context(|| format!("scanning {} at {baud} baud", a.port))?;
+        println!(
+            "{} at {baud} baud: {} servo ID(s) answer",
+            a.port,
+            found.len()
+        );
+        if !found.is_empty() {
+            println!(
+                "{:>4} {:>8} {:>9} {:>7} {:>6}  status",
+                "id", "model", "position", "supply", "temp"
+            );
+        }
+        for f in &found {
+            println!("{}", line(f));
+            problems += usize::from(f.problem.is_some());
+        }
+        all.push(serde_json::json!({"baud": baud, "servos": found}));
+    }
+    if let Some(j) = &a.json {
+        std::fs::write(j, serde_json::to_string_pretty(&all)?)
+            .with_context(|| format!("writing {}", j.display()))?;
+    }
+    let total: usize = all
+        .iter()
+        .map(|b| b["servos"].as_array().map_or(0, |v| v.len()))
+        .sum();
+    if total == 0 {
+        eprintln!(
+            "hand-agent scan: no servo answered on {} at {:?} baud: check the servos' supply (the HLS needs its rated voltage, not USB power), the adapter's data wiring and that it is a half-duplex TTL adapter",
+            a.port, a.baud
+        );
+        return Ok(ExitCode::FAILURE);
+    }
+    if problems > 0 {
+        eprintln!("hand-agent scan: {problems} servo(s) need attention (marked !!)");
+        return Ok(ExitCode::FAILURE);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn set_id(a: SetIdArgs) -> Result<ExitCode> {
+    let mut bus = open(&a.port, a.baud)?;
+    scan::set_id(&mut bus, a.from, a.to, LISTEN)
+        .with_context(|| format!("set-id {} -> {} on {}", a.from, a.to, a.port))?;
+    println!(
+        "servo {} is now ID {} (EEPROM unlocked, ID written, locked; {} answers, {} does not)",
+        a.from, a.to, a.to, a.from
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,114 @@
+//! Day one with a new hand, on the emulator's pty through `serialport`: `scan` finds the
+//! servos, reads each one and names an ID clash and a silent ID; `set-id` identifies before it
+//! writes, refuses a clash or a taken ID, and checks its work by ping; bad ports and bauds get
+//! one clear line and touch nothing.
+
+use std::process::Command;
+
+use system_tests::{bin, emulator, temp_path};
+
+fn run(args: &[&str]) -> (Option<i32>, String, String) {
+    let o = Command::new(bin("hand-agent")).args(args).output().unwrap();
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout).to_string(),
+        String::from_utf8_lossy(&o.stderr).to_string(),
+    )
+}
+
+#[test]
+fn scan_names_the_servos_a_clash_and_a_silent_id_and_set_id_changes_one_safely() {
+    let link = temp_path("bringup-pty");
+    let _ = std::fs::remove_file(&link);
+    // Two hands at 0..6 and 6..12 (ID 6 twice), and servo 3 silent.
+    let _emu = emulator(
+        &link,
+        &[
+            "--first-id",
+            "0",
+            "--first-id",
+            "6",
+            "--allow-clash",
+            "--silent",
+            "3",
+        ],
+    );
+    let port = link.to_str().unwrap();
+    let json = temp_path("bringup-scan.json");
+    let (code, out, err) = run(&[
+        "scan",
+        "--port",
+        port,
+        "--baud",
+        "1000000",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(1), "a clash needs attention: {out}{err}");
+    assert!(out.contains("12 servo ID(s) answer"), "{out}");
+    assert!(err.contains("1 servo(s) need attention"), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let servos = v[0]["servos"].as_array().unwrap();
+    let ids: Vec<u64> = servos.iter().map(|s| s["id"].as_u64().unwrap()).collect();
+    assert_eq!(ids, [0, 1, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12], "3 is silent");
+    for s in servos {
+        if s["id"] == 6 {
+            assert_eq!(s["replies"], 2, "{s}");
+            assert!(s["problem"].as_str().unwrap().contains("ID clash"), "{s}");
+        } else {
+            assert_eq!(s["model"], 0x0F33, "{s}");
+            assert!((s["voltage_v"].as_f64().unwrap() - 12.0).abs() < 1.0, "{s}");
+            assert!(s["position"].is_i64() && s["temperature_c"].is_u64(), "{s}");
+            assert!(s["problem"].is_null(), "{s}");
+        }
+    }
+    // set-id refuses what it cannot identify or would duplicate, and writes nothing then.
+    let (code, _, err) = run(&["set-id", "--port", port, "--from", "6", "--to", "30"]);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("an ID clash") && err.contains("nothing written"),
+        "{err}"
+    );
+    let (code, _, err) = run(&["set-id", "--port", port, "--from", "3", "--to", "30"]);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("no servo answers at ID 3: nothing written"),
+        "{err}"
+    );
+    let (code, _, err) = run(&["set-id", "--port", port, "--from", "12", "--to", "11"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("ID 11 is taken"), "{err}");
+    // A good change, checked by ping; the scan then sees it.
+    let (code, out, err) = run(&["set-id", "--port", port, "--from", "12", "--to", "40"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.contains("servo 12 is now ID 40"), "{out}");
+    let (_, out, _) = run(&["scan", "--port", port, "--baud", "1000000"]);
+    assert!(out.contains("\n  40 ") && !out.contains("\n  12 "), "{out}");
+}
+
+#[test]
+fn a_port_that_is_no_serial_device_or_a_baud_no_servo_speaks_is_one_clear_line() {
+    let (code, _, err) = run(&["scan", "--port", "/dev/null"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("/dev/null is not a serial port"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    let (code, _, err) = run(&["scan", "--port", "/nonexistent/ttyUSB9"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("not a serial port"), "{err}");
+    let (code, _, err) = run(&["scan", "--port", "/dev/null", "--baud", "5"]);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("5 baud is not one a Feetech servo speaks"),
+        "{err}"
+    );
+    let (code, _, err) = run(&[
+        "set-id",
+        "--port",
+        "/dev/null",
+        "--from",
+        "1",
+        "--to",
+        "300",
+    ]);
+    assert_eq!(code, Some(2), "clap refuses an ID above 255: {err}");
+}
