@@ -340,7 +340,10 @@ pub fn main() -> ExitCode {
             emulate(
                 &link,
                 config.as_deref(),
-                &first_ids,
+                Hands {
+                    first_ids: &first_ids,
+                    allow_clash,
+                },
                 &objects,
                 stiffness,
                 &silent,
@@ -350,7 +353,6 @@ pub fn main() -> ExitCode {
                     ber,
                     seed: 1,
                 },
-                allow_clash,
             )
         }
         Command::Model { config } => model(config.as_deref()),
@@ -569,16 +571,25 @@ extern "C" fn on_signal(_: nix::libc::c_int) {
     STOP.store(true, Ordering::Relaxed);
 }
 
+/// The emulated hands' first IDs, and whether they may overlap (a rehearsed ID clash).
+struct Hands<'a> {
+    first_ids: &'a [u8],
+    allow_clash: bool,
+}
+
 fn emulate(
     link: &Path,
     config: Option<&Path>,
-    first_ids: &[u8],
+    hands: Hands<'_>,
     objects: &[(u8, f64)],
     stiffness: f64,
     silent: &[u8],
     noise: Noise,
-    allow_clash: bool,
 ) -> Result<()> {
+    let Hands {
+        first_ids,
+        allow_clash,
+    } = hands;
     let (cfg, cal) = load(config)?;
     let mut bank = ServoBank::new();
     let firsts = if first_ids.is_empty() {
