@@ -97,6 +97,8 @@ pub struct SerialLink {
     port: Box<dyn serialport::SerialPort>,
     path: String,
     backend: BackendKind,
+    /// What opening a real adapter did for latency (the FTDI timer, ASYNC_LOW_LATENCY).
+    pub tuning: Vec<String>,
 }
 
 impl SerialLink {
@@ -109,15 +111,35 @@ impl SerialLink {
             .stop_bits(serialport::StopBits::One)
             .flow_control(serialport::FlowControl::None)
             .timeout(Duration::from_millis(10))
-            .open()
+            .open_native()
             .map_err(|source| BusError::Open {
                 port: path.to_string(),
                 source,
             })?;
+        // A real adapter: as little latency as the driver allows (the emulator's pty has none
+        // to lower, and its sysfs is not an adapter's).
+        let mut tuning = vec![];
+        if backend == BackendKind::Hardware {
+            use std::os::unix::io::AsRawFd;
+            let timer = crate::lowlat::lower_latency_timer(
+                std::path::Path::new("/sys"),
+                std::path::Path::new(path),
+            );
+            tuning.push(timer.describe());
+            match crate::lowlat::set_async_low_latency(port.as_raw_fd()) {
+                Ok(true) => tuning.push("ASYNC_LOW_LATENCY set".into()),
+                Ok(false) => tuning.push("no serial driver to set ASYNC_LOW_LATENCY on".into()),
+                Err(e) => tuning.push(format!("ASYNC_LOW_LATENCY not set: {e}")),
+            }
+            for t in &tuning {
+                tracing::info!("{path}: {t}");
+            }
+        }
         Ok(SerialLink {
-            port,
+            port: Box::new(port),
             path: path.to_string(),
             backend,
+            tuning,
         })
     }
 }

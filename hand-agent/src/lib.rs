@@ -29,6 +29,7 @@ pub mod demo;
 pub mod emulator;
 pub mod eval;
 pub mod feetech;
+pub mod lowlat;
 #[cfg(feature = "net")]
 pub mod net;
 pub mod procedure;

@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
-use hand_agent::bus::{FeetechBus, SerialLink};
+use hand_agent::bus::{FeetechBus, SerialLink, ServoBus};
 use hand_agent::scan::{self, Found, LISTEN, MAX_ID};
 use tasks::config::BackendKind;
 
@@ -65,18 +65,46 @@ fn line(f: &Found) -> String {
     )
 }
 
+/// A short-lived bench tool piped into `head` ends quietly, as Unix tools do, instead of
+/// panicking on the closed pipe (the agent keeps Rust's ignored SIGPIPE: its sockets need it).
+fn quiet_on_closed_pipe() {
+    // SAFETY: restoring the default disposition of one signal, before any thread starts.
+    unsafe {
+        nix::libc::signal(nix::libc::SIGPIPE, nix::libc::SIG_DFL);
+    }
+}
+
 pub fn scan(a: ScanArgs) -> Result<ExitCode> {
+    quiet_on_closed_pipe();
     let mut all = vec![];
     let mut problems = 0;
     for &baud in &a.baud {
         let mut bus = open(&a.port, baud)?;
         let found = scan::scan(&mut bus, 0..=MAX_ID, LISTEN)
             .with_context(|| format!("scanning {} at {baud} baud", a.port))?;
+        for t in &bus.link().tuning {
+            println!("{}: {t}", a.port);
+        }
         println!(
             "{} at {baud} baud: {} servo ID(s) answer",
             a.port,
             found.len()
         );
+        // One ping round trip, timed: the latency the control loop will see.
+        if let Some(f) = found.iter().find(|f| !f.clash()) {
+            let t0 = std::time::Instant::now();
+            if bus.ping(f.id).is_ok() {
+                let ms = t0.elapsed().as_secs_f64() * 1000.0;
+                println!("ping round trip to ID {}: {ms:.2} ms", f.id);
+                let timer = hand_agent::lowlat::lower_latency_timer(
+                    std::path::Path::new("/sys"),
+                    std::path::Path::new(&a.port),
+                );
+                if let Some(w) = hand_agent::lowlat::slow_ping_advice(ms, &timer) {
+                    eprintln!("hand-agent scan: warning: {w}");
+                }
+            }
+        }
         if !found.is_empty() {
             println!(
                 "{:>4} {:>8} {:>9} {:>7} {:>6}  status",
@@ -112,6 +140,7 @@ pub fn scan(a: ScanArgs) -> Result<ExitCode> {
 }
 
 pub fn set_id(a: SetIdArgs) -> Result<ExitCode> {
+    quiet_on_closed_pipe();
     let mut bus = open(&a.port, a.baud)?;
     scan::set_id(&mut bus, a.from, a.to, LISTEN)
         .with_context(|| format!("set-id {} -> {} on {}", a.from, a.to, a.port))?;
