@@ -113,7 +113,7 @@ enum Command {
         /// `panda_link8`), or an embodiment file.
         #[arg(long)]
         mount: Option<String>,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
     },
     /// Print the primitive vocabulary (Table II) and the actuation-state enumeration.
@@ -134,7 +134,7 @@ enum Command {
         #[arg(long)]
         token: Option<String>,
         /// Folder with procedures/ and objects/.
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
         #[arg(long, value_enum, default_value = "sim")]
         backend: AgentBackend,
@@ -176,13 +176,13 @@ enum Command {
         trials: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
     },
     /// Run the object evaluation (Table I): every object, N trials, judged from the simulated world.
     Eval {
         /// Folder with hands/, procedures/ and objects/.
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
         /// Hand file (default: <config-dir>/hands/left.toml).
         #[arg(long)]

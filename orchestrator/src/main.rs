@@ -46,7 +46,7 @@ enum Command {
         /// Robot seconds per wall second for the simulated hands and arms.
         #[arg(long, default_value_t = 10.0)]
         time_scale: f64,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
         /// The hand-agent binary (default: next to this one).
         #[arg(long)]
@@ -70,7 +70,7 @@ enum Command {
         workstation: Option<PathBuf>,
         #[arg(long)]
         deployment: PathBuf,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
@@ -84,7 +84,7 @@ enum Command {
         embodiment: PathBuf,
         #[arg(long)]
         workstation: Option<PathBuf>,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
     },
     /// List live hand agents and their state.
@@ -97,7 +97,7 @@ enum Command {
     Router {
         #[arg(long)]
         deployment: PathBuf,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
         #[arg(long)]
         print_config: bool,
@@ -144,7 +144,7 @@ enum Command {
         trials: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
     },
     /// Serve the live web page of the cell's runs as a separate zenoh client (default role
@@ -170,7 +170,7 @@ enum Command {
         /// Exit when the record has been played (default: serve until Ctrl-C).
         #[arg(long)]
         exit_at_end: bool,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
     },
     /// Rewrite a run's self-contained report (`<RUN_DIR>/report.html`) from its record. Names
@@ -191,7 +191,7 @@ struct NetArgs {
     /// Zenoh endpoints to connect to (repeatable; instead of a deployment).
     #[arg(long)]
     connect: Vec<String>,
-    #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
     config_dir: PathBuf,
     /// Which of the deployment's roles (certificates) this process is: orchestrator or operator
     /// (default: orchestrator; operator for `view`).
@@ -332,7 +332,7 @@ enum ArmCmd {
         /// Joint angles in radians: q1,...,q7.
         #[arg(long, allow_hyphen_values = true)]
         joints: String,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
     },
     /// Inverse kinematics for a hand pose in the workstation frame (x,y,z,qw,qx,qy,qz).
@@ -346,7 +346,7 @@ enum ArmCmd {
         /// The pose is the flange's in the arm's base frame instead of the hand's in the workstation.
         #[arg(long)]
         flange: bool,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
     },
     /// Checks every object's pre-grasp, grasp and lift (and two-hand poses) on the embodiment.
@@ -355,7 +355,7 @@ enum ArmCmd {
         embodiment: PathBuf,
         #[arg(long)]
         workstation: PathBuf,
-        #[arg(long, default_value = DEFAULT_CONFIG_DIR)]
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
         /// Also write the plans as JSON here.
         #[arg(long)]

@@ -706,3 +706,114 @@ mod tests {
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
+
+/// Where the configuration folder was found, and how.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigDir {
+    pub path: PathBuf,
+    /// "$CARTESIAN_HAND_CONFIG", "./config", "/etc/cartesian-hand", or "the build's checkout".
+    pub how: String,
+}
+
+/// The environment variable that names the configuration folder.
+pub const CONFIG_ENV: &str = "CARTESIAN_HAND_CONFIG";
+/// The system's configuration folder on a robot computer.
+pub const SYSTEM_CONFIG_DIR: &str = "/etc/cartesian-hand";
+
+/// The configuration folder for a binary that was not given `--config-dir`: `$CARTESIAN_HAND_CONFIG`,
+/// then `./config`, then [`SYSTEM_CONFIG_DIR`], then the checkout the binary was built from (a
+/// developer's machine only; `built` is that path). A folder counts if it has `hands/`. When none
+/// does, `Err` lists where it looked.
+pub fn locate_config_dir(
+    env: Option<&std::ffi::OsStr>,
+    cwd: &Path,
+    built: &Path,
+) -> Result<ConfigDir, String> {
+    let mut looked = vec![];
+    let mut candidates: Vec<(PathBuf, String)> = vec![];
+    match env {
+        // Set on purpose: it is the folder, or an error (never a silent fallback elsewhere).
+        Some(v) if !v.is_empty() => {
+            let p = PathBuf::from(v);
+            if p.join("hands").is_dir() {
+                return Ok(ConfigDir {
+                    path: p,
+                    how: format!("${CONFIG_ENV}"),
+                });
+            }
+            return Err(format!(
+                "${CONFIG_ENV} is {} but that has no hands/ folder",
+                p.display()
+            ));
+        }
+        _ => looked.push(format!("${CONFIG_ENV} (unset)")),
+    }
+    candidates.push((cwd.join("config"), "./config".into()));
+    candidates.push((PathBuf::from(SYSTEM_CONFIG_DIR), SYSTEM_CONFIG_DIR.into()));
+    candidates.push((built.to_path_buf(), "the build's checkout".into()));
+    for (p, how) in candidates {
+        if p.join("hands").is_dir() {
+            return Ok(ConfigDir { path: p, how });
+        }
+        looked.push(p.display().to_string());
+    }
+    Err(format!(
+        "no configuration folder (one with hands/): looked in {}; give --config-dir or set ${CONFIG_ENV}",
+        looked.join(", ")
+    ))
+}
+
+/// [`locate_config_dir`] for this process: its environment and working directory. When none
+/// is found, the returned path names where it looked, so the first file read fails saying so.
+pub fn default_config_dir(built: &str) -> PathBuf {
+    let cwd = std::env::current_dir().unwrap_or_else(|_| PathBuf::from("."));
+    match locate_config_dir(
+        std::env::var_os(CONFIG_ENV).as_deref(),
+        &cwd,
+        Path::new(built),
+    ) {
+        Ok(d) => d.path,
+        Err(why) => PathBuf::from(format!("<{why}>")),
+    }
+}
+
+#[cfg(test)]
+mod config_dir_tests {
+    use super::*;
+
+    #[test]
+    fn the_config_folder_is_found_in_order_and_a_missing_one_says_where_it_looked() {
+        let root = std::env::temp_dir().join(format!("cfgdir-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let (env, cwd, built) = (root.join("env"), root.join("cwd"), root.join("built"));
+        let nowhere = root.join("none");
+        for d in [&env, &cwd.join("config"), &built] {
+            std::fs::create_dir_all(d.join("hands")).unwrap();
+        }
+        let e = Some(env.as_os_str());
+        let d = locate_config_dir(e, &cwd, &built).unwrap();
+        assert_eq!(
+            (d.path, d.how.as_str()),
+            (env.clone(), "$CARTESIAN_HAND_CONFIG")
+        );
+        let d = locate_config_dir(None, &cwd, &built).unwrap();
+        assert_eq!((d.path, d.how.as_str()), (cwd.join("config"), "./config"));
+        let wrong = Some(nowhere.as_os_str());
+        let e = locate_config_dir(wrong, &cwd, &built).unwrap_err();
+        assert!(e.contains("has no hands/ folder"), "{e}");
+        // An installed binary: no ./config, the build's checkout gone, no /etc folder here.
+        if !Path::new(SYSTEM_CONFIG_DIR).join("hands").is_dir() {
+            let e = locate_config_dir(None, &nowhere, &nowhere).unwrap_err();
+            assert!(
+                e.contains("$CARTESIAN_HAND_CONFIG (unset)")
+                    && e.contains(&nowhere.join("config").display().to_string())
+                    && e.contains(SYSTEM_CONFIG_DIR)
+                    && e.contains("--config-dir"),
+                "{e}"
+            );
+            let d = locate_config_dir(None, &nowhere, &built).unwrap();
+            assert_eq!(d.how, "the build's checkout");
+        }
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+}

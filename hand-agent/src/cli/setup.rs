@@ -38,7 +38,7 @@ pub struct SetupArgs {
     #[arg(long)]
     hand: String,
     /// Folder with hands/, procedures/, objects/ and templates/.
-    #[arg(long, default_value = super::DEFAULT_CONFIG_DIR)]
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(super::DEFAULT_CONFIG_DIR))]
     config_dir: PathBuf,
     /// Trials before giving up (at most 5).
     #[arg(long, default_value_t = MAX_TRIALS)]

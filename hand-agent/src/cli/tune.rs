@@ -13,7 +13,7 @@ pub struct TuneArgs {
     #[arg(long)]
     object: String,
     /// Folder with hands/, procedures/, objects/ and templates/.
-    #[arg(long, default_value = super::DEFAULT_CONFIG_DIR)]
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(super::DEFAULT_CONFIG_DIR))]
     config_dir: PathBuf,
     /// Hand file (default: <config-dir>/hands/left.toml).
     #[arg(long)]
