@@ -163,9 +163,8 @@ mod tests {
     use super::*;
 
     /// A fake sysfs with one FTDI adapter `ttyUSB0` at `ms`, and `/dev` links to it.
-    fn tree(ms: &str) -> (PathBuf, PathBuf) {
-        let root =
-            std::env::temp_dir().join(format!("lowlat-{}-{}", std::process::id(), ms.trim()));
+    fn tree(tag: &str, ms: &str) -> (PathBuf, PathBuf) {
+        let root = std::env::temp_dir().join(format!("lowlat-{}-{tag}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         let dev = root.join("bus/usb-serial/devices/ttyUSB0");
         std::fs::create_dir_all(&dev).unwrap();
@@ -183,7 +182,7 @@ mod tests {
 
     #[test]
     fn an_ftdi_timer_is_lowered_through_a_by_id_link_and_others_are_left_alone() {
-        let (root, dev) = tree("16\n");
+        let (root, dev) = tree("lowered", "16\n");
         let by_id = dev.join("serial/by-id/usb-FTDI_FT232R-if00-port0");
         assert_eq!(
             latency_timer_file(&root, &by_id),
@@ -204,7 +203,7 @@ mod tests {
 
     #[test]
     fn a_timer_that_cannot_be_written_names_the_fix_and_a_slow_ping_says_so() {
-        let (root, dev) = tree("16\n");
+        let (root, dev) = tree("denied", "16\n");
         let f = root.join("bus/usb-serial/devices/ttyUSB0/latency_timer");
         // Read-only, as sysfs is to a user without the dialout rule (root writes it anyway).
         let mut perm = std::fs::metadata(&f).unwrap().permissions();
