@@ -246,6 +246,18 @@ impl<L: Link> FeetechBus<L> {
         }
     }
 
+    /// Reads what arrives within `left` into the decoder; the byte count (0: nothing came).
+    fn receive(&mut self, left: Duration) -> Result<usize, BusError> {
+        let n = {
+            let (link, buf) = (&mut self.link, &mut self.buf);
+            link.recv(buf, left)
+        }
+        .map_err(|e| self.io(e))?;
+        self.stats.rx_bytes += n as u64;
+        self.decoder.push(&self.buf[..n]);
+        Ok(n)
+    }
+
     /// Sends `ins` and collects one status from each of `expect`, retrying while any is missing.
     fn exchange(
         &mut self,
@@ -275,17 +287,10 @@ impl<L: Link> FeetechBus<L> {
                     self.stats.timeouts += 1;
                     break;
                 }
-                let n = {
-                    let (link, buf) = (&mut self.link, &mut self.buf);
-                    link.recv(buf, left)
-                }
-                .map_err(|e| self.io(e))?;
-                if n == 0 {
+                if self.receive(left)? == 0 {
                     self.stats.timeouts += 1;
                     break;
                 }
-                self.stats.rx_bytes += n as u64;
-                self.decoder.push(&self.buf[..n]);
                 while let Some(frame) = self.decoder.next_frame() {
                     match expect.iter().position(|&id| id == frame.id) {
                         Some(i) if got[i].is_none() => got[i] = Some(frame.as_status()),
@@ -333,16 +338,9 @@ impl<L: Link> FeetechBus<L> {
             if left.is_zero() {
                 break;
             }
-            let n = {
-                let (link, buf) = (&mut self.link, &mut self.buf);
-                link.recv(buf, left)
-            }
-            .map_err(|e| self.io(e))?;
-            if n == 0 {
+            if self.receive(left)? == 0 {
                 break;
             }
-            self.stats.rx_bytes += n as u64;
-            self.decoder.push(&self.buf[..n]);
             while let Some(frame) = self.decoder.next_frame() {
                 if ids.contains(&frame.id) {
                     replies.push(frame.as_status());
