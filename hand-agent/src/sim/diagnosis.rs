@@ -162,8 +162,8 @@ impl Diagnosis {
     pub fn observe(&mut self, t_s: f64, dt: f64, joints: &[JointObs; JOINT_COUNT]) {
         for (j, o) in joints.iter().enumerate() {
             let h = &o.held;
-            let dead_band = if h.kp_n_per_mm > 0.0 {
-                (h.friction_n + h.load.drag_n.max(0.0)) / h.kp_n_per_mm
+            let dead_band = if h.settle_mm.is_finite() {
+                h.settle_mm
             } else {
                 0.0
             };
@@ -488,7 +488,7 @@ mod tests {
             capped: true,
             motor_n: 80.0,
             barrier: Some((BarrierKind::EndStop(1), 60.0)),
-            kp_n_per_mm: 40.0,
+            settle_mm: 0.5,
             friction_n: 20.0,
             ..Held::default()
         };
@@ -497,7 +497,7 @@ mod tests {
         assert_eq!(s.len(), 1, "{s:?}");
         assert_eq!(s[0].stop, Stop::EndStop { part: 1 });
         assert!((s[0].for_s - 0.2).abs() < 0.002, "{}", s[0].for_s);
-        // Within its dead band (20 N / 40 N/mm) plus 1 mm of its goal: not short.
+        // Within its dead band (0.5 mm) plus 1 mm of its goal: not short.
         let mut d = Diagnosis::default();
         run(&mut d, 3, obs(38.6, 40.0, at_stop), 0.2);
         assert!(d.all_stops().is_empty());

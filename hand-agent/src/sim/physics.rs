@@ -1,13 +1,18 @@
 //! Physics of one rack-and-pinion joint driven by a position-controlled HLS servo.
 //!
-//! The model is overdamped (a geared servo on a dovetail rail): the motor's force follows the
-//! position error (`kp`), capped by the effort registers; Coulomb friction holds the joint still
-//! until the net force exceeds it (so efforts below the floor do not move it); contact with the
-//! hard stops and with objects is a stiff spring; velocity is net force over damping, capped by
-//! the goal speed and the no-load speed, optionally acceleration-limited. The step is
-//! semi-implicit in the spring terms, so stiff contacts are stable at a 1 ms step. Sustained
-//! high force at a stall trips the overload cut-out, which latches until torque is toggled.
-//! Time is whatever the caller passes in: this module has no clock.
+//! The model is overdamped (a geared servo on a dovetail rail). The servo's position loop asks
+//! for a force that follows the position error (`kp`), capped by the effort registers, with two
+//! features of Feetech's firmware: outside its dead zone (control-table registers 26/27, CW/CCW
+//! dead zone, in counts) the loop puts out at least its *minimum startup force* (register 24),
+//! ramped in over a couple of counts, so a free joint creeps the last fraction of a millimetre
+//! onto its goal instead of stopping where friction balances `kp`; and with an acceleration set
+//! (register 41) it runs a trapezoidal profile, braking at that acceleration so it arrives on the
+//! goal instead of overshooting it. Coulomb friction holds the joint still until the net force
+//! exceeds it (so efforts below the floor do not move it); contact with the hard stops and with
+//! objects is a stiff spring; velocity is net force over damping, capped by the goal speed and
+//! the no-load speed. The step is semi-implicit in the spring terms, so stiff contacts are stable
+//! at a 1 ms step. Sustained high force at a stall trips the overload cut-out, which latches until
+//! torque is toggled. Time is whatever the caller passes in: this module has no clock.
 //!
 //! Each step also reports what held the joint ([`Held`]): the barrier pushing back hardest
 //! against the motor, whether the motor was at its effort cap, and the friction and loads it
@@ -28,6 +33,15 @@ pub struct ServoModel {
     pub overload_fraction: f64,
     /// ... for this long (facts file: cap 550/1000 at a deep goal trips in about 3 s).
     pub overload_trip_s: f64,
+    /// The least force the position loop puts out outside its dead zone (Feetech's "minimum
+    /// startup force", register 24), as a fraction of stall. It is below the overload fraction,
+    /// so a bounded bite of a few counts never trips the servo.
+    pub min_force_fraction: f64,
+    /// The span (mm) over which that least force ramps in past the dead zone.
+    pub min_force_ramp_mm: f64,
+    /// The dead zone (mm) inside which the loop puts out nothing beyond `kp` (registers 26/27:
+    /// one count either side by default).
+    pub dead_zone_mm: f64,
 }
 
 impl ServoModel {
@@ -41,9 +55,56 @@ impl ServoModel {
             stop_stiffness_n_per_mm: 2000.0,
             overload_fraction: 0.5,
             overload_trip_s: 3.0,
+            // Above the horizontal joints' rail friction (0.12 of stall), so a free jaw or
+            // fingertip reaches its goal; well below the overload fraction (0.5), and reached by
+            // `kp` at 0.7 mm, so bites and contacts deeper than that push as before. The z joint
+            // also lifts the aux gripper (0.38): that load still leaves it short by
+            // friction / kp, as the facts file's loaded fingers are.
+            min_force_fraction: 0.16,
+            min_force_ramp_mm: 2.0 / COUNTS_PER_MM,
+            dead_zone_mm: 1.0 / COUNTS_PER_MM,
         }
     }
+
+    /// The force (N, signed like `error_mm`) the position loop asks for at a position error,
+    /// before the effort cap, and its slope (N/mm) there.
+    pub fn loop_force(&self, error_mm: f64) -> (f64, f64) {
+        let e = error_mm.abs();
+        let linear = self.kp_n_per_mm * e;
+        let min_force = self.min_force_fraction * self.stall_force_n;
+        let past = e - self.dead_zone_mm;
+        let floor = if past <= 0.0 {
+            0.0
+        } else {
+            min_force * (past / self.min_force_ramp_mm).min(1.0)
+        };
+        if linear >= floor {
+            (linear.copysign(error_mm), self.kp_n_per_mm)
+        } else if past < self.min_force_ramp_mm {
+            (floor.copysign(error_mm), min_force / self.min_force_ramp_mm)
+        } else {
+            (floor.copysign(error_mm), 0.0)
+        }
+    }
+
+    /// How far from its goal a free joint settles against `resist_n` of friction and drag under
+    /// an effort cap of `cap_n`: where the loop's force first exceeds the resistance.
+    pub fn settle_error_mm(&self, resist_n: f64, cap_n: f64) -> f64 {
+        if resist_n >= cap_n {
+            return f64::INFINITY;
+        }
+        let min_force = self.min_force_fraction * self.stall_force_n;
+        let by_floor = if resist_n < min_force {
+            self.dead_zone_mm + self.min_force_ramp_mm * resist_n / min_force
+        } else {
+            f64::INFINITY
+        };
+        by_floor.min(resist_n / self.kp_n_per_mm)
+    }
 }
+
+/// The hand's transmission: 4096 counts per turn of a 16 mm pitch-diameter pinion (facts file).
+const COUNTS_PER_MM: f64 = 4096.0 / (16.0 * std::f64::consts::PI);
 
 /// What a barrier is, for saying what stopped a joint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -110,9 +171,11 @@ pub struct Held {
     pub capped: bool,
     /// The barrier in contact pushing hardest against the motor, and its force (N).
     pub barrier: Option<(BarrierKind, f64)>,
-    /// The joint's own Coulomb friction (N) and its position loop's gain.
+    /// The joint's own Coulomb friction (N).
     pub friction_n: f64,
-    pub kp_n_per_mm: f64,
+    /// How far from its goal the position loop settles against this step's friction and drag
+    /// (mm; infinite if they exceed the effort cap).
+    pub settle_mm: f64,
     /// The world's load on the joint this step.
     pub load: Load,
 }
@@ -182,9 +245,9 @@ impl JointPhysics {
         } else {
             0.0
         };
-        let raw = m.kp_n_per_mm * (cmd.goal_mm - s.x_mm);
+        let (raw, slope) = m.loop_force(cmd.goal_mm - s.x_mm);
         let (motor, k_motor) = if raw.abs() < cap {
-            (raw, m.kp_n_per_mm)
+            (raw, slope)
         } else {
             (cap.copysign(raw), 0.0)
         };
@@ -231,8 +294,28 @@ impl JointPhysics {
             v.clamp(-vmax, vmax)
         };
         let v = if cmd.accel_mm_s2 > 0.0 && enabled {
-            let dv = cmd.accel_mm_s2 * dt;
-            v.clamp(s.v_mm_s - dv, s.v_mm_s + dv)
+            // A trapezoidal profile: speed up at most at the set acceleration, and never go
+            // faster toward the goal than braking at it allows. Slowing down is not limited (a
+            // contact stops the joint at once).
+            let a = cmd.accel_mm_s2;
+            let error = cmd.goal_mm - s.x_mm;
+            let v = if v * error > 0.0 {
+                v.clamp(
+                    -(2.0 * a * error.abs()).sqrt(),
+                    (2.0 * a * error.abs()).sqrt(),
+                )
+            } else {
+                v
+            };
+            let dv = a * dt;
+            if v.abs() > s.v_mm_s.abs() && v * s.v_mm_s >= 0.0 {
+                v.clamp(s.v_mm_s - dv, s.v_mm_s + dv)
+            } else if v * s.v_mm_s < 0.0 {
+                // Reversing: through zero at the set acceleration.
+                v.clamp(-dv, dv)
+            } else {
+                v
+            }
         } else {
             v
         };
@@ -244,7 +327,7 @@ impl JointPhysics {
             capped: enabled && k_motor == 0.0 && cap > 0.0,
             barrier: against,
             friction_n: self.friction_n,
-            kp_n_per_mm: m.kp_n_per_mm,
+            settle_mm: m.settle_error_mm(friction, cap),
             load,
         };
         let straining = motor.abs() >= m.overload_fraction * m.stall_force_n && v.abs() < 1.0;
@@ -286,7 +369,7 @@ mod tests {
     }
 
     #[test]
-    fn free_move_is_speed_capped_and_settles_near_goal() {
+    fn free_move_is_speed_capped_and_settles_on_the_goal() {
         let mut j = joint(10.0);
         run(&mut j, &cmd(40.0, 0.3, 30.0), &[], 0.5);
         assert!(
@@ -295,11 +378,91 @@ mod tests {
             j.state.x_mm
         );
         run(&mut j, &cmd(40.0, 0.3, 30.0), &[], 1.0);
-        let short = 40.0 - j.state.x_mm;
+        let short = (40.0 - j.state.x_mm) * COUNTS_PER_MM;
         assert!(
-            short > 0.0 && short < 1.0,
-            "stops just short of the goal: {short}"
+            short.abs() <= 5.0,
+            "settles on the goal: {short} counts off"
         );
+    }
+
+    /// A 300-count step of a free joint: (peak overshoot, final error), both in counts.
+    fn step_response(friction: f64, effort: f64, speed_mm_s: f64, accel_mm_s2: f64) -> (f64, f64) {
+        let from = 20.0;
+        let step = 300.0 / COUNTS_PER_MM;
+        let mut j = JointPhysics::new(
+            ServoModel::hl3915(173.75, 83.78),
+            52.0,
+            friction * 173.75,
+            from,
+        );
+        let c = Command {
+            accel_mm_s2,
+            ..cmd(from + step, effort, speed_mm_s)
+        };
+        let mut peak: f64 = 0.0;
+        for _ in 0..2000 {
+            j.step(DT, &c, &[], Load::default());
+            peak = peak.max(j.state.x_mm - (from + step));
+        }
+        (
+            peak * COUNTS_PER_MM,
+            (j.state.x_mm - (from + step)) * COUNTS_PER_MM,
+        )
+    }
+
+    #[test]
+    fn an_unloaded_300_count_step_settles_within_5_counts_without_overshoot() {
+        // A horizontal joint (rail friction 0.12 of stall); full and part effort; no speed cap
+        // and 60 mm/s; no acceleration limit and the SDK's usual 50 and 254 (x 100 counts/s^2).
+        for friction in [0.12] {
+            for effort in [1.0, 0.8, 0.5] {
+                for speed in [0.0, 60.0] {
+                    for acc in [0.0, 50.0, 254.0] {
+                        let a = acc * 100.0 / COUNTS_PER_MM;
+                        let (over, err) = step_response(friction, effort, speed, a);
+                        let at = format!(
+                            "friction {friction}, effort {effort}, speed {speed}, acc {acc}"
+                        );
+                        assert!(over <= 30.0, "overshoot {over:.1} counts > 10 % ({at})");
+                        assert!(
+                            err.abs() <= 5.0,
+                            "settled {err:.1} counts from the goal ({at})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_goal_inside_the_dead_zone_does_not_move_the_joint_and_one_past_it_does() {
+        let model = ServoModel::hl3915(173.75, 83.78);
+        assert_eq!(
+            model.loop_force(0.5 / COUNTS_PER_MM).0,
+            0.5 / COUNTS_PER_MM * 40.0
+        );
+        let mut j = joint(20.0);
+        run(&mut j, &cmd(20.0 + 1.0 / COUNTS_PER_MM, 1.0, 0.0), &[], 0.5);
+        assert_eq!(j.state.x_mm, 20.0, "one count is inside the dead zone");
+        run(&mut j, &cmd(20.0 + 4.0 / COUNTS_PER_MM, 1.0, 0.0), &[], 0.5);
+        let err = (j.state.x_mm - 20.0) * COUNTS_PER_MM - 4.0;
+        assert!(err.abs() <= 3.0, "a 4-count step ends {err:.2} counts off");
+    }
+
+    #[test]
+    fn a_bounded_bite_pushes_with_kp_and_below_the_overload_force() {
+        let model = ServoModel::hl3915(173.75, 83.78);
+        let (f, _) = model.loop_force(-2.0);
+        assert_eq!(f, -80.0, "2 mm of bite: kp x 2 mm");
+        assert!(model.min_force_fraction < model.overload_fraction);
+        // The least force never reaches the overload threshold, at any bite up to 2 mm.
+        for counts in 2..163 {
+            let (f, _) = model.loop_force(f64::from(counts) / COUNTS_PER_MM);
+            assert!(
+                f < model.overload_fraction * model.stall_force_n,
+                "{counts}: {f}"
+            );
+        }
     }
 
     #[test]
