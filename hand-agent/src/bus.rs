@@ -95,6 +95,8 @@ impl Link for MemoryLink {
 /// A serial device opened with `serialport` (8N1, no flow control, exclusive).
 pub struct SerialLink {
     port: Box<dyn serialport::SerialPort>,
+    /// The port's descriptor, for the non-blocking reads of the first microseconds.
+    fd: std::os::fd::RawFd,
     path: String,
     backend: BackendKind,
     /// What opening a real adapter did for latency (the FTDI timer, ASYNC_LOW_LATENCY).
@@ -116,11 +118,30 @@ impl SerialLink {
                 port: path.to_string(),
                 source,
             })?;
+        use std::os::unix::io::AsRawFd;
+        let fd = port.as_raw_fd();
+        // Non-blocking, so the first microseconds of a receive can spin on reads (a raw tty
+        // has VMIN = 1: a blocking read with nothing there would wait forever). `serialport`
+        // still polls before its own reads and writes.
+        {
+            // SAFETY: `fd` is the open port's, which lives as long as this link.
+            let borrowed = unsafe { std::os::fd::BorrowedFd::borrow_raw(fd) };
+            nix::fcntl::fcntl(
+                borrowed,
+                nix::fcntl::FcntlArg::F_SETFL(nix::fcntl::OFlag::O_NONBLOCK),
+            )
+            .map_err(|e| BusError::Open {
+                port: path.to_string(),
+                source: serialport::Error::new(
+                    serialport::ErrorKind::Io(io::ErrorKind::Other),
+                    format!("cannot make the port non-blocking: {e}"),
+                ),
+            })?;
+        }
         // A real adapter: as little latency as the driver allows (the emulator's pty has none
         // to lower, and its sysfs is not an adapter's).
         let mut tuning = vec![];
         if backend == BackendKind::Hardware {
-            use std::os::unix::io::AsRawFd;
             let timer = crate::lowlat::lower_latency_timer(
                 std::path::Path::new("/sys"),
                 std::path::Path::new(path),
@@ -137,6 +158,7 @@ impl SerialLink {
         }
         Ok(SerialLink {
             port: Box::new(port),
+            fd,
             path: path.to_string(),
             backend,
             tuning,
@@ -145,18 +167,52 @@ impl SerialLink {
 }
 
 impl Link for SerialLink {
-    fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
-        self.port.write_all(bytes)?;
-        self.port.flush()
+    fn send(&mut self, mut bytes: &[u8]) -> io::Result<()> {
+        // Straight to write(2): `serialport` polls for room before each write, a system call
+        // a few bytes into an empty buffer do not need. Only a full buffer waits, in its poll.
+        // No tcdrain: the replies are read as they come, and waiting for the UART to empty
+        // only adds a system call (Feetech's and Dynamixel's SDKs do not wait either).
+        while !bytes.is_empty() {
+            // SAFETY: the descriptor is this link's, open for its lifetime.
+            let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(self.fd) };
+            match nix::unistd::write(fd, bytes) {
+                Ok(n) => bytes = &bytes[n..],
+                Err(nix::Error::EINTR) => {}
+                Err(nix::Error::EAGAIN) => return self.port.write_all(bytes),
+                Err(e) => return Err(e.into()),
+            }
+        }
+        Ok(())
     }
     fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
-        self.port
-            .set_timeout(timeout.max(Duration::from_micros(100)))
-            .map_err(io::Error::other)?;
-        match self.port.read(buf) {
-            Ok(n) => Ok(n),
-            Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
-            Err(e) => Err(e),
+        // Spin on non-blocking reads for the first microseconds: a reply already on its way
+        // is taken without the scheduler's wake-up latency. Then sleep in poll until the
+        // deadline. Ok(0) only when nothing came within `timeout`.
+        let start = Instant::now();
+        let timeout = timeout.max(Duration::from_micros(100));
+        // SAFETY: the descriptor is this link's, open for its lifetime.
+        let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(self.fd) };
+        loop {
+            match nix::unistd::read(fd, buf) {
+                Ok(0) | Err(nix::Error::EAGAIN) | Err(nix::Error::EINTR) => {}
+                Ok(n) => return Ok(n),
+                Err(e) => return Err(e.into()),
+            }
+            let waited = start.elapsed();
+            if waited >= timeout {
+                return Ok(0);
+            }
+            if waited < SPIN {
+                std::hint::spin_loop();
+                continue;
+            }
+            let left = timeout - waited;
+            let ms = u16::try_from(left.as_micros().div_ceil(1000)).unwrap_or(u16::MAX);
+            let mut fds = [nix::poll::PollFd::new(fd, nix::poll::PollFlags::POLLIN)];
+            match nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(ms)) {
+                Ok(_) | Err(nix::Error::EINTR) => {}
+                Err(e) => return Err(e.into()),
+            }
         }
     }
     fn flush_input(&mut self) -> io::Result<()> {
@@ -171,6 +227,9 @@ impl Link for SerialLink {
         self.backend
     }
 }
+
+/// How long [`SerialLink`] spins on non-blocking reads before it sleeps in poll.
+const SPIN: Duration = Duration::from_micros(150);
 
 /// What one PING heard ([`FeetechBus::census`]).
 #[derive(Debug, Clone, PartialEq)]
@@ -216,6 +275,10 @@ pub struct FeetechBus<L> {
     retries: u32,
     stats: BusStats,
     buf: Vec<u8>,
+    /// The line may hold stale bytes (a timeout, a retry, a stray or garbled reply, or nothing
+    /// read yet): the next transaction discards pending input first. After a clean exchange
+    /// nothing more is owed, so the input flush (a system call) is skipped.
+    dirty: bool,
 }
 
 /// The simulated bus: in memory, virtual time.
@@ -232,6 +295,7 @@ impl<L: Link> FeetechBus<L> {
             retries,
             stats: BusStats::default(),
             buf: vec![0; 1024],
+            dirty: true,
         }
     }
 
@@ -272,9 +336,12 @@ impl<L: Link> FeetechBus<L> {
         for attempt in 0..attempts {
             if attempt > 0 {
                 self.stats.retries += 1;
+                self.dirty = true;
             }
-            self.link.flush_input().map_err(|e| self.io(e))?;
-            self.decoder.clear();
+            if std::mem::take(&mut self.dirty) {
+                self.link.flush_input().map_err(|e| self.io(e))?;
+                self.decoder.clear();
+            }
             self.link.send(&bytes).map_err(|e| self.io(e))?;
             self.stats.tx_bytes += bytes.len() as u64;
             if expect.is_empty() {
@@ -294,16 +361,26 @@ impl<L: Link> FeetechBus<L> {
                 while let Some(frame) = self.decoder.next_frame() {
                     match expect.iter().position(|&id| id == frame.id) {
                         Some(i) if got[i].is_none() => got[i] = Some(frame.as_status()),
-                        _ => self.stats.stray_replies += 1,
+                        _ => {
+                            self.stats.stray_replies += 1;
+                            self.dirty = true;
+                        }
                     }
                 }
             }
             let ds = self.decoder.stats;
+            if ds.garbage_bytes != self.stats.garbage_bytes
+                || ds.bad_checksums != self.stats.bad_checksums
+                || self.decoder.pending() > 0
+            {
+                self.dirty = true;
+            }
             self.stats.garbage_bytes = ds.garbage_bytes;
             self.stats.bad_checksums = ds.bad_checksums;
             if got.iter().all(Option::is_some) {
                 break;
             }
+            self.dirty = true;
         }
         Ok(got)
     }
@@ -327,6 +404,8 @@ impl<L: Link> FeetechBus<L> {
         let bytes = ins.encode();
         self.link.flush_input().map_err(|e| self.io(e))?;
         self.decoder.clear();
+        // Whatever comes after the listening window is the next transaction's to discard.
+        self.dirty = true;
         let before = self.decoder.stats;
         self.link.send(&bytes).map_err(|e| self.io(e))?;
         self.stats.transactions += 1;

@@ -98,6 +98,10 @@ enum Command {
         /// Let hands' IDs overlap: two servos then answer one ID (to rehearse a clash for scan).
         #[arg(long)]
         allow_clash: bool,
+        /// When replies go out: at once, or no sooner than the bytes would take on a real bus
+        /// at the servos' baud (10 bits per byte), plus return delay and processing time.
+        #[arg(long, value_enum, default_value = "instant")]
+        pace: emulator::Pace,
     },
     /// Print the hand model: joints, limits, Jacobian, workspace boxes, rack force.
     Model {
@@ -203,6 +207,9 @@ enum Command {
         seed: u64,
         #[arg(long, value_enum, default_value = "sim")]
         bus: BusKind,
+        /// With `--bus pty`: when the emulator's replies go out (`wire`: as a real bus's would).
+        #[arg(long, value_enum, default_value = "instant")]
+        pace: emulator::Pace,
         /// Only this object (repeatable).
         #[arg(long = "object")]
         only: Vec<String>,
@@ -332,6 +339,7 @@ pub fn main() -> ExitCode {
             garbage_every,
             ber,
             allow_clash,
+            pace,
         } => {
             if !(ber.is_finite() && (0.0..=0.1).contains(&ber)) {
                 eprintln!("hand-agent: --ber {ber}: must be between 0 and 0.1");
@@ -343,6 +351,7 @@ pub fn main() -> ExitCode {
                 Hands {
                     first_ids: &first_ids,
                     allow_clash,
+                    pace,
                 },
                 &objects,
                 stiffness,
@@ -451,11 +460,13 @@ pub fn main() -> ExitCode {
             perturb,
             seed,
             bus,
+            pace,
             only,
             sweep,
             no_home,
             exact,
         } => eval(EvalArgs {
+            pace,
             no_home,
             config_dir,
             hand,
@@ -575,6 +586,7 @@ extern "C" fn on_signal(_: nix::libc::c_int) {
 struct Hands<'a> {
     first_ids: &'a [u8],
     allow_clash: bool,
+    pace: emulator::Pace,
 }
 
 fn emulate(
@@ -589,6 +601,7 @@ fn emulate(
     let Hands {
         first_ids,
         allow_clash,
+        pace,
     } = hands;
     let (cfg, cal) = load(config)?;
     let mut bank = ServoBank::new();
@@ -631,16 +644,20 @@ fn emulate(
     }
     let mut pty = Pty::open(link)?;
     println!(
-        "emulating {} HLS servos (IDs {:?}) on {} -> {}",
+        "emulating {} HLS servos (IDs {:?}) on {} -> {}{}",
         ids.len(),
         ids,
         pty.device.display(),
-        link.display()
+        link.display(),
+        match pace {
+            emulator::Pace::Instant => String::new(),
+            emulator::Pace::Wire => format!(", paced to a {} baud wire", bank.line_baud()),
+        }
     );
     use std::io::Write;
     std::io::stdout().flush()?;
     let bank = Mutex::new(bank);
-    emulator::serve(&mut pty, &bank, &STOP)?;
+    emulator::serve(&mut pty, &bank, &STOP, pace)?;
     let b = bank.lock().expect("bank");
     eprintln!(
         "emulator stopped: {} instructions handled, {} malformed dropped",
@@ -793,6 +810,7 @@ struct EvalArgs {
     perturb: Perturb,
     seed: u64,
     bus: BusKind,
+    pace: emulator::Pace,
     only: Vec<String>,
     sweep: bool,
     no_home: bool,
@@ -819,9 +837,12 @@ fn eval(a: EvalArgs) -> Result<()> {
             );
         }
     }
-    let bus = match a.bus {
-        BusKind::Sim => EvalBus::Sim,
-        BusKind::Pty => EvalBus::Pty,
+    let bus = match (a.bus, a.pace) {
+        (BusKind::Sim, emulator::Pace::Instant) => EvalBus::Sim,
+        (BusKind::Sim, emulator::Pace::Wire) => {
+            bail!("--pace wire paces the pty emulator: use it with --bus pty")
+        }
+        (BusKind::Pty, pace) => EvalBus::Pty(pace),
     };
     let opt = |perturb| EvalOptions {
         trials: a.trials,

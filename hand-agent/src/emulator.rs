@@ -5,6 +5,10 @@
 //! would, with the physics paced to wall-clock time. Any serial client (this project's
 //! [`crate::bus::SerialBus`], a vendor tool) can open the link path as if it were the adapter.
 //! The emulator keeps its own handle on the slave open, so clients may come and go.
+//!
+//! [`Pace::Instant`] answers as soon as the bytes arrive (a pty has no baud rate).
+//! [`Pace::Wire`] answers no sooner than a real bus would: each reply is written when its last
+//! byte would have reached the host, by the timing of [`crate::sim::wire`].
 
 use std::fs::File;
 use std::io::{Read, Write};
@@ -18,7 +22,19 @@ use std::time::{Duration, Instant};
 use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
+use crate::sim::wire::Line;
 use crate::sim::ServoBank;
+
+/// When the emulator's replies go out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Pace {
+    /// As soon as the instruction has arrived.
+    #[default]
+    Instant,
+    /// No sooner than the bytes, return delays and processing times would take on the wire.
+    Wire,
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmulatorError {
@@ -82,53 +98,131 @@ impl Drop for Pty {
     }
 }
 
-/// Serves `bank` on `pty` until `stop` is set. Physics follows the wall clock from the call.
+/// Serves `bank` on `pty` until `stop` is set, answering at `pace`. Physics follows the wall
+/// clock from the call.
 pub fn serve(
     pty: &mut Pty,
     bank: &Mutex<ServoBank>,
     stop: &AtomicBool,
+    pace: Pace,
 ) -> Result<(), EmulatorError> {
     let start = Instant::now();
-    let t0 = bank.lock().expect("bank").time_s();
+    let t0 = lock(bank).time_s();
+    let mut line = Line::default();
     let mut buf = [0u8; 4096];
+    // Right after an exchange the next instruction is usually on its way: for SPIN the loop
+    // reads without sleeping (the master is non-blocking), so it is taken without the
+    // scheduler's wake-up latency (the emulator's own share of a bus cycle). An idle emulator
+    // sleeps in poll.
+    nix::fcntl::fcntl(
+        &pty.master,
+        nix::fcntl::FcntlArg::F_SETFL(nix::fcntl::OFlag::O_NONBLOCK),
+    )
+    .map_err(EmulatorError::Pty)?;
+    let mut busy_until = start;
     while !stop.load(Ordering::Relaxed) {
-        let ready = {
-            let mut fds = [PollFd::new(pty.master.as_fd(), PollFlags::POLLIN)];
-            match poll(&mut fds, PollTimeout::from(5u8)) {
-                Ok(n) => {
-                    n > 0
-                        && fds[0]
-                            .revents()
-                            .is_some_and(|r| r.contains(PollFlags::POLLIN))
-                }
-                Err(nix::Error::EINTR) => false,
-                Err(e) => return Err(EmulatorError::Pty(e)),
-            }
-        };
-        let now = t0 + start.elapsed().as_secs_f64();
-        if !ready {
-            bank.lock().expect("bank").advance_to(now);
-            continue;
-        }
         let n = match pty.master.read(&mut buf) {
             Ok(n) => n,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
+            // No client has the slave open (EIO): wait for one.
             Err(e) if e.raw_os_error() == Some(nix::libc::EIO) => {
                 std::thread::sleep(Duration::from_millis(2));
                 continue;
             }
             Err(e) => return Err(e.into()),
         };
-        let reply = {
-            let mut b = bank.lock().expect("bank");
-            b.advance_to(now);
-            b.handle_bytes(&buf[..n])
+        let now = start.elapsed().as_secs_f64();
+        if n == 0 {
+            if Instant::now() >= busy_until {
+                lock(bank).advance_to(t0 + now);
+                wait_readable(&pty.master, PollTimeout::from(5u8))?;
+            }
+            continue;
+        }
+        let (replies, baud) = {
+            let mut b = lock(bank);
+            b.advance_to(t0 + now);
+            (b.handle_bytes_timed(&buf[..n]), b.line_baud())
         };
-        if !reply.is_empty() {
-            pty.master.write_all(&reply)?;
+        match pace {
+            Pace::Instant => {
+                let out: Vec<u8> = replies.into_iter().flat_map(|r| r.bytes).collect();
+                write_all(&mut pty.master, &out)?;
+            }
+            Pace::Wire => {
+                line.host_sends(now, n, baud);
+                for r in replies {
+                    let due = line.servo_answers(r.bytes.len(), baud, r.return_delay);
+                    sleep_until(start, due);
+                    write_all(&mut pty.master, &r.bytes)?;
+                }
+            }
+        }
+        busy_until = Instant::now() + SPIN;
+    }
+    Ok(())
+}
+
+/// How long the emulator polls without sleeping after an exchange.
+const SPIN: Duration = Duration::from_micros(50);
+
+/// Waits up to `timeout` for input on the (non-blocking) master.
+fn wait_readable(master: &File, timeout: PollTimeout) -> Result<(), EmulatorError> {
+    let mut fds = [PollFd::new(master.as_fd(), PollFlags::POLLIN)];
+    match poll(&mut fds, timeout) {
+        Ok(_) | Err(nix::Error::EINTR) => Ok(()),
+        Err(e) => Err(EmulatorError::Pty(e)),
+    }
+}
+
+/// Writes all of `bytes` to the non-blocking master. If the client does not read for 100 ms
+/// (its input buffer full), the rest is dropped, as bytes nobody reads are lost on a bus.
+fn write_all(master: &mut File, mut bytes: &[u8]) -> Result<(), EmulatorError> {
+    let mut stalled = 0;
+    while !bytes.is_empty() {
+        match master.write(bytes) {
+            Ok(n) => bytes = &bytes[n..],
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                stalled += 1;
+                if stalled > 20 {
+                    return Ok(());
+                }
+                let mut fds = [PollFd::new(master.as_fd(), PollFlags::POLLOUT)];
+                match poll(&mut fds, PollTimeout::from(5u8)) {
+                    Ok(_) | Err(nix::Error::EINTR) => {}
+                    Err(e) => return Err(EmulatorError::Pty(e)),
+                }
+            }
+            Err(e) => return Err(e.into()),
         }
     }
     Ok(())
+}
+
+fn lock(bank: &Mutex<ServoBank>) -> std::sync::MutexGuard<'_, ServoBank> {
+    // A panic while the bank was locked poisons it; the bank itself is still whole.
+    bank.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Sleeps until `due_s` after `start`: the kernel's sleep for all but the last 200 µs (its
+/// wake-up is late by up to the timer slack), then a spin on the clock.
+fn sleep_until(start: Instant, due_s: f64) {
+    let due = start + Duration::from_secs_f64(due_s.max(0.0));
+    loop {
+        let now = Instant::now();
+        if now >= due {
+            return;
+        }
+        let left = due - now;
+        if left > Duration::from_micros(300) {
+            std::thread::sleep(left - Duration::from_micros(200));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
 }
 
 /// An emulator running on a thread of this process (for the demo, tests and benchmarks).
@@ -141,13 +235,18 @@ pub struct EmulatorThread {
 
 impl EmulatorThread {
     pub fn spawn(link: &Path, bank: ServoBank) -> Result<Self, EmulatorError> {
+        Self::spawn_paced(link, bank, Pace::Instant)
+    }
+
+    /// An emulator answering at `pace`.
+    pub fn spawn_paced(link: &Path, bank: ServoBank, pace: Pace) -> Result<Self, EmulatorError> {
         let mut pty = Pty::open(link)?;
         let bank = Arc::new(Mutex::new(bank));
         let stop = Arc::new(AtomicBool::new(false));
         let (b, s) = (bank.clone(), stop.clone());
         let join = std::thread::Builder::new()
             .name("servo-emulator".into())
-            .spawn(move || serve(&mut pty, &b, &s))?;
+            .spawn(move || serve(&mut pty, &b, &s, pace))?;
         Ok(EmulatorThread {
             link: link.to_path_buf(),
             bank,

@@ -66,14 +66,23 @@ impl Perturb {
     }
 }
 
-/// Which bus the hand talks over.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
+/// Which bus the hand talks over. In a report: "sim", "pty", or "pty_wire".
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EvalBus {
     /// In-memory bus, virtual time.
     Sim,
-    /// The emulator on a real pseudo-terminal, wall-clock time.
-    Pty,
+    /// The emulator on a real pseudo-terminal, wall-clock time, answering at this pace.
+    Pty(crate::emulator::Pace),
+}
+
+impl Serialize for EvalBus {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(match self {
+            EvalBus::Sim => "sim",
+            EvalBus::Pty(crate::emulator::Pace::Instant) => "pty",
+            EvalBus::Pty(crate::emulator::Pace::Wire) => "pty_wire",
+        })
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -202,10 +211,10 @@ fn rig(cfg: &HandConfig, bus: EvalBus, tag: &str, noise: (u8, u64)) -> Result<Ri
                 _emu: None,
             })
         }
-        EvalBus::Pty => {
+        EvalBus::Pty(pace) => {
             let link: PathBuf =
                 std::env::temp_dir().join(format!("eval-{}-{tag}.pty", std::process::id()));
-            let emu = EmulatorThread::spawn(&link, bank)?;
+            let emu = EmulatorThread::spawn_paced(&link, bank, pace)?;
             let hand = backend::connect_serial(cfg, &link, BackendKind::Emulated)?;
             Ok(Rig {
                 hand,

@@ -189,7 +189,7 @@ pub fn two_agents() -> Cell {
 }
 
 /// A deployment file for agents on these loopback ports (time scale 10).
-pub fn deployment(ports: &[u16]) -> std::path::PathBuf {
+pub fn deployment(ports: &[u16]) -> PathBuf {
     let f = temp_path(&format!("deploy-{}.toml", ports[0]));
     let connect: Vec<String> = ports
         .iter()
@@ -304,4 +304,17 @@ pub fn ask(
         let r = r.recv_async().await.unwrap();
         tasks::protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
     })
+}
+
+/// The Python that can import `modules` (comma-separated, e.g. "mcap, jsonschema"):
+/// $CARTESIAN_PYTHON, else the `.ci/venv` that `.ci/run` makes; None if it cannot.
+pub fn python_with(modules: &str) -> Option<PathBuf> {
+    let p = std::env::var_os("CARTESIAN_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join(".ci/venv/bin/python"));
+    let ok = Command::new(&p)
+        .args(["-c", &format!("import {modules}")])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    ok.then_some(p)
 }

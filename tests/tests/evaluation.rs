@@ -125,21 +125,30 @@ fn the_pty_bus_gives_the_same_result_as_the_in_memory_bus() {
     assert_eq!(pty["bus"], "pty");
     assert_eq!(sim["total_successes"], 1);
     assert_eq!(pty["total_successes"], sim["total_successes"]);
+    // The emulator paced to a 1 Mbaud wire: the same trial, each bus cycle as slow as a real
+    // bus's (about 1.5 ms instead of tens of microseconds), still inside the 50 Hz tick.
+    pty_args.extend(["--pace", "wire"]);
+    let (_, wire) = eval(&pty_args, &temp_path("wire.json"));
+    assert_eq!(wire["bus"], "pty_wire");
+    assert_eq!(wire["total_successes"], sim["total_successes"], "{wire}");
     let m = |v: &Value, k: &str| {
         v["objects"][0]["results"][0]["measured"][k]
             .as_f64()
             .unwrap()
     };
-    for k in ["cap_radius", "body_radius"] {
-        let d = (m(&sim, k) - m(&pty, k)).abs();
-        assert!(
-            d <= 1.0 / 81.49 + 1e-9,
-            "{k}: sim {} vs pty {}",
-            m(&sim, k),
-            m(&pty, k)
-        );
+    for other in [&pty, &wire] {
+        for k in ["cap_radius", "body_radius"] {
+            let d = (m(&sim, k) - m(other, k)).abs();
+            assert!(
+                d <= 1.0 / 81.49 + 1e-9,
+                "{k}: sim {} vs {} {}",
+                m(&sim, k),
+                other["bus"],
+                m(other, k)
+            );
+        }
+        assert_eq!(m(&sim, "strokes"), m(other, "strokes"));
     }
-    assert_eq!(m(&sim, "strokes"), m(&pty, "strokes"));
 }
 
 #[test]

@@ -211,3 +211,42 @@ fn a_bad_config_names_file_line_and_field_and_opens_no_port() {
     );
     std::fs::remove_file(bad).unwrap();
 }
+
+/// The official Feetech Python SDK (`ftservo-python-sdk` 2.0.1, `tests/python/feetech_sdk.py`)
+/// against the emulator process: ping, model, sync-read, the HLS 7-byte write, and a
+/// 300-count step of servo 0 as the SDK sees it (no acceleration limit, then acceleration 50):
+/// at most 10 % overshoot and settled within 5 counts of the goal.
+#[test]
+fn the_feetech_sdk_steps_servo_0_onto_its_goal_without_overshoot() {
+    let Some(py) = system_tests::python_with("scservo_sdk") else {
+        println!(
+            "SKIPPED the Feetech SDK check: no Python with `scservo_sdk` (.ci/run makes .ci/venv with ftservo-python-sdk; or set CARTESIAN_PYTHON)"
+        );
+        return;
+    };
+    let link = temp_path("sdk.pty");
+    let _emu = emulator(&link, &[]);
+    for acc in ["0", "50"] {
+        let out = Command::new(&py)
+            .arg(repo().join("tests/python/feetech_sdk.py"))
+            .arg("check")
+            .arg(&link)
+            .arg("0")
+            .arg(acc)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+        assert_eq!(v["model"], 0x0F33, "{v}");
+        assert_eq!(v["positions"].as_array().map(Vec::len), Some(7), "{v}");
+        let over = v["overshoot_counts"].as_i64().unwrap();
+        let err = v["final_error_counts"].as_i64().unwrap();
+        assert!(over <= 30, "acc {acc}: overshoot {over} counts of 300: {v}");
+        assert!(err.abs() <= 5, "acc {acc}: settled {err} counts off: {v}");
+    }
+}

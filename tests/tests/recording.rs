@@ -5,19 +5,7 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use system_tests::{bin, repo, temp_path};
-
-/// The Python with `mcap` and `jsonschema` (.ci/run makes `.ci/venv`), if any.
-fn python() -> Option<PathBuf> {
-    let p = std::env::var_os("CARTESIAN_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo().join(".ci/venv/bin/python"));
-    let ok = Command::new(&p)
-        .args(["-c", "import mcap, jsonschema"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    ok.then_some(p)
-}
+use system_tests::{bin, python_with, repo, temp_path};
 
 fn demo_record(tag: &str) -> PathBuf {
     let runs = temp_path(tag);
@@ -46,7 +34,7 @@ fn a_runs_mcap_reads_in_foxglove_s_reader_and_a_damaged_record_still_reports() {
     for f in ["events.jsonl", "summary.json", "report.html", "run.mcap"] {
         assert!(run.join(f).exists(), "{f} written");
     }
-    match python() {
+    match python_with("mcap, jsonschema") {
         None => println!(
             "SKIPPED the MCAP reader check: no Python with `mcap` and `jsonschema` (.ci/run makes .ci/venv; or set CARTESIAN_PYTHON)"
         ),

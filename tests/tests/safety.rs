@@ -207,7 +207,10 @@ fn pause_holds_the_hands_and_resume_finishes_the_run() {
     let st = latest(&sr);
     assert_eq!(st.activity, Activity::Paused, "{st:?}");
     for (j, (a, b)) in st.q_mm.iter().zip(q).enumerate() {
-        assert!((a - b).abs() < 0.2, "joint {j} moved while paused");
+        assert!(
+            (a - b).abs() < 0.2,
+            "joint {j} moved while paused: {b:.3} -> {a:.3} mm"
+        );
     }
     ctl("resume");
     let out = rest(lines);

@@ -285,6 +285,19 @@ impl SimServo {
     fn status(&self, params: Vec<u8>) -> Frame {
         Frame::new(self.id(), self.faults().bits(), params)
     }
+
+    /// A status packet and this servo's return delay register (for the wire timing).
+    fn reply(&self, params: Vec<u8>) -> (Frame, u8) {
+        (self.status(params), self.regs[addr::RETURN_DELAY as usize])
+    }
+}
+
+/// One servo's status packet as it goes on the wire (garbage the line noise put before it
+/// included), and the servo's return delay register (2 µs units).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Reply {
+    pub bytes: Vec<u8>,
+    pub return_delay: u8,
 }
 
 /// Line noise the bank adds to its replies, to exercise the driver's recovery.
@@ -471,6 +484,15 @@ impl ServoBank {
 
     /// Takes received bytes; returns the reply bytes, if any.
     pub fn handle_bytes(&mut self, bytes: &[u8]) -> Vec<u8> {
+        self.handle_bytes_timed(bytes)
+            .into_iter()
+            .flat_map(|r| r.bytes)
+            .collect()
+    }
+
+    /// Takes received bytes; returns each servo's reply in the order they go on the wire, with
+    /// what the wire timing needs (the emulator's `--pace wire`).
+    pub fn handle_bytes_timed(&mut self, bytes: &[u8]) -> Vec<Reply> {
         if self.noise.ber > 0.0 {
             if self.noise_state == 0 {
                 self.noise_state = self.noise.seed ^ 0x5EED;
@@ -478,37 +500,53 @@ impl ServoBank {
             let mut noisy = bytes.to_vec();
             self.bits_flipped += flip_bits(&mut noisy, self.noise.ber, &mut self.noise_state);
             let mut out = self.serve(&noisy);
-            self.bits_flipped += flip_bits(&mut out, self.noise.ber, &mut self.noise_state);
+            for r in &mut out {
+                self.bits_flipped += flip_bits(&mut r.bytes, self.noise.ber, &mut self.noise_state);
+            }
             return out;
         }
         self.serve(bytes)
     }
 
-    fn serve(&mut self, bytes: &[u8]) -> Vec<u8> {
+    /// The line's baud: what the first servo's BAUD register selects (1 Mbaud if none does).
+    pub fn line_baud(&self) -> u32 {
+        self.servos
+            .first()
+            .and_then(|s| super::wire::baud_of_index(s.regs[addr::BAUD as usize]))
+            .unwrap_or(1_000_000)
+    }
+
+    fn serve(&mut self, bytes: &[u8]) -> Vec<Reply> {
         self.decoder.push(bytes);
-        let mut out = Vec::new();
+        let mut out: Vec<Reply> = Vec::new();
         while let Some(frame) = self.decoder.next_frame() {
             match Instruction::from_frame(&frame) {
                 Ok(ins) => {
                     self.handled += 1;
                     let replies = self.handle(&ins);
+                    let mut garbage = false;
                     if !replies.is_empty() {
                         self.bursts += 1;
                         let n = self.noise.garbage_every;
-                        if n > 0 && self.bursts.is_multiple_of(u64::from(n)) {
-                            out.extend_from_slice(&[0x00, 0xFF, 0x42, 0xFF, 0xFF, 0xFF]);
-                        }
+                        garbage = n > 0 && self.bursts.is_multiple_of(u64::from(n));
                     }
-                    for r in replies {
+                    for (r, return_delay) in replies {
                         self.replies += 1;
-                        let start = out.len();
-                        r.encode_into(&mut out);
+                        let mut bytes = Vec::with_capacity(r.params.len() + 12);
+                        if std::mem::take(&mut garbage) {
+                            bytes.extend_from_slice(&[0x00, 0xFF, 0x42, 0xFF, 0xFF, 0xFF]);
+                        }
+                        r.encode_into(&mut bytes);
                         let n = self.noise.corrupt_every;
                         if n > 0 && self.replies.is_multiple_of(u64::from(n)) {
-                            let last = out.len() - 1;
-                            out[last] ^= 0x5A;
-                            debug_assert!(out.len() > start);
+                            if let Some(last) = bytes.last_mut() {
+                                *last ^= 0x5A;
+                            }
                         }
+                        out.push(Reply {
+                            bytes,
+                            return_delay,
+                        });
                     }
                 }
                 Err(_) => self.malformed += 1,
@@ -517,14 +555,14 @@ impl ServoBank {
         out
     }
 
-    fn handle(&mut self, ins: &Instruction) -> Vec<Frame> {
+    fn handle(&mut self, ins: &Instruction) -> Vec<(Frame, u8)> {
         let answer = |s: &SimServo, id: u8| !s.silent && id != BROADCAST;
         match ins {
             Instruction::Ping { id } => self
                 .servos
                 .iter()
                 .filter(|s| s.id() == *id && !s.silent)
-                .map(|s| s.status(vec![]))
+                .map(|s| s.reply(vec![]))
                 .collect(),
             // A read whose reply cannot fit one status packet is not answered (as a real servo
             // that cannot serve it stays silent); the bus survives it.
@@ -540,7 +578,7 @@ impl ServoBank {
                 .filter(|s| s.id() == *id && !s.silent)
                 .map(|s| {
                     let data = s.read(*addr, *len);
-                    s.status(data)
+                    s.reply(data)
                 })
                 .collect(),
             Instruction::Write { id, addr, data } => {
@@ -549,7 +587,7 @@ impl ServoBank {
                     if s.id() == *id || *id == BROADCAST {
                         s.write(*addr, data);
                         if answer(s, *id) {
-                            out.push(s.status(vec![]));
+                            out.push(s.reply(vec![]));
                         }
                     }
                 }
@@ -561,7 +599,7 @@ impl ServoBank {
                     if let Some(s) = self.servos.iter_mut().find(|s| s.id() == *id) {
                         if !s.silent {
                             let data = s.read(*addr, *len);
-                            out.push(s.status(data));
+                            out.push(s.reply(data));
                         }
                     }
                 }
@@ -585,7 +623,7 @@ impl ServoBank {
                 self.servos
                     .iter()
                     .filter(|s| known && s.id() == *id && answer(s, *id))
-                    .map(|s| s.status(vec![]))
+                    .map(|s| s.reply(vec![]))
                     .collect()
             }
         }
