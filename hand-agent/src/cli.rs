@@ -230,6 +230,8 @@ enum Command {
     Scan(bringup::ScanArgs),
     /// Give one servo a new ID (identified first; EEPROM unlocked, written, locked, checked).
     SetId(bringup::SetIdArgs),
+    /// Guided: give each joint's servo its ID, q0..q6, one servo connected at a time.
+    AssignIds(bringup::AssignIdsArgs),
 }
 
 pub(crate) const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
@@ -319,6 +321,12 @@ pub fn main() -> ExitCode {
         Command::SetId(a) => {
             return bringup::set_id(a).unwrap_or_else(|e| {
                 eprintln!("hand-agent set-id: {e:#}");
+                ExitCode::FAILURE
+            })
+        }
+        Command::AssignIds(a) => {
+            return bringup::assign_ids(a).unwrap_or_else(|e| {
+                eprintln!("hand-agent assign-ids: {e:#}");
                 ExitCode::FAILURE
             })
         }

@@ -1,5 +1,6 @@
-//! Bring-up tools for a new hand on its bus: `scan` (who answers, what they are, what they say)
-//! and `set-id` (unlock the EEPROM, write the ID, lock it, check by ping). The decisions (what a
+//! Bring-up tools for a new hand on its bus: `scan` (who answers, what they are, what they say),
+//! `set-id` (unlock the EEPROM, write the ID, lock it, check by ping) and the guided
+//! `assign-ids` (one servo connected at a time; [`plan_joint`] decides what to do with it). The decisions (what a
 //! clash is, what may be written) are here over any [`Link`], so the in-memory bus tests them;
 //! the binary opens the serial port.
 
@@ -180,6 +181,51 @@ pub fn set_id<L: Link>(
     }
 }
 
+/// What `assign-ids` does with the bus it found while one joint's servo should be connected.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JointPlan {
+    /// Exactly one servo, an HL-3915 without a clash: give it the joint's ID.
+    Assign { from: u8, to: u8 },
+    /// Exactly one servo and it already has the joint's ID.
+    AlreadySet(u8),
+    /// Nothing answered.
+    NoneConnected,
+    /// More than one ID answered: all but this joint's servo must be disconnected.
+    Several(Vec<u8>),
+    /// One ID answered but it cannot be given the joint's ID (a clash, another model).
+    Refused(String),
+}
+
+/// Decides, from a scan of the whole bus, what to do for the joint whose ID is `target`.
+/// Servos already given an earlier joint's ID (`done`) may stay connected (a daisy chain grows
+/// one servo at a time); any other second servo is refused.
+pub fn plan_joint(found: &[Found], target: u8, done: &[u8]) -> JointPlan {
+    let new: Vec<&Found> = found.iter().filter(|f| !done.contains(&f.id)).collect();
+    match new.as_slice() {
+        [] if found.iter().any(|f| f.id == target) => JointPlan::AlreadySet(target),
+        [] => JointPlan::NoneConnected,
+        [f] if f.clash() => JointPlan::Refused(format!(
+            "ID {} answers twice (two new servos share it): connect only this joint's servo",
+            f.id
+        )),
+        [f] if f.model != Some(MODEL_HL3915) => JointPlan::Refused(format!(
+            "the servo at ID {} is model {}, not an HL-3915: nothing written",
+            f.id,
+            f.model.map_or("unknown".to_string(), |m| format!("{m:#06x}"))
+        )),
+        [f] if f.id == target => JointPlan::AlreadySet(target),
+        [f] if found.iter().any(|g| g.id == target) => JointPlan::Refused(format!(
+            "ID {target} is already taken on this bus (by a servo of an earlier joint?): nothing written to ID {}",
+            f.id
+        )),
+        [f] => JointPlan::Assign {
+            from: f.id,
+            to: target,
+        },
+        several => JointPlan::Several(several.iter().map(|f| f.id).collect()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -279,6 +325,66 @@ mod tests {
         assert!(matches!(
             set_id(&mut b, 5, 30, LISTEN),
             Err(SetIdError::Clash(_, 5))
+        ));
+    }
+
+    fn found(id: u8, model: u16, replies: usize) -> Found {
+        Found {
+            id,
+            replies,
+            garbled_bytes: 0,
+            model: Some(model),
+            position: Some(2048),
+            voltage_v: Some(12.0),
+            temperature_c: Some(28),
+            faults: vec![],
+            problem: None,
+        }
+    }
+
+    #[test]
+    fn a_joint_plan_assigns_only_one_new_hl3915() {
+        let hl = MODEL_HL3915;
+        assert_eq!(
+            plan_joint(&[found(1, hl, 1)], 7, &[]),
+            JointPlan::Assign { from: 1, to: 7 }
+        );
+        // Earlier joints' servos may stay on the chain.
+        assert_eq!(
+            plan_joint(&[found(1, hl, 1), found(7, hl, 1)], 8, &[7]),
+            JointPlan::Assign { from: 1, to: 8 }
+        );
+        assert_eq!(
+            plan_joint(&[found(7, hl, 1)], 7, &[]),
+            JointPlan::AlreadySet(7)
+        );
+        assert_eq!(
+            plan_joint(&[found(7, hl, 1)], 7, &[7]),
+            JointPlan::AlreadySet(7)
+        );
+        assert_eq!(plan_joint(&[], 7, &[]), JointPlan::NoneConnected);
+        assert_eq!(
+            plan_joint(&[found(7, hl, 1)], 8, &[7]),
+            JointPlan::NoneConnected
+        );
+        assert_eq!(
+            plan_joint(&[found(1, hl, 1), found(2, hl, 1)], 7, &[]),
+            JointPlan::Several(vec![1, 2])
+        );
+        assert!(
+            matches!(plan_joint(&[found(1, hl, 2)], 7, &[]), JointPlan::Refused(w) if w.contains("answers twice"))
+        );
+        assert!(
+            matches!(plan_joint(&[found(1, 0x0909, 1)], 7, &[]), JointPlan::Refused(w) if w.contains("not an HL-3915"))
+        );
+        // The target taken by a servo that is not an earlier joint's: refused, not overwritten.
+        assert!(matches!(
+            plan_joint(&[found(1, hl, 1), found(7, hl, 1)], 7, &[]),
+            JointPlan::Several(_)
+        ));
+        assert!(matches!(
+            plan_joint(&[found(1, hl, 1), found(7, hl, 1)], 7, &[8]),
+            JointPlan::Several(_)
         ));
     }
 }

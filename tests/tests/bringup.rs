@@ -1,11 +1,13 @@
 //! Day one with a new hand, on the emulator's pty through `serialport`: `scan` finds the
 //! servos, reads each one and names an ID clash and a silent ID; `set-id` identifies before it
 //! writes, refuses a clash or a taken ID, and checks its work by ping; bad ports and bauds get
-//! one clear line and touch nothing.
+//! one clear line and touch nothing; `assign-ids` walks the joints one new servo at a time.
 
-use std::process::Command;
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
-use system_tests::{bin, emulator, temp_path};
+use system_tests::{bin, emulator, repo, temp_path, Proc};
 
 fn run(args: &[&str]) -> (Option<i32>, String, String) {
     let o = Command::new(bin("hand-agent")).args(args).output().unwrap();
@@ -111,4 +113,78 @@ fn a_port_that_is_no_serial_device_or_a_baud_no_servo_speaks_is_one_clear_line()
         "300",
     ]);
     assert_eq!(code, Some(2), "clap refuses an ID above 255: {err}");
+}
+
+/// A bus with only these emulated servos answering: a hand at IDs 1..=7 with the rest silent
+/// (new HLS servos all come at ID 1, so ID 1 is "a servo fresh from the box").
+fn bus_with(link: &std::path::Path, answering: &[u8]) -> Proc {
+    let _ = std::fs::remove_file(link);
+    let mut args: Vec<String> = vec!["--first-id".into(), "1".into()];
+    for id in 1..=7u8 {
+        if !answering.contains(&id) {
+            args.extend(["--silent".into(), id.to_string()]);
+        }
+    }
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    emulator(link, &refs)
+}
+
+#[test]
+fn assign_ids_gives_each_new_servo_its_joints_id_and_refuses_two_at_once() {
+    let link = temp_path("assign-pty");
+    let mut emu = bus_with(&link, &[1]);
+    let mut tool = Command::new(bin("hand-agent"))
+        .args(["assign-ids", "--port", link.to_str().unwrap(), "--hand"])
+        .arg(repo().join("config/hands/right.toml"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = tool.stdin.take().unwrap();
+    let mut out = BufReader::new(tool.stdout.take().unwrap()).lines();
+    let mut seen = String::new();
+    let mut until = |needle: &str| {
+        let t0 = Instant::now();
+        for l in out.by_ref() {
+            let l = l.unwrap();
+            seen.push_str(&l);
+            seen.push('\n');
+            if l.contains(needle) {
+                return l;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(30), "{seen}");
+        }
+        panic!("ended before `{needle}`: {seen}");
+    };
+    until("takes IDs 7..=13");
+    until("q0 (");
+    // q0: one new servo at ID 1, given ID 7 (the right hand's first).
+    writeln!(stdin).unwrap();
+    let l = until("q0");
+    assert!(l.contains("servo 1 is now ID 7"), "{l}");
+    // q1: two new servos connected at once: refused, nothing written.
+    drop(emu);
+    emu = bus_with(&link, &[1, 2]);
+    until("q1 (");
+    writeln!(stdin).unwrap();
+    let l = until("answer");
+    assert!(l.contains("IDs [1, 2] answer"), "{l}");
+    // Down to the one: given ID 8.
+    drop(emu);
+    emu = bus_with(&link, &[1]);
+    until("q1 (");
+    writeln!(stdin).unwrap();
+    let l = until("now ID");
+    assert!(l.contains("servo 1 is now ID 8"), "{l}");
+    // Stop there: it says what is left and exits 1.
+    until("q2 (");
+    writeln!(stdin, "q").unwrap();
+    let l = until("not done");
+    assert!(
+        l.contains("not done: [\"q2\", \"q3\", \"q4\", \"q5\", \"q6\"]"),
+        "{l}"
+    );
+    drop(stdin);
+    assert_eq!(tool.wait().unwrap().code(), Some(1));
+    drop(emu);
 }

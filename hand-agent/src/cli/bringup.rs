@@ -1,6 +1,7 @@
-//! `hand-agent scan` and `hand-agent set-id`: the first things to run on a new hand's bus (the
-//! decisions are in [`hand_agent::scan`]; this opens the port and prints).
+//! `hand-agent scan`, `set-id` and `assign-ids`: the first things to run on a new hand's bus
+//! (the decisions are in [`hand_agent::scan`]; this opens the port, asks and prints).
 
+use std::io::BufRead;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -9,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 
 use hand_agent::bus::{FeetechBus, SerialLink, ServoBus};
-use hand_agent::scan::{self, Found, LISTEN, MAX_ID};
+use hand_agent::scan::{self, Found, JointPlan, LISTEN, MAX_ID};
 use tasks::config::BackendKind;
 
 #[derive(Args)]
@@ -37,6 +38,20 @@ pub struct SetIdArgs {
     /// The ID to give it.
     #[arg(long)]
     to: u8,
+}
+
+#[derive(Args)]
+pub struct AssignIdsArgs {
+    #[arg(long)]
+    port: String,
+    /// The baud the servos speak (new HLS servos: 1 000 000).
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// The hand whose IDs to give (first_id + joint index); default `<config-dir>/hands/left.toml`.
+    #[arg(long)]
+    hand: Option<PathBuf>,
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(crate::cli::DEFAULT_CONFIG_DIR))]
+    config_dir: PathBuf,
 }
 
 fn open(port: &str, baud: u32) -> Result<FeetechBus<SerialLink>> {
@@ -149,4 +164,87 @@ pub fn set_id(a: SetIdArgs) -> Result<ExitCode> {
         a.from, a.to, a.to, a.from
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Walks through the joints q0..q6: for each, the operator connects its servo and presses Enter;
+/// the bus is scanned and the one new servo given the joint's ID (see [`scan::plan_joint`]).
+/// `s` skips a joint, `q` (or the end of input) stops. Exit 0 only if every joint has its ID.
+pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
+    quiet_on_closed_pipe();
+    let file = a
+        .hand
+        .clone()
+        .unwrap_or_else(|| a.config_dir.join("hands/left.toml"));
+    let cfg = tasks::HandConfig::load(&file)?;
+    let ids = cfg.spec.servo_ids();
+    println!(
+        "assign-ids: hand `{}` ({}) takes IDs {}..={}. Connect one servo at a time, in joint order; servos already done may stay on the chain.",
+        cfg.spec.name,
+        file.display(),
+        ids[0],
+        ids[ids.len() - 1]
+    );
+    let stdin = std::io::stdin();
+    let mut lines = stdin.lock().lines();
+    let mut done: Vec<u8> = vec![];
+    'joints: for (j, &target) in ids.iter().enumerate() {
+        let joint = format!("q{j} ({})", cfg.spec.joints[j].name);
+        loop {
+            println!("{joint}: connect its servo, then press Enter (s: skip, q: quit)");
+            let answer = match lines.next() {
+                Some(l) => l.context("reading the answer")?,
+                None => break 'joints,
+            };
+            match answer.trim() {
+                "q" => break 'joints,
+                "s" => continue 'joints,
+                _ => {}
+            }
+            let mut bus = match open(&a.port, a.baud) {
+                Ok(b) => b,
+                Err(e) => {
+                    println!("{joint}: {e:#}");
+                    continue;
+                }
+            };
+            let found = scan::scan(&mut bus, 0..=MAX_ID, LISTEN)
+                .with_context(|| format!("scanning {}", a.port))?;
+            match scan::plan_joint(&found, target, &done) {
+                JointPlan::Assign { from, to } => {
+                    match scan::set_id(&mut bus, from, to, LISTEN) {
+                        Ok(()) => {
+                            println!("{joint}: servo {from} is now ID {to}; label it {joint}");
+                            done.push(to);
+                            continue 'joints;
+                        }
+                        Err(e) => println!("{joint}: {e}"),
+                    }
+                }
+                JointPlan::AlreadySet(id) => {
+                    println!("{joint}: already ID {id}");
+                    done.push(id);
+                    continue 'joints;
+                }
+                JointPlan::NoneConnected => println!(
+                    "{joint}: no new servo answers at {} baud: check its supply and its data wire",
+                    a.baud
+                ),
+                JointPlan::Several(found) => println!(
+                    "{joint}: IDs {found:?} answer: connect only this joint's servo (besides the ones done: {done:?})"
+                ),
+                JointPlan::Refused(why) => println!("{joint}: {why}"),
+            }
+        }
+    }
+    let left: Vec<String> = (0..ids.len())
+        .filter(|&j| !done.contains(&ids[j]))
+        .map(|j| format!("q{j}"))
+        .collect();
+    println!("assign-ids: IDs set: {done:?}; not done: {left:?}");
+    if left.is_empty() {
+        println!("assign-ids: every joint has its ID; run `hand-agent scan --port {}` to check the whole chain", a.port);
+        Ok(ExitCode::SUCCESS)
+    } else {
+        Ok(ExitCode::FAILURE)
+    }
 }
