@@ -2,6 +2,7 @@
 //! in their own files).
 
 mod bringup;
+mod jog;
 mod setup;
 mod tune;
 
@@ -232,6 +233,8 @@ enum Command {
     SetId(bringup::SetIdArgs),
     /// Guided: give each joint's servo its ID, q0..q6, one servo connected at a time.
     AssignIds(bringup::AssignIdsArgs),
+    /// Move one joint at a time by hand in a terminal UI (a port, the emulator, or a live agent).
+    Jog(jog::JogArgs),
 }
 
 pub(crate) const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
@@ -267,7 +270,7 @@ pub(crate) fn parse_perturb_over(s: &str, base: Perturb) -> Result<Perturb, Stri
     Ok(p)
 }
 
-fn parse_object(s: &str) -> Result<(u8, f64), String> {
+pub(crate) fn parse_object(s: &str) -> Result<(u8, f64), String> {
     let (id, w) = s.split_once('=').ok_or("expected ID=WIDTH_MM")?;
     let id = id
         .trim()
@@ -321,6 +324,12 @@ pub fn main() -> ExitCode {
         Command::SetId(a) => {
             return bringup::set_id(a).unwrap_or_else(|e| {
                 eprintln!("hand-agent set-id: {e:#}");
+                ExitCode::FAILURE
+            })
+        }
+        Command::Jog(a) => {
+            return jog::run(a).unwrap_or_else(|e| {
+                eprintln!("hand-agent jog: {e:#}");
                 ExitCode::FAILURE
             })
         }

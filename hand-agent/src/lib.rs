@@ -11,6 +11,7 @@
 //! - [`procedure`]: running a procedure file's primitives on a hand;
 //! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
 //! - [`tune`]: finding a new object's procedure parameters in simulation from a template;
+//! - [`scan`], [`lowlat`], [`jog`]: bring-up (scan, IDs, USB latency, the jog tool's decisions);
 //! - [`agent`]: the hand as a zenoh peer (commands, state, events, liveliness, safety);
 //! - [`net`]: zenoh session settings of a deployment's roles (TLS, access control).
 //!
@@ -29,6 +30,7 @@ pub mod demo;
 pub mod emulator;
 pub mod eval;
 pub mod feetech;
+pub mod jog;
 pub mod lowlat;
 #[cfg(feature = "net")]
 pub mod net;
