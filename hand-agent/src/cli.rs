@@ -233,6 +233,8 @@ enum Command {
     SetId(bringup::SetIdArgs),
     /// Guided: give each joint's servo its ID, q0..q6, one servo connected at a time.
     AssignIds(bringup::AssignIdsArgs),
+    /// Home a real hand and compare its zeros with the calibration; `--write` saves them.
+    Calibrate(bringup::CalibrateArgs),
     /// Move one joint at a time by hand in a terminal UI (a port, the emulator, or a live agent).
     Jog(jog::JogArgs),
 }
@@ -330,6 +332,12 @@ pub fn main() -> ExitCode {
         Command::Jog(a) => {
             return jog::run(a).unwrap_or_else(|e| {
                 eprintln!("hand-agent jog: {e:#}");
+                ExitCode::FAILURE
+            })
+        }
+        Command::Calibrate(a) => {
+            return bringup::calibrate(a).unwrap_or_else(|e| {
+                eprintln!("hand-agent calibrate: {e:#}");
                 ExitCode::FAILURE
             })
         }

@@ -188,3 +188,51 @@ fn assign_ids_gives_each_new_servo_its_joints_id_and_refuses_two_at_once() {
     assert_eq!(tool.wait().unwrap().code(), Some(1));
     drop(emu);
 }
+
+/// A new hand's first homing writes its calibration: on the emulator (whose true zeros are the
+/// shipped calibration's), `calibrate --write` on a copy of the config with no calibration file
+/// writes one whose zeros are the true ones within the homing's repeatability.
+#[test]
+fn calibrate_homes_a_new_hand_and_writes_its_zeros() {
+    let link = temp_path("calibrate-pty");
+    let _ = std::fs::remove_file(&link);
+    let _emu = emulator(&link, &[]);
+    let dir = temp_path("calibrate-config");
+    system_tests::copy_config(&dir);
+    let file = dir.join("hands/left.calibration.toml");
+    std::fs::remove_file(&file).unwrap();
+    let hand = dir.join("hands/left.toml");
+    let port = link.to_str().unwrap();
+    let (code, out, err) = run(&[
+        "calibrate",
+        "--port",
+        port,
+        "--hand",
+        hand.to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.contains("nothing written"), "{out}");
+    assert!(!file.exists());
+    let (code, out, err) = run(&[
+        "calibrate",
+        "--port",
+        port,
+        "--hand",
+        hand.to_str().unwrap(),
+        "--write",
+    ]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let written = tasks::Calibration::load(&file).unwrap();
+    let truth =
+        tasks::Calibration::load(repo().join("config/hands/left.calibration.toml")).unwrap();
+    for j in 0..7 {
+        let d = (written.zero_counts[j] - truth.zero_counts[j]).abs();
+        assert!(
+            d <= 8,
+            "q{j}: {} vs {} ({d} counts)",
+            written.zero_counts[j],
+            truth.zero_counts[j]
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -54,6 +54,19 @@ pub struct AssignIdsArgs {
     config_dir: PathBuf,
 }
 
+#[derive(Args)]
+pub struct CalibrateArgs {
+    /// The real hand's serial adapter.
+    #[arg(long)]
+    port: String,
+    /// The hand file (its calibration file is written beside it, as the file names it).
+    #[arg(long)]
+    hand: PathBuf,
+    /// Write the calibration (without it, only home and compare).
+    #[arg(long)]
+    write: bool,
+}
+
 fn open(port: &str, baud: u32) -> Result<FeetechBus<SerialLink>> {
     if !(9_600..=4_000_000).contains(&baud) {
         bail!("{baud} baud is not one a Feetech servo speaks (9 600 to 1 000 000)");
@@ -247,4 +260,44 @@ pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
     } else {
         Ok(ExitCode::FAILURE)
     }
+}
+
+/// Homes the hand on `--port` and prints each joint's zero (raw counts) against the calibration
+/// on file; `--write` saves them as the calibration. The port is opened as real hardware: only
+/// a real hand's homing may write a calibration.
+pub fn calibrate(a: CalibrateArgs) -> Result<ExitCode> {
+    quiet_on_closed_pipe();
+    let cfg = tasks::HandConfig::load(&a.hand)?;
+    let old = hand_agent::backend::calibration(&cfg)?;
+    let mut hand =
+        hand_agent::backend::connect_serial(&cfg, a.port.as_ref(), BackendKind::Hardware)
+            .with_context(|| format!("connecting to the hand on {}", a.port))?;
+    println!("calibrate: homing hand `{}` on {} (each joint seeks its hard stop slowly, then parks at mid-travel)", cfg.spec.name, a.port);
+    let homed = hand.home().context("homing")?;
+    println!(
+        "{:>6} {:>10} {:>12} {:>8}",
+        "joint", "zero", "on file", "turns"
+    );
+    for (j, h) in homed.iter().enumerate() {
+        println!(
+            "{:>6} {:>10} {:>12} {:>8}",
+            format!("q{j}"),
+            h.zero_raw,
+            old.as_ref()
+                .map_or("-".to_string(), |c| c.zero_counts[j].to_string()),
+            h.turns_vs_calibration
+                .map_or("-".to_string(), |t| format!("{t:+}"))
+        );
+    }
+    if !a.write {
+        println!(
+            "calibrate: nothing written (--write saves these zeros to {})",
+            cfg.calibration_file.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    hand.save_calibration(&cfg.calibration_file)
+        .with_context(|| format!("writing {}", cfg.calibration_file.display()))?;
+    println!("calibrate: wrote {}", cfg.calibration_file.display());
+    Ok(ExitCode::SUCCESS)
 }
