@@ -202,7 +202,11 @@ fn pause_holds_the_hands_and_resume_finishes_the_run() {
         s.activity == Activity::Paused
     })
     .expect("right hand paused at a step boundary");
-    let q = st.q_mm;
+    assert_eq!(st.activity, Activity::Paused);
+    // The last step's standing orders finish settling (the servos converge on their goals;
+    // a pause writes no new ones); from then on nothing moves.
+    std::thread::sleep(Duration::from_millis(500));
+    let q = latest(&sr).q_mm;
     std::thread::sleep(Duration::from_millis(800));
     let st = latest(&sr);
     assert_eq!(st.activity, Activity::Paused, "{st:?}");
