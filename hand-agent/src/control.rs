@@ -145,6 +145,14 @@ impl JointMove {
             ..Self::free(joint, target_mm, speed_mm_s, effort)
         }
     }
+    /// A probe if `probe` (a wire `move` with `probe = true`), else a free move.
+    pub fn of(joint: Joint, target_mm: f64, speed_mm_s: f64, effort: u16, probe: bool) -> Self {
+        if probe {
+            Self::probe(joint, target_mm, speed_mm_s, effort)
+        } else {
+            Self::free(joint, target_mm, speed_mm_s, effort)
+        }
+    }
 }
 
 /// Where a joint's move ended.

@@ -1,10 +1,10 @@
 //! `hand-agent jog`'s decisions, without a terminal or a bus: which key does what to which
-//! joint, at which step and effort, and what the screen shows ([`Reading`]). The binary's
-//! `cli/jog.rs` draws it with ratatui and carries the actions to a hand (a local bus or a live
-//! agent). Keys are this module's own [`Key`], so the state machine is tested without a
-//! terminal.
+//! joint, at which step and effort, and what the screen shows ([`Reading`]). What a key asks of
+//! the hand is a wire [`Command`] (move, release, home, stop, reset), the same whether the
+//! binary's `cli/jog.rs` carries it to a local bus or to a live agent. Keys are this module's
+//! own [`Key`], so the state machine is tested without a terminal.
 
-use tasks::protocol::Jaws;
+use tasks::protocol::{Command, Jaws};
 use tasks::{HandSpec, JOINT_COUNT};
 
 /// The keys the jog tool knows.
@@ -30,26 +30,6 @@ pub struct Reading {
     pub faults: [Vec<String>; JOINT_COUNT],
     /// What the hand is doing ("idle", "moving q1", "homing", an agent's activity).
     pub activity: String,
-}
-
-/// Something for the hand to do.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Action {
-    /// One joint to a target: a free move, or a probe that stops on contact (a grasp).
-    Move {
-        joint: usize,
-        target_mm: f64,
-        speed_mm_s: f64,
-        effort: u16,
-        probe: bool,
-    },
-    /// Open a gripper's jaw to its travel (the only action that lets go).
-    Open(Jaws),
-    Home,
-    /// Stop the move in progress; every standing order is kept.
-    Stop,
-    /// Clear a stop or a fault, after the operator has checked the hand. Moves nothing.
-    Reset,
 }
 
 /// Steps the jog can take (mm).
@@ -93,7 +73,7 @@ impl Jog {
     }
 
     /// Takes a key; returns what the hand should do, if anything.
-    pub fn on_key(&mut self, key: Key, spec: &HandSpec, now: &Reading) -> Option<Action> {
+    pub fn on_key(&mut self, key: Key, spec: &HandSpec, now: &Reading) -> Option<Command> {
         let j = self.selected;
         match key {
             Key::Up | Key::Char('k') => {
@@ -125,7 +105,7 @@ impl Jog {
                 }
                 let effort = self.effort_for(spec, j);
                 self.message = format!("q{j} to {target:.2} mm at effort {effort}");
-                Some(Action::Move {
+                Some(Command::Move {
                     joint: j,
                     target_mm: target,
                     speed_mm_s: self.speed_mm_s.min(js.max_speed_mm_s),
@@ -162,11 +142,11 @@ impl Jog {
                 let jaw = jaws.joints()[0];
                 if key == Key::Char('o') {
                     self.message = format!("opening the {jaws:?} jaw (q{jaw})").to_lowercase();
-                    return Some(Action::Open(jaws));
+                    return Some(Command::Release { gripper: jaws });
                 }
                 let effort = self.effort_for(spec, jaw);
                 self.message = format!("closing q{jaw} until contact at effort {effort}");
-                Some(Action::Move {
+                Some(Command::Move {
                     joint: jaw,
                     target_mm: spec.joints[jaw].min_mm,
                     speed_mm_s: self.speed_mm_s.min(spec.joints[jaw].max_speed_mm_s),
@@ -176,15 +156,15 @@ impl Jog {
             }
             Key::Char('H') => {
                 self.message = "homing every joint".into();
-                Some(Action::Home)
+                Some(Command::Home)
             }
             Key::Char(' ') | Key::Char('s') => {
                 self.message = "stop: standing orders kept".into();
-                Some(Action::Stop)
+                Some(Command::Stop)
             }
             Key::Char('R') => {
                 self.message = "reset: stop and faults cleared (nothing moves)".into();
-                Some(Action::Reset)
+                Some(Command::Reset)
             }
             Key::Char('q') => {
                 self.quit = true;
@@ -246,7 +226,7 @@ mod tests {
         jog.on_key(Key::Down, &s, &r);
         jog.on_key(Key::Down, &s, &r);
         assert_eq!(jog.selected, 1);
-        let Some(Action::Move {
+        let Some(Command::Move {
             joint, target_mm, ..
         }) = jog.on_key(Key::Right, &s, &r)
         else {
@@ -254,7 +234,7 @@ mod tests {
         };
         assert_eq!((joint, target_mm), (1, 21.0));
         jog.on_key(Key::Char(']'), &s, &r);
-        let Some(Action::Move { target_mm, .. }) = jog.on_key(Key::Left, &s, &r) else {
+        let Some(Command::Move { target_mm, .. }) = jog.on_key(Key::Left, &s, &r) else {
             panic!("a move");
         };
         assert_eq!(target_mm, 15.0, "5 mm step");
@@ -284,9 +264,9 @@ mod tests {
         jog.selected = 5;
         assert_eq!(
             jog.on_key(Key::Char('o'), &s, &r),
-            Some(Action::Open(Jaws::Aux))
+            Some(Command::Release { gripper: Jaws::Aux })
         );
-        let Some(Action::Move { joint, probe, .. }) = jog.on_key(Key::Char('c'), &s, &r) else {
+        let Some(Command::Move { joint, probe, .. }) = jog.on_key(Key::Char('c'), &s, &r) else {
             panic!("a probe");
         };
         assert_eq!((joint, probe), (4, true));
@@ -294,8 +274,8 @@ mod tests {
         assert_eq!(jog.on_key(Key::Char('o'), &s, &r), None);
         assert_eq!(jog.on_key(Key::Right, &s, &Reading::default()), None);
         assert!(jog.message.contains("not homed"));
-        assert_eq!(jog.on_key(Key::Char('H'), &s, &r), Some(Action::Home));
-        assert_eq!(jog.on_key(Key::Char(' '), &s, &r), Some(Action::Stop));
+        assert_eq!(jog.on_key(Key::Char('H'), &s, &r), Some(Command::Home));
+        assert_eq!(jog.on_key(Key::Char(' '), &s, &r), Some(Command::Stop));
         jog.on_key(Key::Char('q'), &s, &r);
         assert!(jog.quit);
     }

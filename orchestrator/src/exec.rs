@@ -970,7 +970,19 @@ pub async fn execute(
         Some(why) => sched.handle(Input::Abort(why.clone()), wall0.elapsed()),
         None => sched.handle(Input::Start, wall0.elapsed()),
     };
+    let mut record_abort = false;
     loop {
+        // A run never goes on unrecorded: a record that cannot be written aborts it to a hold.
+        if let Some(why) = record.failed().filter(|_| !record_abort) {
+            record_abort = true;
+            exec.say(format!("RECORD FAILED: {why}"));
+            outputs.extend(sched.handle(
+                Input::Abort(format!(
+                    "the run record cannot be written, and a run never goes on unrecorded: {why}"
+                )),
+                wall0.elapsed(),
+            ));
+        }
         // Carry out what the scheduler said.
         for o in std::mem::take(&mut outputs) {
             match o {
@@ -1215,7 +1227,7 @@ pub async fn execute(
     };
     // One snapshot of the bench (a guard held in the literal below would lock it twice).
     let end_bench = bench.lock().unwrap_or_else(|e| e.into_inner()).clone();
-    let summary = Summary {
+    let mut summary = Summary {
         run: opts.run_id.clone(),
         protocol: proto.name.clone(),
         embodiment: emb.name.clone(),
@@ -1262,7 +1274,16 @@ pub async fn execute(
     let _ = tokio::time::timeout(Duration::from_secs(2), status_pub).await;
     record.log("status", &board.snapshot());
     record.log("run_ended", &summary);
-    let _ = record.summary(&summary);
+    if let Err(e) = record.summary(&summary) {
+        // The record does not close: whatever happened, the run cannot count as a success.
+        let why = format!(
+            "{}: summary.json could not be written: {e}",
+            record.dir.display()
+        );
+        eprintln!("orchestrator: RUN RECORD FAILED: {why}");
+        summary.succeeded = false;
+        summary.outcome = Outcome::Aborted(why);
+    }
     match crate::report::write(&record.dir) {
         Ok(w) if w.problems.is_empty() => {}
         Ok(w) => tracing::warn!(

@@ -176,6 +176,9 @@ enum Command {
     /// Rewrite a run's self-contained report (`<RUN_DIR>/report.html`) from its record. Names
     /// each file and line it could not read and renders the rest (exit status 1 then).
     Report { run_dir: PathBuf },
+    /// Check a run record: its hash chain line by line, and that summary.json closes it and is
+    /// the record's own end. Prints OK, or the first line that breaks it (exit status 1).
+    Verify { run_dir: PathBuf },
     /// Arm kinematics and approach planning for an embodiment.
     Arm {
         #[command(subcommand)]
@@ -780,6 +783,7 @@ fn run(cli: Cli) -> Result<()> {
                 anyhow::Ok(())
             })?;
         }
+        Command::Verify { run_dir } => verify(&run_dir)?,
         Command::Report { run_dir } => {
             let w = orchestrator::report::write(&run_dir)?;
             println!("{}", w.file.display());
@@ -1276,5 +1280,48 @@ fn main() -> ExitCode {
             eprintln!("orchestrator: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// `orchestrator verify RUN_DIR`.
+fn verify(run_dir: &Path) -> Result<()> {
+    if !run_dir.is_dir() {
+        bail!("{}: no such run directory", run_dir.display());
+    }
+    let events = run_dir.join("events.jsonl");
+    let text = std::fs::read(&events).with_context(|| format!("reading {}", events.display()))?;
+    let Ok(text) = String::from_utf8(text) else {
+        bail!("{}: not UTF-8 text: edited or damaged", events.display());
+    };
+    let summary_file = run_dir.join("summary.json");
+    let r = match std::fs::read(&summary_file) {
+        Ok(b) => {
+            let summary: serde_json::Value = serde_json::from_slice(&b).with_context(|| {
+                format!("{}: not JSON: edited or damaged", summary_file.display())
+            })?;
+            orchestrator::record::chain::verify(&text, &summary)
+        }
+        Err(_) => {
+            let v = orchestrator::record::chain::verify_lines(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", run_dir.display()))?;
+            bail!(
+                "{}: no summary.json: the run did not end (the orchestrator was stopped?); its {} lines chain intact up to {}",
+                run_dir.display(),
+                v.lines,
+                &v.head[..16]
+            );
+        }
+    };
+    match r {
+        Ok(v) => {
+            println!(
+                "{}: OK: {} lines, chain head {}, summary.json matches the record's end",
+                run_dir.display(),
+                v.lines,
+                v.head
+            );
+            Ok(())
+        }
+        Err(e) => bail!("{}: BROKEN: {e}", run_dir.display()),
     }
 }

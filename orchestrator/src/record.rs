@@ -1,8 +1,20 @@
 //! The run record: `runs/<id>/events.jsonl` (every command, reply, event, node state change and
-//! agent state change, one JSON object a line, flushed as written) and `summary.json` at the end,
-//! also when the run fails. Agent events also carry `t_run_s`: when they happened on this
-//! computer's clock (from the agent's clock and its estimated offset), seconds since the record
-//! started, so one timeline spans every computer.
+//! agent state change, one JSON object a line) and `summary.json` at the end, also when the run
+//! fails. Agent events also carry `t_run_s`: when they happened on this computer's clock (from
+//! the agent's clock and its estimated offset), seconds since the record started, so one
+//! timeline spans every computer.
+//!
+//! The record proves itself ([`chain`] checks it, `orchestrator verify`):
+//! - **Hash chain.** Each line carries `prev`, the SHA-256 (hex) of the previous line's bytes
+//!   (the first line: 64 zeros). `summary.json` carries `record_chain`: the number of lines and
+//!   the hash of the last one.
+//! - **Durable.** Lines of the sampled streams ([`BATCHED`]: agent states, object poses, liquid,
+//!   strokes) are flushed to the kernel. Every other line (node changes, commands, replies,
+//!   agent events, the run's start and end) is also synced to the disk (`fdatasync`) before
+//!   [`Record::log`] returns. `summary.json` is written to a temporary file, synced and renamed.
+//! - **Never a record with a hole.** A line that cannot be written (disk full, permission, I/O
+//!   error) sets [`Record::failed`]. The run loop turns that into an abort to a safe hold, and
+//!   no later line is written (a chain with a missing line would not verify anyway).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -11,13 +23,48 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+pub mod chain;
+
+/// Record kinds written at a sampled rate: flushed, not synced, line by line.
+pub const BATCHED: [&str; 4] = ["state", "objects", "liquid", "stroke"];
+
+/// The hash before the first line.
+pub const GENESIS: &str = "0000000000000000000000000000000000000000000000000000000000000000";
 
 pub struct Record {
     pub dir: PathBuf,
-    file: Mutex<BufWriter<File>>,
+    inner: Mutex<Inner>,
     start: Instant,
     /// This computer's clock at `start` (UNIX s).
     pub start_unix: f64,
+}
+
+struct Inner {
+    file: BufWriter<File>,
+    /// Hash of the last line written (hex).
+    head: String,
+    lines: u64,
+    /// Why the record stopped being written, if it did.
+    failed: Option<String>,
+    /// The summary has been written: the chain is closed, later lines are dropped.
+    closed: bool,
+}
+
+/// The chain's end, as the summary carries it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct ChainHead {
+    pub lines: u64,
+    pub head: String,
+}
+
+/// SHA-256 of `bytes`, hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 impl Record {
@@ -27,19 +74,34 @@ impl Record {
         let file = File::create(dir.join("events.jsonl"))?;
         Ok(Record {
             dir,
-            file: Mutex::new(BufWriter::new(file)),
+            inner: Mutex::new(Inner {
+                file: BufWriter::new(file),
+                head: GENESIS.to_string(),
+                lines: 0,
+                failed: None,
+                closed: false,
+            }),
             start: Instant::now(),
             start_unix: hand_agent::agent::clock_s(),
         })
     }
 
-    /// Appends `{"t_wall_s": .., "what": .., "data": ..}` and flushes.
+    fn inner(&self) -> std::sync::MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Appends `{"t_wall_s": .., "what": .., "data": .., "prev": ..}`, flushed (and synced,
+    /// unless `what` is [`BATCHED`]).
     pub fn log<T: Serialize>(&self, what: &str, data: &T) {
         self.log_at(what, data, None)
     }
 
     /// [`Record::log`] with the time it happened on this computer's clock (UNIX s), if known.
     pub fn log_at<T: Serialize>(&self, what: &str, data: &T, at_unix: Option<f64>) {
+        let mut inner = self.inner();
+        if inner.failed.is_some() || inner.closed {
+            return;
+        }
         let mut line = serde_json::json!({
             "t_wall_s": self.start.elapsed().as_secs_f64(),
             "what": what,
@@ -48,12 +110,71 @@ impl Record {
         if let Some(t) = at_unix {
             line["t_run_s"] = serde_json::json!(t - self.start_unix);
         }
-        let mut f = self.file.lock().unwrap_or_else(|e| e.into_inner());
-        let _ = writeln!(f, "{line}");
-        let _ = f.flush();
+        line["prev"] = serde_json::json!(inner.head);
+        let text = line.to_string();
+        let sync = !BATCHED.contains(&what);
+        let written = (|| {
+            inner.file.write_all(text.as_bytes())?;
+            inner.file.write_all(b"\n")?;
+            inner.file.flush()?;
+            if sync {
+                inner.file.get_ref().sync_data()?;
+            }
+            std::io::Result::Ok(())
+        })();
+        match written {
+            Ok(()) => {
+                inner.head = sha256_hex(text.as_bytes());
+                inner.lines += 1;
+            }
+            Err(e) => {
+                let why = format!(
+                    "{}: line {} (`{what}`) could not be written: {e}",
+                    self.dir.join("events.jsonl").display(),
+                    inner.lines + 1
+                );
+                eprintln!("orchestrator: RUN RECORD FAILED: {why}");
+                inner.failed = Some(why);
+            }
+        }
     }
 
+    /// Why the record can no longer be written, if so: the run must not go on unrecorded.
+    pub fn failed(&self) -> Option<String> {
+        self.inner().failed.clone()
+    }
+
+    /// The chain so far.
+    pub fn head(&self) -> ChainHead {
+        let i = self.inner();
+        ChainHead {
+            lines: i.lines,
+            head: i.head.clone(),
+        }
+    }
+
+    /// Writes `summary.json` (`s` with `record_chain` added, and `record_failed` if the record
+    /// stopped) atomically: a temporary file, synced, then renamed over the old one. This
+    /// closes the chain: later lines are not written.
     pub fn summary<T: Serialize>(&self, s: &T) -> std::io::Result<()> {
-        std::fs::write(self.dir.join("summary.json"), serde_json::to_vec_pretty(s)?)
+        self.inner().closed = true;
+        let mut v = serde_json::to_value(s)?;
+        if let Some(o) = v.as_object_mut() {
+            o.insert("record_chain".into(), serde_json::to_value(self.head())?);
+            if let Some(f) = self.failed() {
+                o.insert("record_failed".into(), serde_json::json!(f));
+            }
+        }
+        let tmp = self.dir.join(".summary.json.tmp");
+        let written = (|| {
+            let mut f = File::create(&tmp)?;
+            f.write_all(&serde_json::to_vec_pretty(&v)?)?;
+            f.sync_all()?;
+            std::fs::rename(&tmp, self.dir.join("summary.json"))
+        })();
+        if written.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        written
     }
 }

@@ -202,25 +202,22 @@ fn calibrate_homes_a_new_hand_and_writes_its_zeros() {
     let file = dir.join("hands/left.calibration.toml");
     std::fs::remove_file(&file).unwrap();
     let hand = dir.join("hands/left.toml");
-    let port = link.to_str().unwrap();
-    let (code, out, err) = run(&[
-        "calibrate",
-        "--port",
-        port,
-        "--hand",
-        hand.to_str().unwrap(),
-    ]);
+    let calibrate = |extra: &[&str]| {
+        let mut args = vec![
+            "calibrate",
+            "--port",
+            link.to_str().unwrap(),
+            "--hand",
+            hand.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let (code, out, err) = calibrate(&[]);
     assert_eq!(code, Some(0), "{out}{err}");
     assert!(out.contains("nothing written"), "{out}");
     assert!(!file.exists());
-    let (code, out, err) = run(&[
-        "calibrate",
-        "--port",
-        port,
-        "--hand",
-        hand.to_str().unwrap(),
-        "--write",
-    ]);
+    let (code, out, err) = calibrate(&["--write"]);
     assert_eq!(code, Some(0), "{out}{err}");
     let written = tasks::Calibration::load(&file).unwrap();
     let truth =

@@ -14,6 +14,20 @@ use system_tests::{agent, bin, deployment, free_port, repo};
 struct Tmux(String);
 
 impl Tmux {
+    /// Runs `cmd` in a 120 × 32 session named `jog`.
+    fn start(&self, cmd: &str) {
+        self.run(&[
+            "new-session",
+            "-d",
+            "-s",
+            "jog",
+            "-x",
+            "120",
+            "-y",
+            "32",
+            cmd,
+        ]);
+    }
     fn run(&self, args: &[&str]) -> String {
         let o = Command::new("tmux")
             .arg("-L")
@@ -111,17 +125,7 @@ fn jog_homes_steps_closes_on_an_object_stops_and_opens_under_tmux() {
         "{} jog --backend pty --object 0=30; echo jog exited $?; sleep 30",
         bin("hand-agent").display()
     );
-    t.run(&[
-        "new-session",
-        "-d",
-        "-s",
-        "jog",
-        "-x",
-        "120",
-        "-y",
-        "32",
-        &cmd,
-    ]);
+    t.start(&cmd);
     let s = t.until("first screen", 20, |s| s.contains("hand `left`"));
     assert!(s.contains("(not homed)"), "{s}");
     assert!(s.contains("> q0 base jaw"), "{s}");
@@ -189,17 +193,7 @@ fn jog_drives_a_live_agent_steps_and_stops_it() {
         dep.display(),
         repo().join("config").display()
     );
-    t.run(&[
-        "new-session",
-        "-d",
-        "-s",
-        "jog",
-        "-x",
-        "120",
-        "-y",
-        "32",
-        &cmd,
-    ]);
+    t.start(&cmd);
     let s = t.until_still("the agent's state", 1, |s| {
         s.contains("agent `left` · idle")
     });

@@ -108,3 +108,122 @@ fn a_runs_mcap_reads_in_foxglove_s_reader_and_a_damaged_record_still_reports() {
         "{err}"
     );
 }
+
+/// `orchestrator verify` on a demo record: OK intact; an edited line, a deleted line, a cut
+/// file and an edited summary each named; a missing directory refused.
+#[test]
+fn verify_passes_a_true_record_and_names_the_first_break() {
+    let run = demo_record("verify");
+    let verify = |dir: &std::path::Path| {
+        let o = Command::new(bin("orchestrator"))
+            .arg("verify")
+            .arg(dir)
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&o.stdout),
+                String::from_utf8_lossy(&o.stderr)
+            ),
+        )
+    };
+    let (ok, out) = verify(&run);
+    assert!(ok && out.contains(": OK: "), "{out}");
+    let events = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
+    let lines: Vec<&str> = events.lines().collect();
+    let copy = |tag: &str, text: String, summary: Option<String>| {
+        let d = temp_path(tag);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("events.jsonl"), text).unwrap();
+        let s =
+            summary.unwrap_or_else(|| std::fs::read_to_string(run.join("summary.json")).unwrap());
+        std::fs::write(d.join("summary.json"), s).unwrap();
+        d
+    };
+    let join = |l: &[&str]| l.iter().map(|x| format!("{x}\n")).collect::<String>();
+    // An edited line (a node's verdict in the middle of the record).
+    let mut edited: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+    let k = edited
+        .iter()
+        .position(|l| l.contains("\"node_succeeded\""))
+        .unwrap();
+    edited[k] = edited[k].replace("node_succeeded", "node_skipped");
+    let refs: Vec<&str> = edited.iter().map(String::as_str).collect();
+    let (ok, out) = verify(&copy("verify-edited", join(&refs), None));
+    assert!(
+        !ok && out.contains(&format!("line {}", k + 2))
+            && out.contains(&format!("line {} was edited", k + 1)),
+        "{out}"
+    );
+    // A deleted line.
+    let mut deleted = lines.clone();
+    deleted.remove(3);
+    let (ok, out) = verify(&copy("verify-deleted", join(&deleted), None));
+    assert!(!ok && out.contains("line 4"), "{out}");
+    // Cut short in the middle of a line.
+    let cut = events[..events.len() - 20].to_string();
+    let (ok, out) = verify(&copy("verify-cut", cut, None));
+    assert!(!ok && out.contains("cut short"), "{out}");
+    // The summary edited to say the run succeeded differently.
+    let s = std::fs::read_to_string(run.join("summary.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&s).unwrap();
+    v["makespan_s"] = serde_json::json!(1.0);
+    let (ok, out) = verify(&copy("verify-summary", events.clone(), Some(v.to_string())));
+    assert!(!ok && out.contains("field `makespan_s`"), "{out}");
+    // No such run.
+    let (ok, out) = verify(&temp_path("verify-none"));
+    assert!(!ok && out.contains("no such run directory"), "{out}");
+}
+
+/// A record that cannot be written aborts the run to a hold: the demo on a 64 KiB tmpfs (root
+/// only: the test mounts it) runs out of room mid-run, says so and exits non-zero.
+#[test]
+fn a_full_disk_aborts_the_run_loudly() {
+    let root = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("Uid:"))
+                .map(|l| l.split_whitespace().nth(1) == Some("0"))
+        })
+        .unwrap_or(false);
+    if !root {
+        println!("SKIPPED the full-disk test: not root (it mounts a small tmpfs)");
+        return;
+    }
+    let dir = temp_path("full-disk");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mounted = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=64k", "tmpfs"])
+        .arg(&dir)
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        println!("SKIPPED the full-disk test: mount -t tmpfs failed here");
+        return;
+    }
+    let out = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .args(["demo", "--runs-dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let _ = Command::new("umount").arg(&dir).status();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        !out.status.success(),
+        "a run with no record must not succeed: {text}"
+    );
+    assert!(text.contains("RUN RECORD FAILED"), "{text}");
+    assert!(
+        text.contains("the run record cannot be written, and a run never goes on unrecorded"),
+        "{text}"
+    );
+    assert!(text.contains("No space left on device"), "{text}");
+}

@@ -621,12 +621,13 @@ impl Control {
                 effort,
                 probe,
             } => {
-                let m = if *probe {
-                    JointMove::probe(*joint, *target_mm, *speed_mm_s, *effort)
-                } else {
-                    JointMove::free(*joint, *target_mm, *speed_mm_s, *effort)
-                };
-                hand.execute(&[m])?;
+                hand.execute(&[JointMove::of(
+                    *joint,
+                    *target_mm,
+                    *speed_mm_s,
+                    *effort,
+                    *probe,
+                )])?;
                 Ok(ok)
             }
             Command::Release { gripper } => {

@@ -23,7 +23,7 @@ use ratatui::Frame;
 use hand_agent::backend::{self, AnyHand};
 use hand_agent::control::{self, JointMove, Monitor, Snapshot, Verdict};
 use hand_agent::emulator::EmulatorThread;
-use hand_agent::jog::{travel_bar, Action, Jog, Key, Reading};
+use hand_agent::jog::{travel_bar, Jog, Key, Reading};
 use tasks::config::BackendKind;
 use tasks::protocol::{self, AgentState, Command, ToAgent, VERSION};
 use tasks::{HandConfig, HandSpec, JOINT_COUNT};
@@ -64,8 +64,8 @@ pub struct JogArgs {
 /// Where the actions go and the readings come from.
 trait Target {
     fn reading(&self) -> Reading;
-    /// Hands the action over; the outcome comes back as a message.
-    fn act(&mut self, a: Action);
+    /// Hands the command over; the outcome comes back as a message.
+    fn act(&mut self, c: Command);
     /// The latest outcome of an action, if a new one came.
     fn outcome(&mut self) -> Option<String>;
     fn describe(&self) -> String;
@@ -159,8 +159,8 @@ fn ui(
             KeyCode::Esc => Key::Char('q'),
             _ => continue,
         };
-        if let Some(action) = jog.on_key(key, spec, &reading) {
-            target.act(action);
+        if let Some(c) = jog.on_key(key, spec, &reading) {
+            target.act(c);
         }
     }
     Ok(())
@@ -264,7 +264,7 @@ struct Shared {
 
 /// A hand on a local bus, owned by a worker thread.
 struct Local {
-    tx: Option<mpsc::Sender<Action>>,
+    tx: Option<mpsc::Sender<Command>>,
     shared: Arc<Mutex<Shared>>,
     stop: Arc<AtomicBool>,
     name: String,
@@ -339,12 +339,12 @@ impl Target for Local {
     fn reading(&self) -> Reading {
         lock(&self.shared).reading.clone()
     }
-    fn act(&mut self, a: Action) {
-        if a == Action::Stop {
+    fn act(&mut self, c: Command) {
+        if c == Command::Stop {
             self.stop.store(true, Ordering::Relaxed);
         }
         if let Some(tx) = &self.tx {
-            if tx.send(a).is_err() {
+            if tx.send(c).is_err() {
                 lock(&self.shared).outcome = Some("the hand's worker has ended".into());
             }
         }
@@ -361,7 +361,7 @@ impl Target for Local {
 /// readings for the screen). A control error is shown and nothing is retried.
 fn worker(
     mut hand: AnyHand,
-    rx: mpsc::Receiver<Action>,
+    rx: mpsc::Receiver<Command>,
     shared: Arc<Mutex<Shared>>,
     stop: Arc<AtomicBool>,
 ) {
@@ -375,22 +375,18 @@ fn worker(
     set("idle", None);
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(action) => {
-                set(&describe(&action), None);
+            Ok(command) => {
+                set(&describe(&command), None);
                 let spec = hand.spec().clone();
-                let r: Result<String, control::ControlError> = match action {
-                    Action::Move {
+                let r: Result<String, control::ControlError> = match command {
+                    Command::Move {
                         joint,
                         target_mm,
                         speed_mm_s,
                         effort,
                         probe,
                     } => {
-                        let m = if probe {
-                            JointMove::probe(joint, target_mm, speed_mm_s, effort)
-                        } else {
-                            JointMove::free(joint, target_mm, speed_mm_s, effort)
-                        };
+                        let m = JointMove::of(joint, target_mm, speed_mm_s, effort, probe);
                         // A move is done within the joint's tolerance; its standing order
                         // then takes it the rest of the way (the table shows it settle).
                         hand.execute(&[m]).map(|o| match o.first() {
@@ -400,14 +396,15 @@ fn worker(
                             _ => format!("q{joint}: reached its goal {target_mm:.2} mm"),
                         })
                     }
-                    Action::Open(jaws) => hand
-                        .execute(&control::release_moves(&spec, jaws))
-                        .map(|_| format!("{jaws:?} jaw open").to_lowercase()),
-                    Action::Home => hand.home().map(|_| "homed".to_string()),
-                    Action::Reset => hand.reset().map(|_| "reset".to_string()),
-                    Action::Stop => {
+                    Command::Release { gripper } => hand
+                        .execute(&control::release_moves(&spec, gripper))
+                        .map(|_| format!("{gripper:?} jaw open").to_lowercase()),
+                    Command::Home => hand.home().map(|_| "homed".to_string()),
+                    Command::Reset => hand.reset().map(|_| "reset".to_string()),
+                    Command::Stop => {
                         Ok("stop key: nothing else is moving; standing orders kept".to_string())
                     }
+                    other => Ok(format!("{other:?}: not a jog command")),
                 };
                 stop.store(false, Ordering::Relaxed);
                 set("idle", Some(r.unwrap_or_else(|e| format!("error: {e}"))));
@@ -437,13 +434,14 @@ fn worker(
     }
 }
 
-fn describe(a: &Action) -> String {
-    match a {
-        Action::Move { joint, .. } => format!("moving q{joint}"),
-        Action::Open(j) => format!("opening {j:?}").to_lowercase(),
-        Action::Home => "homing".into(),
-        Action::Stop => "stopping".into(),
-        Action::Reset => "resetting".into(),
+fn describe(c: &Command) -> String {
+    match c {
+        Command::Move { joint, .. } => format!("moving q{joint}"),
+        Command::Release { gripper } => format!("opening {gripper:?}").to_lowercase(),
+        Command::Home => "homing".into(),
+        Command::Stop => "stopping".into(),
+        Command::Reset => "resetting".into(),
+        other => format!("{other:?}").to_lowercase(),
     }
 }
 
@@ -553,26 +551,7 @@ impl Target for Remote {
     fn reading(&self) -> Reading {
         lock(&self.shared).reading.clone()
     }
-    fn act(&mut self, a: Action) {
-        let c = match a {
-            Action::Move {
-                joint,
-                target_mm,
-                speed_mm_s,
-                effort,
-                probe,
-            } => Command::Move {
-                joint,
-                target_mm,
-                speed_mm_s,
-                effort,
-                probe,
-            },
-            Action::Open(gripper) => Command::Release { gripper },
-            Action::Home => Command::Home,
-            Action::Stop => Command::Stop,
-            Action::Reset => Command::Reset,
-        };
+    fn act(&mut self, c: Command) {
         if self.tx.send(c).is_err() {
             lock(&self.shared).outcome = Some("the zenoh session has ended".into());
         }

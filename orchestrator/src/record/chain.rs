@@ -1,0 +1,238 @@
+//! Checks a run record against itself, pure (text in, verdict out): every line of
+//! `events.jsonl` names the hash of the line before it, the summary names the last line's hash
+//! and the number of lines, and the summary is the record's own `run_ended` line. The first
+//! thing that does not hold is reported with its line, and what it means.
+
+use super::{sha256_hex, ChainHead, GENESIS};
+
+/// An intact record.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Verified {
+    pub lines: u64,
+    pub head: String,
+}
+
+/// The first thing in a record that does not hold.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Broken {
+    #[error("events.jsonl is empty: the run wrote nothing")]
+    Empty,
+    #[error("events.jsonl line {line} does not end with a newline: the file was cut short")]
+    Unterminated { line: u64 },
+    #[error("events.jsonl line {line} is not a JSON object ({why}): it was edited or cut")]
+    NotJson { line: u64, why: String },
+    #[error("events.jsonl line {line} has no `prev` hash: a record written before hash chains cannot be verified")]
+    NoPrev { line: u64 },
+    #[error("events.jsonl line 1 does not start a chain: lines were removed from the start")]
+    NotFirst,
+    #[error("events.jsonl line {line}: its `prev` is not the hash of line {before}: line {before} was edited, or lines were removed or inserted between them")]
+    Mismatch { line: u64, before: u64 },
+    #[error("summary.json has no `record_chain`: it was not written by a chaining orchestrator, or was edited")]
+    NoChain,
+    #[error("events.jsonl has {lines} lines but summary.json's chain has {expected}: lines were removed from or added to the end")]
+    Count { lines: u64, expected: u64 },
+    #[error(
+        "events.jsonl's last line (line {line}) is not the one summary.json names: it was edited"
+    )]
+    Head { line: u64 },
+    #[error("summary.json is not the record's `run_ended` line (field `{field}` differs): summary.json was edited")]
+    SummaryEdited { field: String },
+    #[error(
+        "events.jsonl has no `run_ended` line: the run did not end, yet summary.json says it did"
+    )]
+    NoEnd,
+}
+
+/// Checks the chain of `events` (the text of `events.jsonl`).
+pub fn verify_lines(events: &str) -> Result<Verified, Broken> {
+    if events.is_empty() {
+        return Err(Broken::Empty);
+    }
+    let mut head = GENESIS.to_string();
+    let mut n = 0u64;
+    let mut rest = events;
+    while !rest.is_empty() {
+        n += 1;
+        let Some(end) = rest.find('\n') else {
+            return Err(Broken::Unterminated { line: n });
+        };
+        let line = &rest[..end];
+        rest = &rest[end + 1..];
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| Broken::NotJson {
+            line: n,
+            why: e.to_string(),
+        })?;
+        let Some(prev) = v.get("prev").and_then(|p| p.as_str()) else {
+            return Err(Broken::NoPrev { line: n });
+        };
+        if prev != head {
+            return Err(if n == 1 {
+                Broken::NotFirst
+            } else {
+                Broken::Mismatch {
+                    line: n,
+                    before: n - 1,
+                }
+            });
+        }
+        head = sha256_hex(line.as_bytes());
+    }
+    Ok(Verified { lines: n, head })
+}
+
+/// Checks `events` and that `summary` (summary.json) closes its chain and is its `run_ended`.
+pub fn verify(events: &str, summary: &serde_json::Value) -> Result<Verified, Broken> {
+    let v = verify_lines(events)?;
+    let chain: ChainHead = summary
+        .get("record_chain")
+        .and_then(|c| serde_json::from_value(c.clone()).ok())
+        .ok_or(Broken::NoChain)?;
+    if chain.lines != v.lines {
+        return Err(Broken::Count {
+            lines: v.lines,
+            expected: chain.lines,
+        });
+    }
+    if chain.head != v.head {
+        return Err(Broken::Head { line: v.lines });
+    }
+    let ended = events
+        .lines()
+        .rev()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|l| l["what"] == "run_ended")
+        .ok_or(Broken::NoEnd)?;
+    let (Some(said), Some(written)) = (ended["data"].as_object(), summary.as_object()) else {
+        return Err(Broken::SummaryEdited {
+            field: "(the whole summary)".into(),
+        });
+    };
+    for (k, w) in written {
+        if k == "record_chain" || k == "record_failed" {
+            continue;
+        }
+        if said.get(k) != Some(w) {
+            return Err(Broken::SummaryEdited { field: k.clone() });
+        }
+    }
+    if let Some(k) = said.keys().find(|k| !written.contains_key(*k)) {
+        return Err(Broken::SummaryEdited { field: k.clone() });
+    }
+    Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A record of `n` lines as the writer makes them, ending in `run_ended`, and its summary.
+    fn record(n: usize) -> (String, serde_json::Value) {
+        let mut head = GENESIS.to_string();
+        let mut text = String::new();
+        let summary = serde_json::json!({"run": "r1", "succeeded": true});
+        for i in 0..n {
+            let (what, data) = if i + 1 == n {
+                ("run_ended", summary.clone())
+            } else {
+                ("status", serde_json::json!({"i": i}))
+            };
+            let line =
+                serde_json::json!({"t_wall_s": i as f64, "what": what, "data": data, "prev": head})
+                    .to_string();
+            head = sha256_hex(line.as_bytes());
+            text.push_str(&line);
+            text.push('\n');
+        }
+        let mut s = summary;
+        s["record_chain"] = serde_json::json!({"lines": n, "head": head});
+        (text, s)
+    }
+
+    fn lines(t: &str) -> Vec<String> {
+        t.lines().map(str::to_string).collect()
+    }
+
+    fn join(l: &[String]) -> String {
+        l.iter().map(|x| format!("{x}\n")).collect()
+    }
+
+    #[test]
+    fn an_intact_record_verifies() {
+        let (t, s) = record(5);
+        let v = verify(&t, &s).unwrap();
+        assert_eq!(v.lines, 5);
+    }
+
+    #[test]
+    fn an_edited_line_breaks_the_next_ones_prev() {
+        let (t, s) = record(5);
+        let mut l = lines(&t);
+        l[1] = l[1].replace("\"i\":1", "\"i\":7");
+        assert_eq!(
+            verify(&join(&l), &s),
+            Err(Broken::Mismatch { line: 3, before: 2 })
+        );
+        // The last line edited: only the summary's head can tell.
+        let mut l = lines(&t);
+        l[4] = l[4].replace("\"t_wall_s\":4.0", "\"t_wall_s\":4.5");
+        assert_eq!(verify(&join(&l), &s), Err(Broken::Head { line: 5 }));
+    }
+
+    #[test]
+    fn deleted_lines_are_found_wherever_they_were() {
+        let (t, s) = record(5);
+        let mut l = lines(&t);
+        l.remove(2);
+        assert_eq!(
+            verify(&join(&l), &s),
+            Err(Broken::Mismatch { line: 3, before: 2 })
+        );
+        let mut l = lines(&t);
+        l.remove(0);
+        assert_eq!(verify(&join(&l), &s), Err(Broken::NotFirst));
+        let mut l = lines(&t);
+        l.pop();
+        assert_eq!(
+            verify(&join(&l), &s),
+            Err(Broken::Count {
+                lines: 4,
+                expected: 5
+            })
+        );
+    }
+
+    #[test]
+    fn a_truncated_file_and_an_old_record_are_named() {
+        let (t, s) = record(5);
+        let cut = &t[..t.len() - 10];
+        assert!(matches!(
+            verify(cut, &s),
+            Err(Broken::Unterminated { line: 5 })
+        ));
+        let cut = &t[..t.len() - 1];
+        assert!(matches!(
+            verify(cut, &s),
+            Err(Broken::Unterminated { line: 5 })
+        ));
+        assert!(matches!(
+            verify("{\"what\":\"status\"}\n", &s),
+            Err(Broken::NoPrev { line: 1 })
+        ));
+        assert_eq!(verify("", &s), Err(Broken::Empty));
+    }
+
+    #[test]
+    fn an_edited_summary_is_found() {
+        let (t, mut s) = record(5);
+        s["succeeded"] = serde_json::json!(false);
+        assert_eq!(
+            verify(&t, &s),
+            Err(Broken::SummaryEdited {
+                field: "succeeded".into()
+            })
+        );
+        let (t, mut s) = record(5);
+        s.as_object_mut().unwrap().remove("record_chain");
+        assert_eq!(verify(&t, &s), Err(Broken::NoChain));
+    }
+}
