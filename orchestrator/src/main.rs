@@ -622,6 +622,60 @@ fn fingerprints(
         .collect()
 }
 
+/// Where a run's files came from, beyond what the loaded config remembers.
+struct Sources {
+    deployment: Option<PathBuf>,
+    config_dir: PathBuf,
+}
+
+/// The files a run is planned from, named as the snapshot keeps them.
+fn snapshot_files(
+    proto: &orchestrator::dag::Protocol,
+    emb: &Embodiment,
+    l: &Loaded,
+    sources: &Sources,
+) -> Result<Vec<orchestrator::record::SnapshotFile>> {
+    use orchestrator::record::SnapshotFile;
+    let file = |name: String, source: &Path| SnapshotFile {
+        name,
+        source: source.to_path_buf(),
+        redact: false,
+    };
+    let mut v = vec![
+        file("protocol.toml".into(), &proto.file),
+        file("embodiment.toml".into(), &emb.file),
+        file("workstation.toml".into(), &l.ws.file),
+    ];
+    if let Some(d) = &sources.deployment {
+        v.push(SnapshotFile {
+            redact: true,
+            ..file("deployment.toml".into(), d)
+        });
+    }
+    for c in l.hands.values() {
+        for f in [&c.file, &c.calibration_file] {
+            if f.exists() {
+                let name = f.file_name().map(|n| n.to_string_lossy().to_string());
+                v.push(file(format!("hands/{}", name.unwrap_or_default()), f));
+            }
+        }
+    }
+    for sub in ["objects", "procedures"] {
+        let dir = sources.config_dir.join(sub);
+        let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .with_context(|| format!("reading {}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
+        names.sort();
+        for f in names {
+            let name = f.file_name().map(|n| n.to_string_lossy().to_string());
+            v.push(file(format!("{sub}/{}", name.unwrap_or_default()), &f));
+        }
+    }
+    Ok(v)
+}
+
 async fn execute_on(
     zenoh: &hand_agent::agent::ZenohOptions,
     proto: orchestrator::dag::Protocol,
@@ -630,6 +684,7 @@ async fn execute_on(
     timing: Timing,
     fingerprints: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
     serve: (&ServeArgs, &Loaded),
+    sources: &Sources,
 ) -> Result<orchestrator::exec::Summary> {
     let session = zenoh::open(zenoh.config()?)
         .await
@@ -653,6 +708,22 @@ async fn execute_on(
     };
     let id = run_id(&proto.name);
     let record = std::sync::Arc::new(orchestrator::record::Record::create(runs_dir, &id)?);
+    // Before anything moves: what the run was planned from.
+    let files = snapshot_files(&proto, emb, serve.1, sources)?;
+    record
+        .snapshot(
+            &files,
+            serde_json::json!({
+                "orchestrator": {
+                    "version": env!("CARGO_PKG_VERSION"),
+                    "protocol_version": tasks::protocol::VERSION,
+                },
+                "command_line": std::env::args().collect::<Vec<_>>(),
+                "by": operator_name("orchestrator"),
+                "agent_fingerprints": &fingerprints,
+            }),
+        )
+        .with_context(|| format!("writing the run's snapshot in {}", record.dir.display()))?;
     println!("run `{id}` (pause, resume, abort: `orchestrator pause|resume|abort {id}`)");
     let opts = orchestrator::exec::RunOptions {
         run_id: id,
@@ -892,6 +963,10 @@ fn run(cli: Cli) -> Result<()> {
                 timing,
                 fingerprints(&l, &config_dir)?,
                 (&serve, &l),
+                &Sources {
+                    deployment: None,
+                    config_dir: config_dir.clone(),
+                },
             ))?;
             drop(agents);
             if !s.succeeded {
@@ -920,6 +995,10 @@ fn run(cli: Cli) -> Result<()> {
                 Timing::of(&dep),
                 fingerprints(&l, &config_dir)?,
                 (&serve, &l),
+                &Sources {
+                    deployment: Some(deployment.clone()),
+                    config_dir: config_dir.clone(),
+                },
             ))?;
             if !s.succeeded {
                 bail!("{}", not_success(&s));
@@ -1299,7 +1378,15 @@ fn verify(run_dir: &Path) -> Result<()> {
             let summary: serde_json::Value = serde_json::from_slice(&b).with_context(|| {
                 format!("{}: not JSON: edited or damaged", summary_file.display())
             })?;
-            orchestrator::record::chain::verify(&text, &summary)
+            orchestrator::record::chain::verify(&text, &summary).and_then(|v| {
+                let snap = run_dir.join("snapshot");
+                orchestrator::record::chain::verify_snapshot(&text, |name| {
+                    // A name from the record never leaves the snapshot folder.
+                    let safe = !name.split('/').any(|p| p == ".." || p.is_empty());
+                    safe.then(|| std::fs::read(snap.join(name)).ok()).flatten()
+                })
+                .map(|n| (v, n))
+            })
         }
         Err(_) => {
             let v = orchestrator::record::chain::verify_lines(&text)
@@ -1313,9 +1400,9 @@ fn verify(run_dir: &Path) -> Result<()> {
         }
     };
     match r {
-        Ok(v) => {
+        Ok((v, files)) => {
             println!(
-                "{}: OK: {} lines, chain head {}, summary.json matches the record's end",
+                "{}: OK: {} lines, chain head {}, summary.json matches the record's end, {files} snapshot files match",
                 run_dir.display(),
                 v.lines,
                 v.head

@@ -12,6 +12,11 @@
 //!   strokes) are flushed to the kernel. Every other line (node changes, commands, replies,
 //!   agent events, the run's start and end) is also synced to the disk (`fdatasync`) before
 //!   [`Record::log`] returns. `summary.json` is written to a temporary file, synced and renamed.
+//! - **Self-describing.** Before anything moves, [`Record::snapshot`] copies every file the run
+//!   was planned from into `snapshot/` (the deployment with its token redacted) and logs a
+//!   `snapshot` line (in the chain) with each copy's hash, the orchestrator's version, the
+//!   command line, who ran it and the configuration fingerprints the agents were checked
+//!   against.
 //! - **Never a record with a hole.** A line that cannot be written (disk full, permission, I/O
 //!   error) sets [`Record::failed`]. The run loop turns that into an abort to a safe hold, and
 //!   no later line is written (a chain with a missing line would not verify anyway).
@@ -176,5 +181,70 @@ impl Record {
             let _ = std::fs::remove_file(&tmp);
         }
         written
+    }
+}
+
+/// One file for the snapshot: the name it gets under `snapshot/`, where it is now, and whether
+/// its secrets are redacted (a deployment's `token`).
+#[derive(Debug, Clone)]
+pub struct SnapshotFile {
+    pub name: String,
+    pub source: PathBuf,
+    pub redact: bool,
+}
+
+/// A deployment file with its `token = "..."` replaced (the TLS files are named by path only).
+pub fn redact(text: &str) -> String {
+    text.lines()
+        .map(|l| {
+            if l.trim_start().starts_with("token") && l.contains('=') {
+                "token = \"<redacted>\"".to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .map(|l| l + "\n")
+        .collect()
+}
+
+impl Record {
+    /// Copies `files` into `snapshot/` and logs the `snapshot` line: `{"files": {name: sha256},
+    /// ..about}`. An unreadable or unwritable file is an error: a run must not start without
+    /// the record of what it was planned from.
+    pub fn snapshot(
+        &self,
+        files: &[SnapshotFile],
+        about: serde_json::Value,
+    ) -> std::io::Result<()> {
+        let dir = self.dir.join("snapshot");
+        std::fs::create_dir_all(&dir)?;
+        let mut hashes = serde_json::Map::new();
+        for f in files {
+            let bytes = std::fs::read(&f.source).map_err(|e| {
+                std::io::Error::new(e.kind(), format!("{}: {e}", f.source.display()))
+            })?;
+            let bytes = if f.redact {
+                redact(&String::from_utf8_lossy(&bytes)).into_bytes()
+            } else {
+                bytes
+            };
+            let to = dir.join(&f.name);
+            if let Some(parent) = to.parent() {
+                std::fs::create_dir_all(parent)?;
+            }
+            std::fs::write(&to, &bytes)?;
+            hashes.insert(f.name.clone(), serde_json::json!(sha256_hex(&bytes)));
+        }
+        let mut manifest = serde_json::json!({ "files": hashes });
+        if let (Some(m), Some(a)) = (manifest.as_object_mut(), about.as_object()) {
+            for (k, v) in a {
+                m.insert(k.clone(), v.clone());
+            }
+        }
+        self.log("snapshot", &manifest);
+        match self.failed() {
+            Some(why) => Err(std::io::Error::other(why)),
+            None => Ok(()),
+        }
     }
 }

@@ -130,7 +130,10 @@ fn verify_passes_a_true_record_and_names_the_first_break() {
         )
     };
     let (ok, out) = verify(&run);
-    assert!(ok && out.contains(": OK: "), "{out}");
+    assert!(
+        ok && out.contains(": OK: ") && out.contains("snapshot files match"),
+        "{out}"
+    );
     let events = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
     let lines: Vec<&str> = events.lines().collect();
     let copy = |tag: &str, text: String, summary: Option<String>| {
@@ -172,15 +175,36 @@ fn verify_passes_a_true_record_and_names_the_first_break() {
     v["makespan_s"] = serde_json::json!(1.0);
     let (ok, out) = verify(&copy("verify-summary", events.clone(), Some(v.to_string())));
     assert!(!ok && out.contains("field `makespan_s`"), "{out}");
+    // A snapshot file swapped for another (the hand file the run was planned with).
+    let swapped = temp_path("verify-swapped");
+    assert!(Command::new("cp")
+        .arg("-r")
+        .arg(&run)
+        .arg(&swapped)
+        .status()
+        .unwrap()
+        .success());
+    assert!(swapped.join("snapshot/protocol.toml").exists());
+    std::fs::write(
+        swapped.join("snapshot/hands/left.toml"),
+        std::fs::read_to_string(repo().join("config/hands/right.toml")).unwrap(),
+    )
+    .unwrap();
+    let (ok, out) = verify(&swapped);
+    assert!(
+        !ok && out.contains("snapshot/hands/left.toml is not the file the run recorded"),
+        "{out}"
+    );
     // No such run.
     let (ok, out) = verify(&temp_path("verify-none"));
     assert!(!ok && out.contains("no such run directory"), "{out}");
 }
 
-/// A record that cannot be written aborts the run to a hold: the demo on a 64 KiB tmpfs (root
-/// only: the test mounts it) runs out of room mid-run, says so and exits non-zero.
+/// A record that cannot be written stops the run. On a 64 KiB tmpfs (root only: the test mounts
+/// it) the snapshot does not fit: the run does not start. On 512 KiB it fits and the events run
+/// out of room mid-run: the run is aborted to a hold, loudly, and exits non-zero.
 #[test]
-fn a_full_disk_aborts_the_run_loudly() {
+fn a_full_disk_stops_the_run_loudly() {
     let root = std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
@@ -193,37 +217,48 @@ fn a_full_disk_aborts_the_run_loudly() {
         println!("SKIPPED the full-disk test: not root (it mounts a small tmpfs)");
         return;
     }
-    let dir = temp_path("full-disk");
-    std::fs::create_dir_all(&dir).unwrap();
-    let mounted = Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=64k", "tmpfs"])
-        .arg(&dir)
-        .status()
-        .is_ok_and(|s| s.success());
-    if !mounted {
+    let demo_on = |size: &str| -> Option<(bool, String)> {
+        let dir = temp_path(&format!("full-disk-{size}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mounted = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir)
+            .status()
+            .is_ok_and(|s| s.success());
+        if !mounted {
+            return None;
+        }
+        let out = Command::new(bin("orchestrator"))
+            .current_dir(repo())
+            .args(["demo", "--runs-dir"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        let _ = Command::new("umount").arg(&dir).status();
+        Some((
+            out.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ),
+        ))
+    };
+    let Some((ok, text)) = demo_on("64k") else {
         println!("SKIPPED the full-disk test: mount -t tmpfs failed here");
         return;
-    }
-    let out = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .args(["demo", "--runs-dir"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    let _ = Command::new("umount").arg(&dir).status();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
-        !out.status.success(),
-        "a run with no record must not succeed: {text}"
-    );
+    };
+    assert!(!ok, "{text}");
+    assert!(text.contains("writing the run's snapshot"), "{text}");
+    assert!(text.contains("No space left on device"), "{text}");
+    assert!(!text.contains("start  "), "no node started: {text}");
+    let (ok, text) = demo_on("512k").unwrap();
+    assert!(!ok, "a run with no record must not succeed: {text}");
     assert!(text.contains("RUN RECORD FAILED"), "{text}");
     assert!(
         text.contains("the run record cannot be written, and a run never goes on unrecorded"),
         "{text}"
     );
+    assert!(text.contains("every remaining hand told to hold"), "{text}");
     assert!(text.contains("No space left on device"), "{text}");
 }

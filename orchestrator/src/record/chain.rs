@@ -41,6 +41,42 @@ pub enum Broken {
         "events.jsonl has no `run_ended` line: the run did not end, yet summary.json says it did"
     )]
     NoEnd,
+    #[error("events.jsonl has no `snapshot` line: the record does not say what the run was planned from")]
+    NoSnapshot,
+    #[error("snapshot/{file} is not the file the run recorded ({why}): it was swapped or edited")]
+    Snapshot { file: String, why: String },
+}
+
+/// Checks each file the record's `snapshot` line names against its copy, read by `read`
+/// (`snapshot/<name>` of the run directory; None if missing). The number of files checked.
+pub fn verify_snapshot(
+    events: &str,
+    read: impl Fn(&str) -> Option<Vec<u8>>,
+) -> Result<usize, Broken> {
+    let snap = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|l| l["what"] == "snapshot")
+        .ok_or(Broken::NoSnapshot)?;
+    let files = snap["data"]["files"]
+        .as_object()
+        .ok_or(Broken::NoSnapshot)?;
+    for (name, sha) in files {
+        let why = match read(name) {
+            None => Some("missing".to_string()),
+            Some(b) if Some(sha256_hex(&b).as_str()) != sha.as_str() => {
+                Some("its hash differs".to_string())
+            }
+            Some(_) => None,
+        };
+        if let Some(why) = why {
+            return Err(Broken::Snapshot {
+                file: name.clone(),
+                why,
+            });
+        }
+    }
+    Ok(files.len())
 }
 
 /// Checks the chain of `events` (the text of `events.jsonl`).
@@ -234,5 +270,35 @@ mod tests {
         let (t, mut s) = record(5);
         s.as_object_mut().unwrap().remove("record_chain");
         assert_eq!(verify(&t, &s), Err(Broken::NoChain));
+    }
+
+    #[test]
+    fn a_swapped_snapshot_file_is_named() {
+        let line = serde_json::json!({"what": "snapshot", "data": {"files": {
+            "protocol.toml": sha256_hex(b"a"), "hands/left.toml": sha256_hex(b"b")}}, "prev": GENESIS});
+        let events = format!("{line}\n");
+        let files = |p: &'static [u8], h: &'static [u8]| {
+            move |name: &str| match name {
+                "protocol.toml" => Some(p.to_vec()),
+                "hands/left.toml" => Some(h.to_vec()),
+                _ => None,
+            }
+        };
+        assert_eq!(verify_snapshot(&events, files(b"a", b"b")), Ok(2));
+        assert_eq!(
+            verify_snapshot(&events, files(b"a", b"c")),
+            Err(Broken::Snapshot {
+                file: "hands/left.toml".into(),
+                why: "its hash differs".into()
+            })
+        );
+        assert_eq!(
+            verify_snapshot(&events, |_| None),
+            Err(Broken::Snapshot {
+                file: "hands/left.toml".into(),
+                why: "missing".into()
+            })
+        );
+        assert_eq!(verify_snapshot("", |_| None), Err(Broken::NoSnapshot));
     }
 }
