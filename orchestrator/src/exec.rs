@@ -55,6 +55,9 @@ pub struct RunOptions {
     pub client: bool,
     /// The bench world at the start (objects in their holders, arms at home).
     pub bench: Bench,
+    /// Who sends this run's commands (a certificate's common name, or user@host): every
+    /// command line of the record names it.
+    pub subject: String,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -294,6 +297,8 @@ struct Exec {
     run: String,
     live: bool,
     token: Option<String>,
+    /// Who sends the commands (the record names it on each).
+    subject: String,
     /// True while the run is paused: arms stop at their next waypoint.
     paused: watch::Receiver<bool>,
     books: Shared,
@@ -522,7 +527,7 @@ impl Exec {
         let msg = self.msg(id, cmd);
         self.record.log(
             "command",
-            &serde_json::json!({"hand": hand, "message": msg}),
+            &serde_json::json!({"hand": hand, "by": self.subject, "message": msg}),
         );
         let reply = command_clocked(
             &self.session,
@@ -929,6 +934,7 @@ pub async fn execute(
         run: opts.run_id.clone(),
         live: opts.live,
         token: opts.token.clone(),
+        subject: opts.subject.clone(),
         paused: paused_rx,
         books: books.clone(),
         board: board.clone(),

@@ -289,6 +289,18 @@ fn who() -> String {
     format!("{user}@{}", host.trim())
 }
 
+/// Who this process is, as the record names the sender of its commands: the common name of its
+/// certificate under mutual TLS (`cn=orchestrator`), else the OS user and host.
+fn subject(z: &hand_agent::agent::ZenohOptions) -> String {
+    match &z.tls {
+        Some(files) => match tasks::deploy::tls::subject(files) {
+            Ok(cn) => format!("cn={cn}"),
+            Err(e) => format!("{} (certificate unreadable: {e})", who()),
+        },
+        None => who(),
+    }
+}
+
 /// Puts one message on a key expression and waits a moment so it is delivered.
 async fn put_once(
     zenoh: &hand_agent::agent::ZenohOptions,
@@ -316,7 +328,7 @@ fn run_control(a: RunControlArgs, action: tasks::protocol::RunAction) -> Result<
         run: a.run.clone(),
         action,
         reason: a.reason,
-        by: Some(who()),
+        by: Some(subject(&z)),
     };
     let key = tasks::protocol::run_control(&a.run);
     runtime()?.block_on(put_once(&z, &key, tasks::protocol::encode(&msg)))?;
@@ -719,7 +731,7 @@ async fn execute_on(
                     "protocol_version": tasks::protocol::VERSION,
                 },
                 "command_line": std::env::args().collect::<Vec<_>>(),
-                "by": operator_name("orchestrator"),
+                "by": subject(zenoh),
                 "agent_fingerprints": &fingerprints,
             }),
         )
@@ -737,6 +749,7 @@ async fn execute_on(
         fill_patience: std::time::Duration::from_secs_f64(timing.fill_patience_s),
         client: zenoh.mode == "client",
         bench: arm_adapters::bench::Bench::new(&serve.1.ws, emb, &serve.1.lib.objects),
+        subject: subject(zenoh),
     };
     let dir = record.dir.clone();
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
@@ -1149,7 +1162,7 @@ fn run(cli: Cli) -> Result<()> {
             let msg = tasks::protocol::EStop {
                 version: tasks::protocol::VERSION,
                 reason,
-                by: Some(who()),
+                by: Some(subject(&z)),
             };
             runtime()?.block_on(put_once(
                 &z,
@@ -1167,7 +1180,7 @@ fn run(cli: Cli) -> Result<()> {
                 tokio::time::sleep(std::time::Duration::from_millis(300)).await;
                 let msg = tasks::protocol::ToAgent {
                     version: tasks::protocol::VERSION,
-                    id: format!("reset-by-{}", who()),
+                    id: format!("reset-by-{}", subject(&z)),
                     run: None,
                     token,
                     command: tasks::protocol::Command::Reset,

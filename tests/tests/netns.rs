@@ -115,6 +115,18 @@ fn bimanual_transfer_over_tls_through_the_router_across_hosts() {
     assert_eq!(s["succeeded"], true, "{s}");
     assert_eq!(s["record_complete"], true, "{s}");
     assert!(s["events"].as_u64().unwrap() > 20, "{s}");
+    // Under mutual TLS every command in the record names the certificate that sent it.
+    let run_dir = runs.join(s["run"].as_str().unwrap());
+    let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
+    let commands: Vec<serde_json::Value> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["what"] == "command")
+        .collect();
+    assert!(!commands.is_empty());
+    for c in &commands {
+        assert_eq!(c["data"]["by"], "cn=orchestrator", "{c}");
+    }
     for h in ["left", "right"] {
         let off = &s["clocks"][h];
         assert!(off["samples"].as_u64().unwrap() >= 5, "{s}");

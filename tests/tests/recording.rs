@@ -136,6 +136,19 @@ fn verify_passes_a_true_record_and_names_the_first_break() {
     );
     let events = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
     let lines: Vec<&str> = events.lines().collect();
+    // Every command names who sent it (no TLS here: the OS user and host).
+    let commands: Vec<serde_json::Value> = lines
+        .iter()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["what"] == "command")
+        .collect();
+    assert!(commands.len() >= 5, "{}", commands.len());
+    for c in &commands {
+        assert!(
+            c["data"]["by"].as_str().is_some_and(|b| b.contains('@')),
+            "{c}"
+        );
+    }
     let copy = |tag: &str, text: String, summary: Option<String>| {
         let d = temp_path(tag);
         std::fs::create_dir_all(&d).unwrap();

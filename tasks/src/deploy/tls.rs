@@ -75,6 +75,14 @@ pub fn common_name(cert: &X509Certificate<'_>) -> Option<String> {
 }
 
 /// Checks one process's files for the common name `want`.
+/// The common name of the certificate in `files`: who this process is on the network.
+pub fn subject(files: &TlsFiles) -> Result<String, TlsError> {
+    let pem = pem_cert(&files.cert)?;
+    let cert = parse(&files.cert, &pem)?;
+    common_name(&cert)
+        .ok_or_else(|| TlsError::NotACertificate(files.cert.clone(), "no common name".into()))
+}
+
 pub fn check(files: &TlsFiles, want: &str) -> Result<(), TlsError> {
     let ca_pem = pem_cert(&files.ca)?;
     let ca = parse(&files.ca, &ca_pem)?;
