@@ -634,8 +634,10 @@ fn fingerprints(
         .collect()
 }
 
-/// Where a run's files came from, beyond what the loaded config remembers.
+/// Where a run's record goes, and where its files came from beyond what the loaded config
+/// remembers.
 struct Sources {
+    runs_dir: PathBuf,
     deployment: Option<PathBuf>,
     config_dir: PathBuf,
 }
@@ -692,7 +694,6 @@ async fn execute_on(
     zenoh: &hand_agent::agent::ZenohOptions,
     proto: orchestrator::dag::Protocol,
     emb: &Embodiment,
-    runs_dir: &Path,
     timing: Timing,
     fingerprints: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
     serve: (&ServeArgs, &Loaded),
@@ -719,7 +720,10 @@ async fn execute_on(
         None => None,
     };
     let id = run_id(&proto.name);
-    let record = std::sync::Arc::new(orchestrator::record::Record::create(runs_dir, &id)?);
+    let record = std::sync::Arc::new(orchestrator::record::Record::create(
+        &sources.runs_dir,
+        &id,
+    )?);
     // Before anything moves: what the run was planned from.
     let files = snapshot_files(&proto, emb, serve.1, sources)?;
     record
@@ -972,11 +976,11 @@ fn run(cli: Cli) -> Result<()> {
                 &zenoh,
                 proto,
                 &l.emb,
-                &runs_dir,
                 timing,
                 fingerprints(&l, &config_dir)?,
                 (&serve, &l),
                 &Sources {
+                    runs_dir: runs_dir.clone(),
                     deployment: None,
                     config_dir: config_dir.clone(),
                 },
@@ -1004,11 +1008,11 @@ fn run(cli: Cli) -> Result<()> {
                 &z,
                 proto,
                 &l.emb,
-                &runs_dir,
                 Timing::of(&dep),
                 fingerprints(&l, &config_dir)?,
                 (&serve, &l),
                 &Sources {
+                    runs_dir: runs_dir.clone(),
                     deployment: Some(deployment.clone()),
                     config_dir: config_dir.clone(),
                 },
