@@ -14,7 +14,8 @@
 //! - [`fill`]: the I/O that keeps the record complete (events checked in, gaps fetched);
 //! - [`clocks`]: each agent's clock offset from command round trips (one time base);
 //! - [`status`]: the run's status board, published whole on `…/orchestrator/<run>/status`;
-//! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`);
+//! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`, `snapshot/`), its
+//!   hash chain and durability; [`runs`]: verifying, listing and pruning run directories;
 //! - [`mcap`]: `runs/<id>/run.mcap`, the record as MCAP channels with JSON Schemas;
 //! - [`report`]: `runs/<id>/report.html` from the record (Gantt, joint plots, verdicts);
 //! - [`view`]: the live web page of a run (axum, Server-Sent Events), live or replayed;
@@ -31,6 +32,7 @@ pub mod fill;
 pub mod mcap;
 pub mod record;
 pub mod report;
+pub mod runs;
 pub mod scheduler;
 pub mod seqs;
 pub mod status;

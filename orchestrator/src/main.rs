@@ -176,9 +176,15 @@ enum Command {
     /// Rewrite a run's self-contained report (`<RUN_DIR>/report.html`) from its record. Names
     /// each file and line it could not read and renders the rest (exit status 1 then).
     Report { run_dir: PathBuf },
-    /// Check a run record: its hash chain line by line, and that summary.json closes it and is
-    /// the record's own end. Prints OK, or the first line that breaks it (exit status 1).
+    /// Check a run record: its hash chain line by line, that summary.json closes it and is the
+    /// record's own end, and that the snapshot's files are the ones recorded. Prints OK, or the
+    /// first thing that breaks it (exit status 1).
     Verify { run_dir: PathBuf },
+    /// The runs folder: list the records, show one, prune old ones.
+    Runs {
+        #[command(subcommand)]
+        cmd: RunsCmd,
+    },
     /// Arm kinematics and approach planning for an embodiment.
     Arm {
         #[command(subcommand)]
@@ -334,6 +340,33 @@ fn run_control(a: RunControlArgs, action: tasks::protocol::RunAction) -> Result<
     runtime()?.block_on(put_once(&z, &key, tasks::protocol::encode(&msg)))?;
     println!("{action:?} sent to run `{}` on {key}", a.run);
     Ok(())
+}
+
+#[derive(Subcommand)]
+enum RunsCmd {
+    /// Every run: start time, protocol, outcome, and whether its record verifies.
+    List {
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+    },
+    /// One run: its summary, what it was planned from, and its verification.
+    Show { run_dir: PathBuf },
+    /// Delete old runs: beyond the newest N (--keep), or started longer ago than D
+    /// (--older-than 30d; both: runs that are both). A record that fails verification is kept
+    /// unless --force.
+    Prune {
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        #[arg(long)]
+        keep: Option<usize>,
+        #[arg(long, value_parser = orchestrator::runs::parse_age)]
+        older_than: Option<f64>,
+        #[arg(long)]
+        force: bool,
+        /// Say what would be deleted; delete nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -872,6 +905,7 @@ fn run(cli: Cli) -> Result<()> {
             })?;
         }
         Command::Verify { run_dir } => verify(&run_dir)?,
+        Command::Runs { cmd } => runs(cmd)?,
         Command::Report { run_dir } => {
             let w = orchestrator::report::write(&run_dir)?;
             println!("{}", w.file.display());
@@ -1381,51 +1415,122 @@ fn main() -> ExitCode {
 
 /// `orchestrator verify RUN_DIR`.
 fn verify(run_dir: &Path) -> Result<()> {
-    if !run_dir.is_dir() {
-        bail!("{}: no such run directory", run_dir.display());
-    }
-    let events = run_dir.join("events.jsonl");
-    let text = std::fs::read(&events).with_context(|| format!("reading {}", events.display()))?;
-    let Ok(text) = String::from_utf8(text) else {
-        bail!("{}: not UTF-8 text: edited or damaged", events.display());
-    };
-    let summary_file = run_dir.join("summary.json");
-    let r = match std::fs::read(&summary_file) {
-        Ok(b) => {
-            let summary: serde_json::Value = serde_json::from_slice(&b).with_context(|| {
-                format!("{}: not JSON: edited or damaged", summary_file.display())
-            })?;
-            orchestrator::record::chain::verify(&text, &summary).and_then(|v| {
-                let snap = run_dir.join("snapshot");
-                orchestrator::record::chain::verify_snapshot(&text, |name| {
-                    // A name from the record never leaves the snapshot folder.
-                    let safe = !name.split('/').any(|p| p == ".." || p.is_empty());
-                    safe.then(|| std::fs::read(snap.join(name)).ok()).flatten()
-                })
-                .map(|n| (v, n))
-            })
-        }
-        Err(_) => {
-            let v = orchestrator::record::chain::verify_lines(&text)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", run_dir.display()))?;
-            bail!(
-                "{}: no summary.json: the run did not end (the orchestrator was stopped?); its {} lines chain intact up to {}",
-                run_dir.display(),
-                v.lines,
-                &v.head[..16]
-            );
-        }
-    };
-    match r {
-        Ok((v, files)) => {
+    match orchestrator::runs::verify_dir(run_dir) {
+        Ok(v) => {
             println!(
-                "{}: OK: {} lines, chain head {}, summary.json matches the record's end, {files} snapshot files match",
+                "{}: OK: {} lines, chain head {}, summary.json matches the record's end, {} snapshot files match",
                 run_dir.display(),
                 v.lines,
-                v.head
+                v.head,
+                v.snapshot_files
             );
             Ok(())
         }
-        Err(e) => bail!("{}: BROKEN: {e}", run_dir.display()),
+        Err(e) => bail!("{e}"),
     }
+}
+
+/// `orchestrator runs list|show|prune`.
+fn runs(cmd: RunsCmd) -> Result<()> {
+    use orchestrator::runs;
+    match cmd {
+        RunsCmd::List { runs_dir } => {
+            let all = runs::list(&runs_dir).map_err(|e| anyhow::anyhow!(e))?;
+            println!(
+                "{:<44} {:<17} {:<20} {:<9} outcome",
+                "run", "started", "protocol", "record"
+            );
+            for r in &all {
+                println!(
+                    "{:<44} {:<17} {:<20} {:<9} {}",
+                    r.id,
+                    runs::utc(r.start_unix),
+                    r.protocol,
+                    if r.verified.is_ok() { "ok" } else { "BROKEN" },
+                    r.outcome
+                );
+            }
+            let broken = all.iter().filter(|r| r.verified.is_err()).count();
+            println!("{} runs, {broken} whose record does not verify", all.len());
+        }
+        RunsCmd::Show { run_dir } => {
+            let s: serde_json::Value = serde_json::from_slice(
+                &std::fs::read(run_dir.join("summary.json"))
+                    .with_context(|| format!("{}: no summary.json", run_dir.display()))?,
+            )
+            .with_context(|| format!("{}: summary.json is not JSON", run_dir.display()))?;
+            for k in [
+                "run",
+                "protocol",
+                "embodiment",
+                "outcome",
+                "reason",
+                "makespan_s",
+            ] {
+                if let Some(v) = s.get(k).filter(|v| !v.is_null()) {
+                    println!("{k:<12} {v}");
+                }
+            }
+            if let Some(nodes) = s["nodes"].as_array() {
+                for n in nodes {
+                    println!(
+                        "  {:<18} {:<12} {}",
+                        n["id"].as_str().unwrap_or("?"),
+                        n["status"].as_str().unwrap_or("?"),
+                        n["reason"].as_str().unwrap_or("")
+                    );
+                }
+            }
+            match runs::verify_dir(&run_dir) {
+                Ok(v) => println!(
+                    "record       OK ({} lines, {} snapshot files, head {})",
+                    v.lines, v.snapshot_files, v.head
+                ),
+                Err(e) => {
+                    println!("record       {e}");
+                    bail!("the record does not verify");
+                }
+            }
+        }
+        RunsCmd::Prune {
+            runs_dir,
+            keep,
+            older_than,
+            force,
+            dry_run,
+        } => {
+            if keep.is_none() && older_than.is_none() {
+                bail!("say what to prune: --keep N, --older-than D, or both");
+            }
+            let all = runs::list(&runs_dir).map_err(|e| anyhow::anyhow!(e))?;
+            let rule = runs::PruneRule {
+                keep,
+                older_than_s: older_than,
+                force,
+            };
+            let now = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64());
+            let (delete, spared) = runs::plan_prune(&all, rule, now);
+            for (i, why) in &spared {
+                println!("{}: {why}", all[*i].id);
+            }
+            for &i in &delete {
+                if dry_run {
+                    println!("{}: would delete", all[i].id);
+                } else {
+                    std::fs::remove_dir_all(&all[i].dir)
+                        .with_context(|| format!("deleting {}", all[i].dir.display()))?;
+                    println!("{}: deleted", all[i].id);
+                }
+            }
+            println!(
+                "{} {}, {} kept",
+                delete.len(),
+                if dry_run { "to delete" } else { "deleted" },
+                all.len() - delete.len()
+            );
+        }
+    }
+    Ok(())
 }

@@ -275,3 +275,70 @@ fn a_full_disk_stops_the_run_loudly() {
     assert!(text.contains("every remaining hand told to hold"), "{text}");
     assert!(text.contains("No space left on device"), "{text}");
 }
+
+/// `orchestrator runs list|show|prune` on a runs folder with two demo records, one of them
+/// edited: list marks it BROKEN; prune --keep 0 deletes the true one and keeps the broken one
+/// (evidence) until --force.
+#[test]
+fn runs_list_shows_broken_records_and_prune_keeps_them_unless_forced() {
+    let runs = temp_path("runs-prune");
+    for _ in 0..2 {
+        let out = Command::new(bin("orchestrator"))
+            .current_dir(repo())
+            .args(["demo", "--runs-dir"])
+            .arg(&runs)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+    }
+    let mut dirs: Vec<_> = std::fs::read_dir(&runs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    dirs.sort();
+    let edited = dirs[0].join("events.jsonl");
+    let t = std::fs::read_to_string(&edited).unwrap();
+    std::fs::write(&edited, t.replacen("node_succeeded", "node_skipped", 1)).unwrap();
+    let orch = |args: &[&str]| {
+        let o = Command::new(bin("orchestrator"))
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&o.stdout),
+                String::from_utf8_lossy(&o.stderr)
+            ),
+        )
+    };
+    let r = runs.to_str().unwrap();
+    let (ok, out) = orch(&["runs", "list", "--runs-dir", r]);
+    assert!(
+        ok && out.contains("2 runs, 1 whose record does not verify"),
+        "{out}"
+    );
+    assert!(
+        out.contains("bimanual-transfer") && out.contains("BROKEN"),
+        "{out}"
+    );
+    let (ok, out) = orch(&["runs", "show", dirs[1].to_str().unwrap()]);
+    assert!(ok && out.contains("record       OK"), "{out}");
+    let (ok, out) = orch(&["runs", "show", dirs[0].to_str().unwrap()]);
+    assert!(!ok && out.contains("BROKEN"), "{out}");
+    let (ok, out) = orch(&["runs", "prune", "--runs-dir", r, "--keep", "0"]);
+    assert!(ok && out.contains("kept: it fails verification"), "{out}");
+    assert!(dirs[0].exists() && !dirs[1].exists(), "{out}");
+    let (ok, out) = orch(&["runs", "prune", "--runs-dir", r, "--keep", "0", "--force"]);
+    assert!(ok && out.contains("1 deleted"), "{out}");
+    assert!(!dirs[0].exists());
+    let (ok, out) = orch(&["runs", "prune", "--runs-dir", r]);
+    assert!(!ok && out.contains("say what to prune"), "{out}");
+    let (ok, out) = orch(&["runs", "prune", "--runs-dir", r, "--older-than", "soon"]);
+    assert!(!ok && out.contains("give an age like 30d"), "{out}");
+}

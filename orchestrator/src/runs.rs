@@ -1,0 +1,288 @@
+//! The runs folder as a lab keeps it: each run directory checked ([`verify_dir`]: the hash
+//! chain, the summary, the snapshot), listed ([`list`]), and pruned by a rule that never deletes
+//! a record that fails verification unless forced ([`plan_prune`], pure).
+
+use std::path::{Path, PathBuf};
+
+use crate::record::chain;
+
+/// A record that verified.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Verified {
+    pub lines: u64,
+    pub head: String,
+    pub snapshot_files: usize,
+}
+
+/// Checks a run directory: `events.jsonl`'s chain, `summary.json` against it, the snapshot's
+/// copies against the hashes the record holds. The error says which file and what broke.
+pub fn verify_dir(run_dir: &Path) -> Result<Verified, String> {
+    let at = run_dir.display();
+    if !run_dir.is_dir() {
+        return Err(format!("{at}: no such run directory"));
+    }
+    let events = run_dir.join("events.jsonl");
+    let text = std::fs::read(&events).map_err(|e| format!("{}: {e}", events.display()))?;
+    let text = String::from_utf8(text)
+        .map_err(|_| format!("{}: not UTF-8 text: edited or damaged", events.display()))?;
+    let summary_file = run_dir.join("summary.json");
+    let Ok(bytes) = std::fs::read(&summary_file) else {
+        let v = chain::verify_lines(&text).map_err(|e| format!("{at}: BROKEN: {e}"))?;
+        return Err(format!(
+            "{at}: no summary.json: the run did not end (the orchestrator was stopped?); its {} lines chain intact",
+            v.lines
+        ));
+    };
+    let summary: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| {
+        format!(
+            "{}: not JSON ({e}): edited or damaged",
+            summary_file.display()
+        )
+    })?;
+    let v = chain::verify(&text, &summary).map_err(|e| format!("{at}: BROKEN: {e}"))?;
+    let snap = run_dir.join("snapshot");
+    let files = chain::verify_snapshot(&text, |name| {
+        // A name from the record never leaves the snapshot folder.
+        let safe = !name.split('/').any(|p| p == ".." || p.is_empty());
+        safe.then(|| std::fs::read(snap.join(name)).ok()).flatten()
+    })
+    .map_err(|e| format!("{at}: BROKEN: {e}"))?;
+    Ok(Verified {
+        lines: v.lines,
+        head: v.head,
+        snapshot_files: files,
+    })
+}
+
+/// One run directory as `runs list` shows it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunInfo {
+    pub id: String,
+    pub dir: PathBuf,
+    /// When it started (UNIX s), from its `run_started` line, else the directory's mtime.
+    pub start_unix: f64,
+    pub protocol: String,
+    /// "succeeded", "failed: …", "aborted: …", "unverified", or "no summary".
+    pub outcome: String,
+    /// Ok, or why verification failed.
+    pub verified: Result<(), String>,
+}
+
+/// Every run directory under `runs_dir`, oldest first.
+pub fn list(runs_dir: &Path) -> Result<Vec<RunInfo>, String> {
+    let rd = std::fs::read_dir(runs_dir).map_err(|e| format!("{}: {e}", runs_dir.display()))?;
+    let mut out = vec![];
+    for e in rd.flatten() {
+        let dir = e.path();
+        if !dir.join("events.jsonl").is_file() {
+            continue;
+        }
+        let id = e.file_name().to_string_lossy().to_string();
+        let first = std::fs::read_to_string(dir.join("events.jsonl"))
+            .ok()
+            .and_then(|t| {
+                t.lines()
+                    .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                    .find(|v| v["what"] == "run_started")
+            });
+        let mtime = e
+            .metadata()
+            .ok()
+            .and_then(|m| m.modified().ok())
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0.0, |d| d.as_secs_f64());
+        let start_unix = first
+            .as_ref()
+            .and_then(|v| v["data"]["start_unix"].as_f64())
+            .unwrap_or(mtime);
+        let protocol = first
+            .as_ref()
+            .and_then(|v| v["data"]["protocol"].as_str().map(str::to_string))
+            .unwrap_or_else(|| "?".into());
+        let outcome = std::fs::read(dir.join("summary.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .map_or("no summary".to_string(), |s| outcome_of(&s));
+        let verified = verify_dir(&dir).map(|_| ());
+        out.push(RunInfo {
+            id,
+            dir,
+            start_unix,
+            protocol,
+            outcome,
+            verified,
+        });
+    }
+    out.sort_by(|a, b| a.start_unix.total_cmp(&b.start_unix).then(a.id.cmp(&b.id)));
+    Ok(out)
+}
+
+fn outcome_of(s: &serde_json::Value) -> String {
+    let kind = s["outcome"].as_str().unwrap_or("?");
+    match s["reason"].as_str() {
+        Some(r) => format!("{kind}: {r}"),
+        None => kind.to_string(),
+    }
+}
+
+/// What `runs prune` may delete.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PruneRule {
+    /// Keep the newest N runs.
+    pub keep: Option<usize>,
+    /// Delete runs that started more than this many seconds ago.
+    pub older_than_s: Option<f64>,
+    /// Also delete records that fail verification.
+    pub force: bool,
+}
+
+/// Decides, without touching the disk, which runs `rule` deletes (by index into `runs`, oldest
+/// first) and which it keeps although the rule picked them (index, why).
+pub fn plan_prune(
+    runs: &[RunInfo],
+    rule: PruneRule,
+    now_unix: f64,
+) -> (Vec<usize>, Vec<(usize, String)>) {
+    let n = runs.len();
+    let mut delete = vec![];
+    let mut spared = vec![];
+    for (i, r) in runs.iter().enumerate() {
+        let by_count = rule.keep.is_some_and(|k| i + k < n);
+        let by_age = rule
+            .older_than_s
+            .is_some_and(|s| now_unix - r.start_unix > s);
+        let picked = match (rule.keep, rule.older_than_s) {
+            (Some(_), Some(_)) => by_count && by_age,
+            _ => by_count || by_age,
+        };
+        if !picked {
+            continue;
+        }
+        match &r.verified {
+            Err(why) if !rule.force => spared.push((
+                i,
+                format!("kept: it fails verification ({why}); --force deletes it"),
+            )),
+            _ => delete.push(i),
+        }
+    }
+    (delete, spared)
+}
+
+/// A UNIX time as "2026-12-15 13:20Z" (UTC; days to civil date by Howard Hinnant's method).
+pub fn utc(t: f64) -> String {
+    let secs = t.max(0.0) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02}Z",
+        rem / 3_600,
+        (rem % 3_600) / 60
+    )
+}
+
+/// "30d", "12h", "45m", "90s" in seconds.
+pub fn parse_age(s: &str) -> Result<f64, String> {
+    let s = s.trim();
+    let (num, unit) = s.split_at(s.len().saturating_sub(1));
+    let k = match unit {
+        "d" => 86_400.0,
+        "h" => 3_600.0,
+        "m" => 60.0,
+        "s" => 1.0,
+        _ => return Err(format!("`{s}`: give an age like 30d, 12h, 45m or 90s")),
+    };
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("`{s}`: give an age like 30d, 12h, 45m or 90s"))?;
+    if !(v.is_finite() && v >= 0.0) {
+        return Err(format!("`{s}`: the age must be a positive number"));
+    }
+    Ok(v * k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(i: usize, start: f64, ok: bool) -> RunInfo {
+        RunInfo {
+            id: format!("r{i}"),
+            dir: PathBuf::from(format!("/runs/r{i}")),
+            start_unix: start,
+            protocol: "p".into(),
+            outcome: "succeeded".into(),
+            verified: if ok { Ok(()) } else { Err("BROKEN".into()) },
+        }
+    }
+
+    #[test]
+    fn prune_keeps_the_newest_and_never_a_broken_record_unless_forced() {
+        let runs: Vec<RunInfo> = (0..5).map(|i| run(i, i as f64 * 100.0, i != 1)).collect();
+        let keep2 = PruneRule {
+            keep: Some(2),
+            older_than_s: None,
+            force: false,
+        };
+        let (del, spared) = plan_prune(&runs, keep2, 1000.0);
+        assert_eq!(del, vec![0, 2]);
+        assert_eq!(spared.len(), 1);
+        assert_eq!(spared[0].0, 1);
+        assert!(spared[0].1.contains("--force"));
+        let (del, spared) = plan_prune(
+            &runs,
+            PruneRule {
+                force: true,
+                ..keep2
+            },
+            1000.0,
+        );
+        assert_eq!((del, spared.len()), (vec![0, 1, 2], 0));
+        // By age: older than 250 s at t = 1000 is r0..r2 (start 0, 100, 200) — r1 spared.
+        let old = PruneRule {
+            keep: None,
+            older_than_s: Some(750.0),
+            force: false,
+        };
+        assert_eq!(plan_prune(&runs, old, 1000.0).0, vec![0, 2]);
+        // Both: only runs that are old and beyond the newest N.
+        let both = PruneRule {
+            keep: Some(4),
+            older_than_s: Some(750.0),
+            force: false,
+        };
+        assert_eq!(plan_prune(&runs, both, 1000.0).0, vec![0]);
+        // No rule: nothing.
+        let none = PruneRule {
+            keep: None,
+            older_than_s: None,
+            force: true,
+        };
+        assert!(plan_prune(&runs, none, 1000.0).0.is_empty());
+    }
+
+    #[test]
+    fn times_print_as_utc_dates() {
+        assert_eq!(utc(0.0), "1970-01-01 00:00Z");
+        assert_eq!(utc(1_797_340_989.0), "2026-12-15 13:23Z");
+        assert_eq!(utc(951_782_400.0), "2000-02-29 00:00Z");
+    }
+
+    #[test]
+    fn ages_parse_with_their_unit() {
+        assert_eq!(parse_age("30d"), Ok(30.0 * 86_400.0));
+        assert_eq!(parse_age("12h"), Ok(12.0 * 3_600.0));
+        assert!(parse_age("12").is_err());
+        assert!(parse_age("-1d").is_err());
+        assert!(parse_age("d").is_err());
+        assert!(parse_age("").is_err());
+    }
+}
