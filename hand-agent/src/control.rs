@@ -145,13 +145,23 @@ impl JointMove {
             ..Self::free(joint, target_mm, speed_mm_s, effort)
         }
     }
-    /// A probe if `probe` (a wire `move` with `probe = true`), else a free move.
-    pub fn of(joint: Joint, target_mm: f64, speed_mm_s: f64, effort: u16, probe: bool) -> Self {
-        if probe {
+    /// The move a wire `move` command asks for (a probe if `probe = true`), if it is one.
+    pub fn of_command(c: &tasks::protocol::Command) -> Option<Self> {
+        let tasks::protocol::Command::Move {
+            joint,
+            target_mm,
+            speed_mm_s,
+            effort,
+            probe,
+        } = *c
+        else {
+            return None;
+        };
+        Some(if probe {
             Self::probe(joint, target_mm, speed_mm_s, effort)
         } else {
             Self::free(joint, target_mm, speed_mm_s, effort)
-        }
+        })
     }
 }
 

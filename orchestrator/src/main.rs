@@ -518,15 +518,21 @@ fn print_plan(p: &orchestrator::dag::Protocol) {
     );
 }
 
+/// The run's table and figures. A closed stdout (a reader gone) loses the text, never the run's
+/// exit status: these are written with `writeln!`, not `println!`, which would panic.
 fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
-    println!();
-    println!(
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out);
+    let _ = writeln!(
+        out,
         "{:<18} {:>9} {:>9} {:>9}  result",
         "node", "start s", "end s", "pred s"
     );
     for n in &s.nodes {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
-        println!(
+        let _ = writeln!(
+            out,
             "{:<18} {:>9} {:>9} {:>9.1}  {}{}",
             n.id,
             f(n.start_s),
@@ -539,7 +545,8 @@ fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
                 .unwrap_or_default()
         );
     }
-    println!(
+    let _ = writeln!(
+            out,
         "makespan {:.1} s, predicted critical path {:.1} s, ratio {:.3}; one after another {:.1} s; wall {:.1} s at {}x",
         s.makespan_s, s.predicted_makespan_s, s.makespan_over_critical_path, s.serial_s, s.wall_s, s.time_scale
     );
@@ -552,13 +559,15 @@ fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
                 format!("on the bench (fell {:.0} mm)", fell_m * 1000.0)
             }
         };
-        println!(
+        let _ = writeln!(
+            out,
             "object {:<24} at ({x:.3}, {y:.3}, {z:.3}) m, {place}",
             o.object
         );
     }
     for t in &s.tips {
-        println!(
+        let _ = writeln!(
+            out,
             "tip of {} in {} after `{}`: {:.2} mm off its axis, {:.1} mm below the rim, {:.2} deg",
             t.pipette, t.vessel, t.node, t.lateral_mm, t.depth_mm, t.angle_deg
         );
@@ -575,22 +584,26 @@ fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
                     }),
                 )
                 .collect();
-        println!(
+        let _ = writeln!(
+            out,
             "liquid: {}; spilled {:.1} µL",
             v.join(", "),
             s.liquid.spilled_ul
         );
     }
-    println!("record: {}", dir.display());
-    match &s.outcome {
-        orchestrator::scheduler::Outcome::Succeeded => println!("run `{}` succeeded", s.run),
-        orchestrator::scheduler::Outcome::Unverified => println!(
+    let _ = writeln!(out, "record: {}", dir.display());
+    let _ = match &s.outcome {
+        orchestrator::scheduler::Outcome::Succeeded => writeln!(out, "run `{}` succeeded", s.run),
+        orchestrator::scheduler::Outcome::Unverified => writeln!(
+            out,
             "run `{}` completed, UNVERIFIED: no world judged its hand nodes (hardware)",
             s.run
         ),
-        orchestrator::scheduler::Outcome::Failed(r) => println!("run `{}` FAILED: {r}", s.run),
-        orchestrator::scheduler::Outcome::Aborted(r) => println!("run `{}` ABORTED: {r}", s.run),
-    }
+        orchestrator::scheduler::Outcome::Failed(r) => writeln!(out, "run `{}` FAILED: {r}", s.run),
+        orchestrator::scheduler::Outcome::Aborted(r) => {
+            writeln!(out, "run `{}` ABORTED: {r}", s.run)
+        }
+    };
 }
 
 /// Why a run's exit status is not success.

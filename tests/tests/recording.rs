@@ -7,12 +7,12 @@ use std::process::Command;
 
 use system_tests::{bin, python_with, repo, temp_path};
 
-fn demo_record(tag: &str) -> PathBuf {
-    let runs = temp_path(tag);
+/// Runs the demo with its record in `runs`; it must succeed.
+fn demo_into(runs: &std::path::Path) {
     let out = Command::new(bin("orchestrator"))
         .current_dir(repo())
         .args(["demo", "--runs-dir"])
-        .arg(&runs)
+        .arg(runs)
         .output()
         .unwrap();
     assert!(
@@ -20,6 +20,11 @@ fn demo_record(tag: &str) -> PathBuf {
         "{}",
         String::from_utf8_lossy(&out.stdout)
     );
+}
+
+fn demo_record(tag: &str) -> PathBuf {
+    let runs = temp_path(tag);
+    demo_into(&runs);
     std::fs::read_dir(&runs)
         .unwrap()
         .next()
@@ -283,17 +288,7 @@ fn a_full_disk_stops_the_run_loudly() {
 fn runs_list_shows_broken_records_and_prune_keeps_them_unless_forced() {
     let runs = temp_path("runs-prune");
     for _ in 0..2 {
-        let out = Command::new(bin("orchestrator"))
-            .current_dir(repo())
-            .args(["demo", "--runs-dir"])
-            .arg(&runs)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stdout)
-        );
+        demo_into(&runs);
     }
     let mut dirs: Vec<_> = std::fs::read_dir(&runs)
         .unwrap()

@@ -614,20 +614,10 @@ impl Control {
                 hand.home()?;
                 Ok(ok)
             }
-            Command::Move {
-                joint,
-                target_mm,
-                speed_mm_s,
-                effort,
-                probe,
-            } => {
-                hand.execute(&[JointMove::of(
-                    *joint,
-                    *target_mm,
-                    *speed_mm_s,
-                    *effort,
-                    *probe,
-                )])?;
+            m @ Command::Move { .. } => {
+                if let Some(jm) = JointMove::of_command(m) {
+                    hand.execute(&[jm])?;
+                }
                 Ok(ok)
             }
             Command::Release { gripper } => {

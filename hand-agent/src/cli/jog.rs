@@ -380,13 +380,11 @@ fn worker(
                 let spec = hand.spec().clone();
                 let r: Result<String, control::ControlError> = match command {
                     Command::Move {
-                        joint,
-                        target_mm,
-                        speed_mm_s,
-                        effort,
-                        probe,
+                        joint, target_mm, ..
                     } => {
-                        let m = JointMove::of(joint, target_mm, speed_mm_s, effort, probe);
+                        let Some(m) = JointMove::of_command(&command) else {
+                            continue;
+                        };
                         // A move is done within the joint's tolerance; its standing order
                         // then takes it the rest of the way (the table shows it settle).
                         hand.execute(&[m]).map(|o| match o.first() {
