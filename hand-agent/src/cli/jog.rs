@@ -113,7 +113,9 @@ pub fn run(a: JogArgs) -> Result<ExitCode> {
         ),
     };
     let mut jog = Jog::new(&spec, a.effort);
-    let mut terminal = ratatui::init();
+    // Not `ratatui::init()`: it panics where there is no terminal (stdin or stdout redirected).
+    let mut terminal = ratatui::try_init()
+        .context("jog needs a terminal (stdin and stdout a tty): cannot set it up")?;
     let r = ui(&mut terminal, &mut jog, &spec, target.as_mut());
     ratatui::restore();
     r?;
