@@ -7,6 +7,22 @@ use std::process::Command;
 
 use system_tests::{bin, python_with, repo, temp_path};
 
+/// `orchestrator ARGS`: whether it succeeded, and its stdout and stderr.
+fn orchestrator(args: &[&str]) -> (bool, String) {
+    let o = Command::new(bin("orchestrator"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ),
+    )
+}
+
 /// Runs the demo with its record in `runs`; it must succeed.
 fn demo_into(runs: &std::path::Path) {
     let out = Command::new(bin("orchestrator"))
@@ -119,21 +135,7 @@ fn a_runs_mcap_reads_in_foxglove_s_reader_and_a_damaged_record_still_reports() {
 #[test]
 fn verify_passes_a_true_record_and_names_the_first_break() {
     let run = demo_record("verify");
-    let verify = |dir: &std::path::Path| {
-        let o = Command::new(bin("orchestrator"))
-            .arg("verify")
-            .arg(dir)
-            .output()
-            .unwrap();
-        (
-            o.status.success(),
-            format!(
-                "{}{}",
-                String::from_utf8_lossy(&o.stdout),
-                String::from_utf8_lossy(&o.stderr)
-            ),
-        )
-    };
+    let verify = |dir: &std::path::Path| orchestrator(&["verify", dir.to_str().unwrap()]);
     let (ok, out) = verify(&run);
     assert!(
         ok && out.contains(": OK: ") && out.contains("snapshot files match"),
@@ -298,20 +300,7 @@ fn runs_list_shows_broken_records_and_prune_keeps_them_unless_forced() {
     let edited = dirs[0].join("events.jsonl");
     let t = std::fs::read_to_string(&edited).unwrap();
     std::fs::write(&edited, t.replacen("node_succeeded", "node_skipped", 1)).unwrap();
-    let orch = |args: &[&str]| {
-        let o = Command::new(bin("orchestrator"))
-            .args(args)
-            .output()
-            .unwrap();
-        (
-            o.status.success(),
-            format!(
-                "{}{}",
-                String::from_utf8_lossy(&o.stdout),
-                String::from_utf8_lossy(&o.stderr)
-            ),
-        )
-    };
+    let orch = orchestrator;
     let r = runs.to_str().unwrap();
     let (ok, out) = orch(&["runs", "list", "--runs-dir", r]);
     assert!(
