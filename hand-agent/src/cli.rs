@@ -301,52 +301,25 @@ fn load(config: Option<&Path>) -> Result<(HandConfig, Option<Calibration>)> {
     }
 }
 
+/// A tool that chose its own exit status, or failed with an error (printed after `who:`).
+fn exit_code(who: &str, r: Result<ExitCode>) -> ExitCode {
+    r.unwrap_or_else(|e| {
+        eprintln!("{who}: {e:#}");
+        ExitCode::FAILURE
+    })
+}
+
 pub fn main() -> ExitCode {
     hand_agent::net::init_logging();
     let cli = Cli::parse();
     let r = match cli.command {
-        Command::Tune(a) => {
-            return tune::run(a).unwrap_or_else(|e| {
-                eprintln!("hand-agent: {e:#}");
-                ExitCode::FAILURE
-            })
-        }
-        Command::Setup(a) => {
-            return setup::run(a).unwrap_or_else(|e| {
-                eprintln!("hand-agent setup: {e:#}");
-                ExitCode::FAILURE
-            })
-        }
-        Command::Scan(a) => {
-            return bringup::scan(a).unwrap_or_else(|e| {
-                eprintln!("hand-agent scan: {e:#}");
-                ExitCode::FAILURE
-            })
-        }
-        Command::SetId(a) => {
-            return bringup::set_id(a).unwrap_or_else(|e| {
-                eprintln!("hand-agent set-id: {e:#}");
-                ExitCode::FAILURE
-            })
-        }
-        Command::Jog(a) => {
-            return jog::run(a).unwrap_or_else(|e| {
-                eprintln!("hand-agent jog: {e:#}");
-                ExitCode::FAILURE
-            })
-        }
-        Command::Calibrate(a) => {
-            return bringup::calibrate(a).unwrap_or_else(|e| {
-                eprintln!("hand-agent calibrate: {e:#}");
-                ExitCode::FAILURE
-            })
-        }
-        Command::AssignIds(a) => {
-            return bringup::assign_ids(a).unwrap_or_else(|e| {
-                eprintln!("hand-agent assign-ids: {e:#}");
-                ExitCode::FAILURE
-            })
-        }
+        Command::Tune(a) => return exit_code("hand-agent", tune::run(a)),
+        Command::Setup(a) => return exit_code("hand-agent setup", setup::run(a)),
+        Command::Scan(a) => return exit_code("hand-agent scan", bringup::scan(a)),
+        Command::SetId(a) => return exit_code("hand-agent set-id", bringup::set_id(a)),
+        Command::Jog(a) => return exit_code("hand-agent jog", jog::run(a)),
+        Command::Calibrate(a) => return exit_code("hand-agent calibrate", bringup::calibrate(a)),
+        Command::AssignIds(a) => return exit_code("hand-agent assign-ids", bringup::assign_ids(a)),
         Command::Demo {
             config,
             bus,

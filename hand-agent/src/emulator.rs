@@ -210,7 +210,12 @@ fn lock(bank: &Mutex<ServoBank>) -> std::sync::MutexGuard<'_, ServoBank> {
 /// Sleeps until `due_s` after `start`: the kernel's sleep for all but the last 200 µs (its
 /// wake-up is late by up to the timer slack), then a spin on the clock.
 fn sleep_until(start: Instant, due_s: f64) {
-    let due = start + Duration::from_secs_f64(due_s.max(0.0));
+    // A due time that is not a finite, representable duration (it cannot come from the wire
+    // model's finite sums, but must not panic if it did) is "now".
+    let Ok(after) = Duration::try_from_secs_f64(due_s.max(0.0)) else {
+        return;
+    };
+    let due = start + after;
     loop {
         let now = Instant::now();
         if now >= due {
@@ -271,5 +276,19 @@ impl EmulatorThread {
 impl Drop for EmulatorThread {
     fn drop(&mut self) {
         let _ = self.finish();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_due_time_that_is_no_duration_does_not_panic_or_sleep() {
+        let t0 = Instant::now();
+        for due in [f64::NAN, f64::INFINITY, f64::MAX, -1.0] {
+            sleep_until(Instant::now(), due);
+        }
+        assert!(t0.elapsed() < Duration::from_secs(1));
     }
 }
