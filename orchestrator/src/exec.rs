@@ -198,14 +198,16 @@ pub async fn discover(
 /// Waits until every hand's agent says it is ready (not starting or homing), printing which one
 /// it waits for; bounded by `timeout` from `t0`.
 /// Also checks each agent's configuration fingerprint against `opts.fingerprints`, takes the
-/// event baseline, and samples clock offsets.
+/// event baseline, and samples clock offsets. Returns what each agent said it is (software,
+/// backend, fingerprint), for the record.
 pub async fn wait_ready(
     session: &Session,
     hands: &BTreeSet<String>,
     t0: Instant,
     opts: &RunOptions,
     books: &Shared,
-) -> Result<(), DiscoveryError> {
+) -> Result<BTreeMap<String, serde_json::Value>, DiscoveryError> {
+    let mut seen = BTreeMap::new();
     let (token, timeout, live, fingerprints) = (
         opts.token.clone(),
         opts.discovery_timeout,
@@ -238,6 +240,14 @@ pub async fn wait_ready(
                                 });
                             }
                         }
+                        seen.insert(
+                            h.clone(),
+                            serde_json::json!({
+                                "software": r.agent.as_ref().map(|a| &a.software),
+                                "backend": r.agent.as_ref().map(|a| &a.backend),
+                                "fingerprint": r.fingerprint,
+                            }),
+                        );
                         fill::lock(books).seqs.baseline(h, s.event_seq);
                         // A few more round trips for the clock offset (the shortest wins).
                         for _ in 0..4 {
@@ -266,7 +276,7 @@ pub async fn wait_ready(
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
     }
-    Ok(())
+    Ok(seen)
 }
 
 /// [`command`], with the round trip and the agent's clock given to the run's clock estimate.
@@ -662,6 +672,26 @@ enum Outside {
     Cut(String),
 }
 
+/// The run so far, as `summary.json` holds it between node changes (`"outcome": "running"`).
+fn progress(
+    proto: &Protocol,
+    emb: &Embodiment,
+    nodes: &[NodeResult],
+    opts: &RunOptions,
+) -> serde_json::Value {
+    serde_json::json!({
+        "run": opts.run_id,
+        "protocol": proto.name,
+        "embodiment": emb.name,
+        "succeeded": false,
+        "outcome": "running",
+        "nodes": nodes,
+        "predicted_makespan_s": proto.predicted_makespan_s,
+        "critical_path": proto.critical_path,
+        "time_scale": opts.time_scale,
+    })
+}
+
 /// Runs `proto` to its end. The summary says whether every node succeeded.
 pub async fn execute(
     session: &Session,
@@ -913,8 +943,12 @@ pub async fn execute(
         let t0 = Instant::now();
         if let Err(e) = discover(session, &hands, opts.discovery_timeout).await {
             fail = Some(e.to_string());
-        } else if let Err(e) = wait_ready(session, &hands, t0, opts, &books).await {
-            fail = Some(e.to_string());
+        } else {
+            match wait_ready(session, &hands, t0, opts, &books).await {
+                // Before anything moves: what each agent said it is.
+                Ok(seen) => record.log("agents", &seen),
+                Err(e) => fail = Some(e.to_string()),
+            }
         }
     }
     let arms: BTreeMap<String, SimArm> = emb
@@ -1003,11 +1037,12 @@ pub async fn execute(
                         n.start_s = start;
                         n.reason = None;
                     });
-                    exec.say(format!("start  {:<16} {}", nd.id, describe(&nd.action)));
                     record.log(
                         "node_started",
                         &serde_json::json!({"node": nd.id, "attempt": attempt}),
                     );
+                    record.progress(&progress(&proto, emb, &results, opts));
+                    exec.say(format!("start  {:<16} {}", nd.id, describe(&nd.action)));
                     let e = exec.clone();
                     let h = running
                         .spawn(async move { (node, attempt, e.run_node(node, attempt).await) });
@@ -1033,6 +1068,14 @@ pub async fn execute(
                         n.reason = why;
                     });
                     record.log("status", &board.snapshot());
+                    // In the record (synced) before the operator is told.
+                    if status != NodeStatus::Running {
+                        record.log(
+                            &format!("node_{}", status.to_string().replace('-', "_")),
+                            &serde_json::json!({"node": id, "reason": reason}),
+                        );
+                        record.progress(&progress(&proto, emb, &results, opts));
+                    }
                     match status {
                         NodeStatus::Succeeded => {
                             let d = results[node].end_s.unwrap_or(0.0)
@@ -1050,12 +1093,6 @@ pub async fn execute(
                             reason.clone().unwrap_or_default()
                         )),
                         _ => {}
-                    }
-                    if status != NodeStatus::Running {
-                        record.log(
-                            &format!("node_{}", status.to_string().replace('-', "_")),
-                            &serde_json::json!({"node": id, "reason": reason}),
-                        );
                     }
                 }
                 Output::Retry { node, reason } => {

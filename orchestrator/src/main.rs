@@ -17,6 +17,10 @@ use clap::{Parser, Subcommand};
 use tasks::object::Library;
 use tasks::HandConfig;
 
+mod cli {
+    pub mod rerun;
+}
+
 const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
 
 #[derive(Parser)]
@@ -180,6 +184,25 @@ enum Command {
     /// record's own end, and that the snapshot's files are the ones recorded. Prints OK, or the
     /// first thing that breaks it (exit status 1).
     Verify { run_dir: PathBuf },
+    /// Run a record's snapshot again (its protocol, embodiment, workstation, hands, objects
+    /// and procedures, not today's files) on simulated agents, and compare the outcome with
+    /// the record: verdicts, node order, measurements and the world at the end, within stated
+    /// tolerances. Prints the differences (exit status 1 if any).
+    Rerun {
+        run_dir: PathBuf,
+        /// On simulated agents: the only rerun there is (a rerun never moves real hardware).
+        #[arg(long, required = true)]
+        sim: bool,
+        /// Robot seconds per wall second (default: the record's).
+        #[arg(long)]
+        time_scale: Option<f64>,
+        /// Where the rerun's own record goes.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// The hand-agent binary (default: next to this one).
+        #[arg(long)]
+        agent_bin: Option<PathBuf>,
+    },
     /// The runs folder: list the records, show one, prune old ones.
     Runs {
         #[command(subcommand)]
@@ -686,6 +709,8 @@ struct Sources {
     runs_dir: PathBuf,
     deployment: Option<PathBuf>,
     config_dir: PathBuf,
+    /// The record this run reruns, if it is a rerun.
+    rerun_of: Option<serde_json::Value>,
 }
 
 /// The files a run is planned from, named as the snapshot keeps them.
@@ -783,6 +808,7 @@ async fn execute_on(
                 "command_line": std::env::args().collect::<Vec<_>>(),
                 "by": subject(zenoh),
                 "agent_fingerprints": &fingerprints,
+                "rerun_of": sources.rerun_of,
             }),
         )
         .with_context(|| format!("writing the run's snapshot in {}", record.dir.display()))?;
@@ -805,6 +831,125 @@ async fn execute_on(
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
     let _ = session.close().await;
     print_summary(&s, &dir);
+    Ok(s)
+}
+
+/// What `demo` runs: the protocol on one simulated agent per hand (separate processes) on
+/// loopback; `rerun` runs a record's snapshot this way.
+struct DemoSpec {
+    protocol: PathBuf,
+    embodiment: PathBuf,
+    workstation: Option<PathBuf>,
+    time_scale: f64,
+    config_dir: PathBuf,
+    agent_bin: Option<PathBuf>,
+    runs_dir: PathBuf,
+    router: bool,
+    serve: ServeArgs,
+    /// The record this run reruns (its id and chain head), for the snapshot line.
+    rerun_of: Option<serde_json::Value>,
+}
+
+/// Runs a [`DemoSpec`] to its end; the summary says how it went.
+fn demo(spec: DemoSpec) -> Result<orchestrator::exec::Summary> {
+    let DemoSpec {
+        protocol: pfile,
+        embodiment,
+        workstation,
+        time_scale,
+        config_dir,
+        agent_bin,
+        runs_dir,
+        router,
+        serve,
+        rerun_of,
+    } = spec;
+    if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
+        bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
+    }
+    let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
+    println!(
+        "checking {} on `{}` (every hand node simulated once) ...",
+        pfile.display(),
+        l.emb.name
+    );
+    let proto = protocol(&pfile, &l)?;
+    print_plan(&proto);
+    let bin = orchestrator::demo::agent_binary(agent_bin.as_deref())?;
+    // A fresh token for this demo: the agents accept commands from this run only.
+    let token = format!(
+        "demo-{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default()
+            .as_nanos()
+    );
+    let mut agents = vec![];
+    let router_ep = if router {
+        let r = orchestrator::demo::spawn_router(
+            &std::env::temp_dir().join(format!("cartesian-demo-router-{}", std::process::id())),
+            &config_dir,
+            std::time::Duration::from_secs(20),
+        )?;
+        println!("router on {}", r.endpoint);
+        let ep = r.endpoint.clone();
+        agents.push(r);
+        Some(ep)
+    } else {
+        None
+    };
+    for arm in &l.emb.arms {
+        let cfg = &l.hands[&arm.hand];
+        println!(
+            "starting hand agent `{}` (simulated, {time_scale}x) ...",
+            arm.hand
+        );
+        agents.push(orchestrator::demo::spawn_agent(
+            &bin,
+            &arm.hand,
+            &cfg.file,
+            &config_dir,
+            time_scale,
+            std::time::Duration::from_secs(60),
+            router_ep.as_deref(),
+        )?);
+    }
+    let zenoh = match &router_ep {
+        Some(r) => hand_agent::agent::ZenohOptions {
+            mode: "client".into(),
+            connect: vec![r.clone()],
+            ..Default::default()
+        },
+        None => hand_agent::agent::ZenohOptions {
+            connect: agents.iter().map(|a| a.endpoint.clone()).collect(),
+            ..Default::default()
+        },
+    };
+    println!("agents on {}", zenoh.connect.join(", "));
+    let timing = Timing {
+        time_scale,
+        discovery_s: 10.0,
+        heartbeat_hz: tasks::deploy::DEFAULT_HEARTBEAT_HZ,
+        deadman_ms: tasks::deploy::DEFAULT_DEADMAN_MS,
+        fill_patience_s: tasks::deploy::DEFAULT_RECORD_PATIENCE_S,
+        token: Some(token),
+    };
+    let s = runtime()?.block_on(execute_on(
+        &zenoh,
+        proto,
+        &l.emb,
+        timing,
+        fingerprints(&l, &config_dir)?,
+        (&serve, &l),
+        &Sources {
+            runs_dir: runs_dir.clone(),
+            deployment: None,
+            config_dir: config_dir.clone(),
+            rerun_of,
+        },
+    ))?;
+    drop(agents);
     Ok(s)
 }
 
@@ -918,6 +1063,18 @@ fn run(cli: Cli) -> Result<()> {
             })?;
         }
         Command::Verify { run_dir } => verify(&run_dir)?,
+        Command::Rerun {
+            run_dir,
+            sim: _,
+            time_scale,
+            runs_dir,
+            agent_bin,
+        } => cli::rerun::rerun(cli::rerun::Rerun {
+            run_dir,
+            time_scale,
+            runs_dir,
+            agent_bin,
+        })?,
         Command::Runs { cmd } => runs(cmd)?,
         Command::Report { run_dir } => {
             let w = orchestrator::report::write(&run_dir)?;
@@ -933,7 +1090,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Demo {
-            protocol: pfile,
+            protocol,
             embodiment,
             workstation,
             time_scale,
@@ -943,96 +1100,20 @@ fn run(cli: Cli) -> Result<()> {
             router,
             serve,
         } => {
-            if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
-                bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
-            }
-            let emb_file =
-                embodiment.unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml"));
-            let l = load_all(&emb_file, workstation.as_deref(), &config_dir)?;
-            let pfile =
-                pfile.unwrap_or_else(|| config_dir.join("protocols/bimanual-transfer.toml"));
-            println!(
-                "checking {} on `{}` (every hand node simulated once) ...",
-                pfile.display(),
-                l.emb.name
-            );
-            let proto = protocol(&pfile, &l)?;
-            print_plan(&proto);
-            let bin = orchestrator::demo::agent_binary(agent_bin.as_deref())?;
-            // A fresh token for this demo: the agents accept commands from this run only.
-            let token = format!(
-                "demo-{}-{}",
-                std::process::id(),
-                std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .unwrap_or_default()
-                    .as_nanos()
-            );
-            let mut agents = vec![];
-            let router_ep = if router {
-                let r = orchestrator::demo::spawn_router(
-                    &std::env::temp_dir()
-                        .join(format!("cartesian-demo-router-{}", std::process::id())),
-                    &config_dir,
-                    std::time::Duration::from_secs(20),
-                )?;
-                println!("router on {}", r.endpoint);
-                let ep = r.endpoint.clone();
-                agents.push(r);
-                Some(ep)
-            } else {
-                None
-            };
-            for arm in &l.emb.arms {
-                let cfg = &l.hands[&arm.hand];
-                println!(
-                    "starting hand agent `{}` (simulated, {time_scale}x) ...",
-                    arm.hand
-                );
-                agents.push(orchestrator::demo::spawn_agent(
-                    &bin,
-                    &arm.hand,
-                    &cfg.file,
-                    &config_dir,
-                    time_scale,
-                    std::time::Duration::from_secs(60),
-                    router_ep.as_deref(),
-                )?);
-            }
-            let zenoh = match &router_ep {
-                Some(r) => hand_agent::agent::ZenohOptions {
-                    mode: "client".into(),
-                    connect: vec![r.clone()],
-                    ..Default::default()
-                },
-                None => hand_agent::agent::ZenohOptions {
-                    connect: agents.iter().map(|a| a.endpoint.clone()).collect(),
-                    ..Default::default()
-                },
-            };
-            println!("agents on {}", zenoh.connect.join(", "));
-            let timing = Timing {
+            let s = demo(DemoSpec {
+                protocol: protocol
+                    .unwrap_or_else(|| config_dir.join("protocols/bimanual-transfer.toml")),
+                embodiment: embodiment
+                    .unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml")),
+                workstation,
                 time_scale,
-                discovery_s: 10.0,
-                heartbeat_hz: tasks::deploy::DEFAULT_HEARTBEAT_HZ,
-                deadman_ms: tasks::deploy::DEFAULT_DEADMAN_MS,
-                fill_patience_s: tasks::deploy::DEFAULT_RECORD_PATIENCE_S,
-                token: Some(token),
-            };
-            let s = runtime()?.block_on(execute_on(
-                &zenoh,
-                proto,
-                &l.emb,
-                timing,
-                fingerprints(&l, &config_dir)?,
-                (&serve, &l),
-                &Sources {
-                    runs_dir: runs_dir.clone(),
-                    deployment: None,
-                    config_dir: config_dir.clone(),
-                },
-            ))?;
-            drop(agents);
+                config_dir,
+                agent_bin,
+                runs_dir,
+                router,
+                serve,
+                rerun_of: None,
+            })?;
             if !s.succeeded {
                 bail!("{}", not_success(&s));
             }
@@ -1062,6 +1143,7 @@ fn run(cli: Cli) -> Result<()> {
                     runs_dir: runs_dir.clone(),
                     deployment: Some(deployment.clone()),
                     config_dir: config_dir.clone(),
+                    rerun_of: None,
                 },
             ))?;
             if !s.succeeded {
@@ -1459,12 +1541,22 @@ fn runs(cmd: RunsCmd) -> Result<()> {
                     r.id,
                     runs::utc(r.start_unix),
                     r.protocol,
-                    if r.verified.is_ok() { "ok" } else { "BROKEN" },
+                    r.verified.as_ref().err().map_or("ok", |e| e.word()),
                     r.outcome
                 );
             }
-            let broken = all.iter().filter(|r| r.verified.is_err()).count();
-            println!("{} runs, {broken} whose record does not verify", all.len());
+            let count = |w: &str| {
+                all.iter()
+                    .filter(|r| r.verified.as_ref().err().is_some_and(|e| e.word() == w))
+                    .count()
+            };
+            println!(
+                "{} runs: {} BROKEN (do not verify), {} unended (intact, the run did not end), {} foreign (another protocol version)",
+                all.len(),
+                count("BROKEN"),
+                count("unended"),
+                count("foreign")
+            );
         }
         RunsCmd::Show { run_dir } => {
             let s: serde_json::Value = serde_json::from_slice(

@@ -1,13 +1,16 @@
 //! The run record: `runs/<id>/events.jsonl` (every command, reply, event, node state change and
-//! agent state change, one JSON object a line) and `summary.json` at the end, also when the run
-//! fails. Agent events also carry `t_run_s`: when they happened on this computer's clock (from
-//! the agent's clock and its estimated offset), seconds since the record started, so one
-//! timeline spans every computer.
+//! agent state change, one JSON object a line) and `summary.json`, rewritten at every node
+//! change and at the end, also when the run fails. Agent events also carry `t_run_s`: when
+//! they happened on this computer's clock (from the agent's clock and its estimated offset),
+//! seconds since the record started, so one timeline spans every computer.
 //!
 //! The record proves itself ([`chain`] checks it, `orchestrator verify`):
 //! - **Hash chain.** Each line carries `prev`, the SHA-256 (hex) of the previous line's bytes
 //!   (the first line: 64 zeros). `summary.json` carries `record_chain`: the number of lines and
 //!   the hash of the last one.
+//! - **A summary at every node change.** [`Record::progress`] logs the run so far as a
+//!   `progress` line and writes it as `summary.json` (`"outcome": "running"`), so a crashed
+//!   orchestrator leaves the last true summary; the final one replaces it at the end.
 //! - **Durable.** Lines of the sampled streams ([`BATCHED`]: agent states, object poses, liquid,
 //!   strokes) are flushed to the kernel. Every other line (node changes, commands, replies,
 //!   agent events, the run's start and end) is also synced to the disk (`fdatasync`) before
@@ -31,6 +34,7 @@ use serde::Serialize;
 use sha2::{Digest, Sha256};
 
 pub mod chain;
+pub mod compare;
 
 /// Record kinds written at a sampled rate: flushed, not synced, line by line.
 pub const BATCHED: [&str; 4] = ["state", "objects", "liquid", "stroke"];
@@ -116,11 +120,13 @@ impl Record {
             line["t_run_s"] = serde_json::json!(t - self.start_unix);
         }
         line["prev"] = serde_json::json!(inner.head);
-        let text = line.to_string();
+        let mut text = line.to_string();
+        text.push('\n');
         let sync = !BATCHED.contains(&what);
         let written = (|| {
+            // One write of the whole line: a crash leaves it whole or not at all, as far as
+            // the kernel can (a line torn anyway is named by `verify`).
             inner.file.write_all(text.as_bytes())?;
-            inner.file.write_all(b"\n")?;
             inner.file.flush()?;
             if sync {
                 inner.file.get_ref().sync_data()?;
@@ -129,7 +135,7 @@ impl Record {
         })();
         match written {
             Ok(()) => {
-                inner.head = sha256_hex(text.as_bytes());
+                inner.head = sha256_hex(text.trim_end_matches('\n').as_bytes());
                 inner.lines += 1;
             }
             Err(e) => {
@@ -158,11 +164,37 @@ impl Record {
         }
     }
 
+    /// The run so far, at a node change: logs it as a `progress` line and writes it as
+    /// `summary.json` (with `record_chain` naming that line), so a crash leaves the last true
+    /// summary, which `verify` checks against its line. A summary that cannot be written fails
+    /// the record (the run aborts to a hold). Nothing once the chain is closed.
+    pub fn progress<T: Serialize>(&self, s: &T) {
+        if self.inner().closed {
+            return;
+        }
+        self.log("progress", s);
+        if self.failed().is_some() {
+            return;
+        }
+        if let Err(e) = self.write_summary(s) {
+            let why = format!(
+                "{}: the interim summary could not be written: {e}",
+                self.dir.join("summary.json").display()
+            );
+            eprintln!("orchestrator: RUN RECORD FAILED: {why}");
+            self.inner().failed = Some(why);
+        }
+    }
+
     /// Writes `summary.json` (`s` with `record_chain` added, and `record_failed` if the record
     /// stopped) atomically: a temporary file, synced, then renamed over the old one. This
     /// closes the chain: later lines are not written.
     pub fn summary<T: Serialize>(&self, s: &T) -> std::io::Result<()> {
         self.inner().closed = true;
+        self.write_summary(s)
+    }
+
+    fn write_summary<T: Serialize>(&self, s: &T) -> std::io::Result<()> {
         let mut v = serde_json::to_value(s)?;
         if let Some(o) = v.as_object_mut() {
             o.insert("record_chain".into(), serde_json::to_value(self.head())?);

@@ -14,39 +14,124 @@ pub struct Verified {
     pub snapshot_files: usize,
 }
 
-/// Checks a run directory: `events.jsonl`'s chain, `summary.json` against it, the snapshot's
-/// copies against the hashes the record holds. The error says which file and what broke.
-pub fn verify_dir(run_dir: &Path) -> Result<Verified, String> {
-    let at = run_dir.display();
+/// Why a run directory does not verify. Each says which file and what.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Unverified {
+    /// Edited, cut, swapped or unreadable: it is not the true record.
+    #[error("{0}")]
+    Broken(String),
+    /// Intact as far as it goes, but the run did not end (its orchestrator stopped, or it is
+    /// still running): there is no final summary to judge.
+    #[error("{0}")]
+    Unended(String),
+    /// Written by an orchestrator of another protocol version: not judged.
+    #[error("{0}")]
+    Foreign(String),
+}
+
+impl Unverified {
+    /// One word for listings.
+    pub fn word(&self) -> &'static str {
+        match self {
+            Unverified::Broken(_) => "BROKEN",
+            Unverified::Unended(_) => "unended",
+            Unverified::Foreign(_) => "foreign",
+        }
+    }
+}
+
+/// The record's `snapshot` line, if it has one.
+pub fn snapshot_line(events: &str) -> Option<serde_json::Value> {
+    events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|l| l["what"] == "snapshot")
+}
+
+/// The protocol version a record was written with (its snapshot line), checked against this
+/// orchestrator's: a record of another version is not judged by this one's rules.
+pub fn check_version(events: &str, at: &str) -> Result<(), Unverified> {
+    let snap = snapshot_line(events).ok_or_else(|| {
+        Unverified::Broken(format!("{at}: BROKEN: {}", chain::Broken::NoSnapshot))
+    })?;
+    match snap["data"]["orchestrator"]["protocol_version"].as_u64() {
+        Some(v) if v == u64::from(tasks::protocol::VERSION) => Ok(()),
+        Some(v) => Err(Unverified::Foreign(format!(
+            "{at}: recorded with protocol version {v} (orchestrator {}); this orchestrator reads version {}: it cannot judge or rerun the record; use an orchestrator of version {v}",
+            snap["data"]["orchestrator"]["version"].as_str().unwrap_or("?"),
+            tasks::protocol::VERSION
+        ))),
+        None => Err(Unverified::Broken(format!(
+            "{at}: BROKEN: the snapshot line has no `orchestrator.protocol_version`: the record does not say which protocol it was written with"
+        ))),
+    }
+}
+
+/// Checks a run directory: `events.jsonl`'s chain, `summary.json` against it, the protocol
+/// version, the snapshot's copies against the hashes the record holds. The error says which
+/// file and what broke; a record intact as far as it goes, whose run did not end, is
+/// [`Unverified::Unended`].
+pub fn verify_dir(run_dir: &Path) -> Result<Verified, Unverified> {
+    let at = run_dir.display().to_string();
+    let broken = |e: String| Unverified::Broken(e);
     if !run_dir.is_dir() {
-        return Err(format!("{at}: no such run directory"));
+        return Err(broken(format!("{at}: no such run directory")));
     }
     let events = run_dir.join("events.jsonl");
-    let text = std::fs::read(&events).map_err(|e| format!("{}: {e}", events.display()))?;
-    let text = String::from_utf8(text)
-        .map_err(|_| format!("{}: not UTF-8 text: edited or damaged", events.display()))?;
+    let text = std::fs::read(&events).map_err(|e| broken(format!("{}: {e}", events.display())))?;
+    let text = String::from_utf8(text).map_err(|_| {
+        broken(format!(
+            "{}: not UTF-8 text: edited or damaged",
+            events.display()
+        ))
+    })?;
     let summary_file = run_dir.join("summary.json");
     let Ok(bytes) = std::fs::read(&summary_file) else {
-        let v = chain::verify_lines(&text).map_err(|e| format!("{at}: BROKEN: {e}"))?;
-        return Err(format!(
+        let v = chain::verify_lines(&text).map_err(|e| broken(format!("{at}: BROKEN: {e}")))?;
+        return Err(Unverified::Unended(format!(
             "{at}: no summary.json: the run did not end (the orchestrator was stopped?); its {} lines chain intact",
             v.lines
-        ));
+        )));
     };
     let summary: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| {
-        format!(
+        broken(format!(
             "{}: not JSON ({e}): edited or damaged",
             summary_file.display()
-        )
+        ))
     })?;
-    let v = chain::verify(&text, &summary).map_err(|e| format!("{at}: BROKEN: {e}"))?;
+    let v = chain::verify(&text, &summary).map_err(|e| broken(format!("{at}: BROKEN: {e}")))?;
+    check_version(&text, &at)?;
     let snap = run_dir.join("snapshot");
     let files = chain::verify_snapshot(&text, |name| {
         // A name from the record never leaves the snapshot folder.
         let safe = !name.split('/').any(|p| p == ".." || p.is_empty());
         safe.then(|| std::fs::read(snap.join(name)).ok()).flatten()
     })
-    .map_err(|e| format!("{at}: BROKEN: {e}"))?;
+    .map_err(|e| broken(format!("{at}: BROKEN: {e}")))?;
+    if let Some(k) = v.interim_at {
+        let nodes: Vec<String> = summary["nodes"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .map(|n| {
+                        format!(
+                            "{} {}",
+                            n["id"].as_str().unwrap_or("?"),
+                            n["status"].as_str().unwrap_or("?")
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let torn = v.torn.map_or(String::new(), |t| {
+            format!(" (line {t} was cut off as it was written)")
+        });
+        return Err(Unverified::Unended(format!(
+            "{at}: the run did not end (its orchestrator stopped, or it is still running): its {} lines chain intact{torn} and its {files} snapshot files match; summary.json is the last interim summary, written with line {k}: {}",
+            v.lines,
+            nodes.join(", ")
+        )));
+    }
     Ok(Verified {
         lines: v.lines,
         head: v.head,
@@ -65,7 +150,7 @@ pub struct RunInfo {
     /// "succeeded", "failed: …", "aborted: …", "unverified", or "no summary".
     pub outcome: String,
     /// Ok, or why verification failed.
-    pub verified: Result<(), String>,
+    pub verified: Result<(), Unverified>,
 }
 
 /// Every run directory under `runs_dir`, oldest first.
@@ -159,6 +244,10 @@ pub fn plan_prune(
             continue;
         }
         match &r.verified {
+            Err(Unverified::Unended(why)) if !rule.force => spared.push((
+                i,
+                format!("kept: the run did not end: it may still be running, or its record is the evidence of a crash ({why}); --force deletes it"),
+            )),
             Err(why) if !rule.force => spared.push((
                 i,
                 format!("kept: it fails verification ({why}); --force deletes it"),
@@ -220,7 +309,11 @@ mod tests {
             start_unix: start,
             protocol: "p".into(),
             outcome: "succeeded".into(),
-            verified: if ok { Ok(()) } else { Err("BROKEN".into()) },
+            verified: if ok {
+                Ok(())
+            } else {
+                Err(Unverified::Broken("BROKEN".into()))
+            },
         }
     }
 

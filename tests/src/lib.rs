@@ -108,6 +108,39 @@ pub fn summary_of(run: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap()
 }
 
+/// `orchestrator ARGS` to its end: whether it succeeded, and its stdout then stderr.
+pub fn orchestrator(args: &[&str]) -> (bool, String) {
+    let o = Command::new(bin("orchestrator"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ),
+    )
+}
+
+/// Runs `orchestrator demo ARGS` with its record in `runs`; it must succeed.
+pub fn demo_into(runs: &Path, args: &[&str]) {
+    let out = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .arg("demo")
+        .args(args)
+        .arg("--runs-dir")
+        .arg(runs)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
 /// A loopback port that was free a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

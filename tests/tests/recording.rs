@@ -5,42 +5,11 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use system_tests::{bin, python_with, repo, temp_path};
-
-/// `orchestrator ARGS`: whether it succeeded, and its stdout and stderr.
-fn orchestrator(args: &[&str]) -> (bool, String) {
-    let o = Command::new(bin("orchestrator"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.success(),
-        format!(
-            "{}{}",
-            String::from_utf8_lossy(&o.stdout),
-            String::from_utf8_lossy(&o.stderr)
-        ),
-    )
-}
-
-/// Runs the demo with its record in `runs`; it must succeed.
-fn demo_into(runs: &std::path::Path) {
-    let out = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .args(["demo", "--runs-dir"])
-        .arg(runs)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-}
+use system_tests::{bin, demo_into, orchestrator, python_with, repo, temp_path};
 
 fn demo_record(tag: &str) -> PathBuf {
     let runs = temp_path(tag);
-    demo_into(&runs);
+    demo_into(&runs, &[]);
     std::fs::read_dir(&runs)
         .unwrap()
         .next()
@@ -290,7 +259,7 @@ fn a_full_disk_stops_the_run_loudly() {
 fn runs_list_shows_broken_records_and_prune_keeps_them_unless_forced() {
     let runs = temp_path("runs-prune");
     for _ in 0..2 {
-        demo_into(&runs);
+        demo_into(&runs, &[]);
     }
     let mut dirs: Vec<_> = std::fs::read_dir(&runs)
         .unwrap()
@@ -303,10 +272,7 @@ fn runs_list_shows_broken_records_and_prune_keeps_them_unless_forced() {
     let orch = orchestrator;
     let r = runs.to_str().unwrap();
     let (ok, out) = orch(&["runs", "list", "--runs-dir", r]);
-    assert!(
-        ok && out.contains("2 runs, 1 whose record does not verify"),
-        "{out}"
-    );
+    assert!(ok && out.contains("2 runs: 1 BROKEN"), "{out}");
     assert!(
         out.contains("bimanual-transfer") && out.contains("BROKEN"),
         "{out}"

@@ -111,6 +111,7 @@ fn reply(hand: &str, id: &str, r: Result<(), String>, state: Option<AgentState>)
         state,
         clock_s: None,
         fingerprint: None,
+        agent: None,
     }
 }
 
@@ -161,6 +162,14 @@ pub async fn run_agent(
     let cfg = HandConfig::load(&opts.hand_file)?;
     let lib = Library::load(&opts.config_dir, &cfg.spec)?;
     let fingerprint = tasks::fingerprint::fingerprint(&opts.config_dir, &opts.hand_file)?;
+    let info = protocol::AgentInfo {
+        software: format!("hand-agent {}", env!("CARGO_PKG_VERSION")),
+        backend: match &opts.backend {
+            Backend::Sim => "sim".into(),
+            Backend::Pty => "pty".into(),
+            Backend::Serial(p) => format!("serial:{}", p.display()),
+        },
+    };
     let name = cfg.spec.name.clone();
     let session = zenoh::open(opts.zenoh.config()?).await.map_err(zerr)?;
     // A second process claiming the same hand is refused.
@@ -390,6 +399,7 @@ pub async fn run_agent(
                 let mut r = handle_query(&bytes, &opts, &cfg, &lib, &name, &latest, &tx).await;
                 if r.ok && r.fingerprint.is_some() {
                     r.fingerprint = Some(fingerprint.clone());
+                    r.agent = Some(info.clone());
                 }
                 r.clock_s = Some(clock_s());
                 if let Err(e) = q.reply(q.key_expr().clone(), protocol::encode(&r)).await {

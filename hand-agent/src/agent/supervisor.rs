@@ -396,6 +396,7 @@ impl Supervisor {
             state: None,
             clock_s: None,
             fingerprint: None,
+            agent: None,
         }))
     }
 

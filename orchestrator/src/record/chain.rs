@@ -10,6 +10,12 @@ use super::{sha256_hex, ChainHead, GENESIS};
 pub struct Verified {
     pub lines: u64,
     pub head: String,
+    /// The summary is the interim one written with this line: the run did not end (its
+    /// orchestrator stopped, or it is still running).
+    pub interim_at: Option<u64>,
+    /// With an interim summary: this last line was cut off as it was written (the
+    /// orchestrator stopped then); the record is the lines before it.
+    pub torn: Option<u64>,
 }
 
 /// The first thing in a record that does not hold.
@@ -41,6 +47,10 @@ pub enum Broken {
         "events.jsonl has no `run_ended` line: the run did not end, yet summary.json says it did"
     )]
     NoEnd,
+    #[error("summary.json is an interim summary, but events.jsonl line {line}, which it names, is not a `progress` line: summary.json was edited")]
+    NotProgress { line: u64 },
+    #[error("the run ended at line {ended}, but summary.json is still the interim summary of line {line}: the final one was never written (disk full?) or was replaced")]
+    InterimAfterEnd { line: u64, ended: u64 },
     #[error("events.jsonl has no `snapshot` line: the record does not say what the run was planned from")]
     NoSnapshot,
     #[error("snapshot/{file} is not the file the run recorded ({why}): it was swapped or edited")]
@@ -113,16 +123,70 @@ pub fn verify_lines(events: &str) -> Result<Verified, Broken> {
         }
         head = sha256_hex(line.as_bytes());
     }
-    Ok(Verified { lines: n, head })
+    Ok(Verified {
+        lines: n,
+        head,
+        interim_at: None,
+        torn: None,
+    })
 }
 
-/// Checks `events` and that `summary` (summary.json) closes its chain and is its `run_ended`.
+/// Checks `events` and `summary` (summary.json) against it. A final summary closes the chain
+/// and is its `run_ended` line. An interim one (`"outcome": "running"`, written at a node
+/// change) names the `progress` line it was written with, and the record must not have ended
+/// after it: [`Verified::interim_at`] says which line it is.
 pub fn verify(events: &str, summary: &serde_json::Value) -> Result<Verified, Broken> {
-    let v = verify_lines(events)?;
     let chain: ChainHead = summary
         .get("record_chain")
         .and_then(|c| serde_json::from_value(c.clone()).ok())
         .ok_or(Broken::NoChain)?;
+    let interim = summary.get("outcome").and_then(|o| o.as_str()) == Some("running");
+    let (mut v, events) = match verify_lines(events) {
+        // A run that did not end may have been stopped in the middle of writing a line: the
+        // record is what came before it.
+        Err(Broken::Unterminated { line }) if interim && line > chain.lines => {
+            let whole = &events[..events.rfind('\n').map_or(0, |i| i + 1)];
+            let mut v = verify_lines(whole)?;
+            v.torn = Some(line);
+            (v, whole)
+        }
+        r => (r?, events),
+    };
+    let parsed = || {
+        events
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+    };
+    if interim {
+        let k = chain.lines;
+        let line = usize::try_from(k)
+            .ok()
+            .and_then(|k| k.checked_sub(1))
+            .and_then(|i| events.lines().nth(i))
+            .ok_or(Broken::Count {
+                lines: v.lines,
+                expected: k,
+            })?;
+        if sha256_hex(line.as_bytes()) != chain.head {
+            return Err(Broken::Head { line: k });
+        }
+        let said: serde_json::Value = serde_json::from_str(line).map_err(|e| Broken::NotJson {
+            line: k,
+            why: e.to_string(),
+        })?;
+        if said["what"] != "progress" {
+            return Err(Broken::NotProgress { line: k });
+        }
+        same_fields(&said["data"], summary)?;
+        if let Some(end) = parsed().position(|l| l["what"] == "run_ended") {
+            return Err(Broken::InterimAfterEnd {
+                line: k,
+                ended: end as u64 + 1,
+            });
+        }
+        v.interim_at = Some(k);
+        return Ok(v);
+    }
     if chain.lines != v.lines {
         return Err(Broken::Count {
             lines: v.lines,
@@ -132,13 +196,18 @@ pub fn verify(events: &str, summary: &serde_json::Value) -> Result<Verified, Bro
     if chain.head != v.head {
         return Err(Broken::Head { line: v.lines });
     }
-    let ended = events
-        .lines()
+    let ended = parsed()
         .rev()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .find(|l| l["what"] == "run_ended")
         .ok_or(Broken::NoEnd)?;
-    let (Some(said), Some(written)) = (ended["data"].as_object(), summary.as_object()) else {
+    same_fields(&ended["data"], summary)?;
+    Ok(v)
+}
+
+/// `written` (a summary, without its `record_chain` and `record_failed`) is `said` (the data of
+/// the record line it claims to be), field by field.
+fn same_fields(said: &serde_json::Value, written: &serde_json::Value) -> Result<(), Broken> {
+    let (Some(said), Some(written)) = (said.as_object(), written.as_object()) else {
         return Err(Broken::SummaryEdited {
             field: "(the whole summary)".into(),
         });
@@ -154,7 +223,7 @@ pub fn verify(events: &str, summary: &serde_json::Value) -> Result<Verified, Bro
     if let Some(k) = said.keys().find(|k| !written.contains_key(*k)) {
         return Err(Broken::SummaryEdited { field: k.clone() });
     }
-    Ok(v)
+    Ok(())
 }
 
 #[cfg(test)]
@@ -270,6 +339,78 @@ mod tests {
         let (t, mut s) = record(5);
         s.as_object_mut().unwrap().remove("record_chain");
         assert_eq!(verify(&t, &s), Err(Broken::NoChain));
+    }
+
+    /// Lines as the writer makes them, and the interim summary written with the `progress`
+    /// line (the `k`th, 1-based) among them.
+    fn interim(whats: &[&str], k: usize) -> (String, serde_json::Value) {
+        let mut head = GENESIS.to_string();
+        let mut text = String::new();
+        let progress = serde_json::json!({"run": "r1", "outcome": "running", "nodes": [{"id": "a", "status": "running"}]});
+        let mut summary = serde_json::Value::Null;
+        for (i, what) in whats.iter().enumerate() {
+            let data = if *what == "progress" {
+                progress.clone()
+            } else {
+                serde_json::json!({"i": i})
+            };
+            let line =
+                serde_json::json!({"t_wall_s": i as f64, "what": what, "data": data, "prev": head})
+                    .to_string();
+            head = sha256_hex(line.as_bytes());
+            text.push_str(&line);
+            text.push('\n');
+            if i + 1 == k {
+                summary = progress.clone();
+                summary["record_chain"] = serde_json::json!({"lines": k, "head": head});
+            }
+        }
+        (text, summary)
+    }
+
+    #[test]
+    fn an_interim_summary_is_its_progress_line_and_says_the_run_did_not_end() {
+        // The orchestrator died after line 4; the summary was written with line 3.
+        let (t, s) = interim(&["snapshot", "status", "progress", "state"], 3);
+        let v = verify(&t, &s).unwrap();
+        assert_eq!((v.lines, v.interim_at), (4, Some(3)));
+        // Edited: a field, or the line it names.
+        let mut e = s.clone();
+        e["nodes"][0]["status"] = serde_json::json!("succeeded");
+        assert_eq!(
+            verify(&t, &e),
+            Err(Broken::SummaryEdited {
+                field: "nodes".into()
+            })
+        );
+        let mut e = s.clone();
+        e["record_chain"]["lines"] = serde_json::json!(2);
+        assert_eq!(verify(&t, &e), Err(Broken::Head { line: 2 }));
+        let mut e = s.clone();
+        e["record_chain"]["lines"] = serde_json::json!(9);
+        assert!(matches!(verify(&t, &e), Err(Broken::Count { .. })));
+        // A summary naming a line that is not a progress line.
+        let (t2, s2) = interim(&["snapshot", "status", "state"], 2);
+        let mut e = s2.clone();
+        e["outcome"] = serde_json::json!("running");
+        assert_eq!(verify(&t2, &e), Err(Broken::NotProgress { line: 2 }));
+        // Stopped while writing line 5: the record is the four before it.
+        let (t, s) = interim(&["snapshot", "status", "progress", "state"], 3);
+        let torn = format!("{t}{{\"what\":\"sta");
+        let v = verify(&torn, &s).unwrap();
+        assert_eq!((v.lines, v.interim_at, v.torn), (4, Some(3), Some(5)));
+        // A final summary does not excuse a cut line.
+        let (t, s) = record(3);
+        assert_eq!(
+            verify(&format!("{t}{{\"wh"), &s),
+            Err(Broken::Unterminated { line: 4 })
+        );
+        // The run ended after it, but the final summary is not there.
+        let (t, s) = interim(&["snapshot", "progress", "status", "run_ended"], 2);
+        assert_eq!(
+            verify(&t, &s),
+            Err(Broken::InterimAfterEnd { line: 2, ended: 4 })
+        );
     }
 
     #[test]

@@ -309,6 +309,18 @@ pub struct FromAgent {
     /// and the object/procedure library), by path relative to the config folder.
     #[serde(default)]
     pub fingerprint: Option<std::collections::BTreeMap<String, String>>,
+    /// With a `status` reply: what the agent is (its software and backend), for the record.
+    #[serde(default)]
+    pub agent: Option<AgentInfo>,
+}
+
+/// What an agent says it is, in its `status` reply.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct AgentInfo {
+    /// `hand-agent` and its version, e.g. "hand-agent 0.1.0".
+    pub software: String,
+    /// "sim", "pty" (the servo emulator) or "serial:<device>" (a real hand).
+    pub backend: String,
 }
 
 /// Published at the control rate.
