@@ -162,9 +162,9 @@ fn a_rerun_names_its_differences_and_refuses_records_it_cannot_judge() {
     let (ok, out) = rerun(&forged, "rerun-forged-aside-again");
     println!("{out}");
     assert!(!ok, "{out}");
-    assert!(out.contains("DIFFERENCES"), "{out}");
+    assert!(out.contains("1 DIFFERENCE from"), "{out}");
     assert!(
-        out.contains("world at the end of cap_aside/1 readings cap.aside_mm"),
+        out.contains("the world after cap_aside/1 readings cap.aside_mm"),
         "{out}"
     );
     assert!(out.contains("the rerun differs from the record"), "{out}");

@@ -106,9 +106,14 @@ pub fn rerun(r: Rerun) -> Result<()> {
         return Ok(());
     }
     println!(
-        "\nrerun {}: {} DIFFERENCES from {at} ({} values compared):",
+        "\nrerun {}: {} {} from {at} ({} values compared):",
         s.run,
         c.differences.len(),
+        if c.differences.len() == 1 {
+            "DIFFERENCE"
+        } else {
+            "DIFFERENCES"
+        },
         c.compared
     );
     for d in &c.differences {
