@@ -277,6 +277,9 @@ pub struct Inherited {
 /// Present current (6.5 mA units) above which a servo holding its goal is pushing on something.
 pub const LOADED_CURRENT: u16 = 60;
 
+/// Homing attempts at start when the bus goes silent for less than the dead-bus tolerance.
+pub const HOMING_ATTEMPTS: u32 = 3;
+
 /// One hand under contact-aware control.
 pub struct Hand<B, C> {
     spec: HandSpec,
@@ -880,6 +883,31 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                 (j, o)
             })
             .collect())
+    }
+
+    /// [`Hand::home`] as a start does it: a bus fully silent for less than the dead-bus
+    /// tolerance (`control.dead_bus_s`: one lost sync-read, a USB adapter's hiccup) homes
+    /// again from where the joints are, at most [`HOMING_ATTEMPTS`] times in all. A bus that
+    /// stays silent, and every other error, ends it.
+    pub fn home_at_start(&mut self) -> Result<[HomedJoint; JOINT_COUNT], ControlError> {
+        let mut attempt = 1;
+        loop {
+            match self.home() {
+                Err(ControlError::DeadBus { silent_s })
+                    if attempt < HOMING_ATTEMPTS && silent_s < self.spec.control.dead_bus_s =>
+                {
+                    tracing::warn!(
+                        "hand `{}`: homing: no servo answered for {silent_s:.2} s (under the \
+                         dead-bus tolerance of {:.2} s); homing again ({}/{HOMING_ATTEMPTS})",
+                        self.spec.name,
+                        self.spec.control.dead_bus_s,
+                        attempt + 1
+                    );
+                    attempt += 1;
+                }
+                r => return r,
+            }
+        }
     }
 
     /// Homes every joint: seek its hard stop at floor effort, back off, locate it again slowly,

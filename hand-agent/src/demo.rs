@@ -75,7 +75,7 @@ pub fn grasp_sequence<B: ServoBus, C: Clock>(
     hand: &mut Hand<B, C>,
     hold: Duration,
 ) -> Result<GraspReport, ControlError> {
-    let homed: [HomedJoint; 7] = hand.home()?;
+    let homed: [HomedJoint; 7] = hand.home_at_start()?;
     let out = hand.execute(&[
         JointMove::probe(0, 0.0, GRASP_SPEED_MM_S, GRASP_EFFORT),
         JointMove::probe(4, 0.0, GRASP_SPEED_MM_S, GRASP_EFFORT),

@@ -388,3 +388,36 @@ fn simulated_hands_never_write_the_calibration() {
     assert!(e.to_string().contains("refusing"), "{e}");
     assert!(!file.exists());
 }
+
+/// One sync-read lost on the line with its retries (a USB adapter's hiccup) ends a plain
+/// homing with a dead bus; homing at start homes again and succeeds. A bus that stays silent
+/// still ends it, after at most `HOMING_ATTEMPTS` tries.
+#[test]
+fn homing_at_start_rides_out_one_lost_read_but_not_a_dead_bus() {
+    let c = cfg();
+    let lost = 1 + c.spec.bus.retries;
+    let (mut h, bank) = sim(|_, _| {});
+    h.hold(Duration::from_millis(100)).unwrap();
+    bank.lock().unwrap().blackout = lost;
+    let e = h.home().unwrap_err();
+    assert!(matches!(e, ControlError::DeadBus { .. }), "{e}");
+
+    let (mut h, bank) = sim(|_, _| {});
+    h.hold(Duration::from_millis(100)).unwrap();
+    bank.lock().unwrap().blackout = lost;
+    h.home_at_start().unwrap();
+    assert!(h.positions_mm().is_ok(), "homed");
+    assert_eq!(bank.lock().unwrap().blackout, 0, "the lost read happened");
+
+    let (mut h, bank) = sim(|_, _| {});
+    for s in bank.lock().unwrap().servos.iter_mut() {
+        s.silent = true;
+    }
+    let t0 = h.clock().now();
+    let e = h.home_at_start().unwrap_err();
+    assert!(matches!(e, ControlError::DeadBus { .. }), "{e}");
+    assert!(
+        (h.clock().now() - t0).as_secs_f64() < c.spec.control.dead_bus_s,
+        "a dead bus is not waited out"
+    );
+}

@@ -409,7 +409,7 @@ fn body(
         mon(&mut hand).handle(Input::Homing(HomingPhase::SkippedLoaded));
     } else if ac.home_on_start {
         mon(&mut hand).handle(Input::Homing(HomingPhase::Started));
-        match hand.home() {
+        match hand.home_at_start() {
             Ok(_) => {}
             Err(ControlError::Aborted(why)) => {
                 tracing::warn!("homing at start stopped: {why}; the hand is not homed")

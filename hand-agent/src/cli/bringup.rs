@@ -273,7 +273,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<ExitCode> {
         hand_agent::backend::connect_serial(&cfg, a.port.as_ref(), BackendKind::Hardware)
             .with_context(|| format!("connecting to the hand on {}", a.port))?;
     println!("calibrate: homing hand `{}` on {} (each joint seeks its hard stop slowly, then parks at mid-travel)", cfg.spec.name, a.port);
-    let homed = hand.home().context("homing")?;
+    let homed = hand.home_at_start().context("homing")?;
     println!(
         "{:>6} {:>10} {:>12} {:>8}",
         "joint", "zero", "on file", "turns"

@@ -355,6 +355,9 @@ pub struct ServoBank {
     /// Bits the line noise flipped.
     pub bits_flipped: u64,
     noise_state: u64,
+    /// The next this many instructions are lost on the line (a USB adapter's hiccup, a
+    /// brown-out of the bus): no servo acts on them or answers.
+    pub blackout: u32,
 }
 
 impl ServoBank {
@@ -521,6 +524,7 @@ impl ServoBank {
         let mut out: Vec<Reply> = Vec::new();
         while let Some(frame) = self.decoder.next_frame() {
             match Instruction::from_frame(&frame) {
+                Ok(_) if self.blackout > 0 => self.blackout -= 1,
                 Ok(ins) => {
                     self.handled += 1;
                     let replies = self.handle(&ins);
