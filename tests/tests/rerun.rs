@@ -285,7 +285,18 @@ fn a_killed_orchestrator_leaves_the_last_true_summary() {
     std::fs::write(run.join("summary.json"), s.to_string()).unwrap();
     let (ok, out) = orchestrator(&["verify", run.to_str().unwrap()]);
     assert!(
-        !ok && out.contains("BROKEN") && out.contains("nodes"),
+        !ok && out.contains("BROKEN") && out.contains("`progress` line") && out.contains("nodes"),
         "{out}"
+    );
+    // Its report says the run did not end.
+    let out = Command::new(bin("orchestrator"))
+        .arg("report")
+        .arg(&run)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("an interim summary"),
+        "{err}"
     );
 }

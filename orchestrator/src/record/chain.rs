@@ -47,6 +47,8 @@ pub enum Broken {
         "events.jsonl has no `run_ended` line: the run did not end, yet summary.json says it did"
     )]
     NoEnd,
+    #[error("summary.json is not the record's `progress` line {line}, which it names (field `{field}` differs): summary.json was edited")]
+    InterimEdited { line: u64, field: String },
     #[error("summary.json is an interim summary, but events.jsonl line {line}, which it names, is not a `progress` line: summary.json was edited")]
     NotProgress { line: u64 },
     #[error("the run ended at line {ended}, but summary.json is still the interim summary of line {line}: the final one was never written (disk full?) or was replaced")]
@@ -177,7 +179,10 @@ pub fn verify(events: &str, summary: &serde_json::Value) -> Result<Verified, Bro
         if said["what"] != "progress" {
             return Err(Broken::NotProgress { line: k });
         }
-        same_fields(&said["data"], summary)?;
+        same_fields(&said["data"], summary).map_err(|e| match e {
+            Broken::SummaryEdited { field } => Broken::InterimEdited { line: k, field },
+            e => e,
+        })?;
         if let Some(end) = parsed().position(|l| l["what"] == "run_ended") {
             return Err(Broken::InterimAfterEnd {
                 line: k,
@@ -379,7 +384,8 @@ mod tests {
         e["nodes"][0]["status"] = serde_json::json!("succeeded");
         assert_eq!(
             verify(&t, &e),
-            Err(Broken::SummaryEdited {
+            Err(Broken::InterimEdited {
+                line: 3,
                 field: "nodes".into()
             })
         );

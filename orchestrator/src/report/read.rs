@@ -263,6 +263,13 @@ pub fn read(events: &str, summary: Option<&str>, run: &str) -> RunRecord {
         }),
         Some(text) => match serde_json::from_str::<Value>(text) {
             Ok(v) => {
+                if v["outcome"] == "running" {
+                    r.problems.push(Problem {
+                        file: "summary.json".into(),
+                        line: None,
+                        message: "an interim summary: the run did not end (crashed or still running); it is the run as of its last node change".into(),
+                    });
+                }
                 if r.outcome.is_none() {
                     r.outcome = v["outcome"]
                         .as_str()
