@@ -511,7 +511,7 @@ fn demo(config: Option<&Path>, bus: BusKind, hold: f64, json: Option<&Path>) -> 
             h
         }
     };
-    println!(
+    out!(
         "hand `{}`: servo IDs {}..={} found on the {} bus; torque limit {}",
         cfg.spec.name,
         cfg.spec.first_id,
@@ -522,13 +522,14 @@ fn demo(config: Option<&Path>, bus: BusKind, hold: f64, json: Option<&Path>) -> 
         },
         cfg.spec.torque_limit
     );
-    println!(
+    out!(
         "world: {:.1} mm tube body between the base jaws, {:.1} mm cap between the aux jaws",
-        world.base_width_mm, world.aux_width_mm
+        world.base_width_mm,
+        world.aux_width_mm
     );
     let r = grasp_sequence(&mut hand, Duration::from_secs_f64(hold)).context("demo sequence")?;
     print_report(&r, &world);
-    println!(
+    out!(
         "bus: {} transactions, {} retries, {} timeouts, {} bytes out, {} bytes in; {} ticks over {:.2} s hand time, {:.2} s wall time",
         r.bus.transactions, r.bus.retries, r.bus.timeouts, r.bus.tx_bytes, r.bus.rx_bytes, r.ticks, r.hand_time_s,
         wall.elapsed().as_secs_f64()
@@ -550,27 +551,29 @@ fn print_report(r: &GraspReport, w: &DemoWorld) {
         .iter()
         .map(|t| t.map_or("-".into(), |t| format!("{t:+}")))
         .collect();
-    println!(
+    out!(
         "homed: zero counts {:?} (turns vs calibration: {})",
         r.zero_raw,
         turns.join(" ")
     );
-    println!(
+    out!(
         "base jaw (q0): contact at {:.2} mm -> felt width {:.2} mm (object {:.1} mm, squeezed at effort {})",
         r.base_contact_mm,
         r.base_width_mm(),
         w.base_width_mm,
         GRASP_EFFORT
     );
-    println!(
+    out!(
         "aux jaw (q4):  contact at {:.2} mm -> felt width {:.2} mm (object {:.1} mm)",
         r.aux_contact_mm,
         r.aux_width_mm(),
         w.aux_width_mm
     );
-    println!(
+    out!(
         "held {:.1} s on standing orders: q0 {:.2} mm, q4 {:.2} mm",
-        r.hold_s, r.base_after_hold_mm, r.aux_after_hold_mm
+        r.hold_s,
+        r.base_after_hold_mm,
+        r.aux_after_hold_mm
     );
 }
 
@@ -641,7 +644,7 @@ fn emulate(
         unsafe { nix::sys::signal::signal(sig, nix::sys::signal::SigHandler::Handler(on_signal)) }?;
     }
     let mut pty = Pty::open(link)?;
-    println!(
+    out!(
         "emulating {} HLS servos (IDs {:?}) on {} -> {}{}",
         ids.len(),
         ids,
@@ -670,7 +673,7 @@ fn urdf(config: Option<&Path>, mount: Option<&str>, config_dir: &Path) -> Result
         None => None,
         Some(m) => Some(mount_of(m, &cfg.spec.name, config_dir)?),
     };
-    print!("{}", tasks::urdf::urdf(&cfg.spec, m.as_ref()));
+    out_part!("{}", tasks::urdf::urdf(&cfg.spec, m.as_ref()));
     Ok(())
 }
 
@@ -700,16 +703,16 @@ fn mount_of(which: &str, hand: &str, config_dir: &Path) -> Result<tasks::urdf::M
 fn model(config: Option<&Path>) -> Result<()> {
     let (cfg, _) = load(config)?;
     let s = &cfg.spec;
-    println!(
+    out!(
         "hand `{}` ({} servos, IDs {}..={})",
         s.name,
         s.servo_model,
         s.first_id,
         s.first_id + 6
     );
-    println!("joint  role            axis  travel   limits         max speed  effort floor  home");
+    out!("joint  role            axis  travel   limits         max speed  effort floor  home");
     for j in &s.joints {
-        println!(
+        out!(
             "{:<6} {:<15} {:<5} {:>5.1} mm [{:>4.1}, {:>4.1}] mm  {:>5.1} mm/s  {:>12}  {:?}",
             j.name,
             j.role.key(),
@@ -723,18 +726,23 @@ fn model(config: Option<&Path>) -> Result<()> {
         );
     }
     let jac = tasks::hand::jacobian();
-    println!(
+    out!(
         "fingertip Jacobian p = J q (12x7), rank {}:{}",
         jac.rank(1e-9),
         jac
     );
     let (b, a) = s.workspace_boxes();
     let (bs, as_) = (b.size(), a.size());
-    println!(
+    out!(
         "fingertip workspace: base {:.0} x {:.0} x {:.0} mm, aux {:.0} x {:.0} x {:.0} mm",
-        bs.x, bs.y, bs.z, as_.x, as_.y, as_.z
+        bs.x,
+        bs.y,
+        bs.z,
+        as_.x,
+        as_.y,
+        as_.z
     );
-    println!(
+    out!(
         "transmission: {:.2} counts/mm; rack force at stall {:.0} N; no-load speed {:.1} mm/s",
         s.counts_per_mm,
         s.rack_force_n(),
@@ -745,9 +753,12 @@ fn model(config: Option<&Path>) -> Result<()> {
 
 fn primitives() -> Result<()> {
     use tasks::primitive::{enumerate_patterns, Gripper, Primitive};
-    println!(
+    out!(
         "{:<6} {:<26} {:<24} {:<24}",
-        "Prim.", "Function", "DoFs (base role)", "DoFs (aux role)"
+        "Prim.",
+        "Function",
+        "DoFs (base role)",
+        "DoFs (aux role)"
     );
     for p in Primitive::ALL {
         let q = |g| {
@@ -762,7 +773,7 @@ fn primitives() -> Result<()> {
                 v.join(",")
             }
         };
-        println!(
+        out!(
             "{:<6} {:<26} {:<24} {:<24}",
             p.label(),
             p.function(),
@@ -771,32 +782,34 @@ fn primitives() -> Result<()> {
         );
     }
     let c = enumerate_patterns();
-    println!();
-    println!(
+    out!();
+    out!(
         "binary actuation states (2^7):              {}",
         c.binary_states
     );
-    println!(
+    out!(
         "paired-motion states (5 groups, 2^5):       {}",
         c.paired_states
     );
-    println!(
+    out!(
         "with the 4 single-fingertip cases:          {}",
         c.candidate_states
     );
-    println!(
+    out!(
         "unchanged by the base/aux exchange:         {}",
         c.exchange_invariant
     );
-    println!(
+    out!(
         "symmetric pairs of the other paired states: {}",
         c.symmetric_pairs
     );
-    println!(
+    out!(
         "classes ({} + {}):                          {}",
-        c.exchange_invariant, c.symmetric_pairs, c.classes
+        c.exchange_invariant,
+        c.symmetric_pairs,
+        c.classes
     );
-    println!("patterns (+1 single-fingertip class):       {}", c.patterns);
+    out!("patterns (+1 single-fingertip class):       {}", c.patterns);
     Ok(())
 }
 
@@ -851,7 +864,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         home: !a.no_home,
     };
     if a.sweep {
-        println!("{:>8} {:>8} {:>10}", "pose mm", "size %", "success");
+        out!("{:>8} {:>8} {:>10}", "pose mm", "size %", "success");
         let mut rows = vec![];
         for mm in 0..=5 {
             let p = Perturb {
@@ -859,7 +872,7 @@ fn eval(a: EvalArgs) -> Result<()> {
                 ..a.perturb
             };
             let r = evaluation::evaluate(&cfg, &lib, &opt(p))?;
-            println!(
+            out!(
                 "{:>8} {:>8} {:>5}/{:<4} ({:.1} %)",
                 mm,
                 p.size_pct,
@@ -876,7 +889,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         return Ok(());
     }
     let r = evaluation::evaluate(&cfg, &lib, &opt(a.perturb))?;
-    print!("{}", evaluation::table(&r));
+    out_part!("{}", evaluation::table(&r));
     if let Some(path) = &a.json {
         std::fs::write(path, serde_json::to_string_pretty(&r)?)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -919,10 +932,10 @@ fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path) -> Result<
         "r6" => {
             let r = r6(&cfg, &lib, trials, seed)?;
             let l = &r.latency_ms;
-            println!("R6: e-stop at random moments of `centrifuge_tube_50ml` (sim, seed {seed})");
-            println!("| trials | arrival -> hold written p50 / p99 / max (hand ms) | control tick | goal changed after | motion accepted while latched | jaw opened | released |");
-            println!("|---|---|---|---|---|---|---|");
-            println!(
+            out!("R6: e-stop at random moments of `centrifuge_tube_50ml` (sim, seed {seed})");
+            out!("| trials | arrival -> hold written p50 / p99 / max (hand ms) | control tick | goal changed after | motion accepted while latched | jaw opened | released |");
+            out!("|---|---|---|---|---|---|---|");
+            out!(
                 "| {} | {:.1} / {:.1} / {:.1} | {:.0} ms | {} | {} | {} | {} |",
                 r.trials,
                 percentile(l, 50.0),
@@ -945,12 +958,12 @@ fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path) -> Result<
         }
         "r4" => {
             let rows = r4(&cfg, &lib, trials, seed)?;
-            println!("R4: servo faults injected mid-procedure on random joints (sim, seed {seed})");
-            println!("| fault | trials | typed fault naming the joint | complete ticks before the typed fault (0: the next read) | goal writes to it after | other joints moved | other jaw opened |");
-            println!("|---|---|---|---|---|---|---|");
+            out!("R4: servo faults injected mid-procedure on random joints (sim, seed {seed})");
+            out!("| fault | trials | typed fault naming the joint | complete ticks before the typed fault (0: the next read) | goal writes to it after | other joints moved | other jaw opened |");
+            out!("|---|---|---|---|---|---|---|");
             let mut ok = true;
             for r in &rows {
-                println!(
+                out!(
                     "| {} | {} | {} | {} | {} | {} | {} |",
                     r.fault,
                     r.trials,

@@ -270,7 +270,8 @@ pub async fn wait_ready(
                 });
             }
             if live && said.get(h) != Some(&why) {
-                println!("waiting for agent `{h}` ({why}) ...");
+                use std::io::Write;
+                let _ = writeln!(std::io::stdout(), "waiting for agent `{h}` ({why}) ...");
                 said.insert(h.clone(), why);
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
@@ -1323,7 +1324,8 @@ pub async fn execute(
             "{}: summary.json could not be written: {e}",
             record.dir.display()
         );
-        eprintln!("orchestrator: RUN RECORD FAILED: {why}");
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), "orchestrator: RUN RECORD FAILED: {why}");
         summary.succeeded = false;
         summary.outcome = Outcome::Aborted(why);
     }

@@ -17,6 +17,29 @@ use clap::{Parser, Subcommand};
 use tasks::object::Library;
 use tasks::HandConfig;
 
+/// `println!` and `print!` that never panic: a closed stdout (`| head`, a dropped terminal) loses
+/// the text, not the process.
+macro_rules! out {
+    () => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout());
+    }};
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// [`out!`] without the newline.
+#[allow(unused_macros)]
+macro_rules! out_part {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($t)*);
+        let _ = std::io::stdout().flush();
+    }};
+}
+
 mod cli {
     pub mod rerun;
 }
@@ -38,33 +61,7 @@ struct Cli {
 enum Command {
     /// Run the bimanual transfer on two simulated hand agents (separate processes, zenoh peers on
     /// loopback): open the tube || prepare the pipette -> position the arms -> dispense -> close.
-    Demo {
-        /// Protocol file (default: the bimanual transfer).
-        #[arg(long)]
-        protocol: Option<PathBuf>,
-        /// Embodiment (default: humanoid); its workstation is workstations/<name>-bench.toml.
-        #[arg(long)]
-        embodiment: Option<PathBuf>,
-        #[arg(long)]
-        workstation: Option<PathBuf>,
-        /// Robot seconds per wall second for the simulated hands and arms.
-        #[arg(long, default_value_t = 10.0)]
-        time_scale: f64,
-        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
-        config_dir: PathBuf,
-        /// The hand-agent binary (default: next to this one).
-        #[arg(long)]
-        agent_bin: Option<PathBuf>,
-        /// Where run records go.
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// Through a zenoh router (an `orchestrator router` process on loopback, every process
-        /// its client) instead of peer to peer.
-        #[arg(long)]
-        router: bool,
-        #[command(flatten)]
-        serve: ServeArgs,
-    },
+    Demo(DemoArgs),
     /// Run a protocol on agents that are already running (possibly on other computers).
     Run {
         protocol: PathBuf,
@@ -215,6 +212,37 @@ enum Command {
     },
 }
 
+/// What `demo` runs: the protocol on one simulated agent per hand (separate processes) on
+/// loopback; `rerun` runs a record's snapshot this way.
+#[derive(clap::Args, Clone)]
+struct DemoArgs {
+    /// Protocol file (default: the bimanual transfer).
+    #[arg(long)]
+    protocol: Option<PathBuf>,
+    /// Embodiment (default: humanoid); its workstation is workstations/<name>-bench.toml.
+    #[arg(long)]
+    embodiment: Option<PathBuf>,
+    #[arg(long)]
+    workstation: Option<PathBuf>,
+    /// Robot seconds per wall second for the simulated hands and arms.
+    #[arg(long, default_value_t = 10.0)]
+    time_scale: f64,
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    config_dir: PathBuf,
+    /// The hand-agent binary (default: next to this one).
+    #[arg(long)]
+    agent_bin: Option<PathBuf>,
+    /// Where run records go.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Through a zenoh router (an `orchestrator router` process on loopback, every process
+    /// its client) instead of peer to peer.
+    #[arg(long)]
+    router: bool,
+    #[command(flatten)]
+    serve: ServeArgs,
+}
+
 /// How to reach the cell: a deployment, or endpoints.
 #[derive(clap::Args, Clone)]
 struct NetArgs {
@@ -291,7 +319,7 @@ async fn router(z: &hand_agent::agent::ZenohOptions) -> Result<()> {
     let session = zenoh::open(z.config()?)
         .await
         .map_err(|e| anyhow::anyhow!("zenoh router: {e}"))?;
-    println!(
+    out!(
         "router {} listening on {}{}{}",
         session.zid(),
         z.listen.join(", "),
@@ -313,9 +341,30 @@ async fn router(z: &hand_agent::agent::ZenohOptions) -> Result<()> {
 
 /// Who is asking (for the record): user@host.
 fn who() -> String {
-    let user = std::env::var("USER").unwrap_or_else(|_| "unknown".into());
     let host = std::fs::read_to_string("/etc/hostname").unwrap_or_default();
-    format!("{user}@{}", host.trim())
+    format!("{}@{}", os_user(), host.trim())
+}
+
+/// This process's user: `USER` or `LOGNAME`, else its uid's name in /etc/passwd, else "uid N".
+fn os_user() -> String {
+    use std::os::unix::fs::MetadataExt;
+    if let Some(u) = ["USER", "LOGNAME"]
+        .iter()
+        .find_map(|k| std::env::var(k).ok().filter(|u| !u.is_empty()))
+    {
+        return u;
+    }
+    let Ok(uid) = std::fs::metadata("/proc/self").map(|m| m.uid()) else {
+        return "unknown".into();
+    };
+    std::fs::read_to_string("/etc/passwd")
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| {
+            let f: Vec<&str> = l.split(':').collect();
+            (f.len() > 2 && f[2] == uid.to_string()).then(|| f[0].to_string())
+        })
+        .unwrap_or_else(|| format!("uid {uid}"))
 }
 
 /// Who this process is, as the record names the sender of its commands: the common name of its
@@ -361,7 +410,7 @@ fn run_control(a: RunControlArgs, action: tasks::protocol::RunAction) -> Result<
     };
     let key = tasks::protocol::run_control(&a.run);
     runtime()?.block_on(put_once(&z, &key, tasks::protocol::encode(&msg)))?;
-    println!("{action:?} sent to run `{}` on {key}", a.run);
+    out!("{action:?} sent to run `{}` on {key}", a.run);
     Ok(())
 }
 
@@ -513,10 +562,13 @@ fn protocol(file: &Path, l: &Loaded) -> Result<orchestrator::dag::Protocol> {
 }
 
 fn print_plan(p: &orchestrator::dag::Protocol) {
-    println!("protocol `{}`: {} nodes", p.name, p.nodes.len());
-    println!(
+    out!("protocol `{}`: {} nodes", p.name, p.nodes.len());
+    out!(
         "{:<18} {:>9} {:>9} {:>9}  holds",
-        "node", "start s", "dur s", "end s"
+        "node",
+        "start s",
+        "dur s",
+        "end s"
     );
     for (i, n) in p.nodes.iter().enumerate() {
         let crit = if p.critical_path.contains(&n.id) {
@@ -524,7 +576,7 @@ fn print_plan(p: &orchestrator::dag::Protocol) {
         } else {
             ""
         };
-        println!(
+        out!(
             "{:<18} {:>9.1} {:>9.1} {:>9.1}  {}{crit}",
             n.id,
             p.predicted_start[i],
@@ -533,7 +585,7 @@ fn print_plan(p: &orchestrator::dag::Protocol) {
             n.holds.iter().cloned().collect::<Vec<_>>().join(" ")
         );
     }
-    println!(
+    out!(
         "predicted makespan {:.1} s (critical path *: {}); one after another {:.1} s",
         p.predicted_makespan_s,
         p.critical_path.join(" -> "),
@@ -785,7 +837,7 @@ async fn execute_on(
             )
             .await
             .with_context(|| format!("--serve {addr}"))?;
-            println!("live view: {}", v.url());
+            out!("live view: {}", v.url());
             Some(v)
         }
         None => None,
@@ -812,7 +864,7 @@ async fn execute_on(
             }),
         )
         .with_context(|| format!("writing the run's snapshot in {}", record.dir.display()))?;
-    println!("run `{id}` (pause, resume, abort: `orchestrator pause|resume|abort {id}`)");
+    out!("run `{id}` (pause, resume, abort: `orchestrator pause|resume|abort {id}`)");
     let opts = orchestrator::exec::RunOptions {
         run_id: id,
         time_scale: timing.time_scale,
@@ -834,25 +886,10 @@ async fn execute_on(
     Ok(s)
 }
 
-/// What `demo` runs: the protocol on one simulated agent per hand (separate processes) on
-/// loopback; `rerun` runs a record's snapshot this way.
-struct DemoSpec {
-    protocol: PathBuf,
-    embodiment: PathBuf,
-    workstation: Option<PathBuf>,
-    time_scale: f64,
-    config_dir: PathBuf,
-    agent_bin: Option<PathBuf>,
-    runs_dir: PathBuf,
-    router: bool,
-    serve: ServeArgs,
-    /// The record this run reruns (its id and chain head), for the snapshot line.
-    rerun_of: Option<serde_json::Value>,
-}
-
-/// Runs a [`DemoSpec`] to its end; the summary says how it went.
-fn demo(spec: DemoSpec) -> Result<orchestrator::exec::Summary> {
-    let DemoSpec {
+/// Runs a demo to its end (`rerun_of`: the record it reruns, for the snapshot line); the
+/// summary says how it went.
+fn demo(a: DemoArgs, rerun_of: Option<serde_json::Value>) -> Result<orchestrator::exec::Summary> {
+    let DemoArgs {
         protocol: pfile,
         embodiment,
         workstation,
@@ -862,13 +899,14 @@ fn demo(spec: DemoSpec) -> Result<orchestrator::exec::Summary> {
         runs_dir,
         router,
         serve,
-        rerun_of,
-    } = spec;
+    } = a;
+    let pfile = pfile.unwrap_or_else(|| config_dir.join("protocols/bimanual-transfer.toml"));
+    let embodiment = embodiment.unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml"));
     if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
         bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
     }
     let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
-    println!(
+    out!(
         "checking {} on `{}` (every hand node simulated once) ...",
         pfile.display(),
         l.emb.name
@@ -892,7 +930,7 @@ fn demo(spec: DemoSpec) -> Result<orchestrator::exec::Summary> {
             &config_dir,
             std::time::Duration::from_secs(20),
         )?;
-        println!("router on {}", r.endpoint);
+        out!("router on {}", r.endpoint);
         let ep = r.endpoint.clone();
         agents.push(r);
         Some(ep)
@@ -901,7 +939,7 @@ fn demo(spec: DemoSpec) -> Result<orchestrator::exec::Summary> {
     };
     for arm in &l.emb.arms {
         let cfg = &l.hands[&arm.hand];
-        println!(
+        out!(
             "starting hand agent `{}` (simulated, {time_scale}x) ...",
             arm.hand
         );
@@ -926,7 +964,7 @@ fn demo(spec: DemoSpec) -> Result<orchestrator::exec::Summary> {
             ..Default::default()
         },
     };
-    println!("agents on {}", zenoh.connect.join(", "));
+    out!("agents on {}", zenoh.connect.join(", "));
     let timing = Timing {
         time_scale,
         discovery_s: 10.0,
@@ -955,18 +993,7 @@ fn demo(spec: DemoSpec) -> Result<orchestrator::exec::Summary> {
 
 /// Who presses a view's buttons: the role, the OS user and the host.
 fn operator_name(role: &str) -> String {
-    let user = std::env::var("USER")
-        .or_else(|_| std::env::var("LOGNAME"))
-        .unwrap_or_else(|_| {
-            use std::os::unix::fs::MetadataExt;
-            std::fs::metadata("/proc/self")
-                .map(|m| format!("uid {}", m.uid()))
-                .unwrap_or_else(|_| "?".into())
-        });
-    let host = std::fs::read_to_string("/etc/hostname")
-        .map(|h| h.trim().to_string())
-        .unwrap_or_else(|_| "?".into());
-    format!("{role} {user}@{host}")
+    format!("{role} {}", who())
 }
 
 /// Waits for SIGINT or SIGTERM.
@@ -1009,7 +1036,7 @@ fn run(cli: Cli) -> Result<()> {
                 )
                 .await
                 .with_context(|| format!("--listen {listen}"))?;
-                println!(
+                out!(
                     "live view: {} ({})",
                     v.url(),
                     if control { "control ON" } else { "read-only" }
@@ -1047,12 +1074,12 @@ fn run(cli: Cli) -> Result<()> {
                 )
                 .await
                 .with_context(|| format!("--serve {serve}"))?;
-                println!("replay of {run} at {speed}x: {}", v.url());
+                out!("replay of {run} at {speed}x: {}", v.url());
                 let mut rx = v.hub.subscribe();
                 if exit_at_end {
                     while let Ok(m) = rx.recv().await {
                         if matches!(m, orchestrator::view::hub::ViewMsg::ReplayEnded { .. }) {
-                            println!("replay ended");
+                            out!("replay ended");
                             break;
                         }
                     }
@@ -1078,7 +1105,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Runs { cmd } => runs(cmd)?,
         Command::Report { run_dir } => {
             let w = orchestrator::report::write(&run_dir)?;
-            println!("{}", w.file.display());
+            out!("{}", w.file.display());
             if !w.problems.is_empty() {
                 for p in &w.problems {
                     eprintln!("{}: {p}", run_dir.display());
@@ -1089,31 +1116,8 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::Demo {
-            protocol,
-            embodiment,
-            workstation,
-            time_scale,
-            config_dir,
-            agent_bin,
-            runs_dir,
-            router,
-            serve,
-        } => {
-            let s = demo(DemoSpec {
-                protocol: protocol
-                    .unwrap_or_else(|| config_dir.join("protocols/bimanual-transfer.toml")),
-                embodiment: embodiment
-                    .unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml")),
-                workstation,
-                time_scale,
-                config_dir,
-                agent_bin,
-                runs_dir,
-                router,
-                serve,
-                rerun_of: None,
-            })?;
+        Command::Demo(a) => {
+            let s = demo(a, None)?;
             if !s.succeeded {
                 bail!("{}", not_success(&s));
             }
@@ -1159,7 +1163,7 @@ fn run(cli: Cli) -> Result<()> {
             let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
             let proto = protocol(&pfile, &l)?;
             print_plan(&proto);
-            println!("protocol `{}` is valid on `{}`", proto.name, l.emb.name);
+            out!("protocol `{}` is valid on `{}`", proto.name, l.emb.name);
         }
         Command::Router {
             deployment,
@@ -1184,7 +1188,7 @@ fn run(cli: Cli) -> Result<()> {
             let files =
                 orchestrator::certs::issue(&orchestrator::certs::Request { out, names, days })?;
             for f in files {
-                println!("wrote {}", f.display());
+                out!("wrote {}", f.display());
             }
         }
         Command::Agents { net } => {
@@ -1211,7 +1215,7 @@ fn run(cli: Cli) -> Result<()> {
                     }
                 }
                 if hands.is_empty() {
-                    println!("no live hand agents");
+                    out!("no live hand agents");
                 }
                 for h in hands {
                     let msg = tasks::protocol::ToAgent {
@@ -1234,9 +1238,9 @@ fn run(cli: Cli) -> Result<()> {
                                 .state
                                 .map(|s| serde_json::to_string(&s).unwrap_or_default())
                                 .unwrap_or_default();
-                            println!("{h}: {st}");
+                            out!("{h}: {st}");
                         }
-                        Err(e) => println!("{h}: {e}"),
+                        Err(e) => out!("{h}: {e}"),
                     }
                 }
                 let _ = session.close().await;
@@ -1254,20 +1258,20 @@ fn run(cli: Cli) -> Result<()> {
             match which.as_str() {
                 "r1" => {
                     let f = r1(&bin, &config_dir, trials, seed)?;
-                    println!("R1: SIGKILL one hand agent at a random moment of bimanual-transfer (sim, 10x, seed {seed})");
-                    println!("| trials | runs not succeeded | survivor held an object at the kill | still holding (world grip >= weight) | released |");
-                    println!("|---|---|---|---|---|");
-                    println!("| {} | {} | {} | {} | {} |", f[0], f[1], f[2], f[3], f[4]);
+                    out!("R1: SIGKILL one hand agent at a random moment of bimanual-transfer (sim, 10x, seed {seed})");
+                    out!("| trials | runs not succeeded | survivor held an object at the kill | still holding (world grip >= weight) | released |");
+                    out!("|---|---|---|---|---|");
+                    out!("| {} | {} | {} | {} | {} |", f[0], f[1], f[2], f[3], f[4]);
                     if f[1] != f[0] || f[4] != 0 {
                         bail!("R1 failed");
                     }
                 }
                 "r2" => {
                     let r = r2(&bin, &config_dir, trials, seed)?;
-                    println!("R2: SIGSTOP the orchestrator at a random moment of bimanual-transfer (sim, 1x, deadman 300 ms, seed {seed})");
-                    println!("| trials | agents moving at the freeze | stopped by the deadman | agent's heartbeat age at its stop p50 / p99 (ms) | SIGSTOP -> stopped seen p50 / p99 (wall ms) | resumed after SIGCONT |");
-                    println!("|---|---|---|---|---|---|");
-                    println!(
+                    out!("R2: SIGSTOP the orchestrator at a random moment of bimanual-transfer (sim, 1x, deadman 300 ms, seed {seed})");
+                    out!("| trials | agents moving at the freeze | stopped by the deadman | agent's heartbeat age at its stop p50 / p99 (ms) | SIGSTOP -> stopped seen p50 / p99 (wall ms) | resumed after SIGCONT |");
+                    out!("|---|---|---|---|---|---|");
+                    out!(
                         "| {} | {} | {} | {:.0} / {:.0} | {:.0} / {:.0} | {} |",
                         r.trials,
                         r.moving,
@@ -1302,7 +1306,7 @@ fn run(cli: Cli) -> Result<()> {
                 tasks::protocol::ESTOP,
                 tasks::protocol::encode(&msg),
             ))?;
-            println!("E-STOP sent on {}", tasks::protocol::ESTOP);
+            out!("E-STOP sent on {}", tasks::protocol::ESTOP);
         }
         Command::Reset { hand, net } => {
             let (z, token) = net.resolve()?;
@@ -1329,7 +1333,7 @@ fn run(cli: Cli) -> Result<()> {
                 let _ = session.close().await;
                 match r? {
                     r if r.ok => {
-                        println!("hand `{hand}` reset");
+                        out!("hand `{hand}` reset");
                         anyhow::Ok(())
                     }
                     r => bail!(
@@ -1379,7 +1383,7 @@ fn run(cli: Cli) -> Result<()> {
                     "flange_in_workstation": PoseOut::from(&(a.base * flange)),
                     "hand_in_workstation": PoseOut::from(&a.hand_pose(&q)),
                 });
-                println!("{}", serde_json::to_string_pretty(&out)?);
+                out!("{}", serde_json::to_string_pretty(&out)?);
             }
             ArmCmd::Ik {
                 embodiment: e,
@@ -1405,7 +1409,7 @@ fn run(cli: Cli) -> Result<()> {
                             "orientation_error_deg": s.rot_err_rad.to_degrees(),
                             "hand_in_workstation": PoseOut::from(&a.hand_pose(&s.q)),
                         });
-                        println!("{}", serde_json::to_string_pretty(&out)?);
+                        out!("{}", serde_json::to_string_pretty(&out)?);
                     }
                     Err(err) => bail!("arm `{arm}` of `{}`: {err}", emb.name),
                 }
@@ -1420,9 +1424,14 @@ fn run(cli: Cli) -> Result<()> {
                 let hand = HandConfig::load(config_dir.join("hands/left.toml"))?;
                 let lib = Library::load(&config_dir, &hand.spec)?;
                 let ws = Workstation::load(&workstation, &emb, &lib.objects)?;
-                println!(
+                out!(
                     "{:<28} {:<8} {:>10} {:>10} {:>10} {:>9}  status",
-                    "object", "arm", "pre s", "grasp s", "lift s", "total s"
+                    "object",
+                    "arm",
+                    "pre s",
+                    "grasp s",
+                    "lift s",
+                    "total s"
                 );
                 let mut failures = vec![];
                 let mut plans = vec![];
@@ -1435,14 +1444,19 @@ fn run(cli: Cli) -> Result<()> {
                     match plan_holder(&ws, &emb, h, obj) {
                         Ok(p) => {
                             let d: Vec<f64> = p.waypoints.iter().map(|w| w.duration_s).collect();
-                            println!(
+                            out!(
                                 "{:<28} {:<8} {:>10.2} {:>10.2} {:>10.2} {:>9.2}  ok",
-                                p.object, p.arm, d[0], d[1], d[2], p.total_s
+                                p.object,
+                                p.arm,
+                                d[0],
+                                d[1],
+                                d[2],
+                                p.total_s
                             );
                             plans.push(serde_json::to_value(&p)?);
                         }
                         Err(errs) => {
-                            println!(
+                            out!(
                                 "{:<28} {:<8} {:>10} {:>10} {:>10} {:>9}  UNREACHABLE",
                                 h.object,
                                 h.arm.as_deref().unwrap_or("any"),
@@ -1458,7 +1472,7 @@ fn run(cli: Cli) -> Result<()> {
                 for p in &ws.pairs {
                     match plan_pair(&ws, &emb, p) {
                         Ok(pp) => {
-                            println!(
+                            out!(
                                 "pair {:<23} {}+{}  {:.2} s / {:.2} s  ok",
                                 pp.name,
                                 p.first_arm,
@@ -1469,7 +1483,7 @@ fn run(cli: Cli) -> Result<()> {
                             plans.push(serde_json::to_value(&pp)?);
                         }
                         Err(e) => {
-                            println!("pair {:<23} UNREACHABLE", p.name);
+                            out!("pair {:<23} UNREACHABLE", p.name);
                             failures.push(e.to_string());
                         }
                     }
@@ -1485,7 +1499,7 @@ fn run(cli: Cli) -> Result<()> {
                         failures.join("\n  ")
                     );
                 }
-                println!(
+                out!(
                     "all {} objects and {} two-hand poses reachable on `{}`",
                     ws.holders.len(),
                     ws.pairs.len(),
@@ -1512,7 +1526,7 @@ fn main() -> ExitCode {
 fn verify(run_dir: &Path) -> Result<()> {
     match orchestrator::runs::verify_dir(run_dir) {
         Ok(v) => {
-            println!(
+            out!(
                 "{}: OK: {} lines, chain head {}, summary.json matches the record's end, {} snapshot files match",
                 run_dir.display(),
                 v.lines,
@@ -1531,12 +1545,15 @@ fn runs(cmd: RunsCmd) -> Result<()> {
     match cmd {
         RunsCmd::List { runs_dir } => {
             let all = runs::list(&runs_dir).map_err(|e| anyhow::anyhow!(e))?;
-            println!(
+            out!(
                 "{:<44} {:<17} {:<20} {:<9} outcome",
-                "run", "started", "protocol", "record"
+                "run",
+                "started",
+                "protocol",
+                "record"
             );
             for r in &all {
-                println!(
+                out!(
                     "{:<44} {:<17} {:<20} {:<9} {}",
                     r.id,
                     runs::utc(r.start_unix),
@@ -1550,7 +1567,7 @@ fn runs(cmd: RunsCmd) -> Result<()> {
                     .filter(|r| r.verified.as_ref().err().is_some_and(|e| e.word() == w))
                     .count()
             };
-            println!(
+            out!(
                 "{} runs: {} BROKEN (do not verify), {} unended (intact, the run did not end), {} foreign (another protocol version)",
                 all.len(),
                 count("BROKEN"),
@@ -1573,12 +1590,16 @@ fn runs(cmd: RunsCmd) -> Result<()> {
                 "makespan_s",
             ] {
                 if let Some(v) = s.get(k).filter(|v| !v.is_null()) {
-                    println!("{k:<12} {v}");
+                    out!("{k:<12} {v}");
                 }
+            }
+            let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap_or_default();
+            for (k, v) in runs::provenance(&events) {
+                out!("{k:<12} {v}");
             }
             if let Some(nodes) = s["nodes"].as_array() {
                 for n in nodes {
-                    println!(
+                    out!(
                         "  {:<18} {:<12} {}",
                         n["id"].as_str().unwrap_or("?"),
                         n["status"].as_str().unwrap_or("?"),
@@ -1587,12 +1608,14 @@ fn runs(cmd: RunsCmd) -> Result<()> {
                 }
             }
             match runs::verify_dir(&run_dir) {
-                Ok(v) => println!(
+                Ok(v) => out!(
                     "record       OK ({} lines, {} snapshot files, head {})",
-                    v.lines, v.snapshot_files, v.head
+                    v.lines,
+                    v.snapshot_files,
+                    v.head
                 ),
                 Err(e) => {
-                    println!("record       {e}");
+                    out!("record       {e}");
                     bail!("the record does not verify");
                 }
             }
@@ -1618,18 +1641,18 @@ fn runs(cmd: RunsCmd) -> Result<()> {
                 .map_or(0.0, |d| d.as_secs_f64());
             let (delete, spared) = runs::plan_prune(&all, rule, now);
             for (i, why) in &spared {
-                println!("{}: {why}", all[*i].id);
+                out!("{}: {why}", all[*i].id);
             }
             for &i in &delete {
                 if dry_run {
-                    println!("{}: would delete", all[i].id);
+                    out!("{}: would delete", all[i].id);
                 } else {
                     std::fs::remove_dir_all(&all[i].dir)
                         .with_context(|| format!("deleting {}", all[i].dir.display()))?;
-                    println!("{}: deleted", all[i].id);
+                    out!("{}: deleted", all[i].id);
                 }
             }
-            println!(
+            out!(
                 "{} {}, {} kept",
                 delete.len(),
                 if dry_run { "to delete" } else { "deleted" },

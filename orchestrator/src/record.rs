@@ -144,7 +144,7 @@ impl Record {
                     self.dir.join("events.jsonl").display(),
                     inner.lines + 1
                 );
-                eprintln!("orchestrator: RUN RECORD FAILED: {why}");
+                let _ = writeln!(std::io::stderr(), "orchestrator: RUN RECORD FAILED: {why}");
                 inner.failed = Some(why);
             }
         }
@@ -181,7 +181,7 @@ impl Record {
                 "{}: the interim summary could not be written: {e}",
                 self.dir.join("summary.json").display()
             );
-            eprintln!("orchestrator: RUN RECORD FAILED: {why}");
+            let _ = writeln!(std::io::stderr(), "orchestrator: RUN RECORD FAILED: {why}");
             self.inner().failed = Some(why);
         }
     }

@@ -67,6 +67,64 @@ pub fn check_version(events: &str, at: &str) -> Result<(), Unverified> {
     }
 }
 
+/// Who ran a record, with what, on which agents, as `runs show` prints it: (label, text) from
+/// its `snapshot` and `agents` lines. Pure.
+pub fn provenance(events: &str) -> Vec<(String, String)> {
+    let mut out = vec![];
+    let lines: Vec<serde_json::Value> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    if let Some(snap) = lines.iter().find(|l| l["what"] == "snapshot") {
+        let d = &snap["data"];
+        if let Some(by) = d["by"].as_str() {
+            out.push(("by".into(), by.to_string()));
+        }
+        if let Some(c) = d["command_line"].as_array() {
+            let words: Vec<&str> = c.iter().filter_map(|w| w.as_str()).collect();
+            out.push(("command".into(), words.join(" ")));
+        }
+        out.push((
+            "software".into(),
+            format!(
+                "orchestrator {}, protocol version {}",
+                d["orchestrator"]["version"].as_str().unwrap_or("?"),
+                d["orchestrator"]["protocol_version"]
+            ),
+        ));
+        if let Some(files) = d["files"].as_object() {
+            out.push(("snapshot".into(), format!("{} files", files.len())));
+        }
+        if let Some(r) = d["rerun_of"].as_object() {
+            out.push((
+                "rerun of".into(),
+                format!(
+                    "{} (chain head {})",
+                    r.get("run").and_then(|x| x.as_str()).unwrap_or("?"),
+                    r.get("chain_head").and_then(|x| x.as_str()).unwrap_or("?")
+                ),
+            ));
+        }
+    }
+    if let Some(agents) = lines
+        .iter()
+        .find(|l| l["what"] == "agents")
+        .and_then(|l| l["data"].as_object())
+    {
+        for (hand, a) in agents {
+            out.push((
+                format!("agent {hand}"),
+                format!(
+                    "{}, backend {}",
+                    a["software"].as_str().unwrap_or("(did not say)"),
+                    a["backend"].as_str().unwrap_or("(did not say)")
+                ),
+            ));
+        }
+    }
+    out
+}
+
 /// Checks a run directory: `events.jsonl`'s chain, `summary.json` against it, the protocol
 /// version, the snapshot's copies against the hashes the record holds. The error says which
 /// file and what broke; a record intact as far as it goes, whose run did not end, is
@@ -360,6 +418,37 @@ mod tests {
             force: true,
         };
         assert!(plan_prune(&runs, none, 1000.0).0.is_empty());
+    }
+
+    #[test]
+    fn provenance_names_who_what_and_the_agents() {
+        let events = [
+            serde_json::json!({"what": "snapshot", "data": {"by": "cn=orchestrator",
+                "command_line": ["orchestrator", "run", "p.toml"],
+                "orchestrator": {"version": "0.1.0", "protocol_version": 1},
+                "files": {"protocol.toml": "ab"}}}),
+            serde_json::json!({"what": "agents", "data": {"left": {"software": "hand-agent 0.1.0", "backend": "serial:/dev/ttyUSB0"}, "right": {}}}),
+        ]
+        .iter()
+        .map(|l| format!("{l}\n"))
+        .collect::<String>();
+        let p = provenance(&events);
+        let get = |k: &str| p.iter().find(|(l, _)| l == k).map(|(_, v)| v.as_str());
+        assert_eq!(get("by"), Some("cn=orchestrator"));
+        assert_eq!(get("command"), Some("orchestrator run p.toml"));
+        assert_eq!(
+            get("software"),
+            Some("orchestrator 0.1.0, protocol version 1")
+        );
+        assert_eq!(
+            get("agent left"),
+            Some("hand-agent 0.1.0, backend serial:/dev/ttyUSB0")
+        );
+        assert_eq!(
+            get("agent right"),
+            Some("(did not say), backend (did not say)")
+        );
+        assert!(provenance("not json\n").is_empty());
     }
 
     #[test]

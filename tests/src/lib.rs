@@ -124,8 +124,8 @@ pub fn orchestrator(args: &[&str]) -> (bool, String) {
     )
 }
 
-/// Runs `orchestrator demo ARGS` with its record in `runs`; it must succeed.
-pub fn demo_into(runs: &Path, args: &[&str]) {
+/// Runs `orchestrator demo ARGS` with its record in `runs`; it must succeed. Its stdout.
+pub fn demo_into(runs: &Path, args: &[&str]) -> String {
     let out = Command::new(bin("orchestrator"))
         .current_dir(repo())
         .arg("demo")
@@ -134,11 +134,13 @@ pub fn demo_into(runs: &Path, args: &[&str]) {
         .arg(runs)
         .output()
         .unwrap();
+    let s = String::from_utf8_lossy(&out.stdout).to_string();
     assert!(
         out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stdout)
+        "{s}\n{}",
+        String::from_utf8_lossy(&out.stderr)
     );
+    s
 }
 
 /// A loopback port that was free a moment ago.

@@ -9,8 +9,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use system_tests::{
-    agent, ask, bin, deployment, free_port, repo, session, start_run, summary_of, temp_path,
-    the_run, two_agents, wait_for, Proc,
+    agent, ask, bin, demo_into, deployment, free_port, repo, session, start_run, summary_of,
+    temp_path, the_run, two_agents, wait_for, Proc,
 };
 use tasks::protocol::{self, Activity, AgentState, FromAgent};
 
@@ -33,29 +33,10 @@ fn until_stopped(
     last.expect("state stream")
 }
 
-/// Runs `orchestrator demo ARGS --runs-dir RUNS`, which must succeed; returns its stdout.
-fn demo(args: &[&str], runs: &std::path::Path) -> String {
-    let out = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .arg("demo")
-        .args(args)
-        .arg("--runs-dir")
-        .arg(runs)
-        .output()
-        .unwrap();
-    let s = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        out.status.success(),
-        "{s}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    s
-}
-
 #[test]
 fn the_demo_runs_the_bimanual_transfer_and_succeeds() {
     let runs = temp_path("runs-demo");
-    let s = demo(&[], &runs);
+    let s = demo_into(&runs, &[]);
     for node in [
         "open_tube",
         "prepare_pipette",
@@ -98,7 +79,7 @@ fn the_transfer_moves_liquid_into_the_tube_on_the_humanoid_and_on_two_pandas() {
         let runs = temp_path(&format!("runs-liquid-{emb}"));
         let _ = std::fs::remove_dir_all(&runs);
         let file = format!("config/embodiments/{emb}.toml");
-        let s = demo(&["--embodiment", &file], &runs);
+        let s = demo_into(&runs, &["--embodiment", &file]);
         assert!(s.contains("succeeded"), "{s}");
         let dir = the_run(&runs);
         let summary = summary_of(&dir);
@@ -518,7 +499,7 @@ fn an_agent_with_another_object_library_is_refused_at_discovery_naming_hand_and_
 #[test]
 fn the_demo_runs_through_a_router() {
     let runs = temp_path("runs-demo-router");
-    let s = demo(&["--router"], &runs);
+    let s = demo_into(&runs, &["--router"]);
     assert!(s.contains("router on tcp/127.0.0.1:"), "{s}");
     let summary = system_tests::net::summary(&runs);
     assert_eq!(summary["succeeded"], true, "{summary}");

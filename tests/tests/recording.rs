@@ -121,7 +121,9 @@ fn verify_passes_a_true_record_and_names_the_first_break() {
     assert!(commands.len() >= 5, "{}", commands.len());
     for c in &commands {
         assert!(
-            c["data"]["by"].as_str().is_some_and(|b| b.contains('@')),
+            c["data"]["by"]
+                .as_str()
+                .is_some_and(|b| b.contains('@') && !b.starts_with("unknown@")),
             "{c}"
         );
     }

@@ -125,6 +125,20 @@ fn a_demo_record_reruns_from_its_snapshot_with_no_differences() {
         .unwrap();
     let id = run.file_name().unwrap().to_str().unwrap();
     assert_eq!(snap["data"]["rerun_of"]["run"], id);
+    // `runs show` names who ran it, how, with what, on which agents.
+    let (ok, show) = orchestrator(&["runs", "show", again.to_str().unwrap()]);
+    assert!(ok, "{show}");
+    for want in [
+        format!("rerun of     {id}"),
+        "command      ".to_string(),
+        "software     orchestrator ".to_string(),
+        "agent left   hand-agent ".to_string(),
+        "backend sim".to_string(),
+        "record       OK".to_string(),
+    ] {
+        assert!(show.contains(&want), "{want:?} in\n{show}");
+    }
+    assert!(show.contains("by           "), "{show}");
     // Each agent said what it is, before anything moved.
     let text = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
     let agents: Value = text

@@ -426,7 +426,9 @@ pub async fn run_agent(
     };
     let ready = async {
         if ready_rx.await.is_ok() {
-            println!("hand-agent `{name}` ready");
+            // A closed stdout (nobody waiting for the word) must not end the agent.
+            use std::io::Write;
+            let _ = writeln!(std::io::stdout(), "hand-agent `{name}` ready");
         }
         std::future::pending::<()>().await
     };

@@ -111,9 +111,9 @@ pub fn scan(a: ScanArgs) -> Result<ExitCode> {
         let found = scan::scan(&mut bus, 0..=MAX_ID, LISTEN)
             .with_context(|| format!("scanning {} at {baud} baud", a.port))?;
         for t in &bus.link().tuning {
-            println!("{}: {t}", a.port);
+            out!("{}: {t}", a.port);
         }
-        println!(
+        out!(
             "{} at {baud} baud: {} servo ID(s) answer",
             a.port,
             found.len()
@@ -123,7 +123,7 @@ pub fn scan(a: ScanArgs) -> Result<ExitCode> {
             let t0 = std::time::Instant::now();
             if bus.ping(f.id).is_ok() {
                 let ms = t0.elapsed().as_secs_f64() * 1000.0;
-                println!("ping round trip to ID {}: {ms:.2} ms", f.id);
+                out!("ping round trip to ID {}: {ms:.2} ms", f.id);
                 let timer = hand_agent::lowlat::lower_latency_timer(
                     std::path::Path::new("/sys"),
                     std::path::Path::new(&a.port),
@@ -134,13 +134,17 @@ pub fn scan(a: ScanArgs) -> Result<ExitCode> {
             }
         }
         if !found.is_empty() {
-            println!(
+            out!(
                 "{:>4} {:>8} {:>9} {:>7} {:>6}  status",
-                "id", "model", "position", "supply", "temp"
+                "id",
+                "model",
+                "position",
+                "supply",
+                "temp"
             );
         }
         for f in &found {
-            println!("{}", line(f));
+            out!("{}", line(f));
             problems += usize::from(f.problem.is_some());
         }
         all.push(serde_json::json!({"baud": baud, "servos": found}));
@@ -172,9 +176,12 @@ pub fn set_id(a: SetIdArgs) -> Result<ExitCode> {
     let mut bus = open(&a.port, a.baud)?;
     scan::set_id(&mut bus, a.from, a.to, LISTEN)
         .with_context(|| format!("set-id {} -> {} on {}", a.from, a.to, a.port))?;
-    println!(
+    out!(
         "servo {} is now ID {} (EEPROM unlocked, ID written, locked; {} answers, {} does not)",
-        a.from, a.to, a.to, a.from
+        a.from,
+        a.to,
+        a.to,
+        a.from
     );
     Ok(ExitCode::SUCCESS)
 }
@@ -190,7 +197,7 @@ pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
         .unwrap_or_else(|| a.config_dir.join("hands/left.toml"));
     let cfg = tasks::HandConfig::load(&file)?;
     let ids = cfg.spec.servo_ids();
-    println!(
+    out!(
         "assign-ids: hand `{}` ({}) takes IDs {}..={}. Connect one servo at a time, in joint order; servos already done may stay on the chain.",
         cfg.spec.name,
         file.display(),
@@ -203,7 +210,7 @@ pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
     'joints: for (j, &target) in ids.iter().enumerate() {
         let joint = format!("q{j} ({})", cfg.spec.joints[j].name);
         loop {
-            println!("{joint}: connect its servo, then press Enter (s: skip, q: quit)");
+            out!("{joint}: connect its servo, then press Enter (s: skip, q: quit)");
             let answer = match lines.next() {
                 Some(l) => l.context("reading the answer")?,
                 None => break 'joints,
@@ -216,7 +223,7 @@ pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
             let mut bus = match open(&a.port, a.baud) {
                 Ok(b) => b,
                 Err(e) => {
-                    println!("{joint}: {e:#}");
+                    out!("{joint}: {e:#}");
                     continue;
                 }
             };
@@ -226,26 +233,26 @@ pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
                 JointPlan::Assign { from, to } => {
                     match scan::set_id(&mut bus, from, to, LISTEN) {
                         Ok(()) => {
-                            println!("{joint}: servo {from} is now ID {to}; label it {joint}");
+                            out!("{joint}: servo {from} is now ID {to}; label it {joint}");
                             done.push(to);
                             continue 'joints;
                         }
-                        Err(e) => println!("{joint}: {e}"),
+                        Err(e) => out!("{joint}: {e}"),
                     }
                 }
                 JointPlan::AlreadySet(id) => {
-                    println!("{joint}: already ID {id}");
+                    out!("{joint}: already ID {id}");
                     done.push(id);
                     continue 'joints;
                 }
-                JointPlan::NoneConnected => println!(
+                JointPlan::NoneConnected => out!(
                     "{joint}: no new servo answers at {} baud: check its supply and its data wire",
                     a.baud
                 ),
-                JointPlan::Several(found) => println!(
+                JointPlan::Several(found) => out!(
                     "{joint}: IDs {found:?} answer: connect only this joint's servo (besides the ones done: {done:?})"
                 ),
-                JointPlan::Refused(why) => println!("{joint}: {why}"),
+                JointPlan::Refused(why) => out!("{joint}: {why}"),
             }
         }
     }
@@ -253,9 +260,9 @@ pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
         .filter(|&j| !done.contains(&ids[j]))
         .map(|j| format!("q{j}"))
         .collect();
-    println!("assign-ids: IDs set: {done:?}; not done: {left:?}");
+    out!("assign-ids: IDs set: {done:?}; not done: {left:?}");
     if left.is_empty() {
-        println!("assign-ids: every joint has its ID; run `hand-agent scan --port {}` to check the whole chain", a.port);
+        out!("assign-ids: every joint has its ID; run `hand-agent scan --port {}` to check the whole chain", a.port);
         Ok(ExitCode::SUCCESS)
     } else {
         Ok(ExitCode::FAILURE)
@@ -272,14 +279,17 @@ pub fn calibrate(a: CalibrateArgs) -> Result<ExitCode> {
     let mut hand =
         hand_agent::backend::connect_serial(&cfg, a.port.as_ref(), BackendKind::Hardware)
             .with_context(|| format!("connecting to the hand on {}", a.port))?;
-    println!("calibrate: homing hand `{}` on {} (each joint seeks its hard stop slowly, then parks at mid-travel)", cfg.spec.name, a.port);
+    out!("calibrate: homing hand `{}` on {} (each joint seeks its hard stop slowly, then parks at mid-travel)", cfg.spec.name, a.port);
     let homed = hand.home_at_start().context("homing")?;
-    println!(
+    out!(
         "{:>6} {:>10} {:>12} {:>8}",
-        "joint", "zero", "on file", "turns"
+        "joint",
+        "zero",
+        "on file",
+        "turns"
     );
     for (j, h) in homed.iter().enumerate() {
-        println!(
+        out!(
             "{:>6} {:>10} {:>12} {:>8}",
             format!("q{j}"),
             h.zero_raw,
@@ -290,7 +300,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<ExitCode> {
         );
     }
     if !a.write {
-        println!(
+        out!(
             "calibrate: nothing written (--write saves these zeros to {})",
             cfg.calibration_file.display()
         );
@@ -298,6 +308,6 @@ pub fn calibrate(a: CalibrateArgs) -> Result<ExitCode> {
     }
     hand.save_calibration(&cfg.calibration_file)
         .with_context(|| format!("writing {}", cfg.calibration_file.display()))?;
-    println!("calibrate: wrote {}", cfg.calibration_file.display());
+    out!("calibrate: wrote {}", cfg.calibration_file.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -119,7 +119,7 @@ pub fn run(a: JogArgs) -> Result<ExitCode> {
     let r = ui(&mut terminal, &mut jog, &spec, target.as_mut());
     ratatui::restore();
     r?;
-    println!("jog: {}", jog.message);
+    out!("jog: {}", jog.message);
     Ok(ExitCode::SUCCESS)
 }
 

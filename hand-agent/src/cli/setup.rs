@@ -79,14 +79,14 @@ impl Operator {
     }
 
     async fn ask(&mut self, prompt: &str) -> Result<String> {
-        print!("{prompt} ");
+        out_part!("{prompt} ");
         std::io::stdout().flush().ok();
         let line = self
             .lines
             .recv()
             .await
             .context("the operator's input closed: stopping (grasps kept)")?;
-        println!("{line}");
+        out!("{line}");
         Ok(line.trim().to_string())
     }
 
@@ -100,7 +100,7 @@ impl Operator {
                 .await?;
             match parse_judgement(&line) {
                 Ok(j) => return Ok(j),
-                Err(e) => println!("  {e}"),
+                Err(e) => out!("  {e}"),
             }
         }
     }
@@ -337,7 +337,7 @@ async fn trials(
     };
     let mut model = Model::default();
     let mut params: BTreeMap<String, f64> = obj.params.clone();
-    println!(
+    out!(
         "setup of `{}` ({}) on hand `{}`: at most {} trials; log {}",
         obj.name,
         obj.label,
@@ -346,7 +346,7 @@ async fn trials(
         log.display()
     );
     for trial in 1..=a.max_trials {
-        println!("\ntrial {trial}/{}: {}", a.max_trials, fmt(&params));
+        out!("\ntrial {trial}/{}: {}", a.max_trials, fmt(&params));
         let go = operator
             .ask(&format!(
                 "present a fresh {} to the hand, then press enter (q to stop):",
@@ -354,7 +354,7 @@ async fn trials(
             ))
             .await?;
         if go.eq_ignore_ascii_case("q") {
-            println!("setup stopped by the operator after {} trials", trial - 1);
+            out!("setup stopped by the operator after {} trials", trial - 1);
             return Ok(ExitCode::from(1));
         }
         let req = ProcedureRequest {
@@ -381,15 +381,15 @@ async fn trials(
             ))
         };
         match (&outcome.error, outcome.world_success) {
-            (Some(e), _) => println!("  the procedure did not finish: {e}"),
-            (None, Some(true)) => println!("  the simulated world: the task is done"),
+            (Some(e), _) => out!("  the procedure did not finish: {e}"),
+            (None, Some(true)) => out!("  the simulated world: the task is done"),
             (None, Some(false)) => {
-                println!("  the simulated world: the task failed");
+                out!("  the simulated world: the task failed");
                 for r in &outcome.reasons {
-                    println!("    {r}");
+                    out!("    {r}");
                 }
             }
-            (None, None) => println!("  hardware: completed, not verified: your judgement decides"),
+            (None, None) => out!("  hardware: completed, not verified: your judgement decides"),
         }
         let verified_by = if outcome.world_success.is_some() {
             "world and operator"
@@ -441,16 +441,16 @@ async fn trials(
                 return finish(obj, &params, &out_dir, &log, trial);
             }
             Err(why) => {
-                println!("  not accepted: {why}");
+                out!("  not accepted: {why}");
                 rec.refused = Some(why);
             }
         }
         if let Judgement::Failed { observed, .. } = &judged {
-            println!("  model: {}", model.update(*observed));
+            out!("  model: {}", model.update(*observed));
         }
         rec.model = model;
         if trial < a.max_trials {
-            println!("  the tuner searches from these parameters under the corrected model ...");
+            out!("  the tuner searches from these parameters under the corrected model ...");
             // Off the async workers, on one thread: the heartbeat must keep its rate (a late
             // one trips the agent's deadman).
             let job = (
@@ -467,7 +467,7 @@ async fn trials(
             .await
             .context("the tuner's thread")??;
             let moved = setup::changes(&params, &r.params);
-            println!(
+            out!(
                 "  proposed ({} of {} simulated trials succeed, {} spent): {}",
                 r.check_successes,
                 r.check_trials,
@@ -513,7 +513,7 @@ async fn release(operator: &mut Operator, link: &mut Link) -> Result<()> {
         .ask("hold the object: press enter to open both jaws (keep: leave it held):")
         .await?;
     if line.eq_ignore_ascii_case("keep") {
-        println!("  kept in the hand");
+        out!("  kept in the hand");
         return Ok(());
     }
     let (id, r) = link
@@ -549,7 +549,7 @@ fn finish(
     let copy = out_dir.join(format!("{}.toml", obj.name));
     std::fs::write(&copy, &tuned).with_context(|| format!("writing {}", copy.display()))?;
     std::fs::write(&obj.file, &tuned).with_context(|| format!("writing {}", obj.file.display()))?;
-    println!(
+    out!(
         "\nset up in {trial} trial(s): wrote {} (copy {}); log {}",
         obj.file.display(),
         copy.display(),

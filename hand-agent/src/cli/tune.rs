@@ -77,8 +77,8 @@ pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
         ..TuneOptions::default()
     };
     let r = tune::tune(&cfg, &lib, &a.config_dir, &a.object, &opt)?;
-    print!("{}", tune::text(&r));
-    println!("perturbation: {}", hand_agent::eval::describe(&opt.perturb));
+    out_part!("{}", tune::text(&r));
+    out!("perturbation: {}", hand_agent::eval::describe(&opt.perturb));
     let text = std::fs::read_to_string(&obj.file)
         .with_context(|| format!("reading {}", obj.file.display()))?;
     let tuned = write::rewrite_params(&text, &r.params)
@@ -92,7 +92,7 @@ pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     std::fs::write(&out, &tuned).with_context(|| format!("writing {}", out.display()))?;
-    println!("tuned copy: {}", out.display());
+    out!("tuned copy: {}", out.display());
     if let Some(j) = &a.json {
         std::fs::write(j, serde_json::to_string_pretty(&r)?)
             .with_context(|| format!("writing {}", j.display()))?;
@@ -107,9 +107,9 @@ pub fn run(a: TuneArgs) -> Result<std::process::ExitCode> {
     if a.write {
         std::fs::write(&obj.file, &tuned)
             .with_context(|| format!("writing {}", obj.file.display()))?;
-        println!("wrote {}", obj.file.display());
+        out!("wrote {}", obj.file.display());
     } else {
-        println!("object file unchanged (add --write to replace its [params] and grasp height)");
+        out!("object file unchanged (add --write to replace its [params] and grasp height)");
     }
     Ok(std::process::ExitCode::SUCCESS)
 }

@@ -63,49 +63,51 @@ pub fn rerun(r: Rerun) -> Result<()> {
             env!("CARGO_PKG_VERSION")
         );
     }
-    println!(
+    out!(
         "rerun of {} (recorded {} by orchestrator {}, chain head {}) from its snapshot, on simulated agents at {time_scale}x",
         summary["run"].as_str().unwrap_or(&at),
         orchestrator::runs::utc(run_start(&text)),
         about["data"]["orchestrator"]["version"].as_str().unwrap_or("?"),
         &verified.head[..12],
     );
-    let s = crate::demo(crate::DemoSpec {
-        protocol: proto,
-        embodiment: emb,
-        workstation: Some(ws),
-        time_scale,
-        config_dir: snap,
-        agent_bin: r.agent_bin,
-        runs_dir: r.runs_dir.clone(),
-        router: false,
-        serve: crate::ServeArgs {
-            serve: None,
-            control: false,
+    let s = crate::demo(
+        crate::DemoArgs {
+            protocol: Some(proto),
+            embodiment: Some(emb),
+            workstation: Some(ws),
+            time_scale,
+            config_dir: snap,
+            agent_bin: r.agent_bin,
+            runs_dir: r.runs_dir.clone(),
+            router: false,
+            serve: crate::ServeArgs {
+                serve: None,
+                control: false,
+            },
         },
-        rerun_of: Some(serde_json::json!({
+        Some(serde_json::json!({
             "run": summary["run"],
             "dir": at,
             "chain_head": verified.head,
         })),
-    })?;
+    )?;
     let again = r.runs_dir.join(&s.run);
     let rerun = Trace::of(&events_of(&again)?)
         .with_context(|| format!("reading the rerun's record {}", again.display()))?;
     let c = compare(&recorded, &rerun);
-    println!("\ntiming (robot s; not compared, it follows this computer's load):");
+    out!("\ntiming (robot s; not compared, it follows this computer's load):");
     for (node, a, b) in &c.timing {
         let f = |x: &Option<f64>| x.map_or("-".into(), |x| format!("{x:.2}"));
-        println!("  {node:<18} recorded {:>7}  rerun {:>7}", f(a), f(b));
+        out!("  {node:<18} recorded {:>7}  rerun {:>7}", f(a), f(b));
     }
     if c.differences.is_empty() {
-        println!(
+        out!(
             "\nrerun {}: NO DIFFERENCES from {at} ({} values compared: outcome, verdicts, node order, measurements, the world at the end)",
             s.run, c.compared
         );
         return Ok(());
     }
-    println!(
+    out!(
         "\nrerun {}: {} {} from {at} ({} values compared):",
         s.run,
         c.differences.len(),
@@ -117,7 +119,7 @@ pub fn rerun(r: Rerun) -> Result<()> {
         c.compared
     );
     for d in &c.differences {
-        println!("  - {d}");
+        out!("  - {d}");
     }
     bail!(
         "the rerun differs from the record in {} of {} values",

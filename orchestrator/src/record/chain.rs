@@ -237,25 +237,35 @@ mod tests {
 
     /// A record of `n` lines as the writer makes them, ending in `run_ended`, and its summary.
     fn record(n: usize) -> (String, serde_json::Value) {
+        let summary = serde_json::json!({"run": "r1", "succeeded": true});
+        let lines: Vec<(&str, serde_json::Value)> = (0..n)
+            .map(|i| match i + 1 == n {
+                true => ("run_ended", summary.clone()),
+                false => ("status", serde_json::json!({"i": i})),
+            })
+            .collect();
+        let (text, heads) = chained(&lines);
+        let mut s = summary;
+        s["record_chain"] = serde_json::json!({"lines": n, "head": heads[n - 1]});
+        (text, s)
+    }
+
+    /// `lines` (what, data) chained as the writer makes them: the text, and the head after
+    /// each line.
+    fn chained(lines: &[(&str, serde_json::Value)]) -> (String, Vec<String>) {
         let mut head = GENESIS.to_string();
         let mut text = String::new();
-        let summary = serde_json::json!({"run": "r1", "succeeded": true});
-        for i in 0..n {
-            let (what, data) = if i + 1 == n {
-                ("run_ended", summary.clone())
-            } else {
-                ("status", serde_json::json!({"i": i}))
-            };
+        let mut heads = vec![];
+        for (i, (what, data)) in lines.iter().enumerate() {
             let line =
                 serde_json::json!({"t_wall_s": i as f64, "what": what, "data": data, "prev": head})
                     .to_string();
             head = sha256_hex(line.as_bytes());
+            heads.push(head.clone());
             text.push_str(&line);
             text.push('\n');
         }
-        let mut s = summary;
-        s["record_chain"] = serde_json::json!({"lines": n, "head": head});
-        (text, s)
+        (text, heads)
     }
 
     fn lines(t: &str) -> Vec<String> {
@@ -349,27 +359,18 @@ mod tests {
     /// Lines as the writer makes them, and the interim summary written with the `progress`
     /// line (the `k`th, 1-based) among them.
     fn interim(whats: &[&str], k: usize) -> (String, serde_json::Value) {
-        let mut head = GENESIS.to_string();
-        let mut text = String::new();
         let progress = serde_json::json!({"run": "r1", "outcome": "running", "nodes": [{"id": "a", "status": "running"}]});
-        let mut summary = serde_json::Value::Null;
-        for (i, what) in whats.iter().enumerate() {
-            let data = if *what == "progress" {
-                progress.clone()
-            } else {
-                serde_json::json!({"i": i})
-            };
-            let line =
-                serde_json::json!({"t_wall_s": i as f64, "what": what, "data": data, "prev": head})
-                    .to_string();
-            head = sha256_hex(line.as_bytes());
-            text.push_str(&line);
-            text.push('\n');
-            if i + 1 == k {
-                summary = progress.clone();
-                summary["record_chain"] = serde_json::json!({"lines": k, "head": head});
-            }
-        }
+        let lines: Vec<(&str, serde_json::Value)> = whats
+            .iter()
+            .enumerate()
+            .map(|(i, w)| match *w == "progress" {
+                true => (*w, progress.clone()),
+                false => (*w, serde_json::json!({"i": i})),
+            })
+            .collect();
+        let (text, heads) = chained(&lines);
+        let mut summary = progress;
+        summary["record_chain"] = serde_json::json!({"lines": k, "head": heads[k - 1]});
         (text, summary)
     }
 

@@ -457,13 +457,7 @@ pub fn compare(a: &Trace, b: &Trace) -> Comparison {
                 .collect(),
         )
     };
-    values(
-        "world at the end of",
-        "",
-        &finished(a),
-        &finished(b),
-        &mut c,
-    );
+    values("the world after", "", &finished(a), &finished(b), &mut c);
     values("end:", "", &a.world, &b.world, &mut c);
     c
 }
