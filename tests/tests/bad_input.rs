@@ -402,3 +402,44 @@ fn bad_command_lines_get_one_clear_line_and_a_non_zero_exit() {
     );
     let _ = std::fs::remove_file(&dep);
 }
+
+/// A reader that goes away (`| head`, a closed terminal) loses the rest of the output, never
+/// a panic: each command's stdout is a pipe closed before it writes.
+#[test]
+fn a_closed_stdout_is_not_a_panic() {
+    let runs = temp_path("closed-stdout-runs");
+    std::fs::create_dir_all(&runs).unwrap();
+    let cases: [(&str, Vec<&str>); 4] = [
+        ("hand-agent", vec!["model"]),
+        ("hand-agent", vec!["primitives"]),
+        (
+            "orchestrator",
+            vec![
+                "check",
+                "config/protocols/bimanual-transfer.toml",
+                "--embodiment",
+                "config/embodiments/humanoid.toml",
+            ],
+        ),
+        (
+            "orchestrator",
+            vec!["runs", "list", "--runs-dir", runs.to_str().unwrap()],
+        ),
+    ];
+    for (b, args) in cases {
+        let (r, w) = std::io::pipe().unwrap();
+        drop(r);
+        let out = Command::new(bin(b))
+            .current_dir(repo())
+            .args(&args)
+            .stdout(w)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !err.contains("panicked") && out.status.code() != Some(101),
+            "{b} {args:?}: {:?}\n{err}",
+            out.status
+        );
+    }
+}
