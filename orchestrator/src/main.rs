@@ -1526,6 +1526,15 @@ fn main() -> ExitCode {
 fn verify(run_dir: &Path) -> Result<()> {
     match orchestrator::runs::verify_dir(run_dir) {
         Ok(v) => {
+            if let Err(e) = cli::rerun::snapshot_loads(run_dir) {
+                bail!(
+                    "{}: the record is intact ({} lines, its {} snapshot files match), but its snapshot no longer loads with this orchestrator ({}): {e:#}",
+                    run_dir.display(),
+                    v.lines,
+                    v.snapshot_files,
+                    env!("CARGO_PKG_VERSION")
+                );
+            }
             out!(
                 "{}: OK: {} lines, chain head {}, summary.json matches the record's end, {} snapshot files match",
                 run_dir.display(),

@@ -206,6 +206,13 @@ fn a_rerun_names_its_differences_and_refuses_records_it_cannot_judge() {
     let t = std::fs::read_to_string(&obj).unwrap();
     std::fs::write(&obj, format!("{t}\nunknown_field = 1\n")).unwrap();
     reseal(&stale, |_| {});
+    let (ok, out) = orchestrator(&["verify", stale.to_str().unwrap()]);
+    assert!(
+        !ok && out.contains("the record is intact")
+            && out.contains("its snapshot no longer loads")
+            && out.contains("unknown_field"),
+        "{out}"
+    );
     let (ok, out) = rerun(&stale, "rerun-stale-again");
     assert!(!ok, "{out}");
     assert!(

@@ -35,10 +35,12 @@ pub fn rerun(r: Rerun) -> Result<()> {
     let text = events_of(&r.run_dir)?;
     let recorded = Trace::of(&text).with_context(|| format!("cannot rerun {at}"))?;
     let snap = r.run_dir.join("snapshot");
-    for f in NEEDED {
-        if !snap.join(f).is_file() {
-            bail!("cannot rerun {at}: its snapshot has no {f} (the record names what it holds; a rerun needs the protocol, embodiment and workstation)");
-        }
+    // The snapshot must still load: say so before any process starts.
+    if let Err(e) = snapshot_loads(&r.run_dir) {
+        bail!(
+            "cannot rerun {at}: its snapshot no longer loads with this orchestrator ({}): {e:#}",
+            env!("CARGO_PKG_VERSION")
+        );
     }
     let about = orchestrator::runs::snapshot_line(&text).unwrap_or_default();
     let summary: serde_json::Value = std::fs::read(r.run_dir.join("summary.json"))
@@ -49,26 +51,17 @@ pub fn rerun(r: Rerun) -> Result<()> {
         .time_scale
         .or_else(|| summary["time_scale"].as_f64())
         .unwrap_or(10.0);
-    // The snapshot must still load: say so before any process starts.
     let (emb, ws, proto) = (
         snap.join("embodiment.toml"),
         snap.join("workstation.toml"),
         snap.join("protocol.toml"),
     );
-    let loaded = crate::load_all(&emb, Some(&ws), &snap)
-        .and_then(|l| crate::protocol(&proto, &l).map(|_| ()));
-    if let Err(e) = loaded {
-        bail!(
-            "cannot rerun {at}: its snapshot no longer loads with this orchestrator ({}): {e:#}",
-            env!("CARGO_PKG_VERSION")
-        );
-    }
     out!(
         "rerun of {} (recorded {} by orchestrator {}, chain head {}) from its snapshot, on simulated agents at {time_scale}x",
         summary["run"].as_str().unwrap_or(&at),
         orchestrator::runs::utc(run_start(&text)),
         about["data"]["orchestrator"]["version"].as_str().unwrap_or("?"),
-        &verified.head[..12],
+        verified.head.get(..12).unwrap_or(&verified.head),
     );
     let s = crate::demo(
         crate::DemoArgs {
@@ -126,6 +119,25 @@ pub fn rerun(r: Rerun) -> Result<()> {
         c.differences.len(),
         c.compared
     )
+}
+
+/// Whether the snapshot of `run_dir` loads as a config folder with this orchestrator (hands,
+/// objects, procedures, embodiment, workstation, protocol, each checked as at a run's start).
+/// The error names the file, line and field.
+pub fn snapshot_loads(run_dir: &Path) -> Result<()> {
+    let snap = run_dir.join("snapshot");
+    for f in NEEDED {
+        if !snap.join(f).is_file() {
+            bail!("it has no {f} (a run needs the protocol, embodiment and workstation)");
+        }
+    }
+    let l = crate::load_all(
+        &snap.join("embodiment.toml"),
+        Some(&snap.join("workstation.toml")),
+        &snap,
+    )?;
+    crate::protocol(&snap.join("protocol.toml"), &l)?;
+    Ok(())
 }
 
 /// The record's start (UNIX s), from its `run_started` line.
