@@ -18,6 +18,30 @@
 //! The feature `net` (default) brings zenoh: [`net`] and the agent's zenoh side. Without it the
 //! library is the hand alone; the fuzz targets build it so.
 
+/// `println!` that never panics, for the binaries: a closed stdout (`| head`, a dropped
+/// terminal) loses the text, not the process.
+#[macro_export]
+macro_rules! out {
+    () => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout());
+    }};
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// [`out!`] without the newline.
+#[macro_export]
+macro_rules! out_part {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($t)*);
+        let _ = std::io::stdout().flush();
+    }};
+}
+
 pub mod agent;
 pub mod backend;
 pub mod bus;
