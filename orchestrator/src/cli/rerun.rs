@@ -10,13 +10,21 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use orchestrator::record::compare::{compare, Trace};
 
-/// What to rerun, and how.
-pub struct Rerun {
-    pub run_dir: PathBuf,
-    /// Robot seconds per wall second (None: the record's).
-    pub time_scale: Option<f64>,
-    pub runs_dir: PathBuf,
-    pub agent_bin: Option<PathBuf>,
+#[derive(clap::Args, Clone)]
+pub(crate) struct RerunArgs {
+    pub(crate) run_dir: PathBuf,
+    /// On simulated agents: the only rerun there is (a rerun never moves real hardware).
+    #[arg(long, required = true)]
+    pub(crate) sim: bool,
+    /// Robot seconds per wall second (default: the record's).
+    #[arg(long)]
+    pub(crate) time_scale: Option<f64>,
+    /// Where the rerun's own record goes.
+    #[arg(long, default_value = "runs")]
+    pub(crate) runs_dir: PathBuf,
+    /// The hand-agent binary (default: next to this one).
+    #[arg(long)]
+    pub(crate) agent_bin: Option<PathBuf>,
 }
 
 /// The files of a snapshot a rerun needs.
@@ -27,7 +35,8 @@ fn events_of(run_dir: &Path) -> Result<String> {
     std::fs::read_to_string(&f).with_context(|| format!("reading {}", f.display()))
 }
 
-pub fn rerun(r: Rerun) -> Result<()> {
+/// `orchestrator rerun RUN_DIR --sim`.
+pub(crate) fn rerun(r: RerunArgs) -> Result<()> {
     let at = r.run_dir.display().to_string();
     // Only a true record of this protocol version, whose run ended, is rerun.
     let verified = orchestrator::runs::verify_dir(&r.run_dir)
@@ -63,8 +72,8 @@ pub fn rerun(r: Rerun) -> Result<()> {
         about["data"]["orchestrator"]["version"].as_str().unwrap_or("?"),
         verified.head.get(..12).unwrap_or(&verified.head),
     );
-    let s = crate::demo(
-        crate::DemoArgs {
+    let s = super::run::demo(
+        super::run::DemoArgs {
             protocol: Some(proto),
             embodiment: Some(emb),
             workstation: Some(ws),
@@ -73,7 +82,7 @@ pub fn rerun(r: Rerun) -> Result<()> {
             agent_bin: r.agent_bin,
             runs_dir: r.runs_dir.clone(),
             router: false,
-            serve: crate::ServeArgs {
+            serve: super::args::ServeArgs {
                 serve: None,
                 control: false,
             },
@@ -124,19 +133,19 @@ pub fn rerun(r: Rerun) -> Result<()> {
 /// Whether the snapshot of `run_dir` loads as a config folder with this orchestrator (hands,
 /// objects, procedures, embodiment, workstation, protocol, each checked as at a run's start).
 /// The error names the file, line and field.
-pub fn snapshot_loads(run_dir: &Path) -> Result<()> {
+pub(crate) fn snapshot_loads(run_dir: &Path) -> Result<()> {
     let snap = run_dir.join("snapshot");
     for f in NEEDED {
         if !snap.join(f).is_file() {
             bail!("it has no {f} (a run needs the protocol, embodiment and workstation)");
         }
     }
-    let l = crate::load_all(
+    let l = super::load::load_all(
         &snap.join("embodiment.toml"),
         Some(&snap.join("workstation.toml")),
         &snap,
     )?;
-    crate::protocol(&snap.join("protocol.toml"), &l)?;
+    super::load::protocol(&snap.join("protocol.toml"), &l)?;
     Ok(())
 }
 

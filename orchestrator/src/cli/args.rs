@@ -1,0 +1,160 @@
+//! The command line, as clap reads it: every subcommand and the argument groups they share.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use clap::{Parser, Subcommand};
+
+pub(crate) const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
+
+#[derive(Parser)]
+#[command(
+    name = "orchestrator",
+    version,
+    about = "Orchestrates Cartesian Hands and the arms that carry them"
+)]
+pub(crate) struct Cli {
+    #[command(subcommand)]
+    pub(crate) command: Command,
+}
+
+#[derive(Subcommand)]
+pub(crate) enum Command {
+    /// Run the bimanual transfer on two simulated hand agents (separate processes, zenoh peers on
+    /// loopback): open the tube || prepare the pipette -> position the arms -> dispense -> close.
+    Demo(super::run::DemoArgs),
+    /// Run a protocol on agents that are already running (possibly on other computers).
+    Run(super::run::RunArgs),
+    /// Validate a protocol and print its predicted timeline; nothing moves.
+    Check(super::run::CheckArgs),
+    /// List live hand agents and their state.
+    Agents(super::cell::AgentsArgs),
+    /// The deployment's zenoh router (every process its client), with the deployment's TLS
+    /// and access control. `--print-config` writes the equivalent JSON5 for a stock `zenohd`.
+    Router(super::cell::RouterArgs),
+    /// Issue a CA (reused if DIR has one) and a certificate per name, for mutual TLS. Names are
+    /// roles: router, orchestrator, operator, agent-<hand>.
+    Certs {
+        #[arg(long)]
+        out: PathBuf,
+        /// Comma-separated common names.
+        #[arg(long, value_delimiter = ',', required = true)]
+        names: Vec<String>,
+        /// Validity in days from now (negative: already expired, for refusal tests).
+        #[arg(long, default_value_t = 365, allow_hyphen_values = true)]
+        days: i64,
+    },
+    /// Pause a run: each hand finishes its current primitive step and holds, arms stop at their
+    /// next waypoint, nothing new is dispatched.
+    Pause(RunControlArgs),
+    /// Resume a paused run where it stood.
+    Resume(RunControlArgs),
+    /// Abort a run: everything stops, grasps are kept, the run ends `aborted`.
+    Abort(RunControlArgs),
+    /// Emergency stop: every agent stops within a control tick and latches until `reset`.
+    Estop(super::cell::EstopArgs),
+    /// Clear a hand's latched e-stop, fault or stop (after checking the cell). Refused while
+    /// the e-stop is still being published.
+    Reset(super::cell::ResetArgs),
+    /// Fault campaigns on the bimanual transfer with real processes: r1 (SIGKILL a hand agent at
+    /// random moments), r2 (SIGSTOP the orchestrator at random moments, time scale 1).
+    Campaign(super::campaign::CampaignArgs),
+    /// Serve the live web page of the cell's runs as a separate zenoh client (default role
+    /// operator). Read-only unless --control.
+    View(super::cell::ViewArgs),
+    /// Play a run record back into the live view (read-only).
+    Replay(super::records::ReplayArgs),
+    /// Rewrite a run's self-contained report (`<RUN_DIR>/report.html`) from its record. Names
+    /// each file and line it could not read and renders the rest (exit status 1 then).
+    Report { run_dir: PathBuf },
+    /// Check a run record: its hash chain line by line, that summary.json closes it and is the
+    /// record's own end, and that the snapshot's files are the ones recorded. Prints OK, or the
+    /// first thing that breaks it (exit status 1).
+    Verify { run_dir: PathBuf },
+    /// Run a record's snapshot again (its protocol, embodiment, workstation, hands, objects
+    /// and procedures, not today's files) on simulated agents, and compare the outcome with
+    /// the record: verdicts, node order, measurements and the world at the end, within stated
+    /// tolerances. Prints the differences (exit status 1 if any).
+    Rerun(super::rerun::RerunArgs),
+    /// The runs folder: list the records, show one, prune old ones.
+    Runs {
+        #[command(subcommand)]
+        cmd: super::records::RunsCmd,
+    },
+    /// Arm kinematics and approach planning for an embodiment.
+    Arm {
+        #[command(subcommand)]
+        cmd: super::arm::ArmCmd,
+    },
+}
+
+/// How to reach the cell: a deployment, or endpoints.
+#[derive(clap::Args, Clone)]
+pub(crate) struct NetArgs {
+    #[arg(long)]
+    pub(crate) deployment: Option<PathBuf>,
+    /// Zenoh endpoints to connect to (repeatable; instead of a deployment).
+    #[arg(long)]
+    pub(crate) connect: Vec<String>,
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    pub(crate) config_dir: PathBuf,
+    /// Which of the deployment's roles (certificates) this process is: orchestrator or operator
+    /// (default: orchestrator; operator for `view`).
+    #[arg(long)]
+    pub(crate) role: Option<String>,
+}
+
+/// The live view of a run.
+#[derive(clap::Args, Clone)]
+pub(crate) struct ServeArgs {
+    /// Serve the live web page of this run on ADDR (e.g. 127.0.0.1:8080).
+    #[arg(long, value_name = "ADDR")]
+    pub(crate) serve: Option<String>,
+    /// With --serve: enable the pause, resume, abort and e-stop buttons.
+    #[arg(long, requires = "serve")]
+    pub(crate) control: bool,
+}
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct RunControlArgs {
+    /// The run id (printed when the run starts; also its record folder's name).
+    pub(crate) run: String,
+    #[arg(long)]
+    pub(crate) reason: Option<String>,
+    #[command(flatten)]
+    pub(crate) net: NetArgs,
+}
+
+impl NetArgs {
+    /// The zenoh options and the token.
+    pub(crate) fn resolve(&self) -> Result<(hand_agent::agent::ZenohOptions, Option<String>)> {
+        self.resolve_as("orchestrator")
+    }
+
+    pub(crate) fn resolve_as(
+        &self,
+        default_role: &str,
+    ) -> Result<(hand_agent::agent::ZenohOptions, Option<String>)> {
+        match &self.deployment {
+            Some(d) => {
+                let role = match self.role.as_deref().unwrap_or(default_role) {
+                    "orchestrator" => tasks::deploy::Role::Orchestrator,
+                    "operator" => tasks::deploy::Role::Operator,
+                    r => bail!("--role {r}: must be orchestrator or operator"),
+                };
+                let dep = orchestrator::deploy::Deployment::load(d, &self.config_dir)?;
+                Ok((hand_agent::net::options_for(&dep, &role)?, dep.token))
+            }
+            None if self.connect.is_empty() => {
+                bail!("give --deployment or --connect to reach the cell")
+            }
+            None => Ok((
+                hand_agent::agent::ZenohOptions {
+                    connect: self.connect.clone(),
+                    ..Default::default()
+                },
+                None,
+            )),
+        }
+    }
+}

@@ -1,0 +1,63 @@
+//! `orchestrator campaign r1|r2`: fault campaigns with real processes, printed as tables.
+
+use std::path::PathBuf;
+
+use super::args::DEFAULT_CONFIG_DIR;
+use anyhow::{bail, Result};
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct CampaignArgs {
+    pub(crate) which: String,
+    #[arg(long, default_value_t = 100)]
+    pub(crate) trials: usize,
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    pub(crate) config_dir: PathBuf,
+}
+
+/// `orchestrator campaign r1|r2`: runs the trials and prints the table; a failed campaign is an error.
+pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
+    let CampaignArgs {
+        which,
+        trials,
+        seed,
+        config_dir,
+    } = a;
+    use orchestrator::campaign::{agent_bin, percentile, r1, r2};
+    let bin = agent_bin()?;
+    match which.as_str() {
+        "r1" => {
+            let f = r1(&bin, &config_dir, trials, seed)?;
+            out!("R1: SIGKILL one hand agent at a random moment of bimanual-transfer (sim, 10x, seed {seed})");
+            out!("| trials | runs not succeeded | survivor held an object at the kill | still holding (world grip >= weight) | released |");
+            out!("|---|---|---|---|---|");
+            out!("| {} | {} | {} | {} | {} |", f[0], f[1], f[2], f[3], f[4]);
+            if f[1] != f[0] || f[4] != 0 {
+                bail!("R1 failed");
+            }
+        }
+        "r2" => {
+            let r = r2(&bin, &config_dir, trials, seed)?;
+            out!("R2: SIGSTOP the orchestrator at a random moment of bimanual-transfer (sim, 1x, deadman 300 ms, seed {seed})");
+            out!("| trials | agents moving at the freeze | stopped by the deadman | agent's heartbeat age at its stop p50 / p99 (ms) | SIGSTOP -> stopped seen p50 / p99 (wall ms) | resumed after SIGCONT |");
+            out!("|---|---|---|---|---|---|");
+            out!(
+                "| {} | {} | {} | {:.0} / {:.0} | {:.0} / {:.0} | {} |",
+                r.trials,
+                r.moving,
+                r.stopped,
+                percentile(&r.age_ms, 50.0),
+                percentile(&r.age_ms, 99.0),
+                percentile(&r.seen_ms, 50.0),
+                percentile(&r.seen_ms, 99.0),
+                r.resumed
+            );
+            if r.stopped != r.moving || r.resumed != 0 {
+                bail!("R2 failed");
+            }
+        }
+        other => bail!("unknown campaign `{other}` (r1, r2; r4 and r6 are `hand-agent campaign`)"),
+    }
+    Ok(())
+}

@@ -1,0 +1,279 @@
+//! The live cell: the web view, the router, the agents list, run control and the e-stop.
+
+use std::path::PathBuf;
+
+use super::args::{NetArgs, RunControlArgs, DEFAULT_CONFIG_DIR};
+use super::load::load_hands;
+use super::{operator_name, runtime, shutdown_signal, subject};
+use anyhow::{bail, Context, Result};
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct ViewArgs {
+    #[command(flatten)]
+    pub(crate) net: NetArgs,
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub(crate) listen: String,
+    /// Enable the pause, resume, abort and e-stop buttons (for this computer; remote
+    /// browsers need the token printed at start).
+    #[arg(long)]
+    pub(crate) control: bool,
+}
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct RouterArgs {
+    #[arg(long)]
+    pub(crate) deployment: PathBuf,
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    pub(crate) config_dir: PathBuf,
+    #[arg(long)]
+    pub(crate) print_config: bool,
+}
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct AgentsArgs {
+    #[command(flatten)]
+    pub(crate) net: NetArgs,
+}
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct EstopArgs {
+    #[arg(long, default_value = "operator e-stop")]
+    pub(crate) reason: String,
+    #[command(flatten)]
+    pub(crate) net: NetArgs,
+}
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct ResetArgs {
+    #[arg(long)]
+    pub(crate) hand: String,
+    #[command(flatten)]
+    pub(crate) net: NetArgs,
+}
+
+/// Runs the deployment's router until SIGINT/SIGTERM. Exits non-zero if it cannot listen.
+pub(crate) async fn router(z: &hand_agent::agent::ZenohOptions) -> Result<()> {
+    let session = zenoh::open(z.config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh router: {e}"))?;
+    out!(
+        "router {} listening on {}{}{}",
+        session.zid(),
+        z.listen.join(", "),
+        if z.tls.is_some() { " (mutual TLS)" } else { "" },
+        if z.acl.is_some() {
+            " (access control on)"
+        } else {
+            ""
+        },
+    );
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+    let _ = session.close().await;
+    Ok(())
+}
+
+/// Puts one message on a key expression and waits a moment so it is delivered.
+pub(crate) async fn put_once(
+    zenoh: &hand_agent::agent::ZenohOptions,
+    key: &str,
+    payload: Vec<u8>,
+) -> Result<()> {
+    let session = zenoh::open(zenoh.config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    // Let the session find its peers before publishing.
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    session
+        .put(key, payload)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    let _ = session.close().await;
+    Ok(())
+}
+
+pub(crate) fn run_control(a: RunControlArgs, action: tasks::protocol::RunAction) -> Result<()> {
+    let (z, _) = a.net.resolve()?;
+    let msg = tasks::protocol::RunControl {
+        version: tasks::protocol::VERSION,
+        run: a.run.clone(),
+        action,
+        reason: a.reason,
+        by: Some(subject(&z)),
+    };
+    let key = tasks::protocol::run_control(&a.run);
+    runtime()?.block_on(put_once(&z, &key, tasks::protocol::encode(&msg)))?;
+    out!("{action:?} sent to run `{}` on {key}", a.run);
+    Ok(())
+}
+
+/// `orchestrator view`: the live page of the cell as a separate zenoh client, until Ctrl-C.
+pub(crate) fn view(a: ViewArgs) -> Result<()> {
+    let ViewArgs {
+        net,
+        listen,
+        control,
+    } = a;
+    let (z, _) = net.resolve_as("operator")?;
+    let hands = load_hands(&net.config_dir)?;
+    let role = net.role.clone().unwrap_or_else(|| "operator".into());
+    runtime()?.block_on(async {
+        let session = zenoh::open(z.config()?)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        let v = orchestrator::view::live(
+            session.clone(),
+            &listen,
+            control,
+            &operator_name(&role),
+            orchestrator::view::travel(&hands),
+            "Cartesian Hand — live view",
+        )
+        .await
+        .with_context(|| format!("--listen {listen}"))?;
+        out!(
+            "live view: {} ({})",
+            v.url(),
+            if control { "control ON" } else { "read-only" }
+        );
+        shutdown_signal().await;
+        let _ = session.close().await;
+        anyhow::Ok(())
+    })?;
+    Ok(())
+}
+
+/// `orchestrator router`: the deployment's router until killed, or its config (`--print-config`).
+pub(crate) fn router_cmd(a: RouterArgs) -> Result<()> {
+    let RouterArgs {
+        deployment,
+        config_dir,
+        print_config,
+    } = a;
+    let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
+    let z = hand_agent::net::options_for(&dep, &tasks::deploy::Role::Router)?;
+    if print_config {
+        use std::io::Write;
+        writeln!(
+            std::io::stdout(),
+            "{}",
+            serde_json::to_string_pretty(&z.json())?
+        )
+        .context("writing the config")?;
+        return Ok(());
+    }
+    runtime()?.block_on(router(&z))?;
+    Ok(())
+}
+
+/// `orchestrator agents`: every live hand agent and its state.
+pub(crate) fn agents(a: AgentsArgs) -> Result<()> {
+    let AgentsArgs { net } = a;
+    let (zenoh, token) = net.resolve()?;
+    runtime()?.block_on(async {
+        let session = zenoh::open(zenoh.config()?)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+        let replies = session
+            .liveliness()
+            .get(tasks::protocol::ALL_HANDS_ALIVE)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        let mut hands = vec![];
+        while let Ok(r) = replies.recv_async().await {
+            if let Ok(s) = r.result() {
+                let k = s.key_expr().as_str();
+                hands.push(
+                    k.trim_start_matches("cartesian/v1/hand/")
+                        .trim_end_matches("/alive")
+                        .to_string(),
+                );
+            }
+        }
+        if hands.is_empty() {
+            out!("no live hand agents");
+        }
+        for h in hands {
+            let msg = tasks::protocol::ToAgent {
+                version: tasks::protocol::VERSION,
+                id: "agents".into(),
+                run: None,
+                token: token.clone(),
+                command: tasks::protocol::Command::Status,
+            };
+            match orchestrator::exec::command(&session, &h, &msg, std::time::Duration::from_secs(2))
+                .await
+            {
+                Ok(r) => {
+                    let st = r
+                        .state
+                        .map(|s| serde_json::to_string(&s).unwrap_or_default())
+                        .unwrap_or_default();
+                    out!("{h}: {st}");
+                }
+                Err(e) => out!("{h}: {e}"),
+            }
+        }
+        let _ = session.close().await;
+        anyhow::Ok(())
+    })?;
+    Ok(())
+}
+
+/// `orchestrator estop`: publishes the e-stop once.
+pub(crate) fn estop(a: EstopArgs) -> Result<()> {
+    let EstopArgs { reason, net } = a;
+    let (z, _) = net.resolve()?;
+    let msg = tasks::protocol::EStop {
+        version: tasks::protocol::VERSION,
+        reason,
+        by: Some(subject(&z)),
+    };
+    runtime()?.block_on(put_once(
+        &z,
+        tasks::protocol::ESTOP,
+        tasks::protocol::encode(&msg),
+    ))?;
+    out!("E-STOP sent on {}", tasks::protocol::ESTOP);
+    Ok(())
+}
+
+/// `orchestrator reset --hand H`: clears a hand's latch; a refusal is an error.
+pub(crate) fn reset(a: ResetArgs) -> Result<()> {
+    let ResetArgs { hand, net } = a;
+    let (z, token) = net.resolve()?;
+    runtime()?.block_on(async {
+        let session = zenoh::open(z.config()?)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+        let msg = tasks::protocol::ToAgent {
+            version: tasks::protocol::VERSION,
+            id: format!("reset-by-{}", subject(&z)),
+            run: None,
+            token,
+            command: tasks::protocol::Command::Reset,
+        };
+        let r =
+            orchestrator::exec::command(&session, &hand, &msg, std::time::Duration::from_secs(3))
+                .await
+                .map_err(anyhow::Error::msg);
+        let _ = session.close().await;
+        match r? {
+            r if r.ok => {
+                out!("hand `{hand}` reset");
+                anyhow::Ok(())
+            }
+            r => bail!(
+                "hand `{hand}` refused the reset: {}",
+                r.error.unwrap_or_default()
+            ),
+        }
+    })?;
+    Ok(())
+}

@@ -1,0 +1,90 @@
+//! The `orchestrator` binary's commands, one module per idea:
+//! - [`args`]: the command line (clap);
+//! - [`load`]: loading what a run is planned from;
+//! - [`run`]: `demo`, `run`, `check` (a run from plan to record);
+//! - [`cell`]: the live cell (`view`, `router`, `agents`, `pause|resume|abort`, `estop`, `reset`);
+//! - [`records`]: `replay`, `report`, `verify`, `runs list|show|prune`;
+//! - [`rerun`]: `rerun RUN_DIR --sim`;
+//! - [`campaign`]: the fault campaigns r1 and r2;
+//! - [`arm`]: `arm fk|ik|check`.
+//!
+//! Here: what they share (the tokio runtime, shutdown signals, who runs this process).
+
+use anyhow::Result;
+
+pub(crate) mod args;
+pub(crate) mod arm;
+pub(crate) mod campaign;
+pub(crate) mod cell;
+pub(crate) mod load;
+pub(crate) mod records;
+pub(crate) mod rerun;
+pub(crate) mod run;
+
+pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?)
+}
+
+/// Waits for SIGINT or SIGTERM.
+pub(crate) async fn shutdown_signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term => {}
+    }
+}
+
+/// Who is asking (for the record): user@host.
+pub(crate) fn who() -> String {
+    let host = std::fs::read_to_string("/etc/hostname").unwrap_or_default();
+    format!("{}@{}", os_user(), host.trim())
+}
+
+/// This process's user: `USER` or `LOGNAME`, else its uid's name in /etc/passwd, else "uid N".
+pub(crate) fn os_user() -> String {
+    use std::os::unix::fs::MetadataExt;
+    if let Some(u) = ["USER", "LOGNAME"]
+        .iter()
+        .find_map(|k| std::env::var(k).ok().filter(|u| !u.is_empty()))
+    {
+        return u;
+    }
+    let Ok(uid) = std::fs::metadata("/proc/self").map(|m| m.uid()) else {
+        return "unknown".into();
+    };
+    std::fs::read_to_string("/etc/passwd")
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| {
+            let f: Vec<&str> = l.split(':').collect();
+            (f.len() > 2 && f[2] == uid.to_string()).then(|| f[0].to_string())
+        })
+        .unwrap_or_else(|| format!("uid {uid}"))
+}
+
+/// Who this process is, as the record names the sender of its commands: the common name of its
+/// certificate under mutual TLS (`cn=orchestrator`), else the OS user and host.
+pub(crate) fn subject(z: &hand_agent::agent::ZenohOptions) -> String {
+    match &z.tls {
+        Some(files) => match tasks::deploy::tls::subject(files) {
+            Ok(cn) => format!("cn={cn}"),
+            Err(e) => format!("{} (certificate unreadable: {e})", who()),
+        },
+        None => who(),
+    }
+}
+
+/// Who presses a view's buttons: the role, the OS user and the host.
+pub(crate) fn operator_name(role: &str) -> String {
+    format!("{role} {}", who())
+}

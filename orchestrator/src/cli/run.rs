@@ -1,0 +1,524 @@
+//! A run from plan to record: `demo` (simulated agents it starts), `run` (agents already
+//! running), `check` (plan only), and the snapshot and summary printing they share.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use arm_adapters::Embodiment;
+
+use super::args::{ServeArgs, DEFAULT_CONFIG_DIR};
+use super::load::{load_all, print_plan, protocol, Loaded};
+use super::{operator_name, runtime, subject};
+
+/// What `demo` runs: the protocol on one simulated agent per hand (separate processes) on
+/// loopback; `rerun` runs a record's snapshot this way.
+#[derive(clap::Args, Clone)]
+pub(crate) struct DemoArgs {
+    /// Protocol file (default: the bimanual transfer).
+    #[arg(long)]
+    pub(crate) protocol: Option<PathBuf>,
+    /// Embodiment (default: humanoid); its workstation is workstations/<name>-bench.toml.
+    #[arg(long)]
+    pub(crate) embodiment: Option<PathBuf>,
+    #[arg(long)]
+    pub(crate) workstation: Option<PathBuf>,
+    /// Robot seconds per wall second for the simulated hands and arms.
+    #[arg(long, default_value_t = 10.0)]
+    pub(crate) time_scale: f64,
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    pub(crate) config_dir: PathBuf,
+    /// The hand-agent binary (default: next to this one).
+    #[arg(long)]
+    pub(crate) agent_bin: Option<PathBuf>,
+    /// Where run records go.
+    #[arg(long, default_value = "runs")]
+    pub(crate) runs_dir: PathBuf,
+    /// Through a zenoh router (an `orchestrator router` process on loopback, every process
+    /// its client) instead of peer to peer.
+    #[arg(long)]
+    pub(crate) router: bool,
+    #[command(flatten)]
+    pub(crate) serve: ServeArgs,
+}
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct RunArgs {
+    pub(crate) protocol: PathBuf,
+    #[arg(long)]
+    pub(crate) embodiment: PathBuf,
+    #[arg(long)]
+    pub(crate) workstation: Option<PathBuf>,
+    #[arg(long)]
+    pub(crate) deployment: PathBuf,
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    pub(crate) config_dir: PathBuf,
+    #[arg(long, default_value = "runs")]
+    pub(crate) runs_dir: PathBuf,
+    #[command(flatten)]
+    pub(crate) serve: ServeArgs,
+}
+
+#[derive(clap::Args, Clone)]
+pub(crate) struct CheckArgs {
+    pub(crate) protocol: PathBuf,
+    #[arg(long)]
+    pub(crate) embodiment: PathBuf,
+    #[arg(long)]
+    pub(crate) workstation: Option<PathBuf>,
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    pub(crate) config_dir: PathBuf,
+}
+
+/// The run's table and figures. A closed stdout (a reader gone) loses the text, never the run's
+/// exit status: these are written with `writeln!`, not `println!`, which would panic.
+pub(crate) fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out);
+    let _ = writeln!(
+        out,
+        "{:<18} {:>9} {:>9} {:>9}  result",
+        "node", "start s", "end s", "pred s"
+    );
+    for n in &s.nodes {
+        let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+        let _ = writeln!(
+            out,
+            "{:<18} {:>9} {:>9} {:>9.1}  {}{}",
+            n.id,
+            f(n.start_s),
+            f(n.end_s),
+            n.predicted_s,
+            n.status,
+            n.reason
+                .as_ref()
+                .map(|r| format!(": {r}"))
+                .unwrap_or_default()
+        );
+    }
+    let _ = writeln!(
+            out,
+        "makespan {:.1} s, predicted critical path {:.1} s, ratio {:.3}; one after another {:.1} s; wall {:.1} s at {}x",
+        s.makespan_s, s.predicted_makespan_s, s.makespan_over_critical_path, s.serial_s, s.wall_s, s.time_scale
+    );
+    for o in &s.objects {
+        let [x, y, z] = o.xyz_m;
+        let place = match &o.place {
+            arm_adapters::bench::Place::Holder => "in its holder".to_string(),
+            arm_adapters::bench::Place::Held { arm, .. } => format!("held by arm `{arm}`"),
+            arm_adapters::bench::Place::Bench { fell_m } => {
+                format!("on the bench (fell {:.0} mm)", fell_m * 1000.0)
+            }
+        };
+        let _ = writeln!(
+            out,
+            "object {:<24} at ({x:.3}, {y:.3}, {z:.3}) m, {place}",
+            o.object
+        );
+    }
+    for t in &s.tips {
+        let _ = writeln!(
+            out,
+            "tip of {} in {} after `{}`: {:.2} mm off its axis, {:.1} mm below the rim, {:.2} deg",
+            t.pipette, t.vessel, t.node, t.lateral_mm, t.depth_mm, t.angle_deg
+        );
+    }
+    if !s.liquid.vessels.is_empty() {
+        let v: Vec<String> =
+            s.liquid
+                .vessels
+                .iter()
+                .map(|(k, v)| format!("{k} {v:.1} µL"))
+                .chain(
+                    s.liquid.pipettes.iter().map(|(k, p)| {
+                        format!("{k} holds {:.1} µL (set {:.1})", p.holds_ul, p.set_ul)
+                    }),
+                )
+                .collect();
+        let _ = writeln!(
+            out,
+            "liquid: {}; spilled {:.1} µL",
+            v.join(", "),
+            s.liquid.spilled_ul
+        );
+    }
+    let _ = writeln!(out, "record: {}", dir.display());
+    let _ = match &s.outcome {
+        orchestrator::scheduler::Outcome::Succeeded => writeln!(out, "run `{}` succeeded", s.run),
+        orchestrator::scheduler::Outcome::Unverified => writeln!(
+            out,
+            "run `{}` completed, UNVERIFIED: no world judged its hand nodes (hardware)",
+            s.run
+        ),
+        orchestrator::scheduler::Outcome::Failed(r) => writeln!(out, "run `{}` FAILED: {r}", s.run),
+        orchestrator::scheduler::Outcome::Aborted(r) => {
+            writeln!(out, "run `{}` ABORTED: {r}", s.run)
+        }
+    };
+}
+
+/// Why a run's exit status is not success.
+pub(crate) fn not_success(s: &orchestrator::exec::Summary) -> &'static str {
+    match s.outcome {
+        orchestrator::scheduler::Outcome::Unverified => "the run completed but is unverified",
+        orchestrator::scheduler::Outcome::Aborted(_) => "the run was aborted",
+        _ => "the run failed",
+    }
+}
+
+pub(crate) fn run_id(protocol: &str) -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    // A run id is a key-expression chunk and a folder name: keep it to [A-Za-z0-9_-].
+    let name: String = protocol
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    format!("{name}-{}-{}", t.as_secs(), std::process::id())
+}
+
+/// The safety timing of a run.
+pub(crate) struct Timing {
+    time_scale: f64,
+    discovery_s: f64,
+    heartbeat_hz: f64,
+    deadman_ms: u64,
+    fill_patience_s: f64,
+    /// The deployment's shared command token.
+    token: Option<String>,
+}
+
+impl Timing {
+    fn of(d: &orchestrator::deploy::Deployment) -> Timing {
+        Timing {
+            time_scale: d.time_scale,
+            discovery_s: d.discovery_timeout_s,
+            heartbeat_hz: d.heartbeat_hz,
+            deadman_ms: d.deadman_ms,
+            fill_patience_s: d.record_patience_s,
+            token: d.token.clone(),
+        }
+    }
+}
+
+/// Per hand, the fingerprint of the configuration this orchestrator plans with.
+pub(crate) fn fingerprints(
+    l: &Loaded,
+    config_dir: &Path,
+) -> Result<std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>> {
+    l.hands
+        .iter()
+        .map(|(h, c)| {
+            Ok((
+                h.clone(),
+                tasks::fingerprint::fingerprint(config_dir, &c.file)?,
+            ))
+        })
+        .collect()
+}
+
+/// Where a run's record goes, and where its files came from beyond what the loaded config
+/// remembers.
+pub(crate) struct Sources {
+    pub(crate) runs_dir: PathBuf,
+    pub(crate) deployment: Option<PathBuf>,
+    pub(crate) config_dir: PathBuf,
+    /// The record this run reruns, if it is a rerun.
+    pub(crate) rerun_of: Option<serde_json::Value>,
+}
+
+/// The files a run is planned from, named as the snapshot keeps them.
+pub(crate) fn snapshot_files(
+    proto: &orchestrator::dag::Protocol,
+    emb: &Embodiment,
+    l: &Loaded,
+    sources: &Sources,
+) -> Result<Vec<orchestrator::record::SnapshotFile>> {
+    use orchestrator::record::SnapshotFile;
+    let file = |name: String, source: &Path| SnapshotFile {
+        name,
+        source: source.to_path_buf(),
+        redact: false,
+    };
+    let mut v = vec![
+        file("protocol.toml".into(), &proto.file),
+        file("embodiment.toml".into(), &emb.file),
+        file("workstation.toml".into(), &l.ws.file),
+    ];
+    if let Some(d) = &sources.deployment {
+        v.push(SnapshotFile {
+            redact: true,
+            ..file("deployment.toml".into(), d)
+        });
+    }
+    for c in l.hands.values() {
+        for f in [&c.file, &c.calibration_file] {
+            if f.exists() {
+                let name = f.file_name().map(|n| n.to_string_lossy().to_string());
+                v.push(file(format!("hands/{}", name.unwrap_or_default()), f));
+            }
+        }
+    }
+    for sub in ["objects", "procedures"] {
+        let dir = sources.config_dir.join(sub);
+        let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .with_context(|| format!("reading {}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
+        names.sort();
+        for f in names {
+            let name = f.file_name().map(|n| n.to_string_lossy().to_string());
+            v.push(file(format!("{sub}/{}", name.unwrap_or_default()), &f));
+        }
+    }
+    Ok(v)
+}
+
+pub(crate) async fn execute_on(
+    zenoh: &hand_agent::agent::ZenohOptions,
+    proto: orchestrator::dag::Protocol,
+    emb: &Embodiment,
+    timing: Timing,
+    fingerprints: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
+    serve: (&ServeArgs, &Loaded),
+    sources: &Sources,
+) -> Result<orchestrator::exec::Summary> {
+    let session = zenoh::open(zenoh.config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let _view = match &serve.0.serve {
+        Some(addr) => {
+            let v = orchestrator::view::live(
+                session.clone(),
+                addr,
+                serve.0.control,
+                &operator_name("orchestrator"),
+                orchestrator::view::travel(&serve.1.hands),
+                &format!("Cartesian Hand — {}", proto.name),
+            )
+            .await
+            .with_context(|| format!("--serve {addr}"))?;
+            out!("live view: {}", v.url());
+            Some(v)
+        }
+        None => None,
+    };
+    let id = run_id(&proto.name);
+    let record = std::sync::Arc::new(orchestrator::record::Record::create(
+        &sources.runs_dir,
+        &id,
+    )?);
+    // Before anything moves: what the run was planned from.
+    let files = snapshot_files(&proto, emb, serve.1, sources)?;
+    record
+        .snapshot(
+            &files,
+            serde_json::json!({
+                "orchestrator": {
+                    "version": env!("CARGO_PKG_VERSION"),
+                    "protocol_version": tasks::protocol::VERSION,
+                },
+                "command_line": std::env::args().collect::<Vec<_>>(),
+                "by": subject(zenoh),
+                "agent_fingerprints": &fingerprints,
+                "rerun_of": sources.rerun_of,
+            }),
+        )
+        .with_context(|| format!("writing the run's snapshot in {}", record.dir.display()))?;
+    out!("run `{id}` (pause, resume, abort: `orchestrator pause|resume|abort {id}`)");
+    let opts = orchestrator::exec::RunOptions {
+        run_id: id,
+        time_scale: timing.time_scale,
+        discovery_timeout: std::time::Duration::from_secs_f64(timing.discovery_s),
+        live: true,
+        token: timing.token,
+        heartbeat_hz: timing.heartbeat_hz,
+        deadman: std::time::Duration::from_millis(timing.deadman_ms),
+        fingerprints,
+        fill_patience: std::time::Duration::from_secs_f64(timing.fill_patience_s),
+        client: zenoh.mode == "client",
+        bench: arm_adapters::bench::Bench::new(&serve.1.ws, emb, &serve.1.lib.objects),
+        subject: subject(zenoh),
+    };
+    let dir = record.dir.clone();
+    let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
+    let _ = session.close().await;
+    print_summary(&s, &dir);
+    Ok(s)
+}
+
+/// Runs a demo to its end (`rerun_of`: the record it reruns, for the snapshot line); the
+/// summary says how it went.
+pub(crate) fn demo(
+    a: DemoArgs,
+    rerun_of: Option<serde_json::Value>,
+) -> Result<orchestrator::exec::Summary> {
+    let DemoArgs {
+        protocol: pfile,
+        embodiment,
+        workstation,
+        time_scale,
+        config_dir,
+        agent_bin,
+        runs_dir,
+        router,
+        serve,
+    } = a;
+    let pfile = pfile.unwrap_or_else(|| config_dir.join("protocols/bimanual-transfer.toml"));
+    let embodiment = embodiment.unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml"));
+    if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
+        bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
+    }
+    let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
+    out!(
+        "checking {} on `{}` (every hand node simulated once) ...",
+        pfile.display(),
+        l.emb.name
+    );
+    let proto = protocol(&pfile, &l)?;
+    print_plan(&proto);
+    let bin = orchestrator::demo::agent_binary(agent_bin.as_deref())?;
+    // A fresh token for this demo: the agents accept commands from this run only.
+    let token = format!(
+        "demo-{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default()
+            .as_nanos()
+    );
+    let mut agents = vec![];
+    let router_ep = if router {
+        let r = orchestrator::demo::spawn_router(
+            &std::env::temp_dir().join(format!("cartesian-demo-router-{}", std::process::id())),
+            &config_dir,
+            std::time::Duration::from_secs(20),
+        )?;
+        out!("router on {}", r.endpoint);
+        let ep = r.endpoint.clone();
+        agents.push(r);
+        Some(ep)
+    } else {
+        None
+    };
+    for arm in &l.emb.arms {
+        let cfg = &l.hands[&arm.hand];
+        out!(
+            "starting hand agent `{}` (simulated, {time_scale}x) ...",
+            arm.hand
+        );
+        agents.push(orchestrator::demo::spawn_agent(
+            &bin,
+            &arm.hand,
+            &cfg.file,
+            &config_dir,
+            time_scale,
+            std::time::Duration::from_secs(60),
+            router_ep.as_deref(),
+        )?);
+    }
+    let zenoh = match &router_ep {
+        Some(r) => hand_agent::agent::ZenohOptions {
+            mode: "client".into(),
+            connect: vec![r.clone()],
+            ..Default::default()
+        },
+        None => hand_agent::agent::ZenohOptions {
+            connect: agents.iter().map(|a| a.endpoint.clone()).collect(),
+            ..Default::default()
+        },
+    };
+    out!("agents on {}", zenoh.connect.join(", "));
+    let timing = Timing {
+        time_scale,
+        discovery_s: 10.0,
+        heartbeat_hz: tasks::deploy::DEFAULT_HEARTBEAT_HZ,
+        deadman_ms: tasks::deploy::DEFAULT_DEADMAN_MS,
+        fill_patience_s: tasks::deploy::DEFAULT_RECORD_PATIENCE_S,
+        token: Some(token),
+    };
+    let s = runtime()?.block_on(execute_on(
+        &zenoh,
+        proto,
+        &l.emb,
+        timing,
+        fingerprints(&l, &config_dir)?,
+        (&serve, &l),
+        &Sources {
+            runs_dir: runs_dir.clone(),
+            deployment: None,
+            config_dir: config_dir.clone(),
+            rerun_of,
+        },
+    ))?;
+    drop(agents);
+    Ok(s)
+}
+
+/// `orchestrator demo`: a demo that does not succeed is an error.
+pub(crate) fn demo_cmd(a: DemoArgs) -> Result<()> {
+    let s = demo(a, None)?;
+    if !s.succeeded {
+        bail!("{}", not_success(&s));
+    }
+    Ok(())
+}
+
+/// `orchestrator run`: a protocol on agents already running; a run that does not succeed is an error.
+pub(crate) fn run_on(a: RunArgs) -> Result<()> {
+    let RunArgs {
+        protocol: pfile,
+        embodiment,
+        workstation,
+        deployment,
+        config_dir,
+        runs_dir,
+        serve,
+    } = a;
+    let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
+    let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
+    let proto = protocol(&pfile, &l)?;
+    print_plan(&proto);
+    let z = orchestrator::deploy::zenoh_options(&dep)?;
+    let s = runtime()?.block_on(execute_on(
+        &z,
+        proto,
+        &l.emb,
+        Timing::of(&dep),
+        fingerprints(&l, &config_dir)?,
+        (&serve, &l),
+        &Sources {
+            runs_dir: runs_dir.clone(),
+            deployment: Some(deployment.clone()),
+            config_dir: config_dir.clone(),
+            rerun_of: None,
+        },
+    ))?;
+    if !s.succeeded {
+        bail!("{}", not_success(&s));
+    }
+    Ok(())
+}
+
+/// `orchestrator check`: validate and print the predicted timeline; nothing moves.
+pub(crate) fn check(a: CheckArgs) -> Result<()> {
+    let CheckArgs {
+        protocol: pfile,
+        embodiment,
+        workstation,
+        config_dir,
+    } = a;
+    let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
+    let proto = protocol(&pfile, &l)?;
+    print_plan(&proto);
+    out!("protocol `{}` is valid on `{}`", proto.name, l.emb.name);
+    Ok(())
+}
