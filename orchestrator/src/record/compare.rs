@@ -6,7 +6,7 @@
 //! - the outcome (succeeded, failed, aborted, unverified);
 //! - every node's verdict and number of attempts;
 //! - node order: the order of the nodes on each hand and each arm exactly, and across them
-//!   every pair the record started more than [`ORDER_SLACK_S`] apart (closer starts are
+//!   every pair the record started further apart than [`order_slack_s`] (closer starts are
 //!   concurrent branches whose order is timing);
 //! - every measurement a procedure took, and every reading the simulated world gave at the end
 //!   of a hand node (by node and attempt);
@@ -20,8 +20,13 @@ use std::collections::BTreeMap;
 
 use serde_json::Value;
 
-/// Starts closer than this (robot s) are not an order.
-pub const ORDER_SLACK_S: f64 = 1.0;
+/// Two nodes on different hands and arms whose record started closer than this (robot s) are
+/// not an order: 1 s, or a tenth of the later start, whichever is more. Robot time is wall time
+/// times the time scale, so a loaded computer stretches each branch differently; the order on
+/// each hand and arm is compared exactly anyway.
+pub fn order_slack_s(later_start_s: f64) -> f64 {
+    (0.1 * later_start_s).max(1.0)
+}
 
 /// How far a rerun's number may be from the record's: `abs + rel × |recorded|`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -418,7 +423,7 @@ pub fn compare(a: &Trace, b: &Trace) -> Comparison {
             let (Some(sp), Some(sq)) = (start(a, p), start(a, q)) else {
                 continue;
             };
-            if sq - sp <= ORDER_SLACK_S {
+            if sq - sp <= order_slack_s(sq) {
                 continue;
             }
             c.compared += 1;
