@@ -154,7 +154,7 @@ pub(crate) fn arm(cmd: ArmCmd) -> Result<()> {
                     .objects
                     .iter()
                     .find(|o| o.name == h.object)
-                    .expect("checked at load");
+                    .with_context(|| format!("holder of `{}`: no such object", h.object))?;
                 match plan_holder(&ws, &emb, h, obj) {
                     Ok(p) => {
                         let d: Vec<f64> = p.waypoints.iter().map(|w| w.duration_s).collect();
