@@ -92,6 +92,7 @@ impl Embodiment {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawEmbodiment {
+    #[serde(deserialize_with = "tasks::name::de")]
     name: String,
     description: String,
     arms: Vec<Spanned<RawArm>>,
@@ -147,6 +148,7 @@ enum ChainKind {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawArm {
+    #[serde(deserialize_with = "tasks::name::de")]
     name: String,
     hand: Spanned<String>,
     chain: ChainKind,

@@ -71,6 +71,7 @@ pub struct Workstation {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawWorkstation {
+    #[serde(deserialize_with = "tasks::name::de")]
     name: String,
     description: String,
     bench_top_z_m: Spanned<f64>,
@@ -85,6 +86,7 @@ struct RawWorkstation {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawReservoir {
+    #[serde(deserialize_with = "tasks::name::de")]
     name: String,
     rim_xyz_m: [f64; 3],
     inner_diameter_mm: f64,
@@ -107,6 +109,7 @@ struct RawHolder {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawPair {
+    #[serde(deserialize_with = "tasks::name::de")]
     name: String,
     first_arm: String,
     second_arm: String,

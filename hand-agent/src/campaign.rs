@@ -3,7 +3,10 @@
 //! - **R6**: an e-stop at a random moment of a procedure. The agent's own [`Supervisor`] takes
 //!   it; the hand writes the hold in that tick. Measured: hand time from arrival to the tick that
 //!   wrote the hold, whether any goal register changed afterwards (it must not), whether a motion
-//!   command is refused until reset, and whether any jaw opened (from the servos' physics).
+//!   command is refused until reset, whether any jaw opened, and how far any *free* joint (one
+//!   that no object pushed back on at arrival) travelled after arrival, all from the servos'
+//!   physics, not from the controller. A second case ([`R6Case::Closing`]) makes the e-stop
+//!   arrive while a jaw closes through free space.
 //! - **R4**: a servo fault injected mid-procedure (overload latch, overheat, silence, input
 //!   voltage) on a random joint. Measured: ticks from injection to the typed fault, goal writes
 //!   to the faulted servo afterwards (must be 0), and whether the other joints held.
@@ -35,12 +38,86 @@ struct Script {
     /// Hand time of the tick that acted on it.
     acted: Option<Duration>,
     ticks_after: u64,
+    /// Each joint's position at arrival (from the physics) and whether it was free then.
+    at_arrival: Option<([f64; JOINT_COUNT], [bool; JOINT_COUNT])>,
+    /// The largest distance of a free joint from its position at arrival, so far (mm).
+    free_travel_mm: f64,
+    /// The joint that travelled it.
+    free_travel_joint: Option<usize>,
+    /// The jaws' positions at the previous tick (for [`Inject::EStopClosing`]).
+    last_jaws: Option<[f64; 2]>,
+    /// For [`Inject::EStopClosing`]: the e-stop arrives this long after the tick that saw a
+    /// jaw closing through free space (drawn within a tick).
+    offset: Duration,
+    /// The moment of arrival is known (always for [`Inject::EStop`]).
+    armed: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Inject {
     EStop,
+    /// An e-stop at the first tick from `at` on at which a jaw closes through free space.
+    EStopClosing,
     Fault(ServoFault, usize),
+}
+
+/// Which moments R6 draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum R6Case {
+    /// Any moment of the procedure.
+    Any,
+    /// A moment at which a jaw is closing through free space (nothing between its pads yet).
+    Closing,
+}
+
+/// Every servo's physics: position (mm), velocity (mm/s), whether an object (a part, a
+/// mechanism's stop, a fixture) pushes back on it.
+fn physics(bank: &Arc<Mutex<ServoBank>>, first: u8) -> [(f64, f64, bool); JOINT_COUNT] {
+    let b = bank.lock().unwrap_or_else(|e| e.into_inner());
+    std::array::from_fn(|j| {
+        b.servo(first + j as u8).map_or((0.0, 0.0, false), |s| {
+            let st = &s.joint.state;
+            let pressed = matches!(
+                st.held.barrier,
+                Some((k, _)) if k != crate::sim::physics::BarrierKind::Travel
+            );
+            (st.x_mm, st.v_mm_s, pressed)
+        })
+    })
+}
+
+impl Script {
+    /// After arrival: the free joints' travel so far.
+    fn track(&mut self) {
+        let Some((x0, free)) = self.at_arrival else {
+            return;
+        };
+        let now = physics(&self.bank, self.first_id);
+        for j in (0..JOINT_COUNT).filter(|&j| free[j]) {
+            let d = (now[j].0 - x0[j]).abs();
+            if d > self.free_travel_mm {
+                self.free_travel_mm = d;
+                self.free_travel_joint = Some(j);
+            }
+        }
+    }
+
+    /// Whether a jaw closes through free space now (for [`Inject::EStopClosing`]).
+    fn jaw_closing_free(&mut self, snap: &Snapshot) -> bool {
+        let Some(q) = snap.q_mm else { return false };
+        let jaws = [q[0], q[4]];
+        let before = self.last_jaws.replace(jaws);
+        let p = physics(&self.bank, self.first_id);
+        let tick = 1.0 / 50.0;
+        before.is_some_and(|b| {
+            (0..2).any(|k| {
+                let j = [0usize, 4][k];
+                // Closing faster than 2 mm/s, nothing between the pads pushing back.
+                (b[k] - jaws[k]) / tick > 2.0 && !p[j].2 && !snap.contact[j]
+            })
+        })
+    }
 }
 
 /// The servo faults R4 injects.
@@ -56,14 +133,33 @@ impl Monitor for Script {
     fn after_read(&mut self, snap: &Snapshot) -> Verdict {
         if self.acted.is_some() {
             self.ticks_after += 1;
+            self.track();
             return Verdict::Continue;
         }
         if snap.t < self.at {
             return Verdict::Continue;
         }
+        if !self.armed {
+            // A jaw closing through free space: the e-stop arrives within the next tick.
+            if self.jaw_closing_free(snap) {
+                self.at = snap.t + self.offset;
+                self.armed = true;
+            }
+            return Verdict::Continue;
+        }
+        // The e-stop arrived at `at`, between the last read and this one (the wait between
+        // ticks ended early for it): the positions at arrival are the physics' now less what
+        // each joint moved since, at its present velocity.
+        let back = (snap.t.saturating_sub(self.at)).as_secs_f64();
+        let p = physics(&self.bank, self.first_id);
+        self.at_arrival = Some((
+            std::array::from_fn(|j| p[j].0 - p[j].1 * back),
+            std::array::from_fn(|j| !p[j].2),
+        ));
+        self.track();
         self.acted = Some(snap.t);
         match self.kind {
-            Inject::EStop => {
+            Inject::EStop | Inject::EStopClosing => {
                 let acts = self.sup.handle(
                     Input::EStop(EStop {
                         version: VERSION,
@@ -94,6 +190,14 @@ impl Monitor for Script {
             }
         }
     }
+    fn urgent(&mut self, now: Duration) -> bool {
+        // An e-stop reaches the agent's mailbox at `at`; its control thread sees it then.
+        matches!(self.kind, Inject::EStop | Inject::EStopClosing)
+            && self.armed
+            && self.acted.is_none()
+            && now >= self.at
+    }
+
     fn as_any(&mut self) -> &mut dyn Any {
         self
     }
@@ -145,10 +249,25 @@ pub struct R6 {
     pub jaw_opened: usize,
     /// Trials where the world held the object before and not after.
     pub released: usize,
+    /// Which moments were drawn.
+    pub case: Option<R6Case>,
+    /// Per trial, the largest travel of any free joint after arrival (mm), sorted.
+    pub free_travel_mm: Vec<f64>,
+    /// The joint of the largest of them.
+    pub free_travel_joint: Option<usize>,
+    /// Trials whose e-stop arrived while a jaw was closing through free space.
+    pub while_closing: usize,
 }
 
-/// R6: `trials` e-stops at seeded random moments of the tube-opening procedure.
-pub fn r6(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::Result<R6> {
+/// R6: `trials` e-stops at seeded random moments of the tube-opening procedure (with
+/// [`R6Case::Closing`], the first moment from there on at which a jaw closes through free space).
+pub fn r6(
+    cfg: &HandConfig,
+    lib: &Library,
+    trials: usize,
+    seed: u64,
+    case: R6Case,
+) -> anyhow::Result<R6> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let req = ProcedureRequest {
         object: "centrifuge_tube_50ml".into(),
@@ -163,8 +282,10 @@ pub fn r6(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
     let mut r = R6 {
         trials,
         tick_ms: tick * 1000.0,
+        case: Some(case),
         ..Default::default()
     };
+    let mut worst = 0.0;
     let first = cfg.spec.first_id;
     let bar = crate::progress::bar(trials as u64, "R6 e-stops");
     for _ in 0..trials {
@@ -181,6 +302,8 @@ pub fn r6(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
                 id: "job".into(),
                 run: Some("campaign".into()),
                 token: None,
+                run_secret: None,
+                force: false,
                 command: Command::RunProcedure(req.clone()),
             }),
             start,
@@ -188,11 +311,20 @@ pub fn r6(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
         hand.set_monitor(Box::new(Script {
             sup,
             at,
-            kind: Inject::EStop,
+            kind: match case {
+                R6Case::Any => Inject::EStop,
+                R6Case::Closing => Inject::EStopClosing,
+            },
             bank: bank.clone(),
             first_id: first,
             acted: None,
             ticks_after: 0,
+            at_arrival: None,
+            free_travel_mm: 0.0,
+            free_travel_joint: None,
+            last_jaws: None,
+            offset: Duration::from_secs_f64(rng.random_range(0.0..tick)),
+            armed: case == R6Case::Any,
         }));
         let res = execute_procedure(&mut hand, Some(&bank), cfg, lib, &req, &mut |_, _| {});
         let held_before = {
@@ -205,9 +337,9 @@ pub fn r6(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
         );
         let now = crate::clock::Clock::now(hand.clock());
         let script = hand.monitor_mut::<Script>().expect("installed");
-        let acted = script.acted;
+        let (acted, arrived) = (script.acted, script.at);
         if let (true, Some(acted)) = (stopped, acted) {
-            r.latency_ms.push((acted - at).as_secs_f64() * 1000.0);
+            r.latency_ms.push((acted - arrived).as_secs_f64() * 1000.0);
         } else {
             // It finished before the arrival (drawn at the very end): not an e-stop trial.
             r.trials -= 1;
@@ -225,6 +357,8 @@ pub fn r6(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
                 id: "again".into(),
                 run: Some("campaign-2".into()),
                 token: None,
+                run_secret: None,
+                force: false,
                 command: Command::RunProcedure(req.clone()),
             }),
             now,
@@ -249,8 +383,18 @@ pub fn r6(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
         if held_before && !held_after {
             r.released += 1;
         }
+        let script = hand.monitor_mut::<Script>().expect("installed");
+        if script.kind == Inject::EStopClosing {
+            r.while_closing += 1;
+        }
+        r.free_travel_mm.push(script.free_travel_mm);
+        if script.free_travel_mm > worst {
+            worst = script.free_travel_mm;
+            r.free_travel_joint = script.free_travel_joint;
+        }
     }
     r.latency_ms.sort_by(f64::total_cmp);
+    r.free_travel_mm.sort_by(f64::total_cmp);
     Ok(r)
 }
 
@@ -310,6 +454,12 @@ pub fn r4(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
                 first_id: first,
                 acted: None,
                 ticks_after: 0,
+                at_arrival: None,
+                free_travel_mm: 0.0,
+                free_travel_joint: None,
+                last_jaws: None,
+                offset: Duration::ZERO,
+                armed: true,
             }));
             let res = execute_procedure(&mut hand, Some(&bank), cfg, lib, &req, &mut |_, _| {});
             let ticks = hand.monitor_mut::<Script>().map_or(0, |s| s.ticks_after);

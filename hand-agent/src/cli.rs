@@ -132,12 +132,11 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Deployment file: this hand's config, backend and listen endpoints, the zenoh mode,
-        /// scouting, time scale and token.
+        /// scouting, time scale and token (its `token_file`). Commands must carry the token;
+        /// the CARTESIAN_TOKEN environment variable sets it with or without a deployment (a
+        /// token is never a flag: every user of the computer can read a command line).
         #[arg(long)]
         deployment: Option<PathBuf>,
-        /// Commands must carry this token (overrides the deployment's).
-        #[arg(long)]
-        token: Option<String>,
         /// Folder with procedures/ and objects/.
         #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
         config_dir: PathBuf,
@@ -379,7 +378,6 @@ pub fn main() -> ExitCode {
             hand,
             config,
             deployment,
-            token,
             config_dir,
             backend,
             port,
@@ -410,7 +408,10 @@ pub fn main() -> ExitCode {
                     ..Default::default()
                 },
                 home_on_start: !no_home,
-                token: token.clone(),
+                token: std::env::var(tasks::deploy::TOKEN_ENV)
+                    .ok()
+                    .filter(|t| !t.is_empty())
+                    .map(tasks::secret::Secret::new),
                 deadman_ms: deadman_ms.unwrap_or(tasks::deploy::DEFAULT_DEADMAN_MS),
                 inject: inject_fault,
             };
@@ -441,6 +442,9 @@ pub fn main() -> ExitCode {
                 opts.time_scale = dep.time_scale;
                 if deadman_ms.is_none() {
                     opts.deadman_ms = dep.deadman_ms;
+                }
+                for w in &dep.warnings {
+                    tracing::warn!("{w}");
                 }
                 if opts.token.is_none() {
                     opts.token = dep.token.clone();
@@ -924,36 +928,55 @@ fn run_agent(hand: &str, opts: hand_agent::agent::AgentOptions) -> Result<()> {
     })
 }
 
+/// R6's target for the travel of a free joint after an e-stop arrives (mm).
+const R6_FREE_TRAVEL_MM: f64 = 0.5;
+
 fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path) -> Result<()> {
     use hand_agent::campaign::{percentile, r4, r6};
     let cfg = HandConfig::load(config_dir.join("hands/left.toml"))?;
     let lib = tasks::object::Library::load(config_dir, &cfg.spec)?;
     match which {
         "r6" => {
-            let r = r6(&cfg, &lib, trials, seed)?;
-            let l = &r.latency_ms;
-            out!("R6: e-stop at random moments of `centrifuge_tube_50ml` (sim, seed {seed})");
-            out!("| trials | arrival -> hold written p50 / p99 / max (hand ms) | control tick | goal changed after | motion accepted while latched | jaw opened | released |");
-            out!("|---|---|---|---|---|---|---|");
-            out!(
-                "| {} | {:.1} / {:.1} / {:.1} | {:.0} ms | {} | {} | {} | {} |",
-                r.trials,
-                percentile(l, 50.0),
-                percentile(l, 99.0),
-                l.last().copied().unwrap_or(f64::NAN),
-                r.tick_ms,
-                r.goal_changed_after,
-                r.accepted_while_latched,
-                r.jaw_opened,
-                r.released
-            );
-            let ok = r.goal_changed_after == 0
-                && r.accepted_while_latched == 0
-                && r.jaw_opened == 0
-                && r.released == 0
-                && l.last().is_some_and(|m| *m <= r.tick_ms + 1e-6);
+            use hand_agent::campaign::R6Case;
+            out!("R6: e-stop at random moments of `centrifuge_tube_50ml` (sim, seed {seed}); free: no object pushed back on the joint at arrival");
+            out!("| moments | trials | arrival -> hold written p50 / p99 / max (hand ms) | control tick | free joint travel after arrival p50 / p99 / max (mm) | goal changed after | motion accepted while latched | jaw opened | released |");
+            out!("|---|---|---|---|---|---|---|---|---|");
+            let mut ok = true;
+            for case in [R6Case::Any, R6Case::Closing] {
+                let r = r6(&cfg, &lib, trials, seed, case)?;
+                let (l, f) = (&r.latency_ms, &r.free_travel_mm);
+                out!(
+                    "| {} | {} | {:.1} / {:.1} / {:.1} | {:.0} ms | {:.3} / {:.3} / {:.3}{} | {} | {} | {} | {} |",
+                    match case {
+                        R6Case::Any => "any",
+                        R6Case::Closing => "a jaw closing through free space",
+                    },
+                    r.trials,
+                    percentile(l, 50.0),
+                    percentile(l, 99.0),
+                    l.last().copied().unwrap_or(f64::NAN),
+                    r.tick_ms,
+                    percentile(f, 50.0),
+                    percentile(f, 99.0),
+                    f.last().copied().unwrap_or(f64::NAN),
+                    r.free_travel_joint
+                        .map(|j| format!(" (q{j})"))
+                        .unwrap_or_default(),
+                    r.goal_changed_after,
+                    r.accepted_while_latched,
+                    r.jaw_opened,
+                    r.released
+                );
+                ok &= r.trials > 0
+                    && r.goal_changed_after == 0
+                    && r.accepted_while_latched == 0
+                    && r.jaw_opened == 0
+                    && r.released == 0
+                    && l.last().is_some_and(|m| *m <= r.tick_ms + 1e-6)
+                    && f.last().is_some_and(|m| *m <= R6_FREE_TRAVEL_MM);
+            }
             if !ok {
-                bail!("R6 failed");
+                bail!("R6 failed (targets: hold within one tick, free travel <= {R6_FREE_TRAVEL_MM} mm, nothing changed, accepted, opened or released)");
             }
         }
         "r4" => {

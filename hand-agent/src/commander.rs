@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use tasks::protocol::{self, FromAgent, Heartbeat, RunPhase, ToAgent, VERSION};
+use tasks::protocol::{self, FromAgent, Heartbeat, RunPhase, ToAgent};
 use tokio::sync::watch;
 use zenoh::Session;
 
@@ -59,25 +59,23 @@ pub async fn command(
 }
 
 /// Publishes run `run`'s heartbeat every `period` (and at once on a phase change) until the
-/// phase is `Ended`, which is published too. After each wait, `gap` gets the wall time since
-/// the previous heartbeat: a caller frozen longer than the agents' deadman knows they stopped.
+/// phase is `Ended`, which is published too. Each carries a rising `seq` and its tag under the
+/// run's `secret` (sent to the agents only inside the run's commands). After each wait, `gap`
+/// gets the wall time since the previous heartbeat: a caller frozen longer than the agents'
+/// deadman knows they stopped.
 pub async fn publish(
     publisher: &zenoh::pubsub::Publisher<'_>,
     run: &str,
+    secret: &tasks::secret::Secret,
     period: Duration,
     phase: &mut watch::Receiver<RunPhase>,
     mut gap: impl FnMut(Duration),
 ) {
-    let mut seq = 0u64;
+    let mut seq = 1u64;
     let mut last = Instant::now();
     loop {
         let p = *phase.borrow_and_update();
-        let hb = Heartbeat {
-            version: VERSION,
-            run: run.to_string(),
-            seq,
-            phase: p,
-        };
+        let hb = Heartbeat::signed(run, seq, p, secret.expose());
         seq += 1;
         let _ = publisher.put(protocol::encode(&hb)).await;
         if p == RunPhase::Ended {

@@ -13,8 +13,10 @@
 //!
 //! A finished joint keeps a standing order: at its goal, or after contact at a bounded bite
 //! (`bite_mm` past the contact point) so a grasp stays held without tripping the overload
-//! cut-out. On any fault the moving joints stop where they are, except jaws that were closing,
-//! which keep squeezing: nothing here opens a gripper because something went wrong.
+//! cut-out. On any stop or fault every joint that holds nothing stops where it is (its goal
+//! becomes its present position); a joint that holds something (in contact, or stalled against
+//! it by the contact rule) keeps its squeeze: nothing here opens a gripper, or lets a jaw close
+//! through free space, because something went wrong.
 //!
 //! A [`Monitor`] (the hand agent's actor) is asked after every tick's read and before its write
 //! whether the move goes on; a stop is applied in that same tick's write ([`Hand::hold_here`]).
@@ -257,6 +259,11 @@ pub enum Gate {
 pub trait Monitor: Send {
     /// After the tick's read, before its write.
     fn after_read(&mut self, snap: &Snapshot) -> Verdict;
+    /// Between ticks of a move, at hand time `now`: whether something urgent has arrived that
+    /// the next tick must act on at once (it then comes early).
+    fn urgent(&mut self, _now: Duration) -> bool {
+        false
+    }
     /// Before each procedure step.
     fn gate(&mut self) -> Gate {
         Gate::Go
@@ -276,6 +283,16 @@ pub struct Inherited {
 
 /// Present current (6.5 mA units) above which a servo holding its goal is pushing on something.
 pub const LOADED_CURRENT: u16 = 60;
+
+/// A joint short of its goal that moved slower than [`STALLED_MM_S`] over this many ticks is
+/// stalled against something (held), for [`Hand::hold_here`].
+pub const STALL_TICKS: usize = 2;
+/// See [`STALL_TICKS`] (mm/s).
+pub const STALLED_MM_S: f64 = 1.0;
+
+/// While a move is in progress, the wait between ticks is cut into this many slices, and the
+/// monitor is asked after each whether to tick at once ([`Monitor::urgent`]).
+pub const URGENT_SLICES: u32 = 10;
 
 /// Homing attempts at start when the bus goes silent for less than the dead-bus tolerance.
 pub const HOMING_ATTEMPTS: u32 = 3;
@@ -298,6 +315,8 @@ pub struct Hand<B, C> {
     /// Joints that get no goals (a fault or silence) until `reset`.
     disabled: [bool; JOINT_COUNT],
     inherited: [Inherited; JOINT_COUNT],
+    /// A move (or homing) is in progress: the wait between ticks listens for urgent stops.
+    moving: bool,
     monitor: Option<Box<dyn Monitor>>,
     /// A stop the monitor asked for, not yet seen by the move in progress.
     pending_stop: Option<String>,
@@ -412,6 +431,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             contact: [false; JOINT_COUNT],
             disabled: [false; JOINT_COUNT],
             inherited,
+            moving: false,
             monitor: None,
             pending_stop: None,
         })
@@ -488,19 +508,41 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         }
     }
 
-    /// Stops every joint where it is, except joints in contact and jaws that are closing, which
-    /// keep their squeeze. Changes the standing orders only; the next write sends them.
+    /// Stops every joint that holds nothing where it is (its goal becomes its present
+    /// position); a joint that holds something keeps its order, goal and effort unchanged, so
+    /// nothing drops. Changes the standing orders only; the next write sends them.
     pub fn hold_here(&mut self) {
         for j in 0..JOINT_COUNT {
-            let raw = self.fb[j].raw;
-            let js = &self.spec.joints[j];
-            let dir = f64::from(js.direction);
-            let closing = f64::from(self.orders[j].goal - raw) * dir < 0.0;
-            let keep = self.contact[j] || (js.role.is_jaw() && closing);
-            if !keep {
-                self.orders[j].goal = raw;
+            if !self.holding(j) {
+                self.orders[j].goal = self.fb[j].raw;
             }
         }
+    }
+
+    /// Whether joint `j` holds something now, by the contact rule: its last move ended in
+    /// contact, or it is stalled against something: more than `contact_min_distance_mm` short
+    /// of its goal while its last [`STALL_TICKS`] ticks moved it slower than
+    /// [`STALLED_MM_S`]. A joint moving through free space, or one that has not yet moved for
+    /// that many ticks of its move, holds nothing.
+    pub fn holding(&self, j: Joint) -> bool {
+        if self.contact[j] {
+            return true;
+        }
+        let c = &self.spec.control;
+        let cpm = self.spec.counts_per_mm;
+        let short_mm = f64::from((self.orders[j].goal - self.fb[j].raw).abs()) / cpm;
+        if short_mm <= c.contact_min_distance_mm {
+            return false;
+        }
+        let h = &self.history[j];
+        let n = STALL_TICKS;
+        if h.len() < n + 1 {
+            return false;
+        }
+        let (t0, p0) = h[h.len() - 1 - n];
+        let (t1, p1) = h[h.len() - 1];
+        let dt = (t1 - t0).as_secs_f64().max(1e-6);
+        f64::from((p1 - p0).abs()) / cpm / dt < STALLED_MM_S
     }
 
     /// What the hand looks like now (from the last tick's feedback).
@@ -669,8 +711,33 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
         if self.next_tick < now {
             self.next_tick = now; // fell behind: do not burst to catch up
         }
-        self.clock.sleep_until(self.next_tick);
+        self.wait_for_next_tick();
         Ok(())
+    }
+
+    /// Sleeps until the next tick. While a move is in progress, in slices of
+    /// 1/[`URGENT_SLICES`] of a period, asking the monitor after each whether something urgent
+    /// has arrived (an e-stop, a stop, a lost run): then the next tick comes at once, and its
+    /// write holds, so a joint moving at v travels about v x (a slice + one bus cycle) after the
+    /// stop arrives, not v x a whole period.
+    fn wait_for_next_tick(&mut self) {
+        if !self.moving || self.monitor.is_none() {
+            self.clock.sleep_until(self.next_tick);
+            return;
+        }
+        let slice = self.period / URGENT_SLICES;
+        loop {
+            let now = self.clock.now();
+            if now >= self.next_tick {
+                return;
+            }
+            self.clock.sleep_until((now + slice).min(self.next_tick));
+            let now = self.clock.now();
+            if self.monitor.as_mut().is_some_and(|m| m.urgent(now)) {
+                self.next_tick = now;
+                return;
+            }
+        }
     }
 
     fn write_orders(&mut self) -> Result<(), ControlError> {
@@ -752,7 +819,9 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
                 }
             })
             .collect();
+        self.moving = true;
         let result = self.run_until_done(&mut active, &c);
+        self.moving = false;
         if result.is_err() {
             self.hold_here();
             if let Err(e) = self.write_orders() {

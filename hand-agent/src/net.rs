@@ -129,7 +129,9 @@ pub fn options_for(
             dep.zenoh.connect.clone(),
         ),
     };
-    let enforces = matches!(role, Role::Router | Role::Agent(_));
+    // Everyone who acts on what it receives enforces the rules itself: a peer-mode deployment
+    // has no router to do it for them.
+    let enforces = matches!(role, Role::Router | Role::Agent(_) | Role::Orchestrator);
     Ok(ZenohOptions {
         mode,
         listen,
@@ -169,9 +171,10 @@ fn subject(id: &str, roles: &[Role]) -> Value {
 /// role of the deployment gets nothing at all. Every role may observe (subscribe to state and
 /// events, query liveliness, ping, read event logs) and receive anything; an agent may publish
 /// and serve only its own hand's keys; only the `command` roles may query `…/hand/*/cmd`,
-/// declare `…/orchestrator/*/alive` and publish heartbeats; only the `estop` and `command`
-/// roles may publish the e-stop and run control. Messages arriving from the router are allowed
-/// (the router enforces the same rules on everyone it forwards for).
+/// declare `…/orchestrator/*/alive`, publish heartbeats and status, and ask a run to resume;
+/// the `estop` roles (and the `command` roles) may publish the e-stop and ask a run to pause or
+/// abort. Messages arriving from the router are allowed (the router enforces the same rules on
+/// everyone it forwards for).
 pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
     let k = |s: &str| format!("{ROOT}/{s}");
     let mut rules = vec![
@@ -202,13 +205,18 @@ pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
                 k("orchestrator/*/alive"),
                 k("orchestrator/*/heartbeat"),
                 k("orchestrator/*/status"),
+                k("orchestrator/*/control/resume"),
             ],
         ),
         rule(
             "estop",
             &["put"],
             "ingress",
-            &[k("estop"), k("orchestrator/*/control")],
+            &[
+                k("estop"),
+                k("orchestrator/*/control/pause"),
+                k("orchestrator/*/control/abort"),
+            ],
         ),
         rule("forward", &ALL_MESSAGES, "ingress", &[k("**")]),
     ];
@@ -298,6 +306,24 @@ mod tests {
             .unwrap()
             .clone();
         assert_eq!(rule["key_exprs"], json!(["cartesian/v1/hand/left/**"]));
+        // Resume is the command roles'; pause, abort and the e-stop the estop roles' too.
+        let keys = |id: &str| {
+            acl["rules"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|r| r["id"] == id)
+                .unwrap()["key_exprs"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|k| k.as_str().unwrap().to_string())
+                .collect::<Vec<_>>()
+        };
+        let resume = "cartesian/v1/orchestrator/*/control/resume".to_string();
+        assert!(keys("command").contains(&resume));
+        assert!(!keys("estop").contains(&resume));
+        assert!(keys("estop").contains(&"cartesian/v1/orchestrator/*/control/pause".to_string()));
         // Without `[tls]` there are no certificates, and the agent's session is plain.
         let local = Deployment::load(&root.join("deployments/local.toml"), &root).unwrap();
         let z = options_for(&local, &Role::Agent("left".into())).unwrap();

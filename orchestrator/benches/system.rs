@@ -74,6 +74,8 @@ fn main() {
             id: "bench".into(),
             run: None,
             token: None,
+            run_secret: None,
+            force: false,
             command: protocol::Command::Status,
         };
         let (cmd, raw) = common::round_trips(&s, "left", &msg, n).await;

@@ -90,7 +90,9 @@ fn measure(dep: &Path, n: usize) -> Figures {
             version: VERSION,
             id: "bench".into(),
             run: None,
-            token,
+            token: token.as_ref().map(|t| t.expose().to_string()),
+            run_secret: None,
+            force: false,
             command: protocol::Command::Status,
         };
         let (cmd, raw) = common::round_trips(&s, "left", &msg, n).await;

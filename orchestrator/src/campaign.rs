@@ -45,6 +45,7 @@ fn start(
             scale,
             Duration::from_secs(120),
             None,
+            None,
         )?);
     }
     let connect: Vec<String> = agents
@@ -70,7 +71,7 @@ fn start(
             .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         let seen = seen.clone();
         let sub = s
-            .declare_subscriber(format!("{}/hand/*/state", protocol::ROOT))
+            .declare_subscriber(protocol::ALL_HAND_STATES)
             .callback(move |smp| {
                 if let Ok(st) = protocol::decode::<AgentState>(&smp.payload().to_bytes()) {
                     let mut v = seen.lock().unwrap_or_else(|e| e.into_inner());

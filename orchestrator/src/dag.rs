@@ -211,6 +211,7 @@ pub struct Protocol {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawProtocol {
+    #[serde(deserialize_with = "tasks::name::de")]
     name: String,
     description: String,
     #[serde(default)]
@@ -228,6 +229,7 @@ pub const DEADLINE_MARGIN_S: f64 = 5.0;
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawNode {
+    #[serde(deserialize_with = "tasks::name::de")]
     id: String,
     #[serde(default)]
     after: Vec<String>,

@@ -101,6 +101,9 @@ pub fn spawn_router(dir: &Path, config_dir: &Path, timeout: Duration) -> Result<
 
 /// Starts one agent and waits for it to say it is ready (homed and serving). With `router`,
 /// the agent is a client of it; else it listens on a free loopback port.
+/// Spawns `hand-agent run` for `hand`; with `token`, its commands must carry it (given in the
+/// child's environment, never on its command line).
+#[allow(clippy::too_many_arguments)]
 pub fn spawn_agent(
     bin: &Path,
     hand: &str,
@@ -109,6 +112,7 @@ pub fn spawn_agent(
     time_scale: f64,
     timeout: Duration,
     router: Option<&str>,
+    token: Option<&tasks::secret::Secret>,
 ) -> Result<Agent> {
     let endpoint = match router {
         Some(r) => r.to_string(),
@@ -123,6 +127,10 @@ pub fn spawn_agent(
     match router {
         Some(r) => cmd.args(["--mode", "client", "--connect", r]),
         None => cmd.args(["--listen", &endpoint]),
+    };
+    match token {
+        Some(t) => cmd.env(tasks::deploy::TOKEN_ENV, t.expose()),
+        None => cmd.env_remove(tasks::deploy::TOKEN_ENV),
     };
     wait_ready(cmd, hand, endpoint, "ready", timeout)
 }

@@ -21,7 +21,7 @@ use arm_adapters::Embodiment;
 use serde::Serialize;
 use tasks::protocol::{
     self, AgentEvent, AgentState, Command, EStop, Event, FromAgent, RunAction, RunControl,
-    RunPhase, RunStage, ToAgent, VERSION,
+    RunPhase, RunStage, ToAgent,
 };
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinSet;
@@ -43,7 +43,10 @@ pub struct RunOptions {
     /// Print live progress.
     pub live: bool,
     /// The deployment's token, sent with every command.
-    pub token: Option<String>,
+    pub token: Option<tasks::secret::Secret>,
+    /// Run-control requests must carry a tag under this key (the deployment's token, where
+    /// the run has a deployment); without one, only their freshness is checked.
+    pub control_key: Option<tasks::secret::Secret>,
     pub heartbeat_hz: f64,
     pub deadman: Duration,
     /// Per hand, the configuration fingerprint the orchestrator predicted with: an agent that
@@ -110,6 +113,10 @@ pub struct Summary {
     pub record_complete: bool,
     /// What the record is missing, and why.
     pub record_gaps: Vec<crate::seqs::Gap>,
+    /// Messages this run did not believe and ignored (each is a `refused_*` line of the
+    /// record): agent events that failed the gate, run-control requests that failed theirs.
+    pub refused_events: usize,
+    pub refused_run_controls: usize,
 }
 
 impl Summary {
@@ -122,7 +129,7 @@ impl Summary {
     }
 }
 
-type Routes = Arc<Mutex<HashMap<String, mpsc::UnboundedSender<AgentEvent>>>>;
+use crate::gate::{Gate, Routes};
 
 pub use hand_agent::commander::{command, CommandError};
 
@@ -218,11 +225,8 @@ pub async fn wait_ready(
     for h in hands {
         loop {
             let msg = ToAgent {
-                version: VERSION,
-                id: "ready?".into(),
-                run: None,
-                token: token.clone(),
-                command: Command::Status,
+                token: token.as_ref().map(|t| t.expose().to_string()),
+                ..ToAgent::new("ready?", Command::Status)
             };
             let why = match command_clocked(session, h, &msg, Duration::from_secs(2), books).await {
                 Ok(r) => match r.state {
@@ -307,7 +311,10 @@ struct Exec {
     scale: f64,
     run: String,
     live: bool,
-    token: Option<String>,
+    token: Option<tasks::secret::Secret>,
+    /// The run's secret: sent inside its commands, the key of its heartbeats' tags; never
+    /// published, logged or recorded.
+    secret: tasks::secret::Secret,
     /// Who sends the commands (the record names it on each).
     subject: String,
     /// True while the run is paused: arms stop at their next waypoint.
@@ -512,12 +519,36 @@ impl Exec {
 
     fn msg(&self, id: String, command: Command) -> ToAgent {
         ToAgent {
-            version: VERSION,
-            id,
             run: Some(self.run.clone()),
-            token: self.token.clone(),
-            command,
+            token: self.token.as_ref().map(|t| t.expose().to_string()),
+            run_secret: Some(self.secret.expose().to_string()),
+            // A release node puts an object back: letting go of it is what it is for.
+            force: matches!(command, Command::Release { .. }),
+            ..ToAgent::new(id, command)
         }
+    }
+
+    /// A fresh command id: `<run>/<what>/<nonce>`. The nonce is random and first leaves this
+    /// process inside the (token-protected) command, so an id cannot be guessed from the run's
+    /// status; the routes remember which hand each id went to.
+    fn new_id(
+        &self,
+        what: &str,
+        hand: &str,
+        tx: Option<mpsc::UnboundedSender<AgentEvent>>,
+    ) -> String {
+        let nonce = tasks::secret::random_hex(8).unwrap_or_else(|_| {
+            format!(
+                "{:x}",
+                Instant::now().elapsed().as_nanos() ^ u128::from(std::process::id())
+            )
+        });
+        let id = format!("{}/{what}/{nonce}", self.run);
+        self.routes
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(id.clone(), (hand.to_string(), tx));
+        id
     }
 
     /// Sends node `i`'s command to `hand` and follows its events to the verdict.
@@ -529,16 +560,12 @@ impl Exec {
         cmd: Command,
     ) -> Result<Completion, String> {
         let node = &self.proto.nodes[i];
-        let id = format!("{}/{}/{attempt}", self.run, node.id);
         let (tx, mut rx) = mpsc::unbounded_channel();
-        self.routes
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .insert(id.clone(), tx);
+        let id = self.new_id(&format!("{}/{attempt}", node.id), hand, Some(tx));
         let msg = self.msg(id, cmd);
         self.record.log(
             "command",
-            &serde_json::json!({"hand": hand, "by": self.subject, "message": msg}),
+            &serde_json::json!({"hand": hand, "by": self.subject, "message": msg.redacted()}),
         );
         let reply = command_clocked(
             &self.session,
@@ -611,7 +638,7 @@ impl Exec {
         let mut js = JoinSet::new();
         for h in hands {
             let (s, h) = (self.session.clone(), h.clone());
-            let msg = self.msg(format!("{}/{what}", self.run), cmd.clone());
+            let msg = self.msg(self.new_id(what, &h, None), cmd.clone());
             js.spawn(async move {
                 let r = command(&s, &h, &msg, Duration::from_secs(2)).await;
                 (h, r)
@@ -635,6 +662,7 @@ impl Exec {
 fn heartbeat_task(
     session: Session,
     run: String,
+    secret: tasks::secret::Secret,
     hz: f64,
     deadman: Duration,
     mut phase: watch::Receiver<RunPhase>,
@@ -649,7 +677,7 @@ fn heartbeat_task(
             return;
         };
         let period = Duration::from_secs_f64(1.0 / hz);
-        hand_agent::commander::publish(&publisher, &run, period, &mut phase, |since| {
+        hand_agent::commander::publish(&publisher, &run, &secret, period, &mut phase, |since| {
             if since > deadman {
                 let _ = gap.send(format!(
                     "this orchestrator was not running for {} ms (frozen?), longer than the \
@@ -740,6 +768,7 @@ pub async fn execute(
     let estopped = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut bg = JoinSet::new();
     let (out_tx, mut out_rx) = mpsc::unbounded_channel::<Outside>();
+    let refused_controls = Arc::new(std::sync::atomic::AtomicUsize::new(0));
 
     let token = session
         .liveliness()
@@ -750,9 +779,18 @@ pub async fn execute(
     }
     let (phase_tx, phase_rx) = watch::channel(RunPhase::Running);
     let (gap_tx, mut gap_rx) = mpsc::unbounded_channel::<String>();
+    // The run's secret: 256 random bits, or no run at all.
+    let secret = match tasks::secret::random_hex(32) {
+        Ok(s) => tasks::secret::Secret::new(s),
+        Err(e) => {
+            fail = Some(format!("no randomness for the run's secret: {e}"));
+            tasks::secret::Secret::new(String::new())
+        }
+    };
     let hb = heartbeat_task(
         session.clone(),
         opts.run_id.clone(),
+        secret.clone(),
         opts.heartbeat_hz,
         opts.deadman,
         phase_rx,
@@ -766,53 +804,38 @@ pub async fn execute(
             }
         });
     }
-    // Events, routed to the node that caused them, checked in to the run's books (live or
-    // fetched from an agent's log after a gap).
+    // Events, believed only from the hand that was commanded (the gate), checked in to the
+    // run's books and routed to the node that caused them (live or fetched from an agent's log
+    // after a gap).
     let routes: Routes = Arc::new(Mutex::new(HashMap::new()));
     let books: Shared = Arc::default();
-    let route: Arc<dyn Fn(&AgentEvent) + Send + Sync> = {
-        let routes = routes.clone();
-        Arc::new(move |ev: &AgentEvent| {
-            let tx = ev.id.as_ref().and_then(|id| {
-                routes
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .get(id)
-                    .cloned()
-            });
-            if let Some(tx) = tx {
-                let _ = tx.send(ev.clone());
-            }
-        })
-    };
+    let gate = Arc::new(Gate::new(&opts.run_id, routes.clone(), record.clone()));
     let subs = (
-        session
-            .declare_subscriber(format!("{}/hand/*/event", protocol::ROOT))
-            .await,
+        session.declare_subscriber(protocol::ALL_HAND_EVENTS).await,
         session
             .liveliness()
             .declare_subscriber(protocol::ALL_HANDS_ALIVE)
             .await,
         session
-            .declare_subscriber(protocol::run_control(&opts.run_id))
+            .declare_subscriber(protocol::run_control_all(&opts.run_id))
             .await,
         session.declare_subscriber(protocol::ESTOP).await,
-        session
-            .declare_subscriber(format!("{}/hand/*/state", protocol::ROOT))
-            .await,
+        session.declare_subscriber(protocol::ALL_HAND_STATES).await,
     );
     match subs {
         (Ok(events), Ok(watch), Ok(control), Ok(estop), Ok(states)) => {
-            let (route2, rec, b) = (route.clone(), record.clone(), books.clone());
+            let (g, rec, b) = (gate.clone(), record.clone(), books.clone());
             bg.spawn(async move {
                 while let Ok(s) = events.recv_async().await {
+                    let key = s.key_expr().as_str();
+                    let key_hand = crate::gate::hand_of_key(key, "event").unwrap_or(key);
                     match protocol::decode::<AgentEvent>(&s.payload().to_bytes()) {
                         Ok(ev) => {
-                            if fill::check_in(&b, &rec, &ev, "event") {
-                                route2(&ev);
+                            if g.admit(key_hand, &ev) && fill::check_in(&b, &rec, &ev, "event") {
+                                g.route(&ev);
                             }
                         }
-                        Err(e) => tracing::warn!("dropped an event on {}: {e}", s.key_expr()),
+                        Err(e) => tracing::warn!("dropped an event on {key}: {e}"),
                     }
                 }
             });
@@ -831,20 +854,36 @@ pub async fn execute(
                 }
             });
             let (o, rec, run) = (out_tx.clone(), record.clone(), opts.run_id.clone());
+            let (key, refused) = (opts.control_key.clone(), refused_controls.clone());
             bg.spawn(async move {
+                let mut fresh = crate::control::Freshness::default();
                 while let Ok(s) = control.recv_async().await {
-                    match protocol::decode::<RunControl>(&s.payload().to_bytes()) {
-                        Ok(c) if c.run == run => {
+                    let now = hand_agent::agent::clock_s();
+                    let verdict = protocol::decode::<RunControl>(&s.payload().to_bytes())
+                        .map_err(|e| e.to_string())
+                        .and_then(|c| {
+                            crate::control::judge(
+                                &run,
+                                s.key_expr().as_str(),
+                                &c,
+                                key.as_ref(),
+                                now,
+                                &mut fresh,
+                            )
+                            .map(|()| c)
+                        });
+                    match verdict {
+                        Ok(c) => {
                             rec.log("run_control", &c);
                             let _ = o.send(Outside::Control(c));
                         }
-                        Ok(c) => {
-                            tracing::warn!("refused run control for another run `{}`", c.run);
-                            rec.log("refused_run_control", &serde_json::json!({"run": c.run}));
-                        }
-                        Err(e) => {
-                            tracing::warn!("refused a run-control message: {e}");
-                            rec.log("refused_run_control", &e.to_string());
+                        Err(why) => {
+                            refused.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            tracing::warn!("refused a run-control request: {why}");
+                            rec.log(
+                                "refused_run_control",
+                                &serde_json::json!({"key": s.key_expr().as_str(), "why": why}),
+                            );
                         }
                     }
                 }
@@ -885,8 +924,7 @@ pub async fn execute(
             bg.spawn(fill::fill_loop(
                 session.clone(),
                 books.clone(),
-                record.clone(),
-                route.clone(),
+                gate.clone(),
             ));
             // Each agent's state changes (activity, object held, fault) go into the record, and
             // its state stream at STATE_RECORD_HZ of hand time (the report's joint plots).
@@ -969,6 +1007,7 @@ pub async fn execute(
         run: opts.run_id.clone(),
         live: opts.live,
         token: opts.token.clone(),
+        secret,
         subject: opts.subject.clone(),
         paused: paused_rx,
         books: books.clone(),
@@ -1238,7 +1277,7 @@ pub async fn execute(
     let record_gaps = if fail_before_start {
         vec![]
     } else {
-        fill::finish(session, &books, &record, &hand_list, opts.fill_patience).await
+        fill::finish(session, &books, &gate, &hand_list, opts.fill_patience).await
     };
 
     if !record_gaps.is_empty() {
@@ -1306,6 +1345,8 @@ pub async fn execute(
         events_recovered,
         record_complete: record_gaps.is_empty() && !fail_before_start,
         record_gaps,
+        refused_events: gate.refused(),
+        refused_run_controls: refused_controls.load(std::sync::atomic::Ordering::Relaxed),
     };
     board.update(exec.robot_now(), |s| {
         (s.stage, s.reason) = match &summary.outcome {

@@ -1,7 +1,8 @@
 //! Keeping the run record complete: every agent event is checked in to [`Seqs`] (duplicates
 //! dropped), placed on this computer's clock by [`Clocks`], and what is missing is fetched from
 //! the agent's bounded log (`…/hand/<h>/events?since=N`), during the run and at its end. Gaps
-//! that cannot be filled are returned for the summary.
+//! that cannot be filled are returned for the summary. Every event, live or fetched, passes the
+//! run's [`Gate`] first.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -10,6 +11,7 @@ use tasks::protocol::{self, AgentEvent, EventLog};
 use zenoh::Session;
 
 use crate::clocks::Clocks;
+use crate::gate::Gate;
 use crate::record::Record;
 use crate::seqs::{Gap, Seqs};
 
@@ -66,15 +68,17 @@ pub async fn fetch(session: &Session, hand: &str, since: u64) -> Result<EventLog
     }
 }
 
-/// Fetches what `hand` is missing; each new event is logged as `event_recovered` and handed to
-/// `route`. Returns whether the log could be read.
+/// Fetches what `hand` is missing; each new event the run's [`Gate`] believes is logged as
+/// `event_recovered` and, with `route`, handed to its node. Returns whether the log could be
+/// read.
 pub async fn fill_hand(
     session: &Session,
     books: &Shared,
-    record: &Record,
+    gate: &Gate,
     hand: &str,
-    route: &(dyn Fn(&AgentEvent) + Send + Sync),
+    route: bool,
 ) -> bool {
+    let record = &gate.record;
     let since = lock(books).seqs.contiguous(hand);
     match fetch(session, hand, since).await {
         Ok(log) => {
@@ -85,9 +89,15 @@ pub async fn fill_hand(
                 b.oldest.insert(hand.to_string(), log.oldest);
             }
             for ev in &log.events {
+                // The log is the hand's own: every event in it must say so.
+                if !gate.admit(hand, ev) {
+                    continue;
+                }
                 if check_in(books, record, ev, "event_recovered") {
                     lock(books).recovered += 1;
-                    route(ev);
+                    if route {
+                        gate.route(ev);
+                    }
                 }
             }
             true
@@ -100,12 +110,7 @@ pub async fn fill_hand(
 }
 
 /// During the run: every 250 ms, fills the hands that have gaps.
-pub async fn fill_loop(
-    session: Session,
-    books: Shared,
-    record: Arc<Record>,
-    route: Arc<dyn Fn(&AgentEvent) + Send + Sync>,
-) {
+pub async fn fill_loop(session: Session, books: Shared, gate: Arc<Gate>) {
     loop {
         tokio::time::sleep(Duration::from_millis(250)).await;
         let gappy: Vec<String> = {
@@ -117,7 +122,7 @@ pub async fn fill_loop(
                 .collect()
         };
         for h in gappy {
-            fill_hand(&session, &books, &record, &h, route.as_ref()).await;
+            fill_hand(&session, &books, &gate, &h, true).await;
         }
     }
 }
@@ -127,17 +132,16 @@ pub async fn fill_loop(
 pub async fn finish(
     session: &Session,
     books: &Shared,
-    record: &Record,
+    gate: &Gate,
     hands: &[String],
     patience: Duration,
 ) -> Vec<Gap> {
     let t0 = Instant::now();
     let mut todo: Vec<String> = hands.to_vec();
-    let none = |_: &AgentEvent| {};
     loop {
         let mut left = vec![];
         for h in todo {
-            let ok = fill_hand(session, books, record, &h, &none).await;
+            let ok = fill_hand(session, books, gate, &h, false).await;
             if !ok || !lock(books).seqs.missing(&h).is_empty() {
                 left.push(h);
             }

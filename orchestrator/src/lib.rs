@@ -24,11 +24,13 @@
 pub mod campaign;
 pub mod certs;
 pub mod clocks;
+pub mod control;
 pub mod dag;
 pub mod demo;
 pub mod deploy;
 pub mod exec;
 pub mod fill;
+pub mod gate;
 pub mod mcap;
 pub mod record;
 pub mod report;

@@ -70,7 +70,12 @@ pub fn channel_of(run: &str, what: &str, data: &Value) -> (String, &'static str,
         "command" => on(hand(), "cmd", "ToAgent", &data["message"]),
         "reply" => on(hand(), "cmd/reply", "FromAgent", data),
         "status" => Some((protocol::run_status(run), "RunStatus", data.clone())),
-        "run_control" => Some((protocol::run_control(run), "RunControl", data.clone())),
+        "run_control" => {
+            let key = serde_json::from_value::<protocol::RunAction>(data["action"].clone())
+                .map(|a| protocol::run_control(run, a))
+                .unwrap_or_else(|_| protocol::run_control_all(run));
+            Some((key, "RunControl", data.clone()))
+        }
         "estop" => Some((protocol::ESTOP.to_string(), "EStop", data.clone())),
         _ => None,
     };

@@ -138,6 +138,7 @@ pub fn read(file: &Path) -> Result<String, ConfigError> {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawHand {
+    #[serde(deserialize_with = "crate::name::de")]
     name: String,
     first_id: Spanned<u32>,
     torque_limit: Spanned<u32>,
@@ -200,6 +201,7 @@ struct RawHoming {
 #[serde(deny_unknown_fields)]
 struct RawJoint {
     index: Spanned<u32>,
+    #[serde(deserialize_with = "crate::name::de")]
     name: String,
     role: Spanned<JointRole>,
     travel_mm: Spanned<f64>,

@@ -12,10 +12,12 @@ pub mod figure;
 pub mod fingerprint;
 pub mod hand;
 pub mod liquid;
+pub mod name;
 pub mod object;
 pub mod primitive;
 pub mod procedure;
 pub mod protocol;
+pub mod secret;
 pub mod urdf;
 
 pub use config::{Calibration, ConfigError, HandConfig};

@@ -431,6 +431,7 @@ pub struct ObjectSpec {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawObject {
+    #[serde(deserialize_with = "crate::name::de")]
     name: String,
     label: String,
     domain: Domain,

@@ -273,6 +273,7 @@ pub struct Procedure {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawProcedure {
+    #[serde(deserialize_with = "crate::name::de")]
     name: String,
     description: String,
     #[serde(default)]

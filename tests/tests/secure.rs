@@ -89,6 +89,8 @@ async fn rogue(z: zenoh::Config, token: &str, estop: bool) -> (Tally, Option<zen
                 id: format!("rogue-{i}"),
                 run: Some("rogue-run".into()),
                 token: Some(token.into()),
+                run_secret: None,
+                force: false,
                 command,
             };
             let r = s
@@ -103,12 +105,12 @@ async fn rogue(z: zenoh::Config, token: &str, estop: bool) -> (Tally, Option<zen
                 }
             }
         }
-        let hb = tasks::protocol::Heartbeat {
-            version: VERSION,
-            run: "rogue-run".into(),
-            seq: i,
-            phase: tasks::protocol::RunPhase::Running,
-        };
+        let hb = tasks::protocol::Heartbeat::signed(
+            "rogue-run",
+            i,
+            tasks::protocol::RunPhase::Running,
+            "a rogue's own secret",
+        );
         s.put(
             protocol::orchestrator_heartbeat("rogue-run"),
             protocol::encode(&hb),
@@ -151,6 +153,8 @@ async fn activity(s: &zenoh::Session, hand: &str, token: &str) -> String {
         id: "probe".into(),
         run: None,
         token: Some(token.into()),
+        run_secret: None,
+        force: false,
         command: Cmd::Status,
     };
     let r = s

@@ -103,6 +103,9 @@ pub struct ActorConfig {
 struct AgentMonitor {
     sup: Supervisor,
     inbox: Receiver<Msg>,
+    /// Messages taken from the inbox between ticks (to see whether one is urgent), handled at
+    /// the next tick before the inbox.
+    early: std::collections::VecDeque<Msg>,
     out: std::sync::mpsc::Sender<Out>,
     wall: Box<dyn Fn() -> Duration + Send>,
     world: Option<Arc<Mutex<ServoBank>>>,
@@ -153,9 +156,27 @@ impl AgentMonitor {
         self.apply(acts, None);
     }
 
+    /// Between ticks of a move: takes what arrived; true if any of it must stop the hand now
+    /// (an e-stop, a stop command, a run gone, a shutdown).
+    fn peek_urgent(&mut self) -> bool {
+        while let Ok(m) = self.inbox.try_recv() {
+            self.early.push_back(m);
+        }
+        self.early.iter().any(|m| match m {
+            Msg::EStop(_) | Msg::RunGone(_) | Msg::Shutdown => true,
+            Msg::Command { msg, .. } => msg.command == Command::Stop,
+            _ => false,
+        })
+    }
+
     fn drain(&mut self) {
         loop {
-            let m = match self.inbox.try_recv() {
+            let m = match self
+                .early
+                .pop_front()
+                .map(Ok)
+                .unwrap_or_else(|| self.inbox.try_recv())
+            {
                 Ok(m) => m,
                 Err(TryRecvError::Empty) => return,
                 Err(TryRecvError::Disconnected) => {
@@ -299,6 +320,10 @@ impl Monitor for AgentMonitor {
         }
     }
 
+    fn urgent(&mut self, _now: Duration) -> bool {
+        self.peek_urgent()
+    }
+
     fn gate(&mut self) -> Gate {
         let (g, acts) = self.sup.gate();
         self.apply(acts, None);
@@ -378,6 +403,7 @@ fn body(
     hand.set_monitor(Box::new(AgentMonitor {
         sup: Supervisor::new(ac.settings.clone()),
         inbox,
+        early: Default::default(),
         out,
         wall: ac.wall,
         world: bank.clone(),

@@ -55,7 +55,7 @@ pub struct AgentOptions {
     pub zenoh: ZenohOptions,
     pub home_on_start: bool,
     /// If set, commands must carry this token; others are dropped and logged.
-    pub token: Option<String>,
+    pub token: Option<tasks::secret::Secret>,
     /// Stop (grasps kept) this long after the served run's last heartbeat.
     pub deadman_ms: u64,
     /// For tests of the supervision: a fault injected into the control thread.
@@ -477,7 +477,7 @@ async fn handle_query(
         }
     };
     if let Some(t) = &opts.token {
-        if msg.token.as_deref() != Some(t.as_str()) {
+        if !msg.token.as_deref().is_some_and(|g| t.matches(g)) {
             tracing::warn!("dropped an unauthenticated command `{}`", msg.id);
             return reply(
                 name,

@@ -91,7 +91,14 @@ struct Link {
     run: String,
     last_heartbeat: Duration,
     phase: RunPhase,
+    /// The run's secret, from its first command: the key of its heartbeats' tags.
+    secret: tasks::secret::Secret,
+    /// The highest heartbeat `seq` counted (0: none yet).
+    last_seq: u64,
 }
+
+/// The shortest run secret accepted (hex characters: 128 bits).
+pub const MIN_SECRET_LEN: usize = 32;
 
 #[derive(Debug, Clone)]
 struct Latch {
@@ -124,6 +131,9 @@ pub struct Supervisor {
     pub holding: Option<String>,
     /// Whether a `reset` was accepted and the hand must re-enable its servos.
     reset_pending: bool,
+    /// Heartbeats for the served run that were not counted (a tag that does not verify, or a
+    /// `seq` not above the last one counted): forgeries and replays.
+    pub refused_heartbeats: u64,
 }
 
 impl Supervisor {
@@ -143,6 +153,7 @@ impl Supervisor {
             gate_holding: false,
             holding: None,
             reset_pending: false,
+            refused_heartbeats: 0,
         }
     }
 
@@ -227,6 +238,13 @@ impl Supervisor {
             Input::Command(m) => self.command(m, now),
             Input::Heartbeat(hb) => {
                 if let Some(l) = self.link.as_mut().filter(|l| l.run == hb.run) {
+                    // Only the run's owner knows its secret; a seq not above the last is a
+                    // replay. Neither keeps the deadman quiet, nor does a forged `ended`.
+                    if hb.seq <= l.last_seq || !hb.verifies(l.secret.expose()) {
+                        self.refused_heartbeats += 1;
+                        return vec![];
+                    }
+                    l.last_seq = hb.seq;
                     l.last_heartbeat = now;
                     l.phase = hb.phase;
                     if hb.phase == RunPhase::Ended && self.job.is_none() {
@@ -421,7 +439,7 @@ impl Supervisor {
                 out
             }
             Command::Pause | Command::Resume => {
-                if let Some(r) = self.refuse_run(&m) {
+                if let Some(r) = self.refuse_run(&m).or_else(|| self.refuse_secret(&m)) {
                     return vec![self.reply(&id, Err(r))];
                 }
                 self.paused = matches!(m.command, Command::Pause).then(|| m.run.clone());
@@ -461,12 +479,14 @@ impl Supervisor {
             _ => match self.refuse_motion(&m) {
                 Some(why) => vec![self.reply(&id, Err(why))],
                 None => {
-                    if let Some(run) = &m.run {
+                    if let (Some(run), Some(secret)) = (&m.run, &m.run_secret) {
                         if self.run() != Some(run.as_str()) {
                             self.link = Some(Link {
                                 run: run.clone(),
                                 last_heartbeat: now,
                                 phase: RunPhase::Running,
+                                secret: tasks::secret::Secret::new(secret.clone()),
+                                last_seq: 0,
                             });
                         }
                     }
@@ -508,6 +528,28 @@ impl Supervisor {
         }
     }
 
+    /// A command of a run must carry the run's secret (its first command sets it; later ones
+    /// must repeat it): whoever sends a run's commands is whoever keeps its heartbeat.
+    fn refuse_secret(&self, m: &ToAgent) -> Option<String> {
+        let run = m.run.as_deref()?;
+        let Some(given) = m
+            .run_secret
+            .as_deref()
+            .filter(|s| s.len() >= MIN_SECRET_LEN)
+        else {
+            return Some(format!(
+                "refused: a command of run `{run}` must carry the run's secret \
+                 (at least {MIN_SECRET_LEN} characters)"
+            ));
+        };
+        match &self.link {
+            Some(l) if l.run == run && !l.secret.matches(given) => Some(format!(
+                "refused: the secret does not match the one run `{run}` started with"
+            )),
+            _ => None,
+        }
+    }
+
     fn refuse_motion(&self, m: &ToAgent) -> Option<String> {
         if let Some(l) = &self.estop {
             return Some(format!("refused: {} is latched: reset first", l.reason));
@@ -518,8 +560,23 @@ impl Supervisor {
         if !self.activity.ready() || self.job.is_some() {
             return Some(self.busy());
         }
-        if let Some(r) = self.refuse_run(m) {
+        if let Some(r) = self.refuse_run(m).or_else(|| self.refuse_secret(m)) {
             return Some(r);
+        }
+        if let (Some(h), false) = (self.holding.as_deref(), m.force) {
+            let what = match &m.command {
+                Command::Home => Some("home (it opens and moves every joint)"),
+                Command::Move { .. } => Some("move"),
+                Command::Release { .. } => Some("release (it opens the jaws)"),
+                _ => None,
+            };
+            if let Some(what) = what {
+                return Some(format!(
+                    "refused: hand `{}` holds `{h}`: a {what} could drop it; send it with \
+                     \"force\": true if that is what you mean",
+                    self.s.hand
+                ));
+            }
         }
         if let Command::RunProcedure(req) = &m.command {
             if let Some(h) = self
@@ -553,13 +610,16 @@ mod tests {
         s
     }
 
+    /// Each test run's secret (what its orchestrator would draw at random).
+    fn secret(run: &str) -> String {
+        format!("{run:-<8}-0123456789abcdef0123456789abcdef")
+    }
+
     fn cmd(id: &str, run: Option<&str>, command: Command) -> Input {
         Input::Command(ToAgent {
-            version: VERSION,
-            id: id.into(),
             run: run.map(str::to_string),
-            token: None,
-            command,
+            run_secret: run.map(secret),
+            ..ToAgent::new(id, command)
         })
     }
 
@@ -583,13 +643,108 @@ mod tests {
             .expect("a reply")
     }
 
+    /// A heartbeat of `run` from its owner: tagged with its secret, with a rising seq.
     fn hb(run: &str, phase: RunPhase) -> Input {
-        Input::Heartbeat(Heartbeat {
-            version: VERSION,
-            run: run.into(),
-            seq: 0,
-            phase,
-        })
+        static SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+        let seq = SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Input::Heartbeat(Heartbeat::signed(run, seq, phase, &secret(run)))
+    }
+
+    #[test]
+    fn only_the_runs_owner_keeps_the_deadman_quiet() {
+        let mut s = sup();
+        assert!(reply(&s.handle(proc_cmd("a", "r"), Duration::ZERO)).ok);
+        // Forgeries every 50 ms: no tag, a guessed secret, a forged `ended`, and a replay of a
+        // real heartbeat. None counts: the deadman trips on time.
+        let real = Heartbeat::signed("r", 1_000_000, RunPhase::Running, &secret("r"));
+        assert!(s.handle(Input::Heartbeat(real.clone()), 10 * MS).is_empty());
+        let forged = [
+            Heartbeat {
+                mac: String::new(),
+                seq: 2_000_000,
+                ..real.clone()
+            },
+            Heartbeat::signed("r", 2_000_001, RunPhase::Running, &secret("guess")),
+            Heartbeat::signed("r", 2_000_002, RunPhase::Ended, "a forged ending"),
+            real.clone(),
+        ];
+        let mut t = 10 * MS;
+        for k in 0..12 {
+            t += 50 * MS;
+            let f = forged[k % forged.len()].clone();
+            let a = s.handle(Input::Heartbeat(f), t);
+            assert!(a.is_empty());
+            let a = s.handle(Input::Tick, t);
+            if t > 310 * MS {
+                assert!(
+                    a.iter()
+                        .any(|a| matches!(a, Action::Hold(w) if w.contains("deadman"))),
+                    "{t:?}: {a:?}"
+                );
+                break;
+            }
+            assert!(a.is_empty(), "{t:?}: {a:?}");
+        }
+        assert!(s.stop_reason().is_some_and(|w| w.contains("deadman")));
+        assert!(s.refused_heartbeats >= 6, "{}", s.refused_heartbeats);
+    }
+
+    #[test]
+    fn a_runs_commands_carry_its_secret_and_a_held_object_needs_force() {
+        let mut s = sup();
+        let no_secret = Input::Command(ToAgent {
+            run: Some("r".into()),
+            ..ToAgent::new("a", Command::Home)
+        });
+        let a = s.handle(no_secret, Duration::ZERO);
+        assert!(
+            reply(&a).error.as_deref().unwrap().contains("secret"),
+            "{a:?}"
+        );
+        assert!(reply(&s.handle(proc_cmd("a", "r"), MS)).ok);
+        s.handle(Input::JobEnded(JobEnd::Finished), 2 * MS);
+        // Another secret for the same run: refused, the run keeps its own.
+        let other = Input::Command(ToAgent {
+            run: Some("r".into()),
+            run_secret: Some(secret("x")),
+            ..ToAgent::new("b", Command::Resume)
+        });
+        let a = s.handle(other, 3 * MS);
+        assert!(reply(&a)
+            .error
+            .as_deref()
+            .unwrap()
+            .contains("does not match"));
+        // Holding: home, move and release need force, and the refusal says what is held.
+        s.holding = Some("centrifuge_tube_50ml".into());
+        for c in [
+            Command::Home,
+            Command::Release {
+                gripper: tasks::protocol::Jaws::Base,
+            },
+            Command::Move {
+                joint: 1,
+                target_mm: 10.0,
+                speed_mm_s: 5.0,
+                effort: 300,
+                probe: false,
+            },
+        ] {
+            let a = s.handle(cmd("c", Some("r"), c.clone()), 4 * MS);
+            let e = reply(&a).error.clone().unwrap();
+            assert!(
+                e.contains("holds `centrifuge_tube_50ml`") && e.contains("force"),
+                "{e}"
+            );
+            let forced = Input::Command(ToAgent {
+                force: true,
+                run: Some("r".into()),
+                run_secret: Some(secret("r")),
+                ..ToAgent::new("d", c)
+            });
+            assert!(reply(&s.handle(forced, 5 * MS)).ok);
+            s.handle(Input::JobEnded(JobEnd::Finished), 6 * MS);
+        }
     }
 
     #[test]

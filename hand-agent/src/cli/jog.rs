@@ -498,7 +498,9 @@ impl Remote {
                     version: VERSION,
                     id: format!("jog-{}-{n}", std::process::id()),
                     run: None,
-                    token: token.clone(),
+                    token: token.as_ref().map(|t| t.expose().to_string()),
+                    run_secret: None,
+                    force: false,
                     command,
                 };
                 let r =

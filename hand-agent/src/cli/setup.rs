@@ -110,7 +110,9 @@ struct Link {
     session: Session,
     hand: String,
     run: String,
-    token: Option<String>,
+    token: Option<tasks::secret::Secret>,
+    /// The setup run's secret (its heartbeats' key), sent inside its commands.
+    secret: tasks::secret::Secret,
     events: mpsc::UnboundedReceiver<AgentEvent>,
     phase: watch::Sender<RunPhase>,
     n: u64,
@@ -124,7 +126,10 @@ impl Link {
             version: VERSION,
             id: id.clone(),
             run: Some(self.run.clone()),
-            token: self.token.clone(),
+            token: self.token.as_ref().map(|t| t.expose().to_string()),
+            run_secret: Some(self.secret.expose().to_string()),
+            // The only release setup sends is one the operator asked for, holding the object.
+            force: matches!(command, Command::Release { .. }),
             command,
         };
         let r = hand_agent::commander::command(
@@ -260,8 +265,18 @@ async fn session(
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let period = Duration::from_secs_f64(1.0 / dep.heartbeat_hz);
     let hb_run = run.clone();
+    let secret = tasks::secret::Secret::new(tasks::secret::random_hex(32)?);
+    let hb_secret = secret.clone();
     let heartbeat = tokio::spawn(async move {
-        hand_agent::commander::publish(&publisher, &hb_run, period, &mut phase_rx, |_| {}).await;
+        hand_agent::commander::publish(
+            &publisher,
+            &hb_run,
+            &hb_secret,
+            period,
+            &mut phase_rx,
+            |_| {},
+        )
+        .await;
     });
     let (etx, events) = mpsc::unbounded_channel();
     let sub = session
@@ -282,6 +297,7 @@ async fn session(
         hand: a.hand.clone(),
         run,
         token: dep.token.clone(),
+        secret,
         events,
         phase,
         n: 0,

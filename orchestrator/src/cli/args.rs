@@ -127,14 +127,24 @@ pub(crate) struct RunControlArgs {
 
 impl NetArgs {
     /// The zenoh options and the token.
-    pub(crate) fn resolve(&self) -> Result<(hand_agent::agent::ZenohOptions, Option<String>)> {
+    pub(crate) fn resolve(
+        &self,
+    ) -> Result<(
+        hand_agent::agent::ZenohOptions,
+        Option<tasks::secret::Secret>,
+    )> {
         self.resolve_as("orchestrator")
     }
 
+    /// The zenoh options of this role, and the deployment's token (or CARTESIAN_TOKEN's, with
+    /// --connect).
     pub(crate) fn resolve_as(
         &self,
         default_role: &str,
-    ) -> Result<(hand_agent::agent::ZenohOptions, Option<String>)> {
+    ) -> Result<(
+        hand_agent::agent::ZenohOptions,
+        Option<tasks::secret::Secret>,
+    )> {
         match &self.deployment {
             Some(d) => {
                 let role = match self.role.as_deref().unwrap_or(default_role) {
@@ -143,6 +153,9 @@ impl NetArgs {
                     r => bail!("--role {r}: must be orchestrator or operator"),
                 };
                 let dep = orchestrator::deploy::Deployment::load(d, &self.config_dir)?;
+                for w in &dep.warnings {
+                    tracing::warn!("{w}");
+                }
                 Ok((hand_agent::net::options_for(&dep, &role)?, dep.token))
             }
             None if self.connect.is_empty() => {
@@ -153,7 +166,10 @@ impl NetArgs {
                     connect: self.connect.clone(),
                     ..Default::default()
                 },
-                None,
+                std::env::var(tasks::deploy::TOKEN_ENV)
+                    .ok()
+                    .filter(|t| !t.is_empty())
+                    .map(tasks::secret::Secret::new),
             )),
         }
     }

@@ -13,10 +13,17 @@ pub(crate) struct ViewArgs {
     pub(crate) net: NetArgs,
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub(crate) listen: String,
-    /// Enable the pause, resume, abort and e-stop buttons (for this computer; remote
-    /// browsers need the token printed at start).
+    /// Enable the pause, resume, abort and e-stop buttons, for a browser that opens the address
+    /// printed at start (its #token=… fragment is the key; every other request is refused).
     #[arg(long)]
     pub(crate) control: bool,
+    /// Show this run only (default: the first run the view hears of).
+    #[arg(long)]
+    pub(crate) run: Option<String>,
+    /// Another `Host` name the view answers (e.g. this computer's name, for a view on 0.0.0.0);
+    /// its address and localhost always are.
+    #[arg(long, value_name = "NAME")]
+    pub(crate) allow_host: Vec<String>,
 }
 
 #[derive(clap::Args, Clone)]
@@ -97,15 +104,16 @@ pub(crate) async fn put_once(
 }
 
 pub(crate) fn run_control(a: RunControlArgs, action: tasks::protocol::RunAction) -> Result<()> {
-    let (z, _) = a.net.resolve()?;
-    let msg = tasks::protocol::RunControl {
-        version: tasks::protocol::VERSION,
-        run: a.run.clone(),
+    let (z, token) = a.net.resolve()?;
+    let msg = tasks::protocol::RunControl::new(
+        &a.run,
         action,
-        reason: a.reason,
-        by: Some(subject(&z)),
-    };
-    let key = tasks::protocol::run_control(&a.run);
+        a.reason,
+        Some(subject(&z)),
+        hand_agent::agent::clock_s(),
+        token.as_ref().map(tasks::secret::Secret::expose),
+    );
+    let key = tasks::protocol::run_control(&a.run, action);
     runtime()?.block_on(put_once(&z, &key, tasks::protocol::encode(&msg)))?;
     out!("{action:?} sent to run `{}` on {key}", a.run);
     Ok(())
@@ -117,8 +125,13 @@ pub(crate) fn view(a: ViewArgs) -> Result<()> {
         net,
         listen,
         control,
+        run,
+        allow_host,
     } = a;
-    let (z, _) = net.resolve_as("operator")?;
+    if let Some(r) = &run {
+        tasks::name::check("run", r)?;
+    }
+    let (z, token) = net.resolve_as("operator")?;
     let hands = load_hands(&net.config_dir)?;
     let role = net.role.clone().unwrap_or_else(|| "operator".into());
     runtime()?.block_on(async {
@@ -127,11 +140,16 @@ pub(crate) fn view(a: ViewArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         let v = orchestrator::view::live(
             session.clone(),
-            &listen,
-            control,
-            &operator_name(&role),
-            orchestrator::view::travel(&hands),
-            "Cartesian Hand — live view",
+            orchestrator::view::LiveOptions {
+                listen: &listen,
+                control,
+                by: &operator_name(&role),
+                run: run.as_deref(),
+                control_key: token,
+                allow_hosts: &allow_host,
+                travel: orchestrator::view::travel(&hands),
+                title: "Cartesian Hand — live view",
+            },
         )
         .await
         .with_context(|| format!("--listen {listen}"))?;
@@ -203,7 +221,9 @@ pub(crate) fn agents(a: AgentsArgs) -> Result<()> {
                 version: tasks::protocol::VERSION,
                 id: "agents".into(),
                 run: None,
-                token: token.clone(),
+                token: token.as_ref().map(|t| t.expose().to_string()),
+                run_secret: None,
+                force: false,
                 command: tasks::protocol::Command::Status,
             };
             match orchestrator::exec::command(&session, &h, &msg, std::time::Duration::from_secs(2))
@@ -256,7 +276,9 @@ pub(crate) fn reset(a: ResetArgs) -> Result<()> {
             version: tasks::protocol::VERSION,
             id: format!("reset-by-{}", subject(&z)),
             run: None,
-            token,
+            token: token.as_ref().map(|t| t.expose().to_string()),
+            run_secret: None,
+            force: false,
             command: tasks::protocol::Command::Reset,
         };
         let r =

@@ -192,7 +192,10 @@ pub(crate) struct Timing {
     deadman_ms: u64,
     fill_patience_s: f64,
     /// The deployment's shared command token.
-    token: Option<String>,
+    token: Option<tasks::secret::Secret>,
+    /// The key run-control requests are tagged with: the deployment's token, for a run of a
+    /// deployment (a demo's token is its own and no other process has it).
+    control_key: Option<tasks::secret::Secret>,
 }
 
 impl Timing {
@@ -204,6 +207,7 @@ impl Timing {
             deadman_ms: d.deadman_ms,
             fill_patience_s: d.record_patience_s,
             token: d.token.clone(),
+            control_key: d.token.clone(),
         }
     }
 }
@@ -294,15 +298,21 @@ pub(crate) async fn execute_on(
     let session = zenoh::open(zenoh.config()?)
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let id = run_id(&proto.name);
     let _view = match &serve.0.serve {
         Some(addr) => {
             let v = orchestrator::view::live(
                 session.clone(),
-                addr,
-                serve.0.control,
-                &operator_name("orchestrator"),
-                orchestrator::view::travel(&serve.1.hands),
-                &format!("Cartesian Hand — {}", proto.name),
+                orchestrator::view::LiveOptions {
+                    listen: addr,
+                    control: serve.0.control,
+                    by: &operator_name("orchestrator"),
+                    run: Some(&id),
+                    control_key: timing.control_key.clone(),
+                    allow_hosts: &[],
+                    travel: orchestrator::view::travel(&serve.1.hands),
+                    title: &format!("Cartesian Hand — {}", proto.name),
+                },
             )
             .await
             .with_context(|| format!("--serve {addr}"))?;
@@ -311,7 +321,6 @@ pub(crate) async fn execute_on(
         }
         None => None,
     };
-    let id = run_id(&proto.name);
     let record = std::sync::Arc::new(orchestrator::record::Record::create(
         &sources.runs_dir,
         &id,
@@ -340,6 +349,7 @@ pub(crate) async fn execute_on(
         discovery_timeout: std::time::Duration::from_secs_f64(timing.discovery_s),
         live: true,
         token: timing.token,
+        control_key: timing.control_key,
         heartbeat_hz: timing.heartbeat_hz,
         deadman: std::time::Duration::from_millis(timing.deadman_ms),
         fingerprints,
@@ -386,15 +396,8 @@ pub(crate) fn demo(
     let proto = protocol(&pfile, &l)?;
     print_plan(&proto);
     let bin = orchestrator::demo::agent_binary(agent_bin.as_deref())?;
-    // A fresh token for this demo: the agents accept commands from this run only.
-    let token = format!(
-        "demo-{}-{}",
-        std::process::id(),
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap_or_default()
-            .as_nanos()
-    );
+    // A fresh token for this demo: its agents accept commands from this run only.
+    let token = tasks::secret::Secret::new(tasks::secret::random_hex(16)?);
     let mut agents = vec![];
     let router_ep = if router {
         let r = orchestrator::demo::spawn_router(
@@ -423,6 +426,7 @@ pub(crate) fn demo(
             time_scale,
             std::time::Duration::from_secs(60),
             router_ep.as_deref(),
+            Some(&token),
         )?);
     }
     let zenoh = match &router_ep {
@@ -444,6 +448,7 @@ pub(crate) fn demo(
         deadman_ms: tasks::deploy::DEFAULT_DEADMAN_MS,
         fill_patience_s: tasks::deploy::DEFAULT_RECORD_PATIENCE_S,
         token: Some(token),
+        control_key: None,
     };
     let s = runtime()?.block_on(execute_on(
         &zenoh,

@@ -112,11 +112,12 @@ pub enum Unreadable {
     NoEnd,
 }
 
-/// "<run>/<node>/<attempt>" → "node/attempt".
+/// "<run>/<node>/<attempt>/<nonce>" (or, in older records, without the nonce) →
+/// "node/attempt". Run and node ids are names: they hold no `/`.
 fn node_attempt(id: &str) -> Option<String> {
-    let mut it = id.rsplitn(3, '/');
-    let (attempt, node) = (it.next()?, it.next()?);
-    it.next()?;
+    let mut it = id.split('/');
+    let (_run, node, attempt) = (it.next()?, it.next()?, it.next()?);
+    attempt.parse::<u32>().ok()?;
     Some(format!("{node}/{attempt}"))
 }
 

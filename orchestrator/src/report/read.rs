@@ -81,10 +81,9 @@ pub struct RunRecord {
 }
 
 /// The node of a command id `<run>/<node>/<attempt>`.
+/// The node of a command id `<run>/<node>/<attempt>/<nonce>` (or `<run>/<node>/<attempt>`).
 fn node_of(id: &str) -> String {
-    let mut parts = id.rsplitn(3, '/');
-    let _attempt = parts.next();
-    parts.next().unwrap_or(id).to_string()
+    id.split('/').nth(1).unwrap_or(id).to_string()
 }
 
 fn text(v: &Value) -> String {
@@ -321,6 +320,7 @@ mod tests {
     #[test]
     fn a_command_id_names_its_node() {
         assert_eq!(node_of("run-1/open_tube/2"), "open_tube");
+        assert_eq!(node_of("run-1/open_tube/2/9f3a"), "open_tube");
         assert_eq!(node_of("odd"), "odd");
     }
 }

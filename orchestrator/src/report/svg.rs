@@ -1,11 +1,13 @@
 //! Inline SVG for the report: the Gantt chart of the nodes and the joint plots. Hand-written
-//! SVG (no fonts, no scripts): browsers and file viewers render it as is.
-
-use std::fmt::Write;
+//! SVG (no fonts, no scripts): browsers and file viewers render it as is. Built with
+//! [`crate::html!`], so every name and reason in it is escaped; only numbers are captured by
+//! name in its format strings.
 
 use tasks::protocol::{NodeStatus, RunStatus};
 
+use super::html::Html;
 use super::read::Sample;
+use crate::html;
 
 /// The seven joints, in the paper's order.
 pub const JOINTS: [&str; 7] = [
@@ -20,14 +22,6 @@ pub const JOINTS: [&str; 7] = [
 const COLOURS: [&str; 7] = [
     "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
 ];
-
-/// Escapes text for HTML and SVG.
-pub fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
-}
 
 pub fn status_colour(s: NodeStatus) -> &'static str {
     match s {
@@ -55,19 +49,19 @@ const W: f64 = 1000.0;
 const LEFT: f64 = 190.0;
 const RIGHT: f64 = 20.0;
 
-fn x_axis(out: &mut String, t_max: f64, y: f64, height: f64) {
+fn x_axis(out: &mut Html, t_max: f64, y: f64, height: f64) {
     let step = nice_step(t_max);
     let mut t = 0.0;
     while t <= t_max + 1e-9 {
         let x = LEFT + t / t_max * (W - LEFT - RIGHT);
-        let _ = write!(
+        html!(
             out,
             r##"<line x1="{x:.1}" y1="0" x2="{x:.1}" y2="{y:.1}" stroke="#e5e7eb"/><text x="{x:.1}" y="{:.1}" font-size="11" text-anchor="middle" fill="#374151">{t}</text>"##,
             y + 14.0
         );
         t += step;
     }
-    let _ = write!(
+    html!(
         out,
         r##"<text x="{:.1}" y="{:.1}" font-size="11" text-anchor="end" fill="#374151">robot time (s)</text>"##,
         W - RIGHT,
@@ -94,13 +88,15 @@ pub fn span(s: Option<&RunStatus>, last_sample_s: f64) -> f64 {
 
 /// The nodes, predicted (thin grey) against actual (coloured by outcome), the critical path
 /// marked ★, failures and cancellations labelled with their reasons.
-pub fn gantt(s: &RunStatus, t_max: f64) -> String {
+pub fn gantt(s: &RunStatus, t_max: f64) -> Html {
     let row = 30.0;
     let top = 6.0;
     let h = top + row * s.nodes.len() as f64 + 34.0;
     let t_max = t_max.max(1.0);
     let px = |t: f64| LEFT + t.clamp(0.0, t_max) / t_max * (W - LEFT - RIGHT);
-    let mut out = format!(
+    let mut out = Html::new();
+    html!(
+        out,
         r#"<svg id="gantt" xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {W} {h:.0}" width="100%" role="img" aria-label="Gantt chart of the nodes">"#
     );
     x_axis(&mut out, t_max, h - 34.0, h);
@@ -112,37 +108,44 @@ pub fn gantt(s: &RunStatus, t_max: f64) -> String {
             n.id.clone()
         };
         let weight = if n.critical { "bold" } else { "normal" };
-        let _ = write!(
+        let why = n
+            .reason
+            .as_deref()
+            .map(|r| format!(": {r}"))
+            .unwrap_or_default();
+        html!(
             out,
-            r##"<g class="node" id="gantt-{id}" data-node="{id}" data-status="{st}"><title>{id}: {what} — {st}{why}</title><text x="4" y="{ty:.1}" font-size="12" font-weight="{weight}" fill="#111827">{label}</text><rect x="{px0:.1}" y="{py:.1}" width="{pw:.1}" height="7" fill="#cbd5e1"/>"##,
-            id = esc(&n.id),
-            what = esc(&n.what),
-            st = n.status,
-            why = n
-                .reason
-                .as_deref()
-                .map(|r| format!(": {}", esc(r)))
-                .unwrap_or_default(),
-            ty = y + 17.0,
-            label = esc(&label),
-            px0 = px(n.predicted_start_s),
-            py = y + 3.0,
-            pw = (px(n.predicted_start_s + n.predicted_s) - px(n.predicted_start_s)).max(1.0),
+            r##"<g class="node" id="gantt-{}" data-node="{}" data-status="{}"><title>{}: {} — {}{}</title><text x="4" y="{:.1}" font-size="12" font-weight="{}" fill="#111827">{}</text><rect x="{:.1}" y="{:.1}" width="{:.1}" height="7" fill="#cbd5e1"/>"##,
+            n.id,
+            n.id,
+            n.status,
+            n.id,
+            n.what,
+            n.status,
+            why,
+            y + 17.0,
+            weight,
+            label,
+            px(n.predicted_start_s),
+            y + 3.0,
+            (px(n.predicted_start_s + n.predicted_s) - px(n.predicted_start_s)).max(1.0),
         );
         if let Some(a) = n.start_s {
             let b = n.end_s.unwrap_or(s.t_s.max(a));
-            let stroke = if n.critical {
-                r##" stroke="#111827" stroke-width="1.5""##
+            let (stroke, width) = if n.critical {
+                ("#111827", 1.5)
             } else {
-                ""
+                ("none", 0.0)
             };
-            let _ = write!(
+            html!(
                 out,
-                r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="13" fill="{}"{stroke}/>"#,
+                r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="13" fill="{}" stroke="{}" stroke-width="{}"/>"#,
                 px(a),
                 y + 11.0,
                 (px(b) - px(a)).max(2.0),
-                status_colour(n.status)
+                status_colour(n.status),
+                stroke,
+                width
             );
         }
         let note = match n.status {
@@ -163,16 +166,16 @@ pub fn gantt(s: &RunStatus, t_max: f64) -> String {
                 .map(|t| px(t) + 6.0)
                 .unwrap_or(px(n.predicted_start_s));
             let short: String = note.chars().take(110).collect();
-            let _ = write!(
+            html!(
                 out,
                 r##"<text class="reason" x="{x:.1}" y="{:.1}" font-size="11" fill="#b91c1c">{}</text>"##,
                 y + 22.0,
-                esc(&short)
+                short
             );
         }
-        out.push_str("</g>");
+        out.lit("</g>");
     }
-    out.push_str("</svg>");
+    out.lit("</svg>");
     out
 }
 
@@ -181,7 +184,7 @@ type Series<'a> = &'a dyn Fn(&Sample, usize) -> f64;
 
 /// One hand's joints over robot time: positions (mm) with contact marks, and each servo's load
 /// against its standing order's effort limit (% of stall torque).
-pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
+pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> Html {
     let t_max = t_max.max(1.0);
     let plot_w = W - LEFT - RIGHT;
     let px = |t: f64| LEFT + t.clamp(0.0, t_max) / t_max * plot_w;
@@ -194,22 +197,28 @@ pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
                  dashed: Option<Series>| {
         let (h, pad) = (240.0, 24.0);
         let py = |v: f64| pad + (1.0 - (v.clamp(lo, hi) - lo) / (hi - lo)) * (h - 2.0 * pad);
-        let mut o = format!(
-            r##"<svg id="{id}" class="plot" data-hand="{hand}" xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {W} {:.0}" width="100%" role="img" aria-label="{title}"><text x="4" y="14" font-size="12" font-weight="bold">{title}</text>"##,
+        let mut o = Html::new();
+        html!(
+            o,
+            r##"<svg id="{}" class="plot" data-hand="{}" xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {W} {:.0}" width="100%" role="img" aria-label="{}"><text x="4" y="14" font-size="12" font-weight="bold">{}</text>"##,
+            id,
+            hand,
             h + 20.0,
-            hand = esc(hand),
+            title,
+            title,
         );
         x_axis(&mut o, t_max, h - pad, h + 20.0);
         let step = nice_step(hi - lo);
         let mut v = (lo / step).ceil() * step;
         while v <= hi + 1e-9 {
-            let _ = write!(
+            let y = py(v);
+            html!(
                 o,
-                r##"<line x1="{LEFT}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#f3f4f6"/><text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{v} {unit}</text>"##,
+                r##"<line x1="{LEFT}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#f3f4f6"/><text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{v} {}</text>"##,
                 W - RIGHT,
                 LEFT - 4.0,
                 py(v) + 3.0,
-                y = py(v)
+                unit
             );
             v += step;
         }
@@ -218,7 +227,7 @@ pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
                 .iter()
                 .map(|s| format!("{:.1},{:.1}", px(s.t_s), py(series(s, j))))
                 .collect();
-            let _ = write!(
+            html!(
                 o,
                 r#"<polyline class="series" data-joint="q{j}" fill="none" stroke="{}" stroke-width="1.4" points="{}"><title>{}</title></polyline>"#,
                 COLOURS[j],
@@ -230,14 +239,14 @@ pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
                     .iter()
                     .map(|s| format!("{:.1},{:.1}", px(s.t_s), py(d(s, j))))
                     .collect();
-                let _ = write!(
+                html!(
                     o,
                     r#"<polyline fill="none" stroke="{}" stroke-width="0.8" stroke-dasharray="3 3" points="{}"/>"#,
                     COLOURS[j],
                     pts.join(" ")
                 );
             }
-            let _ = write!(
+            html!(
                 o,
                 r#"<text x="8" y="{:.1}" font-size="11" fill="{}">{}</text>"#,
                 40.0 + 16.0 * j as f64,
@@ -245,11 +254,11 @@ pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
                 JOINTS[j]
             );
         }
-        o.push_str("</svg>");
+        o.lit("</svg>");
         o
     };
     let mut out = chart(
-        &format!("plot-{}-position", esc(hand)),
+        &format!("plot-{hand}-position"),
         &format!("hand {hand}: joint positions (mm)"),
         0.0,
         70.0,
@@ -257,28 +266,28 @@ pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
         &|s, j| s.q_mm[j],
         None,
     );
-    out += &chart(
-        &format!("plot-{}-effort", esc(hand)),
+    out.push(&chart(
+        &format!("plot-{hand}-effort"),
         &format!("hand {hand}: servo load, dashed: effort limit (% of stall torque)"),
         -100.0,
         100.0,
         "%",
         &|s, j| f64::from(s.load[j]) / 10.0,
         Some(&|s, j| f64::from(s.effort[j]) / 10.0),
-    );
+    ));
     // Contact flags: one strip per joint, marked where its last move ended in contact.
     let strip = 12.0;
     let h = 10.0 + strip * 7.0 + 24.0;
-    let _ = write!(
+    html!(
         out,
         r#"<svg id="plot-{}-contact" class="plot" data-hand="{}" xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {W} {h:.0}" width="100%" role="img" aria-label="contact flags">"#,
-        esc(hand),
-        esc(hand)
+        hand,
+        hand
     );
     x_axis(&mut out, t_max, 10.0 + strip * 7.0, h);
     for j in 0..7 {
         let y = 10.0 + strip * j as f64;
-        let _ = write!(
+        html!(
             out,
             r#"<text x="4" y="{:.1}" font-size="10" fill="{}">contact {}</text>"#,
             y + 9.0,
@@ -296,7 +305,7 @@ pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
                 k += 1;
             }
             let b = samples.get(k).map(|s| s.t_s).unwrap_or(t_max);
-            let _ = write!(
+            html!(
                 out,
                 r#"<rect class="contact" x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{}"/>"#,
                 px(a),
@@ -307,7 +316,7 @@ pub fn hand_plots(hand: &str, samples: &[Sample], t_max: f64) -> String {
             );
         }
     }
-    out.push_str("</svg>");
+    out.lit("</svg>");
     out
 }
 
@@ -320,10 +329,5 @@ mod tests {
         assert_eq!(nice_step(35.0), 5.0);
         assert_eq!(nice_step(200.0), 50.0);
         assert_eq!(nice_step(0.7), 0.1);
-    }
-
-    #[test]
-    fn text_is_escaped() {
-        assert_eq!(esc("<a & \"b\">"), "&lt;a &amp; &quot;b&quot;&gt;");
     }
 }

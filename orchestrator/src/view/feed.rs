@@ -11,20 +11,47 @@ use zenoh::Session;
 use super::hub::{Hub, ViewMsg};
 
 fn hand_of(key: &str, what: &str) -> String {
-    key.trim_start_matches(&format!("{}/hand/", protocol::ROOT))
-        .trim_end_matches(what)
-        .trim_end_matches('/')
+    crate::gate::hand_of_key(key, what)
+        .unwrap_or(key)
         .to_string()
+}
+
+/// Why a message on `key` is not believed: its key's hand (or run) is no name, or its body
+/// names another than its key, or a name inside breaks the name rule.
+fn check(key: &str, m: &ViewMsg) -> Result<(), String> {
+    let same = |what: &str, body: &str, of_key: Option<&str>| -> Result<(), String> {
+        let of_key = of_key.ok_or_else(|| format!("its key names no {what}"))?;
+        tasks::name::check(what, of_key).map_err(|e| e.to_string())?;
+        if body != of_key {
+            return Err(format!(
+                "its body names {what} {:?}, its key {what} `{of_key}`",
+                body.chars().take(80).collect::<String>()
+            ));
+        }
+        Ok(())
+    };
+    match m {
+        ViewMsg::State(s) => same("hand", &s.hand, crate::gate::hand_of_key(key, "state")),
+        ViewMsg::Event(e) => same("hand", &e.hand, crate::gate::hand_of_key(key, "event")),
+        ViewMsg::Status(s) => {
+            same("run", &s.run, protocol::run_of_key(key, "status"))?;
+            s.check_names().map_err(|e| e.to_string())
+        }
+        ViewMsg::Alive { hand } | ViewMsg::Lost { hand } => {
+            tasks::name::check("hand", hand).map_err(|e| e.to_string())
+        }
+        _ => Ok(()),
+    }
 }
 
 /// Subscribes on `session` and feeds the hub until the session closes.
 pub async fn zenoh(session: Session, hub: Arc<Hub>) -> Result<(), zenoh::Error> {
     let t0 = Instant::now();
     let states = session
-        .declare_subscriber(format!("{}/hand/*/state", protocol::ROOT))
+        .declare_subscriber(protocol::ALL_HAND_STATES)
         .await?;
     let events = session
-        .declare_subscriber(format!("{}/hand/*/event", protocol::ROOT))
+        .declare_subscriber(protocol::ALL_HAND_EVENTS)
         .await?;
     let status = session.declare_subscriber(protocol::ALL_RUN_STATUS).await?;
     let alive = session
@@ -37,38 +64,47 @@ pub async fn zenoh(session: Session, hub: Arc<Hub>) -> Result<(), zenoh::Error> 
         error: e.to_string(),
     };
     loop {
-        let msg = tokio::select! {
+        let (key, msg) = tokio::select! {
             s = states.recv_async() => {
                 let Ok(s) = s else { break };
+                let key = s.key_expr().to_string();
                 match protocol::decode::<AgentState>(&s.payload().to_bytes()) {
-                    Ok(st) => ViewMsg::State(Box::new(st)),
-                    Err(e) => malformed(s.key_expr().as_str(), &e),
+                    Ok(st) => (key, ViewMsg::State(Box::new(st))),
+                    Err(e) => (key.clone(), malformed(&key, &e)),
                 }
             }
             s = events.recv_async() => {
                 let Ok(s) = s else { break };
+                let key = s.key_expr().to_string();
                 match protocol::decode::<AgentEvent>(&s.payload().to_bytes()) {
-                    Ok(ev) => ViewMsg::Event(ev),
-                    Err(e) => malformed(s.key_expr().as_str(), &e),
+                    Ok(ev) => (key, ViewMsg::Event(ev)),
+                    Err(e) => (key.clone(), malformed(&key, &e)),
                 }
             }
             s = status.recv_async() => {
                 let Ok(s) = s else { break };
+                let key = s.key_expr().to_string();
                 match protocol::decode::<RunStatus>(&s.payload().to_bytes()) {
-                    Ok(st) => ViewMsg::Status(st),
-                    Err(e) => malformed(s.key_expr().as_str(), &e),
+                    Ok(st) => (key, ViewMsg::Status(st)),
+                    Err(e) => (key.clone(), malformed(&key, &e)),
                 }
             }
             s = alive.recv_async() => {
                 let Ok(s) = s else { break };
-                let hand = hand_of(s.key_expr().as_str(), "alive");
+                let key = s.key_expr().to_string();
+                let hand = hand_of(&key, "alive");
                 match s.kind() {
-                    SampleKind::Put => ViewMsg::Alive { hand },
-                    SampleKind::Delete => ViewMsg::Lost { hand },
+                    SampleKind::Put => (key, ViewMsg::Alive { hand }),
+                    SampleKind::Delete => (key, ViewMsg::Lost { hand }),
                 }
             }
         };
-        hub.publish(msg, t0.elapsed());
+        match check(&key, &msg) {
+            Ok(()) => {
+                hub.publish(msg, t0.elapsed());
+            }
+            Err(why) => hub.refuse(&key, why, t0.elapsed()),
+        }
     }
     Ok(())
 }

@@ -31,6 +31,14 @@ pub enum ViewMsg {
         key: String,
         error: String,
     },
+    /// A message that parsed but was not believed (its body names another hand or run than
+    /// its key, a name breaks the name rule, a status of another run): shown, counted, dropped.
+    Refused {
+        key: String,
+        why: String,
+        /// Refused so far by this view.
+        count: u64,
+    },
     /// What an operator did from a page (or was refused).
     Control {
         action: String,
@@ -57,6 +65,9 @@ struct Latest {
     alive: BTreeMap<String, bool>,
     events: VecDeque<ViewMsg>,
     notes: VecDeque<ViewMsg>,
+    /// The run this view shows: the one it was started for, or the first it heard of.
+    run: Option<String>,
+    refused: u64,
 }
 
 /// What a state carries that must never be throttled away.
@@ -83,14 +94,46 @@ impl Default for Hub {
 }
 
 impl Hub {
+    /// A hub that shows only run `run`.
+    pub fn for_run(run: &str) -> Hub {
+        let h = Hub::default();
+        h.latest.lock().unwrap_or_else(|e| e.into_inner()).run = Some(run.to_string());
+        h
+    }
+
+    /// Counts a refused message and tells the pages why.
+    pub fn refuse(&self, key: &str, why: String, now: Duration) {
+        let count = {
+            let mut l = self.latest.lock().unwrap_or_else(|e| e.into_inner());
+            l.refused += 1;
+            l.refused
+        };
+        let key: String = key.chars().take(120).collect();
+        self.publish(ViewMsg::Refused { key, why, count }, now);
+    }
+
+    /// Messages refused so far.
+    pub fn refused(&self) -> u64 {
+        self.latest
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .refused
+    }
+
     /// Takes a message in at `now` (any monotonic clock); returns whether it went to the pages.
     pub fn publish(&self, msg: ViewMsg, now: Duration) -> bool {
         let mut l = self.latest.lock().unwrap_or_else(|e| e.into_inner());
         match &msg {
             ViewMsg::Status(s) => {
-                // A view follows the newest run it hears of; an older run's snapshot is ignored.
+                // A view stays on its run (the one it was started for, or the first it heard
+                // of); an older snapshot of it is ignored.
+                match &l.run {
+                    Some(r) if *r != s.run => return false,
+                    Some(_) => {}
+                    None => l.run = Some(s.run.clone()),
+                }
                 if let Some(old) = &l.status {
-                    if old.run == s.run && s.seq < old.seq {
+                    if s.seq < old.seq {
                         return false;
                     }
                 }
@@ -121,7 +164,10 @@ impl Hub {
             ViewMsg::Lost { hand } => {
                 l.alive.insert(hand.clone(), false);
             }
-            ViewMsg::Malformed { .. } | ViewMsg::Control { .. } | ViewMsg::ReplayEnded { .. } => {
+            ViewMsg::Malformed { .. }
+            | ViewMsg::Refused { .. }
+            | ViewMsg::Control { .. }
+            | ViewMsg::ReplayEnded { .. } => {
                 l.notes.push_back(msg.clone());
                 if l.notes.len() > 50 {
                     l.notes.pop_front();
@@ -154,10 +200,10 @@ impl Hub {
         out
     }
 
-    /// The run the view follows now, if any.
+    /// The run the view shows, if any yet.
     pub fn run(&self) -> Option<String> {
         let l = self.latest.lock().unwrap_or_else(|e| e.into_inner());
-        l.status.as_ref().map(|s| s.run.clone())
+        l.run.clone()
     }
 
     pub fn subscribe(&self) -> broadcast::Receiver<ViewMsg> {

@@ -12,10 +12,10 @@ pub mod hub;
 pub mod server;
 
 use std::collections::BTreeMap;
-use std::io::Read;
 use std::net::SocketAddr;
 use std::sync::Arc;
 
+use tasks::secret::Secret;
 use tasks::HandConfig;
 use zenoh::Session;
 
@@ -38,70 +38,77 @@ pub fn travel(hands: &BTreeMap<String, HandConfig>) -> BTreeMap<String, [(f64, f
         .collect()
 }
 
-/// A fresh token for remote control (hex of 16 random bytes).
-pub fn new_token() -> String {
-    let mut b = [0u8; 16];
-    let ok = std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| f.read_exact(&mut b))
-        .is_ok();
-    if !ok {
-        // Not Linux: still unguessable enough for a lab LAN, never constant.
-        let t = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap_or_default()
-            .as_nanos();
-        b = (t ^ u128::from(std::process::id()) << 64).to_le_bytes();
-    }
-    b.iter().map(|x| format!("{x:02x}")).collect()
+/// A fresh token for the buttons (hex of 16 random bytes).
+pub fn new_token() -> std::io::Result<Secret> {
+    tasks::secret::random_hex(16).map(Secret::new)
 }
 
 /// A running view.
 pub struct Running {
     pub addr: SocketAddr,
-    /// Needed by remote (non-loopback) clients to use the buttons, when control is on.
-    pub token: Option<String>,
+    /// Needed by every client to use the buttons, when control is on.
+    pub token: Option<Secret>,
     pub hub: Arc<hub::Hub>,
     pub tasks: Vec<tokio::task::JoinHandle<()>>,
 }
 
 impl Running {
-    /// The address to open (with the token for remote control, if any).
+    /// The address to open: with control on, the token in the fragment (which a browser never
+    /// sends to a server; the page takes it out of the address bar).
     pub fn url(&self) -> String {
+        let host = if self.addr.ip().is_unspecified() {
+            format!("localhost:{}", self.addr.port())
+        } else {
+            self.addr.to_string()
+        };
         match &self.token {
-            Some(t) if !self.addr.ip().is_loopback() => format!("http://{}/?token={t}", self.addr),
-            _ => format!("http://{}/", self.addr),
+            Some(t) => format!("http://{host}/#token={}", t.expose()),
+            None => format!("http://{host}/"),
         }
     }
 }
 
-/// Serves the live view of what `session` hears on `listen`. With `control`, the buttons
-/// publish on `session` as `by`.
-pub async fn live(
-    session: Session,
-    listen: &str,
-    control: bool,
-    by: &str,
-    travel: BTreeMap<String, [(f64, f64); 7]>,
-    title: &str,
-) -> std::io::Result<Running> {
-    let hub = Arc::new(hub::Hub::default());
-    let token = control.then(new_token);
+/// What a live view shows and who may press its buttons.
+pub struct LiveOptions<'a> {
+    pub listen: &'a str,
+    /// Buttons on: they publish on the view's session as `by`.
+    pub control: bool,
+    pub by: &'a str,
+    /// The run to show (otherwise: the first one the view hears of).
+    pub run: Option<&'a str>,
+    /// The deployment's token: run control from the buttons is tagged with it.
+    pub control_key: Option<Secret>,
+    /// More `Host` names the view answers besides its address and localhost.
+    pub allow_hosts: &'a [String],
+    pub travel: BTreeMap<String, [(f64, f64); 7]>,
+    pub title: &'a str,
+}
+
+/// Serves the live view of what `session` hears.
+pub async fn live(session: Session, o: LiveOptions<'_>) -> std::io::Result<Running> {
+    let hub = Arc::new(match o.run {
+        Some(r) => hub::Hub::for_run(r),
+        None => hub::Hub::default(),
+    });
+    let token = if o.control { Some(new_token()?) } else { None };
     let ctl = match &token {
         Some(t) => Control::On {
             session: session.clone(),
-            by: by.to_string(),
+            by: o.by.to_string(),
             token: t.clone(),
+            control_key: o.control_key,
         },
         None => Control::Off(READ_ONLY.into()),
     };
     let state = server::ViewState {
         hub: hub.clone(),
         control: ctl,
-        travel,
-        title: title.to_string(),
+        travel: o.travel,
+        title: o.title.to_string(),
         started: std::time::Instant::now(),
+        hosts: Arc::default(),
     };
-    let (addr, h) = server::serve(listen, state).await?;
+    let (addr, h) = server::serve(o.listen, state, o.allow_hosts).await?;
     let h2 = {
         let hub = hub.clone();
         tokio::spawn(async move {
@@ -133,8 +140,9 @@ pub async fn replay(
         travel,
         title: format!("replay of {run}"),
         started: std::time::Instant::now(),
+        hosts: Arc::default(),
     };
-    let (addr, h) = server::serve(listen, state).await?;
+    let (addr, h) = server::serve(listen, state, &[]).await?;
     let h2 = tokio::spawn(feed::replay(events, run.to_string(), hub.clone(), speed));
     Ok(Running {
         addr,

@@ -103,8 +103,13 @@ pub struct Deployment {
     pub zenoh: ZenohSpec,
     pub time_scale: f64,
     pub discovery_timeout_s: f64,
-    /// If set, agents drop commands that do not carry it.
-    pub token: Option<String>,
+    /// If set, agents drop commands that do not carry it, and the orchestrator run-control
+    /// requests not tagged with it. From `CARTESIAN_TOKEN`, else `token_file` (made 0600 with a
+    /// fresh random token if missing; refused if others may read it), else a literal `token`
+    /// (loads, with a warning).
+    pub token: Option<crate::secret::Secret>,
+    /// What loading the file warned about (the binaries log each line).
+    pub warnings: Vec<String>,
     /// An agent executing or holding for a run stops (grasps kept) this long after the run's
     /// last heartbeat.
     pub deadman_ms: u64,
@@ -135,6 +140,7 @@ pub const DEFAULT_LEASE_MS: u64 = 1000;
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Raw {
+    #[serde(deserialize_with = "crate::name::de")]
     name: String,
     zenoh: RawZenoh,
     #[serde(default)]
@@ -142,7 +148,9 @@ struct Raw {
     #[serde(default)]
     discovery_timeout_s: Option<Spanned<f64>>,
     #[serde(default)]
-    token: Option<String>,
+    token: Option<Spanned<String>>,
+    #[serde(default)]
+    token_file: Option<Spanned<PathBuf>>,
     #[serde(default)]
     deadman_ms: Option<Spanned<u64>>,
     #[serde(default)]
@@ -199,6 +207,7 @@ struct RawZenoh {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawAgent {
+    #[serde(deserialize_with = "crate::name::de")]
     hand: String,
     config: PathBuf,
     #[serde(default)]
@@ -424,6 +433,29 @@ impl Deployment {
                 })
             }
         };
+        let mut warnings = vec![];
+        let token = match (
+            std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()),
+            &raw.token_file,
+            &raw.token,
+        ) {
+            (Some(t), ..) => Some(crate::secret::Secret::new(t)),
+            (None, Some(f), _) => {
+                let base = file.parent().unwrap_or(Path::new("."));
+                let path = base.join(f.get_ref());
+                Some(token_file(&path).map_err(|why| src.error(f.span(), "token_file", why))?)
+            }
+            (None, None, Some(t)) => {
+                let (line, _) = src.line_col(t.span().start);
+                warnings.push(format!(
+                    "{}:{line}: `token` is written in the deployment file, which others may \
+                     read: use `token_file` (made 0600) or the {TOKEN_ENV} environment variable",
+                    file.display()
+                ));
+                Some(crate::secret::Secret::new(t.get_ref().clone()))
+            }
+            (None, None, None) => None,
+        };
         Ok(Deployment {
             name: raw.name,
             file: file.to_path_buf(),
@@ -438,7 +470,8 @@ impl Deployment {
             },
             time_scale,
             discovery_timeout_s,
-            token: raw.token,
+            token,
+            warnings,
             deadman_ms,
             heartbeat_hz,
             lease_ms,
@@ -482,6 +515,58 @@ impl Deployment {
         })?;
         Ok(Some(files))
     }
+}
+
+/// The environment variable that overrides a deployment's token.
+pub const TOKEN_ENV: &str = "CARTESIAN_TOKEN";
+
+/// Reads a token file; a missing one is made, mode 0600 from its first byte, with 128 random
+/// bits (two processes making it at once both end up reading the same one). A file that
+/// others may read or write is refused.
+pub fn token_file(path: &Path) -> Result<crate::secret::Secret, String> {
+    use std::io::Write;
+    use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+    let shown = path.display();
+    match std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+    {
+        Ok(mut f) => {
+            let t = crate::secret::random_hex(16)
+                .map_err(|e| format!("{shown}: no randomness for a new token: {e}"))?;
+            f.write_all(t.as_bytes())
+                .and_then(|()| f.sync_all())
+                .map_err(|e| format!("{shown}: writing a new token: {e}"))?;
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(format!("{shown}: cannot make the token file: {e}")),
+    }
+    let meta = std::fs::metadata(path).map_err(|e| format!("{shown}: {e}"))?;
+    let mode = meta.permissions().mode() & 0o777;
+    if mode & 0o077 != 0 {
+        return Err(format!(
+            "{shown} may be read by others (mode {mode:o}): `chmod 600 {shown}`"
+        ));
+    }
+    // A file another process has just made may not hold its token yet: wait for it briefly.
+    let mut text = String::new();
+    for _ in 0..50 {
+        text = std::fs::read_to_string(path).map_err(|e| format!("{shown}: {e}"))?;
+        if text.trim().len() >= 16 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let t = text.trim();
+    if t.len() < 16 {
+        return Err(format!(
+            "{shown} holds {} characters: a token has at least 16",
+            t.len()
+        ));
+    }
+    Ok(crate::secret::Secret::new(t))
 }
 
 /// `tcp/<host>:<port>` or `tls/<host>:<port>` (only `tls` in a deployment with `[tls]`).

@@ -48,6 +48,10 @@ pub fn hand_event(hand: &str) -> String {
 pub fn hand_events(hand: &str) -> String {
     format!("{ROOT}/hand/{hand}/events")
 }
+/// Every hand's state stream.
+pub const ALL_HAND_STATES: &str = "cartesian/v1/hand/*/state";
+/// Every hand's events.
+pub const ALL_HAND_EVENTS: &str = "cartesian/v1/hand/*/event";
 /// Every hand agent's liveliness token.
 pub const ALL_HANDS_ALIVE: &str = "cartesian/v1/hand/*/alive";
 /// Liveliness token of an orchestrator run.
@@ -60,9 +64,20 @@ pub fn orchestrator_heartbeat(run: &str) -> String {
 }
 /// Every run's heartbeat.
 pub const ALL_HEARTBEATS: &str = "cartesian/v1/orchestrator/*/heartbeat";
-/// Run control (pause, resume, abort) for one run: any zenoh client may put [`RunControl`] here.
-pub fn run_control(run: &str) -> String {
-    format!("{ROOT}/orchestrator/{run}/control")
+/// Run control for one run, one key per action (`…/control/pause`, `…/resume`, `…/abort`), so
+/// the deployment's access control can grant each by role: a [`RunControl`] put here asks for
+/// that action.
+pub fn run_control(run: &str, action: RunAction) -> String {
+    let a = match action {
+        RunAction::Pause => "pause",
+        RunAction::Resume => "resume",
+        RunAction::Abort => "abort",
+    };
+    format!("{ROOT}/orchestrator/{run}/control/{a}")
+}
+/// Every run-control key of one run.
+pub fn run_control_all(run: &str) -> String {
+    format!("{ROOT}/orchestrator/{run}/control/*")
 }
 /// A run's status snapshots ([`RunStatus`]), published by its orchestrator.
 pub fn run_status(run: &str) -> String {
@@ -95,8 +110,44 @@ pub struct ToAgent {
     /// The deployment's shared token, when it has one (agents drop commands without it).
     #[serde(default)]
     pub token: Option<String>,
+    /// The run's secret (with `run`): the key of its heartbeats' tags. Sent only inside
+    /// commands, never published, logged or recorded (the record writes `<redacted>`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run_secret: Option<String>,
+    /// `home`, `move` and `release` on a hand that holds something are refused without it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub force: bool,
     pub command: Command,
 }
+
+impl ToAgent {
+    /// A command with no run, token, secret or force.
+    pub fn new(id: impl Into<String>, command: Command) -> ToAgent {
+        ToAgent {
+            version: VERSION,
+            id: id.into(),
+            run: None,
+            token: None,
+            run_secret: None,
+            force: false,
+            command,
+        }
+    }
+
+    /// This command as the record keeps it: the token and the run's secret replaced by
+    /// `<redacted>`.
+    pub fn redacted(&self) -> ToAgent {
+        let r = |s: &Option<String>| s.as_ref().map(|_| REDACTED.to_string());
+        ToAgent {
+            token: r(&self.token),
+            run_secret: r(&self.run_secret),
+            ..self.clone()
+        }
+    }
+}
+
+/// What a record, a log or a report writes instead of a secret.
+pub const REDACTED: &str = "<redacted>";
 
 /// A procedure to run on a hand: the payload of [`Command::RunProcedure`], and what the
 /// orchestrator's hand nodes and its predictor hold.
@@ -248,6 +299,9 @@ pub enum RunPhase {
 }
 
 /// Published by a run's orchestrator on `…/orchestrator/<run>/heartbeat` (default 20 Hz).
+/// `seq` rises strictly; `mac` is the HMAC-SHA256 of run, seq and phase under the run's secret
+/// (sent to the agents only inside its commands): an agent counts a heartbeat only if its tag
+/// verifies and its `seq` is higher than any it counted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Heartbeat {
@@ -255,6 +309,40 @@ pub struct Heartbeat {
     pub run: String,
     pub seq: u64,
     pub phase: RunPhase,
+    /// Hex HMAC-SHA256 tag (see [`Heartbeat::signed`]).
+    #[serde(default)]
+    pub mac: String,
+}
+
+/// The label of heartbeat tags.
+const HEARTBEAT_TAG: &str = "cartesian/v1 heartbeat";
+/// The label of run-control tags.
+const RUN_CONTROL_TAG: &str = "cartesian/v1 run_control";
+
+impl Heartbeat {
+    fn fields(run: &str, seq: u64, phase: RunPhase) -> [String; 3] {
+        [run.to_string(), seq.to_string(), format!("{phase:?}")]
+    }
+
+    /// A heartbeat tagged with the run's secret.
+    pub fn signed(run: &str, seq: u64, phase: RunPhase, secret: &str) -> Heartbeat {
+        let f = Self::fields(run, seq, phase);
+        let f: Vec<&str> = f.iter().map(String::as_str).collect();
+        Heartbeat {
+            version: VERSION,
+            run: run.to_string(),
+            seq,
+            phase,
+            mac: crate::secret::tag(secret, HEARTBEAT_TAG, &f),
+        }
+    }
+
+    /// Whether its tag verifies under `secret` (constant time).
+    pub fn verifies(&self, secret: &str) -> bool {
+        let f = Self::fields(&self.run, self.seq, self.phase);
+        let f: Vec<&str> = f.iter().map(String::as_str).collect();
+        crate::secret::verify(secret, HEARTBEAT_TAG, &f, &self.mac)
+    }
 }
 
 /// A run-control request.
@@ -266,7 +354,10 @@ pub enum RunAction {
     Abort,
 }
 
-/// Put on `…/orchestrator/<run>/control` by the CLI or any zenoh client.
+/// Put on `…/orchestrator/<run>/control` by the CLI, the live view or any zenoh client allowed
+/// to. The orchestrator refuses one whose `seq` it has seen from that sender (a replay), or whose
+/// `sent_unix_s` is more than 5 s from its own clock, and, where the deployment has a token, one
+/// whose `mac` (HMAC-SHA256 of every other field under the token) does not verify.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunControl {
@@ -278,6 +369,61 @@ pub struct RunControl {
     /// Who asked (free text: user@host, a certificate name).
     #[serde(default)]
     pub by: Option<String>,
+    /// Rises with every request of one sender (its clock in microseconds is one such number).
+    pub seq: u64,
+    /// The sender's clock when it sent this (UNIX seconds).
+    pub sent_unix_s: f64,
+    /// Hex HMAC-SHA256 tag under the deployment's token (empty without a token).
+    #[serde(default)]
+    pub mac: String,
+}
+
+impl RunControl {
+    fn fields(&self) -> Vec<String> {
+        vec![
+            self.run.clone(),
+            format!("{:?}", self.action),
+            self.reason.clone().unwrap_or_default(),
+            self.by.clone().unwrap_or_default(),
+            self.seq.to_string(),
+            format!("{:.6}", self.sent_unix_s),
+        ]
+    }
+
+    /// A request sent now (`now_unix_s`, whose microseconds are its `seq`), tagged with the
+    /// deployment's token if there is one.
+    pub fn new(
+        run: &str,
+        action: RunAction,
+        reason: Option<String>,
+        by: Option<String>,
+        now_unix_s: f64,
+        token: Option<&str>,
+    ) -> RunControl {
+        let mut c = RunControl {
+            version: VERSION,
+            run: run.to_string(),
+            action,
+            reason,
+            by,
+            seq: (now_unix_s * 1e6).max(0.0) as u64,
+            sent_unix_s: now_unix_s,
+            mac: String::new(),
+        };
+        if let Some(t) = token {
+            let f = c.fields();
+            let f: Vec<&str> = f.iter().map(String::as_str).collect();
+            c.mac = crate::secret::tag(t, RUN_CONTROL_TAG, &f);
+        }
+        c
+    }
+
+    /// Whether its tag verifies under the deployment's token (constant time).
+    pub fn verifies(&self, token: &str) -> bool {
+        let f = self.fields();
+        let f: Vec<&str> = f.iter().map(String::as_str).collect();
+        crate::secret::verify(token, RUN_CONTROL_TAG, &f, &self.mac)
+    }
 }
 
 /// Put on `cartesian/v1/estop` by anyone allowed to stop the cell.
@@ -508,14 +654,14 @@ mod tests {
     #[test]
     fn commands_round_trip_and_other_versions_are_refused() {
         let m = ToAgent {
-            version: VERSION,
-            id: "n1".into(),
             run: Some("r".into()),
-            token: None,
-            command: Command::RunProcedure(ProcedureRequest {
-                object: "centrifuge_tube_50ml".into(),
-                ..Default::default()
-            }),
+            ..ToAgent::new(
+                "n1",
+                Command::RunProcedure(ProcedureRequest {
+                    object: "centrifuge_tube_50ml".into(),
+                    ..Default::default()
+                }),
+            )
         };
         let b = encode(&m);
         assert_eq!(decode::<ToAgent>(&b).unwrap(), m);
@@ -534,5 +680,66 @@ mod tests {
             decode::<ToAgent>(br#"{"version":1,"id":"x","command":{"kind":"dance"}}"#),
             Err(WireError::Malformed(_))
         ));
+    }
+
+    #[test]
+    fn heartbeats_and_run_control_carry_tags_that_only_their_secret_makes() {
+        let hb = Heartbeat::signed("r1", 5, RunPhase::Running, "s3cret");
+        assert!(hb.verifies("s3cret"));
+        assert!(!hb.verifies("guess"));
+        for forged in [
+            Heartbeat {
+                seq: 6,
+                ..hb.clone()
+            },
+            Heartbeat {
+                phase: RunPhase::Ended,
+                ..hb.clone()
+            },
+            Heartbeat {
+                run: "r2".into(),
+                ..hb.clone()
+            },
+            Heartbeat {
+                mac: String::new(),
+                ..hb.clone()
+            },
+        ] {
+            assert!(!forged.verifies("s3cret"), "{forged:?}");
+        }
+        let c = RunControl::new(
+            "r1",
+            RunAction::Resume,
+            None,
+            Some("me".into()),
+            1.7e9,
+            Some("tok"),
+        );
+        assert_eq!(c.seq, 1_700_000_000_000_000);
+        assert!(c.verifies("tok") && !c.verifies("tok2"));
+        assert!(!RunControl {
+            action: RunAction::Abort,
+            ..c.clone()
+        }
+        .verifies("tok"));
+        assert!(!RunControl {
+            seq: c.seq + 1,
+            ..c.clone()
+        }
+        .verifies("tok"));
+        // A run-control message without its sequence and time is refused.
+        assert!(decode::<RunControl>(br#"{"version":1,"run":"r1","action":"resume"}"#).is_err());
+        // The record's copy of a command has no secret in it.
+        let m = ToAgent {
+            token: Some("tok".into()),
+            run_secret: Some("s3cret".into()),
+            ..ToAgent::new("x", Command::Home)
+        };
+        let text = String::from_utf8(encode(&m.redacted())).unwrap();
+        assert!(
+            !text.contains("tok\"") && !text.contains("s3cret"),
+            "{text}"
+        );
+        assert!(text.contains(REDACTED));
     }
 }

@@ -117,3 +117,33 @@ pub struct RunStatus {
     /// Increases with every snapshot of this run.
     pub seq: u64,
 }
+
+impl RunStatus {
+    /// Checks every name it carries (the run, hands, nodes, arms) against the name rule: a
+    /// status that fails is not shown (a page uses them as element ids and text).
+    pub fn check_names(&self) -> Result<(), crate::name::NameError> {
+        use crate::name::check;
+        check("run", &self.run)?;
+        check("protocol", &self.protocol)?;
+        check("embodiment", &self.embodiment)?;
+        for h in &self.hands {
+            check("hand", h)?;
+        }
+        for n in &self.nodes {
+            check("node", &n.id)?;
+            for x in n.after.iter().chain(&n.hands) {
+                check("node or hand", x)?;
+            }
+            for a in &n.arms {
+                check("arm", a)?;
+            }
+        }
+        for a in &self.arms {
+            check("arm", &a.name)?;
+            if let Some(n) = &a.node {
+                check("node", n)?;
+            }
+        }
+        Ok(())
+    }
+}
