@@ -26,6 +26,8 @@ pub enum CertError {
     HalfCa(PathBuf, PathBuf),
     #[error("--days {0}: must be between -{MAX_DAYS} and {MAX_DAYS}, and not 0")]
     BadDays(i64),
+    #[error("record key: {0}")]
+    Key(String),
 }
 
 /// Longest validity accepted (about 100 years), either way.
@@ -40,14 +42,45 @@ pub struct Request {
     pub days: i64,
 }
 
+/// Writes a file; a secret one (a private key) is made owner-only from its first byte (an old
+/// one is removed first: its mode would be kept), and synced.
 fn write(path: &Path, text: &str, secret: bool) -> Result<(), CertError> {
-    std::fs::write(path, text).map_err(|e| CertError::Io(path.to_path_buf(), e))?;
-    if secret {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
-            .map_err(|e| CertError::Io(path.to_path_buf(), e))?;
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let io = |e| CertError::Io(path.to_path_buf(), e);
+    if !secret {
+        return std::fs::write(path, text).map_err(io);
     }
-    Ok(())
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(e)),
+        _ => {}
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .map_err(io)?;
+    f.write_all(text.as_bytes()).map_err(io)?;
+    f.sync_all().map_err(io)
+}
+
+/// Makes the Ed25519 key that signs run records: `record-key.pem` (owner-only) and
+/// `record-key.pub` (its public key, hex, for `orchestrator verify --key`). An existing key
+/// is kept (records signed with it still verify against it).
+pub fn record_key(out: &Path) -> Result<Vec<PathBuf>, CertError> {
+    std::fs::create_dir_all(out).map_err(|e| CertError::Io(out.to_path_buf(), e))?;
+    let (key, public) = (out.join("record-key.pem"), out.join("record-key.pub"));
+    let signer = if key.exists() {
+        crate::record::sign::Signer::load(&key).map_err(|e| CertError::Key(e.to_string()))?
+    } else {
+        let s = crate::record::sign::Signer::generate()
+            .map_err(|e| CertError::Key(e.to_string()))?;
+        write(&key, &s.pem(), true)?;
+        s
+    };
+    write(&public, &format!("{}\n", signer.public_hex()), false)?;
+    Ok(vec![key, public])
 }
 
 fn dn(cn: &str) -> DistinguishedName {
@@ -196,6 +229,39 @@ mod tests {
                 "{days}"
             );
         }
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn private_keys_are_owner_only_from_their_first_byte() {
+        use std::os::unix::fs::PermissionsExt;
+        let d = std::env::temp_dir().join(format!("certs-mode-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        // An old key file that others could read is replaced, not rewritten in place.
+        let old = d.join("operator-key.pem");
+        std::fs::write(&old, "old").unwrap();
+        std::fs::set_permissions(&old, std::fs::Permissions::from_mode(0o644)).unwrap();
+        // The umask cannot widen it either.
+        let files = issue(&Request {
+            out: d.clone(),
+            names: vec!["operator".into()],
+            days: 30,
+        })
+        .unwrap();
+        let mut keys = record_key(&d).unwrap();
+        keys.extend(files);
+        for f in keys {
+            let mode = std::fs::metadata(&f).unwrap().permissions().mode() & 0o777;
+            let name = f.file_name().unwrap().to_string_lossy().to_string();
+            if name.ends_with("-key.pem") || name == "record-key.pem" {
+                assert_eq!(mode, 0o600, "{name}");
+            }
+        }
+        // The record key is kept on a second call, and its public half matches.
+        let pubkey = std::fs::read_to_string(d.join("record-key.pub")).unwrap();
+        record_key(&d).unwrap();
+        assert_eq!(std::fs::read_to_string(d.join("record-key.pub")).unwrap(), pubkey);
         let _ = std::fs::remove_dir_all(&d);
     }
 }

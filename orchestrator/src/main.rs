@@ -22,7 +22,7 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::View(a) => cli::cell::view(a)?,
         Command::Replay(a) => cli::records::replay(a)?,
-        Command::Verify { run_dir } => cli::records::verify(&run_dir)?,
+        Command::Verify { run_dir, key } => cli::records::verify(&run_dir, key.as_deref())?,
         Command::Rerun(a) => cli::rerun::rerun(a)?,
         Command::Runs { cmd } => cli::records::runs(cmd)?,
         Command::Report { run_dir } => cli::records::report(&run_dir)?,
@@ -30,9 +30,24 @@ fn run(cli: Cli) -> Result<()> {
         Command::Run(a) => cli::run::run_on(a)?,
         Command::Check(a) => cli::run::check(a)?,
         Command::Router(a) => cli::cell::router_cmd(a)?,
-        Command::Certs { out, names, days } => {
-            let files =
-                orchestrator::certs::issue(&orchestrator::certs::Request { out, names, days })?;
+        Command::Certs {
+            out,
+            names,
+            days,
+            record_key,
+        } => {
+            let mut files = if names.is_empty() {
+                vec![]
+            } else {
+                orchestrator::certs::issue(&orchestrator::certs::Request {
+                    out: out.clone(),
+                    names,
+                    days,
+                })?
+            };
+            if record_key {
+                files.extend(orchestrator::certs::record_key(&out)?);
+            }
             for f in files {
                 out!("wrote {}", f.display());
             }

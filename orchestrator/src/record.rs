@@ -35,6 +35,7 @@ use sha2::{Digest, Sha256};
 
 pub mod chain;
 pub mod compare;
+pub mod sign;
 
 /// Record kinds written at a sampled rate: flushed, not synced, line by line.
 pub const BATCHED: [&str; 4] = ["state", "objects", "liquid", "stroke"];
@@ -44,7 +45,11 @@ pub const GENESIS: &str = "00000000000000000000000000000000000000000000000000000
 
 pub struct Record {
     pub dir: PathBuf,
+    /// The run's id (the record folder's name).
+    pub run: String,
     inner: Mutex<Inner>,
+    /// Signs the chain head every summary names (`signature.json`), if the run has a key.
+    signer: Option<sign::Signer>,
     start: Instant,
     /// This computer's clock at `start` (UNIX s).
     pub start_unix: f64,
@@ -83,6 +88,8 @@ impl Record {
         let file = File::create(dir.join("events.jsonl"))?;
         Ok(Record {
             dir,
+            run: run.to_string(),
+            signer: None,
             inner: Mutex::new(Inner {
                 file: BufWriter::new(file),
                 head: GENESIS.to_string(),
@@ -93,6 +100,12 @@ impl Record {
             start: Instant::now(),
             start_unix: hand_agent::agent::clock_s(),
         })
+    }
+
+    /// Signs every summary's chain head with `signer` (see [`sign`]).
+    pub fn with_signer(mut self, signer: Option<sign::Signer>) -> Record {
+        self.signer = signer;
+        self
     }
 
     fn inner(&self) -> std::sync::MutexGuard<'_, Inner> {
@@ -202,12 +215,24 @@ impl Record {
                 o.insert("record_failed".into(), serde_json::json!(f));
             }
         }
-        let tmp = self.dir.join(".summary.json.tmp");
+        self.write_atomic("summary.json", &serde_json::to_vec_pretty(&v)?)?;
+        if let Some(signer) = &self.signer {
+            let sig = signer
+                .sign(&self.run, &self.head())
+                .map_err(std::io::Error::other)?;
+            self.write_atomic("signature.json", &serde_json::to_vec_pretty(&sig)?)?;
+        }
+        Ok(())
+    }
+
+    /// Writes `name` in the record's folder: a temporary file, synced, then renamed.
+    fn write_atomic(&self, name: &str, bytes: &[u8]) -> std::io::Result<()> {
+        let tmp = self.dir.join(format!(".{name}.tmp"));
         let written = (|| {
             let mut f = File::create(&tmp)?;
-            f.write_all(&serde_json::to_vec_pretty(&v)?)?;
+            f.write_all(bytes)?;
             f.sync_all()?;
-            std::fs::rename(&tmp, self.dir.join("summary.json"))
+            std::fs::rename(&tmp, self.dir.join(name))
         })();
         if written.is_err() {
             let _ = std::fs::remove_file(&tmp);
@@ -225,11 +250,13 @@ pub struct SnapshotFile {
     pub redact: bool,
 }
 
-/// A deployment file with its `token = "..."` replaced (the TLS files are named by path only).
+/// A deployment file with its `token = "..."` replaced (the TLS files, the token file and the
+/// record key are named by path only).
 pub fn redact(text: &str) -> String {
     text.lines()
         .map(|l| {
-            if l.trim_start().starts_with("token") && l.contains('=') {
+            let key = l.split_once('=').map(|(k, _)| k.trim());
+            if key == Some("token") {
                 "token = \"<redacted>\"".to_string()
             } else {
                 l.to_string()

@@ -12,6 +12,74 @@ pub struct Verified {
     pub lines: u64,
     pub head: String,
     pub snapshot_files: usize,
+    /// Who signed its head, if anyone (see [`crate::record::sign`]).
+    pub signed: Signed,
+}
+
+/// Whether a record's head is signed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Signed {
+    /// Signed by this key (its id); `trusted`: it is the key the reader gave.
+    By { key_id: String, trusted: bool },
+    /// No `signature.json`: the chain detects accidents and truncation, not a rewrite.
+    Unsigned,
+}
+
+impl std::fmt::Display for Signed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Signed::By { key_id, trusted: true } => {
+                write!(f, "signed by {key_id}, the key you trust")
+            }
+            Signed::By { key_id, trusted: false } => write!(
+                f,
+                "signed by {key_id} (give --key to check it is the key you trust: anyone can sign with a key of their own)"
+            ),
+            Signed::Unsigned => write!(
+                f,
+                "UNSIGNED: its hash chain detects accidents and truncation, not a rewrite by someone who can write the runs folder (sign records with a record key: `orchestrator certs --record-key`)"
+            ),
+        }
+    }
+}
+
+/// The record's signature, checked against the head `summary` names (and `trusted`, if given).
+fn check_signature(
+    run_dir: &Path,
+    summary: &serde_json::Value,
+    trusted: Option<&str>,
+) -> Result<Signed, Unverified> {
+    let at = run_dir.display();
+    let file = run_dir.join("signature.json");
+    let broken = |e: String| Unverified::Broken(format!("{at}: BROKEN: {e}"));
+    let bytes = match std::fs::read(&file) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return match trusted {
+                Some(_) => Err(broken(
+                    "no signature.json, and you asked for a record signed by your key".into(),
+                )),
+                None => Ok(Signed::Unsigned),
+            }
+        }
+        Err(e) => return Err(broken(format!("{}: {e}", file.display()))),
+    };
+    let sig: crate::record::sign::Signature = serde_json::from_slice(&bytes)
+        .map_err(|e| broken(format!("signature.json does not parse: {e}")))?;
+    let head: crate::record::ChainHead = summary
+        .get("record_chain")
+        .and_then(|c| serde_json::from_value(c.clone()).ok())
+        .ok_or_else(|| broken("summary.json names no chain head".into()))?;
+    let run = run_dir
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    crate::record::sign::check(&sig, &run, &head, trusted)
+        .map(|key_id| Signed::By {
+            key_id,
+            trusted: trusted.is_some(),
+        })
+        .map_err(|e| broken(e.to_string()))
 }
 
 /// Why a run directory does not verify. Each says which file and what.
@@ -130,6 +198,11 @@ pub fn provenance(events: &str) -> Vec<(String, String)> {
 /// file and what broke; a record intact as far as it goes, whose run did not end, is
 /// [`Unverified::Unended`].
 pub fn verify_dir(run_dir: &Path) -> Result<Verified, Unverified> {
+    verify_dir_with(run_dir, None)
+}
+
+/// [`verify_dir`], and with `trusted` (a public key, hex), the record must be signed by it.
+pub fn verify_dir_with(run_dir: &Path, trusted: Option<&str>) -> Result<Verified, Unverified> {
     let at = run_dir.display().to_string();
     let broken = |e: String| Unverified::Broken(e);
     if !run_dir.is_dir() {
@@ -159,6 +232,7 @@ pub fn verify_dir(run_dir: &Path) -> Result<Verified, Unverified> {
     })?;
     let v = chain::verify(&text, &summary).map_err(|e| broken(format!("{at}: BROKEN: {e}")))?;
     check_version(&text, &at)?;
+    let signed = check_signature(run_dir, &summary, trusted)?;
     let snap = run_dir.join("snapshot");
     let files = chain::verify_snapshot(&text, |name| {
         // A name from the record never leaves the snapshot folder.
@@ -185,7 +259,7 @@ pub fn verify_dir(run_dir: &Path) -> Result<Verified, Unverified> {
             format!(" (line {t} was cut off as it was written)")
         });
         return Err(Unverified::Unended(format!(
-            "{at}: the run did not end (its orchestrator stopped, or it is still running): its {} lines chain intact{torn} and its {files} snapshot files match; summary.json is the last interim summary, written with line {k}: {}",
+            "{at}: the run did not end (its orchestrator stopped, or it is still running): its {} lines chain intact{torn} and its {files} snapshot files match; summary.json is the last interim summary, written with line {k} ({signed}): {}",
             v.lines,
             nodes.join(", ")
         )));
@@ -194,7 +268,56 @@ pub fn verify_dir(run_dir: &Path) -> Result<Verified, Unverified> {
         lines: v.lines,
         head: v.head,
         snapshot_files: files,
+        signed,
     })
+}
+
+/// This computer's name (as records name the host of their orchestrator).
+pub fn host_name() -> String {
+    ["/proc/sys/kernel/hostname", "/etc/hostname"]
+        .iter()
+        .find_map(|f| {
+            std::fs::read_to_string(f)
+                .ok()
+                .map(|h| h.trim().to_string())
+                .filter(|h| !h.is_empty())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// Whether the orchestrator that writes a record still runs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Writer {
+    /// It runs (on this computer, pid N): the record may still be being written.
+    Alive(String),
+    /// It is gone: the record will never end.
+    Gone(String),
+    /// It cannot be told (another computer, or an older record that does not say).
+    Unknown(String),
+}
+
+/// The writer of a record (its snapshot line's `pid` and `host`), checked on this computer:
+/// a live process with that pid whose command line names the orchestrator.
+pub fn writer(events: &str) -> Writer {
+    let Some(snap) = snapshot_line(events) else {
+        return Writer::Unknown("the record has no snapshot line".into());
+    };
+    let d = &snap["data"];
+    let (Some(pid), Some(host)) = (d["pid"].as_u64(), d["host"].as_str()) else {
+        return Writer::Unknown("the record does not say which process writes it".into());
+    };
+    if host != host_name() {
+        return Writer::Unknown(format!(
+            "its orchestrator ran on `{host}`, not on this computer"
+        ));
+    }
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+    let cmdline = String::from_utf8_lossy(&cmdline);
+    if cmdline.contains("orchestrator") {
+        Writer::Alive(format!("its orchestrator (pid {pid}) is still running"))
+    } else {
+        Writer::Gone(format!("its orchestrator (pid {pid}) is gone"))
+    }
 }
 
 /// One run directory as `runs list` shows it.
@@ -209,6 +332,8 @@ pub struct RunInfo {
     pub outcome: String,
     /// Ok, or why verification failed.
     pub verified: Result<(), Unverified>,
+    /// For a record whose run did not end: whether its orchestrator still writes it.
+    pub writer: Writer,
 }
 
 /// Every run directory under `runs_dir`, oldest first.
@@ -247,6 +372,12 @@ pub fn list(runs_dir: &Path) -> Result<Vec<RunInfo>, String> {
             .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
             .map_or("no summary".to_string(), |s| outcome_of(&s));
         let verified = verify_dir(&dir).map(|_| ());
+        let w = match &verified {
+            Err(Unverified::Unended(_)) => {
+                writer(&std::fs::read_to_string(dir.join("events.jsonl")).unwrap_or_default())
+            }
+            _ => Writer::Gone("the record ended".into()),
+        };
         out.push(RunInfo {
             id,
             dir,
@@ -254,6 +385,7 @@ pub fn list(runs_dir: &Path) -> Result<Vec<RunInfo>, String> {
             protocol,
             outcome,
             verified,
+            writer: w,
         });
     }
     out.sort_by(|a, b| a.start_unix.total_cmp(&b.start_unix).then(a.id.cmp(&b.id)));
@@ -301,12 +433,18 @@ pub fn plan_prune(
         if !picked {
             continue;
         }
-        match &r.verified {
-            Err(Unverified::Unended(why)) if !rule.force => spared.push((
+        match (&r.verified, &r.writer) {
+            // Never a record that is still being written, nor one whose writer cannot be
+            // told, forced or not.
+            (Err(Unverified::Unended(_)), Writer::Alive(w) | Writer::Unknown(w)) => spared.push((
+                i,
+                format!("kept: the run did not end and {w}: it may still be running (delete it by hand once it is not)"),
+            )),
+            (Err(Unverified::Unended(why)), _) if !rule.force => spared.push((
                 i,
                 format!("kept: the run did not end: it may still be running, or its record is the evidence of a crash ({why}); --force deletes it"),
             )),
-            Err(why) if !rule.force => spared.push((
+            (Err(why), _) if !rule.force => spared.push((
                 i,
                 format!("kept: it fails verification ({why}); --force deletes it"),
             )),
@@ -372,7 +510,48 @@ mod tests {
             } else {
                 Err(Unverified::Broken("BROKEN".into()))
             },
+            writer: Writer::Gone("ended".into()),
         }
+    }
+
+    #[test]
+    fn a_record_still_being_written_is_never_pruned_even_forced() {
+        let unended = |i: usize, w: Writer| RunInfo {
+            verified: Err(Unverified::Unended("unended".into())),
+            writer: w,
+            ..run(i, 0.0, true)
+        };
+        let runs = vec![
+            unended(0, Writer::Alive("pid 7 runs".into())),
+            unended(1, Writer::Unknown("another computer".into())),
+            unended(2, Writer::Gone("pid 8 is gone".into())),
+            run(3, 1.0, true),
+        ];
+        let all = PruneRule {
+            keep: Some(0),
+            older_than_s: None,
+            force: true,
+        };
+        let (del, spared) = plan_prune(&runs, all, 1000.0);
+        assert_eq!(del, vec![2, 3]);
+        assert_eq!(spared.iter().map(|s| s.0).collect::<Vec<_>>(), vec![0, 1]);
+        assert!(spared[0].1.contains("pid 7 runs"), "{spared:?}");
+        // Unforced, even a gone writer's unended record is kept.
+        let (del, _) = plan_prune(&runs, PruneRule { force: false, ..all }, 1000.0);
+        assert_eq!(del, vec![3]);
+        // This process's own record names a live writer.
+        let me = format!(
+            "{{\"what\":\"snapshot\",\"data\":{{\"pid\":{},\"host\":\"{}\"}}}}",
+            std::process::id(),
+            host_name()
+        );
+        // (The test binary's command line holds "orchestrator": its crate's name.)
+        assert!(matches!(writer(&me), Writer::Alive(_)), "{:?}", writer(&me));
+        let other = me.replace(&host_name(), "elsewhere");
+        assert!(matches!(writer(&other), Writer::Unknown(_)));
+        let dead = "{\"what\":\"snapshot\",\"data\":{\"pid\":4000000,\"host\":\"HOST\"}}"
+            .replace("HOST", &host_name());
+        assert!(matches!(writer(&dead), Writer::Gone(_)));
     }
 
     #[test]

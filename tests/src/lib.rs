@@ -4,6 +4,7 @@
 
 pub mod browser;
 pub mod net;
+pub mod watch;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};

@@ -38,16 +38,30 @@ pub const ROLES: [&str; 6] = [
     "intruder",
 ];
 
-/// A folder with lab-router.toml (edited by `edit`) and `certs/` for every role.
+/// A folder with lab-router.toml (edited by `edit`), `certs/` for every role and the
+/// deployment's token file (`lab.token`, 0600; see [`lab_token`]).
 pub fn lab(tag: &str, edit: impl Fn(String) -> String) -> (PathBuf, PathBuf) {
     let dir = crate::temp_path(tag);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     certs(&dir.join("certs"), &ROLES, 30);
+    token_file(&dir.join("lab.token"), &format!("lab-token-{tag}-{}", std::process::id()));
     let text = std::fs::read_to_string(repo().join("config/deployments/lab-router.toml")).unwrap();
     let dep = dir.join("lab-router.toml");
     std::fs::write(&dep, edit(text)).unwrap();
     (dir, dep)
+}
+
+/// Writes a deployment token file, owner-only.
+pub fn token_file(path: &Path, token: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::write(path, token).unwrap();
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).unwrap();
+}
+
+/// The token of a [`lab`] folder.
+pub fn lab_token(dir: &Path) -> String {
+    std::fs::read_to_string(dir.join("lab.token")).unwrap().trim().to_string()
 }
 
 /// Where a process runs: this machine, or inside a network namespace.

@@ -147,14 +147,14 @@ fn jog_homes_steps_closes_on_an_object_stops_and_opens_under_tmux() {
     assert!(s.contains("> q1 base tip left"), "{s}");
     // Close the base jaw (from q1, the base gripper's): it stops on the 30 mm object.
     t.keys(&["c"]);
-    let s = t.until("contact", 30, |s| s.contains("q0: contact"));
+    // The message comes first; the joint's row shows the contact from the next tick's reading.
+    let s = t.until("contact", 30, |s| {
+        s.contains("q0: contact")
+            && s.lines()
+                .any(|l| l.contains(" q0 ") && l.contains("contact"))
+    });
     let q0 = position(&s, 0).unwrap();
     assert!((10.0..20.0).contains(&q0), "a 30 mm object: q0 {q0}:\n{s}");
-    assert!(
-        s.lines()
-            .any(|l| l.contains(" q0 ") && l.contains("contact")),
-        "{s}"
-    );
     // Open it, and stop the opening part-way: the jaw stays where the stop found it.
     t.keys(&["o"]);
     std::thread::sleep(Duration::from_millis(800));

@@ -10,75 +10,18 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
+use system_tests::watch::{latest, rest, run_id, states, until};
 use system_tests::{
     agent, agent_with, ask, bin, deployment, emulator, free_port, orchestrator_on, repo, session,
-    start_protocol, start_run, summary_of, temp_path, the_run, two_agents, wait_for, Lines, Proc,
+    start_protocol, start_run, summary_of, temp_path, the_run, two_agents, wait_for, Proc,
 };
-use tasks::protocol::{self, Activity, AgentState};
-
-/// A hand's decoded state stream (unbounded: the test reads it at its own pace).
-struct Sub {
-    _sub: zenoh::pubsub::Subscriber<()>,
-    rx: std::sync::mpsc::Receiver<AgentState>,
-}
-
-fn states(rt: &tokio::runtime::Runtime, s: &zenoh::Session, hand: &str) -> Sub {
-    let (tx, rx) = std::sync::mpsc::channel();
-    let sub = rt
-        .block_on(async {
-            s.declare_subscriber(protocol::hand_state(hand))
-                .callback(move |s| {
-                    if let Ok(st) = protocol::decode::<AgentState>(&s.payload().to_bytes()) {
-                        let _ = tx.send(st);
-                    }
-                })
-                .await
-        })
-        .unwrap();
-    Sub { _sub: sub, rx }
-}
-
-/// Reads states until `pred` holds (or `within` passes).
-fn until(sub: &Sub, within: Duration, pred: impl Fn(&AgentState) -> bool) -> Option<AgentState> {
-    let t0 = Instant::now();
-    while t0.elapsed() < within {
-        if let Ok(st) = sub.rx.recv_timeout(Duration::from_millis(100)) {
-            if pred(&st) {
-                return Some(st);
-            }
-        }
-    }
-    None
-}
-
-/// The latest state (drains what is queued, then waits for a fresh one).
-fn latest(sub: &Sub) -> AgentState {
-    while sub.rx.try_recv().is_ok() {}
-    sub.rx
-        .recv_timeout(Duration::from_secs(3))
-        .expect("a state")
-}
+use tasks::protocol::{self, Activity};
 
 fn cmd(id: &str, command: &str) -> String {
     format!(r#"{{"version":1,"id":"{id}","command":{command}}}"#)
 }
 
 const TUBE: &str = r#"{"kind":"run_procedure","object":"centrifuge_tube_50ml"}"#;
-
-fn rest(lines: Lines) -> String {
-    lines
-        .map_while(Result::ok)
-        .fold(String::new(), |a, l| a + &l + "\n")
-}
-
-fn run_id(lines: &mut Lines) -> String {
-    loop {
-        let l = lines.next().expect("orchestrator ended early").unwrap();
-        if let Some(r) = l.strip_prefix("run `") {
-            return r.split('`').next().unwrap().to_string();
-        }
-    }
-}
 
 #[test]
 fn a_frozen_orchestrator_is_caught_by_the_deadman_and_nothing_resumes() {
@@ -377,6 +320,18 @@ fn an_agent_restarted_while_squeezing_does_not_home_and_keeps_the_grasp() {
     drop(s);
     rt.block_on(async { sess.close().await }).unwrap();
     std::thread::sleep(Duration::from_millis(500));
+    // Calibrating now would home, and homing opens the jaws: refused, nothing moves.
+    let cal = Command::new(bin("hand-agent"))
+        .args(["calibrate", "--port", link.to_str().unwrap(), "--hand"])
+        .arg(repo().join("config/hands/left.toml"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&cal.stderr);
+    assert_eq!(cal.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("squeezing") && err.contains("--i-have-emptied-the-hand"),
+        "{err}"
+    );
     // Started again on the same servos: it finds the jaw squeezing and does not home.
     let p2 = free_port();
     let _second = start(p2);
@@ -523,7 +478,7 @@ fn completions_on_hardware_are_unverified_never_succeeded() {
     let dep = deployment(&[pl, pr]);
     let text = std::fs::read_to_string(&dep).unwrap();
     std::fs::write(&dep, text.replace("time_scale = 10.0", "time_scale = 1.0")).unwrap();
-    let body = "name = \"release only\"\ndescription = \"t\"\n[[nodes]]\nid = \"let_go\"\nrelease = \"left\"\n";
+    let body = "name = \"release-only\"\ndescription = \"t\"\n[[nodes]]\nid = \"let_go\"\nrelease = \"left\"\n";
     for (verify, outcome, status) in [
         (false, "unverified", "unverified"),
         (true, "failed", "failed"),

@@ -189,7 +189,7 @@ fn r7_peers_without_a_role_certificate_get_nothing_through_the_router() {
     let r = router(&local, &dep);
     let _left = agent(&local, &dep, "left");
     let _right = agent(&local, &dep, "right");
-    let token = "lab-bench-3";
+    let token = &system_tests::net::lab_token(&dir);
 
     let rt = rt();
     rt.block_on(async {

@@ -65,6 +65,10 @@ pub struct CalibrateArgs {
     /// Write the calibration (without it, only home and compare).
     #[arg(long)]
     write: bool,
+    /// Home even though a jaw is squeezing something (homing opens every jaw: take the object
+    /// out first).
+    #[arg(long)]
+    i_have_emptied_the_hand: bool,
 }
 
 fn open(port: &str, baud: u32) -> Result<FeetechBus<SerialLink>> {
@@ -279,6 +283,21 @@ pub fn calibrate(a: CalibrateArgs) -> Result<ExitCode> {
     let mut hand =
         hand_agent::backend::connect_serial(&cfg, a.port.as_ref(), BackendKind::Hardware)
             .with_context(|| format!("connecting to the hand on {}", a.port))?;
+    let loaded: Vec<&str> = [(0usize, "base"), (4, "aux")]
+        .into_iter()
+        .filter(|&(j, _)| hand.inherited()[j].loaded)
+        .map(|(_, g)| g)
+        .collect();
+    if !loaded.is_empty() && !a.i_have_emptied_the_hand {
+        eprintln!(
+            "calibrate: refused: the {} jaw(s) of hand `{}` are squeezing something, and homing \
+             opens every jaw: it would drop what they hold. Take it out of the hand, then run \
+             again with --i-have-emptied-the-hand",
+            loaded.join(" and "),
+            cfg.spec.name
+        );
+        return Ok(ExitCode::from(2));
+    }
     out!("calibrate: homing hand `{}` on {} (each joint seeks its hard stop slowly, then parks at mid-travel)", cfg.spec.name, a.port);
     let homed = hand.home_at_start().context("homing")?;
     out!(

@@ -38,11 +38,15 @@ pub(crate) enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Comma-separated common names.
-        #[arg(long, value_delimiter = ',', required = true)]
+        #[arg(long, value_delimiter = ',', required_unless_present = "record_key")]
         names: Vec<String>,
         /// Validity in days from now (negative: already expired, for refusal tests).
         #[arg(long, default_value_t = 365, allow_hyphen_values = true)]
         days: i64,
+        /// Also make the Ed25519 key that signs run records (`record-key.pem`, 0600, and
+        /// `record-key.pub`): keep it outside the runs folder.
+        #[arg(long)]
+        record_key: bool,
     },
     /// Pause a run: each hand finishes its current primitive step and holds, arms stop at their
     /// next waypoint, nothing new is dispatched.
@@ -68,9 +72,15 @@ pub(crate) enum Command {
     /// each file and line it could not read and renders the rest (exit status 1 then).
     Report { run_dir: PathBuf },
     /// Check a run record: its hash chain line by line, that summary.json closes it and is the
-    /// record's own end, and that the snapshot's files are the ones recorded. Prints OK, or the
-    /// first thing that breaks it (exit status 1).
-    Verify { run_dir: PathBuf },
+    /// record's own end, that the snapshot's files are the ones recorded, and who signed its
+    /// head. Prints OK, or the first thing that breaks it (exit status 1).
+    Verify {
+        run_dir: PathBuf,
+        /// The record must be signed by this key (a `record-key.pub`, or the key itself):
+        /// without it, a signature only says some key signed.
+        #[arg(long, value_name = "FILE")]
+        key: Option<PathBuf>,
+    },
     /// Run a record's snapshot again (its protocol, embodiment, workstation, hands, objects
     /// and procedures, not today's files) on simulated agents, and compare the outcome with
     /// the record: verdicts, node order, measurements and the world at the end, within stated

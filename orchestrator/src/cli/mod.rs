@@ -46,8 +46,7 @@ pub(crate) async fn shutdown_signal() {
 
 /// Who is asking (for the record): user@host.
 pub(crate) fn who() -> String {
-    let host = std::fs::read_to_string("/etc/hostname").unwrap_or_default();
-    format!("{}@{}", os_user(), host.trim())
+    format!("{}@{}", os_user(), orchestrator::runs::host_name())
 }
 
 /// This process's user: `USER` or `LOGNAME`, else its uid's name in /etc/passwd, else "uid N".

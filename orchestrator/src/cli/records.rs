@@ -113,9 +113,12 @@ pub(crate) fn report(run_dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// `orchestrator verify RUN_DIR`.
-pub(crate) fn verify(run_dir: &Path) -> Result<()> {
-    match orchestrator::runs::verify_dir(run_dir) {
+/// `orchestrator verify RUN_DIR [--key FILE]`.
+pub(crate) fn verify(run_dir: &Path, key: Option<&Path>) -> Result<()> {
+    let trusted = key
+        .map(orchestrator::record::sign::trusted_key)
+        .transpose()?;
+    match orchestrator::runs::verify_dir_with(run_dir, trusted.as_deref()) {
         Ok(v) => {
             if let Err(e) = super::rerun::snapshot_loads(run_dir) {
                 bail!(
@@ -127,11 +130,12 @@ pub(crate) fn verify(run_dir: &Path) -> Result<()> {
                 );
             }
             out!(
-                "{}: OK: {} lines, chain head {}, summary.json matches the record's end, {} snapshot files match",
+                "{}: OK: {} lines, chain head {}, summary.json matches the record's end, {} snapshot files match; {}",
                 run_dir.display(),
                 v.lines,
                 v.head,
-                v.snapshot_files
+                v.snapshot_files,
+                v.signed
             );
             Ok(())
         }
@@ -209,10 +213,11 @@ pub(crate) fn runs(cmd: RunsCmd) -> Result<()> {
             }
             match runs::verify_dir(&run_dir) {
                 Ok(v) => out!(
-                    "record       OK ({} lines, {} snapshot files, head {})",
+                    "record       OK ({} lines, {} snapshot files, head {}; {})",
                     v.lines,
                     v.snapshot_files,
-                    v.head
+                    v.head,
+                    v.signed
                 ),
                 Err(e) => {
                     out!("record       {e}");

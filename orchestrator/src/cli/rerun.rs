@@ -25,6 +25,9 @@ pub(crate) struct RerunArgs {
     /// The hand-agent binary (default: next to this one).
     #[arg(long)]
     pub(crate) agent_bin: Option<PathBuf>,
+    /// Sign the rerun's own record with this Ed25519 key.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) record_key: Option<PathBuf>,
 }
 
 /// The files of a snapshot a rerun needs.
@@ -86,6 +89,7 @@ pub(crate) fn rerun(r: RerunArgs) -> Result<()> {
                 serve: None,
                 control: false,
             },
+            record_key: r.record_key.clone(),
         },
         Some(serde_json::json!({
             "run": summary["run"],

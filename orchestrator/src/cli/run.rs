@@ -39,6 +39,10 @@ pub(crate) struct DemoArgs {
     pub(crate) router: bool,
     #[command(flatten)]
     pub(crate) serve: ServeArgs,
+    /// Sign the record's chain head with this Ed25519 key (`orchestrator certs --record-key`),
+    /// kept outside the runs folder.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) record_key: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Clone)]
@@ -56,6 +60,10 @@ pub(crate) struct RunArgs {
     pub(crate) runs_dir: PathBuf,
     #[command(flatten)]
     pub(crate) serve: ServeArgs,
+    /// Sign the record's chain head with this Ed25519 key (default: the deployment's
+    /// `record_key`, if it names one).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) record_key: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Clone)]
@@ -236,6 +244,8 @@ pub(crate) struct Sources {
     pub(crate) config_dir: PathBuf,
     /// The record this run reruns, if it is a rerun.
     pub(crate) rerun_of: Option<serde_json::Value>,
+    /// The key that signs the record's chain head, if any.
+    pub(crate) record_key: Option<PathBuf>,
 }
 
 /// The files a run is planned from, named as the snapshot keeps them.
@@ -321,10 +331,17 @@ pub(crate) async fn execute_on(
         }
         None => None,
     };
-    let record = std::sync::Arc::new(orchestrator::record::Record::create(
-        &sources.runs_dir,
-        &id,
-    )?);
+    let signer = sources
+        .record_key
+        .as_deref()
+        .map(orchestrator::record::sign::Signer::load)
+        .transpose()?;
+    if let Some(s) = &signer {
+        out!("the record is signed with {}", s.key_id());
+    }
+    let record = std::sync::Arc::new(
+        orchestrator::record::Record::create(&sources.runs_dir, &id)?.with_signer(signer),
+    );
     // Before anything moves: what the run was planned from.
     let files = snapshot_files(&proto, emb, serve.1, sources)?;
     record
@@ -337,6 +354,9 @@ pub(crate) async fn execute_on(
                 },
                 "command_line": std::env::args().collect::<Vec<_>>(),
                 "by": subject(zenoh),
+                // Whether its orchestrator still runs (`runs prune` never deletes a live run).
+                "pid": std::process::id(),
+                "host": orchestrator::runs::host_name(),
                 "agent_fingerprints": &fingerprints,
                 "rerun_of": sources.rerun_of,
             }),
@@ -381,6 +401,7 @@ pub(crate) fn demo(
         runs_dir,
         router,
         serve,
+        record_key,
     } = a;
     let pfile = pfile.unwrap_or_else(|| config_dir.join("protocols/bimanual-transfer.toml"));
     let embodiment = embodiment.unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml"));
@@ -462,6 +483,7 @@ pub(crate) fn demo(
             deployment: None,
             config_dir: config_dir.clone(),
             rerun_of,
+            record_key,
         },
     ))?;
     drop(agents);
@@ -487,9 +509,13 @@ pub(crate) fn run_on(a: RunArgs) -> Result<()> {
         config_dir,
         runs_dir,
         serve,
+        record_key,
     } = a;
     let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
     let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
+    for w in &dep.warnings {
+        tracing::warn!("{w}");
+    }
     let proto = protocol(&pfile, &l)?;
     print_plan(&proto);
     let z = orchestrator::deploy::zenoh_options(&dep)?;
@@ -505,6 +531,7 @@ pub(crate) fn run_on(a: RunArgs) -> Result<()> {
             deployment: Some(deployment.clone()),
             config_dir: config_dir.clone(),
             rerun_of: None,
+            record_key: record_key.or(dep.record_key.clone()),
         },
     ))?;
     if !s.succeeded {

@@ -110,6 +110,9 @@ pub struct Deployment {
     pub token: Option<crate::secret::Secret>,
     /// What loading the file warned about (the binaries log each line).
     pub warnings: Vec<String>,
+    /// The Ed25519 key that signs run records' chain heads (`record_key`, relative to the
+    /// file), kept outside the runs folder.
+    pub record_key: Option<PathBuf>,
     /// An agent executing or holding for a run stops (grasps kept) this long after the run's
     /// last heartbeat.
     pub deadman_ms: u64,
@@ -151,6 +154,8 @@ struct Raw {
     token: Option<Spanned<String>>,
     #[serde(default)]
     token_file: Option<Spanned<PathBuf>>,
+    #[serde(default)]
+    record_key: Option<PathBuf>,
     #[serde(default)]
     deadman_ms: Option<Spanned<u64>>,
     #[serde(default)]
@@ -472,6 +477,10 @@ impl Deployment {
             discovery_timeout_s,
             token,
             warnings,
+            record_key: raw
+                .record_key
+                .as_ref()
+                .map(|k| file.parent().unwrap_or(Path::new(".")).join(k)),
             deadman_ms,
             heartbeat_hz,
             lease_ms,
