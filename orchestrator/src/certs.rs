@@ -74,8 +74,8 @@ pub fn record_key(out: &Path) -> Result<Vec<PathBuf>, CertError> {
     let signer = if key.exists() {
         crate::record::sign::Signer::load(&key).map_err(|e| CertError::Key(e.to_string()))?
     } else {
-        let s = crate::record::sign::Signer::generate()
-            .map_err(|e| CertError::Key(e.to_string()))?;
+        let s =
+            crate::record::sign::Signer::generate().map_err(|e| CertError::Key(e.to_string()))?;
         write(&key, &s.pem(), true)?;
         s
     };
@@ -261,7 +261,10 @@ mod tests {
         // The record key is kept on a second call, and its public half matches.
         let pubkey = std::fs::read_to_string(d.join("record-key.pub")).unwrap();
         record_key(&d).unwrap();
-        assert_eq!(std::fs::read_to_string(d.join("record-key.pub")).unwrap(), pubkey);
+        assert_eq!(
+            std::fs::read_to_string(d.join("record-key.pub")).unwrap(),
+            pubkey
+        );
         let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -939,10 +939,23 @@ pub async fn execute(
                 type Key = (String, Option<String>, Option<String>);
                 let mut last: HashMap<String, Key> = HashMap::new();
                 let mut sampled: HashMap<String, f64> = HashMap::new();
+                let mut refused = 0u64;
                 while let Ok(s) = states.recv_async().await {
                     let Ok(st) = protocol::decode::<AgentState>(&s.payload().to_bytes()) else {
                         continue;
                     };
+                    // A state is the hand's whose key it came on, or nobody's.
+                    let key = s.key_expr().as_str();
+                    if crate::gate::hand_of_key(key, "state") != Some(st.hand.as_str()) {
+                        refused += 1;
+                        if refused <= 20 {
+                            rec.log(
+                                "refused_state",
+                                &serde_json::json!({"key": key, "hand": st.hand, "why": "its body names another hand than its key"}),
+                            );
+                        }
+                        continue;
+                    }
                     fill::lock(&b).seqs.advertise(&st.hand, st.event_seq);
                     acts.lock()
                         .unwrap_or_else(|e| e.into_inner())

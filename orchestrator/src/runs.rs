@@ -537,7 +537,14 @@ mod tests {
         assert_eq!(spared.iter().map(|s| s.0).collect::<Vec<_>>(), vec![0, 1]);
         assert!(spared[0].1.contains("pid 7 runs"), "{spared:?}");
         // Unforced, even a gone writer's unended record is kept.
-        let (del, _) = plan_prune(&runs, PruneRule { force: false, ..all }, 1000.0);
+        let (del, _) = plan_prune(
+            &runs,
+            PruneRule {
+                force: false,
+                ..all
+            },
+            1000.0,
+        );
         assert_eq!(del, vec![3]);
         // This process's own record names a live writer.
         let me = format!(

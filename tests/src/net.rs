@@ -45,7 +45,10 @@ pub fn lab(tag: &str, edit: impl Fn(String) -> String) -> (PathBuf, PathBuf) {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     certs(&dir.join("certs"), &ROLES, 30);
-    token_file(&dir.join("lab.token"), &format!("lab-token-{tag}-{}", std::process::id()));
+    token_file(
+        &dir.join("lab.token"),
+        &format!("lab-token-{tag}-{}", std::process::id()),
+    );
     let text = std::fs::read_to_string(repo().join("config/deployments/lab-router.toml")).unwrap();
     let dep = dir.join("lab-router.toml");
     std::fs::write(&dep, edit(text)).unwrap();
@@ -61,7 +64,10 @@ pub fn token_file(path: &Path, token: &str) {
 
 /// The token of a [`lab`] folder.
 pub fn lab_token(dir: &Path) -> String {
-    std::fs::read_to_string(dir.join("lab.token")).unwrap().trim().to_string()
+    std::fs::read_to_string(dir.join("lab.token"))
+        .unwrap()
+        .trim()
+        .to_string()
 }
 
 /// Where a process runs: this machine, or inside a network namespace.

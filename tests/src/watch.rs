@@ -30,7 +30,11 @@ pub fn states(rt: &tokio::runtime::Runtime, s: &zenoh::Session, hand: &str) -> S
 }
 
 /// Reads states until `pred` holds (or `within` passes).
-pub fn until(sub: &Sub, within: Duration, pred: impl Fn(&AgentState) -> bool) -> Option<AgentState> {
+pub fn until(
+    sub: &Sub,
+    within: Duration,
+    pred: impl Fn(&AgentState) -> bool,
+) -> Option<AgentState> {
     let t0 = Instant::now();
     while t0.elapsed() < within {
         if let Ok(st) = sub.rx.recv_timeout(Duration::from_millis(100)) {
@@ -64,4 +68,3 @@ pub fn run_id(lines: &mut Lines) -> String {
         }
     }
 }
-

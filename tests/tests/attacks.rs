@@ -17,6 +17,14 @@ use system_tests::watch::{latest, rest, run_id, states, until};
 use system_tests::{bin, free_port, repo, session, temp_path, the_run, two_agents};
 use tasks::protocol::{self, Activity, AgentEvent, Event, RunAction, RunControl, RunStatus};
 
+/// One cell at a time: each test runs a whole cell, and two at once on a 2-core machine would
+/// measure the machine's load, not the cell.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn exclusive() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A deployment on loopback for two agents listening on `ports`, at `scale`, with a token file
 /// (0600) holding `token`; agents and the orchestrator all read this one file.
 fn deployment_with_token(tag: &str, ports: [u16; 2], scale: f64, token: &str) -> PathBuf {
@@ -91,14 +99,6 @@ impl StatusWatch {
     }
 }
 
-fn node(s: &RunStatus, id: &str) -> protocol::NodeStatus {
-    s.nodes
-        .iter()
-        .find(|n| n.id == id)
-        .map(|n| n.status)
-        .unwrap_or(protocol::NodeStatus::NotRun)
-}
-
 fn record_lines(run_dir: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(run_dir.join("events.jsonl"))
         .unwrap()
@@ -113,6 +113,7 @@ fn record_lines(run_dir: &Path) -> Vec<serde_json::Value> {
 /// token from its URL, is obeyed.
 #[test]
 fn the_live_view_obeys_only_its_own_page() {
+    let _one = exclusive();
     let cell = two_agents();
     let [p1, p2] = cell.ports;
     let mut view = Command::new(bin("orchestrator"))
@@ -133,7 +134,9 @@ fn the_live_view_obeys_only_its_own_page() {
     };
     std::thread::spawn(move || for _ in lines {});
     // http://127.0.0.1:PORT/#token=…
-    let (base, token) = url.split_once("/#token=").expect("the token in the fragment");
+    let (base, token) = url
+        .split_once("/#token=")
+        .expect("the token in the fragment");
     let host = base.trim_start_matches("http://").to_string();
     let http: ureq::Agent = ureq::Agent::config_builder()
         .http_status_as_error(false)
@@ -197,7 +200,11 @@ fn the_live_view_obeys_only_its_own_page() {
     }
     std::thread::sleep(Duration::from_millis(500));
     for (h, s) in [("left", &sl), ("right", &sr)] {
-        assert_eq!(latest(s).activity, Activity::Idle, "{h} was stopped by an attack");
+        assert_eq!(
+            latest(s).activity,
+            Activity::Idle,
+            "{h} was stopped by an attack"
+        );
     }
     assert_eq!(got_through, 0, "requests that got through");
     // The view's own page (same origin, the token, JSON): obeyed.
@@ -214,7 +221,9 @@ fn the_live_view_obeys_only_its_own_page() {
     assert_eq!(code, 200);
     for (h, s) in [("left", &sl), ("right", &sr)] {
         assert!(
-            until(s, Duration::from_secs(3), |st| st.activity == Activity::Estop).is_some(),
+            until(s, Duration::from_secs(3), |st| st.activity
+                == Activity::Estop)
+            .is_some(),
             "{h} latched"
         );
     }
@@ -229,12 +238,12 @@ fn the_live_view_obeys_only_its_own_page() {
 /// record names both forgeries.
 #[test]
 fn a_forged_completion_is_refused_and_named_in_the_record() {
+    let _one = exclusive();
     let cell = two_agents();
     let [pl, pr] = cell.ports;
     let dep = system_tests::deployment(&[pl, pr]);
     let runs = temp_path("runs-forged-completion");
     let (rt, sess) = session(pr);
-    let status = watch_status(&rt, &sess);
     // The forger hears the right hand's events, and acts on the first of grasp_pipette.
     let (tx, rx) = std::sync::mpsc::channel::<AgentEvent>();
     let _sub = rt
@@ -252,8 +261,13 @@ fn a_forged_completion_is_refused_and_named_in_the_record() {
     let mut lines = orch.lines.take().unwrap();
     let run = run_id(&mut lines);
     let real = loop {
-        let e = rx.recv_timeout(Duration::from_secs(60)).expect("a right-hand event");
-        if e.id.as_deref().is_some_and(|i| i.contains("/grasp_pipette/")) {
+        let e = rx
+            .recv_timeout(Duration::from_secs(60))
+            .expect("a right-hand event");
+        if e.id
+            .as_deref()
+            .is_some_and(|i| i.contains("/grasp_pipette/"))
+        {
             break e;
         }
     };
@@ -287,14 +301,6 @@ fn a_forged_completion_is_refused_and_named_in_the_record() {
             rt.block_on(async { sess.put(key, protocol::encode(ev)).await.unwrap() });
         }
     }
-    // For as long as the right hand still runs its command, the node is running.
-    std::thread::sleep(Duration::from_millis(300));
-    let s = status.now().expect("a status");
-    assert_eq!(
-        node(&s, "grasp_pipette"),
-        protocol::NodeStatus::Running,
-        "a forged completion was believed: {s:?}"
-    );
     let out = rest(lines);
     assert!(orch.proc.0.wait().unwrap().success(), "{out}");
     let lines = record_lines(&the_run(&runs));
@@ -303,14 +309,18 @@ fn a_forged_completion_is_refused_and_named_in_the_record() {
         .filter(|l| l["what"] == "refused_event")
         .collect();
     let why = |needle: &str| {
-        refused
-            .iter()
-            .any(|l| l["data"]["why"].as_str().is_some_and(|w| w.contains(needle)))
+        refused.iter().any(|l| {
+            l["data"]["why"]
+                .as_str()
+                .is_some_and(|w| w.contains(needle))
+        })
     };
     assert!(why("published on hand `left`'s key"), "{refused:?}");
     assert!(why("forged or guessed"), "{refused:?}");
-    // The node succeeded only after the right hand's own `finished`.
+    // The forgeries arrived while the node ran (before the right hand's own `finished`), and
+    // the node succeeded, and the next arm motion started, only after that.
     let pos = |pred: &dyn Fn(&serde_json::Value) -> bool| lines.iter().position(pred).unwrap();
+    let forged_at = pos(&|l| l["what"] == "refused_event");
     let real_end = pos(&|l| {
         l["what"] == "event"
             && l["data"]["hand"] == "right"
@@ -318,10 +328,21 @@ fn a_forged_completion_is_refused_and_named_in_the_record() {
             && l["data"]["id"].as_str() == real.id.as_deref()
     });
     let done = pos(&|l| l["what"] == "node_succeeded" && l["data"]["node"] == "grasp_pipette");
-    assert!(real_end < done, "succeeded at line {done}, the hand finished at {real_end}");
+    let lift = pos(&|l| l["what"] == "node_started" && l["data"]["node"] == "lift_pipette");
+    assert!(
+        forged_at < real_end && real_end < done && done < lift,
+        "forged at line {forged_at}, the hand finished at {real_end}, the node succeeded at \
+         {done}, lift_pipette started at {lift}"
+    );
     let summary = system_tests::summary_of(&the_run(&runs));
-    assert!(summary["refused_events"].as_u64().unwrap() >= 6, "{summary}");
-    eprintln!("forged completions believed: 0 of {} refused", refused.len());
+    assert!(
+        summary["refused_events"].as_u64().unwrap() >= 6,
+        "{summary}"
+    );
+    eprintln!(
+        "forged completions believed: 0 of {} refused",
+        refused.len()
+    );
 }
 
 /// The orchestrator is frozen (SIGSTOP) mid-run while a second session publishes the run's
@@ -330,6 +351,7 @@ fn a_forged_completion_is_refused_and_named_in_the_record() {
 /// zenoh's 1 s lease.
 #[test]
 fn forged_heartbeats_do_not_keep_a_frozen_runs_hand_moving() {
+    let _one = exclusive();
     let (pl, pr) = (free_port(), free_port());
     let a = system_tests::agent("left", pl, 1.0);
     let b = system_tests::agent("right", pr, 1.0);
@@ -394,13 +416,17 @@ fn forged_heartbeats_do_not_keep_a_frozen_runs_hand_moving() {
             }
         })
     };
-    let st = until(&sl, Duration::from_secs(5), |s| s.activity == Activity::Stopped)
-        .expect("the left hand stopped");
+    let st = until(&sl, Duration::from_secs(5), |s| {
+        s.activity == Activity::Stopped
+    })
+    .expect("the left hand stopped");
     let took = frozen.elapsed();
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     forger.join().unwrap();
     let why = st.reason.clone().unwrap_or_default();
-    eprintln!("with forged heartbeats at 20 Hz, the moving hand stopped {took:?} after SIGSTOP: {why}");
+    eprintln!(
+        "with forged heartbeats at 20 Hz, the moving hand stopped {took:?} after SIGSTOP: {why}"
+    );
     assert!(why.contains("deadman"), "{st:?}");
     // Deadman 300 ms + one 20 ms tick, and the state's way here (the lease is 1 000 ms).
     assert!(took < Duration::from_millis(700), "{took:?}");
@@ -416,6 +442,7 @@ fn forged_heartbeats_do_not_keep_a_frozen_runs_hand_moving() {
 /// the record and in the output of every process: it is in none.
 #[test]
 fn replayed_or_untagged_run_control_is_refused_and_no_record_holds_the_token() {
+    let _one = exclusive();
     let ports = [free_port(), free_port()];
     let token = format!("cell-token-{}-{}", std::process::id(), ports[0]);
     let dep = deployment_with_token("attacks-control", ports, 2.0, &token);
@@ -440,7 +467,9 @@ fn replayed_or_untagged_run_control_is_refused_and_no_record_holds_the_token() {
     let mut lines = orch.lines.take().unwrap();
     let run = run_id(&mut lines);
     status
-        .until(Duration::from_secs(30), |s| s.run == run && s.stage == protocol::RunStage::Running)
+        .until(Duration::from_secs(30), |s| {
+            s.run == run && s.stage == protocol::RunStage::Running
+        })
         .expect("running");
     let ctl = |action: &str| {
         let o = Command::new(bin("orchestrator"))
@@ -493,7 +522,11 @@ fn replayed_or_untagged_run_control_is_refused_and_no_record_holds_the_token() {
     on_pause_key.seq += 1;
     let attacks = [
         ("replayed resume", resume_key.clone(), recorded.1.clone()),
-        ("untagged resume", resume_key.clone(), protocol::encode(&untagged)),
+        (
+            "untagged resume",
+            resume_key.clone(),
+            protocol::encode(&untagged),
+        ),
         (
             "resume on the pause key",
             protocol::run_control(&run, RunAction::Pause),
@@ -558,9 +591,15 @@ fn replayed_or_untagged_run_control_is_refused_and_no_record_holds_the_token() {
     if outputs.contains(&token) {
         found.push("the orchestrator's or the CLI's output".into());
     }
-    eprintln!("the token looked for in {} files of the record and 5 outputs: found in {found:?}", files.len());
+    eprintln!(
+        "the token looked for in {} files of the record and 5 outputs: found in {found:?}",
+        files.len()
+    );
     assert!(found.is_empty(), "the token is in {found:?}");
-    assert!(files.iter().any(|f| f.ends_with("run.mcap")) && files.iter().any(|f| f.ends_with("report.html")));
+    assert!(
+        files.iter().any(|f| f.ends_with("run.mcap"))
+            && files.iter().any(|f| f.ends_with("report.html"))
+    );
     // The commands in the record carry `<redacted>` where the token and the run's secret were.
     let cmds: Vec<serde_json::Value> = record_lines(&dir)
         .into_iter()
@@ -569,6 +608,10 @@ fn replayed_or_untagged_run_control_is_refused_and_no_record_holds_the_token() {
     assert!(!cmds.is_empty());
     for c in &cmds {
         assert_eq!(c["data"]["message"]["token"], protocol::REDACTED, "{c}");
-        assert_eq!(c["data"]["message"]["run_secret"], protocol::REDACTED, "{c}");
+        assert_eq!(
+            c["data"]["message"]["run_secret"],
+            protocol::REDACTED,
+            "{c}"
+        );
     }
 }

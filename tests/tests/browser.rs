@@ -291,6 +291,67 @@ fn a_separate_view_process_survives_a_malformed_message_and_a_lost_agent() {
         }
     }
     assert!(seen, "the view shows the malformed messages");
+    // Markup from the network: a real-looking state whose body names a hand of markup (on the
+    // left hand's key: refused and counted), and a hand's state (a hand no agent serves, so no
+    // real state replaces it) with markup in every text field: shown as text. Neither may
+    // become an element or run a script.
+    let pwn = "x\"><img id=\"pwned\" src=\"x\" onerror=\"document.title='pwned'\">";
+    let (q, v, e, c) = ([1.0f64; 7], [0.0f64; 7], [300u16; 7], [false; 7]);
+    let state = |hand: &str, text: &str| {
+        serde_json::json!({"version": 1, "hand": hand, "t_s": 1.0, "homed": true,
+            "q_mm": q, "speed_mm_s": v, "effort": e, "contact": c,
+            "activity": "idle", "reason": text, "holding": text, "fault": text, "step": text,
+            "run": text})
+        .to_string()
+    };
+    let injected =
+        "return !!document.getElementById('pwned') || !!document.getElementById('pwned2') \
+         || document.title === 'pwned' || document.querySelectorAll('img').length > 0";
+    let counted = "return document.getElementById('refused').textContent.startsWith('refused') \
+         && document.getElementById('log').textContent.includes('its body names hand')";
+    let mut refused = false;
+    for _ in 0..100 {
+        rt.block_on(async {
+            s.put("cartesian/v1/hand/left/state", state(pwn, "fine"))
+                .await
+                .unwrap();
+            s.put(
+                "cartesian/v1/hand/ghost/state",
+                state("ghost", &pwn.replace("pwned", "pwned2")),
+            )
+            .await
+            .unwrap();
+        });
+        std::thread::sleep(Duration::from_millis(300));
+        assert_eq!(
+            b.eval(injected),
+            serde_json::Value::Bool(false),
+            "markup became the page"
+        );
+        if b.eval(counted) == serde_json::Value::Bool(true) {
+            refused = true;
+            break;
+        }
+    }
+    assert!(
+        refused,
+        "the forged hand name is refused and counted on the page"
+    );
+    b.wait_until(
+        "a hand's markup shown as text",
+        "return document.querySelector('#hand-ghost .meta').textContent.includes('onerror')",
+        Duration::from_secs(10),
+    );
+    assert_eq!(
+        b.eval(injected),
+        serde_json::Value::Bool(false),
+        "no element was injected"
+    );
+    assert_ne!(b.eval("return document.title"), "pwned");
+    println!(
+        "screenshot: {}",
+        b.screenshot("view-injected.png").display()
+    );
     // The right agent dies: the page says so; the left keeps updating (not marked stale).
     drop(cell.agents[1].0.kill());
     b.wait_until(

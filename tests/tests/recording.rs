@@ -294,3 +294,55 @@ fn runs_list_shows_broken_records_and_prune_keeps_them_unless_forced() {
     let (ok, out) = orch(&["runs", "prune", "--runs-dir", r, "--older-than", "soon"]);
     assert!(!ok && out.contains("give an age like 30d"), "{out}");
 }
+
+/// A record still being written is never pruned, not even with --force: a demo at time scale 1
+/// is pruned mid-run (its interim summary says `running`, its orchestrator's pid is alive), and
+/// kept; once its orchestrator is killed, --force deletes it.
+#[test]
+fn prune_never_deletes_a_run_that_is_still_being_written() {
+    let runs = temp_path("runs-prune-live");
+    use std::os::unix::process::CommandExt;
+    // In a process group of its own: killing the group takes its agents too.
+    let mut demo = std::process::Command::new(system_tests::bin("orchestrator"))
+        .current_dir(system_tests::repo())
+        .args(["demo", "--time-scale", "1", "--runs-dir"])
+        .arg(&runs)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    // Until its first interim summary is on disk.
+    let t0 = std::time::Instant::now();
+    let dir = loop {
+        let d = std::fs::read_dir(&runs)
+            .ok()
+            .and_then(|mut r| r.next())
+            .map(|e| e.unwrap().path());
+        if let Some(d) = d.filter(|d| d.join("summary.json").exists()) {
+            break d;
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(120),
+            "no record"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let r = runs.to_str().unwrap();
+    let (ok, out) = orchestrator(&["runs", "prune", "--runs-dir", r, "--keep", "0", "--force"]);
+    assert!(
+        ok && out.contains("is still running") && out.contains("0 deleted"),
+        "{out}"
+    );
+    assert!(dir.exists());
+    let group = nix::unistd::Pid::from_raw(demo.id() as i32);
+    nix::sys::signal::killpg(group, nix::sys::signal::Signal::SIGKILL).unwrap();
+    let _ = demo.wait();
+    let (ok, out) = orchestrator(&["runs", "prune", "--runs-dir", r, "--keep", "0"]);
+    assert!(
+        ok && out.contains("--force deletes it") && dir.exists(),
+        "{out}"
+    );
+    let (ok, out) = orchestrator(&["runs", "prune", "--runs-dir", r, "--keep", "0", "--force"]);
+    assert!(ok && out.contains("1 deleted") && !dir.exists(), "{out}");
+}

@@ -321,3 +321,49 @@ fn a_killed_orchestrator_leaves_the_last_true_summary() {
         "{err}"
     );
 }
+
+/// A record signed with a record key (`orchestrator certs --record-key`, `demo --record-key`)
+/// verifies under that key and names it. The forger who can write the runs folder reseals an
+/// edited record (chain and summary recomputed, as above): its signature no longer holds, with
+/// or without the key; deleting the signature leaves an UNSIGNED record, which fails `verify
+/// --key`.
+#[test]
+fn a_signed_record_names_its_key_and_a_resealed_forgery_fails_under_it() {
+    let keys = temp_path("record-keys");
+    let (ok, out) = orchestrator(&["certs", "--out", keys.to_str().unwrap(), "--record-key"]);
+    assert!(ok, "{out}");
+    let (pem, public) = (keys.join("record-key.pem"), keys.join("record-key.pub"));
+    let runs = temp_path("signed-runs");
+    demo_into(&runs, &["--record-key", pem.to_str().unwrap()]);
+    let run = the_run(&runs);
+    let verify = |dir: &Path, key: bool| {
+        let mut args = vec!["verify", dir.to_str().unwrap()];
+        if key {
+            args.extend(["--key", public.to_str().unwrap()]);
+        }
+        orchestrator(&args)
+    };
+    let (ok, out) = verify(&run, true);
+    assert!(ok && out.contains("the key you trust"), "{out}");
+    let (ok, out) = verify(&run, false);
+    assert!(
+        ok && out.contains("signed by ed25519:") && out.contains("--key"),
+        "{out}"
+    );
+    // Resealed after an edit: the signature names another head.
+    let forged = copy_run(&run, "signed-forged");
+    reseal(&forged, |d| d["by"] = "someone else".into());
+    for key in [false, true] {
+        let (ok, out) = verify(&forged, key);
+        assert!(
+            !ok && out.contains("BROKEN") && out.contains("signature.json"),
+            "{out}"
+        );
+    }
+    // The signature deleted: UNSIGNED, and not what the key's holder signed.
+    std::fs::remove_file(forged.join("signature.json")).unwrap();
+    let (ok, out) = verify(&forged, false);
+    assert!(ok && out.contains("UNSIGNED"), "{out}");
+    let (ok, out) = verify(&forged, true);
+    assert!(!ok && out.contains("no signature.json"), "{out}");
+}

@@ -314,6 +314,124 @@ fn r7_peers_without_a_role_certificate_get_nothing_through_the_router() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The operator role may stop a run, not restart it: through the router's access control, an
+/// `operator` certificate's pause (tagged with the deployment's token) is obeyed and its resume
+/// never reaches the orchestrator; the orchestrator role's resume is obeyed.
+#[test]
+fn an_operator_may_pause_a_run_but_not_resume_it() {
+    let port = free_port();
+    let ep = format!("tls/127.0.0.1:{port}");
+    let (dir, dep) = lab("secure-operator", |t| t.replace("tls/10.77.0.1:7447", &ep));
+    let certs_dir = dir.join("certs");
+    let local = Host(None);
+    let _r = router(&local, &dep);
+    let _left = agent(&local, &dep, "left");
+    let _right = agent(&local, &dep, "right");
+    let token = system_tests::net::lab_token(&dir);
+    let runs = dir.join("runs");
+    let mut orch = system_tests::net::run(&local, &dep, &runs);
+    let lines = orch.lines.take().unwrap();
+    std::thread::spawn(move || for _ in lines {});
+    let rt = rt();
+    let open = |cn: &str| {
+        rt.block_on(async {
+            zenoh::open(client(&ep, Some(files(&certs_dir, cn))).config().unwrap())
+                .await
+                .unwrap()
+        })
+    };
+    let (watcher, op) = (open("orchestrator"), open("operator"));
+    let latest = std::sync::Arc::new(std::sync::Mutex::new(None::<protocol::RunStatus>));
+    let l = latest.clone();
+    let _sub = rt
+        .block_on(async {
+            watcher
+                .declare_subscriber(protocol::ALL_RUN_STATUS)
+                .callback(move |smp| {
+                    if let Ok(st) =
+                        protocol::decode::<protocol::RunStatus>(&smp.payload().to_bytes())
+                    {
+                        *l.lock().unwrap() = Some(st);
+                    }
+                })
+                .await
+        })
+        .unwrap();
+    let wait = |want: protocol::RunStage, within: Duration| {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < within {
+            if let Some(s) = latest.lock().unwrap().clone() {
+                if s.stage == want {
+                    return s;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        panic!("never {want:?}: {:?}", latest.lock().unwrap());
+    };
+    let run = wait(protocol::RunStage::Running, Duration::from_secs(60)).run;
+    let put = |s: &zenoh::Session, action: protocol::RunAction, who: &str| {
+        let c = protocol::RunControl::new(
+            &run,
+            action,
+            None,
+            Some(who.into()),
+            hand_agent::agent::clock_s(),
+            Some(&token),
+        );
+        rt.block_on(async {
+            s.put(protocol::run_control(&run, action), protocol::encode(&c))
+                .await
+                .unwrap()
+        });
+    };
+    put(&op, protocol::RunAction::Pause, "operator");
+    wait(protocol::RunStage::Paused, Duration::from_secs(10));
+    for _ in 0..3 {
+        put(&op, protocol::RunAction::Resume, "operator");
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let s = latest.lock().unwrap().clone().unwrap();
+    eprintln!("operator resume: the run is {:?}", s.stage);
+    assert_eq!(
+        s.stage,
+        protocol::RunStage::Paused,
+        "an operator resumed the run"
+    );
+    put(&watcher, protocol::RunAction::Resume, "orchestrator");
+    wait(protocol::RunStage::Running, Duration::from_secs(10));
+    assert!(orch.proc.0.wait().unwrap().success(), "{}", orch.stderr());
+    assert_eq!(system_tests::net::summary(&runs)["outcome"], "succeeded");
+    // The operator's resumes never reached the orchestrator (the router dropped them): the
+    // record has the operator's pause and the orchestrator's resume, nothing else.
+    let dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let controls: Vec<(String, String)> = std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|l| l["what"] == "run_control" || l["what"] == "refused_run_control")
+        .map(|l| (l["data"]["action"].to_string(), l["data"]["by"].to_string()))
+        .collect();
+    assert_eq!(
+        controls,
+        [
+            ("\"pause\"".to_string(), "\"operator\"".to_string()),
+            ("\"resume\"".to_string(), "\"orchestrator\"".to_string())
+        ],
+        "{controls:?}"
+    );
+    rt.block_on(async {
+        let _ = watcher.close().await;
+        let _ = op.close().await;
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Runs `hand-agent run` / `orchestrator router|agents` on a deployment, which must refuse;
 /// returns its stderr.
 fn refused(args: &[&str], dep: &Path, program: &str) -> String {

@@ -54,7 +54,7 @@ pub fn key_id(public_hex: &str) -> String {
 }
 
 fn unhex(s: &str) -> Option<Vec<u8>> {
-    if s.len() % 2 != 0 {
+    if !s.len().is_multiple_of(2) {
         return None;
     }
     (0..s.len())
@@ -93,7 +93,8 @@ impl Signer {
                 "{shown}: the record key may be read by others (mode {mode:o}): `chmod 600 {shown}`"
             )));
         }
-        let pem = std::fs::read_to_string(file).map_err(|e| SignError::Key(format!("{shown}: {e}")))?;
+        let pem =
+            std::fs::read_to_string(file).map_err(|e| SignError::Key(format!("{shown}: {e}")))?;
         let key = KeyPair::from_pem(&pem)
             .map_err(|e| SignError::Key(format!("{shown}: not a PEM private key: {e}")))?;
         if !key.is_compatible(&PKCS_ED25519) {
@@ -162,7 +163,10 @@ pub fn check(
     trusted: Option<&str>,
 ) -> Result<String, SignError> {
     if sig.algorithm != "ed25519" {
-        return Err(SignError::Bad(format!("signature.json: unknown algorithm {:?}", sig.algorithm)));
+        return Err(SignError::Bad(format!(
+            "signature.json: unknown algorithm {:?}",
+            sig.algorithm
+        )));
     }
     if sig.run != run || sig.lines != head.lines || sig.head != head.head {
         return Err(SignError::Bad(format!(
@@ -171,7 +175,9 @@ pub fn check(
         )));
     }
     let (Some(key), Some(s)) = (unhex(&sig.key), unhex(&sig.signature)) else {
-        return Err(SignError::Bad("signature.json: key or signature is not hex".into()));
+        return Err(SignError::Bad(
+            "signature.json: key or signature is not hex".into(),
+        ));
     };
     ring::signature::UnparsedPublicKey::new(&ring::signature::ED25519, &key)
         .verify(&message(run, head), &s)
@@ -208,12 +214,18 @@ mod tests {
         assert_eq!(check(&s, "r1", &head, None).unwrap(), k.key_id());
         assert!(check(&s, "r1", &head, Some(&k.public_hex())).is_ok());
         // Another head, run, or an edited signature.
-        let other = ChainHead { lines: 13, ..head.clone() };
+        let other = ChainHead {
+            lines: 13,
+            ..head.clone()
+        };
         assert!(check(&s, "r1", &other, None).is_err());
         assert!(check(&s, "r2", &head, None).is_err());
         let mut edited = s.clone();
         edited.lines = 13;
-        assert!(check(&edited, "r1", &other, None).unwrap_err().to_string().contains("does not hold"));
+        assert!(check(&edited, "r1", &other, None)
+            .unwrap_err()
+            .to_string()
+            .contains("does not hold"));
         // Re-signed with another key: holds, but not under the trusted one.
         let mallory = Signer::generate().unwrap().sign("r1", &head).unwrap();
         assert!(check(&mallory, "r1", &head, None).is_ok());
@@ -226,7 +238,10 @@ mod tests {
         std::fs::write(&f, k.pem()).unwrap();
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o644)).unwrap();
-        assert!(Signer::load(&f).unwrap_err().to_string().contains("chmod 600"));
+        assert!(Signer::load(&f)
+            .unwrap_err()
+            .to_string()
+            .contains("chmod 600"));
         std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o600)).unwrap();
         assert_eq!(Signer::load(&f).unwrap().public_hex(), k.public_hex());
         assert_eq!(trusted_key(&f).unwrap(), k.public_hex());

@@ -154,3 +154,27 @@ pub async fn replay(text: String, run: String, hub: Arc<Hub>, speed: f64) {
     }
     hub.publish(ViewMsg::ReplayEnded { run }, t0.elapsed());
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_body_that_names_another_hand_or_run_than_its_key_is_refused() {
+        let mut st = crate::view::hub::tests::blank("left");
+        let key = "cartesian/v1/hand/left/state";
+        assert!(check(key, &ViewMsg::State(Box::new(st.clone()))).is_ok());
+        st.hand = "x\"><img src=x onerror=alert(1)>".into();
+        let e = check(key, &ViewMsg::State(Box::new(st.clone()))).unwrap_err();
+        assert!(e.contains("its body names hand"), "{e}");
+        st.hand = "right".into();
+        assert!(check(key, &ViewMsg::State(Box::new(st.clone()))).is_err());
+        // A key that is no hand name.
+        assert!(check("cartesian/v1/hand/*/state", &ViewMsg::State(Box::new(st))).is_err());
+        assert!(check(
+            "cartesian/v1/hand/<b>/alive",
+            &ViewMsg::Alive { hand: "<b>".into() }
+        )
+        .is_err());
+    }
+}

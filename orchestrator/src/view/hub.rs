@@ -212,7 +212,7 @@ impl Hub {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn state(hand: &str, t: f64) -> AgentState {
@@ -257,6 +257,42 @@ mod tests {
             matches!(&snap[0], ViewMsg::State(s) if s.activity == tasks::protocol::Activity::Estop)
         );
         assert!(matches!(&snap[1], ViewMsg::Lost { hand } if hand == "left"));
+    }
+
+    #[test]
+    fn a_view_stays_on_its_run_and_counts_what_it_refuses() {
+        let status = |run: &str, seq: u64| {
+            let mut s: RunStatus = serde_json::from_value(serde_json::json!({
+                "version": 1, "run": run, "protocol": "p", "embodiment": "e", "t_s": 0.0,
+                "time_scale": 1.0, "stage": "running", "hands": [], "nodes": [], "arms": [],
+                "seq": seq
+            }))
+            .unwrap();
+            s.seq = seq;
+            s
+        };
+        let ms = Duration::from_millis;
+        // Pinned to its run: another run's status is not shown.
+        let hub = Hub::for_run("r1");
+        assert!(!hub.publish(ViewMsg::Status(status("r2", 1)), ms(0)));
+        assert!(hub.publish(ViewMsg::Status(status("r1", 1)), ms(1)));
+        assert_eq!(hub.run().as_deref(), Some("r1"));
+        // Unpinned: the first run it hears of, and only that one.
+        let hub = Hub::default();
+        assert!(hub.publish(ViewMsg::Status(status("r2", 5)), ms(0)));
+        assert!(!hub.publish(ViewMsg::Status(status("r3", 9)), ms(1)));
+        assert!(
+            !hub.publish(ViewMsg::Status(status("r2", 4)), ms(2)),
+            "older"
+        );
+        assert_eq!(hub.run().as_deref(), Some("r2"));
+        hub.refuse("k", "why".into(), ms(3));
+        hub.refuse("k", "why".into(), ms(4));
+        assert_eq!(hub.refused(), 2);
+        assert!(hub
+            .snapshot()
+            .iter()
+            .any(|m| matches!(m, ViewMsg::Refused { count: 2, .. })));
     }
 
     fn state_like_estop(hand: &str) -> AgentState {
