@@ -126,7 +126,7 @@ enum Command {
     /// Serve one hand as a zenoh peer until killed (commands, state, events, liveliness).
     Run {
         /// The hand's name (must be the config's `name`).
-        #[arg(long)]
+        #[arg(long, value_parser = tasks::name::arg)]
         hand: String,
         /// Hand config file (default: the deployment's entry for this hand).
         #[arg(long)]

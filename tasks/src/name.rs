@@ -46,6 +46,12 @@ pub fn check(kind: &str, s: &str) -> Result<(), NameError> {
     }
 }
 
+/// A command-line argument that names something (`#[arg(value_parser = tasks::name::arg)]`):
+/// `--hand '*'` would otherwise become a wildcard key expression.
+pub fn arg(s: &str) -> Result<String, NameError> {
+    check("the", s).map(|()| s.to_string())
+}
+
 /// Whether `s` is a name.
 pub fn is_name(s: &str) -> bool {
     check("", s).is_ok()

@@ -301,6 +301,18 @@ fn refused(bin_name: &str, args: &[&str], want: &str) {
 
 #[test]
 fn bad_command_lines_get_one_clear_line_and_a_non_zero_exit() {
+    // Names on a command line become key expressions: a wildcard is no name.
+    refused(
+        "orchestrator",
+        &["pause", "*", "--connect", "tcp/127.0.0.1:9"],
+        "is not a name",
+    );
+    refused(
+        "orchestrator",
+        &["reset", "--hand", "left/**", "--connect", "tcp/127.0.0.1:9"],
+        "is not a name",
+    );
+    refused("hand-agent", &["run", "--hand", "*"], "is not a name");
     refused("hand-agent", &["demo", "--hold=-1"], "--hold -1");
     refused("hand-agent", &["demo", "--hold=nan"], "--hold NaN");
     refused(

@@ -46,7 +46,7 @@ pub struct JogArgs {
     #[arg(long, requires = "hand_name")]
     deployment: Option<PathBuf>,
     /// The agent's hand name (with --deployment).
-    #[arg(long = "hand-name")]
+    #[arg(long = "hand-name", value_parser = tasks::name::arg)]
     hand_name: Option<String>,
     /// Hand config (with --port or --backend; default `<config-dir>/hands/left.toml`).
     #[arg(long)]

@@ -35,7 +35,7 @@ pub struct SetupArgs {
     #[arg(long)]
     deployment: PathBuf,
     /// The agent's hand.
-    #[arg(long)]
+    #[arg(long, value_parser = tasks::name::arg)]
     hand: String,
     /// Folder with hands/, procedures/, objects/ and templates/.
     #[arg(long, default_value_os_t = tasks::config::default_config_dir(super::DEFAULT_CONFIG_DIR))]

@@ -128,6 +128,7 @@ pub(crate) struct ServeArgs {
 #[derive(clap::Args, Clone)]
 pub(crate) struct RunControlArgs {
     /// The run id (printed when the run starts; also its record folder's name).
+    #[arg(value_parser = tasks::name::arg)]
     pub(crate) run: String,
     #[arg(long)]
     pub(crate) reason: Option<String>,

@@ -18,7 +18,7 @@ pub(crate) struct ViewArgs {
     #[arg(long)]
     pub(crate) control: bool,
     /// Show this run only (default: the first run the view hears of).
-    #[arg(long)]
+    #[arg(long, value_parser = tasks::name::arg)]
     pub(crate) run: Option<String>,
     /// Another `Host` name the view answers (e.g. this computer's name, for a view on 0.0.0.0);
     /// its address and localhost always are.
@@ -52,7 +52,7 @@ pub(crate) struct EstopArgs {
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct ResetArgs {
-    #[arg(long)]
+    #[arg(long, value_parser = tasks::name::arg)]
     pub(crate) hand: String,
     #[command(flatten)]
     pub(crate) net: NetArgs,
@@ -128,9 +128,6 @@ pub(crate) fn view(a: ViewArgs) -> Result<()> {
         run,
         allow_host,
     } = a;
-    if let Some(r) = &run {
-        tasks::name::check("run", r)?;
-    }
     let (z, token) = net.resolve_as("operator")?;
     let hands = load_hands(&net.config_dir)?;
     let role = net.role.clone().unwrap_or_else(|| "operator".into());
