@@ -348,6 +348,22 @@ fn an_agent_restarted_while_squeezing_does_not_home_and_keeps_the_grasp() {
         "jaw kept its grasp: {q_before} -> {}",
         st.q_mm[0]
     );
+    // Homing, moving or releasing the held object needs "force": refused, saying what is held.
+    for c in [
+        r#"{"kind":"home"}"#,
+        r#"{"kind":"release","gripper":"base"}"#,
+        r#"{"kind":"move","joint":0,"target_mm":40.0,"speed_mm_s":10.0,"effort":300}"#,
+    ] {
+        let r = ask(&rt, &sess, "left", cmd("h", c));
+        let e = r.error.clone().unwrap_or_default();
+        assert!(
+            !r.ok && e.contains("holds `unknown`") && e.contains("force"),
+            "{c}: {r:?}"
+        );
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let st = latest(&s);
+    assert!((st.q_mm[0] - q_before).abs() < 0.3, "nothing moved: {st:?}");
     let _ = std::fs::remove_file(&link);
 }
 
