@@ -404,12 +404,7 @@ fn an_operator_may_pause_a_run_but_not_resume_it() {
     assert_eq!(system_tests::net::summary(&runs)["outcome"], "succeeded");
     // The operator's resumes never reached the orchestrator (the router dropped them): the
     // record has the operator's pause and the orchestrator's resume, nothing else.
-    let dir = std::fs::read_dir(&runs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let dir = system_tests::the_run(&runs);
     let controls: Vec<(String, String)> = std::fs::read_to_string(dir.join("events.jsonl"))
         .unwrap()
         .lines()
