@@ -41,16 +41,6 @@ enum BusKind {
     Pty,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum AgentBackend {
-    /// In-memory simulated hand, paced by --time-scale.
-    Sim,
-    /// The servo emulator on a real pseudo-terminal (wall clock).
-    Pty,
-    /// A real hand on --port.
-    Serial,
-}
-
 #[derive(Subcommand)]
 enum Command {
     /// Home the hand, close both grippers on a tube and its cap, hold, and print what it felt.
@@ -124,54 +114,7 @@ enum Command {
     /// Print the primitive vocabulary (Table II) and the actuation-state enumeration.
     Primitives,
     /// Serve one hand as a zenoh peer until killed (commands, state, events, liveliness).
-    Run {
-        /// The hand's name (must be the config's `name`).
-        #[arg(long, value_parser = tasks::name::arg)]
-        hand: String,
-        /// Hand config file (default: the deployment's entry for this hand).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Deployment file: this hand's config, backend and listen endpoints, the zenoh mode,
-        /// scouting, time scale and token (its `token_file`). Commands must carry the token;
-        /// the CARTESIAN_TOKEN environment variable sets it with or without a deployment (a
-        /// token is never a flag: every user of the computer can read a command line).
-        #[arg(long)]
-        deployment: Option<PathBuf>,
-        /// Folder with procedures/ and objects/.
-        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
-        config_dir: PathBuf,
-        #[arg(long, value_enum, default_value = "sim")]
-        backend: AgentBackend,
-        /// Serial device for `--backend serial`.
-        #[arg(long)]
-        port: Option<PathBuf>,
-        /// Simulated hand time per wall second (sim backend).
-        #[arg(long, default_value_t = 1.0)]
-        time_scale: f64,
-        /// Zenoh mode: peer (default) or client (of a router).
-        #[arg(long, default_value = "peer")]
-        mode: String,
-        /// Zenoh endpoints to listen on (repeatable), e.g. tcp/127.0.0.1:7451.
-        #[arg(long)]
-        listen: Vec<String>,
-        /// Zenoh endpoints to connect to (repeatable).
-        #[arg(long)]
-        connect: Vec<String>,
-        /// Enable multicast scouting (off by default: endpoints are explicit).
-        #[arg(long)]
-        multicast: bool,
-        /// Trust the calibration instead of homing at start.
-        #[arg(long)]
-        no_home: bool,
-        /// Stop (grasps kept) this long after the served run's last heartbeat (overrides the
-        /// deployment's `deadman_ms`; default 300).
-        #[arg(long)]
-        deadman_ms: Option<u64>,
-        /// Test hook: inject a fault into the control thread (panic-in-job, panic-always,
-        /// hang-in-job) to exercise its supervision. Never use it on a real hand.
-        #[arg(long, hide = true)]
-        inject_fault: Option<hand_agent::agent::FaultInjection>,
-    },
+    Run(hand_agent::agent::run_cli::RunArgs),
     /// Fault campaigns on the simulated hand: r6 (e-stops at random moments), r4 (servo faults).
     Campaign {
         /// r6 or r4.
@@ -238,7 +181,7 @@ enum Command {
     Jog(jog::JogArgs),
 }
 
-pub(crate) const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
+pub(crate) const DEFAULT_CONFIG_DIR: &str = hand_agent::DEFAULT_CONFIG_DIR;
 
 fn parse_perturb(s: &str) -> Result<Perturb, String> {
     parse_perturb_over(s, Perturb::HOLDER)
@@ -374,86 +317,7 @@ pub fn main() -> ExitCode {
             config_dir,
         } => campaign(&which, trials, seed, &config_dir),
         Command::Primitives => primitives(),
-        Command::Run {
-            hand,
-            config,
-            deployment,
-            config_dir,
-            backend,
-            port,
-            time_scale,
-            mode,
-            listen,
-            connect,
-            multicast,
-            no_home,
-            deadman_ms,
-            inject_fault,
-        } => (|| -> Result<()> {
-            let mut opts = hand_agent::agent::AgentOptions {
-                hand_file: config.clone().unwrap_or_default(),
-                config_dir: config_dir.clone(),
-                backend: match (backend, port) {
-                    (AgentBackend::Sim, _) => hand_agent::agent::Backend::Sim,
-                    (AgentBackend::Pty, _) => hand_agent::agent::Backend::Pty,
-                    (AgentBackend::Serial, Some(p)) => hand_agent::agent::Backend::Serial(p),
-                    (AgentBackend::Serial, None) => bail!("--backend serial needs --port"),
-                },
-                time_scale,
-                zenoh: hand_agent::agent::ZenohOptions {
-                    mode,
-                    listen,
-                    connect,
-                    multicast,
-                    ..Default::default()
-                },
-                home_on_start: !no_home,
-                token: std::env::var(tasks::deploy::TOKEN_ENV)
-                    .ok()
-                    .filter(|t| !t.is_empty())
-                    .map(tasks::secret::Secret::new),
-                deadman_ms: deadman_ms.unwrap_or(tasks::deploy::DEFAULT_DEADMAN_MS),
-                inject: inject_fault,
-            };
-            if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
-                bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
-            }
-            if let Some(d) = deployment {
-                let dep = tasks::deploy::Deployment::load(&d, &config_dir)?;
-                let e = dep
-                    .agent(&hand)
-                    .with_context(|| format!("{}: no agent for hand `{hand}`", d.display()))?;
-                if config.is_none() {
-                    opts.hand_file = e.config.clone();
-                }
-                opts.backend = match &e.backend {
-                    tasks::deploy::BackendSpec::Sim => hand_agent::agent::Backend::Sim,
-                    tasks::deploy::BackendSpec::Pty => hand_agent::agent::Backend::Pty,
-                    tasks::deploy::BackendSpec::Serial(p) => {
-                        hand_agent::agent::Backend::Serial(p.clone())
-                    }
-                };
-                let mut z =
-                    hand_agent::net::options_for(&dep, &tasks::deploy::Role::Agent(hand.clone()))?;
-                if !opts.zenoh.listen.is_empty() {
-                    z.listen = opts.zenoh.listen.clone();
-                }
-                opts.zenoh = z;
-                opts.time_scale = dep.time_scale;
-                if deadman_ms.is_none() {
-                    opts.deadman_ms = dep.deadman_ms;
-                }
-                for w in &dep.warnings {
-                    tracing::warn!("{w}");
-                }
-                if opts.token.is_none() {
-                    opts.token = dep.token.clone();
-                }
-            } else if config.is_none() {
-                bail!("give --config or --deployment");
-            }
-            run_agent(&hand, opts)
-        })(),
+        Command::Run(a) => hand_agent::agent::run_cli::run(a),
         Command::Eval {
             config_dir,
             hand,
@@ -899,33 +763,6 @@ fn eval(a: EvalArgs) -> Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
-}
-
-fn run_agent(hand: &str, opts: hand_agent::agent::AgentOptions) -> Result<()> {
-    let cfg = HandConfig::load(&opts.hand_file)?;
-    if cfg.spec.name != hand {
-        bail!(
-            "{}: this config is hand `{}`, not `{hand}`",
-            opts.hand_file.display(),
-            cfg.spec.name
-        );
-    }
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    rt.block_on(async {
-        let shutdown = async {
-            let mut term =
-                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                    .expect("SIGTERM handler");
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {},
-                _ = term.recv() => {},
-            }
-        };
-        hand_agent::agent::run_agent(opts, shutdown).await
-    })
 }
 
 /// R6's target for the travel of a free joint after an e-stop arrives (mm).

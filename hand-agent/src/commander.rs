@@ -1,11 +1,10 @@
 //! What every process that commands hands shares (the orchestrator's runs and `hand-agent
-//! setup`): one command with its reply ([`command`]) and a run's heartbeat, the agents' deadman
-//! input ([`publish`]).
+//! setup`): one command with its reply ([`command`]). A run's heartbeat, the agents' deadman
+//! input, is [`crate::heartbeat`]'s, on a thread of its own.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use tasks::protocol::{self, FromAgent, Heartbeat, RunPhase, ToAgent};
-use tokio::sync::watch;
+use tasks::protocol::{self, FromAgent, ToAgent};
 use zenoh::Session;
 
 /// Why a command got no usable reply.
@@ -55,34 +54,5 @@ pub async fn command(
             hand: hand.into(),
             timeout_s: timeout.as_secs_f64(),
         }),
-    }
-}
-
-/// Publishes run `run`'s heartbeat every `period` (and at once on a phase change) until the
-/// phase is `Ended`, which is published too. Each carries a rising `seq` and its tag under the
-/// run's `secret` (sent to the agents only inside the run's commands). After each wait, `gap`
-/// gets the wall time since the previous heartbeat: a caller frozen longer than the agents'
-/// deadman knows they stopped.
-pub async fn publish(
-    publisher: &zenoh::pubsub::Publisher<'_>,
-    run: &str,
-    secret: &tasks::secret::Secret,
-    period: Duration,
-    phase: &mut watch::Receiver<RunPhase>,
-    mut gap: impl FnMut(Duration),
-) {
-    let mut seq = 1u64;
-    let mut last = Instant::now();
-    loop {
-        let p = *phase.borrow_and_update();
-        let hb = Heartbeat::signed(run, seq, p, secret.expose());
-        seq += 1;
-        let _ = publisher.put(protocol::encode(&hb)).await;
-        if p == RunPhase::Ended {
-            return;
-        }
-        let _ = tokio::time::timeout(period, phase.changed()).await;
-        gap(last.elapsed());
-        last = Instant::now();
     }
 }

@@ -42,6 +42,9 @@ macro_rules! out_part {
     }};
 }
 
+/// Where the binaries look for `config/` when no `--config-dir` is given (the repository's).
+pub const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
+
 pub mod agent;
 pub mod backend;
 pub mod bus;
@@ -54,6 +57,8 @@ pub mod demo;
 pub mod emulator;
 pub mod eval;
 pub mod feetech;
+#[cfg(feature = "net")]
+pub mod heartbeat;
 pub mod jog;
 pub mod lowlat;
 #[cfg(feature = "net")]

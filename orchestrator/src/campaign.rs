@@ -6,8 +6,11 @@
 //!   (friction capacity against the object's weight), reported on its own state stream.
 //! - **R2**: SIGSTOP the orchestrator at a random moment (time scale 1). Every agent that was
 //!   moving must report `stopped` within its deadman; after SIGCONT nothing resumes.
+//! - **Load** ([`load`]): the demo on a busy computer (busy loops, an fsync writer, both).
 
-use std::path::{Path, PathBuf};
+pub mod load;
+
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -30,7 +33,7 @@ struct Trial {
 
 fn start(
     rt: &tokio::runtime::Runtime,
-    agent_bin: &Path,
+    agent_bin: &crate::demo::AgentBin,
     config_dir: &Path,
     scale: f64,
     dir: &Path,
@@ -170,7 +173,12 @@ fn rt() -> Result<tokio::runtime::Runtime> {
 
 /// R1. Returns the printed table's figures: (trials, not succeeded, survivor was holding,
 /// survivor still holding, released).
-pub fn r1(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Result<[usize; 5]> {
+pub fn r1(
+    agent_bin: &crate::demo::AgentBin,
+    config_dir: &Path,
+    trials: usize,
+    seed: u64,
+) -> Result<[usize; 5]> {
     let rt = rt()?;
     let mut f = [0usize; 5];
     let bar = hand_agent::progress::bar(trials as u64, "R1 SIGKILL");
@@ -248,7 +256,12 @@ pub struct R2 {
 }
 
 /// R2 at time scale 1.
-pub fn r2(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Result<R2> {
+pub fn r2(
+    agent_bin: &crate::demo::AgentBin,
+    config_dir: &Path,
+    trials: usize,
+    seed: u64,
+) -> Result<R2> {
     let rt = rt()?;
     let mut r = R2 {
         trials: 0,
@@ -321,6 +334,6 @@ pub fn r2(agent_bin: &Path, config_dir: &Path, trials: usize, seed: u64) -> Resu
 pub use hand_agent::campaign::percentile;
 
 /// Where the binaries are.
-pub fn agent_bin() -> Result<PathBuf> {
+pub fn agent_bin() -> Result<crate::demo::AgentBin> {
     crate::demo::agent_binary(None)
 }

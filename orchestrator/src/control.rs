@@ -3,7 +3,7 @@
 //! - the key's run is this run and the key's action is the body's (the deployment's access
 //!   control grants the keys by role: `resume` only to `command` roles, `pause` and `abort` to
 //!   `estop` roles too; the router, the agents and the orchestrator enforce it);
-//! - its `sent_unix_s` is within [`MAX_AGE_S`] of this computer's clock;
+//! - its `sent_unix_ms` is within [`MAX_AGE_S`] of this computer's clock;
 //! - its `seq` is above every `seq` this run obeyed from the same sender (a replay of a
 //!   recorded request is refused however soon it comes);
 //! - where the run has a control key (the deployment's token), its tag verifies.
@@ -91,7 +91,7 @@ pub fn judge(
             );
         }
     }
-    let age = now_unix_s - c.sent_unix_s;
+    let age = now_unix_s - c.sent_unix_ms as f64 / 1e3;
     if !age.is_finite() || age.abs() > MAX_AGE_S {
         return Err(format!(
             "it was sent {age:.1} s from now by this computer's clock (at most {MAX_AGE_S} s \

@@ -31,49 +31,29 @@ pub fn free_port() -> Result<u16> {
     Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
-/// The `hand-agent` binary: next to this one, or built on the spot when this process is
-/// `cargo run -p orchestrator` itself. Only then: a process that merely inherited `CARGO` (an
-/// orchestrator a test spawned under `cargo test`) must not start a build of its own, which
-/// resolves features for one package, differs from the workspace build and rebuilds much of
-/// it (minutes, and a swapped binary under the other tests).
-pub fn agent_binary(explicit: Option<&Path>) -> Result<PathBuf> {
-    if let Some(p) = explicit {
-        return Ok(p.to_path_buf());
+/// A program that serves hands: `program PREFIX… run --hand …`.
+#[derive(Debug, Clone)]
+pub struct AgentBin {
+    pub program: PathBuf,
+    pub prefix: Vec<String>,
+}
+
+/// What serves a demo's hands: the given `hand-agent` binary, else this binary itself (it links
+/// the same agent library): `cargo run -p orchestrator -- demo` builds one binary, once, and
+/// never starts a second build with another feature set.
+pub fn agent_binary(explicit: Option<&Path>) -> Result<AgentBin> {
+    match explicit {
+        Some(p) => Ok(AgentBin {
+            program: p.to_path_buf(),
+            prefix: vec![],
+        }),
+        // This binary serves hands too (`orchestrator hand-agent run`, the same code as
+        // `hand-agent run`): a demo needs no second build.
+        None => Ok(AgentBin {
+            program: std::env::current_exe()?,
+            prefix: vec!["hand-agent".into()],
+        }),
     }
-    let me = std::env::current_exe()?;
-    let sibling = me.with_file_name("hand-agent");
-    let cargo_run = std::env::var("CARGO_PKG_NAME").as_deref() == Ok(env!("CARGO_PKG_NAME"));
-    if let (Ok(cargo), true) = (std::env::var("CARGO"), cargo_run) {
-        // Under `cargo run`: make sure the sibling is current.
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-        let mut cmd = Command::new(cargo);
-        cmd.current_dir(&root).args([
-            "build",
-            "--quiet",
-            "-p",
-            "hand-agent",
-            "--bin",
-            "hand-agent",
-        ]);
-        if me
-            .parent()
-            .and_then(|p| p.file_name())
-            .is_some_and(|n| n == "release")
-        {
-            cmd.arg("--release");
-        }
-        let st = cmd.status().context("building hand-agent")?;
-        if !st.success() {
-            bail!("cargo build -p hand-agent failed");
-        }
-    }
-    if !sibling.exists() {
-        bail!(
-            "{} not found: build it with `cargo build -p hand-agent`, or pass --agent-bin",
-            sibling.display()
-        );
-    }
-    Ok(sibling)
 }
 
 /// Starts `orchestrator router` (this binary) on a free loopback port with a plain-TCP
@@ -105,7 +85,7 @@ pub fn spawn_router(dir: &Path, config_dir: &Path, timeout: Duration) -> Result<
 /// child's environment, never on its command line).
 #[allow(clippy::too_many_arguments)]
 pub fn spawn_agent(
-    bin: &Path,
+    bin: &AgentBin,
     hand: &str,
     hand_file: &Path,
     config_dir: &Path,
@@ -118,8 +98,9 @@ pub fn spawn_agent(
         Some(r) => r.to_string(),
         None => format!("tcp/127.0.0.1:{}", free_port()?),
     };
-    let mut cmd = Command::new(bin);
-    cmd.args(["run", "--hand", hand, "--config"])
+    let mut cmd = Command::new(&bin.program);
+    cmd.args(&bin.prefix)
+        .args(["run", "--hand", hand, "--config"])
         .arg(hand_file)
         .arg("--config-dir")
         .arg(config_dir)

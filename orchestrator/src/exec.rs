@@ -117,6 +117,14 @@ pub struct Summary {
     /// record): agent events that failed the gate, run-control requests that failed theirs.
     pub refused_events: usize,
     pub refused_run_controls: usize,
+    /// What the heartbeat thread saw: gaps between heartbeats (p50, p99, max) and its priority.
+    pub heartbeat: Option<hand_agent::heartbeat::GapStats>,
+    /// Per hand, the time scale its simulation achieved (hand seconds per wall second): a
+    /// computer too busy for the one asked runs slower, and says so.
+    pub time_scale_achieved: BTreeMap<String, f64>,
+    /// Per hand, the largest control-tick jitter it reported (p99 − p50 of its tick intervals,
+    /// wall ms).
+    pub tick_jitter_ms: BTreeMap<String, f64>,
 }
 
 impl Summary {
@@ -657,46 +665,89 @@ impl Exec {
     }
 }
 
-/// Publishes the run's heartbeat at `hz` until told to end; reports a gap longer than the
-/// deadman (this process was frozen: the agents have stopped) as an abort.
-fn heartbeat_task(
-    session: Session,
-    run: String,
-    secret: tasks::secret::Secret,
-    hz: f64,
-    deadman: Duration,
-    mut phase: watch::Receiver<RunPhase>,
-    gap: mpsc::UnboundedSender<String>,
-) -> tokio::task::JoinHandle<()> {
-    tokio::spawn(async move {
-        let Ok(publisher) = session
-            .declare_publisher(protocol::orchestrator_heartbeat(&run))
-            .await
-        else {
-            let _ = gap.send("could not declare the heartbeat publisher".into());
-            return;
-        };
-        let period = Duration::from_secs_f64(1.0 / hz);
-        hand_agent::commander::publish(&publisher, &run, &secret, period, &mut phase, |since| {
-            if since > deadman {
-                let _ = gap.send(format!(
-                    "this orchestrator was not running for {} ms (frozen?), longer than the \
-                     agents' deadman ({} ms): they have stopped; the run cannot go on",
-                    since.as_millis(),
-                    deadman.as_millis()
-                ));
-            }
-        })
-        .await;
-    })
+/// How fast a hand's clock ran against this computer's, from its state stream.
+#[derive(Debug, Clone, Default)]
+struct Pace {
+    first: Option<(Instant, f64)>,
+    last: Option<(Instant, f64)>,
+    jitter_ms: f64,
+    /// The last seconds of (wall, hand time), for the recent rate.
+    recent: std::collections::VecDeque<(Instant, f64)>,
 }
 
-/// Outside requests to the scheduler (run control, e-stop, loss, a frozen process).
+/// The window over which a hand's recent pace is measured.
+const PACE_WINDOW: Duration = Duration::from_secs(2);
+
+impl Pace {
+    fn see(&mut self, at: Instant, t_s: f64, jitter_ms: f64) {
+        self.first.get_or_insert((at, t_s));
+        self.last = Some((at, t_s));
+        self.jitter_ms = self.jitter_ms.max(jitter_ms);
+        self.recent.push_back((at, t_s));
+        while self
+            .recent
+            .front()
+            .is_some_and(|(w, _)| at.duration_since(*w) > PACE_WINDOW)
+        {
+            self.recent.pop_front();
+        }
+    }
+
+    /// Hand seconds per wall second over the last [`PACE_WINDOW`] (none over less than half).
+    fn recent_rate(&self) -> Option<f64> {
+        let ((w0, t0), (w1, t1)) = (*self.recent.front()?, *self.recent.back()?);
+        let wall = w1.duration_since(w0).as_secs_f64();
+        (wall >= PACE_WINDOW.as_secs_f64() / 2.0).then(|| (t1 - t0) / wall)
+    }
+
+    /// Hand seconds per wall second over what was seen (none over less than a second).
+    fn achieved(&self) -> Option<f64> {
+        let ((w0, t0), (w1, t1)) = (self.first?, self.last?);
+        let wall = w1.duration_since(w0).as_secs_f64();
+        (wall >= 1.0).then(|| (t1 - t0) / wall)
+    }
+}
+
+/// The scheduler's clock: wall time, slowed to the slowest simulated hand's pace. Deadlines are
+/// robot time; a simulation that cannot keep up with the time scale asked runs slower, and its
+/// nodes' deadlines stretch with it (simulated time yields). Real hands and the wall clock keep
+/// their pace (rate 1), and the deadman does not use this clock at all.
+struct CellClock {
+    last: Instant,
+    now: Duration,
+}
+
+impl CellClock {
+    fn new() -> CellClock {
+        CellClock {
+            last: Instant::now(),
+            now: Duration::ZERO,
+        }
+    }
+
+    /// Advances by the wall time since the last call × the slowest hand's recent pace against
+    /// the time scale (at most 1).
+    fn tick(&mut self, paces: &Mutex<BTreeMap<String, Pace>>, scale: f64) -> Duration {
+        let wall = self.last.elapsed();
+        self.last = Instant::now();
+        let rate = paces
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .values()
+            .filter_map(Pace::recent_rate)
+            .map(|r| r / scale)
+            .fold(1.0f64, f64::min)
+            .clamp(0.05, 1.0);
+        self.now += wall.mul_f64(rate);
+        self.now
+    }
+}
+
+/// Outside requests to the scheduler (run control, e-stop, loss).
 enum Outside {
     Control(RunControl),
     EStop(EStop),
     Lost(String),
-    Frozen(String),
     /// A client's router is gone: every agent is cut off.
     Cut(String),
 }
@@ -764,6 +815,8 @@ pub async fn execute(
     // stopped, latched) belongs in the record.
     let mut states_task: Option<tokio::task::JoinHandle<()>> = None;
     let activities: Arc<Mutex<HashMap<String, tasks::protocol::Activity>>> = Arc::default();
+    // Each hand's pace: its clock against this computer's, and its control tick's jitter.
+    let paces: Arc<Mutex<BTreeMap<String, Pace>>> = Arc::default();
     // Set when an e-stop reaches this run: the record then waits for every hand's latch.
     let estopped = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut bg = JoinSet::new();
@@ -777,8 +830,6 @@ pub async fn execute(
     if let Err(e) = &token {
         fail = Some(format!("zenoh: {e}"));
     }
-    let (phase_tx, phase_rx) = watch::channel(RunPhase::Running);
-    let (gap_tx, mut gap_rx) = mpsc::unbounded_channel::<String>();
     // The run's secret: 256 random bits, or no run at all.
     let secret = match tasks::secret::random_hex(32) {
         Ok(s) => tasks::secret::Secret::new(s),
@@ -787,23 +838,21 @@ pub async fn execute(
             tasks::secret::Secret::new(String::new())
         }
     };
-    let hb = heartbeat_task(
-        session.clone(),
-        opts.run_id.clone(),
+    // The heartbeat on a thread of its own: the run's other work cannot starve it, and only
+    // a gap it saw itself counts as a freeze.
+    let hb = match hand_agent::heartbeat::HeartbeatThread::spawn(
+        session,
+        &opts.run_id,
         secret.clone(),
-        opts.heartbeat_hz,
+        Duration::from_secs_f64(1.0 / opts.heartbeat_hz),
         opts.deadman,
-        phase_rx,
-        gap_tx,
-    );
-    {
-        let o = out_tx.clone();
-        bg.spawn(async move {
-            while let Some(w) = gap_rx.recv().await {
-                let _ = o.send(Outside::Frozen(w));
-            }
-        });
-    }
+    ) {
+        Ok(h) => Some(h),
+        Err(e) => {
+            fail = fail.or(Some(e.to_string()));
+            None
+        }
+    };
     // Events, believed only from the hand that was commanded (the gate), checked in to the
     // run's books and routed to the node that caused them (live or fetched from an agent's log
     // after a gap).
@@ -929,6 +978,7 @@ pub async fn execute(
             // Each agent's state changes (activity, object held, fault) go into the record, and
             // its state stream at STATE_RECORD_HZ of hand time (the report's joint plots).
             let (rec, b, acts) = (record.clone(), books.clone(), activities.clone());
+            let paces = paces.clone();
             let bench = bench.clone();
             let arm_of: HashMap<String, String> = emb
                 .arms
@@ -957,6 +1007,12 @@ pub async fn execute(
                         continue;
                     }
                     fill::lock(&b).seqs.advertise(&st.hand, st.event_seq);
+                    paces
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .entry(st.hand.clone())
+                        .or_default()
+                        .see(Instant::now(), st.t_s, st.tick_jitter_ms);
                     acts.lock()
                         .unwrap_or_else(|e| e.into_inner())
                         .insert(st.hand.clone(), st.activity);
@@ -1000,6 +1056,25 @@ pub async fn execute(
                 // Before anything moves: what each agent said it is.
                 Ok(seen) => record.log("agents", &seen),
                 Err(e) => fail = Some(e.to_string()),
+            }
+            // A deadman this computer's scheduling cannot hold: said before anything moves.
+            if let Some(st) = hb.as_ref().map(|h| h.stats()).filter(|st| st.beats >= 10) {
+                let deadman_ms = opts.deadman.as_secs_f64() * 1000.0;
+                if st.gap_p99_ms > deadman_ms / 3.0 {
+                    let why = format!(
+                        "the heartbeat thread's gap p99 is {:.0} ms over its first {} beats, more \
+                         than a third of the deadman ({deadman_ms:.0} ms): on this computer the \
+                         agents may stop for a late heartbeat; raise deadman_ms or give the \
+                         heartbeat thread a real-time priority ({})",
+                        st.gap_p99_ms, st.beats, st.priority
+                    );
+                    tracing::warn!("{why}");
+                    record.log("warning", &why);
+                    if opts.live {
+                        use std::io::Write;
+                        let _ = writeln!(std::io::stdout(), "WARNING: {why}");
+                    }
+                }
             }
         }
     }
@@ -1055,13 +1130,16 @@ pub async fn execute(
         .collect();
     let mut sched = Scheduler::new(specs);
     let fail_before_start = fail.is_some();
-    let wall0 = Instant::now();
+    let mut clock = CellClock::new();
     let mut running: JoinSet<(usize, u32, Result<Completion, String>)> = JoinSet::new();
     let mut tasks: HashMap<tokio::task::Id, (usize, u32)> = HashMap::new();
     let mut abort_ms = None;
     let mut outputs: Vec<Output> = match &fail {
-        Some(why) => sched.handle(Input::Abort(why.clone()), wall0.elapsed()),
-        None => sched.handle(Input::Start, wall0.elapsed()),
+        Some(why) => sched.handle(
+            Input::Abort(why.clone()),
+            clock.tick(&paces, opts.time_scale),
+        ),
+        None => sched.handle(Input::Start, clock.tick(&paces, opts.time_scale)),
     };
     let mut record_abort = false;
     loop {
@@ -1073,7 +1151,7 @@ pub async fn execute(
                 Input::Abort(format!(
                     "the run record cannot be written, and a run never goes on unrecorded: {why}"
                 )),
-                wall0.elapsed(),
+                clock.tick(&paces, opts.time_scale),
             ));
         }
         // Carry out what the scheduler said.
@@ -1173,7 +1251,9 @@ pub async fn execute(
                 Output::PauseAll => {
                     let _ = paused_tx.send(true);
                     board.update(exec.robot_now(), |s| s.stage = RunStage::Paused);
-                    let _ = phase_tx.send(RunPhase::Paused);
+                    if let Some(h) = &hb {
+                        h.set_phase(RunPhase::Paused);
+                    }
                     let all: Vec<String> = hands.iter().cloned().collect();
                     exec.to_all(&all, "pause", Command::Pause).await;
                     exec.say(
@@ -1184,7 +1264,9 @@ pub async fn execute(
                 Output::ResumeAll => {
                     let _ = paused_tx.send(false);
                     board.update(exec.robot_now(), |s| s.stage = RunStage::Running);
-                    let _ = phase_tx.send(RunPhase::Running);
+                    if let Some(h) = &hb {
+                        h.set_phase(RunPhase::Running);
+                    }
                     let all: Vec<String> = hands.iter().cloned().collect();
                     exec.to_all(&all, "resume", Command::Resume).await;
                     exec.say("resumed".into());
@@ -1195,15 +1277,15 @@ pub async fn execute(
         if sched.outcome().is_some() {
             break;
         }
-        // Wake at least every 50 ms, so a gap longer than the deadman between two wakes can only
-        // mean this process was frozen (or starved): then the agents have stopped, and whatever
-        // woke the loop must not dispatch anything.
+        // Wake at least every 50 ms, and before handling what woke the loop, ask the heartbeat
+        // thread whether this process was frozen (it saw a gap longer than the deadman, or has
+        // not beaten since): then the agents have stopped, and nothing may be dispatched. A
+        // loop that was merely slow (a busy computer) is not a freeze.
         let deadline = sched.next_deadline();
         let sleep_for = deadline
-            .map(|d| d.saturating_sub(wall0.elapsed()))
+            .map(|d| d.saturating_sub(clock.tick(&paces, opts.time_scale)))
             .unwrap_or(Duration::from_secs(3600))
             .min(Duration::from_millis(50));
-        let waiting = Instant::now();
         let input = tokio::select! {
             done = running.join_next_with_id(), if !running.is_empty() => match done {
                 Some(Ok((_, (_, _, Err(why))))) if why.starts_with("stopped: e-stop: ") => {
@@ -1225,15 +1307,8 @@ pub async fn execute(
             Some(o) = out_rx.recv() => outside_input(o, &exec),
             _ = tokio::time::sleep(sleep_for) => Input::Tick,
         };
-        let gap = waiting.elapsed();
-        if gap > opts.deadman {
-            let why = format!(
-                "this orchestrator was not running for {} ms (frozen?), longer than the agents' \
-                 deadman ({} ms): they have stopped; the run cannot go on",
-                gap.as_millis(),
-                opts.deadman.as_millis()
-            );
-            outputs = sched.handle(Input::Abort(why), wall0.elapsed());
+        if let Some(why) = hb.as_ref().and_then(|h| h.frozen()) {
+            outputs = sched.handle(Input::Abort(why), clock.tick(&paces, opts.time_scale));
             continue;
         }
         // A run succeeds only if every agent of it is still there at its end.
@@ -1248,12 +1323,13 @@ pub async fn execute(
                     exec.say(format!(
                         "LOST   agent `{h}` (not there at the end of the run)"
                     ));
-                    outputs = sched.handle(Input::AgentLost(h), wall0.elapsed());
+                    outputs =
+                        sched.handle(Input::AgentLost(h), clock.tick(&paces, opts.time_scale));
                     continue;
                 }
             }
         }
-        outputs = sched.handle(input, wall0.elapsed());
+        outputs = sched.handle(input, clock.tick(&paces, opts.time_scale));
     }
     let outcome = sched
         .outcome()
@@ -1273,8 +1349,12 @@ pub async fn execute(
         }
     }
     running.abort_all();
-    let _ = phase_tx.send(RunPhase::Ended);
-    let _ = tokio::time::timeout(Duration::from_millis(500), hb).await;
+    let heartbeat = match hb {
+        Some(h) => tokio::task::spawn_blocking(move || h.end(Duration::from_millis(500)))
+            .await
+            .ok(),
+        None => None,
+    };
     bg.abort_all();
     // Each hand's state after the end (held, stopped, latched) belongs in the record: wait
     // until none is still running a command (and, after an e-stop, until every hand shows its
@@ -1321,6 +1401,16 @@ pub async fn execute(
     } else {
         0.0
     };
+    // Each hand's pace, read once (a guard held in the literal below would lock it twice).
+    let (time_scale_achieved, tick_jitter_ms): (BTreeMap<String, f64>, BTreeMap<String, f64>) = {
+        let p = paces.lock().unwrap_or_else(|e| e.into_inner());
+        (
+            p.iter()
+                .filter_map(|(h, x)| x.achieved().map(|a| (h.clone(), a)))
+                .collect(),
+            p.iter().map(|(h, x)| (h.clone(), x.jitter_ms)).collect(),
+        )
+    };
     // One snapshot of the bench (a guard held in the literal below would lock it twice).
     let end_bench = bench.lock().unwrap_or_else(|e| e.into_inner()).clone();
     let mut summary = Summary {
@@ -1360,6 +1450,9 @@ pub async fn execute(
         record_gaps,
         refused_events: gate.refused(),
         refused_run_controls: refused_controls.load(std::sync::atomic::Ordering::Relaxed),
+        heartbeat,
+        time_scale_achieved,
+        tick_jitter_ms,
     };
     board.update(exec.robot_now(), |s| {
         (s.stage, s.reason) = match &summary.outcome {
@@ -1383,22 +1476,27 @@ pub async fn execute(
         summary.succeeded = false;
         summary.outcome = Outcome::Aborted(why);
     }
-    match crate::report::write(&record.dir) {
-        Ok(w) if w.problems.is_empty() => {}
-        Ok(w) => tracing::warn!(
-            "{}: written from a damaged record: {}",
-            w.file.display(),
-            w.problems
-                .iter()
-                .map(|p| p.to_string())
-                .collect::<Vec<_>>()
-                .join("; ")
-        ),
-        Err(e) => tracing::warn!("no report: {e}"),
-    }
-    if let Err(e) = crate::mcap::write(&record.dir, &opts.run_id) {
-        tracing::warn!("no MCAP recording: {e}");
-    }
+    // The report and the MCAP file are CPU work: on the blocking pool, off the runtime.
+    let (dir, run) = (record.dir.clone(), opts.run_id.clone());
+    let _ = tokio::task::spawn_blocking(move || {
+        match crate::report::write(&dir) {
+            Ok(w) if w.problems.is_empty() => {}
+            Ok(w) => tracing::warn!(
+                "{}: written from a damaged record: {}",
+                w.file.display(),
+                w.problems
+                    .iter()
+                    .map(|p| p.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ),
+            Err(e) => tracing::warn!("no report: {e}"),
+        }
+        if let Err(e) = crate::mcap::write(&dir, &run) {
+            tracing::warn!("no MCAP recording: {e}");
+        }
+    })
+    .await;
     summary
 }
 
@@ -1475,7 +1573,6 @@ fn outside_input(o: Outside, exec: &Exec) -> Input {
             exec.say(format!("LOST   agent `{h}`"));
             Input::AgentLost(h)
         }
-        Outside::Frozen(w) => Input::Abort(w),
         Outside::Cut(w) => {
             exec.say(format!("LOST   {w}"));
             Input::Abort(w)

@@ -20,6 +20,9 @@ mod cli;
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::HandAgent {
+            cmd: cli::args::HandAgentCmd::Run(a),
+        } => hand_agent::agent::run_cli::run(a)?,
         Command::View(a) => cli::cell::view(a)?,
         Command::Replay(a) => cli::records::replay(a)?,
         Command::Verify { run_dir, key } => cli::records::verify(&run_dir, key.as_deref())?,

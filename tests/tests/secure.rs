@@ -367,7 +367,8 @@ fn an_operator_may_pause_a_run_but_not_resume_it() {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        panic!("never {want:?}: {:?}", latest.lock().unwrap());
+        let last = latest.lock().unwrap().clone();
+        panic!("never {want:?}: {last:?}");
     };
     let run = wait(protocol::RunStage::Running, Duration::from_secs(60)).run;
     let put = |s: &zenoh::Session, action: protocol::RunAction, who: &str| {

@@ -121,6 +121,24 @@ struct AgentMonitor {
     last_q: [f64; JOINT_COUNT],
     state: AgentState,
     self_tx: std::sync::mpsc::Sender<Msg>,
+    /// Wall time of the last tick, and the wall intervals between the last ticks (ms): the
+    /// control tick's jitter, as the state reports it.
+    last_tick: Option<Duration>,
+    intervals: std::collections::VecDeque<f64>,
+}
+
+/// Ticks over which the control tick's jitter is reported.
+const JITTER_WINDOW: usize = 500;
+
+/// p99 − p50 of `v` (ms), the jitter of a series of intervals.
+fn jitter(v: &std::collections::VecDeque<f64>) -> f64 {
+    if v.len() < 10 {
+        return 0.0;
+    }
+    let mut s: Vec<f64> = v.iter().copied().collect();
+    s.sort_by(f64::total_cmp);
+    let q = |p: f64| s[((p / 100.0) * (s.len() - 1) as f64).round() as usize];
+    q(99.0) - q(50.0)
 }
 
 impl AgentMonitor {
@@ -280,6 +298,7 @@ impl AgentMonitor {
                 .map(|d| d.as_secs_f64() * 1000.0),
             // Stamped by the publisher, which numbers the events.
             event_seq: 0,
+            tick_jitter_ms: jitter(&self.intervals),
         };
         let _ = self.out.send(Out::State(Box::new(self.state.clone())));
     }
@@ -310,6 +329,14 @@ impl AgentMonitor {
 
 impl Monitor for AgentMonitor {
     fn after_read(&mut self, snap: &Snapshot) -> Verdict {
+        let now = (self.wall)();
+        if let Some(l) = self.last_tick.replace(now) {
+            self.intervals
+                .push_back(now.saturating_sub(l).as_secs_f64() * 1000.0);
+            while self.intervals.len() > JITTER_WINDOW {
+                self.intervals.pop_front();
+            }
+        }
         self.drain();
         self.handle(Input::Tick);
         self.publish(snap);
@@ -419,6 +446,8 @@ fn body(
         last_q: [0.0; JOINT_COUNT],
         state: super::initial_state(&name),
         self_tx,
+        last_tick: None,
+        intervals: Default::default(),
     }));
     let cal_zero = backend::calibration(&ac.cfg)
         .ok()

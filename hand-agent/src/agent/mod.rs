@@ -7,7 +7,8 @@
 //! - [`request`]: one procedure request's checks and its run to the world's verdict (shared
 //!   with the orchestrator's predictor);
 //! - [`log`]: the bounded event log served at `…/events?since=N`;
-//! - `peer` (feature `net`, on by default): the zenoh side, `run_agent` and its options.
+//! - `peer` (feature `net`, on by default): the zenoh side, `run_agent` and its options;
+//! - [`run_cli`] (feature `net`): `run`'s command line, shared by both binaries.
 //!
 //! Without the `net` feature (the fuzz targets build so) nothing here links zenoh or tokio.
 
@@ -18,6 +19,8 @@ pub mod supervisor;
 
 #[cfg(feature = "net")]
 mod peer;
+#[cfg(feature = "net")]
+pub mod run_cli;
 #[cfg(feature = "net")]
 pub use peer::*;
 pub use request::{execute_procedure, prepare, Done, ExecError, RequestError};
@@ -52,5 +55,6 @@ pub(crate) fn initial_state(hand: &str) -> AgentState {
         fault: None,
         heartbeat_age_ms: None,
         event_seq: 0,
+        tick_jitter_ms: 0.0,
     }
 }

@@ -18,6 +18,7 @@ use tasks::protocol::{
 };
 use tasks::HandConfig;
 use zenoh::sample::SampleKind;
+use zenoh::Wait;
 
 pub use super::actor::FaultInjection;
 use super::actor::{ActorConfig, Built, Msg, Out};
@@ -213,7 +214,15 @@ pub async fn run_agent(
         let (opts, cfg, tx) = (opts.clone(), cfg.clone(), msg_tx.clone());
         std::thread::Builder::new()
             .name(format!("hand-{name}"))
-            .spawn(move || actor::run(ac, (tx, msg_rx), out_tx, || build_hand(&opts, &cfg)))?;
+            .spawn(move || {
+                // A real hand's control tick is light and must be on time: real-time priority
+                // where allowed. A simulated one does the simulation's work in its tick, which
+                // at real-time priority could starve the computer: only a lower nice value.
+                let fifo = matches!(opts.backend, Backend::Serial(_)).then_some(20);
+                let prio = crate::heartbeat::raise_priority(fifo, -5);
+                tracing::info!("the control thread runs at {prio}");
+                actor::run(ac, (tx, msg_rx), out_tx, || build_hand(&opts, &cfg))
+            })?;
     }
 
     // The publisher: states and events out, sequence numbers stamped here, in order.
@@ -228,102 +237,100 @@ pub async fn run_agent(
     let (ended_tx, mut ended_rx) = tokio::sync::mpsc::unbounded_channel::<(bool, String)>();
     let (ready_tx, ready_rx) = tokio::sync::oneshot::channel::<()>();
     let last_state = Arc::new(Mutex::new(None::<Instant>));
+    // Set when the agent leaves: publishing into the closing session is then no news.
+    let closing = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let events = Arc::new(Mutex::new(log::Log::default()));
     {
         let (latest, last_state, name) = (latest.clone(), last_state.clone(), name.clone());
-        let events = events.clone();
-        let (stx, mut srx) = tokio::sync::mpsc::unbounded_channel::<Out>();
-        // Bridge the actor's std channel to the async side.
+        let (events, closing) = (events.clone(), closing.clone());
+        let warn = move |e: &dyn std::fmt::Display| {
+            if !closing.load(std::sync::atomic::Ordering::Relaxed) {
+                tracing::warn!("publish: {e}");
+            }
+        };
+        // The actor's output is published from an OS thread of its own, with zenoh's blocking
+        // API: the state stream never waits behind the async runtime's other work.
         std::thread::Builder::new()
             .name(format!("out-{name}"))
             .spawn(move || {
+                let mut seq = 0u64;
+                let mut ready = Some(ready_tx);
                 while let Ok(m) = out_rx.recv() {
-                    if stx.send(m).is_err() {
-                        return;
-                    }
-                }
-            })?;
-        tokio::spawn(async move {
-            let mut seq = 0u64;
-            let mut ready = Some(ready_tx);
-            while let Some(m) = srx.recv().await {
-                match m {
-                    Out::State(mut s) => {
-                        *last_state.lock().unwrap_or_else(|e| e.into_inner()) =
-                            Some(Instant::now());
-                        s.event_seq = seq;
-                        if s.ready {
-                            if let Some(tx) = ready.take() {
-                                let _ = tx.send(());
+                    match m {
+                        Out::State(mut s) => {
+                            *last_state.lock().unwrap_or_else(|e| e.into_inner()) =
+                                Some(Instant::now());
+                            s.event_seq = seq;
+                            if s.ready {
+                                if let Some(tx) = ready.take() {
+                                    let _ = tx.send(());
+                                }
+                            }
+                            let bytes = protocol::encode(&*s);
+                            *latest.lock().unwrap_or_else(|e| e.into_inner()) = *s;
+                            if let Err(e) = state_pub.put(bytes).wait() {
+                                warn(&e);
                             }
                         }
-                        let bytes = protocol::encode(&*s);
-                        *latest.lock().unwrap_or_else(|e| e.into_inner()) = *s;
-                        if let Err(e) = state_pub.put(bytes).await {
-                            tracing::warn!("publish: {e}");
+                        Out::Event { id, event } => {
+                            seq += 1;
+                            let t_s = latest.lock().unwrap_or_else(|e| e.into_inner()).t_s;
+                            tracing::info!(event = ?event, id = ?id, "event");
+                            let ev = AgentEvent {
+                                version: VERSION,
+                                hand: name.clone(),
+                                t_s,
+                                seq,
+                                id,
+                                event,
+                                clock_s: Some(clock_s()),
+                            };
+                            let bytes = protocol::encode(&ev);
+                            events.lock().unwrap_or_else(|e| e.into_inner()).push(ev);
+                            if let Err(e) = event_pub.put(bytes).wait() {
+                                warn(&e);
+                            }
                         }
-                    }
-                    Out::Event { id, event } => {
-                        seq += 1;
-                        let t_s = latest.lock().unwrap_or_else(|e| e.into_inner()).t_s;
-                        tracing::info!(event = ?event, id = ?id, "event");
-                        let ev = AgentEvent {
-                            version: VERSION,
-                            hand: name.clone(),
-                            t_s,
-                            seq,
-                            id,
-                            event,
-                            clock_s: Some(clock_s()),
-                        };
-                        let bytes = protocol::encode(&ev);
-                        events.lock().unwrap_or_else(|e| e.into_inner()).push(ev);
-                        if let Err(e) = event_pub.put(bytes).await {
-                            tracing::warn!("publish: {e}");
+                        Out::Ended { fatal, why } => {
+                            let _ = ended_tx.send((fatal, why));
+                            return;
                         }
-                    }
-                    Out::Ended { fatal, why } => {
-                        let _ = ended_tx.send((fatal, why));
-                        return;
                     }
                 }
-            }
-            let _ = ended_tx.send((true, "the control thread is gone".into()));
-        });
+                let _ = ended_tx.send((true, "the control thread is gone".into()));
+            })?;
     }
 
     // Orchestrator runs going away, heartbeats and e-stops: straight into the mailbox.
-    let watch = session
-        .liveliness()
-        .declare_subscriber(format!("{}/orchestrator/*/alive", protocol::ROOT))
-        .await
-        .map_err(zerr)?;
-    {
+    let _watch = {
         let tx = msg_tx.clone();
-        tokio::spawn(async move {
-            while let Ok(s) = watch.recv_async().await {
+        session
+            .liveliness()
+            .declare_subscriber(format!("{}/orchestrator/*/alive", protocol::ROOT))
+            .callback(move |s| {
                 if s.kind() != SampleKind::Delete {
-                    continue;
+                    return;
                 }
                 if let Some(run) = protocol::run_of_key(s.key_expr().as_str(), "alive") {
                     let _ = tx.send(Msg::RunGone(run.to_string()));
                 }
-            }
-        });
-    }
-    let hbs = session
-        .declare_subscriber(protocol::ALL_HEARTBEATS)
-        .await
-        .map_err(zerr)?;
-    {
+            })
+            .await
+            .map_err(zerr)?
+    };
+    // Heartbeats and e-stops go straight from zenoh's own threads into the control thread's
+    // mailbox (callbacks, no async runtime between): nothing else this process does can delay
+    // them.
+    let _hbs = {
         let tx = msg_tx.clone();
-        tokio::spawn(async move {
-            let mut warned = 0u32;
-            while let Ok(s) = hbs.recv_async().await {
-                let key = s.key_expr().as_str().to_string();
+        let warned = std::sync::atomic::AtomicU32::new(0);
+        session
+            .declare_subscriber(protocol::ALL_HEARTBEATS)
+            .callback(move |s| {
+                let key = s.key_expr().as_str();
                 let r = protocol::decode::<Heartbeat>(&s.payload().to_bytes())
                     .map_err(|e| e.to_string())
-                    .and_then(|h| match protocol::run_of_key(&key, "heartbeat") {
+                    .and_then(|h| match protocol::run_of_key(key, "heartbeat") {
                         Some(r) if r == h.run => Ok(h),
                         _ => Err(format!("run `{}` does not match its key", h.run)),
                     });
@@ -331,33 +338,32 @@ pub async fn run_agent(
                     Ok(h) => {
                         let _ = tx.send(Msg::Heartbeat(h));
                     }
-                    Err(e) if warned < 20 => {
-                        warned += 1;
-                        tracing::warn!("refused a heartbeat on {key}: {e}");
+                    Err(e) => {
+                        if warned.fetch_add(1, std::sync::atomic::Ordering::Relaxed) < 20 {
+                            tracing::warn!("refused a heartbeat on {key}: {e}");
+                        }
                     }
-                    Err(_) => {}
                 }
-            }
-        });
-    }
-    let estops = session
-        .declare_subscriber(protocol::ESTOP)
-        .await
-        .map_err(zerr)?;
-    {
+            })
+            .await
+            .map_err(zerr)?
+    };
+    let _estops = {
         let tx = msg_tx.clone();
-        tokio::spawn(async move {
-            while let Ok(s) = estops.recv_async().await {
-                match protocol::decode::<EStop>(&s.payload().to_bytes()) {
+        session
+            .declare_subscriber(protocol::ESTOP)
+            .callback(
+                move |s| match protocol::decode::<EStop>(&s.payload().to_bytes()) {
                     Ok(e) => {
                         tracing::warn!("E-STOP: {} (by {:?})", e.reason, e.by);
                         let _ = tx.send(Msg::EStop(e));
                     }
                     Err(e) => tracing::warn!("refused an e-stop message: {e}"),
-                }
-            }
-        });
-    }
+                },
+            )
+            .await
+            .map_err(zerr)?
+    };
     let ping = session
         .declare_queryable(protocol::hand_ping(&name))
         .await
@@ -448,6 +454,7 @@ pub async fn run_agent(
         eprintln!("hand-agent `{name}`: FATAL: {e:#}");
     }
     // Leaving: stop (grasps kept), withdraw the token, close.
+    closing.store(true, std::sync::atomic::Ordering::Relaxed);
     let _ = msg_tx.send(Msg::Shutdown);
     serve.abort();
     drop(token);

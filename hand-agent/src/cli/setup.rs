@@ -17,9 +17,9 @@ use hand_agent::setup::{
 use hand_agent::tune::{self, TuneOptions};
 use tasks::deploy::{Deployment, Role};
 use tasks::protocol::{
-    self, AgentEvent, Command, Event, FromAgent, Jaws, ProcedureRequest, RunPhase, ToAgent, VERSION,
+    self, AgentEvent, Command, Event, FromAgent, Jaws, ProcedureRequest, ToAgent, VERSION,
 };
-use tokio::sync::{mpsc, watch};
+use tokio::sync::mpsc;
 use zenoh::Session;
 
 /// The longest a trial's procedure may be waited for (a day): beyond any procedure here.
@@ -114,7 +114,6 @@ struct Link {
     /// The setup run's secret (its heartbeats' key), sent inside its commands.
     secret: tasks::secret::Secret,
     events: mpsc::UnboundedReceiver<AgentEvent>,
-    phase: watch::Sender<RunPhase>,
     n: u64,
 }
 
@@ -258,26 +257,15 @@ async fn session(
         .declare_token(protocol::orchestrator_alive(&run))
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let (phase, mut phase_rx) = watch::channel(RunPhase::Running);
-    let publisher = session
-        .declare_publisher(protocol::orchestrator_heartbeat(&run))
-        .await
-        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let period = Duration::from_secs_f64(1.0 / dep.heartbeat_hz);
-    let hb_run = run.clone();
     let secret = tasks::secret::Secret::new(tasks::secret::random_hex(32)?);
-    let hb_secret = secret.clone();
-    let heartbeat = tokio::spawn(async move {
-        hand_agent::commander::publish(
-            &publisher,
-            &hb_run,
-            &hb_secret,
-            period,
-            &mut phase_rx,
-            |_| {},
-        )
-        .await;
-    });
+    let heartbeat = hand_agent::heartbeat::HeartbeatThread::spawn(
+        &session,
+        &run,
+        secret.clone(),
+        period,
+        Duration::from_millis(dep.deadman_ms),
+    )?;
     let (etx, events) = mpsc::unbounded_channel();
     let sub = session
         .declare_subscriber(protocol::hand_event(&a.hand))
@@ -299,12 +287,10 @@ async fn session(
         token: dep.token.clone(),
         secret,
         events,
-        phase,
         n: 0,
     };
     let code = trials(&a, &mut link, &cfg, &lib, &obj).await;
-    let _ = link.phase.send(RunPhase::Ended);
-    let _ = tokio::time::timeout(Duration::from_secs(1), heartbeat).await;
+    let _ = tokio::task::spawn_blocking(move || heartbeat.end(Duration::from_secs(1))).await;
     code
 }
 

@@ -18,8 +18,22 @@ pub(crate) struct Cli {
     pub(crate) command: Command,
 }
 
+/// `orchestrator hand-agent run …`: what `hand-agent run` does, from this binary.
+#[derive(Subcommand)]
+pub(crate) enum HandAgentCmd {
+    /// Serve one hand (the same arguments as `hand-agent run`).
+    Run(hand_agent::agent::run_cli::RunArgs),
+}
+
 #[derive(Subcommand)]
 pub(crate) enum Command {
+    /// Serve a hand as `hand-agent run` does (how `demo` starts its agents without a second
+    /// binary).
+    #[command(hide = true)]
+    HandAgent {
+        #[command(subcommand)]
+        cmd: HandAgentCmd,
+    },
     /// Run the bimanual transfer on two simulated hand agents (separate processes, zenoh peers on
     /// loopback): open the tube || prepare the pipette -> position the arms -> dispense -> close.
     Demo(super::run::DemoArgs),

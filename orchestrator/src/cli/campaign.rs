@@ -1,4 +1,5 @@
-//! `orchestrator campaign r1|r2`: fault campaigns with real processes, printed as tables.
+//! `orchestrator campaign r1|r2|load`: fault and load campaigns with real processes, printed as
+//! tables.
 
 use std::path::PathBuf;
 
@@ -14,6 +15,12 @@ pub(crate) struct CampaignArgs {
     pub(crate) seed: u64,
     #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
     pub(crate) config_dir: PathBuf,
+    /// `load`: the demo's time scale.
+    #[arg(long, default_value_t = 10.0)]
+    pub(crate) time_scale: f64,
+    /// `load`: the conditions (none, cpu, disk, both), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "cpu,disk,both")]
+    pub(crate) loads: Vec<String>,
 }
 
 /// `orchestrator campaign r1|r2`: runs the trials and prints the table; a failed campaign is an error.
@@ -23,6 +30,8 @@ pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
         trials,
         seed,
         config_dir,
+        time_scale,
+        loads,
     } = a;
     use orchestrator::campaign::{agent_bin, percentile, r1, r2};
     let bin = agent_bin()?;
@@ -57,7 +66,50 @@ pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
                 bail!("R2 failed");
             }
         }
-        other => bail!("unknown campaign `{other}` (r1, r2; r4 and r6 are `hand-agent campaign`)"),
+        "load" => {
+            use orchestrator::campaign::load::{load, Load};
+            if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
+                bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
+            }
+            let conditions = loads
+                .iter()
+                .map(|l| {
+                    Load::parse(l).ok_or_else(|| {
+                        anyhow::anyhow!("--loads: `{l}` is not none, cpu, disk or both")
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+            let rows = load(&config_dir, trials, time_scale, &conditions)?;
+            let deadman = tasks::deploy::DEFAULT_DEADMAN_MS as f64;
+            out!("load: the demo at {time_scale}x under load, {trials} runs each ({cores} cores; deadman {deadman} ms)");
+            out!("| load | runs | succeeded | heartbeat gap p99 / max, worst run (ms) | control-tick jitter, worst hand (ms) | achieved time scale, slowest hand | heartbeat thread |");
+            out!("|---|---|---|---|---|---|---|");
+            let mut ok = true;
+            for r in &rows {
+                out!(
+                    "| {} | {} | {} | {:.1} / {:.1} | {:.1} | {:.1}x | {} |",
+                    r.load.describe(cores),
+                    r.runs,
+                    r.succeeded,
+                    r.gap_p99_ms,
+                    r.gap_max_ms,
+                    r.tick_jitter_ms,
+                    r.achieved_min,
+                    r.priority
+                );
+                for f in &r.failures {
+                    out!("  {f}");
+                }
+                ok &= r.succeeded == r.runs && r.gap_p99_ms < deadman / 3.0;
+            }
+            if !ok {
+                bail!("load campaign failed (targets: every run succeeds; heartbeat gap p99 below a third of the deadman)");
+            }
+        }
+        other => {
+            bail!("unknown campaign `{other}` (r1, r2, load; r4 and r6 are `hand-agent campaign`)")
+        }
     }
     Ok(())
 }

@@ -22,7 +22,7 @@ pub(crate) struct RerunArgs {
     /// Where the rerun's own record goes.
     #[arg(long, default_value = "runs")]
     pub(crate) runs_dir: PathBuf,
-    /// The hand-agent binary (default: next to this one).
+    /// A hand-agent binary to serve the hands (default: this binary serves them itself).
     #[arg(long)]
     pub(crate) agent_bin: Option<PathBuf>,
     /// Sign the rerun's own record with this Ed25519 key.

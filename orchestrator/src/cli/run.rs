@@ -27,7 +27,7 @@ pub(crate) struct DemoArgs {
     pub(crate) time_scale: f64,
     #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
     pub(crate) config_dir: PathBuf,
-    /// The hand-agent binary (default: next to this one).
+    /// A hand-agent binary to serve the hands (default: this binary serves them itself).
     #[arg(long)]
     pub(crate) agent_bin: Option<PathBuf>,
     /// Where run records go.
@@ -109,6 +109,29 @@ pub(crate) fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
         "makespan {:.1} s, predicted critical path {:.1} s, ratio {:.3}; one after another {:.1} s; wall {:.1} s at {}x",
         s.makespan_s, s.predicted_makespan_s, s.makespan_over_critical_path, s.serial_s, s.wall_s, s.time_scale
     );
+    if !s.time_scale_achieved.is_empty() {
+        let hands: Vec<String> = s
+            .time_scale_achieved
+            .iter()
+            .map(|(h, a)| {
+                let j = s.tick_jitter_ms.get(h).copied().unwrap_or(0.0);
+                format!("{h} {a:.1}x (tick jitter {j:.1} ms)")
+            })
+            .collect();
+        let _ = writeln!(
+            out,
+            "time scale: asked {}x, achieved {}",
+            s.time_scale,
+            hands.join(", ")
+        );
+    }
+    if let Some(h) = &s.heartbeat {
+        let _ = writeln!(
+            out,
+            "heartbeat: {} beats, gap p50 {:.1} / p99 {:.1} / max {:.1} ms, {}",
+            h.beats, h.gap_p50_ms, h.gap_p99_ms, h.gap_max_ms, h.priority
+        );
+    }
     for o in &s.objects {
         let [x, y, z] = o.xyz_m;
         let place = match &o.place {

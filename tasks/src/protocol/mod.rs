@@ -356,7 +356,7 @@ pub enum RunAction {
 
 /// Put on `…/orchestrator/<run>/control` by the CLI, the live view or any zenoh client allowed
 /// to. The orchestrator refuses one whose `seq` it has seen from that sender (a replay), or whose
-/// `sent_unix_s` is more than 5 s from its own clock, and, where the deployment has a token, one
+/// `sent_unix_ms` is more than 5 s from its own clock, and, where the deployment has a token, one
 /// whose `mac` (HMAC-SHA256 of every other field under the token) does not verify.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -371,8 +371,9 @@ pub struct RunControl {
     pub by: Option<String>,
     /// Rises with every request of one sender (its clock in microseconds is one such number).
     pub seq: u64,
-    /// The sender's clock when it sent this (UNIX seconds).
-    pub sent_unix_s: f64,
+    /// The sender's clock when it sent this (UNIX milliseconds: an integer, so the tag covers
+    /// exactly what was sent; a float may not come back from JSON to the last bit).
+    pub sent_unix_ms: u64,
     /// Hex HMAC-SHA256 tag under the deployment's token (empty without a token).
     #[serde(default)]
     pub mac: String,
@@ -386,7 +387,7 @@ impl RunControl {
             self.reason.clone().unwrap_or_default(),
             self.by.clone().unwrap_or_default(),
             self.seq.to_string(),
-            format!("{:.6}", self.sent_unix_s),
+            self.sent_unix_ms.to_string(),
         ]
     }
 
@@ -407,7 +408,7 @@ impl RunControl {
             reason,
             by,
             seq: (now_unix_s * 1e6).max(0.0) as u64,
-            sent_unix_s: now_unix_s,
+            sent_unix_ms: (now_unix_s * 1e3).max(0.0) as u64,
             mac: String::new(),
         };
         if let Some(t) = token {
@@ -527,6 +528,9 @@ pub struct AgentState {
     /// The `seq` of the last event this agent published (0: none yet).
     #[serde(default)]
     pub event_seq: u64,
+    /// The control tick's jitter: p99 − p50 of the wall time between its last 500 ticks (ms).
+    #[serde(default)]
+    pub tick_jitter_ms: f64,
 }
 
 /// Something that happened.

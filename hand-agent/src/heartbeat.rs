@@ -1,0 +1,303 @@
+//! A run's heartbeat on an OS thread of its own (as ros2_control keeps its control loop apart):
+//! its own publisher, zenoh's blocking API (no async runtime), no lock shared with the run's
+//! other work, and a raised priority where the system allows ([`raise_priority`]). The thread
+//! measures its own gaps between heartbeats: a gap longer than the agents' deadman is the only
+//! evidence that this process was frozen (the agents have stopped), and a busy async runtime
+//! elsewhere in the process never looks like one.
+//!
+//! The orchestrator's run and `hand-agent setup` use it; the agents' deadman is its other end.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tasks::protocol::{self, Heartbeat, RunPhase};
+use tasks::secret::Secret;
+use zenoh::{Session, Wait};
+
+/// How a thread's priority was raised, if it was.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Priority {
+    /// Real-time, first in first out, at this priority (1..99).
+    Fifo(i32),
+    /// A lower nice value than the process's.
+    Nice(i32),
+    /// Left as it was: the system's limits (RLIMIT_RTPRIO, RLIMIT_NICE) allow no more.
+    Normal(String),
+}
+
+impl std::fmt::Display for Priority {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Priority::Fifo(p) => write!(f, "SCHED_FIFO priority {p}"),
+            Priority::Nice(n) => write!(f, "nice {n}"),
+            Priority::Normal(why) => write!(f, "normal priority ({why})"),
+        }
+    }
+}
+
+/// Raises the calling thread's priority: SCHED_FIFO at `fifo` (if given), else nice `nice`,
+/// else leaves it (saying why). Linux only; elsewhere it says so.
+pub fn raise_priority(fifo: Option<i32>, nice: i32) -> Priority {
+    #[cfg(target_os = "linux")]
+    {
+        let fifo_err = match fifo {
+            Some(fifo) => {
+                let param = libc::sched_param {
+                    sched_priority: fifo,
+                };
+                // SAFETY: sched_setscheduler with pid 0 changes the calling thread only;
+                // `param` is a valid, initialised struct for the call's duration.
+                if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+                    return Priority::Fifo(fifo);
+                }
+                std::io::Error::last_os_error().to_string()
+            }
+            None => "not asked".to_string(),
+        };
+        // SAFETY: gettid has no preconditions.
+        let tid = unsafe { libc::syscall(libc::SYS_gettid) } as libc::id_t;
+        // SAFETY: setpriority on this thread's id changes only this thread's nice value.
+        if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, nice) } == 0 {
+            return Priority::Nice(nice);
+        }
+        let nice_err = std::io::Error::last_os_error();
+        Priority::Normal(format!(
+            "SCHED_FIFO: {fifo_err}; nice {nice}: {nice_err}: raise RLIMIT_RTPRIO or RLIMIT_NICE \
+             (limits.conf) to allow it"
+        ))
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = (fifo, nice);
+        Priority::Normal("not Linux".into())
+    }
+}
+
+const PHASES: [RunPhase; 3] = [RunPhase::Running, RunPhase::Paused, RunPhase::Ended];
+
+fn phase_code(p: RunPhase) -> u8 {
+    PHASES.iter().position(|x| *x == p).unwrap_or(0) as u8
+}
+
+/// What the heartbeat thread saw.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct GapStats {
+    pub beats: u64,
+    /// Wall time between consecutive heartbeats (ms): p50, p99, max.
+    pub gap_p50_ms: f64,
+    pub gap_p99_ms: f64,
+    pub gap_max_ms: f64,
+    /// The thread's priority.
+    pub priority: String,
+}
+
+struct Shared {
+    phase: AtomicU8,
+    /// Nanoseconds since `t0` of the last heartbeat published.
+    last_beat_ns: AtomicU64,
+    /// Set by the thread when it saw a gap longer than the deadman.
+    frozen: Mutex<Option<String>>,
+    ended: AtomicBool,
+    /// Dropped without `end`: stop beating, and say nothing (the agents' deadman takes over).
+    quit: AtomicBool,
+    gaps_ms: Mutex<Vec<f64>>,
+    priority: Mutex<String>,
+}
+
+/// A run's heartbeat thread.
+pub struct HeartbeatThread {
+    shared: Arc<Shared>,
+    t0: Instant,
+    deadman: Duration,
+    wake: std::sync::mpsc::Sender<()>,
+    join: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Why the heartbeat could not start.
+#[derive(Debug, thiserror::Error)]
+#[error("the heartbeat of run `{run}` could not start: {why}")]
+pub struct StartError {
+    pub run: String,
+    pub why: String,
+}
+
+impl HeartbeatThread {
+    /// Publishes run `run`'s heartbeat every `period` (and at once on a phase change) until the
+    /// phase is `Ended`, which is published too. Each carries a rising `seq` and its tag under
+    /// the run's `secret`. `deadman`: a gap longer than it means this process was frozen.
+    pub fn spawn(
+        session: &Session,
+        run: &str,
+        secret: Secret,
+        period: Duration,
+        deadman: Duration,
+    ) -> Result<HeartbeatThread, StartError> {
+        let err = |why: String| StartError {
+            run: run.to_string(),
+            why,
+        };
+        let publisher = session
+            .declare_publisher(protocol::orchestrator_heartbeat(run))
+            .wait()
+            .map_err(|e| err(format!("zenoh: {e}")))?;
+        let t0 = Instant::now();
+        let shared = Arc::new(Shared {
+            phase: AtomicU8::new(phase_code(RunPhase::Running)),
+            last_beat_ns: AtomicU64::new(0),
+            frozen: Mutex::new(None),
+            ended: AtomicBool::new(false),
+            quit: AtomicBool::new(false),
+            gaps_ms: Mutex::new(vec![]),
+            priority: Mutex::new(String::new()),
+        });
+        let (wake, woken) = std::sync::mpsc::channel::<()>();
+        let (sh, run_s) = (shared.clone(), run.to_string());
+        let join = std::thread::Builder::new()
+            .name(format!("heartbeat-{run}"))
+            .spawn(move || {
+                let prio = raise_priority(Some(10), -10);
+                if let Priority::Normal(why) = &prio {
+                    tracing::warn!("the heartbeat thread runs at normal priority: {why}");
+                }
+                *sh.priority.lock().unwrap_or_else(|e| e.into_inner()) = prio.to_string();
+                let mut seq = 1u64;
+                let mut last: Option<Instant> = None;
+                loop {
+                    if sh.quit.load(Ordering::SeqCst) {
+                        return;
+                    }
+                    let p = PHASES[usize::from(sh.phase.load(Ordering::SeqCst)).min(2)];
+                    // The gap is judged before this heartbeat goes out, and before the time of
+                    // the last beat moves: whoever asks `frozen` after a freeze sees it.
+                    let now = Instant::now();
+                    if let Some(l) = last {
+                        let gap = now - l;
+                        sh.gaps_ms
+                            .lock()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .push(gap.as_secs_f64() * 1000.0);
+                        if gap > deadman {
+                            sh.frozen
+                                .lock()
+                                .unwrap_or_else(|e| e.into_inner())
+                                .get_or_insert(frozen_why(gap, deadman));
+                        }
+                    }
+                    let hb = Heartbeat::signed(&run_s, seq, p, secret.expose());
+                    seq += 1;
+                    if let Err(e) = publisher.put(protocol::encode(&hb)).wait() {
+                        tracing::warn!("heartbeat: {e}");
+                    }
+                    sh.last_beat_ns
+                        .store(now.duration_since(t0).as_nanos() as u64, Ordering::SeqCst);
+                    last = Some(now);
+                    if p == RunPhase::Ended {
+                        sh.ended.store(true, Ordering::SeqCst);
+                        return;
+                    }
+                    // A phase change wakes the thread at once.
+                    let _ = woken.recv_timeout(period);
+                }
+            })
+            .map_err(|e| err(e.to_string()))?;
+        Ok(HeartbeatThread {
+            shared,
+            t0,
+            deadman,
+            wake,
+            join: Some(join),
+        })
+    }
+
+    /// Sets the phase the next heartbeat says (at once).
+    pub fn set_phase(&self, p: RunPhase) {
+        self.shared.phase.store(phase_code(p), Ordering::SeqCst);
+        let _ = self.wake.send(());
+    }
+
+    /// Why this process must be taken for frozen, if it must: the heartbeat thread saw a gap
+    /// longer than the deadman, or has not beaten for longer than it (it has not run since a
+    /// freeze). A busy async runtime elsewhere in the process is neither.
+    pub fn frozen(&self) -> Option<String> {
+        if let Some(w) = self
+            .shared
+            .frozen
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+        {
+            return Some(w);
+        }
+        if self.shared.ended.load(Ordering::SeqCst) {
+            return None;
+        }
+        let last = Duration::from_nanos(self.shared.last_beat_ns.load(Ordering::SeqCst));
+        let silent = self.t0.elapsed().saturating_sub(last);
+        (last > Duration::ZERO && silent > self.deadman).then(|| frozen_why(silent, self.deadman))
+    }
+
+    /// What the thread saw so far.
+    pub fn stats(&self) -> GapStats {
+        let mut g = self
+            .shared
+            .gaps_ms
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
+        g.sort_by(f64::total_cmp);
+        let q = |p: f64| -> f64 {
+            if g.is_empty() {
+                return 0.0;
+            }
+            let i = ((p / 100.0) * (g.len() - 1) as f64).round() as usize;
+            g[i.min(g.len() - 1)]
+        };
+        GapStats {
+            beats: g.len() as u64 + 1,
+            gap_p50_ms: q(50.0),
+            gap_p99_ms: q(99.0),
+            gap_max_ms: g.last().copied().unwrap_or(0.0),
+            priority: self
+                .shared
+                .priority
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .clone(),
+        }
+    }
+
+    /// Publishes `ended` and waits (at most `within`) for the thread to finish.
+    pub fn end(mut self, within: Duration) -> GapStats {
+        self.set_phase(RunPhase::Ended);
+        let t = Instant::now();
+        while !self.shared.ended.load(Ordering::SeqCst) && t.elapsed() < within {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if self.shared.ended.load(Ordering::SeqCst) {
+            if let Some(j) = self.join.take() {
+                let _ = j.join();
+            }
+        }
+        self.stats()
+    }
+}
+
+impl Drop for HeartbeatThread {
+    fn drop(&mut self) {
+        // A run that goes away without `end` (an unwinding panic) stops beating and never says
+        // `ended`: the agents' deadman takes over, and they hold.
+        self.shared.quit.store(true, Ordering::SeqCst);
+        let _ = self.wake.send(());
+    }
+}
+
+fn frozen_why(gap: Duration, deadman: Duration) -> String {
+    format!(
+        "this orchestrator's heartbeat thread did not run for {} ms (the process was frozen, \
+         or the computer starved even a raised-priority thread), longer than the agents' \
+         deadman ({} ms): they have stopped; the run cannot go on",
+        gap.as_millis(),
+        deadman.as_millis()
+    )
+}
