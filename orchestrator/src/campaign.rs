@@ -86,7 +86,8 @@ fn start(
         anyhow::Ok((s, sub))
     })?;
     let me = std::env::current_exe()?;
-    let orch = Command::new(me)
+    let mut orch = Command::new(me);
+    let orch = crate::demo::die_with_parent(&mut orch)
         .args([
             "run",
             &config_dir

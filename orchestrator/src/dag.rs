@@ -76,6 +76,8 @@ pub struct Node {
     /// Robot seconds the node may take before the run is aborted: the predicted duration x the
     /// protocol's `deadline_factor` + `deadline_margin_s`, or the node's own `deadline_s`.
     pub deadline_s: f64,
+    /// The deadline is the node's own `deadline_s` (kept exactly), not the default.
+    pub deadline_explicit: bool,
     /// Resources held while it runs ("hand:left", "arm:left").
     pub holds: BTreeSet<String>,
     /// Predicted duration in robot time (s).
@@ -589,6 +591,7 @@ impl Protocol {
                 retries: n.retries,
                 verify: n.verify,
                 deadline_s: n.deadline_s.unwrap_or(0.0),
+                deadline_explicit: n.deadline_s.is_some(),
                 holds,
                 predicted_s: 0.0,
                 arm_targets: vec![],

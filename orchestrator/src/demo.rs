@@ -1,8 +1,9 @@
 //! The one-command demo: free loopback ports, two `hand-agent run` processes on simulated
 //! backends listening on them, and the orchestrator connecting to both as a zenoh peer (no
 //! router, no multicast). With `--router`, an `orchestrator router` on a loopback port instead,
-//! every process its client. The agents (and the router) are killed when the demo ends,
-//! whatever happens.
+//! every process its client. The agents (and the router) end with the demo, whatever happens:
+//! SIGTERM then SIGKILL when it drops them, and the kernel's SIGTERM (`PR_SET_PDEATHSIG`) if it
+//! dies first, even by SIGKILL.
 
 use std::io::{BufRead, BufReader};
 use std::net::TcpListener;
@@ -12,18 +13,82 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 
-/// A child process killed on drop.
+/// A child process ended on drop: SIGTERM (an agent stops, keeping its grasps, and leaves), then
+/// SIGKILL if it is still there after [`TERM_GRACE`].
 pub struct Agent {
     pub hand: String,
     pub endpoint: String,
     pub child: Child,
 }
 
+/// How long a child has to leave after SIGTERM.
+pub const TERM_GRACE: Duration = Duration::from_millis(1500);
+
 impl Drop for Agent {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        end_child(&mut self.child, TERM_GRACE);
     }
+}
+
+/// Ends every one of `agents` at once: SIGTERM to all, then each has what is left of
+/// [`TERM_GRACE`] before SIGKILL.
+pub fn end_all(agents: Vec<Agent>) {
+    for a in &agents {
+        if let Ok(pid) = i32::try_from(a.child.id()) {
+            // SAFETY: kill(2) on our own child's pid; it is not reaped before its drop below.
+            unsafe { libc::kill(pid, libc::SIGTERM) };
+        }
+    }
+    drop(agents);
+}
+
+/// Ends `child`: SIGTERM, up to `grace` to leave, then SIGKILL; reaped either way.
+pub fn end_child(child: &mut Child, grace: Duration) {
+    if let Ok(Some(_)) = child.try_wait() {
+        return;
+    }
+    if let Ok(pid) = i32::try_from(child.id()) {
+        // SAFETY: kill(2) on our own child's pid, which is not reaped yet (try_wait above).
+        unsafe { libc::kill(pid, libc::SIGTERM) };
+    }
+    let t0 = Instant::now();
+    while t0.elapsed() < grace {
+        if let Ok(Some(_)) = child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+/// Makes the process `cmd` starts die with this one: the kernel sends it SIGTERM when the
+/// thread that started it ends (`PR_SET_PDEATHSIG`; start children from a thread that lives as
+/// long as the process, as the demo and the campaigns do from their main thread). A child
+/// whose parent is already gone by the time it starts does not start. Elsewhere than Linux,
+/// nothing (the parent's drop still ends it).
+pub fn die_with_parent(cmd: &mut Command) -> &mut Command {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: getpid is async-signal-safe.
+        let parent = unsafe { libc::getpid() };
+        // SAFETY: prctl(PR_SET_PDEATHSIG) and getppid are async-signal-safe and touch nothing
+        // of the parent's memory: allowed between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                if libc::getppid() != parent {
+                    return Err(std::io::Error::other("the parent is gone"));
+                }
+                Ok(())
+            })
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    cmd
 }
 
 /// A loopback TCP port that was free a moment ago.
@@ -124,7 +189,7 @@ fn wait_ready(
     needle: &'static str,
     timeout: Duration,
 ) -> Result<Agent> {
-    let mut child = cmd
+    let mut child = die_with_parent(&mut cmd)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()

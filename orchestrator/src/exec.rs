@@ -61,6 +61,46 @@ pub struct RunOptions {
     /// Who sends this run's commands (a certificate's common name, or user@host): every
     /// command line of the record names it.
     pub subject: String,
+    /// Pressed from outside the run's messages (SIGINT, SIGTERM): the run aborts to a hold.
+    pub interrupt: Interrupt,
+}
+
+/// A request to end the run that does not come over the network (the process got SIGINT or
+/// SIGTERM): the run is aborted to a hold, as for an operator's abort, and ends as usual.
+/// Injected, so a test (or a simulation) can press it.
+#[derive(Debug, Clone)]
+pub struct Interrupt(Arc<tokio::sync::watch::Sender<Option<String>>>);
+
+impl Default for Interrupt {
+    fn default() -> Interrupt {
+        Interrupt(Arc::new(tokio::sync::watch::Sender::new(None)))
+    }
+}
+
+impl Interrupt {
+    /// Ends the run (the first reason wins).
+    pub fn raise(&self, why: &str) {
+        self.0.send_if_modified(|v| {
+            let first = v.is_none();
+            if first {
+                *v = Some(why.to_string());
+            }
+            first
+        });
+    }
+
+    /// Why the run was interrupted, once it is.
+    pub async fn raised(&self) -> String {
+        let mut rx = self.0.subscribe();
+        let why = rx
+            .wait_for(Option::is_some)
+            .await
+            .map(|v| v.clone().unwrap_or_default());
+        match why {
+            Ok(why) => why,
+            Err(_) => std::future::pending().await,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -338,6 +378,9 @@ struct Exec {
 
 type Tips = Arc<Mutex<Vec<(String, crate::dag::TipCheck, arm_adapters::bench::TipPlace)>>>;
 
+/// A default node deadline is at least the predicted duration plus this much wall time.
+pub const DEADLINE_WALL_MARGIN: Duration = Duration::from_secs(2);
+
 /// The run's bench world follows moving arms at this period of robot time (s).
 pub const BENCH_TICK_S: f64 = 0.1;
 
@@ -394,13 +437,9 @@ impl Exec {
 
     fn say(&self, msg: String) {
         if self.live {
-            // A closed stdout (a dropped terminal, a reader gone) must not end the run.
-            use std::io::Write;
-            let _ = writeln!(
-                std::io::stdout().lock(),
-                "[{:>7.2} s] {msg}",
-                self.robot_now()
-            );
+            // Printed by the record's writer once what came before is on disk.
+            self.record
+                .say(format!("[{:>7.2} s] {msg}", self.robot_now()));
         }
     }
 
@@ -745,6 +784,8 @@ impl CellClock {
 
 /// Outside requests to the scheduler (run control, e-stop, loss).
 enum Outside {
+    /// SIGINT or SIGTERM (see [`Interrupt`]).
+    Interrupted(String),
     Control(RunControl),
     EStop(EStop),
     Lost(String),
@@ -821,6 +862,13 @@ pub async fn execute(
     let estopped = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut bg = JoinSet::new();
     let (out_tx, mut out_rx) = mpsc::unbounded_channel::<Outside>();
+    {
+        let (o, interrupt) = (out_tx.clone(), opts.interrupt.clone());
+        bg.spawn(async move {
+            let why = interrupt.raised().await;
+            let _ = o.send(Outside::Interrupted(why));
+        });
+    }
     let refused_controls = Arc::new(std::sync::atomic::AtomicUsize::new(0));
 
     let token = session
@@ -1124,7 +1172,15 @@ pub async fn execute(
                 after: nd.after.iter().map(|d| by_id[d.as_str()]).collect(),
                 retries: nd.retries,
                 hands: hands_of_node(nd),
-                deadline: exec.wall(nd.deadline_s),
+                // A default deadline leaves at least DEADLINE_WALL_MARGIN of wall time past the
+                // predicted duration: at 10x a robot margin is a fraction of a second, which a
+                // busy computer's scheduling alone can use up. A node's own deadline is exact.
+                deadline: if nd.deadline_explicit {
+                    exec.wall(nd.deadline_s)
+                } else {
+                    exec.wall(nd.deadline_s)
+                        .max(exec.wall(nd.predicted_s) + DEADLINE_WALL_MARGIN)
+                },
             }
         })
         .collect();
@@ -1564,6 +1620,10 @@ fn outside_input(o: Outside, exec: &Exec) -> Input {
                 RunAction::Resume => Input::Resume(why),
                 RunAction::Abort => Input::Abort(format!("aborted by {by}: {why}")),
             }
+        }
+        Outside::Interrupted(why) => {
+            exec.say(format!("INTERRUPTED ({why}): stopping, every hand holding"));
+            Input::Abort(format!("interrupted: {why}"))
         }
         Outside::EStop(e) => {
             exec.say(format!("E-STOP: {}", e.reason));

@@ -253,6 +253,7 @@ pub async fn run_agent(
         std::thread::Builder::new()
             .name(format!("out-{name}"))
             .spawn(move || {
+                let _ = crate::heartbeat::raise_priority(None, -5);
                 let mut seq = 0u64;
                 let mut ready = Some(ready_tx);
                 while let Ok(m) = out_rx.recv() {

@@ -161,6 +161,10 @@ fn serve(hand: &str, opts: super::AgentOptions) -> Result<()> {
             cfg.spec.name
         );
     }
+    // This thread at nice −5 where the system allows, before any other is made: every thread
+    // of the agent inherits it (the runtime's, zenoh's, the state publisher's); the control and
+    // heartbeat threads raise themselves further.
+    let _ = crate::heartbeat::raise_priority(None, -5);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -129,6 +129,8 @@ pub fn load(
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
     let dir = std::env::temp_dir().join(format!("cartesian-load-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
+    let keep = std::env::temp_dir().join(format!("cartesian-load-failed-{}", std::process::id()));
+    std::fs::create_dir_all(&keep)?;
     let mut rows = vec![];
     for &load in loads {
         let mut row = LoadRow {
@@ -145,7 +147,8 @@ pub fn load(
         let busy = Busy::start(load, cores, &dir);
         for k in 0..runs {
             let runs_dir = dir.join(format!("{load:?}-{k}"));
-            let out = Command::new(&me)
+            let mut demo = Command::new(&me);
+            let out = crate::demo::die_with_parent(&mut demo)
                 .args([
                     "demo",
                     "--time-scale",
@@ -174,13 +177,21 @@ pub fn load(
                 ));
                 continue;
             };
-            if s["succeeded"] == true && out.status.success() {
+            let ok = s["succeeded"] == true && out.status.success();
+            if ok {
                 row.succeeded += 1;
             } else {
+                // A failed run's record stays, for `orchestrator report` or `replay`.
+                let kept = keep.join(format!("{load:?}-{k}").to_lowercase());
+                let _ = std::fs::rename(&runs_dir, &kept);
+                let mut log = out.stdout.clone();
+                log.extend_from_slice(&out.stderr);
+                let _ = std::fs::write(kept.join("demo.log"), log);
                 row.failures.push(format!(
-                    "run {k}: {} {}",
+                    "run {k}: {} {} (record in {})",
                     s["outcome"].as_str().unwrap_or("?"),
-                    s["reason"].as_str().unwrap_or("")
+                    s["reason"].as_str().unwrap_or(""),
+                    kept.display()
                 ));
             }
             let f = |v: &serde_json::Value| v.as_f64().unwrap_or(0.0);
@@ -195,11 +206,14 @@ pub fn load(
             for v in s["time_scale_achieved"].as_object().into_iter().flatten() {
                 row.achieved_min = row.achieved_min.min(f(v.1));
             }
-            let _ = std::fs::remove_dir_all(&runs_dir);
+            if ok {
+                let _ = std::fs::remove_dir_all(&runs_dir);
+            }
         }
         drop(busy);
         rows.push(row);
     }
     let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir(&keep); // only if empty: no run failed
     Ok(rows)
 }

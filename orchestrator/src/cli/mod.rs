@@ -21,7 +21,13 @@ pub(crate) mod records;
 pub(crate) mod rerun;
 pub(crate) mod run;
 
+/// The async runtime of the orchestrator's commands. The calling thread goes to nice −5 first,
+/// where the system allows, so every thread created after it inherits that (tokio's workers and
+/// blocking pool, and zenoh's own runtimes, which its first session starts from this thread):
+/// the run's own work comes before a computer's background load. Where the system does not
+/// allow it, everything stays at normal priority.
 pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
+    let _ = hand_agent::heartbeat::raise_priority(None, -5);
     Ok(tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -30,6 +36,11 @@ pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
 
 /// Waits for SIGINT or SIGTERM.
 pub(crate) async fn shutdown_signal() {
+    shutdown_signal_named().await;
+}
+
+/// Waits for SIGINT or SIGTERM; says which.
+pub(crate) async fn shutdown_signal_named() -> &'static str {
     let term = async {
         match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
             Ok(mut s) => {
@@ -39,9 +50,32 @@ pub(crate) async fn shutdown_signal() {
         }
     };
     tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = term => {}
+        _ = tokio::signal::ctrl_c() => "SIGINT",
+        _ = term => "SIGTERM",
     }
+}
+
+/// How long a run has, after SIGINT or SIGTERM, to stop its hands, end its record and its
+/// children, before the process exits anyway (its children then get SIGTERM from the kernel).
+pub(crate) const SIGNAL_EXIT: std::time::Duration = std::time::Duration::from_millis(1800);
+
+/// On SIGINT or SIGTERM: presses `interrupt` (the run aborts to a hold and ends as usual), and
+/// exits with status 130 if the process is still there [`SIGNAL_EXIT`] later, or at once on a
+/// second signal.
+pub(crate) fn on_signals(interrupt: orchestrator::exec::Interrupt) {
+    tokio::spawn(async move {
+        let sig = shutdown_signal_named().await;
+        eprintln!("orchestrator: {sig}: stopping the run (every hand holding) and exiting");
+        interrupt.raise(sig);
+        std::thread::spawn(|| {
+            std::thread::sleep(SIGNAL_EXIT);
+            eprintln!("orchestrator: still not done {SIGNAL_EXIT:?} after the signal: exiting");
+            std::process::exit(130);
+        });
+        let again = shutdown_signal_named().await;
+        eprintln!("orchestrator: {again} again: exiting now");
+        std::process::exit(130);
+    });
 }
 
 /// Who is asking (for the record): user@host.

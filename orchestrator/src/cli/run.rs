@@ -362,9 +362,11 @@ pub(crate) async fn execute_on(
     if let Some(s) = &signer {
         out!("the record is signed with {}", s.key_id());
     }
-    let record = std::sync::Arc::new(
-        orchestrator::record::Record::create(&sources.runs_dir, &id)?.with_signer(signer),
-    );
+    let record = std::sync::Arc::new(orchestrator::record::Record::create_signed(
+        &sources.runs_dir,
+        &id,
+        signer,
+    )?);
     // Before anything moves: what the run was planned from.
     let files = snapshot_files(&proto, emb, serve.1, sources)?;
     record
@@ -400,7 +402,9 @@ pub(crate) async fn execute_on(
         client: zenoh.mode == "client",
         bench: arm_adapters::bench::Bench::new(&serve.1.ws, emb, &serve.1.lib.objects),
         subject: subject(zenoh),
+        interrupt: orchestrator::exec::Interrupt::default(),
     };
+    super::on_signals(opts.interrupt.clone());
     let dir = record.dir.clone();
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
     let _ = session.close().await;
@@ -509,7 +513,7 @@ pub(crate) fn demo(
             record_key,
         },
     ))?;
-    drop(agents);
+    orchestrator::demo::end_all(agents);
     Ok(s)
 }
 
