@@ -196,6 +196,10 @@ struct RawJoint {
     min_rad: f64,
     max_rad: f64,
     max_velocity_rad_s: f64,
+    #[serde(default)]
+    max_acceleration_rad_s2: Option<f64>,
+    #[serde(default)]
+    max_jerk_rad_s3: Option<f64>,
 }
 
 /// Modified DH: RotX(alpha) TransX(a) TransZ(d) RotZ(theta0), then the joint about z.
@@ -285,6 +289,14 @@ impl Embodiment {
                 if j.max_velocity_rad_s.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
                     return Err(jerr("max_velocity_rad_s", "must be > 0".into()));
                 }
+                for (field, v) in [
+                    ("max_acceleration_rad_s2", j.max_acceleration_rad_s2),
+                    ("max_jerk_rad_s3", j.max_jerk_rad_s3),
+                ] {
+                    if v.is_some_and(|v| v.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)) {
+                        return Err(jerr(field, "must be > 0".into()));
+                    }
+                }
                 let (fixed, axis) = match a.chain {
                     ChainKind::Mdh => {
                         let (Some(am), Some(dm), Some(al)) = (j.a_m, j.d_m, j.alpha_rad) else {
@@ -325,6 +337,8 @@ impl Embodiment {
                     min: j.min_rad,
                     max: j.max_rad,
                     max_velocity: j.max_velocity_rad_s,
+                    max_acceleration: j.max_acceleration_rad_s2,
+                    max_jerk: j.max_jerk_rad_s3,
                 });
             }
             let tool = match (a.chain, a.flange_d_m, &a.flange) {

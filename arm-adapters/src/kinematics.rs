@@ -21,6 +21,10 @@ pub struct Joint {
     pub min: f64,
     pub max: f64,
     pub max_velocity: f64,
+    /// rad/s², where the embodiment gives it (checked on every trajectory an arm follows).
+    pub max_acceleration: Option<f64>,
+    /// rad/s³, where the embodiment gives it.
+    pub max_jerk: Option<f64>,
 }
 
 /// A serial chain: joints then the tool (flange) transform.

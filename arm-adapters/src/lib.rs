@@ -10,7 +10,9 @@
 //! - [`bench`]: the bench world: objects with poses, riding with the hand that holds them;
 //! - [`collision`]: capsule models, contacts with the bench, fixed bodies and the other arm, and a
 //!   conservative sweep along timed trajectories;
-//! - [`pose`]: poses in config files and in output.
+//! - [`pose`]: poses in config files and in output;
+//! - [`trajectory`]: timed joint trajectories (waypoints with times) as an arm follows them,
+//!   checked against the arm's position, velocity, acceleration and jerk limits.
 //!
 //! Pure computation plus file loading: no tokio, zenoh or serial port here.
 
@@ -20,6 +22,7 @@ pub mod collision;
 pub mod embodiment;
 pub mod kinematics;
 pub mod pose;
+pub mod trajectory;
 pub mod workstation;
 
 pub use embodiment::{Arm, Embodiment};

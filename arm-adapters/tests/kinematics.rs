@@ -334,6 +334,14 @@ fn a_bad_embodiment_names_the_file_arm_and_joint() {
         Some(line_of(&t, "name = \"panda_joint2\"") - 1),
         "{e}"
     );
+    // A jerk limit that is no limit.
+    let t = panda_text().replacen("max_jerk_rad_s3 = 3750", "max_jerk_rad_s3 = -1", 1);
+    let e = Embodiment::parse(&t, f, &hands()).unwrap_err();
+    assert!(
+        e.to_string().contains("joint `panda_joint2`") && e.to_string().contains("must be > 0"),
+        "{e}"
+    );
+    assert_eq!(e.field(), Some("max_jerk_rad_s3"));
     // Unknown hand.
     let t = panda_text().replace("hand = \"left\"", "hand = \"lefty\"");
     let e = Embodiment::parse(&t, f, &hands()).unwrap_err();
@@ -369,4 +377,58 @@ fn an_unreachable_holder_is_named_with_object_arm_and_joint() {
     let err =
         Workstation::parse(&t, Path::new("workstations/far.toml"), &e, &lib.objects).unwrap_err();
     assert!(err.to_string().contains("has no arm `left`"), "{err}");
+}
+
+/// The planner's moves (quintic, at the embodiment's speed scale), sampled at 100 Hz as an arm
+/// agent receives them, pass the arm's own trajectory check on both Pandas: position,
+/// velocity, Franka's acceleration and jerk limits. The same move at full speed does not.
+#[test]
+fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() {
+    use arm_adapters::trajectory::{Limits, Quantity, Trajectory, TrajectoryError, Waypoint};
+    for name in ["panda", "dual-panda"] {
+        let e = emb(name);
+        for arm in &e.arms {
+            let limits = Limits::of(arm);
+            assert!(limits
+                .0
+                .iter()
+                .all(|j| j.max_acceleration.is_some() && j.max_jerk.is_some()));
+            let target: Vec<f64> = arm
+                .home
+                .iter()
+                .zip(&arm.chain.joints)
+                .map(|(h, j)| (h + 0.6).min(j.max - 0.01))
+                .collect();
+            let sampled = |scale: f64| {
+                let m = JointTrajectory::plan(&arm.chain, &arm.home, &target, scale);
+                let n = (m.duration_s * 100.0).ceil() as usize;
+                Trajectory {
+                    waypoints: (0..=n)
+                        .map(|k| {
+                            let t = m.duration_s * k as f64 / n as f64;
+                            Waypoint {
+                                t_s: t,
+                                q: m.sample(t).0,
+                            }
+                        })
+                        .collect(),
+                }
+            };
+            sampled(arm.speed_scale)
+                .check(&limits)
+                .unwrap_or_else(|e| panic!("{name} arm `{}`: {e}", arm.name));
+            let e = sampled(1.0).check(&limits).unwrap_err();
+            println!("{name} arm `{}` at full speed: {e}", arm.name);
+            assert!(
+                matches!(
+                    e,
+                    TrajectoryError::Limit {
+                        quantity: Quantity::Velocity | Quantity::Acceleration | Quantity::Jerk,
+                        ..
+                    }
+                ),
+                "{e}"
+            );
+        }
+    }
 }

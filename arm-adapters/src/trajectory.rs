@@ -1,0 +1,515 @@
+//! Timed joint trajectories as an arm follows them: waypoints with times, the motion between
+//! them, and the check against an arm's limits that comes before anything moves. Pure.
+//!
+//! **The motion is defined here, once**, so what is checked is what moves: between waypoints
+//! the joints follow cubic Hermite segments, with each waypoint's velocity the central
+//! difference of its neighbours, and zero at the first and the last waypoint (a trajectory
+//! starts and ends at rest). On each segment the acceleration is linear and the jerk constant,
+//! so the check finds the exact extremes of position, velocity, acceleration and jerk, not
+//! samples of them.
+
+use serde::{Deserialize, Serialize};
+
+use crate::embodiment::Arm;
+
+/// One waypoint: where every joint is `t_s` seconds after the trajectory starts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Waypoint {
+    pub t_s: f64,
+    pub q: Vec<f64>,
+}
+
+/// A timed joint trajectory. The first waypoint is at `t_s = 0`; times rise strictly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Trajectory {
+    pub waypoints: Vec<Waypoint>,
+}
+
+/// One joint's limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointLimits {
+    pub name: String,
+    pub min: f64,
+    pub max: f64,
+    pub max_velocity: f64,
+    /// Not checked where the embodiment gives none.
+    pub max_acceleration: Option<f64>,
+    pub max_jerk: Option<f64>,
+}
+
+/// Every joint's limits, in chain order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Limits(pub Vec<JointLimits>);
+
+impl Limits {
+    /// The limits of `arm`'s joints, from its embodiment.
+    pub fn of(arm: &Arm) -> Limits {
+        Limits(
+            arm.chain
+                .joints
+                .iter()
+                .map(|j| JointLimits {
+                    name: j.name.clone(),
+                    min: j.min,
+                    max: j.max,
+                    max_velocity: j.max_velocity,
+                    max_acceleration: j.max_acceleration,
+                    max_jerk: j.max_jerk,
+                })
+                .collect(),
+        )
+    }
+}
+
+/// The quantity a limit bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Quantity {
+    Position,
+    Velocity,
+    Acceleration,
+    Jerk,
+}
+
+impl Quantity {
+    fn unit(self) -> &'static str {
+        match self {
+            Quantity::Position => "rad",
+            Quantity::Velocity => "rad/s",
+            Quantity::Acceleration => "rad/s²",
+            Quantity::Jerk => "rad/s³",
+        }
+    }
+}
+
+impl std::fmt::Display for Quantity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Quantity::Position => "position",
+            Quantity::Velocity => "velocity",
+            Quantity::Acceleration => "acceleration",
+            Quantity::Jerk => "jerk",
+        })
+    }
+}
+
+/// Why a trajectory is refused; each names the waypoint (index into `waypoints`) and, where it
+/// is about one, the joint.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrajectoryError {
+    #[error("waypoints: a trajectory needs at least one")]
+    Empty,
+    #[error("waypoints[{index}].q: {got} joint values, the arm has {want}")]
+    Arity {
+        index: usize,
+        got: usize,
+        want: usize,
+    },
+    #[error("waypoints[{index}].t_s: {value} is not a number of seconds")]
+    TimeNotFinite { index: usize, value: f64 },
+    #[error("waypoints[0].t_s: {value} s; the first waypoint is at 0")]
+    FirstTime { value: f64 },
+    #[error("waypoints[{index}].t_s: {value} s is not after the waypoint before ({previous} s)")]
+    NotIncreasing {
+        index: usize,
+        value: f64,
+        previous: f64,
+    },
+    #[error("waypoints[{index}].q[{joint_index}] (`{joint}`): {value} is not a number")]
+    NotFinite {
+        index: usize,
+        joint_index: usize,
+        joint: String,
+        value: f64,
+    },
+    #[error(
+        "waypoints[{index}], joint `{joint}`: {quantity} {value:.4} {} is outside its limit \
+         [{min}, {max}] {}",
+        .quantity.unit(),
+        .quantity.unit()
+    )]
+    Limit {
+        /// The waypoint at which the segment breaking the limit starts (or the waypoint itself).
+        index: usize,
+        joint: String,
+        quantity: Quantity,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+}
+
+/// A cubic on one segment of one joint, in time from its start: `c0 + c1 τ + c2 τ² + c3 τ³`.
+#[derive(Debug, Clone, Copy)]
+struct Cubic {
+    c: [f64; 4],
+    h: f64,
+}
+
+impl Cubic {
+    /// From positions and velocities at both ends of a segment `h` seconds long.
+    fn hermite(p0: f64, p1: f64, v0: f64, v1: f64, h: f64) -> Cubic {
+        let d = (p1 - p0) / h;
+        Cubic {
+            c: [
+                p0,
+                v0,
+                (3.0 * d - 2.0 * v0 - v1) / h,
+                (v0 + v1 - 2.0 * d) / (h * h),
+            ],
+            h,
+        }
+    }
+    fn p(&self, t: f64) -> f64 {
+        let c = &self.c;
+        c[0] + t * (c[1] + t * (c[2] + t * c[3]))
+    }
+    fn v(&self, t: f64) -> f64 {
+        let c = &self.c;
+        c[1] + t * (2.0 * c[2] + 3.0 * t * c[3])
+    }
+    fn a(&self, t: f64) -> f64 {
+        2.0 * self.c[2] + 6.0 * self.c[3] * t
+    }
+    fn jerk(&self) -> f64 {
+        6.0 * self.c[3]
+    }
+    /// The times in (0, h) where `v` is zero (position extremes).
+    fn v_roots(&self) -> Vec<f64> {
+        let (a, b, c) = (3.0 * self.c[3], 2.0 * self.c[2], self.c[1]);
+        let inside = |t: &f64| *t > 0.0 && *t < self.h;
+        if a.abs() < 1e-300 {
+            return if b.abs() < 1e-300 {
+                vec![]
+            } else {
+                [-c / b].into_iter().filter(inside).collect()
+            };
+        }
+        let disc = b * b - 4.0 * a * c;
+        if disc < 0.0 {
+            return vec![];
+        }
+        let s = disc.sqrt();
+        [(-b - s) / (2.0 * a), (-b + s) / (2.0 * a)]
+            .into_iter()
+            .filter(inside)
+            .collect()
+    }
+    /// The time in (0, h) where `a` is zero (a velocity extreme), if any.
+    fn a_root(&self) -> Option<f64> {
+        (self.c[3].abs() > 1e-300)
+            .then(|| -self.c[2] / (3.0 * self.c[3]))
+            .filter(|t| *t > 0.0 && *t < self.h)
+    }
+}
+
+impl Trajectory {
+    /// How long it runs (the last waypoint's time).
+    pub fn duration_s(&self) -> f64 {
+        self.waypoints.last().map_or(0.0, |w| w.t_s)
+    }
+
+    /// Each waypoint's velocities: zero at both ends, central differences between.
+    fn velocities(&self) -> Vec<Vec<f64>> {
+        let w = &self.waypoints;
+        let n = w.len();
+        (0..n)
+            .map(|i| {
+                let dof = w[i].q.len();
+                if i == 0 || i + 1 == n {
+                    return vec![0.0; dof];
+                }
+                let dt = w[i + 1].t_s - w[i - 1].t_s;
+                (0..dof)
+                    .map(|j| (w[i + 1].q[j] - w[i - 1].q[j]) / dt)
+                    .collect()
+            })
+            .collect()
+    }
+
+    fn segment(&self, vel: &[Vec<f64>], i: usize, j: usize) -> Cubic {
+        let (a, b) = (&self.waypoints[i], &self.waypoints[i + 1]);
+        Cubic::hermite(a.q[j], b.q[j], vel[i][j], vel[i + 1][j], b.t_s - a.t_s)
+    }
+
+    /// Checks the trajectory against `limits`: shape and numbers first, then the motion's exact
+    /// extremes of position, velocity, acceleration and jerk on every segment. The first
+    /// breach is the error; nothing should move on one.
+    pub fn check(&self, limits: &Limits) -> Result<(), TrajectoryError> {
+        let w = &self.waypoints;
+        if w.is_empty() {
+            return Err(TrajectoryError::Empty);
+        }
+        let want = limits.0.len();
+        for (i, p) in w.iter().enumerate() {
+            if p.q.len() != want {
+                return Err(TrajectoryError::Arity {
+                    index: i,
+                    got: p.q.len(),
+                    want,
+                });
+            }
+            if !p.t_s.is_finite() {
+                return Err(TrajectoryError::TimeNotFinite {
+                    index: i,
+                    value: p.t_s,
+                });
+            }
+            if let Some((j, &value)) = p.q.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(TrajectoryError::NotFinite {
+                    index: i,
+                    joint_index: j,
+                    joint: limits.0[j].name.clone(),
+                    value,
+                });
+            }
+            if i == 0 && p.t_s != 0.0 {
+                return Err(TrajectoryError::FirstTime { value: p.t_s });
+            }
+            // Strictly after, by more than a microsecond: a zero-length segment has no speed.
+            if i > 0 && p.t_s - w[i - 1].t_s < 1e-6 {
+                return Err(TrajectoryError::NotIncreasing {
+                    index: i,
+                    value: p.t_s,
+                    previous: w[i - 1].t_s,
+                });
+            }
+        }
+        let limit = |index: usize, l: &JointLimits, quantity, value: f64, min: f64, max: f64| {
+            // A tolerance for rounding only.
+            let tol = 1e-9 * max.abs().max(min.abs()).max(1.0);
+            if value < min - tol || value > max + tol {
+                Err(TrajectoryError::Limit {
+                    index,
+                    joint: l.name.clone(),
+                    quantity,
+                    value,
+                    min,
+                    max,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        for (i, p) in w.iter().enumerate() {
+            for (l, &q) in limits.0.iter().zip(&p.q) {
+                limit(i, l, Quantity::Position, q, l.min, l.max)?;
+            }
+        }
+        let vel = self.velocities();
+        for i in 0..w.len().saturating_sub(1) {
+            for (j, l) in limits.0.iter().enumerate() {
+                let c = self.segment(&vel, i, j);
+                for t in c.v_roots() {
+                    limit(i, l, Quantity::Position, c.p(t), l.min, l.max)?;
+                }
+                let vmax = l.max_velocity;
+                for t in [0.0, c.h].into_iter().chain(c.a_root()) {
+                    limit(i, l, Quantity::Velocity, c.v(t), -vmax, vmax)?;
+                }
+                if let Some(amax) = l.max_acceleration {
+                    for t in [0.0, c.h] {
+                        limit(i, l, Quantity::Acceleration, c.a(t), -amax, amax)?;
+                    }
+                }
+                if let Some(jmax) = l.max_jerk {
+                    limit(i, l, Quantity::Jerk, c.jerk(), -jmax, jmax)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Joint positions and velocities `t` seconds after the start (clamped to the trajectory:
+    /// the first waypoint before it, the last after it, at rest). `None` for an empty one.
+    pub fn sample(&self, t: f64) -> Option<(Vec<f64>, Vec<f64>)> {
+        let w = &self.waypoints;
+        let last = w.last()?;
+        let dof = last.q.len();
+        if w.len() == 1 || t >= last.t_s || t.is_nan() {
+            return Some((last.q.clone(), vec![0.0; dof]));
+        }
+        if t <= 0.0 {
+            return Some((w[0].q.clone(), vec![0.0; dof]));
+        }
+        // The segment holding t: the last waypoint at or before it.
+        let i = w.partition_point(|p| p.t_s <= t).saturating_sub(1);
+        let vel = self.velocities();
+        let tau = t - w[i].t_s;
+        let (q, dq) = (0..dof)
+            .map(|j| {
+                let c = self.segment(&vel, i, j);
+                (c.p(tau), c.v(tau))
+            })
+            .unzip();
+        Some((q, dq))
+    }
+
+    /// The index of the last waypoint reached at `t`.
+    pub fn waypoint_at(&self, t: f64) -> usize {
+        self.waypoints
+            .partition_point(|p| p.t_s <= t)
+            .saturating_sub(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> Limits {
+        Limits(
+            (0..2)
+                .map(|i| JointLimits {
+                    name: format!("j{i}"),
+                    min: -1.0,
+                    max: 1.0,
+                    max_velocity: 1.0,
+                    max_acceleration: Some(4.0),
+                    max_jerk: Some(100.0),
+                })
+                .collect(),
+        )
+    }
+
+    fn traj(points: &[(f64, [f64; 2])]) -> Trajectory {
+        Trajectory {
+            waypoints: points
+                .iter()
+                .map(|(t, q)| Waypoint {
+                    t_s: *t,
+                    q: q.to_vec(),
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_slow_trajectory_passes_and_is_followed_through_its_waypoints() {
+        let t = traj(&[(0.0, [0.0, 0.0]), (1.0, [0.2, -0.1]), (2.0, [0.4, 0.0])]);
+        t.check(&limits()).unwrap();
+        for (i, w) in t.waypoints.iter().enumerate() {
+            let (q, _) = t.sample(w.t_s).unwrap();
+            for (a, b) in q.iter().zip(&w.q) {
+                assert!((a - b).abs() < 1e-12, "waypoint {i}: {q:?}");
+            }
+        }
+        // It starts and ends at rest, and holds after its end.
+        assert_eq!(t.sample(0.0).unwrap().1, vec![0.0, 0.0]);
+        assert_eq!(t.sample(5.0).unwrap(), (vec![0.4, 0.0], vec![0.0, 0.0]));
+        assert_eq!(t.waypoint_at(1.5), 1);
+    }
+
+    #[test]
+    fn a_breach_names_the_waypoint_the_joint_and_the_quantity() {
+        // Too fast between waypoints 1 and 2 on j1.
+        let t = traj(&[(0.0, [0.0, 0.0]), (1.0, [0.0, 0.0]), (1.2, [0.0, 0.9])]);
+        match t.check(&limits()).unwrap_err() {
+            TrajectoryError::Limit {
+                joint, quantity, ..
+            } => {
+                assert_eq!(joint, "j1");
+                assert!(matches!(
+                    quantity,
+                    Quantity::Velocity | Quantity::Acceleration | Quantity::Jerk
+                ));
+            }
+            e => panic!("{e}"),
+        }
+        // Out of travel at a waypoint.
+        let t = traj(&[(0.0, [0.0, 0.0]), (10.0, [1.5, 0.0])]);
+        let e = t.check(&limits()).unwrap_err();
+        assert!(
+            matches!(&e, TrajectoryError::Limit { index: 1, joint, quantity: Quantity::Position, .. } if joint == "j0"),
+            "{e}"
+        );
+        assert!(e
+            .to_string()
+            .starts_with("waypoints[1], joint `j0`: position 1.5000 rad"));
+    }
+
+    #[test]
+    fn the_overshoot_between_waypoints_is_checked_not_only_the_waypoints() {
+        // Each waypoint within travel, but the curve through them overshoots 1.0 between.
+        let t = traj(&[
+            (0.0, [0.0, 0.0]),
+            (1.0, [0.99, 0.0]),
+            (2.0, [0.99, 0.0]),
+            (3.0, [0.0, 0.0]),
+        ]);
+        let mut l = limits();
+        for j in &mut l.0 {
+            (j.max_velocity, j.max_acceleration, j.max_jerk) = (10.0, None, None);
+        }
+        let e = t.check(&l).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                TrajectoryError::Limit {
+                    quantity: Quantity::Position,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn bad_shapes_and_numbers_are_refused_by_field() {
+        let l = limits();
+        assert_eq!(traj(&[]).check(&l), Err(TrajectoryError::Empty));
+        let e = traj(&[(0.5, [0.0, 0.0])]).check(&l).unwrap_err();
+        assert_eq!(e, TrajectoryError::FirstTime { value: 0.5 });
+        let e = traj(&[(0.0, [0.0, 0.0]), (1.0, [0.0, 0.0]), (1.0, [0.0, 0.0])])
+            .check(&l)
+            .unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("waypoints[2].t_s: 1 s is not after the waypoint before"),
+            "{e}"
+        );
+        let e = traj(&[(0.0, [0.0, f64::NAN])]).check(&l).unwrap_err();
+        assert!(e.to_string().contains("waypoints[0].q[1] (`j1`)"), "{e}");
+        let e = traj(&[(0.0, [0.0, 0.0]), (f64::INFINITY, [0.0, 0.0])])
+            .check(&l)
+            .unwrap_err();
+        assert!(
+            matches!(e, TrajectoryError::TimeNotFinite { index: 1, .. }),
+            "{e}"
+        );
+        let bad = Trajectory {
+            waypoints: vec![Waypoint {
+                t_s: 0.0,
+                q: vec![0.0],
+            }],
+        };
+        assert_eq!(
+            bad.check(&l),
+            Err(TrajectoryError::Arity {
+                index: 0,
+                got: 1,
+                want: 2
+            })
+        );
+    }
+
+    #[test]
+    fn dense_samples_of_a_quintic_move_pass_within_the_limits_the_quintic_keeps() {
+        // A quintic rest-to-rest move of 0.5 rad in 1.5 s: peak velocity 0.625 rad/s, peak
+        // acceleration 0.5 × 5.77 / 1.5² = 1.28 rad/s². Sampled at 100 Hz.
+        let n = 150;
+        let pts: Vec<(f64, [f64; 2])> = (0..=n)
+            .map(|k| {
+                let s = k as f64 / n as f64;
+                let p = 0.5 * (10.0 * s.powi(3) - 15.0 * s.powi(4) + 6.0 * s.powi(5));
+                (1.5 * s, [p, -p])
+            })
+            .collect();
+        let t = traj(&pts);
+        t.check(&limits()).unwrap();
+        // And the same move four times faster breaks the velocity limit.
+        let fast = traj(&pts.iter().map(|(t, q)| (t / 4.0, *q)).collect::<Vec<_>>());
+        assert!(fast.check(&limits()).is_err());
+    }
+}
