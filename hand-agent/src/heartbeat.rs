@@ -103,7 +103,15 @@ struct Shared {
     quit: AtomicBool,
     gaps_ms: Mutex<Vec<f64>>,
     priority: Mutex<String>,
+    /// Nanoseconds since `t0` (plus one) of the run loop's last turn; 0: not watched.
+    turned_ns: AtomicU64,
 }
+
+/// How long the run loop may go without a turn while it is watched ([`HeartbeatThread::turned`])
+/// before the heartbeat stops: longer than anything the loop legitimately waits for (a command
+/// fan-out's 2 s reply timeout), far shorter than a stall that leaves hands moving under an
+/// orchestrator that cannot pause or abort them.
+pub const LOOP_STALL: Duration = Duration::from_secs(5);
 
 /// A run's heartbeat thread.
 pub struct HeartbeatThread {
@@ -150,6 +158,7 @@ impl HeartbeatThread {
             quit: AtomicBool::new(false),
             gaps_ms: Mutex::new(vec![]),
             priority: Mutex::new(String::new()),
+            turned_ns: AtomicU64::new(0),
         });
         let (wake, woken) = std::sync::mpsc::channel::<()>();
         let (sh, run_s) = (shared.clone(), run.to_string());
@@ -184,6 +193,24 @@ impl HeartbeatThread {
                                 .get_or_insert(frozen_why(gap, deadman));
                         }
                     }
+                    // A run loop that has stopped turning (a stall in this process: this
+                    // thread itself runs) cannot pause or abort anything: the heartbeat stops,
+                    // the agents' deadman holds the hands, and the loop aborts when it turns.
+                    let turned = sh.turned_ns.load(Ordering::SeqCst);
+                    if turned != 0 && p != RunPhase::Ended {
+                        let since = now
+                            .duration_since(t0)
+                            .saturating_sub(Duration::from_nanos(turned - 1));
+                        if since > LOOP_STALL {
+                            let why = stalled_why(since);
+                            tracing::error!("{why}");
+                            sh.frozen
+                                .lock()
+                                .unwrap_or_else(|e| e.into_inner())
+                                .get_or_insert(why);
+                            return;
+                        }
+                    }
                     let hb = Heartbeat::signed(&run_s, seq, p, secret.expose());
                     seq += 1;
                     if let Err(e) = publisher.put(protocol::encode(&hb)).wait() {
@@ -210,6 +237,18 @@ impl HeartbeatThread {
         })
     }
 
+    /// The run loop turned: from the first call on, a loop that does not turn for
+    /// [`LOOP_STALL`] stops the heartbeat (see [`HeartbeatThread::frozen`]).
+    pub fn turned(&self) {
+        let ns = self.t0.elapsed().as_nanos() as u64 + 1;
+        self.shared.turned_ns.store(ns, Ordering::SeqCst);
+    }
+
+    /// The run loop has ended: it is no longer watched.
+    pub fn unwatch(&self) {
+        self.shared.turned_ns.store(0, Ordering::SeqCst);
+    }
+
     /// Sets the phase the next heartbeat says (at once).
     pub fn set_phase(&self, p: RunPhase) {
         self.shared.phase.store(phase_code(p), Ordering::SeqCst);
@@ -218,7 +257,8 @@ impl HeartbeatThread {
 
     /// Why this process must be taken for frozen, if it must: the heartbeat thread saw a gap
     /// longer than the deadman, or has not beaten for longer than it (it has not run since a
-    /// freeze). A busy async runtime elsewhere in the process is neither.
+    /// freeze), or it stopped because the watched run loop stalled for [`LOOP_STALL`]. A busy
+    /// async runtime elsewhere in the process is none of these.
     pub fn frozen(&self) -> Option<String> {
         if let Some(w) = self
             .shared
@@ -292,6 +332,15 @@ impl Drop for HeartbeatThread {
     }
 }
 
+fn stalled_why(since: Duration) -> String {
+    format!(
+        "this orchestrator's run loop has not turned for {} ms (a stall in this process: its \
+         heartbeat thread ran on time): the heartbeat has stopped, so the agents' deadman holds \
+         every hand; the run cannot go on",
+        since.as_millis()
+    )
+}
+
 fn frozen_why(gap: Duration, deadman: Duration) -> String {
     format!(
         "this orchestrator's heartbeat thread did not run for {} ms (the process was frozen, \
@@ -300,4 +349,83 @@ fn frozen_why(gap: Duration, deadman: Duration) -> String {
         gap.as_millis(),
         deadman.as_millis()
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A zenoh session of its own: no scouting, no listener.
+    fn session() -> Session {
+        let c = zenoh::Config::from_json5(
+            r#"{mode: "peer", listen: {endpoints: []}, scouting: {multicast: {enabled: false}}}"#,
+        )
+        .unwrap();
+        zenoh::open(c).wait().unwrap()
+    }
+
+    #[test]
+    fn a_run_loop_that_stops_turning_stops_the_heartbeat_and_is_named() {
+        let s = session();
+        let beats = Arc::new(AtomicU64::new(0));
+        let b = beats.clone();
+        let _sub = s
+            .declare_subscriber(protocol::orchestrator_heartbeat("r1"))
+            .callback(move |_| {
+                b.fetch_add(1, Ordering::SeqCst);
+            })
+            .wait()
+            .unwrap();
+        let period = Duration::from_millis(20);
+        let hb = HeartbeatThread::spawn(
+            &s,
+            "r1",
+            Secret::new("k"),
+            period,
+            Duration::from_millis(300),
+        )
+        .unwrap();
+        // A loop that turns every 50 ms is never taken for stalled.
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(1) {
+            hb.turned();
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert_eq!(hb.frozen(), None);
+        // Then it stops turning: within LOOP_STALL and a beat the heartbeat stops, and says why.
+        hb.turned();
+        let stalled = Instant::now();
+        while hb.frozen().is_none() && stalled.elapsed() < LOOP_STALL * 2 {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let took = stalled.elapsed();
+        let why = hb.frozen().expect("the stall is named");
+        assert!(why.contains("run loop has not turned"), "{why}");
+        assert!(
+            took >= LOOP_STALL && took < LOOP_STALL + Duration::from_millis(500),
+            "{took:?}"
+        );
+        let n = beats.load(Ordering::SeqCst);
+        std::thread::sleep(period * 10);
+        assert_eq!(
+            beats.load(Ordering::SeqCst),
+            n,
+            "no heartbeat after the stall"
+        );
+        // A loop that is not watched (before its first turn, after unwatch) never stalls.
+        let hb2 = HeartbeatThread::spawn(
+            &s,
+            "r2",
+            Secret::new("k"),
+            period,
+            Duration::from_millis(300),
+        )
+        .unwrap();
+        hb2.turned();
+        hb2.unwatch();
+        std::thread::sleep(LOOP_STALL + Duration::from_millis(300));
+        assert_eq!(hb2.frozen(), None);
+        let st = hb2.end(Duration::from_millis(500));
+        assert!(st.beats > 100, "{st:?}");
+    }
 }

@@ -1199,6 +1199,10 @@ pub async fn execute(
     };
     let mut record_abort = false;
     loop {
+        // The heartbeat thread watches that this loop keeps turning (see LOOP_STALL).
+        if let Some(h) = &hb {
+            h.turned();
+        }
         // A run never goes on unrecorded: a record that cannot be written aborts it to a hold.
         if let Some(why) = record.failed().filter(|_| !record_abort) {
             record_abort = true;
@@ -1403,6 +1407,9 @@ pub async fn execute(
             };
             exec.say(format!("run {kind}: {w}"));
         }
+    }
+    if let Some(h) = &hb {
+        h.unwatch();
     }
     running.abort_all();
     let heartbeat = match hb {
