@@ -10,7 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::embodiment::Arm;
+use crate::kinematics::Joint;
 
 /// One waypoint: where every joint is `t_s` seconds after the trajectory starts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,42 +25,6 @@ pub struct Waypoint {
 #[serde(deny_unknown_fields)]
 pub struct Trajectory {
     pub waypoints: Vec<Waypoint>,
-}
-
-/// One joint's limits.
-#[derive(Debug, Clone, PartialEq)]
-pub struct JointLimits {
-    pub name: String,
-    pub min: f64,
-    pub max: f64,
-    pub max_velocity: f64,
-    /// Not checked where the embodiment gives none.
-    pub max_acceleration: Option<f64>,
-    pub max_jerk: Option<f64>,
-}
-
-/// Every joint's limits, in chain order.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Limits(pub Vec<JointLimits>);
-
-impl Limits {
-    /// The limits of `arm`'s joints, from its embodiment.
-    pub fn of(arm: &Arm) -> Limits {
-        Limits(
-            arm.chain
-                .joints
-                .iter()
-                .map(|j| JointLimits {
-                    name: j.name.clone(),
-                    min: j.min,
-                    max: j.max,
-                    max_velocity: j.max_velocity,
-                    max_acceleration: j.max_acceleration,
-                    max_jerk: j.max_jerk,
-                })
-                .collect(),
-        )
-    }
 }
 
 /// The quantity a limit bounds.
@@ -233,15 +197,16 @@ impl Trajectory {
         Cubic::hermite(a.q[j], b.q[j], vel[i][j], vel[i + 1][j], b.t_s - a.t_s)
     }
 
-    /// Checks the trajectory against `limits`: shape and numbers first, then the motion's exact
-    /// extremes of position, velocity, acceleration and jerk on every segment. The first
-    /// breach is the error; nothing should move on one.
-    pub fn check(&self, limits: &Limits) -> Result<(), TrajectoryError> {
+    /// Checks the trajectory against the limits of `joints` (an arm's chain, in order): shape
+    /// and numbers first, then the motion's exact extremes of position, velocity, acceleration
+    /// and jerk (where the joint has those limits) on every segment. The first breach is the
+    /// error; nothing should move on one.
+    pub fn check(&self, joints: &[Joint]) -> Result<(), TrajectoryError> {
         let w = &self.waypoints;
         if w.is_empty() {
             return Err(TrajectoryError::Empty);
         }
-        let want = limits.0.len();
+        let want = joints.len();
         for (i, p) in w.iter().enumerate() {
             if p.q.len() != want {
                 return Err(TrajectoryError::Arity {
@@ -260,7 +225,7 @@ impl Trajectory {
                 return Err(TrajectoryError::NotFinite {
                     index: i,
                     joint_index: j,
-                    joint: limits.0[j].name.clone(),
+                    joint: joints[j].name.clone(),
                     value,
                 });
             }
@@ -276,7 +241,7 @@ impl Trajectory {
                 });
             }
         }
-        let limit = |index: usize, l: &JointLimits, quantity, value: f64, min: f64, max: f64| {
+        let limit = |index: usize, l: &Joint, quantity, value: f64, min: f64, max: f64| {
             // A tolerance for rounding only.
             let tol = 1e-9 * max.abs().max(min.abs()).max(1.0);
             if value < min - tol || value > max + tol {
@@ -293,13 +258,13 @@ impl Trajectory {
             }
         };
         for (i, p) in w.iter().enumerate() {
-            for (l, &q) in limits.0.iter().zip(&p.q) {
+            for (l, &q) in joints.iter().zip(&p.q) {
                 limit(i, l, Quantity::Position, q, l.min, l.max)?;
             }
         }
         let vel = self.velocities();
         for i in 0..w.len().saturating_sub(1) {
-            for (j, l) in limits.0.iter().enumerate() {
+            for (j, l) in joints.iter().enumerate() {
                 let c = self.segment(&vel, i, j);
                 for t in c.v_roots() {
                     limit(i, l, Quantity::Position, c.p(t), l.min, l.max)?;
@@ -358,19 +323,19 @@ impl Trajectory {
 mod tests {
     use super::*;
 
-    fn limits() -> Limits {
-        Limits(
-            (0..2)
-                .map(|i| JointLimits {
-                    name: format!("j{i}"),
-                    min: -1.0,
-                    max: 1.0,
-                    max_velocity: 1.0,
-                    max_acceleration: Some(4.0),
-                    max_jerk: Some(100.0),
-                })
-                .collect(),
-        )
+    fn limits() -> Vec<Joint> {
+        (0..2)
+            .map(|i| Joint {
+                name: format!("j{i}"),
+                fixed: nalgebra::Isometry3::identity(),
+                axis: nalgebra::Vector3::z_axis(),
+                min: -1.0,
+                max: 1.0,
+                max_velocity: 1.0,
+                max_acceleration: Some(4.0),
+                max_jerk: Some(100.0),
+            })
+            .collect()
     }
 
     fn traj(points: &[(f64, [f64; 2])]) -> Trajectory {
@@ -439,7 +404,7 @@ mod tests {
             (3.0, [0.0, 0.0]),
         ]);
         let mut l = limits();
-        for j in &mut l.0 {
+        for j in &mut l {
             (j.max_velocity, j.max_acceleration, j.max_jerk) = (10.0, None, None);
         }
         let e = t.check(&l).unwrap_err();

@@ -384,13 +384,12 @@ fn an_unreachable_holder_is_named_with_object_arm_and_joint() {
 /// velocity, Franka's acceleration and jerk limits. The same move at full speed does not.
 #[test]
 fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() {
-    use arm_adapters::trajectory::{Limits, Quantity, Trajectory, TrajectoryError, Waypoint};
+    use arm_adapters::trajectory::{Quantity, Trajectory, TrajectoryError, Waypoint};
     for name in ["panda", "dual-panda"] {
         let e = emb(name);
         for arm in &e.arms {
-            let limits = Limits::of(arm);
+            let limits = &arm.chain.joints;
             assert!(limits
-                .0
                 .iter()
                 .all(|j| j.max_acceleration.is_some() && j.max_jerk.is_some()));
             let target: Vec<f64> = arm
@@ -415,9 +414,9 @@ fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() 
                 }
             };
             sampled(arm.speed_scale)
-                .check(&limits)
+                .check(limits)
                 .unwrap_or_else(|e| panic!("{name} arm `{}`: {e}", arm.name));
-            let e = sampled(1.0).check(&limits).unwrap_err();
+            let e = sampled(1.0).check(limits).unwrap_err();
             println!("{name} arm `{}` at full speed: {e}", arm.name);
             assert!(
                 matches!(
