@@ -287,11 +287,18 @@ impl Trajectory {
     }
 
     /// Joint positions and velocities `t` seconds after the start (clamped to the trajectory:
-    /// the first waypoint before it, the last after it, at rest). `None` for an empty one.
+    /// the first waypoint before it, the last after it, at rest). `None` for one that has no
+    /// motion to sample: empty, waypoints of different lengths, or times that are not finite
+    /// and strictly rising (what [`Trajectory::check`] refuses by field).
     pub fn sample(&self, t: f64) -> Option<(Vec<f64>, Vec<f64>)> {
         let w = &self.waypoints;
         let last = w.last()?;
         let dof = last.q.len();
+        let shaped = w.iter().all(|p| p.q.len() == dof && p.t_s.is_finite())
+            && w.windows(2).all(|p| p[1].t_s > p[0].t_s);
+        if !shaped {
+            return None;
+        }
         if w.len() == 1 || t >= last.t_s || t.is_nan() {
             return Some((last.q.clone(), vec![0.0; dof]));
         }
@@ -364,6 +371,22 @@ mod tests {
         assert_eq!(t.sample(0.0).unwrap().1, vec![0.0, 0.0]);
         assert_eq!(t.sample(5.0).unwrap(), (vec![0.4, 0.0], vec![0.0, 0.0]));
         assert_eq!(t.waypoint_at(1.5), 1);
+        // A trajectory no check would pass is not sampled (and does not panic).
+        let ragged = Trajectory {
+            waypoints: vec![
+                Waypoint {
+                    t_s: 0.0,
+                    q: vec![0.0],
+                },
+                Waypoint {
+                    t_s: 1.0,
+                    q: vec![0.0, 0.0],
+                },
+            ],
+        };
+        assert_eq!(ragged.sample(0.5), None);
+        let backwards = traj(&[(0.0, [0.0, 0.0]), (1.0, [0.1, 0.0]), (0.5, [0.2, 0.0])]);
+        assert_eq!(backwards.sample(0.7), None);
     }
 
     #[test]

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::Signal;
-use system_tests::{bin, repo, summary_of, temp_path, the_run};
+use system_tests::{bin, repo, summary_of, temp_path, the_run, wait_for};
 
 /// The processes whose parent is `pid` and that have not ended (zombies do not count).
 fn children_of(pid: u32) -> Vec<u32> {
@@ -62,23 +62,9 @@ fn demo_then(sig: Signal, runs: &std::path::Path) -> Ended {
         .stderr(Stdio::inherit())
         .spawn()
         .unwrap();
-    let out = demo.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for l in BufReader::new(out).lines().map_while(Result::ok) {
-            println!("demo: {l}");
-            let _ = tx.send(l);
-        }
-    });
-    let t0 = Instant::now();
-    loop {
-        let l = rx
-            .recv_timeout(Duration::from_secs(120).saturating_sub(t0.elapsed()))
-            .expect("the demo started its run");
-        if l.starts_with("run `") {
-            break;
-        }
-    }
+    // Kept until the demo has ended: its last lines still have a reader.
+    let mut lines = BufReader::new(demo.stdout.take().unwrap()).lines();
+    wait_for(&mut lines, "run `");
     std::thread::sleep(Duration::from_millis(1500));
     let kids = children_of(demo.id());
     assert!(kids.len() >= 2, "the demo's two hand agents: {kids:?}");
