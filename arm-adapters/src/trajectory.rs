@@ -8,24 +8,9 @@
 //! so the check finds the exact extremes of position, velocity, acceleration and jerk, not
 //! samples of them.
 
-use serde::{Deserialize, Serialize};
-
 use crate::kinematics::Joint;
 
-/// One waypoint: where every joint is `t_s` seconds after the trajectory starts.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Waypoint {
-    pub t_s: f64,
-    pub q: Vec<f64>,
-}
-
-/// A timed joint trajectory. The first waypoint is at `t_s = 0`; times rise strictly.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Trajectory {
-    pub waypoints: Vec<Waypoint>,
-}
+pub use tasks::protocol::arm::{Trajectory, Waypoint};
 
 /// The quantity a limit bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -168,40 +153,75 @@ impl Cubic {
     }
 }
 
-impl Trajectory {
-    /// How long it runs (the last waypoint's time).
-    pub fn duration_s(&self) -> f64 {
-        self.waypoints.last().map_or(0.0, |w| w.t_s)
-    }
+/// Each waypoint's velocities: zero at both ends, central differences between.
+fn velocities(t: &Trajectory) -> Vec<Vec<f64>> {
+    let w = &t.waypoints;
+    let n = w.len();
+    (0..n)
+        .map(|i| {
+            let dof = w[i].q.len();
+            if i == 0 || i + 1 == n {
+                return vec![0.0; dof];
+            }
+            let dt = w[i + 1].t_s - w[i - 1].t_s;
+            (0..dof)
+                .map(|j| (w[i + 1].q[j] - w[i - 1].q[j]) / dt)
+                .collect()
+        })
+        .collect()
+}
 
-    /// Each waypoint's velocities: zero at both ends, central differences between.
-    fn velocities(&self) -> Vec<Vec<f64>> {
-        let w = &self.waypoints;
-        let n = w.len();
-        (0..n)
-            .map(|i| {
-                let dof = w[i].q.len();
-                if i == 0 || i + 1 == n {
-                    return vec![0.0; dof];
+fn segment(t: &Trajectory, vel: &[Vec<f64>], i: usize, j: usize) -> Cubic {
+    let (a, b) = (&t.waypoints[i], &t.waypoints[i + 1]);
+    Cubic::hermite(a.q[j], b.q[j], vel[i][j], vel[i + 1][j], b.t_s - a.t_s)
+}
+
+/// The rate at which a planned joint move is sampled into waypoints (Hz): fine enough that the
+/// cubic segments between them stay within the limits the plan keeps.
+pub const PLAN_RATE_HZ: f64 = 100.0;
+
+/// A planned joint move (the orchestrator's quintic profile) as the waypoints an arm follows:
+/// sampled at [`PLAN_RATE_HZ`], from its start to its end, at rest at both.
+pub fn of_plan(m: &crate::kinematics::JointTrajectory) -> Trajectory {
+    let n = ((m.duration_s * PLAN_RATE_HZ).ceil() as usize).max(1);
+    Trajectory {
+        waypoints: (0..=n)
+            .map(|k| {
+                let t = m.duration_s * k as f64 / n as f64;
+                Waypoint {
+                    t_s: t,
+                    q: m.sample(t).0,
                 }
-                let dt = w[i + 1].t_s - w[i - 1].t_s;
-                (0..dof)
-                    .map(|j| (w[i + 1].q[j] - w[i - 1].q[j]) / dt)
-                    .collect()
             })
-            .collect()
+            .collect(),
     }
+}
 
-    fn segment(&self, vel: &[Vec<f64>], i: usize, j: usize) -> Cubic {
-        let (a, b) = (&self.waypoints[i], &self.waypoints[i + 1]);
-        Cubic::hermite(a.q[j], b.q[j], vel[i][j], vel[i + 1][j], b.t_s - a.t_s)
-    }
-
+/// The motion of a [`Trajectory`] (its data is the wire type, in `tasks::protocol::arm`): what
+/// an arm follows and what is checked before it moves.
+pub trait Motion {
+    /// How long it runs (the last waypoint's time).
+    fn duration_s(&self) -> f64;
     /// Checks the trajectory against the limits of `joints` (an arm's chain, in order): shape
     /// and numbers first, then the motion's exact extremes of position, velocity, acceleration
     /// and jerk (where the joint has those limits) on every segment. The first breach is the
     /// error; nothing should move on one.
-    pub fn check(&self, joints: &[Joint]) -> Result<(), TrajectoryError> {
+    fn check(&self, joints: &[Joint]) -> Result<(), TrajectoryError>;
+    /// Joint positions and velocities `t` seconds after the start (clamped to the trajectory:
+    /// the first waypoint before it, the last after it, at rest). `None` for one that has no
+    /// motion to sample: empty, waypoints of different lengths, or times that are not finite
+    /// and strictly rising (what [`Motion::check`] refuses by field).
+    fn sample(&self, t: f64) -> Option<(Vec<f64>, Vec<f64>)>;
+    /// The index of the last waypoint reached at `t`.
+    fn waypoint_at(&self, t: f64) -> usize;
+}
+
+impl Motion for Trajectory {
+    fn duration_s(&self) -> f64 {
+        self.waypoints.last().map_or(0.0, |w| w.t_s)
+    }
+
+    fn check(&self, joints: &[Joint]) -> Result<(), TrajectoryError> {
         let w = &self.waypoints;
         if w.is_empty() {
             return Err(TrajectoryError::Empty);
@@ -262,10 +282,10 @@ impl Trajectory {
                 limit(i, l, Quantity::Position, q, l.min, l.max)?;
             }
         }
-        let vel = self.velocities();
+        let vel = velocities(self);
         for i in 0..w.len().saturating_sub(1) {
             for (j, l) in joints.iter().enumerate() {
-                let c = self.segment(&vel, i, j);
+                let c = segment(self, &vel, i, j);
                 for t in c.v_roots() {
                     limit(i, l, Quantity::Position, c.p(t), l.min, l.max)?;
                 }
@@ -286,11 +306,7 @@ impl Trajectory {
         Ok(())
     }
 
-    /// Joint positions and velocities `t` seconds after the start (clamped to the trajectory:
-    /// the first waypoint before it, the last after it, at rest). `None` for one that has no
-    /// motion to sample: empty, waypoints of different lengths, or times that are not finite
-    /// and strictly rising (what [`Trajectory::check`] refuses by field).
-    pub fn sample(&self, t: f64) -> Option<(Vec<f64>, Vec<f64>)> {
+    fn sample(&self, t: f64) -> Option<(Vec<f64>, Vec<f64>)> {
         let w = &self.waypoints;
         let last = w.last()?;
         let dof = last.q.len();
@@ -307,19 +323,18 @@ impl Trajectory {
         }
         // The segment holding t: the last waypoint at or before it.
         let i = w.partition_point(|p| p.t_s <= t).saturating_sub(1);
-        let vel = self.velocities();
+        let vel = velocities(self);
         let tau = t - w[i].t_s;
         let (q, dq) = (0..dof)
             .map(|j| {
-                let c = self.segment(&vel, i, j);
+                let c = segment(self, &vel, i, j);
                 (c.p(tau), c.v(tau))
             })
             .unzip();
         Some((q, dq))
     }
 
-    /// The index of the last waypoint reached at `t`.
-    pub fn waypoint_at(&self, t: f64) -> usize {
+    fn waypoint_at(&self, t: f64) -> usize {
         self.waypoints
             .partition_point(|p| p.t_s <= t)
             .saturating_sub(1)

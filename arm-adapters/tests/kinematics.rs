@@ -384,7 +384,7 @@ fn an_unreachable_holder_is_named_with_object_arm_and_joint() {
 /// velocity, Franka's acceleration and jerk limits. The same move at full speed does not.
 #[test]
 fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() {
-    use arm_adapters::trajectory::{Quantity, Trajectory, TrajectoryError, Waypoint};
+    use arm_adapters::trajectory::{of_plan, Motion, Quantity, TrajectoryError};
     for name in ["panda", "dual-panda"] {
         let e = emb(name);
         for arm in &e.arms {
@@ -398,21 +398,8 @@ fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() 
                 .zip(&arm.chain.joints)
                 .map(|(h, j)| (h + 0.6).min(j.max - 0.01))
                 .collect();
-            let sampled = |scale: f64| {
-                let m = JointTrajectory::plan(&arm.chain, &arm.home, &target, scale);
-                let n = (m.duration_s * 100.0).ceil() as usize;
-                Trajectory {
-                    waypoints: (0..=n)
-                        .map(|k| {
-                            let t = m.duration_s * k as f64 / n as f64;
-                            Waypoint {
-                                t_s: t,
-                                q: m.sample(t).0,
-                            }
-                        })
-                        .collect(),
-                }
-            };
+            let sampled =
+                |scale: f64| of_plan(&JointTrajectory::plan(&arm.chain, &arm.home, &target, scale));
             sampled(arm.speed_scale)
                 .check(limits)
                 .unwrap_or_else(|e| panic!("{name} arm `{}`: {e}", arm.name));

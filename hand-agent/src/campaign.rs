@@ -22,7 +22,7 @@ use tasks::protocol::{Command, EStop, ProcedureRequest, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
 
 use crate::agent::request::execute_procedure;
-use crate::agent::supervisor::{Action, HomingPhase, Input, Settings, Supervisor};
+use agent_runtime::supervisor::{Action, HomingPhase, Input, Settings, Supervisor};
 use crate::backend::{self, AnyHand};
 use crate::control::{ControlError, Monitor, Snapshot, Verdict};
 use crate::sim::ServoBank;
@@ -228,7 +228,8 @@ fn setup(cfg: &HandConfig) -> anyhow::Result<(AnyHand, Arc<Mutex<ServoBank>>)> {
 
 fn settings() -> Settings {
     Settings {
-        hand: "left".into(),
+        kind: "hand",
+        name: "left".into(),
         deadman: Duration::from_millis(300),
         estop_clear: Duration::from_millis(1000),
     }
@@ -347,7 +348,7 @@ pub fn r6(
         }
         // Latched: a motion command is refused.
         let acts = script.sup.handle(
-            Input::JobEnded(crate::agent::supervisor::JobEnd::Stopped),
+            Input::JobEnded(agent_runtime::supervisor::JobEnd::Stopped),
             now,
         );
         drop(acts);
@@ -363,7 +364,7 @@ pub fn r6(
             }),
             now,
         );
-        if acts.iter().any(|a| matches!(a, Action::Reply(f) if f.ok)) {
+        if acts.iter().any(|a| matches!(a, Action::Reply { result: Ok(()), .. })) {
             r.accepted_while_latched += 1;
         }
         let g0 = goals(&bank, first);

@@ -252,7 +252,7 @@ fn exit_code(who: &str, r: Result<ExitCode>) -> ExitCode {
 }
 
 pub fn main() -> ExitCode {
-    hand_agent::net::init_logging();
+    agent_runtime::net::init_logging();
     let cli = Cli::parse();
     let r = match cli.command {
         Command::Tune(a) => return exit_code("hand-agent", tune::run(a)),

@@ -12,10 +12,9 @@
 //! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
 //! - [`tune`]: finding a new object's procedure parameters in simulation from a template;
 //! - [`scan`], [`lowlat`], [`jog`]: bring-up (scan, IDs, USB latency, the jog tool's decisions);
-//! - [`agent`]: the hand as a zenoh peer (commands, state, events, liveliness, safety);
-//! - [`net`]: zenoh session settings of a deployment's roles (TLS, access control).
+//! - [`agent`]: the hand as a body of the shared agent runtime (`agent-runtime`).
 //!
-//! The feature `net` (default) brings zenoh: [`net`] and the agent's zenoh side. Without it the
+//! The feature `net` (default) brings zenoh: the agent's zenoh side and the CLI. Without it the
 //! library is the hand alone; the fuzz targets build it so.
 
 /// `println!` that never panics, for the binaries: a closed stdout (`| head`, a dropped
@@ -57,12 +56,8 @@ pub mod demo;
 pub mod emulator;
 pub mod eval;
 pub mod feetech;
-#[cfg(feature = "net")]
-pub mod heartbeat;
 pub mod jog;
 pub mod lowlat;
-#[cfg(feature = "net")]
-pub mod net;
 pub mod procedure;
 pub mod progress;
 pub mod scan;

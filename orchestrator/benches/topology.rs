@@ -76,7 +76,7 @@ struct Figures {
 fn measure(dep: &Path, n: usize) -> Figures {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
     let d = Deployment::load(dep, &root).unwrap();
-    let z = hand_agent::net::options_for(&d, &Role::Orchestrator).unwrap();
+    let z = agent_runtime::net::options_for(&d, &Role::Orchestrator).unwrap();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -6,5 +6,5 @@ pub use tasks::deploy::{AgentEntry, BackendSpec, Deployment, Role};
 
 /// The orchestrator's session settings from a deployment (its certificate checked).
 pub fn zenoh_options(d: &Deployment) -> Result<ZenohOptions, tasks::config::ConfigError> {
-    hand_agent::net::options_for(d, &Role::Orchestrator)
+    agent_runtime::net::options_for(d, &Role::Orchestrator)
 }

@@ -158,7 +158,7 @@ pub struct Summary {
     pub refused_events: usize,
     pub refused_run_controls: usize,
     /// What the heartbeat thread saw: gaps between heartbeats (p50, p99, max) and its priority.
-    pub heartbeat: Option<hand_agent::heartbeat::GapStats>,
+    pub heartbeat: Option<agent_runtime::heartbeat::GapStats>,
     /// Per hand, the time scale its simulation achieved (hand seconds per wall second): a
     /// computer too busy for the one asked runs slower, and says so.
     pub time_scale_achieved: BTreeMap<String, f64>,
@@ -888,7 +888,7 @@ pub async fn execute(
     };
     // The heartbeat on a thread of its own: the run's other work cannot starve it, and only
     // a gap it saw itself counts as a freeze.
-    let hb = match hand_agent::heartbeat::HeartbeatThread::spawn(
+    let hb = match agent_runtime::heartbeat::HeartbeatThread::spawn(
         session,
         &opts.run_id,
         secret.clone(),

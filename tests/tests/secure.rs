@@ -8,7 +8,7 @@ use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::Duration;
 
-use hand_agent::net::ZenohOptions;
+use agent_runtime::net::ZenohOptions;
 use system_tests::free_port;
 use system_tests::net::{agent, certs, lab, router, Host};
 use tasks::deploy::TlsFiles;

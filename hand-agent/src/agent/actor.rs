@@ -14,54 +14,25 @@
 
 use std::any::Any;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::mpsc::{Receiver, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use agent_runtime::actor::{panic_text, Core, JobOutcome, Mailbox, Out as RuntimeOut};
+use agent_runtime::supervisor::{HomingPhase, Input, Settings, StepGate};
 use tasks::object::Library;
-use tasks::protocol::{
-    Activity, AgentState, Command, EStop, Event, FromAgent, GripState, Heartbeat, ToAgent, VERSION,
-};
+use tasks::protocol::{AgentState, Command, Event, GripState, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
 
 use super::request::{execute_procedure, ExecError};
-use super::supervisor::{Action, HomingPhase, Input, JobEnd, Settings, StepGate, Supervisor};
 use crate::backend::{self, AnyHand};
 use crate::control::{ControlError, Gate, JointMove, Monitor, Snapshot, Verdict};
 use crate::procedure::Progress;
 use crate::sim::ServoBank;
 
-/// Everything that reaches the control thread.
-#[derive(Debug)]
-pub enum Msg {
-    /// A command that passed the static checks; the reply goes back on `reply`.
-    Command {
-        msg: ToAgent,
-        reply: tokio::sync::oneshot::Sender<FromAgent>,
-    },
-    Heartbeat(Heartbeat),
-    /// An orchestrator run's liveliness token went away.
-    RunGone(String),
-    EStop(EStop),
-    /// Progress of the procedure this thread is running (posted by its own runner).
-    Progress {
-        id: String,
-        event: Event,
-    },
-    /// Stop, keep grasps, end the thread.
-    Shutdown,
-}
-
-/// Everything the control thread says.
-#[derive(Debug, Clone)]
-pub enum Out {
-    /// After every tick.
-    State(Box<AgentState>),
-    /// Stamped with a sequence number and the hand time by the publisher.
-    Event { id: Option<String>, event: Event },
-    /// The thread has ended (the process must exit; non-zero unless asked to shut down).
-    Ended { fatal: bool, why: String },
-}
+/// A hand's mailbox message.
+pub type Msg = agent_runtime::actor::Msg<Command, AgentState>;
+/// What a hand's control thread says.
+pub type Out = RuntimeOut<AgentState>;
 
 /// A fault to inject into the control thread, for tests of its supervision.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -99,135 +70,20 @@ pub struct ActorConfig {
     pub wall: Box<dyn Fn() -> Duration + Send>,
 }
 
-/// The supervisor and the mailbox, living inside the hand as its [`Monitor`].
+/// The runtime's core and what only a hand knows, living inside the hand as its [`Monitor`].
 struct AgentMonitor {
-    sup: Supervisor,
-    inbox: Receiver<Msg>,
-    /// Messages taken from the inbox between ticks (to see whether one is urgent), handled at
-    /// the next tick before the inbox.
-    early: std::collections::VecDeque<Msg>,
-    out: std::sync::mpsc::Sender<Out>,
-    wall: Box<dyn Fn() -> Duration + Send>,
+    core: Core<Command, AgentState>,
     world: Option<Arc<Mutex<ServoBank>>>,
     first_id: u8,
     hand: String,
     loaded_jaws: Vec<String>,
-    step: Option<String>,
-    hold: Option<String>,
-    shutdown: bool,
     inject: Option<FaultInjection>,
     injected: bool,
     job_ticks: u64,
     last_q: [f64; JOINT_COUNT],
-    state: AgentState,
-    self_tx: std::sync::mpsc::Sender<Msg>,
-    /// Wall time of the last tick, and the wall intervals between the last ticks (ms): the
-    /// control tick's jitter, as the state reports it.
-    last_tick: Option<Duration>,
-    intervals: std::collections::VecDeque<f64>,
-}
-
-/// Ticks over which the control tick's jitter is reported.
-const JITTER_WINDOW: usize = 500;
-
-/// p99 − p50 of `v` (ms), the jitter of a series of intervals.
-fn jitter(v: &std::collections::VecDeque<f64>) -> f64 {
-    if v.len() < 10 {
-        return 0.0;
-    }
-    let mut s: Vec<f64> = v.iter().copied().collect();
-    s.sort_by(f64::total_cmp);
-    let q = |p: f64| s[((p / 100.0) * (s.len() - 1) as f64).round() as usize];
-    q(99.0) - q(50.0)
 }
 
 impl AgentMonitor {
-    fn apply(
-        &mut self,
-        actions: Vec<Action>,
-        reply: Option<tokio::sync::oneshot::Sender<FromAgent>>,
-    ) {
-        let mut reply = reply;
-        for a in actions {
-            match a {
-                Action::Reply(mut r) => {
-                    r.state = Some(self.state.clone());
-                    if let Some(tx) = reply.take() {
-                        let _ = tx.send(*r);
-                    }
-                }
-                Action::Hold(why) => {
-                    self.hold.get_or_insert(why);
-                }
-                Action::Event(id, event) => self.emit(id, event),
-            }
-        }
-    }
-
-    fn emit(&self, id: Option<String>, event: Event) {
-        let _ = self.out.send(Out::Event { id, event });
-    }
-
-    fn handle(&mut self, input: Input) {
-        let now = (self.wall)();
-        let acts = self.sup.handle(input, now);
-        self.apply(acts, None);
-    }
-
-    /// Between ticks of a move: takes what arrived; true if any of it must stop the hand now
-    /// (an e-stop, a stop command, a run gone, a shutdown).
-    fn peek_urgent(&mut self) -> bool {
-        while let Ok(m) = self.inbox.try_recv() {
-            self.early.push_back(m);
-        }
-        self.early.iter().any(|m| match m {
-            Msg::EStop(_) | Msg::RunGone(_) | Msg::Shutdown => true,
-            Msg::Command { msg, .. } => msg.command == Command::Stop,
-            _ => false,
-        })
-    }
-
-    fn drain(&mut self) {
-        loop {
-            let m = match self
-                .early
-                .pop_front()
-                .map(Ok)
-                .unwrap_or_else(|| self.inbox.try_recv())
-            {
-                Ok(m) => m,
-                Err(TryRecvError::Empty) => return,
-                Err(TryRecvError::Disconnected) => {
-                    self.shutdown = true;
-                    self.hold.get_or_insert("agent shutting down".into());
-                    return;
-                }
-            };
-            let now = (self.wall)();
-            match m {
-                Msg::Command { msg, reply } => {
-                    let acts = self.sup.handle(Input::Command(msg), now);
-                    self.apply(acts, Some(reply));
-                }
-                Msg::Heartbeat(h) => self.handle(Input::Heartbeat(h)),
-                Msg::RunGone(r) => self.handle(Input::RunGone(r)),
-                Msg::EStop(e) => self.handle(Input::EStop(e)),
-                Msg::Progress { id, event } => {
-                    match &event {
-                        Event::StepStarted { step } => self.step = Some(step.clone()),
-                        Event::StepFinished { .. } => {}
-                        _ => {}
-                    }
-                    self.emit(Some(id), event);
-                }
-                Msg::Shutdown => {
-                    self.shutdown = true;
-                    self.hold.get_or_insert("agent shutting down".into());
-                }
-            }
-        }
-    }
-
     fn grip(&self) -> Option<GripState> {
         let bank = self
             .world
@@ -248,8 +104,9 @@ impl AgentMonitor {
     /// Builds and publishes the state for this snapshot.
     fn publish(&mut self, snap: &Snapshot) {
         let grip = self.grip();
+        let sup = &mut self.core.sup;
         if self.world.is_some() {
-            self.sup.holding = grip
+            sup.holding = grip
                 .as_ref()
                 .filter(|g| g.lifted && !g.dropped)
                 .map(|g| g.object.clone());
@@ -257,17 +114,16 @@ impl AgentMonitor {
         if let Some(q) = snap.q_mm {
             self.last_q = q;
         }
-        let now = (self.wall)();
-        let job = self.sup.job();
-        if job.is_none() {
-            self.step = None;
+        if sup.job().is_none() {
+            self.core.step = None;
         }
-        self.state = AgentState {
+        let sup = &self.core.sup;
+        let state = AgentState {
             version: VERSION,
             hand: self.hand.clone(),
             t_s: snap.t.as_secs_f64(),
             ticks: snap.ticks,
-            ready: self.sup.activity().ready(),
+            ready: sup.activity().ready(),
             homed: snap.q_mm.is_some(),
             q_mm: self.last_q,
             speed_mm_s: snap.speed_mm_s,
@@ -275,36 +131,25 @@ impl AgentMonitor {
             load: snap.load,
             contact: snap.contact,
             disabled: snap.disabled,
-            activity: self.sup.activity(),
-            command: job.map(|j| j.id.clone()),
-            // While stopped: the run that was stopped (it is never served again).
-            run: self
-                .sup
-                .run()
-                .or(match self.sup.activity() {
-                    Activity::Stopped => self.sup.last_stopped_run(),
-                    _ => None,
-                })
-                .map(str::to_string),
-            reason: self.sup.reason().map(str::to_string),
-            step: self.step.clone(),
-            holding: self.sup.holding.clone(),
+            activity: sup.activity(),
+            command: sup.job().map(|j| j.id.clone()),
+            run: self.core.state_run(),
+            reason: sup.reason().map(str::to_string),
+            step: self.core.step.clone(),
+            holding: sup.holding.clone(),
             loaded_jaws: self.loaded_jaws.clone(),
             grip,
-            fault: self.sup.fault().map(str::to_string),
-            heartbeat_age_ms: self
-                .sup
-                .heartbeat_age(now)
-                .map(|d| d.as_secs_f64() * 1000.0),
+            fault: sup.fault().map(str::to_string),
+            heartbeat_age_ms: self.core.heartbeat_age_ms(),
             // Stamped by the publisher, which numbers the events.
             event_seq: 0,
-            tick_jitter_ms: jitter(&self.intervals),
+            tick_jitter_ms: self.core.jitter_ms(),
         };
-        let _ = self.out.send(Out::State(Box::new(self.state.clone())));
+        self.core.publish(state);
     }
 
     fn inject(&mut self) {
-        if self.sup.job().is_none()
+        if self.core.sup.job().is_none()
             && !(self.injected && self.inject == Some(FaultInjection::PanicAlways))
         {
             return;
@@ -329,32 +174,21 @@ impl AgentMonitor {
 
 impl Monitor for AgentMonitor {
     fn after_read(&mut self, snap: &Snapshot) -> Verdict {
-        let now = (self.wall)();
-        if let Some(l) = self.last_tick.replace(now) {
-            self.intervals
-                .push_back(now.saturating_sub(l).as_secs_f64() * 1000.0);
-            while self.intervals.len() > JITTER_WINDOW {
-                self.intervals.pop_front();
-            }
-        }
-        self.drain();
-        self.handle(Input::Tick);
+        self.core.tick();
         self.publish(snap);
         self.inject();
-        match self.hold.take() {
+        match self.core.take_hold() {
             Some(why) => Verdict::Stop(why),
             None => Verdict::Continue,
         }
     }
 
     fn urgent(&mut self, _now: Duration) -> bool {
-        self.peek_urgent()
+        self.core.urgent()
     }
 
     fn gate(&mut self) -> Gate {
-        let (g, acts) = self.sup.gate();
-        self.apply(acts, None);
-        match g {
+        match self.core.gate() {
             StepGate::Go => Gate::Go,
             StepGate::Hold => Gate::Hold,
         }
@@ -363,13 +197,6 @@ impl Monitor for AgentMonitor {
     fn as_any(&mut self) -> &mut dyn Any {
         self
     }
-}
-
-fn panic_text(p: &(dyn Any + Send)) -> String {
-    p.downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| p.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "a panic".into())
 }
 
 fn mon(hand: &mut AnyHand) -> &mut AgentMonitor {
@@ -394,29 +221,19 @@ pub type Built = (AnyHand, Option<Arc<Mutex<ServoBank>>>, Box<dyn Any + Send>);
 /// The control thread's body. `build` connects the hand (it runs on this thread).
 pub fn run(
     ac: ActorConfig,
-    (self_tx, inbox): (std::sync::mpsc::Sender<Msg>, Receiver<Msg>),
+    mailbox: Mailbox<Command, AgentState>,
     out: std::sync::mpsc::Sender<Out>,
     build: impl FnOnce() -> anyhow::Result<Built>,
 ) {
     let out2 = out.clone();
-    let r = catch_unwind(AssertUnwindSafe(move || {
-        body(ac, self_tx, inbox, out2, build)
-    }));
-    let (fatal, why) = match r {
-        Ok(Ok(())) => (false, "shut down".to_string()),
-        Ok(Err(e)) => (true, format!("{e:#}")),
-        Err(p) => (
-            true,
-            format!("control thread panicked: {}", panic_text(&*p)),
-        ),
-    };
-    let _ = out.send(Out::Ended { fatal, why });
+    agent_runtime::actor::run_thread(out, move || {
+        body(ac, mailbox, out2, build).map_err(|e| format!("{e:#}"))
+    });
 }
 
 fn body(
     ac: ActorConfig,
-    self_tx: std::sync::mpsc::Sender<Msg>,
-    inbox: Receiver<Msg>,
+    mailbox: Mailbox<Command, AgentState>,
     out: std::sync::mpsc::Sender<Out>,
     build: impl FnOnce() -> anyhow::Result<Built>,
 ) -> anyhow::Result<()> {
@@ -428,26 +245,21 @@ fn body(
         .map(|(_, g)| g.to_string())
         .collect();
     hand.set_monitor(Box::new(AgentMonitor {
-        sup: Supervisor::new(ac.settings.clone()),
-        inbox,
-        early: Default::default(),
-        out,
-        wall: ac.wall,
+        core: Core::new(
+            ac.settings.clone(),
+            mailbox,
+            out,
+            ac.wall,
+            super::initial_state(&name),
+        ),
         world: bank.clone(),
         first_id: ac.cfg.spec.first_id,
         hand: name.clone(),
         loaded_jaws: loaded.clone(),
-        step: None,
-        hold: None,
-        shutdown: false,
         inject: ac.inject,
         injected: false,
         job_ticks: 0,
         last_q: [0.0; JOINT_COUNT],
-        state: super::initial_state(&name),
-        self_tx,
-        last_tick: None,
-        intervals: Default::default(),
     }));
     let cal_zero = backend::calibration(&ac.cfg)
         .ok()
@@ -461,9 +273,9 @@ fn body(
         if let Some(z) = cal_zero {
             hand.set_zero(z);
         }
-        mon(&mut hand).handle(Input::Homing(HomingPhase::SkippedLoaded));
+        mon(&mut hand).core.handle(Input::Homing(HomingPhase::SkippedLoaded));
     } else if ac.home_on_start {
-        mon(&mut hand).handle(Input::Homing(HomingPhase::Started));
+        mon(&mut hand).core.handle(Input::Homing(HomingPhase::Started));
         match hand.home_at_start() {
             Ok(_) => {}
             Err(ControlError::Aborted(why)) => {
@@ -472,12 +284,12 @@ fn body(
             Err(e) => anyhow::bail!("homing: {e}"),
         }
         hand.take_stop();
-        mon(&mut hand).handle(Input::Homing(HomingPhase::Done));
+        mon(&mut hand).core.handle(Input::Homing(HomingPhase::Done));
     } else {
         if let Some(z) = cal_zero {
             hand.set_zero(z);
         }
-        mon(&mut hand).handle(Input::Homing(HomingPhase::Done));
+        mon(&mut hand).core.handle(Input::Homing(HomingPhase::Done));
     }
     let mut ctl = Control {
         cfg: ac.cfg,
@@ -487,7 +299,7 @@ fn body(
         dead_since: None,
     };
     loop {
-        if mon(&mut hand).shutdown {
+        if mon(&mut hand).core.shutdown {
             let _ = hand.write_now();
             return Ok(());
         }
@@ -500,12 +312,12 @@ fn body(
             Ok(Err(e)) => ctl.on_error(&mut hand, e)?,
             Err(p) => ctl.on_panic(&mut hand, &panic_text(&*p))?,
         }
-        if mon(&mut hand).sup.take_reset() {
+        if mon(&mut hand).core.sup.take_reset() {
             if let Err(e) = hand.reset() {
-                mon(&mut hand).handle(Input::Fault(format!("reset: {e}")));
+                mon(&mut hand).core.handle(Input::Fault(format!("reset: {e}")));
             }
         }
-        if let Some(job) = mon(&mut hand).sup.take_job_to_start() {
+        if let Some(job) = mon(&mut hand).core.sup.take_job_to_start() {
             ctl.run_job(&mut hand, job)?;
         }
     }
@@ -531,7 +343,7 @@ impl Control {
             }
         }
         tracing::error!("hand `{}`: {e}", self.cfg.spec.name);
-        let m = mon(hand);
+        let m = &mut mon(hand).core;
         m.handle(Input::Fault(e.to_string()));
         m.drain();
         let snap = hand.snapshot();
@@ -551,13 +363,15 @@ impl Control {
         if !matches!(held, Ok(Ok(()))) {
             tracing::error!("could not write the hold after a panic");
         }
-        if self.panics >= 3 {
+        if self.panics >= agent_runtime::actor::MAX_PANICS {
             anyhow::bail!(
                 "control thread panicked {} times in a row: {msg}",
                 self.panics
             );
         }
-        mon(hand).handle(Input::Fault(format!("control thread panicked: {msg}")));
+        mon(hand)
+            .core
+            .handle(Input::Fault(format!("control thread panicked: {msg}")));
         let snap = hand.snapshot();
         mon(hand).publish(&snap);
         hand.wait_period();
@@ -567,56 +381,46 @@ impl Control {
     fn run_job(&mut self, hand: &mut AnyHand, job: ToAgent) -> anyhow::Result<()> {
         let id = job.id.clone();
         mon(hand).job_ticks = 0;
-        if let Some(why) = mon(hand).sup.stop_reason().map(str::to_string) {
+        if let Some(why) = mon(hand).core.sup.stop_reason().map(str::to_string) {
             // Stopped before it started.
-            mon(hand).emit(Some(id), Event::Stopped { reason: why });
-            mon(hand).handle(Input::JobEnded(JobEnd::Stopped));
+            mon(hand).core.end_job(id, JobOutcome::Failed(why));
             return Ok(());
         }
         let r = catch_unwind(AssertUnwindSafe(|| self.execute(hand, &job)));
         hand.take_stop();
-        let stop = mon(hand).sup.stop_reason().map(str::to_string);
-        let (end, event) = match r {
-            Ok(Ok(ev)) => (JobEnd::Finished, ev),
+        let outcome = match r {
+            Ok(Ok(ev)) => JobOutcome::Done(ev),
             Ok(Err(e)) => {
                 if let Some(c) = e.control().filter(|c| is_fault(c)) {
-                    mon(hand).handle(Input::Fault(c.to_string()));
+                    mon(hand).core.handle(Input::Fault(c.to_string()));
                 }
-                match stop {
-                    Some(why) => (JobEnd::Stopped, Event::Stopped { reason: why }),
-                    None => (
-                        JobEnd::Failed(e.to_string()),
-                        Event::Failed {
-                            reason: e.to_string(),
-                        },
-                    ),
-                }
+                JobOutcome::Failed(e.to_string())
             }
             Err(p) => {
                 let msg = panic_text(&*p);
                 self.on_panic(hand, &msg)?;
-                let why = format!("control thread panicked: {msg}");
-                (JobEnd::Failed(why.clone()), Event::Failed { reason: why })
+                JobOutcome::Panicked(format!("control thread panicked: {msg}"))
             }
         };
         if self.bank.is_none() {
+            let finished = matches!(outcome, JobOutcome::Done(_));
             let opened = match &job.command {
                 Command::Home => true,
                 Command::Release { gripper } => *gripper == tasks::protocol::Jaws::Both,
                 _ => false,
             };
-            if opened && end == JobEnd::Finished {
-                mon(hand).sup.holding = None;
-                mon(hand).loaded_jaws.clear();
+            let m = mon(hand);
+            if opened && finished {
+                m.core.sup.holding = None;
+                m.loaded_jaws.clear();
             }
             // Hardware has no world to ask: a procedure that ran to its end left its object in
             // the grasp (every procedure ends holding), until a release of both jaws or a home.
-            if let (Command::RunProcedure(req), JobEnd::Finished) = (&job.command, &end) {
-                mon(hand).sup.holding = Some(req.object.clone());
+            if let (Command::RunProcedure(req), true) = (&job.command, finished) {
+                m.core.sup.holding = Some(req.object.clone());
             }
         }
-        mon(hand).emit(Some(id), event);
-        mon(hand).handle(Input::JobEnded(end));
+        mon(hand).core.end_job(id, outcome);
         Ok(())
     }
 
@@ -631,7 +435,7 @@ impl Control {
         };
         match &job.command {
             Command::RunProcedure(req) => {
-                let tx = mon(hand).inbox_sender();
+                let tx = Some(mon(hand).core.sender());
                 let id = job.id.clone();
                 let mut observe = |p: Progress, file: &str| {
                     let event = match p {
@@ -681,12 +485,5 @@ impl Control {
             }
             _ => Ok(ok),
         }
-    }
-}
-
-impl AgentMonitor {
-    /// A sender into this actor's own mailbox, for its procedure runner's progress.
-    fn inbox_sender(&self) -> Option<std::sync::mpsc::Sender<Msg>> {
-        Some(self.self_tx.clone())
     }
 }

@@ -1,21 +1,18 @@
-//! The hand agent: one hand as a zenoh peer (`hand-agent run`).
+//! The hand agent: one hand as a zenoh peer (`hand-agent run`), a body of the shared
+//! [`agent_runtime`] (its supervisor, mailbox, event log and zenoh peer).
 //!
-//! - [`supervisor`]: the pure state machine that owns the agent's safety rules (what is refused,
-//!   the deadman, the e-stop latch, pause, faults);
-//! - [`actor`]: the control thread, one actor: the hand, the supervisor and the world, one
+//! - [`actor`]: the control thread, one actor: the hand, the runtime's core and the world, one
 //!   mailbox in, state and events out, panics and errors ending in a hold at the servos;
 //! - [`request`]: one procedure request's checks and its run to the world's verdict (shared
 //!   with the orchestrator's predictor);
-//! - [`log`]: the bounded event log served at `…/events?since=N`;
-//! - `peer` (feature `net`, on by default): the zenoh side, `run_agent` and its options;
+//! - `peer` (feature `net`, on by default): the hand's backends and `run_agent`;
 //! - [`run_cli`] (feature `net`): `run`'s command line, shared by both binaries.
 //!
 //! Without the `net` feature (the fuzz targets build so) nothing here links zenoh or tokio.
 
 pub mod actor;
-pub mod log;
 pub mod request;
-pub mod supervisor;
+pub use agent_runtime::supervisor;
 
 #[cfg(feature = "net")]
 mod peer;

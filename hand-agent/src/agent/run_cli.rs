@@ -130,7 +130,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             tasks::deploy::BackendSpec::Pty => crate::agent::Backend::Pty,
             tasks::deploy::BackendSpec::Serial(p) => crate::agent::Backend::Serial(p.clone()),
         };
-        let mut z = crate::net::options_for(&dep, &tasks::deploy::Role::Agent(hand.clone()))?;
+        let mut z = agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Agent(hand.clone()))?;
         if !opts.zenoh.listen.is_empty() {
             z.listen = opts.zenoh.listen.clone();
         }
@@ -164,7 +164,7 @@ fn serve(hand: &str, opts: super::AgentOptions) -> Result<()> {
     // This thread at nice −5 where the system allows, before any other is made: every thread
     // of the agent inherits it (the runtime's, zenoh's, the state publisher's); the control and
     // heartbeat threads raise themselves further.
-    let _ = crate::heartbeat::raise_priority(None, -5);
+    let _ = agent_runtime::heartbeat::raise_priority(None, -5);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -461,7 +461,7 @@ impl Remote {
             .agent(hand)
             .with_context(|| format!("{}: no agent for hand `{hand}`", dep_file.display()))?;
         let cfg = HandConfig::load(&entry.config)?;
-        let zopts = hand_agent::net::options_for(&dep, &tasks::deploy::Role::Orchestrator)?;
+        let zopts = agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Orchestrator)?;
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()

@@ -232,7 +232,7 @@ pub fn run(a: SetupArgs) -> Result<ExitCode> {
             a.config_dir.join("objects").display()
         );
     };
-    let zopts = hand_agent::net::options_for(&dep, &Role::Orchestrator)?;
+    let zopts = agent_runtime::net::options_for(&dep, &Role::Orchestrator)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -246,7 +246,7 @@ async fn session(
     cfg: tasks::HandConfig,
     lib: tasks::object::Library,
     obj: tasks::object::ObjectSpec,
-    zopts: hand_agent::net::ZenohOptions,
+    zopts: agent_runtime::net::ZenohOptions,
 ) -> Result<ExitCode> {
     let session = zenoh::open(zopts.config()?)
         .await
@@ -259,7 +259,7 @@ async fn session(
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let period = Duration::from_secs_f64(1.0 / dep.heartbeat_hz);
     let secret = tasks::secret::Secret::new(tasks::secret::random_hex(32)?);
-    let heartbeat = hand_agent::heartbeat::HeartbeatThread::spawn(
+    let heartbeat = agent_runtime::heartbeat::HeartbeatThread::spawn(
         &session,
         &run,
         secret.clone(),

@@ -181,7 +181,7 @@ impl NetArgs {
                 for w in &dep.warnings {
                     tracing::warn!("{w}");
                 }
-                Ok((hand_agent::net::options_for(&dep, &role)?, dep.token))
+                Ok((agent_runtime::net::options_for(&dep, &role)?, dep.token))
             }
             None if self.connect.is_empty() => {
                 bail!("give --deployment or --connect to reach the cell")

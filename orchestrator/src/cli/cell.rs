@@ -170,7 +170,7 @@ pub(crate) fn router_cmd(a: RouterArgs) -> Result<()> {
         print_config,
     } = a;
     let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
-    let z = hand_agent::net::options_for(&dep, &tasks::deploy::Role::Router)?;
+    let z = agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Router)?;
     if print_config {
         use std::io::Write;
         writeln!(

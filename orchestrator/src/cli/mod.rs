@@ -27,7 +27,7 @@ pub(crate) mod run;
 /// the run's own work comes before a computer's background load. Where the system does not
 /// allow it, everything stays at normal priority.
 pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
-    let _ = hand_agent::heartbeat::raise_priority(None, -5);
+    let _ = agent_runtime::heartbeat::raise_priority(None, -5);
     Ok(tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

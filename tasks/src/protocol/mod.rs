@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::object::Criterion;
 use crate::JOINT_COUNT;
 
+pub mod arm;
 pub mod schema;
 mod status;
 pub use status::{ArmView, NodeStatus, NodeView, RunStage, RunStatus};
@@ -97,10 +98,11 @@ pub fn run_of_key<'a>(key: &'a str, what: &str) -> Option<&'a str> {
         .filter(|r| !r.is_empty() && !r.contains('/'))
 }
 
-/// A command to a hand agent.
+/// A command to an agent: a hand's ([`Command`], the default) or an arm's
+/// ([`arm::ArmCommand`], as [`arm::ToArm`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
-pub struct ToAgent {
+pub struct ToAgent<C = Command> {
     pub version: u32,
     /// Chosen by the sender; echoed in the reply and in the events it causes.
     pub id: String,
@@ -117,12 +119,12 @@ pub struct ToAgent {
     /// `home`, `move` and `release` on a hand that holds something are refused without it.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub force: bool,
-    pub command: Command,
+    pub command: C,
 }
 
-impl ToAgent {
+impl<C: Clone> ToAgent<C> {
     /// A command with no run, token, secret or force.
-    pub fn new(id: impl Into<String>, command: Command) -> ToAgent {
+    pub fn new(id: impl Into<String>, command: C) -> ToAgent<C> {
         ToAgent {
             version: VERSION,
             id: id.into(),
@@ -136,7 +138,7 @@ impl ToAgent {
 
     /// This command as the record keeps it: the token and the run's secret replaced by
     /// `<redacted>`.
-    pub fn redacted(&self) -> ToAgent {
+    pub fn redacted(&self) -> ToAgent<C> {
         let r = |s: &Option<String>| s.as_ref().map(|_| REDACTED.to_string());
         ToAgent {
             token: r(&self.token),

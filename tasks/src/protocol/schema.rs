@@ -6,7 +6,11 @@ use schemars::{schema_for, JsonSchema};
 use super::*;
 
 fn one<T: JsonSchema>(name: &'static str) -> (&'static str, serde_json::Value) {
-    (name, schema_for!(T).to_value())
+    let mut v = schema_for!(T).to_value();
+    // A generic type's own name says its parameter (`ToAgent_for_ArmCommand`): the message's is
+    // the one clients know.
+    v["title"] = name.into();
+    (name, v)
 }
 
 /// Every message, by its type name.
@@ -21,6 +25,11 @@ pub fn schemas() -> Vec<(&'static str, serde_json::Value)> {
         one::<RunControl>("RunControl"),
         one::<EStop>("EStop"),
         one::<RunStatus>("RunStatus"),
+        one::<arm::ToArm>("ToArm"),
+        one::<arm::FromArm>("FromArm"),
+        one::<arm::ArmState>("ArmState"),
+        one::<arm::ArmEvent>("ArmEvent"),
+        one::<arm::ArmEventLog>("ArmEventLog"),
     ]
 }
 
@@ -39,7 +48,7 @@ mod tests {
     #[test]
     fn every_schema_accepts_a_real_message_shape() {
         let all = schemas();
-        assert_eq!(all.len(), 9);
+        assert_eq!(all.len(), 14);
         for (name, s) in &all {
             assert_eq!(s["title"], *name, "{name}");
         }

@@ -23,6 +23,11 @@ pub fn init_logging() {
         .init();
 }
 
+/// zenoh refused the configuration these options make.
+#[derive(Debug, thiserror::Error)]
+#[error("zenoh config: {0}")]
+pub struct ZenohConfigError(String);
+
 /// Zenoh session settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ZenohOptions {
@@ -97,9 +102,8 @@ impl ZenohOptions {
         c
     }
 
-    pub fn config(&self) -> anyhow::Result<zenoh::Config> {
-        zenoh::Config::from_json5(&self.json().to_string())
-            .map_err(|e| anyhow::anyhow!("zenoh config: {e}"))
+    pub fn config(&self) -> Result<zenoh::Config, ZenohConfigError> {
+        zenoh::Config::from_json5(&self.json().to_string()).map_err(|e| ZenohConfigError(e.to_string()))
     }
 }
 

@@ -1,23 +1,41 @@
 //! The agent's bounded event log: the last [`CAPACITY`] events, by `seq`, for `…/events?since=N`
-//! queries (the orchestrator fills gaps in what it received, e.g. after a partition). Pure.
+//! queries (the orchestrator fills gaps in what it received, e.g. after a partition). Pure, and
+//! generic over the body's event message (a hand's or an arm's).
 
 use std::collections::VecDeque;
-
-use tasks::protocol::{AgentEvent, EventLog, VERSION};
 
 /// Events kept. A bimanual transfer makes about a hundred per hand.
 pub const CAPACITY: usize = 4096;
 
-#[derive(Debug, Default)]
-pub struct Log {
-    events: VecDeque<AgentEvent>,
+#[derive(Debug)]
+pub struct Log<E> {
+    events: VecDeque<(u64, E)>,
     last: u64,
 }
 
-impl Log {
-    pub fn push(&mut self, ev: AgentEvent) {
-        self.last = ev.seq;
-        self.events.push_back(ev);
+impl<E> Default for Log<E> {
+    fn default() -> Self {
+        Log {
+            events: VecDeque::new(),
+            last: 0,
+        }
+    }
+}
+
+/// What a `since=N` query gets.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Since<E> {
+    /// The oldest `seq` still kept (events before it were dropped).
+    pub oldest: u64,
+    /// The last `seq` published.
+    pub last: u64,
+    pub events: Vec<E>,
+}
+
+impl<E: Clone> Log<E> {
+    pub fn push(&mut self, seq: u64, ev: E) {
+        self.last = seq;
+        self.events.push_back((seq, ev));
         while self.events.len() > CAPACITY {
             self.events.pop_front();
         }
@@ -28,20 +46,18 @@ impl Log {
     }
 
     /// The kept events with `seq > since`.
-    pub fn since(&self, hand: &str, since: u64) -> EventLog {
-        EventLog {
-            version: VERSION,
-            hand: hand.into(),
+    pub fn since(&self, since: u64) -> Since<E> {
+        Since {
             oldest: self
                 .events
                 .front()
-                .map_or(self.last.saturating_add(1), |e| e.seq),
+                .map_or(self.last.saturating_add(1), |(s, _)| *s),
             last: self.last,
             events: self
                 .events
                 .iter()
-                .filter(|e| e.seq > since)
-                .cloned()
+                .filter(|(s, _)| *s > since)
+                .map(|(_, e)| e.clone())
                 .collect(),
         }
     }
@@ -50,33 +66,20 @@ impl Log {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tasks::protocol::Event;
-
-    fn ev(seq: u64) -> AgentEvent {
-        AgentEvent {
-            version: VERSION,
-            hand: "left".into(),
-            t_s: seq as f64,
-            seq,
-            id: None,
-            event: Event::Paused,
-            clock_s: None,
-        }
-    }
 
     #[test]
     fn keeps_the_last_events_and_says_what_was_dropped() {
         let mut l = Log::default();
-        assert_eq!(l.since("left", 0).oldest, 1);
+        assert_eq!(l.since(0).oldest, 1);
         for s in 1..=(CAPACITY as u64 + 10) {
-            l.push(ev(s));
+            l.push(s, s);
         }
-        let all = l.since("left", 0);
+        let all = l.since(0);
         assert_eq!(all.oldest, 11);
         assert_eq!(all.events.len(), CAPACITY);
-        let tail = l.since("left", CAPACITY as u64 + 7);
+        let tail = l.since(CAPACITY as u64 + 7);
         assert_eq!(
-            tail.events.iter().map(|e| e.seq).collect::<Vec<_>>(),
+            tail.events,
             [
                 CAPACITY as u64 + 8,
                 CAPACITY as u64 + 9,

@@ -1,11 +1,13 @@
 //! The agent's supervisor: a pure state machine (no I/O, no clock, no threads) that decides what
-//! the hand agent does with each input, in the quinn-proto style: the control thread feeds it
-//! [`Input`]s with the current wall time and carries out the [`Action`]s it returns.
+//! an agent (a hand's or an arm's) does with each input, in the quinn-proto style: the control
+//! thread feeds it [`Input`]s with the current wall time and carries out the [`Action`]s it
+//! returns. It is generic over the body's commands ([`AgentCommand`]): what it needs to know of
+//! one is its [`Class`], and what the body refuses while it holds an object.
 //!
 //! It owns the agent's safety rules:
 //! - a motion command is refused while starting or homing (`busy: homing`), while another
 //!   command runs, under a latched e-stop or a fault, for a run that was stopped, for another run
-//!   while a live run holds the hand, and for another object while one is held;
+//!   while a live run holds the body, and (a hand) for another object while one is held;
 //! - a run whose heartbeat is silent for the deadman, or whose liveliness goes away, stops the
 //!   hand (grasps kept) and is never served again: nothing resumes when heartbeats come back;
 //! - an e-stop latches: motion is refused until `reset`, and `reset` is refused while the e-stop
@@ -16,14 +18,92 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use tasks::protocol::{
-    Activity, Command, EStop, Event, FromAgent, Heartbeat, RunPhase, ToAgent, VERSION,
-};
+use tasks::protocol::arm::ArmCommand;
+use tasks::protocol::{Activity, Command, EStop, Event, Heartbeat, RunPhase, ToAgent};
+
+/// What the supervisor needs to know of a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Class {
+    Status,
+    Hold,
+    Stop,
+    Pause,
+    Resume,
+    Reset,
+    /// Anything that moves the body (refused under an e-stop, a fault, another run's hold).
+    Motion,
+}
+
+/// A body's commands, as the supervisor sees them.
+pub trait AgentCommand: Clone + PartialEq + std::fmt::Debug {
+    fn class(&self) -> Class;
+    /// Why this motion is refused while the body holds `held` (`force`: the sender means it).
+    fn refuse_holding(&self, body: &str, held: &str, force: bool) -> Option<String>;
+}
+
+impl AgentCommand for Command {
+    fn class(&self) -> Class {
+        match self {
+            Command::Status => Class::Status,
+            Command::Hold => Class::Hold,
+            Command::Stop => Class::Stop,
+            Command::Pause => Class::Pause,
+            Command::Resume => Class::Resume,
+            Command::Reset => Class::Reset,
+            Command::RunProcedure(_)
+            | Command::Move { .. }
+            | Command::Home
+            | Command::Release { .. } => Class::Motion,
+        }
+    }
+
+    fn refuse_holding(&self, hand: &str, held: &str, force: bool) -> Option<String> {
+        let what = match self {
+            Command::Home => Some("home (it opens and moves every joint)"),
+            Command::Move { .. } => Some("move"),
+            Command::Release { .. } => Some("release (it opens the jaws)"),
+            _ => None,
+        };
+        if let (Some(what), false) = (what, force) {
+            return Some(format!(
+                "refused: hand `{hand}` holds `{held}`: a {what} could drop it; send it with \
+                 \"force\": true if that is what you mean"
+            ));
+        }
+        match self {
+            Command::RunProcedure(req) if held != req.object || req.fresh => {
+                Some(format!("hand holds `{held}`: release it first"))
+            }
+            _ => None,
+        }
+    }
+}
+
+impl AgentCommand for ArmCommand {
+    fn class(&self) -> Class {
+        match self {
+            ArmCommand::Status => Class::Status,
+            ArmCommand::Hold => Class::Hold,
+            ArmCommand::Stop => Class::Stop,
+            ArmCommand::Pause => Class::Pause,
+            ArmCommand::Resume => Class::Resume,
+            ArmCommand::Reset => Class::Reset,
+            ArmCommand::Follow { .. } | ArmCommand::Home => Class::Motion,
+        }
+    }
+
+    /// An arm holds nothing itself: what its hand holds is the hand agent's to keep.
+    fn refuse_holding(&self, _: &str, _: &str, _: bool) -> Option<String> {
+        None
+    }
+}
 
 /// The supervisor's fixed settings.
 #[derive(Debug, Clone)]
 pub struct Settings {
-    pub hand: String,
+    /// "hand" or "arm": the word its refusals use.
+    pub kind: &'static str,
+    pub name: String,
     /// Stop this long after the served run's last heartbeat.
     pub deadman: Duration,
     /// A `reset` is refused until the e-stop has been silent this long.
@@ -32,9 +112,9 @@ pub struct Settings {
 
 /// Everything that can happen to the supervisor.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Input {
+pub enum Input<C = Command> {
     /// A command that passed the static checks (version, token, object, limits).
-    Command(ToAgent),
+    Command(ToAgent<C>),
     Heartbeat(Heartbeat),
     /// An orchestrator run's liveliness token went away.
     RunGone(String),
@@ -70,8 +150,11 @@ pub enum JobEnd {
 /// What the control thread must do.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Action {
-    /// The reply to the command just handled.
-    Reply(Box<FromAgent>),
+    /// The reply to the command just handled (with the agent's state, by the control thread).
+    Reply {
+        id: String,
+        result: Result<(), String>,
+    },
     /// Hold now: moving joints get their present position as goal, squeezes are kept. The move
     /// in progress, if any, ends with this reason.
     Hold(String),
@@ -111,12 +194,12 @@ const STOPPED_RUNS: usize = 64;
 
 /// The agent's one status, owned by the control thread.
 #[derive(Debug, Clone)]
-pub struct Supervisor {
+pub struct Supervisor<C = Command> {
     s: Settings,
     activity: Activity,
     reason: Option<String>,
     /// The command being executed (or accepted and about to start).
-    job: Option<ToAgent>,
+    job: Option<ToAgent<C>>,
     started: bool,
     /// Why the running job must stop (set once).
     stop: Option<String>,
@@ -136,7 +219,7 @@ pub struct Supervisor {
     pub refused_heartbeats: u64,
 }
 
-impl Supervisor {
+impl<C: AgentCommand> Supervisor<C> {
     pub fn new(s: Settings) -> Self {
         Supervisor {
             s,
@@ -167,7 +250,7 @@ impl Supervisor {
         self.fault.as_deref()
     }
     /// The command being executed.
-    pub fn job(&self) -> Option<&ToAgent> {
+    pub fn job(&self) -> Option<&ToAgent<C>> {
         self.job.as_ref()
     }
     /// The run the agent executes or holds for.
@@ -189,7 +272,7 @@ impl Supervisor {
     }
 
     /// The accepted command the control thread should start now, once.
-    pub fn take_job_to_start(&mut self) -> Option<ToAgent> {
+    pub fn take_job_to_start(&mut self) -> Option<ToAgent<C>> {
         if self.started {
             return None;
         }
@@ -233,7 +316,7 @@ impl Supervisor {
     }
 
     /// Handles one input at wall time `now`.
-    pub fn handle(&mut self, input: Input, now: Duration) -> Vec<Action> {
+    pub fn handle(&mut self, input: Input<C>, now: Duration) -> Vec<Action> {
         match input {
             Input::Command(m) => self.command(m, now),
             Input::Heartbeat(hb) => {
@@ -404,25 +487,19 @@ impl Supervisor {
         out
     }
 
-    fn reply(&self, id: &str, r: Result<(), String>) -> Action {
-        Action::Reply(Box::new(FromAgent {
-            version: VERSION,
+    fn reply(&self, id: &str, result: Result<(), String>) -> Action {
+        Action::Reply {
             id: id.into(),
-            hand: self.s.hand.clone(),
-            ok: r.is_ok(),
-            error: r.err(),
-            state: None,
-            clock_s: None,
-            fingerprint: None,
-            agent: None,
-        }))
+            result,
+        }
     }
 
-    fn command(&mut self, m: ToAgent, now: Duration) -> Vec<Action> {
+    fn command(&mut self, m: ToAgent<C>, now: Duration) -> Vec<Action> {
         let id = m.id.clone();
-        match &m.command {
-            Command::Status | Command::Hold => vec![self.reply(&id, Ok(()))],
-            Command::Stop => {
+        let class = m.command.class();
+        match class {
+            Class::Status | Class::Hold => vec![self.reply(&id, Ok(()))],
+            Class::Stop => {
                 let why = match &m.run {
                     Some(r) => format!("stop command from run `{r}`"),
                     None => "stop command".to_string(),
@@ -438,14 +515,14 @@ impl Supervisor {
                 }
                 out
             }
-            Command::Pause | Command::Resume => {
+            Class::Pause | Class::Resume => {
                 if let Some(r) = self.refuse_run(&m).or_else(|| self.refuse_secret(&m)) {
                     return vec![self.reply(&id, Err(r))];
                 }
-                self.paused = matches!(m.command, Command::Pause).then(|| m.run.clone());
+                self.paused = (class == Class::Pause).then(|| m.run.clone());
                 vec![self.reply(&id, Ok(()))]
             }
-            Command::Reset => {
+            Class::Reset => {
                 if self.job.is_some() {
                     return vec![self.reply(&id, Err(self.busy()))];
                 }
@@ -476,7 +553,7 @@ impl Supervisor {
                     Action::Event(Some(id), Event::Reset),
                 ]
             }
-            _ => match self.refuse_motion(&m) {
+            Class::Motion => match self.refuse_motion(&m) {
                 Some(why) => vec![self.reply(&id, Err(why))],
                 None => {
                     if let (Some(run), Some(secret)) = (&m.run, &m.run_secret) {
@@ -512,7 +589,7 @@ impl Supervisor {
     }
 
     /// A run this agent stopped, or another run while a live one holds the hand.
-    fn refuse_run(&self, m: &ToAgent) -> Option<String> {
+    fn refuse_run(&self, m: &ToAgent<C>) -> Option<String> {
         let run = m.run.as_deref()?;
         if let Some((_, why)) = self.stopped_runs.iter().find(|(r, _)| r == run) {
             return Some(format!(
@@ -521,8 +598,8 @@ impl Supervisor {
         }
         match &self.link {
             Some(l) if l.run != run && l.phase != RunPhase::Ended => Some(format!(
-                "refused: hand `{}` serves run `{}`",
-                self.s.hand, l.run
+                "refused: {} `{}` serves run `{}`",
+                self.s.kind, self.s.name, l.run
             )),
             _ => None,
         }
@@ -530,7 +607,7 @@ impl Supervisor {
 
     /// A command of a run must carry the run's secret (its first command sets it; later ones
     /// must repeat it): whoever sends a run's commands is whoever keeps its heartbeat.
-    fn refuse_secret(&self, m: &ToAgent) -> Option<String> {
+    fn refuse_secret(&self, m: &ToAgent<C>) -> Option<String> {
         let run = m.run.as_deref()?;
         let Some(given) = m
             .run_secret
@@ -550,7 +627,7 @@ impl Supervisor {
         }
     }
 
-    fn refuse_motion(&self, m: &ToAgent) -> Option<String> {
+    fn refuse_motion(&self, m: &ToAgent<C>) -> Option<String> {
         if let Some(l) = &self.estop {
             return Some(format!("refused: {} is latched: reset first", l.reason));
         }
@@ -563,28 +640,9 @@ impl Supervisor {
         if let Some(r) = self.refuse_run(m).or_else(|| self.refuse_secret(m)) {
             return Some(r);
         }
-        if let (Some(h), false) = (self.holding.as_deref(), m.force) {
-            let what = match &m.command {
-                Command::Home => Some("home (it opens and moves every joint)"),
-                Command::Move { .. } => Some("move"),
-                Command::Release { .. } => Some("release (it opens the jaws)"),
-                _ => None,
-            };
-            if let Some(what) = what {
-                return Some(format!(
-                    "refused: hand `{}` holds `{h}`: a {what} could drop it; send it with \
-                     \"force\": true if that is what you mean",
-                    self.s.hand
-                ));
-            }
-        }
-        if let Command::RunProcedure(req) = &m.command {
-            if let Some(h) = self
-                .holding
-                .as_deref()
-                .filter(|h| *h != req.object || req.fresh)
-            {
-                return Some(format!("hand holds `{h}`: release it first"));
+        if let Some(h) = self.holding.as_deref() {
+            if let Some(why) = m.command.refuse_holding(&self.s.name, h, m.force) {
+                return Some(why);
             }
         }
         None
@@ -595,13 +653,14 @@ impl Supervisor {
 mod tests {
     use super::*;
     use proptest::prelude::*;
-    use tasks::protocol::ProcedureRequest;
+    use tasks::protocol::{ProcedureRequest, VERSION};
 
     const MS: Duration = Duration::from_millis(1);
 
-    fn sup() -> Supervisor {
+    fn sup() -> Supervisor<Command> {
         let mut s = Supervisor::new(Settings {
-            hand: "left".into(),
+            kind: "hand",
+            name: "left".into(),
             deadman: 300 * MS,
             estop_clear: 1000 * MS,
         });
@@ -634,10 +693,18 @@ mod tests {
         )
     }
 
-    fn reply(a: &[Action]) -> &FromAgent {
+    struct Reply {
+        ok: bool,
+        error: Option<String>,
+    }
+
+    fn reply(a: &[Action]) -> Reply {
         a.iter()
             .find_map(|a| match a {
-                Action::Reply(r) => Some(r),
+                Action::Reply { result, .. } => Some(Reply {
+                    ok: result.is_ok(),
+                    error: result.clone().err(),
+                }),
                 _ => None,
             })
             .expect("a reply")
@@ -750,7 +817,8 @@ mod tests {
     #[test]
     fn homing_answers_busy_and_ready_accepts() {
         let mut s = Supervisor::new(Settings {
-            hand: "left".into(),
+            kind: "hand",
+            name: "left".into(),
             deadman: 300 * MS,
             estop_clear: 1000 * MS,
         });
@@ -910,11 +978,12 @@ mod tests {
                 let is_tick = input == Input::Tick;
                 let out = s.handle(input, now);
                 if matches!(k, 4) { latched = true; }
-                if is_reset && out.iter().any(|a| matches!(a, Action::Reply(r) if r.ok)) {
+                if is_reset && out.iter().any(|a| matches!(a, Action::Reply { result: Ok(()), .. })) {
                     latched = false;
                 }
                 if is_motion && latched {
-                    prop_assert!(out.iter().all(|a| !matches!(a, Action::Reply(r) if r.ok)));
+                    let accepted = out.iter().any(|a| matches!(a, Action::Reply { result: Ok(()), .. }));
+                    prop_assert!(!accepted);
                 }
                 if is_tick {
                     if let Some(age) = had_link_age {

@@ -1,0 +1,28 @@
+//! `agent-runtime`: what every agent of the cell runs, whatever its body (a hand, an arm).
+//!
+//! - [`supervisor`]: the pure state machine that owns an agent's safety rules (what is refused,
+//!   the deadman, the e-stop latch, pause, faults, run ownership), generic over the body's
+//!   commands;
+//! - [`actor`]: the control thread's mailbox and [`actor::Core`] (the supervisor plus the
+//!   tick's bookkeeping), which a body's control loop drives;
+//! - [`log`]: the bounded event log served at `…/events?since=N`;
+//! - [`wire`]: what differs between the bodies' messages ([`wire::HandWire`], [`wire::ArmWire`]);
+//! - `peer` (feature `net`): the zenoh side of an agent, [`peer::serve`];
+//! - `net` (feature `net`): zenoh session settings of a deployment's roles (TLS, access control);
+//! - `heartbeat` (feature `net`): a run's heartbeat on its own thread, and raising a thread's
+//!   priority.
+//!
+//! A body implements its control loop and its job runner; everything a body does not decide is
+//! here once. See ARCHITECTURE.md, "One agent runtime, two bodies".
+
+pub mod actor;
+pub mod log;
+pub mod supervisor;
+pub mod wire;
+
+#[cfg(feature = "net")]
+pub mod heartbeat;
+#[cfg(feature = "net")]
+pub mod net;
+#[cfg(feature = "net")]
+pub mod peer;

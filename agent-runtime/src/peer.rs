@@ -1,0 +1,414 @@
+//! The zenoh side of an agent, for any body ([`Wire`]): it serves `…/<kind>/<name>/cmd` (static
+//! checks here; what depends on state goes to the control thread, which answers within a
+//! tick), publishes `…/state` and `…/event`, declares the claim token `…/alive` before the body
+//! starts (a second agent for the same name is refused), forwards heartbeats, run liveliness
+//! and e-stops to the control thread, and watches it: if its state stream stops for a second or
+//! the thread ends, the agent withdraws its token and returns an error (the process exits
+//! non-zero). It is never a zombie that looks alive. Events are kept in a bounded
+//! [`log`](crate::log) served at `…/events?since=N`; replies carry this computer's clock, and
+//! `status` replies the configuration fingerprint and what the agent is.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tasks::protocol::{self, AgentInfo, EStop, Heartbeat, ToAgent, WireError};
+use zenoh::sample::SampleKind;
+use zenoh::Wait;
+
+use crate::actor::{Answer, Mailbox, Msg, Out};
+use crate::log;
+use crate::net::ZenohOptions;
+use crate::supervisor::{AgentCommand, Class};
+use crate::wire::Wire;
+
+/// How long the control thread may take to answer a command before the agent calls it stalled.
+const ACTOR_REPLY: Duration = Duration::from_secs(2);
+/// The watchdog: the state stream may pause this long before the agent gives up.
+const WATCHDOG: Duration = Duration::from_secs(1);
+
+/// Why an agent could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("{kind} `{name}` is already served by another agent: refusing to claim it twice")]
+    Claimed { kind: &'static str, name: String },
+    #[error("could not start the control thread: {0}")]
+    Thread(#[from] std::io::Error),
+    #[error("control thread ended: {0}")]
+    Ended(String),
+    #[error("control thread stalled: no control tick for {0:.1} s; withdrawing from the network")]
+    Stalled(f64),
+}
+
+fn zerr(e: impl std::fmt::Display) -> AgentError {
+    AgentError::Zenoh(e.to_string())
+}
+
+/// Refuses a command before it reaches the body (a procedure that does not load, a trajectory
+/// out of limits); `None` lets it through.
+pub type StaticCheck<C> = Box<dyn Fn(&C) -> Option<String> + Send + Sync>;
+
+/// What the zenoh side of one agent needs.
+pub struct PeerSpec<W: Wire> {
+    pub name: String,
+    pub zenoh: ZenohOptions,
+    /// If set, commands must carry this token; others are dropped and logged.
+    pub token: Option<tasks::secret::Secret>,
+    /// sha256 of each configuration file the agent loaded (for `status` replies).
+    pub fingerprint: BTreeMap<String, String>,
+    pub info: AgentInfo,
+    /// The state before the first tick.
+    pub initial: W::State,
+    pub check: StaticCheck<W::Command>,
+}
+
+/// This computer's clock, UNIX seconds.
+pub fn clock_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The id field of a payload that did not parse, for the error reply.
+fn id_of(bytes: &[u8]) -> String {
+    serde_json::from_slice::<serde_json::Value>(bytes)
+        .ok()
+        .and_then(|v| v.get("id").and_then(|i| i.as_str()).map(str::to_string))
+        .unwrap_or_default()
+}
+
+type Shared<T> = Arc<Mutex<T>>;
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Runs an agent until `shutdown` resolves: claims the name, starts the control thread with
+/// `start` (given its mailbox and its output), and serves. Refuses to start if another agent
+/// serves the name; an error if the control thread cannot go on.
+pub async fn serve<W: Wire>(
+    spec: PeerSpec<W>,
+    start: impl FnOnce(Mailbox<W::Command, W::State>, std::sync::mpsc::Sender<Out<W::State>>) -> std::io::Result<()>,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), AgentError> {
+    let name = spec.name.clone();
+    let config = spec.zenoh.config().map_err(zerr)?;
+    let session = zenoh::open(config).await.map_err(zerr)?;
+    // A second process claiming the same body is refused.
+    let existing = session
+        .liveliness()
+        .get(W::alive(&name))
+        .timeout(Duration::from_millis(500))
+        .await
+        .map_err(zerr)?;
+    if let Ok(r) = existing.recv_async().await {
+        if r.result().is_ok() {
+            return Err(AgentError::Claimed {
+                kind: W::KIND,
+                name,
+            });
+        }
+    }
+    let token = session
+        .liveliness()
+        .declare_token(W::alive(&name))
+        .await
+        .map_err(zerr)?;
+
+    let (msg_tx, msg_rx) = std::sync::mpsc::channel::<Msg<W::Command, W::State>>();
+    let (out_tx, out_rx) = std::sync::mpsc::channel::<Out<W::State>>();
+    let latest: Shared<W::State> = Arc::new(Mutex::new(spec.initial.clone()));
+    start((msg_tx.clone(), msg_rx), out_tx)?;
+
+    let state_pub = session
+        .declare_publisher(W::state(&name))
+        .await
+        .map_err(zerr)?;
+    let event_pub = session
+        .declare_publisher(W::event_key(&name))
+        .await
+        .map_err(zerr)?;
+    let (ended_tx, mut ended_rx) = tokio::sync::mpsc::unbounded_channel::<(bool, String)>();
+    let (ready_tx, ready_rx) = tokio::sync::oneshot::channel::<()>();
+    let last_state: Shared<Option<Instant>> = Arc::new(Mutex::new(None));
+    // Set when the agent leaves: publishing into the closing session is then no news.
+    let closing = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let events: Shared<log::Log<W::Event>> = Arc::default();
+    {
+        let (latest, last_state, name) = (latest.clone(), last_state.clone(), name.clone());
+        let (events, closing) = (events.clone(), closing.clone());
+        let warn = move |e: &dyn std::fmt::Display| {
+            if !closing.load(std::sync::atomic::Ordering::Relaxed) {
+                tracing::warn!("publish: {e}");
+            }
+        };
+        // The control thread's output is published from an OS thread of its own, with zenoh's
+        // blocking API: the state stream never waits behind the async runtime's other work.
+        std::thread::Builder::new()
+            .name(format!("out-{name}"))
+            .spawn(move || {
+                let _ = crate::heartbeat::raise_priority(None, -5);
+                let mut seq = 0u64;
+                let mut ready = Some(ready_tx);
+                while let Ok(m) = out_rx.recv() {
+                    match m {
+                        Out::State(mut s) => {
+                            *lock(&last_state) = Some(Instant::now());
+                            W::set_event_seq(&mut s, seq);
+                            if W::view(&s).2 {
+                                if let Some(tx) = ready.take() {
+                                    let _ = tx.send(());
+                                }
+                            }
+                            let bytes = protocol::encode(&*s);
+                            *lock(&latest) = *s;
+                            if let Err(e) = state_pub.put(bytes).wait() {
+                                warn(&e);
+                            }
+                        }
+                        Out::Event { id, event } => {
+                            seq += 1;
+                            let t_s = W::view(&lock(&latest)).0;
+                            tracing::info!(event = ?event, id = ?id, "event");
+                            let ev = W::event(&name, t_s, seq, id, event, clock_s());
+                            let bytes = protocol::encode(&ev);
+                            lock(&events).push(seq, ev);
+                            if let Err(e) = event_pub.put(bytes).wait() {
+                                warn(&e);
+                            }
+                        }
+                        Out::Ended { fatal, why } => {
+                            let _ = ended_tx.send((fatal, why));
+                            return;
+                        }
+                    }
+                }
+                let _ = ended_tx.send((true, "the control thread is gone".into()));
+            })?;
+    }
+
+    // Orchestrator runs going away, heartbeats and e-stops go straight from zenoh's own
+    // threads into the control thread's mailbox (callbacks, no async runtime between): nothing
+    // else this process does can delay them.
+    let _watch = {
+        let tx = msg_tx.clone();
+        session
+            .liveliness()
+            .declare_subscriber(format!("{}/orchestrator/*/alive", protocol::ROOT))
+            .callback(move |s| {
+                if s.kind() != SampleKind::Delete {
+                    return;
+                }
+                if let Some(run) = protocol::run_of_key(s.key_expr().as_str(), "alive") {
+                    let _ = tx.send(Msg::RunGone(run.to_string()));
+                }
+            })
+            .await
+            .map_err(zerr)?
+    };
+    let _hbs = {
+        let tx = msg_tx.clone();
+        let warned = std::sync::atomic::AtomicU32::new(0);
+        session
+            .declare_subscriber(protocol::ALL_HEARTBEATS)
+            .callback(move |s| {
+                let key = s.key_expr().as_str();
+                let r = protocol::decode::<Heartbeat>(&s.payload().to_bytes())
+                    .map_err(|e| e.to_string())
+                    .and_then(|h| match protocol::run_of_key(key, "heartbeat") {
+                        Some(r) if r == h.run => Ok(h),
+                        _ => Err(format!("run `{}` does not match its key", h.run)),
+                    });
+                match r {
+                    Ok(h) => {
+                        let _ = tx.send(Msg::Heartbeat(h));
+                    }
+                    Err(e) => {
+                        if warned.fetch_add(1, std::sync::atomic::Ordering::Relaxed) < 20 {
+                            tracing::warn!("refused a heartbeat on {key}: {e}");
+                        }
+                    }
+                }
+            })
+            .await
+            .map_err(zerr)?
+    };
+    let _estops = {
+        let tx = msg_tx.clone();
+        session
+            .declare_subscriber(protocol::ESTOP)
+            .callback(
+                move |s| match protocol::decode::<EStop>(&s.payload().to_bytes()) {
+                    Ok(e) => {
+                        tracing::warn!("E-STOP: {} (by {:?})", e.reason, e.by);
+                        let _ = tx.send(Msg::EStop(e));
+                    }
+                    Err(e) => tracing::warn!("refused an e-stop message: {e}"),
+                },
+            )
+            .await
+            .map_err(zerr)?
+    };
+    let ping = session
+        .declare_queryable(W::ping(&name))
+        .await
+        .map_err(zerr)?;
+    tokio::spawn(async move {
+        while let Ok(q) = ping.recv_async().await {
+            let _ = q.reply(q.key_expr().clone(), Vec::<u8>::new()).await;
+        }
+    });
+    let log_q = session
+        .declare_queryable(W::events(&name))
+        .await
+        .map_err(zerr)?;
+    {
+        let (events, name) = (events.clone(), name.clone());
+        tokio::spawn(async move {
+            while let Ok(q) = log_q.recv_async().await {
+                let since = protocol::since_of(q.parameters().as_str()).unwrap_or(0);
+                let l = W::log(&name, lock(&events).since(since));
+                let _ = q.reply(q.key_expr().clone(), protocol::encode(&l)).await;
+            }
+        });
+    }
+    let queryable = session
+        .declare_queryable(W::cmd(&name))
+        .await
+        .map_err(zerr)?;
+    let spec = Arc::new(spec);
+    let serve = {
+        let (latest, tx, spec) = (latest.clone(), msg_tx.clone(), spec.clone());
+        async move {
+            while let Ok(q) = queryable.recv_async().await {
+                let bytes = q
+                    .payload()
+                    .map(|p| p.to_bytes().to_vec())
+                    .unwrap_or_default();
+                let r = handle_query::<W>(&bytes, &spec, &latest, &tx).await;
+                if let Err(e) = q.reply(q.key_expr().clone(), protocol::encode(&r)).await {
+                    tracing::warn!("reply: {e}");
+                }
+            }
+        }
+    };
+    let serve = tokio::spawn(serve);
+    // The watchdog: a state stream that stops while the token lives is a defect.
+    let watchdog = {
+        let last_state = last_state.clone();
+        async move {
+            loop {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                if let Some(t) = *lock(&last_state) {
+                    if t.elapsed() > WATCHDOG {
+                        return t.elapsed();
+                    }
+                }
+            }
+        }
+    };
+    let ready = async {
+        if ready_rx.await.is_ok() {
+            // A closed stdout (nobody waiting for the word) must not end the agent.
+            use std::io::Write;
+            let _ = writeln!(std::io::stdout(), "{}-agent `{name}` ready", W::KIND);
+        }
+        std::future::pending::<()>().await
+    };
+    let outcome: Result<(), AgentError> = tokio::select! {
+        _ = shutdown => Ok(()),
+        _ = ready => Ok(()),
+        Some((fatal, why)) = ended_rx.recv() => {
+            if fatal { Err(AgentError::Ended(why)) } else { Ok(()) }
+        }
+        stalled = watchdog => Err(AgentError::Stalled(stalled.as_secs_f64())),
+    };
+    if let Err(e) = &outcome {
+        tracing::error!("{} `{name}`: {e}", W::KIND);
+        eprintln!("{}-agent `{name}`: FATAL: {e}", W::KIND);
+    }
+    // Leaving: stop (grasps kept), withdraw the token, close.
+    closing.store(true, std::sync::atomic::Ordering::Relaxed);
+    let _ = msg_tx.send(Msg::Shutdown);
+    serve.abort();
+    drop(token);
+    let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+    outcome
+}
+
+/// One command query: parsed and checked here, decided by the control thread.
+async fn handle_query<W: Wire>(
+    bytes: &[u8],
+    spec: &PeerSpec<W>,
+    latest: &Mutex<W::State>,
+    tx: &std::sync::mpsc::Sender<Msg<W::Command, W::State>>,
+) -> W::Reply {
+    let (mut r, status) = answer::<W>(bytes, spec, latest, tx).await;
+    W::stamp(
+        &mut r,
+        clock_s(),
+        status.then_some((&spec.fingerprint, &spec.info)),
+    );
+    r
+}
+
+/// The reply, and whether it is an accepted `status` (which carries what the agent is).
+async fn answer<W: Wire>(
+    bytes: &[u8],
+    spec: &PeerSpec<W>,
+    latest: &Mutex<W::State>,
+    tx: &std::sync::mpsc::Sender<Msg<W::Command, W::State>>,
+) -> (W::Reply, bool) {
+    let name = &spec.name;
+    let refuse = |id: &str, why: String, state: Option<W::State>| {
+        (W::reply(name, id, Err(why), state), false)
+    };
+    let msg: ToAgent<W::Command> = match protocol::decode(bytes) {
+        Ok(m) => m,
+        Err(e) => {
+            tracing::warn!("dropped a command: {e}");
+            let why = match &e {
+                WireError::Version { .. } => format!("refused: {e}"),
+                WireError::Malformed(_) => format!("dropped: {e}"),
+            };
+            return refuse(&id_of(bytes), why, None);
+        }
+    };
+    if let Some(t) = &spec.token {
+        if !msg.token.as_deref().is_some_and(|g| t.matches(g)) {
+            tracing::warn!("dropped an unauthenticated command `{}`", msg.id);
+            return refuse(
+                &msg.id,
+                "dropped: unauthenticated (no or wrong token)".into(),
+                None,
+            );
+        }
+    }
+    if let Some(why) = (spec.check)(&msg.command) {
+        return refuse(&msg.id, why, None);
+    }
+    let state = lock(latest).clone();
+    let class = msg.command.class();
+    if class == Class::Status {
+        return (W::reply(name, &msg.id, Ok(()), Some(state)), true);
+    }
+    let activity = W::view(&state).1;
+    if !activity.ready() && class != Class::Stop {
+        return refuse(&msg.id, format!("busy: {activity}"), Some(state));
+    }
+    let id = msg.id.clone();
+    let (rtx, rrx) = tokio::sync::oneshot::channel::<Answer<W::State>>();
+    if tx.send(Msg::Command { msg, reply: rtx }).is_err() {
+        return refuse(&id, "control thread gone".into(), None);
+    }
+    match tokio::time::timeout(ACTOR_REPLY, rrx).await {
+        Ok(Ok(a)) => (W::reply(name, &id, a.result, Some(a.state)), false),
+        _ => refuse(
+            &id,
+            "control thread did not answer: the agent is failing".into(),
+            None,
+        ),
+    }
+}
