@@ -17,7 +17,9 @@ use std::time::Duration;
 
 use tasks::protocol::{EStop, Event, Heartbeat, ToAgent};
 
-use crate::supervisor::{Action, AgentCommand, Class, Input, JobEnd, Settings, StepGate, Supervisor};
+use crate::supervisor::{
+    Action, AgentCommand, Class, Input, JobEnd, Settings, StepGate, Supervisor,
+};
 
 /// Everything that reaches a control thread.
 #[derive(Debug)]
@@ -32,7 +34,10 @@ pub enum Msg<C, S> {
     RunGone(String),
     EStop(EStop),
     /// Progress of the job this thread is running (posted by its own runner).
-    Progress { id: String, event: Event },
+    Progress {
+        id: String,
+        event: Event,
+    },
     /// Stop (grasps kept), end the thread.
     Shutdown,
 }
@@ -119,7 +124,11 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
         self.self_tx.clone()
     }
 
-    fn apply(&mut self, actions: Vec<Action>, reply: Option<tokio::sync::oneshot::Sender<Answer<S>>>) {
+    fn apply(
+        &mut self,
+        actions: Vec<Action>,
+        reply: Option<tokio::sync::oneshot::Sender<Answer<S>>>,
+    ) {
         let mut reply = reply;
         for a in actions {
             match a {
@@ -278,7 +287,9 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
                 Some(s) => (JobEnd::Stopped, Event::Stopped { reason: s }),
                 None => (JobEnd::Failed(why.clone()), Event::Failed { reason: why }),
             },
-            JobOutcome::Panicked(why) => (JobEnd::Failed(why.clone()), Event::Failed { reason: why }),
+            JobOutcome::Panicked(why) => {
+                (JobEnd::Failed(why.clone()), Event::Failed { reason: why })
+            }
         };
         self.emit(Some(id), event);
         self.handle(Input::JobEnded(end));
@@ -305,11 +316,17 @@ pub fn panic_text(p: &(dyn Any + Send)) -> String {
 }
 
 /// Runs a control thread's body: its end, an error or a panic becomes [`Out::Ended`].
-pub fn run_thread<S, E: std::fmt::Display>(out: Sender<Out<S>>, body: impl FnOnce() -> Result<(), E>) {
+pub fn run_thread<S, E: std::fmt::Display>(
+    out: Sender<Out<S>>,
+    body: impl FnOnce() -> Result<(), E>,
+) {
     let (fatal, why) = match catch_unwind(AssertUnwindSafe(body)) {
         Ok(Ok(())) => (false, "shut down".to_string()),
         Ok(Err(e)) => (true, e.to_string()),
-        Err(p) => (true, format!("control thread panicked: {}", panic_text(&*p))),
+        Err(p) => (
+            true,
+            format!("control thread panicked: {}", panic_text(&*p)),
+        ),
     };
     let _ = out.send(Out::Ended { fatal, why });
 }

@@ -9,6 +9,7 @@
 //! - [`wire`]: what differs between the bodies' messages ([`wire::HandWire`], [`wire::ArmWire`]);
 //! - `peer` (feature `net`): the zenoh side of an agent, [`peer::serve`];
 //! - `net` (feature `net`): zenoh session settings of a deployment's roles (TLS, access control);
+//! - `process` (feature `net`): an agent process's runtime and the signals that end it;
 //! - `heartbeat` (feature `net`): a run's heartbeat on its own thread, and raising a thread's
 //!   priority.
 //!
@@ -26,3 +27,5 @@ pub mod heartbeat;
 pub mod net;
 #[cfg(feature = "net")]
 pub mod peer;
+#[cfg(feature = "net")]
+pub mod process;

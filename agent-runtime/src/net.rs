@@ -103,7 +103,8 @@ impl ZenohOptions {
     }
 
     pub fn config(&self) -> Result<zenoh::Config, ZenohConfigError> {
-        zenoh::Config::from_json5(&self.json().to_string()).map_err(|e| ZenohConfigError(e.to_string()))
+        zenoh::Config::from_json5(&self.json().to_string())
+            .map_err(|e| ZenohConfigError(e.to_string()))
     }
 }
 

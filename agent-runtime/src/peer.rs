@@ -90,7 +90,10 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 /// serves the name; an error if the control thread cannot go on.
 pub async fn serve<W: Wire>(
     spec: PeerSpec<W>,
-    start: impl FnOnce(Mailbox<W::Command, W::State>, std::sync::mpsc::Sender<Out<W::State>>) -> std::io::Result<()>,
+    start: impl FnOnce(
+        Mailbox<W::Command, W::State>,
+        std::sync::mpsc::Sender<Out<W::State>>,
+    ) -> std::io::Result<()>,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), AgentError> {
     let name = spec.name.clone();

@@ -25,12 +25,26 @@ pub trait Wire: Send + Sync + 'static {
     type Log: Serialize + Send;
 
     /// A reply (no clock, fingerprint or agent info yet).
-    fn reply(name: &str, id: &str, r: Result<(), String>, state: Option<Self::State>)
-        -> Self::Reply;
+    fn reply(
+        name: &str,
+        id: &str,
+        r: Result<(), String>,
+        state: Option<Self::State>,
+    ) -> Self::Reply;
     /// Stamps a reply with this computer's clock and, for a `status`, what the agent is.
-    fn stamp(r: &mut Self::Reply, clock_s: f64, status: Option<(&BTreeMap<String, String>, &AgentInfo)>);
-    fn event(name: &str, t_s: f64, seq: u64, id: Option<String>, event: Event, clock_s: f64)
-        -> Self::Event;
+    fn stamp(
+        r: &mut Self::Reply,
+        clock_s: f64,
+        status: Option<(&BTreeMap<String, String>, &AgentInfo)>,
+    );
+    fn event(
+        name: &str,
+        t_s: f64,
+        seq: u64,
+        id: Option<String>,
+        event: Event,
+        clock_s: f64,
+    ) -> Self::Event;
     fn log(name: &str, since: Since<Self::Event>) -> Self::Log;
     /// The state's body time, activity and readiness.
     fn view(s: &Self::State) -> (f64, Activity, bool);

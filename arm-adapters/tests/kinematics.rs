@@ -398,8 +398,11 @@ fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() 
                 .zip(&arm.chain.joints)
                 .map(|(h, j)| (h + 0.6).min(j.max - 0.01))
                 .collect();
-            let sampled =
-                |scale: f64| of_plan(&JointTrajectory::plan(&arm.chain, &arm.home, &target, scale));
+            let sampled = |scale: f64| {
+                of_plan(&JointTrajectory::plan(
+                    &arm.chain, &arm.home, &target, scale,
+                ))
+            };
             sampled(arm.speed_scale)
                 .check(limits)
                 .unwrap_or_else(|e| panic!("{name} arm `{}`: {e}", arm.name));

@@ -22,10 +22,10 @@ use tasks::protocol::{Command, EStop, ProcedureRequest, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
 
 use crate::agent::request::execute_procedure;
-use agent_runtime::supervisor::{Action, HomingPhase, Input, Settings, Supervisor};
 use crate::backend::{self, AnyHand};
 use crate::control::{ControlError, Monitor, Snapshot, Verdict};
 use crate::sim::ServoBank;
+use agent_runtime::supervisor::{Action, HomingPhase, Input, Settings, Supervisor};
 
 /// A monitor that delivers one scripted input at a hand time.
 struct Script {
@@ -364,7 +364,10 @@ pub fn r6(
             }),
             now,
         );
-        if acts.iter().any(|a| matches!(a, Action::Reply { result: Ok(()), .. })) {
+        if acts
+            .iter()
+            .any(|a| matches!(a, Action::Reply { result: Ok(()), .. }))
+        {
             r.accepted_while_latched += 1;
         }
         let g0 = goals(&bank, first);

@@ -232,6 +232,28 @@ pub struct HandConfig {
 }
 
 impl HandConfig {
+    /// Every hand config under `<config_dir>/hands` (calibration files aside), by hand name.
+    pub fn load_all(
+        config_dir: &Path,
+    ) -> Result<std::collections::BTreeMap<String, HandConfig>, ConfigError> {
+        let dir = config_dir.join("hands");
+        let io = |source| ConfigError::Io {
+            file: dir.clone(),
+            source,
+        };
+        let mut hands = std::collections::BTreeMap::new();
+        for e in std::fs::read_dir(&dir).map_err(io)? {
+            let p = e.map_err(io)?.path();
+            let is_hand = p.extension().is_some_and(|x| x == "toml")
+                && !p.to_string_lossy().ends_with(".calibration.toml");
+            if is_hand {
+                let c = HandConfig::load(&p)?;
+                hands.insert(c.spec.name.clone(), c);
+            }
+        }
+        Ok(hands)
+    }
+
     /// Loads and validates a hand file.
     pub fn load(file: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let file = file.as_ref();

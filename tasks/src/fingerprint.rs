@@ -12,8 +12,11 @@ use crate::config::ConfigError;
 
 /// The key of the hand file in a fingerprint (its path may differ between computers).
 pub const HAND: &str = "hand";
+/// The key of the embodiment file in an arm agent's fingerprint.
+pub const EMBODIMENT: &str = "embodiment";
 
-fn hash(file: &Path) -> Result<String, ConfigError> {
+/// The sha256 of one file (hex).
+pub fn hash(file: &Path) -> Result<String, ConfigError> {
     let bytes = std::fs::read(file).map_err(|source| ConfigError::Io {
         file: file.to_path_buf(),
         source,

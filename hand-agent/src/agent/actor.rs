@@ -273,9 +273,13 @@ fn body(
         if let Some(z) = cal_zero {
             hand.set_zero(z);
         }
-        mon(&mut hand).core.handle(Input::Homing(HomingPhase::SkippedLoaded));
+        mon(&mut hand)
+            .core
+            .handle(Input::Homing(HomingPhase::SkippedLoaded));
     } else if ac.home_on_start {
-        mon(&mut hand).core.handle(Input::Homing(HomingPhase::Started));
+        mon(&mut hand)
+            .core
+            .handle(Input::Homing(HomingPhase::Started));
         match hand.home_at_start() {
             Ok(_) => {}
             Err(ControlError::Aborted(why)) => {
@@ -314,7 +318,9 @@ fn body(
         }
         if mon(&mut hand).core.sup.take_reset() {
             if let Err(e) = hand.reset() {
-                mon(&mut hand).core.handle(Input::Fault(format!("reset: {e}")));
+                mon(&mut hand)
+                    .core
+                    .handle(Input::Fault(format!("reset: {e}")));
             }
         }
         if let Some(job) = mon(&mut hand).core.sup.take_job_to_start() {

@@ -130,7 +130,8 @@ pub fn run(a: RunArgs) -> Result<()> {
             tasks::deploy::BackendSpec::Pty => crate::agent::Backend::Pty,
             tasks::deploy::BackendSpec::Serial(p) => crate::agent::Backend::Serial(p.clone()),
         };
-        let mut z = agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Agent(hand.clone()))?;
+        let mut z =
+            agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Agent(hand.clone()))?;
         if !opts.zenoh.listen.is_empty() {
             z.listen = opts.zenoh.listen.clone();
         }
@@ -161,29 +162,12 @@ fn serve(hand: &str, opts: super::AgentOptions) -> Result<()> {
             cfg.spec.name
         );
     }
-    // This thread at nice −5 where the system allows, before any other is made: every thread
-    // of the agent inherits it (the runtime's, zenoh's, the state publisher's); the control and
-    // heartbeat threads raise themselves further.
-    let _ = agent_runtime::heartbeat::raise_priority(None, -5);
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    // The runtime at nice −5 where the system allows, made before any other thread: every
+    // thread of the agent inherits it; the control and heartbeat threads raise themselves
+    // further.
+    let rt = agent_runtime::process::runtime()?;
     rt.block_on(async {
-        let shutdown = async {
-            let term = async {
-                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                    Ok(mut t) => {
-                        t.recv().await;
-                    }
-                    Err(_) => std::future::pending::<()>().await,
-                }
-            };
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {},
-                _ = term => {},
-            }
-        };
+        let shutdown = agent_runtime::process::signalled();
         super::run_agent(opts, shutdown).await
     })
 }

@@ -8,23 +8,11 @@ use arm_adapters::Embodiment;
 use tasks::object::Library;
 use tasks::HandConfig;
 
-/// Hand agent names: the `name` of every hand config.
 /// Every hand config under `<config_dir>/hands`, by hand name.
 pub(crate) fn load_hands(
     config_dir: &Path,
 ) -> Result<std::collections::BTreeMap<String, HandConfig>> {
-    let dir = config_dir.join("hands");
-    let mut hands = std::collections::BTreeMap::new();
-    for e in std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))? {
-        let p = e?.path();
-        let is_hand = p.extension().is_some_and(|x| x == "toml")
-            && !p.to_string_lossy().ends_with(".calibration.toml");
-        if is_hand {
-            let c = HandConfig::load(&p)?;
-            hands.insert(c.spec.name.clone(), c);
-        }
-    }
-    Ok(hands)
+    Ok(HandConfig::load_all(config_dir)?)
 }
 
 /// Hand agent names: the `name` of every hand config.

@@ -67,7 +67,9 @@ pub struct Trajectory {
 pub enum ArmCommand {
     /// Follow a timed trajectory from where the arm stands. Replies when it is accepted (checked
     /// against the arm's limits first); `finished` comes as an event at its last waypoint.
-    Follow { trajectory: Trajectory },
+    Follow {
+        trajectory: Trajectory,
+    },
     /// Move to the embodiment's home configuration (a planned joint move).
     Home,
     /// Keep the present position (the default when idle).

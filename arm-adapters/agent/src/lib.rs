@@ -1,0 +1,16 @@
+//! `arm-agent`: one arm as a zenoh peer on the shared agent runtime (`agent-runtime`), beside
+//! the hand agents, under `cartesian/v1/arm/<name>/…`. The kinematics stay in the pure
+//! `arm-adapters`; this package holds what runs on the arm's computer.
+//!
+//! - [`backend`]: the trait a vendor backend implements (read, command, hold, recover) and the
+//!   simulated arm;
+//! - [`follow`]: following one timed trajectory (pure);
+//! - [`actor`]: the control thread (the runtime's core, the arm's rules, the backend);
+//! - [`peer`]: the static checks and `run_agent`;
+//! - [`cli`]: `arm-agent run`'s command line (also `orchestrator arm-agent run`).
+
+pub mod actor;
+pub mod backend;
+pub mod cli;
+pub mod follow;
+pub mod peer;

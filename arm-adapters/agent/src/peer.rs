@@ -1,0 +1,156 @@
+//! An arm as a zenoh peer (`arm-agent run`): its embodiment, its backend, its static check (a
+//! trajectory out of the arm's limits is refused in the reply, naming the waypoint and joint),
+//! and its control thread, served by the shared runtime's [`agent_runtime::peer::serve`].
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use agent_runtime::net::ZenohOptions;
+use agent_runtime::peer::PeerSpec;
+use agent_runtime::supervisor::Settings;
+use agent_runtime::wire::ArmWire;
+use arm_adapters::trajectory::Motion;
+use arm_adapters::{Arm, Embodiment};
+use tasks::protocol::arm::ArmCommand;
+use tasks::protocol::AgentInfo;
+
+use crate::actor::{self, ArmControl};
+use crate::backend::{ArmBackend, SimArm};
+
+/// The most waypoints one trajectory may have (a planned move has 100 per second).
+pub const MAX_WAYPOINTS: usize = 100_000;
+
+/// Which arm the agent drives.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Backend {
+    /// The simulated arm, at `time_scale` x real time.
+    Sim,
+}
+
+#[derive(Debug, Clone)]
+pub struct ArmAgentOptions {
+    pub embodiment_file: PathBuf,
+    /// The config folder whose hands/ the embodiment names.
+    pub config_dir: PathBuf,
+    pub arm: String,
+    pub backend: Backend,
+    pub time_scale: f64,
+    pub zenoh: ZenohOptions,
+    /// If set, commands must carry this token; others are dropped and logged.
+    pub token: Option<tasks::secret::Secret>,
+    /// Stop where the arm is this long after the served run's last heartbeat.
+    pub deadman_ms: u64,
+}
+
+/// Why the agent cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Config(#[from] tasks::config::ConfigError),
+    #[error("{file}: no arm `{arm}` (the embodiment has: {have})")]
+    NoArm {
+        file: String,
+        arm: String,
+        have: String,
+    },
+    #[error(transparent)]
+    Agent(#[from] agent_runtime::peer::AgentError),
+}
+
+/// Refuses a command that cannot run on `arm`, naming the field.
+pub fn static_check(arm: &Arm, c: &ArmCommand) -> Option<String> {
+    let ArmCommand::Follow { trajectory } = c else {
+        return None;
+    };
+    if trajectory.waypoints.len() > MAX_WAYPOINTS {
+        return Some(format!(
+            "trajectory.waypoints: {} waypoints, at most {MAX_WAYPOINTS}",
+            trajectory.waypoints.len()
+        ));
+    }
+    trajectory
+        .check(&arm.chain.joints)
+        .err()
+        .map(|e| format!("refused: arm `{}`: trajectory.{e}", arm.name))
+}
+
+/// Loads the embodiment and finds the arm.
+pub fn load_arm(opts: &ArmAgentOptions) -> Result<Arm, StartError> {
+    let hands: Vec<String> = tasks::HandConfig::load_all(&opts.config_dir)?
+        .into_keys()
+        .collect();
+    let emb = Embodiment::load(&opts.embodiment_file, &hands)?;
+    emb.arm(&opts.arm)
+        .cloned()
+        .ok_or_else(|| StartError::NoArm {
+            file: opts.embodiment_file.display().to_string(),
+            arm: opts.arm.clone(),
+            have: emb
+                .arms
+                .iter()
+                .map(|a| a.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        })
+}
+
+/// Runs the agent until `shutdown` resolves. Refuses to start if another agent serves the arm;
+/// an error (the process exits non-zero) if the control thread cannot go on.
+pub async fn run_agent(
+    opts: ArmAgentOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), StartError> {
+    let arm = load_arm(&opts)?;
+    let mut fingerprint = std::collections::BTreeMap::new();
+    fingerprint.insert(
+        tasks::fingerprint::EMBODIMENT.to_string(),
+        tasks::fingerprint::hash(&opts.embodiment_file)?,
+    );
+    let backend: Box<dyn ArmBackend> = match opts.backend {
+        Backend::Sim => Box::new(SimArm::new(arm.home.clone())),
+    };
+    let spec = PeerSpec::<ArmWire> {
+        name: arm.name.clone(),
+        zenoh: opts.zenoh.clone(),
+        token: opts.token.clone(),
+        fingerprint,
+        info: AgentInfo {
+            software: format!("arm-agent {}", env!("CARGO_PKG_VERSION")),
+            backend: backend.describe(),
+        },
+        initial: actor::initial_state(&arm.name, arm.chain.dof()),
+        check: {
+            let arm = arm.clone();
+            Box::new(move |c: &ArmCommand| static_check(&arm, c))
+        },
+    };
+    let settings = Settings {
+        kind: "arm",
+        name: arm.name.clone(),
+        deadman: Duration::from_millis(opts.deadman_ms),
+        estop_clear: Duration::from_millis(1000),
+    };
+    let scale = opts.time_scale;
+    let name = arm.name.clone();
+    let start = move |mailbox, out: std::sync::mpsc::Sender<_>| {
+        let wall0 = Instant::now();
+        let control = ArmControl::new(
+            arm,
+            settings,
+            backend,
+            mailbox,
+            out.clone(),
+            Box::new(move || wall0.elapsed()),
+            Box::new(move || wall0.elapsed().as_secs_f64() * scale),
+        );
+        std::thread::Builder::new()
+            .name(format!("arm-{name}"))
+            .spawn(move || {
+                let prio = agent_runtime::heartbeat::raise_priority(None, -5);
+                tracing::info!("the arm's control thread runs at {prio}");
+                actor::run(control, out)
+            })
+            .map(|_| ())
+    };
+    Ok(agent_runtime::peer::serve(spec, start, shutdown).await?)
+}
