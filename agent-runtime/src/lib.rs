@@ -9,6 +9,7 @@
 //! - [`wire`]: what differs between the bodies' messages ([`wire::HandWire`], [`wire::ArmWire`]);
 //! - `peer` (feature `net`): the zenoh side of an agent, [`peer::serve`];
 //! - `net` (feature `net`): zenoh session settings of a deployment's roles (TLS, access control);
+//! - `client` (feature `net`): one command to any agent and its reply;
 //! - `process` (feature `net`): an agent process's runtime and the signals that end it;
 //! - `heartbeat` (feature `net`): a run's heartbeat on its own thread, and raising a thread's
 //!   priority.
@@ -21,6 +22,8 @@ pub mod log;
 pub mod supervisor;
 pub mod wire;
 
+#[cfg(feature = "net")]
+pub mod client;
 #[cfg(feature = "net")]
 pub mod heartbeat;
 #[cfg(feature = "net")]

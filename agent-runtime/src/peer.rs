@@ -85,9 +85,8 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Runs an agent until `shutdown` resolves: claims the name, starts the control thread with
-/// `start` (given its mailbox and its output), and serves. Refuses to start if another agent
-/// serves the name; an error if the control thread cannot go on.
+/// Runs an agent until `shutdown` resolves, on a session of its own (`spec.zenoh`): see
+/// [`serve_on`]. It says `<kind>-agent `<name>` ready` on stdout once the body is ready.
 pub async fn serve<W: Wire>(
     spec: PeerSpec<W>,
     start: impl FnOnce(
@@ -96,9 +95,29 @@ pub async fn serve<W: Wire>(
     ) -> std::io::Result<()>,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), AgentError> {
-    let name = spec.name.clone();
     let config = spec.zenoh.config().map_err(zerr)?;
     let session = zenoh::open(config).await.map_err(zerr)?;
+    let r = serve_on(&session, spec, start, shutdown, true).await;
+    let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+    r
+}
+
+/// Runs an agent on `session` until `shutdown` resolves: claims the name, starts the control
+/// thread with `start` (given its mailbox and its output), and serves. Refuses to start if
+/// another agent serves the name; an error if the control thread cannot go on. The session
+/// may be shared (a simulated arm served inside the orchestrator's process): what is declared
+/// here is undeclared when it returns, and the session stays open.
+pub async fn serve_on<W: Wire>(
+    session: &zenoh::Session,
+    spec: PeerSpec<W>,
+    start: impl FnOnce(
+        Mailbox<W::Command, W::State>,
+        std::sync::mpsc::Sender<Out<W::State>>,
+    ) -> std::io::Result<()>,
+    shutdown: impl std::future::Future<Output = ()>,
+    announce: bool,
+) -> Result<(), AgentError> {
+    let name = spec.name.clone();
     // A second process claiming the same body is refused.
     let existing = session
         .liveliness()
@@ -258,7 +277,7 @@ pub async fn serve<W: Wire>(
         .declare_queryable(W::ping(&name))
         .await
         .map_err(zerr)?;
-    tokio::spawn(async move {
+    let ping_task = tokio::spawn(async move {
         while let Ok(q) = ping.recv_async().await {
             let _ = q.reply(q.key_expr().clone(), Vec::<u8>::new()).await;
         }
@@ -267,7 +286,7 @@ pub async fn serve<W: Wire>(
         .declare_queryable(W::events(&name))
         .await
         .map_err(zerr)?;
-    {
+    let log_task = {
         let (events, name) = (events.clone(), name.clone());
         tokio::spawn(async move {
             while let Ok(q) = log_q.recv_async().await {
@@ -275,8 +294,8 @@ pub async fn serve<W: Wire>(
                 let l = W::log(&name, lock(&events).since(since));
                 let _ = q.reply(q.key_expr().clone(), protocol::encode(&l)).await;
             }
-        });
-    }
+        })
+    };
     let queryable = session
         .declare_queryable(W::cmd(&name))
         .await
@@ -313,7 +332,7 @@ pub async fn serve<W: Wire>(
         }
     };
     let ready = async {
-        if ready_rx.await.is_ok() {
+        if ready_rx.await.is_ok() && announce {
             // A closed stdout (nobody waiting for the word) must not end the agent.
             use std::io::Write;
             let _ = writeln!(std::io::stdout(), "{}-agent `{name}` ready", W::KIND);
@@ -336,8 +355,9 @@ pub async fn serve<W: Wire>(
     closing.store(true, std::sync::atomic::Ordering::Relaxed);
     let _ = msg_tx.send(Msg::Shutdown);
     serve.abort();
+    ping_task.abort();
+    log_task.abort();
     drop(token);
-    let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
     outcome
 }
 

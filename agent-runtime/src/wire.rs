@@ -20,8 +20,8 @@ pub trait Wire: Send + Sync + 'static {
     const KIND: &'static str;
     type Command: AgentCommand + Serialize + DeserializeOwned + Send + 'static;
     type State: Serialize + Clone + Send + Sync + 'static;
-    type Reply: Serialize + Send + 'static;
-    type Event: Serialize + Clone + Send + 'static;
+    type Reply: Serialize + DeserializeOwned + Send + 'static;
+    type Event: Serialize + DeserializeOwned + Clone + Send + 'static;
     type Log: Serialize + Send;
 
     /// A reply (no clock, fingerprint or agent info yet).

@@ -3,8 +3,8 @@
 //!
 //! **The motion is defined here, once**, so what is checked is what moves: between waypoints
 //! the joints follow cubic Hermite segments, with each waypoint's velocity the central
-//! difference of its neighbours, and zero at the first and the last waypoint (a trajectory
-//! starts and ends at rest). On each segment the acceleration is linear and the jerk constant,
+//! difference of its neighbours (limited so that no segment overshoots its waypoints), and
+//! zero at the first and the last waypoint (a trajectory starts and ends at rest). On each segment the acceleration is linear and the jerk constant,
 //! so the check finds the exact extremes of position, velocity, acceleration and jerk, not
 //! samples of them.
 
@@ -153,7 +153,12 @@ impl Cubic {
     }
 }
 
-/// Each waypoint's velocities: zero at both ends, central differences between.
+/// Each waypoint's velocities: zero at both ends; between, the central difference of its
+/// neighbours, limited so that the motion never overshoots a waypoint (Fritsch–Carlson): zero
+/// where the joint turns (or stands) on either side, and at most three times the slower side's
+/// mean speed. A joint then moves monotonically between two waypoints, so no position between
+/// them is beyond both, and a trajectory whose waypoints are within the limits stays within
+/// them.
 fn velocities(t: &Trajectory) -> Vec<Vec<f64>> {
     let w = &t.waypoints;
     let n = w.len();
@@ -164,8 +169,18 @@ fn velocities(t: &Trajectory) -> Vec<Vec<f64>> {
                 return vec![0.0; dof];
             }
             let dt = w[i + 1].t_s - w[i - 1].t_s;
+            let (h0, h1) = (w[i].t_s - w[i - 1].t_s, w[i + 1].t_s - w[i].t_s);
             (0..dof)
-                .map(|j| (w[i + 1].q[j] - w[i - 1].q[j]) / dt)
+                .map(|j| {
+                    let d0 = (w[i].q[j] - w[i - 1].q[j]) / h0;
+                    let d1 = (w[i + 1].q[j] - w[i].q[j]) / h1;
+                    if d0 * d1 <= 0.0 {
+                        return 0.0;
+                    }
+                    let v = (w[i + 1].q[j] - w[i - 1].q[j]) / dt;
+                    let cap = 3.0 * d0.abs().min(d1.abs());
+                    v.clamp(-cap, cap)
+                })
                 .collect()
         })
         .collect()
@@ -433,8 +448,10 @@ mod tests {
     }
 
     #[test]
-    fn the_overshoot_between_waypoints_is_checked_not_only_the_waypoints() {
-        // Each waypoint within travel, but the curve through them overshoots 1.0 between.
+    fn the_motion_never_overshoots_its_waypoints() {
+        // Plain central differences would carry the joint past 0.99 between the two waypoints
+        // there (and past a limit at 1.0 with a little more speed): the limited tangents keep it
+        // monotone between waypoints, so waypoints within the limits keep the motion within.
         let t = traj(&[
             (0.0, [0.0, 0.0]),
             (1.0, [0.99, 0.0]),
@@ -445,17 +462,20 @@ mod tests {
         for j in &mut l {
             (j.max_velocity, j.max_acceleration, j.max_jerk) = (10.0, None, None);
         }
-        let e = t.check(&l).unwrap_err();
-        assert!(
-            matches!(
-                e,
-                TrajectoryError::Limit {
-                    quantity: Quantity::Position,
-                    ..
-                }
-            ),
-            "{e}"
-        );
+        t.check(&l).unwrap();
+        let top = (0..=3000)
+            .map(|k| t.sample(k as f64 / 1000.0).unwrap().0[0])
+            .fold(f64::MIN, f64::max);
+        assert!(top <= 0.99 + 1e-12, "{top}");
+        // A waypoint beyond a limit is refused, naming it.
+        let over = traj(&[(0.0, [0.0, 0.0]), (1.0, [1.01, 0.0])]);
+        assert!(matches!(
+            over.check(&l).unwrap_err(),
+            TrajectoryError::Limit {
+                quantity: Quantity::Position,
+                ..
+            }
+        ));
     }
 
     #[test]

@@ -181,6 +181,39 @@ pub fn spawn_agent(
     wait_ready(cmd, hand, endpoint, "ready", timeout)
 }
 
+/// Spawns `orchestrator arm-agent run` for `arm` of `embodiment` (the simulated arm), as
+/// [`spawn_agent`] does for a hand.
+#[allow(clippy::too_many_arguments)]
+pub fn spawn_arm_agent(
+    arm: &str,
+    embodiment: &Path,
+    config_dir: &Path,
+    time_scale: f64,
+    timeout: Duration,
+    router: Option<&str>,
+    token: Option<&tasks::secret::Secret>,
+) -> Result<Agent> {
+    let endpoint = match router {
+        Some(r) => r.to_string(),
+        None => format!("tcp/127.0.0.1:{}", free_port()?),
+    };
+    let mut cmd = Command::new(std::env::current_exe()?);
+    cmd.args(["arm-agent", "run", "--arm", arm, "--embodiment"])
+        .arg(embodiment)
+        .arg("--config-dir")
+        .arg(config_dir)
+        .args(["--time-scale", &time_scale.to_string()]);
+    match router {
+        Some(r) => cmd.args(["--mode", "client", "--connect", r]),
+        None => cmd.args(["--listen", &endpoint]),
+    };
+    match token {
+        Some(t) => cmd.env(tasks::deploy::TOKEN_ENV, t.expose()),
+        None => cmd.env_remove(tasks::deploy::TOKEN_ENV),
+    };
+    wait_ready(cmd, &format!("arm {arm}"), endpoint, "ready", timeout)
+}
+
 /// Spawns `cmd` and waits for a stdout line containing `needle`.
 fn wait_ready(
     mut cmd: Command,

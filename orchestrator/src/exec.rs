@@ -15,10 +15,11 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use arm_adapters::arm::{ArmController, SimArm};
 use arm_adapters::bench::{Bench, ObjectPose};
 use arm_adapters::Embodiment;
+use arm_adapters::JointTrajectory;
 use serde::Serialize;
+use tasks::protocol::arm::{ArmCommand, ToArm};
 use tasks::protocol::{
     self, AgentEvent, AgentState, Command, EStop, Event, FromAgent, RunAction, RunControl,
     RunPhase, RunStage, ToAgent,
@@ -28,6 +29,7 @@ use tokio::task::JoinSet;
 use zenoh::sample::SampleKind;
 use zenoh::Session;
 
+use crate::arms::Arms;
 use crate::dag::{Action, Protocol};
 use crate::fill::{self, Shared};
 use crate::record::Record;
@@ -208,11 +210,26 @@ fn hands_of(p: &Protocol) -> BTreeSet<String> {
         .collect()
 }
 
+/// The agents a node needs (the scheduler's `hands`): its hand, or its arms as
+/// [`arm_agent_id`]s.
 fn hands_of_node(n: &crate::dag::Node) -> Vec<String> {
     match &n.action {
         Action::Hand { hand, .. } | Action::Release { hand } => vec![hand.clone()],
-        _ => vec![],
+        _ => n.arm_targets.iter().map(|(a, _)| arm_agent_id(a)).collect(),
     }
+}
+
+/// The arms the protocol moves.
+fn arms_of(p: &Protocol) -> BTreeSet<String> {
+    p.nodes
+        .iter()
+        .flat_map(|n| n.arm_targets.iter().map(|(a, _)| a.clone()))
+        .collect()
+}
+
+/// An arm agent as the scheduler names it (`arm:<name>`: arms and hands may share names).
+fn arm_agent_id(arm: &str) -> String {
+    format!("arm:{arm}")
 }
 
 /// Waits until every hand's liveliness token is seen.
@@ -354,7 +371,10 @@ struct Exec {
     proto: Arc<Protocol>,
     record: Arc<Record>,
     routes: Routes,
-    arms: Arc<tokio::sync::Mutex<BTreeMap<String, SimArm>>>,
+    /// The run's arm agents.
+    arms: Arc<Arms>,
+    /// The embodiment (each arm's chain, for planning its motions).
+    emb: Arc<Embodiment>,
     start: Instant,
     scale: f64,
     run: String,
@@ -461,15 +481,15 @@ impl Exec {
                 Ok(Completion::Verified)
             }
             Action::Arm { .. } | Action::Pair { .. } | Action::Dip { .. } => {
-                // Waypoint by waypoint, every arm of the node at once; a pause takes effect at
-                // the next waypoint.
+                // Waypoint by waypoint, every arm of the node at once, each planned from where
+                // its agent says it stands; a pause takes effect at the next waypoint.
                 let segments = node
                     .arm_targets
                     .iter()
                     .map(|(_, t)| t.len())
                     .max()
                     .unwrap_or(0);
-                let mut total = 0.0;
+                let t_node = self.robot_now();
                 let arms_of: Vec<&String> = node.arm_targets.iter().map(|(a, _)| a).collect();
                 for k in 0..segments {
                     for a in &arms_of {
@@ -477,47 +497,7 @@ impl Exec {
                         self.board.arm(self.robot_now(), a, Some(&node.id), f);
                     }
                     self.unpaused().await;
-                    let mut longest: f64 = 0.0;
-                    {
-                        let mut arms = self.arms.lock().await;
-                        for (arm, targets) in &node.arm_targets {
-                            let Some(q) = targets.get(k) else { continue };
-                            let a = arms
-                                .get_mut(arm)
-                                .ok_or_else(|| format!("no simulated arm `{arm}`"))?;
-                            let mut t = self.robot_now();
-                            while !a.state(t).settled {
-                                t += 0.001;
-                            }
-                            let d = a.move_to(q, t).map_err(|e| e.to_string())?;
-                            longest = longest.max(d);
-                        }
-                    }
-                    // The bench follows the arms at BENCH_TICK_S of robot time on the way (what
-                    // the hands hold rides along), and is at the waypoint at the end.
-                    let t_end = self.robot_now() + longest;
-                    loop {
-                        let now = self.robot_now();
-                        if now >= t_end {
-                            break;
-                        }
-                        tokio::time::sleep(self.wall(BENCH_TICK_S.min(t_end - now))).await;
-                        let t = self.robot_now().min(t_end);
-                        let mut arms = self.arms.lock().await;
-                        let mut b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
-                        for (arm, _) in &node.arm_targets {
-                            if let Some(a) = arms.get_mut(arm) {
-                                b.set_arm(arm, &a.state(t).q).map_err(|e| e.to_string())?;
-                            }
-                        }
-                    }
-                    total += longest;
-                    let mut b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
-                    for (arm, targets) in &node.arm_targets {
-                        if let Some(q) = targets.get(k) {
-                            b.set_arm(arm, q).map_err(|e| e.to_string())?;
-                        }
-                    }
+                    self.segment(i, attempt, k).await?;
                 }
                 self.record.log(
                     "objects",
@@ -546,9 +526,10 @@ impl Exec {
                 }
                 self.record.log(
                     "arm_motion",
-                    &serde_json::json!({"node": node.id, "robot_s": total}),
+                    &serde_json::json!({"node": node.id, "robot_s": self.robot_now() - t_node}),
                 );
-                // The arms are simulated: where they went is known.
+                // Where the arms went is what their agents measured at the end of each motion
+                // (each judged within its arrival tolerance of the planned waypoint).
                 Ok(Completion::Verified)
             }
             Action::Release { hand } => {
@@ -562,6 +543,69 @@ impl Exec {
                 self.command_and_wait(i, attempt, hand, cmd).await
             }
         }
+    }
+
+    /// Segment `k` of arm node `i`: every arm of the node to its `k`-th target at once, each
+    /// as a trajectory planned from the arm's reported joints. The bench follows the arms'
+    /// reported states on the way (what the hands hold rides along) and is where they arrived
+    /// at the end.
+    async fn segment(&self, i: usize, attempt: u32, k: usize) -> Result<(), String> {
+        let node = &self.proto.nodes[i];
+        let mut moves = vec![];
+        for (arm, targets) in &node.arm_targets {
+            let Some(q) = targets.get(k) else { continue };
+            let a = self
+                .emb
+                .arm(arm)
+                .ok_or_else(|| format!("no arm `{arm}` in the embodiment"))?;
+            let from = self
+                .arms
+                .latest(arm)
+                .ok_or_else(|| format!("arm `{arm}`: no state from its agent"))?
+                .q;
+            let plan = JointTrajectory::plan(&a.chain, &from, q, a.speed_scale);
+            let timeout = self.wall(plan.duration_s) + Duration::from_secs(5);
+            let msg = ToArm {
+                run: Some(self.run.clone()),
+                token: self.token.as_ref().map(|t| t.expose().to_string()),
+                run_secret: Some(self.secret.expose().to_string()),
+                ..ToArm::new(
+                    self.nonce_id(&format!("{}/{attempt}/{k}", node.id)),
+                    ArmCommand::Follow {
+                        trajectory: arm_adapters::trajectory::of_plan(&plan),
+                    },
+                )
+            };
+            let arms = self.arms.clone();
+            let rec = self.record.clone();
+            let arm = arm.clone();
+            moves.push(async move {
+                let r = arms.move_and_wait(&arm, msg, &rec, timeout).await;
+                (arm, r)
+            });
+        }
+        let names: Vec<String> = node.arm_targets.iter().map(|(a, _)| a.clone()).collect();
+        let all = futures::future::join_all(moves);
+        tokio::pin!(all);
+        let results = loop {
+            tokio::select! {
+                r = &mut all => break r,
+                _ = tokio::time::sleep(self.wall(BENCH_TICK_S)) => {
+                    let mut b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
+                    for a in &names {
+                        if let Some(s) = self.arms.latest(a) {
+                            b.set_arm(a, &s.q).map_err(|e| e.to_string())?;
+                        }
+                    }
+                }
+            }
+        };
+        let mut b = self.bench.lock().unwrap_or_else(|e| e.into_inner());
+        for (a, r) in results {
+            let s = r?;
+            b.set_arm(&a, &s.q).map_err(|e| e.to_string())?;
+        }
+        Ok(())
     }
 
     fn msg(&self, id: String, command: Command) -> ToAgent {
@@ -584,18 +628,23 @@ impl Exec {
         hand: &str,
         tx: Option<mpsc::UnboundedSender<AgentEvent>>,
     ) -> String {
+        let id = self.nonce_id(what);
+        self.routes
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(id.clone(), (hand.to_string(), tx));
+        id
+    }
+
+    /// `<run>/<what>/<nonce>`, the nonce random.
+    fn nonce_id(&self, what: &str) -> String {
         let nonce = tasks::secret::random_hex(8).unwrap_or_else(|_| {
             format!(
                 "{:x}",
                 Instant::now().elapsed().as_nanos() ^ u128::from(std::process::id())
             )
         });
-        let id = format!("{}/{what}/{nonce}", self.run);
-        self.routes
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .insert(id.clone(), (hand.to_string(), tx));
-        id
+        format!("{}/{what}/{nonce}", self.run)
     }
 
     /// Sends node `i`'s command to `hand` and follows its events to the verdict.
@@ -678,6 +727,17 @@ impl Exec {
             }
         }
         Err("event stream ended".into())
+    }
+
+    /// Sends `cmd` to every arm in `arms` at once, as this run; logs each reply.
+    async fn to_arms(&self, arms: &[String], what: &str, cmd: ArmCommand) {
+        let msg = |_: &str| ToArm {
+            run: Some(self.run.clone()),
+            token: self.token.as_ref().map(|t| t.expose().to_string()),
+            run_secret: Some(self.secret.expose().to_string()),
+            ..ToArm::new(self.nonce_id(what), cmd.clone())
+        };
+        self.arms.to_all(arms, what, msg, &self.record).await;
     }
 
     /// Sends `cmd` to every hand in `hands` at once; logs each reply.
@@ -1095,6 +1155,37 @@ pub async fn execute(
             fail = fail.or(Some(format!("zenoh: {e}")))
         }
     }
+    // The arms: their agents' states and events, and their liveliness (an arm lost aborts the
+    // run as a hand lost does).
+    let arms_used = arms_of(&proto);
+    let arms = match Arms::start(session, record.clone()).await {
+        Ok(a) => Arc::new(a),
+        Err(e) => {
+            fail = fail.or(Some(e));
+            Arc::new(Arms::none(session))
+        }
+    };
+    match session
+        .liveliness()
+        .declare_subscriber(tasks::protocol::arm::ALL_ARMS_ALIVE)
+        .await
+    {
+        Ok(watch) => {
+            let (o, rec) = (out_tx.clone(), record.clone());
+            bg.spawn(async move {
+                while let Ok(s) = watch.recv_async().await {
+                    if s.kind() == SampleKind::Delete {
+                        let k = s.key_expr().as_str().to_string();
+                        rec.log("agent_lost", &k);
+                        if let Some(a) = tasks::protocol::arm::arm_of_key(&k, "alive") {
+                            let _ = o.send(Outside::Lost(arm_agent_id(a)));
+                        }
+                    }
+                }
+            });
+        }
+        Err(e) => fail = fail.or(Some(format!("zenoh: {e}"))),
+    }
     if fail.is_none() {
         let t0 = Instant::now();
         if let Err(e) = discover(session, &hands, opts.discovery_timeout).await {
@@ -1104,6 +1195,19 @@ pub async fn execute(
                 // Before anything moves: what each agent said it is.
                 Ok(seen) => record.log("agents", &seen),
                 Err(e) => fail = Some(e.to_string()),
+            }
+            if fail.is_none() {
+                let status = || ToArm {
+                    token: opts.token.as_ref().map(|t| t.expose().to_string()),
+                    ..ToArm::new("ready?", ArmCommand::Status)
+                };
+                match arms
+                    .wait_ready(&arms_used, status, t0, opts.discovery_timeout, opts.live)
+                    .await
+                {
+                    Ok(seen) => record.log("arm_agents", &seen),
+                    Err(e) => fail = Some(e),
+                }
             }
             // A deadman this computer's scheduling cannot hold: said before anything moves.
             if let Some(st) = hb.as_ref().map(|h| h.stats()).filter(|st| st.beats >= 10) {
@@ -1126,18 +1230,14 @@ pub async fn execute(
             }
         }
     }
-    let arms: BTreeMap<String, SimArm> = emb
-        .arms
-        .iter()
-        .map(|a| (a.name.clone(), SimArm::new(a.clone())))
-        .collect();
     let (paused_tx, paused_rx) = watch::channel(false);
     let exec = Arc::new(Exec {
         session: session.clone(),
         proto: proto.clone(),
         record: record.clone(),
         routes,
-        arms: Arc::new(tokio::sync::Mutex::new(arms)),
+        arms: arms.clone(),
+        emb: Arc::new(emb.clone()),
         start: Instant::now(),
         scale: opts.time_scale,
         run: opts.run_id.clone(),
@@ -1302,7 +1402,15 @@ pub async fn execute(
                         .filter(|h| !sched.lost().contains(h))
                         .cloned()
                         .collect();
-                    exec.to_all(&still, "stop", Command::Stop).await;
+                    let arms_left: Vec<String> = arms_used
+                        .iter()
+                        .filter(|a| !sched.lost().contains(&arm_agent_id(a)))
+                        .cloned()
+                        .collect();
+                    tokio::join!(
+                        exec.to_all(&still, "stop", Command::Stop),
+                        exec.to_arms(&arms_left, "arm_stop", ArmCommand::Stop),
+                    );
                     abort_ms = Some(t_abort.elapsed().as_secs_f64() * 1000.0);
                     exec.say(format!(
                         "run stopped: {why}; every remaining hand told to hold"
@@ -1315,7 +1423,11 @@ pub async fn execute(
                         h.set_phase(RunPhase::Paused);
                     }
                     let all: Vec<String> = hands.iter().cloned().collect();
-                    exec.to_all(&all, "pause", Command::Pause).await;
+                    let arms_all: Vec<String> = arms_used.iter().cloned().collect();
+                    tokio::join!(
+                        exec.to_all(&all, "pause", Command::Pause),
+                        exec.to_arms(&arms_all, "arm_pause", ArmCommand::Pause),
+                    );
                     exec.say(
                         "PAUSED: hands hold after their current step, arms at their next waypoint"
                             .into(),
@@ -1328,7 +1440,11 @@ pub async fn execute(
                         h.set_phase(RunPhase::Running);
                     }
                     let all: Vec<String> = hands.iter().cloned().collect();
-                    exec.to_all(&all, "resume", Command::Resume).await;
+                    let arms_all: Vec<String> = arms_used.iter().cloned().collect();
+                    tokio::join!(
+                        exec.to_all(&all, "resume", Command::Resume),
+                        exec.to_arms(&arms_all, "arm_resume", ArmCommand::Resume),
+                    );
                     exec.say("resumed".into());
                 }
                 Output::Done(_) => {}

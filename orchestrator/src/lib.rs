@@ -21,6 +21,7 @@
 //! - [`view`]: the live web page of a run (axum, Server-Sent Events), live or replayed;
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
 
+pub mod arms;
 pub mod campaign;
 pub mod certs;
 pub mod clocks;

@@ -20,6 +20,9 @@ mod cli;
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::ArmAgent {
+            cmd: cli::args::ArmAgentCmd::Run(a),
+        } => arm_agent::cli::run(a)?,
         Command::HandAgent {
             cmd: cli::args::HandAgentCmd::Run(a),
         } => hand_agent::agent::run_cli::run(a)?,

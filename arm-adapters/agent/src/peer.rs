@@ -14,6 +14,9 @@ use arm_adapters::{Arm, Embodiment};
 use tasks::protocol::arm::ArmCommand;
 use tasks::protocol::AgentInfo;
 
+use agent_runtime::actor::{Mailbox, Out};
+use tasks::protocol::arm::ArmState;
+
 use crate::actor::{self, ArmControl};
 use crate::backend::{ArmBackend, SimArm};
 
@@ -94,13 +97,24 @@ pub fn load_arm(opts: &ArmAgentOptions) -> Result<Arm, StartError> {
         })
 }
 
-/// Runs the agent until `shutdown` resolves. Refuses to start if another agent serves the arm;
-/// an error (the process exits non-zero) if the control thread cannot go on.
-pub async fn run_agent(
-    opts: ArmAgentOptions,
-    shutdown: impl std::future::Future<Output = ()>,
-) -> Result<(), StartError> {
-    let arm = load_arm(&opts)?;
+/// An agent ready to serve: its zenoh side and how to start its control thread.
+pub struct Prepared {
+    pub spec: PeerSpec<ArmWire>,
+    pub start: StartControl,
+}
+
+/// Starts the control thread, given its mailbox and its output.
+pub type StartControl = Box<
+    dyn FnOnce(
+            Mailbox<ArmCommand, ArmState>,
+            std::sync::mpsc::Sender<Out<ArmState>>,
+        ) -> std::io::Result<()>
+        + Send,
+>;
+
+/// Loads the arm and builds its backend, spec and control thread.
+pub fn prepare(opts: &ArmAgentOptions) -> Result<Prepared, StartError> {
+    let arm = load_arm(opts)?;
     let mut fingerprint = std::collections::BTreeMap::new();
     fingerprint.insert(
         tasks::fingerprint::EMBODIMENT.to_string(),
@@ -132,7 +146,7 @@ pub async fn run_agent(
     };
     let scale = opts.time_scale;
     let name = arm.name.clone();
-    let start = move |mailbox, out: std::sync::mpsc::Sender<_>| {
+    let start: StartControl = Box::new(move |mailbox, out| {
         let wall0 = Instant::now();
         let control = ArmControl::new(
             arm,
@@ -151,6 +165,28 @@ pub async fn run_agent(
                 actor::run(control, out)
             })
             .map(|_| ())
-    };
-    Ok(agent_runtime::peer::serve(spec, start, shutdown).await?)
+    });
+    Ok(Prepared { spec, start })
+}
+
+/// Runs the agent on a session of its own until `shutdown` resolves. Refuses to start if
+/// another agent serves the arm; an error (the process exits non-zero) if the control thread
+/// cannot go on.
+pub async fn run_agent(
+    opts: ArmAgentOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), StartError> {
+    let p = prepare(&opts)?;
+    Ok(agent_runtime::peer::serve(p.spec, p.start, shutdown).await?)
+}
+
+/// Runs the agent on an existing session (a simulated arm served inside the orchestrator's
+/// process when the deployment names no arm agents), until `shutdown` resolves.
+pub async fn run_on(
+    session: &zenoh::Session,
+    opts: ArmAgentOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), StartError> {
+    let p = prepare(&opts)?;
+    Ok(agent_runtime::peer::serve_on(session, p.spec, p.start, shutdown, false).await?)
 }

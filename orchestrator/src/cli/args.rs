@@ -25,8 +25,21 @@ pub(crate) enum HandAgentCmd {
     Run(hand_agent::agent::run_cli::RunArgs),
 }
 
+/// `orchestrator arm-agent run …`: what `arm-agent run` does, from this binary.
+#[derive(Subcommand)]
+pub(crate) enum ArmAgentCmd {
+    /// Serve one arm (the same arguments as `arm-agent run`).
+    Run(arm_agent::cli::RunArgs),
+}
+
 #[derive(Subcommand)]
 pub(crate) enum Command {
+    /// Serve an arm as `arm-agent run` does (how `demo` starts its arm agents).
+    #[command(hide = true)]
+    ArmAgent {
+        #[command(subcommand)]
+        cmd: ArmAgentCmd,
+    },
     /// Serve a hand as `hand-agent run` does (how `demo` starts its agents without a second
     /// binary).
     #[command(hide = true)]

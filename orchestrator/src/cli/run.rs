@@ -269,6 +269,9 @@ pub(crate) struct Sources {
     pub(crate) rerun_of: Option<serde_json::Value>,
     /// The key that signs the record's chain head, if any.
     pub(crate) record_key: Option<PathBuf>,
+    /// Serve a simulated arm agent for each arm of this embodiment file on the run's own
+    /// session (a deployment that names no arm agents).
+    pub(crate) local_arms: Option<PathBuf>,
 }
 
 /// The files a run is planned from, named as the snapshot keeps them.
@@ -319,6 +322,52 @@ pub(crate) fn snapshot_files(
     Ok(v)
 }
 
+/// A simulated arm agent for each arm of `emb`, served on `session` (this process's), until
+/// the returned sender is dropped. Said loudly: the arms of this run are not real.
+fn local_arm_agents(
+    session: &zenoh::Session,
+    emb: &Embodiment,
+    file: &Path,
+    timing: &Timing,
+    sources: &Sources,
+) -> Result<(
+    tokio::sync::watch::Sender<bool>,
+    Vec<tokio::task::JoinHandle<()>>,
+)> {
+    let (end, rx) = tokio::sync::watch::channel(false);
+    let mut tasks = vec![];
+    for arm in &emb.arms {
+        out!(
+            "arm `{}`: simulated, served in this process (the deployment names no [[arms]])",
+            arm.name
+        );
+        let opts = arm_agent::peer::ArmAgentOptions {
+            embodiment_file: file.to_path_buf(),
+            config_dir: sources.config_dir.clone(),
+            arm: arm.name.clone(),
+            backend: arm_agent::peer::Backend::Sim,
+            time_scale: timing.time_scale,
+            zenoh: Default::default(),
+            token: timing.token.clone(),
+            deadman_ms: timing.deadman_ms,
+        };
+        // Loaded now, so that a bad embodiment is an error before anything starts.
+        arm_agent::peer::load_arm(&opts)?;
+        let (session, mut rx) = (session.clone(), rx.clone());
+        tasks.push(tokio::spawn(async move {
+            let name = opts.arm.clone();
+            let end = async move {
+                let _ = rx.changed().await;
+            };
+            if let Err(e) = arm_agent::peer::run_on(&session, opts, end).await {
+                tracing::error!("simulated arm `{name}`: {e}");
+                eprintln!("simulated arm `{name}`: FATAL: {e}");
+            }
+        }));
+    }
+    Ok((end, tasks))
+}
+
 pub(crate) async fn execute_on(
     zenoh: &hand_agent::agent::ZenohOptions,
     proto: orchestrator::dag::Protocol,
@@ -331,6 +380,13 @@ pub(crate) async fn execute_on(
     let session = zenoh::open(zenoh.config()?)
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let (_arms_end, local_arms) = match &sources.local_arms {
+        Some(file) => {
+            let (end, tasks) = local_arm_agents(&session, emb, file, &timing, sources)?;
+            (Some(end), tasks)
+        }
+        None => (None, vec![]),
+    };
     let id = run_id(&proto.name);
     let _view = match &serve.0.serve {
         Some(addr) => {
@@ -407,6 +463,10 @@ pub(crate) async fn execute_on(
     super::on_signals(opts.interrupt.clone());
     let dir = record.dir.clone();
     let s = orchestrator::exec::execute(&session, proto, emb, record, &opts).await;
+    drop(_arms_end);
+    for t in local_arms {
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(2), t).await;
+    }
     let _ = session.close().await;
     print_summary(&s, &dir);
     Ok(s)
@@ -477,6 +537,21 @@ pub(crate) fn demo(
             Some(&token),
         )?);
     }
+    for arm in &l.emb.arms {
+        out!(
+            "starting arm agent `{}` (simulated, {time_scale}x) ...",
+            arm.name
+        );
+        agents.push(orchestrator::demo::spawn_arm_agent(
+            &arm.name,
+            &embodiment,
+            &config_dir,
+            time_scale,
+            std::time::Duration::from_secs(60),
+            router_ep.as_deref(),
+            Some(&token),
+        )?);
+    }
     let zenoh = match &router_ep {
         Some(r) => hand_agent::agent::ZenohOptions {
             mode: "client".into(),
@@ -511,6 +586,7 @@ pub(crate) fn demo(
             config_dir: config_dir.clone(),
             rerun_of,
             record_key,
+            local_arms: None,
         },
     ))?;
     orchestrator::demo::end_all(agents);
@@ -559,6 +635,7 @@ pub(crate) fn run_on(a: RunArgs) -> Result<()> {
             config_dir: config_dir.clone(),
             rerun_of: None,
             record_key: record_key.or(dep.record_key.clone()),
+            local_arms: Some(embodiment.clone()),
         },
     ))?;
     if !s.succeeded {

@@ -182,3 +182,12 @@ pub struct ArmEventLog {
 
 /// A command to an arm agent.
 pub type ToArm = ToAgent<ArmCommand>;
+
+/// The arm's name inside a `…/arm/<name>/<what>` key expression.
+pub fn arm_of_key<'a>(key: &'a str, what: &str) -> Option<&'a str> {
+    key.strip_prefix(ROOT)?
+        .strip_prefix("/arm/")?
+        .strip_suffix(what)?
+        .strip_suffix('/')
+        .filter(|a| !a.is_empty() && !a.contains('/'))
+}
