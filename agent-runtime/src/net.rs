@@ -127,6 +127,12 @@ pub fn options_for(
             dep.agent(h).map(|a| a.listen.clone()).unwrap_or_default(),
             vec![],
         ),
+        (Role::Arm(_), Some(r)) => ("client".to_string(), vec![], r.connect.clone()),
+        (Role::Arm(a), None) => (
+            dep.zenoh.mode.clone(),
+            dep.arm(a).map(|a| a.listen.clone()).unwrap_or_default(),
+            vec![],
+        ),
         (Role::Operator, _) => (dep.zenoh.mode.clone(), vec![], dep.zenoh.connect.clone()),
         (Role::Orchestrator, _) => (
             dep.zenoh.mode.clone(),
@@ -136,7 +142,10 @@ pub fn options_for(
     };
     // Everyone who acts on what it receives enforces the rules itself: a peer-mode deployment
     // has no router to do it for them.
-    let enforces = matches!(role, Role::Router | Role::Agent(_) | Role::Orchestrator);
+    let enforces = matches!(
+        role,
+        Role::Router | Role::Agent(_) | Role::Arm(_) | Role::Orchestrator
+    );
     Ok(ZenohOptions {
         mode,
         listen,
@@ -199,7 +208,12 @@ pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
             "ask",
             &["query"],
             "ingress",
-            &[k("hand/*/ping"), k("hand/*/events")],
+            &[
+                k("hand/*/ping"),
+                k("hand/*/events"),
+                k("arm/*/ping"),
+                k("arm/*/events"),
+            ],
         ),
         rule(
             "command",
@@ -207,6 +221,7 @@ pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
             "ingress",
             &[
                 k("hand/*/cmd"),
+                k("arm/*/cmd"),
                 k("orchestrator/*/alive"),
                 k("orchestrator/*/heartbeat"),
                 k("orchestrator/*/status"),
@@ -251,6 +266,18 @@ pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
         ));
         let _ = own;
         subjects.push(subject(&id, &[Role::Agent(a.hand.clone())]));
+        policies.push(json!({ "id": id, "rules": [id], "subjects": [id] }));
+    }
+    // An arm agent may publish and serve only under its own arm's keys.
+    for a in &dep.arms {
+        let id = Role::Arm(a.arm.clone()).cn();
+        rules.push(rule(
+            &id,
+            &["put", "declare_queryable", "liveliness_token"],
+            "ingress",
+            &[k(&format!("arm/{}/**", a.arm))],
+        ));
+        subjects.push(subject(&id, &[Role::Arm(a.arm.clone())]));
         policies.push(json!({ "id": id, "rules": [id], "subjects": [id] }));
     }
     json!({

@@ -6,7 +6,6 @@
 //!   velocity-limited joint trajectories (nalgebra);
 //! - [`workstation`]: holders in the workstation frame, approach plans (pre-grasp, grasp, lift)
 //!   and two-hand relative poses;
-//! - [`arm`]: the arm controller interface and a simulated arm on caller-supplied time;
 //! - [`bench`]: the bench world: objects with poses, riding with the hand that holds them;
 //! - [`collision`]: capsule models, contacts with the bench, fixed bodies and the other arm, and a
 //!   conservative sweep along timed trajectories;
@@ -14,9 +13,10 @@
 //! - [`trajectory`]: timed joint trajectories (waypoints with times) as an arm follows them,
 //!   checked against the arm's position, velocity, acceleration and jerk limits.
 //!
-//! Pure computation plus file loading: no tokio, zenoh or serial port here.
+//! Pure computation plus file loading: no tokio, zenoh or serial port here. The arm agent (what
+//! runs on an arm's computer: its backends and its zenoh side) is the sibling package
+//! `arm-agent` in `arm-adapters/agent/`.
 
-pub mod arm;
 pub mod bench;
 pub mod collision;
 pub mod embodiment;

@@ -5,7 +5,6 @@
 
 use std::path::{Path, PathBuf};
 
-use arm_adapters::arm::{ArmController, ArmError, SimArm};
 use arm_adapters::pose::pose_error;
 use arm_adapters::workstation::{plan_holder, plan_pair, Workstation};
 use arm_adapters::{Embodiment, IkError, IkOptions, JointTrajectory};
@@ -180,7 +179,7 @@ fn ik_prefers_the_solution_nearest_the_reference() {
 }
 
 #[test]
-fn trajectories_respect_velocity_limits_and_the_sim_arm_follows_caller_time() {
+fn planned_joint_moves_respect_the_velocity_limits() {
     let e = emb("panda");
     let arm = e.arm("arm").unwrap().clone();
     let target = vec![0.5, -0.2, 0.1, -1.8, 0.3, 2.0, 0.0];
@@ -206,31 +205,6 @@ fn trajectories_respect_velocity_limits_and_the_sim_arm_follows_caller_time() {
             .any(|(p, j)| *p > 0.99 * j.max_velocity * arm.speed_scale),
         "the slowest-allowed joint sets the duration"
     );
-
-    let mut sim = SimArm::new(arm.clone());
-    let d = sim.move_to(&target, 10.0).unwrap();
-    assert!((d - t.duration_s).abs() < 1e-12);
-    assert!(matches!(
-        sim.move_to(&arm.home, 10.5),
-        Err(ArmError::Busy(_))
-    ));
-    let mid = sim.state(10.0 + d / 2.0);
-    assert!(!mid.settled);
-    let end = sim.state(10.0 + d + 0.01);
-    assert!(
-        end.settled
-            && end
-                .q
-                .iter()
-                .zip(&target)
-                .all(|(a, b)| (a - b).abs() < 1e-12)
-    );
-    let mut bad = target.clone();
-    bad[3] = 0.5; // joint 4 max is -0.0698
-    assert!(matches!(
-        sim.move_to(&bad, 100.0),
-        Err(ArmError::OutOfLimits { .. })
-    ));
 }
 
 #[test]

@@ -1,12 +1,13 @@
-//! The arm moves while the hand holds: the caller steps the simulated arm on the hand's own
-//! clock between control ticks, so the hand's standing orders keep being written during the
-//! move, and the world says the object is still held when the arm arrives.
+//! The arm moves while the hand holds: the arm's trajectory (as an arm agent follows it) is
+//! stepped on the hand's own clock between control ticks, so the hand's standing orders keep
+//! being written during the move, and the world says the object is still held when the arm
+//! arrives.
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
-use arm_adapters::arm::{ArmController, SimArm};
-use arm_adapters::Embodiment;
+use arm_adapters::trajectory::{of_plan, Motion};
+use arm_adapters::{Embodiment, JointTrajectory};
 use hand_agent::backend;
 use hand_agent::clock::Clock;
 use hand_agent::control::JointMove;
@@ -52,17 +53,26 @@ fn a_grasp_is_held_on_standing_orders_while_the_arm_moves() {
 
     let emb =
         Embodiment::load(config.join("embodiments/panda.toml"), &["left".to_string()]).unwrap();
-    let mut arm = SimArm::new(emb.arms[0].clone());
+    let arm = &emb.arms[0];
+    let target = [0.4, -0.3, 0.1, -2.0, 0.2, 1.9, 0.6];
+    let motion = of_plan(&JointTrajectory::plan(
+        &arm.chain,
+        &arm.home,
+        &target,
+        arm.speed_scale,
+    ));
+    motion.check(&arm.chain.joints).unwrap();
     let t0 = hand.clock().now().as_secs_f64();
-    let d = arm
-        .move_to(&[0.4, -0.3, 0.1, -2.0, 0.2, 1.9, 0.6], t0)
-        .unwrap();
+    let d = motion.duration_s();
     assert!(d > 1.0, "a real move: {d} s");
     let writes0 = hand.bus().stats().tx_bytes;
     let ticks0 = hand.ticks();
     loop {
         hand.tick().unwrap(); // re-sends every standing order
-        if arm.state(hand.clock().now().as_secs_f64()).settled {
+        let t = hand.clock().now().as_secs_f64() - t0;
+        let (q, _) = motion.sample(t).unwrap();
+        if t >= d {
+            assert!(q.iter().zip(&target).all(|(a, b)| (a - b).abs() < 1e-12));
             break;
         }
     }

@@ -208,9 +208,13 @@ impl ArmControl {
         }
         if sp.done {
             let Some(f) = self.follow.take() else { return };
-            // Arrived is what the arm's own joints say, read after the last setpoint.
-            let read = self.backend.read().map(|j| j.q).unwrap_or(sp.q);
-            let verdict = f.arrived(&read);
+            // Arrived is what the arm's own joints say, read after the last setpoint; the state
+            // published at this tick carries that reading (what the orchestrator's bench takes
+            // as where the arm arrived).
+            if let Ok(j) = self.backend.read() {
+                self.joints = j;
+            }
+            let verdict = f.arrived(&self.joints.q);
             let event = Event::Finished {
                 success: Some(verdict.is_ok()),
                 reasons: verdict.err().into_iter().collect(),
@@ -506,10 +510,18 @@ mod tests {
         assert_eq!(s.waypoints, Some(n));
         assert!(s.waypoint.unwrap() > 0 && s.waypoint.unwrap() < n);
         assert!(s.flange.is_some());
-        r.run(20_000);
+        // The state published in the tick that says `finished` is already where it arrived
+        // (the orchestrator's bench takes that state as the arm's end).
+        let mut ev = vec![];
+        for _ in 0..2000 {
+            r.run(10);
+            ev.extend(r.events());
+            if ev.iter().any(|(_, e)| matches!(e, Event::Finished { .. })) {
+                break;
+            }
+        }
         assert_eq!(r.state().activity, Activity::Idle);
-        assert!(crate::follow::max_diff(&r.state().q, &last) < 1e-9);
-        let ev = r.events();
+        assert!(crate::follow::max_diff(&r.state().q, &last) < 1e-12);
         assert!(
             ev.iter().any(|(id, e)| id.as_deref() == Some("f1")
                 && matches!(

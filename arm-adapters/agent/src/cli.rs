@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::ValueEnum;
 
 use crate::peer::{ArmAgentOptions, Backend};
@@ -20,10 +20,16 @@ pub struct RunArgs {
     /// The arm's name (an arm of the embodiment).
     #[arg(long, value_parser = tasks::name::arg)]
     pub arm: String,
-    /// Embodiment file (the arm's kinematics, limits and home).
+    /// Embodiment file (the arm's kinematics, limits and home); default: the deployment's entry
+    /// for this arm.
     #[arg(long)]
-    pub embodiment: PathBuf,
-    /// Folder with hands/ (the hand agents the embodiment names).
+    pub embodiment: Option<PathBuf>,
+    /// Deployment file: this arm's embodiment, backend and listen endpoints, the zenoh mode and
+    /// certificates, time scale, deadman and token (its `token_file`).
+    #[arg(long)]
+    pub deployment: Option<PathBuf>,
+    /// Folder with hands/ (the hand agents the embodiment names) and what the deployment's
+    /// paths are relative to.
     #[arg(long)]
     pub config_dir: PathBuf,
     #[arg(long, value_enum, default_value = "sim")]
@@ -40,9 +46,10 @@ pub struct RunArgs {
     /// Zenoh endpoints to connect to (repeatable).
     #[arg(long)]
     pub connect: Vec<String>,
-    /// Stop where the arm is this long after the served run's last heartbeat.
-    #[arg(long, default_value_t = tasks::deploy::DEFAULT_DEADMAN_MS)]
-    pub deadman_ms: u64,
+    /// Stop where the arm is this long after the served run's last heartbeat (overrides the
+    /// deployment's `deadman_ms`; default 300).
+    #[arg(long)]
+    pub deadman_ms: Option<u64>,
 }
 
 /// Serves the arm until SIGINT or SIGTERM; an agent that cannot go on is an error. The token
@@ -54,10 +61,10 @@ pub fn run(a: RunArgs) -> Result<()> {
             a.time_scale
         );
     }
-    let opts = ArmAgentOptions {
-        embodiment_file: a.embodiment,
-        config_dir: a.config_dir,
-        arm: a.arm,
+    let mut opts = ArmAgentOptions {
+        embodiment_file: a.embodiment.clone().unwrap_or_default(),
+        config_dir: a.config_dir.clone(),
+        arm: a.arm.clone(),
         backend: match a.backend {
             ArmBackendArg::Sim => Backend::Sim,
         },
@@ -72,8 +79,40 @@ pub fn run(a: RunArgs) -> Result<()> {
             .ok()
             .filter(|t| !t.is_empty())
             .map(tasks::secret::Secret::new),
-        deadman_ms: a.deadman_ms,
+        deadman_ms: a.deadman_ms.unwrap_or(tasks::deploy::DEFAULT_DEADMAN_MS),
     };
+    match &a.deployment {
+        Some(d) => {
+            let dep = tasks::deploy::Deployment::load(d, &a.config_dir)?;
+            let e = dep.arm(&a.arm).with_context(|| {
+                format!("{}: no [[arms]] entry for arm `{}`", d.display(), a.arm)
+            })?;
+            if a.embodiment.is_none() {
+                opts.embodiment_file = e.embodiment.clone();
+            }
+            opts.backend = match e.backend {
+                tasks::deploy::ArmBackendSpec::Sim => Backend::Sim,
+            };
+            let mut z =
+                agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Arm(a.arm.clone()))?;
+            if !opts.zenoh.listen.is_empty() {
+                z.listen = opts.zenoh.listen.clone();
+            }
+            opts.zenoh = z;
+            opts.time_scale = dep.time_scale;
+            if a.deadman_ms.is_none() {
+                opts.deadman_ms = dep.deadman_ms;
+            }
+            for w in &dep.warnings {
+                tracing::warn!("{w}");
+            }
+            if opts.token.is_none() {
+                opts.token = dep.token.clone();
+            }
+        }
+        None if a.embodiment.is_none() => bail!("give --embodiment or --deployment"),
+        None => {}
+    }
     let rt = agent_runtime::process::runtime()?;
     rt.block_on(crate::peer::run_agent(
         opts,

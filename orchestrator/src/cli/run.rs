@@ -635,7 +635,8 @@ pub(crate) fn run_on(a: RunArgs) -> Result<()> {
             config_dir: config_dir.clone(),
             rerun_of: None,
             record_key: record_key.or(dep.record_key.clone()),
-            local_arms: Some(embodiment.clone()),
+            // A deployment that names no arm agents: its arms are simulated, here.
+            local_arms: dep.arms.is_empty().then(|| embodiment.clone()),
         },
     ))?;
     if !s.succeeded {

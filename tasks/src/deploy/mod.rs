@@ -28,6 +28,8 @@ pub enum Role {
     Operator,
     /// The agent of one hand.
     Agent(String),
+    /// The agent of one arm.
+    Arm(String),
 }
 
 impl Role {
@@ -37,6 +39,7 @@ impl Role {
             Role::Orchestrator => "orchestrator".into(),
             Role::Operator => "operator".into(),
             Role::Agent(h) => format!("agent-{h}"),
+            Role::Arm(a) => format!("arm-{a}"),
         }
     }
 }
@@ -95,6 +98,23 @@ pub struct AgentEntry {
     pub listen: Vec<String>,
 }
 
+/// Which arm an arm agent drives.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ArmBackendSpec {
+    Sim,
+}
+
+/// An arm agent (`[[arms]]`): the arm of an embodiment, on its own computer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmEntry {
+    pub arm: String,
+    /// The embodiment file the arm is in, resolved against the config folder.
+    pub embodiment: PathBuf,
+    pub backend: ArmBackendSpec,
+    /// Where this agent listens (its computer's address).
+    pub listen: Vec<String>,
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Deployment {
     pub name: String,
@@ -126,6 +146,8 @@ pub struct Deployment {
     /// incomplete.
     pub record_patience_s: f64,
     pub agents: Vec<AgentEntry>,
+    /// Arm agents. Without any, an orchestrator serves simulated arms in its own process.
+    pub arms: Vec<ArmEntry>,
     pub router: Option<RouterSpec>,
     pub tls: Option<TlsSpec>,
     pub acl: Option<AclSpec>,
@@ -165,6 +187,8 @@ struct Raw {
     #[serde(default)]
     record_patience_s: Option<Spanned<f64>>,
     agents: Vec<Spanned<RawAgent>>,
+    #[serde(default)]
+    arms: Vec<Spanned<RawArm>>,
     #[serde(default)]
     router: Option<RawRouter>,
     #[serde(default)]
@@ -215,6 +239,18 @@ struct RawAgent {
     #[serde(deserialize_with = "crate::name::de")]
     hand: String,
     config: PathBuf,
+    #[serde(default)]
+    backend: Option<String>,
+    #[serde(default)]
+    listen: Vec<Spanned<String>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawArm {
+    #[serde(deserialize_with = "crate::name::de")]
+    arm: String,
+    embodiment: PathBuf,
     #[serde(default)]
     backend: Option<String>,
     #[serde(default)]
@@ -393,6 +429,40 @@ impl Deployment {
                 listen,
             });
         }
+        let mut arms = vec![];
+        for a in &raw.arms {
+            let (span, r) = (a.span(), a.get_ref());
+            let listen = endpoints(&r.listen, "listen")?;
+            if router.is_some() && !listen.is_empty() {
+                return Err(src.error(
+                    r.listen[0].span(),
+                    "listen",
+                    format!(
+                        "arm `{}`: with a [router], agents are its clients and do not listen",
+                        r.arm
+                    ),
+                ));
+            }
+            let backend = match r.backend.as_deref() {
+                None | Some("sim") => ArmBackendSpec::Sim,
+                Some(other) => {
+                    return Err(src.error(
+                        span,
+                        "backend",
+                        format!("arm `{}`: backend must be sim, not `{other}`", r.arm),
+                    ))
+                }
+            };
+            if arms.iter().any(|x: &ArmEntry| x.arm == r.arm) {
+                return Err(src.error(span, "arm", format!("arm `{}` is listed twice", r.arm)));
+            }
+            arms.push(ArmEntry {
+                arm: r.arm.clone(),
+                embodiment: config_dir.join(&r.embodiment),
+                backend,
+                listen,
+            });
+        }
         let acl = match &raw.acl {
             None => None,
             Some(a) => {
@@ -406,6 +476,7 @@ impl Deployment {
                 let known: Vec<Role> = [Role::Router, Role::Orchestrator, Role::Operator]
                     .into_iter()
                     .chain(agents.iter().map(|a| Role::Agent(a.hand.clone())))
+                    .chain(arms.iter().map(|a| Role::Arm(a.arm.clone())))
                     .collect();
                 let roles = |list: &[Spanned<String>], field: &str| {
                     list.iter()
@@ -486,6 +557,7 @@ impl Deployment {
             lease_ms,
             record_patience_s,
             agents,
+            arms,
             router,
             tls,
             acl,
@@ -496,6 +568,10 @@ impl Deployment {
         self.agents.iter().find(|a| a.hand == hand)
     }
 
+    pub fn arm(&self, arm: &str) -> Option<&ArmEntry> {
+        self.arms.iter().find(|a| a.arm == arm)
+    }
+
     /// Every role of this deployment.
     pub fn roles(&self) -> Vec<Role> {
         let mut r = vec![Role::Orchestrator, Role::Operator];
@@ -503,6 +579,7 @@ impl Deployment {
             r.insert(0, Role::Router);
         }
         r.extend(self.agents.iter().map(|a| Role::Agent(a.hand.clone())));
+        r.extend(self.arms.iter().map(|a| Role::Arm(a.arm.clone())));
         r
     }
 

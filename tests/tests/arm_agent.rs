@@ -1,0 +1,286 @@
+//! The arm agent as its own process (`arm-agent run`), driven over real zenoh by this test as
+//! the orchestrator would: its state stream, a planned trajectory followed to its end, every bad
+//! command refused in the reply with the field named and nothing moving, a lost deadman that
+//! stops the arm where it is for good, a second agent for the same arm refused, and an unknown
+//! arm refused at start.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use arm_adapters::trajectory::of_plan;
+use arm_adapters::{Embodiment, JointTrajectory};
+use system_tests::{bin, free_port, repo, session, Proc};
+use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmState, FromArm, ToArm};
+use tasks::protocol::{self, Activity, Event, Heartbeat, RunPhase};
+
+const SECRET: &str = "test-run-secret-0123456789abcdef0123456789";
+
+type Lines = std::io::Lines<BufReader<std::process::ChildStdout>>;
+
+/// `arm-agent run` for `arm` of the dual Panda at 5x, with its zenoh endpoint flags.
+fn spawn(arm: &str, link: [&str; 2]) -> (std::process::Child, Lines) {
+    let mut child = Command::new(bin("arm-agent"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "--arm",
+            arm,
+            "--embodiment",
+            "config/embodiments/dual-panda.toml",
+            "--config-dir",
+            "config",
+            link[0],
+            link[1],
+            "--time-scale",
+            "5",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    (child, lines)
+}
+
+fn ask(rt: &tokio::runtime::Runtime, s: &zenoh::Session, arm: &str, payload: Vec<u8>) -> FromArm {
+    rt.block_on(async {
+        let r = s
+            .get(arm::arm_cmd(arm))
+            .payload(payload)
+            .timeout(Duration::from_secs(3))
+            .await
+            .unwrap();
+        let r = r.recv_async().await.expect("a reply");
+        protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
+    })
+}
+
+fn msg(id: &str, run: Option<&str>, c: ArmCommand) -> Vec<u8> {
+    protocol::encode(&ToArm {
+        run: run.map(str::to_string),
+        run_secret: run.map(|_| SECRET.to_string()),
+        ..ToArm::new(id, c)
+    })
+}
+
+#[test]
+fn an_arm_agent_follows_checked_trajectories_refuses_bad_ones_and_stops_on_its_deadman() {
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let (child, mut lines) = spawn("left", ["--listen", &ep]);
+    let _agent = Proc(child);
+    let t0 = Instant::now();
+    loop {
+        let l = lines.next().expect("agent exited").unwrap();
+        if l.contains("arm-agent `left` ready") {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30));
+    }
+    std::thread::spawn(move || for _ in lines {});
+    let (rt, s) = session(port);
+    let (states, events) = rt.block_on(async {
+        (
+            s.declare_subscriber(arm::arm_state("left")).await.unwrap(),
+            s.declare_subscriber(arm::arm_event("left")).await.unwrap(),
+        )
+    });
+    // Its state, at 50 Hz or more.
+    std::thread::sleep(Duration::from_millis(300));
+    while states.try_recv().ok().flatten().is_some() {}
+    let t = Instant::now();
+    let mut n = 0;
+    let mut last: Option<ArmState> = None;
+    while t.elapsed() < Duration::from_secs(1) {
+        if let Ok(Some(x)) = states.try_recv() {
+            n += 1;
+            last = Some(protocol::decode(&x.payload().to_bytes()).unwrap());
+        } else {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    let st = last.expect("states");
+    println!("arm state rate: {n} per second");
+    assert!(n >= 50, "{n} states in a second");
+    assert!(st.ready && st.activity == Activity::Idle && st.flange.is_some());
+    let latest = || -> ArmState {
+        let mut l = None;
+        while let Ok(Some(x)) = states.try_recv() {
+            l = Some(x);
+        }
+        match l {
+            Some(x) => protocol::decode(&x.payload().to_bytes()).unwrap(),
+            None => {
+                let x = states.recv().unwrap();
+                protocol::decode(&x.payload().to_bytes()).unwrap()
+            }
+        }
+    };
+    let dir = repo().join("config");
+    let hands: Vec<String> = tasks::HandConfig::load_all(&dir)
+        .unwrap()
+        .into_keys()
+        .collect();
+    let emb = Embodiment::load(dir.join("embodiments/dual-panda.toml"), &hands).unwrap();
+    let a = emb.arm("left").unwrap();
+    let q0 = latest().q;
+    let target: Vec<f64> = q0.iter().map(|q| q + 0.25).collect();
+    let good = of_plan(&JointTrajectory::plan(
+        &a.chain,
+        &q0,
+        &target,
+        a.speed_scale,
+    ));
+
+    // Bad commands: each refused in the reply, naming what is wrong; nothing moves.
+    let mut fast = good.clone();
+    fast.waypoints.iter_mut().for_each(|w| w.t_s /= 20.0);
+    let mut backwards = good.clone();
+    backwards.waypoints[3].t_s = backwards.waypoints[2].t_s;
+    let mut out = good.clone();
+    out.waypoints.last_mut().unwrap().q[3] = 5.0;
+    let mut short = good.clone();
+    short.waypoints[1].q.pop();
+    let follow = |t| ArmCommand::Follow { trajectory: t };
+    let cases: Vec<(&str, Vec<u8>, &str)> = vec![
+        ("too fast", msg("b1", None, follow(fast)), "waypoints["),
+        ("time not rising", msg("b2", None, follow(backwards)), "waypoints[3].t_s"),
+        ("out of limits", msg("b3", None, follow(out)), "joint `panda_joint4`: position"),
+        ("wrong arity", msg("b4", None, follow(short)), "waypoints[1].q: 6 joint values"),
+        (
+            "NaN",
+            br#"{"version":1,"id":"b5","command":{"kind":"follow","trajectory":{"waypoints":[{"t_s":0,"q":[NaN]}]}}}"#.to_vec(),
+            "malformed",
+        ),
+        (
+            "wrong version",
+            String::from_utf8(msg("b6", None, ArmCommand::Home))
+                .unwrap()
+                .replace("\"version\":1", "\"version\":7")
+                .into_bytes(),
+            "protocol version 7",
+        ),
+        (
+            "unknown field",
+            br#"{"version":1,"id":"b7","command":{"kind":"follow","trajectory":{"waypoints":[]},"speed":9}}"#.to_vec(),
+            "unknown field",
+        ),
+    ];
+    for (what, payload, needle) in cases {
+        let r = ask(&rt, &s, "left", payload);
+        let e = r.error.clone().unwrap_or_default();
+        println!("{what}: {e}");
+        assert!(!r.ok && e.contains(needle), "{what}: {r:?}");
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(latest().q, q0, "a refused command moved the arm");
+
+    // A good one is followed to its last waypoint, judged from the arm's joints.
+    let r = ask(&rt, &s, "left", msg("g1", None, follow(good.clone())));
+    assert!(r.ok, "{r:?}");
+    let t = Instant::now();
+    let finished = loop {
+        let e: ArmEvent = protocol::decode(&events.recv().unwrap().payload().to_bytes()).unwrap();
+        if e.id.as_deref() == Some("g1") {
+            break e;
+        }
+        assert!(t.elapsed() < Duration::from_secs(30));
+    };
+    assert!(
+        matches!(
+            finished.event,
+            Event::Finished {
+                success: Some(true),
+                ..
+            }
+        ),
+        "{finished:?}"
+    );
+    std::thread::sleep(Duration::from_millis(100));
+    let at = latest();
+    let off =
+        at.q.iter()
+            .zip(&target)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+    assert!(off < 0.01, "ended {off} rad from the target");
+
+    // A run's trajectory, then silence: the arm stops where it is within the deadman, and
+    // nothing resumes when its heartbeats come back.
+    let back = of_plan(&JointTrajectory::plan(&a.chain, &at.q, &q0, a.speed_scale));
+    let beat = |seq: u64| {
+        let h = Heartbeat::signed("r1", seq, RunPhase::Running, SECRET);
+        rt.block_on(async {
+            s.put(protocol::orchestrator_heartbeat("r1"), protocol::encode(&h))
+                .await
+                .unwrap()
+        });
+    };
+    beat(1);
+    let r = ask(&rt, &s, "left", msg("r1/g2/x", Some("r1"), follow(back)));
+    assert!(r.ok, "{r:?}");
+    for k in 2..10 {
+        beat(k);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let moving = latest();
+    assert_eq!(moving.activity, Activity::Running);
+    std::thread::sleep(Duration::from_millis(700));
+    let stopped = latest();
+    assert_eq!(stopped.activity, Activity::Stopped, "{stopped:?}");
+    assert!(stopped.reason.as_deref().unwrap().starts_with("deadman"));
+    for k in 10..20 {
+        beat(k);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(
+        latest().q,
+        stopped.q,
+        "the arm moved after its deadman stop"
+    );
+    let again = of_plan(&JointTrajectory::plan(
+        &a.chain,
+        &stopped.q,
+        &q0,
+        a.speed_scale,
+    ));
+    let r = ask(&rt, &s, "left", msg("r1/g3/x", Some("r1"), follow(again)));
+    assert!(!r.ok && r.error.unwrap().contains("was stopped"));
+
+    // A second agent for the same arm (linked to the first) is refused and exits non-zero.
+    let (mut second, _) = spawn("left", ["--connect", &ep]);
+    let mut err = String::new();
+    {
+        use std::io::Read;
+        let _ = second.stderr.take().unwrap().read_to_string(&mut err);
+    }
+    assert!(!second.wait().unwrap().success());
+    assert!(
+        err.contains("arm `left` is already served by another agent"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_unknown_arm_is_refused_at_start_naming_the_embodiments_arms() {
+    let out = Command::new(bin("arm-agent"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "--arm",
+            "nosuch",
+            "--embodiment",
+            "config/embodiments/dual-panda.toml",
+            "--config-dir",
+            "config",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("no arm `nosuch` (the embodiment has: left, right)"),
+        "{err}"
+    );
+}
