@@ -324,18 +324,40 @@ pub struct JointTrajectory {
     pub duration_s: f64,
 }
 
-/// Peak of the quintic's normalised velocity (15/8).
+/// Peaks of the quintic's normalised velocity (15/8), acceleration (10/√3) and jerk (60).
 const QUINTIC_PEAK: f64 = 1.875;
+const QUINTIC_ACC: f64 = 5.773_502_691_896_258;
+const QUINTIC_JERK: f64 = 60.0;
+/// A move is planned to these fractions of a joint's acceleration and jerk limits: headroom for
+/// the waypoint motion an arm follows (`trajectory::of_plan`), which approximates the quintic.
+/// Its first and last segments start and end at rest with a central-difference velocity at
+/// their other end, which makes their jerk twice the quintic's peak (120 d/T³ against 60 d/T³)
+/// whatever the sampling: hence less than half for the jerk.
+pub const PLAN_HEADROOM_ACC: f64 = 0.8;
+pub const PLAN_HEADROOM_JERK: f64 = 0.45;
 
 impl JointTrajectory {
-    /// The shortest quintic move whose every joint stays within `scale` x its velocity limit.
+    /// The shortest quintic move whose every joint stays within `scale` x its velocity limit
+    /// and within [`PLAN_HEADROOM_ACC`] and [`PLAN_HEADROOM_JERK`] of its acceleration and jerk
+    /// limits (where it has them:
+    /// short moves are bound by these, long ones by the velocity).
     pub fn plan(chain: &Chain, from: &[f64], to: &[f64], scale: f64) -> JointTrajectory {
         let scale = scale.clamp(1e-3, 1.0);
         let duration_s = chain
             .joints
             .iter()
             .zip(from.iter().zip(to))
-            .map(|(j, (a, b))| QUINTIC_PEAK * (b - a).abs() / (j.max_velocity * scale))
+            .map(|(j, (a, b))| {
+                let d = (b - a).abs();
+                let by_v = QUINTIC_PEAK * d / (j.max_velocity * scale);
+                let by_a = j
+                    .max_acceleration
+                    .map_or(0.0, |a| (QUINTIC_ACC * d / (a * PLAN_HEADROOM_ACC)).sqrt());
+                let by_j = j
+                    .max_jerk
+                    .map_or(0.0, |x| (QUINTIC_JERK * d / (x * PLAN_HEADROOM_JERK)).cbrt());
+                by_v.max(by_a).max(by_j)
+            })
             .fold(0.0, f64::max);
         JointTrajectory {
             from: from.to_vec(),

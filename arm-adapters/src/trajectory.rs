@@ -195,10 +195,24 @@ fn segment(t: &Trajectory, vel: &[Vec<f64>], i: usize, j: usize) -> Cubic {
 /// cubic segments between them stay within the limits the plan keeps.
 pub const PLAN_RATE_HZ: f64 = 100.0;
 
+/// A planned move has at least this many segments: a short one (bound by the acceleration and
+/// jerk limits) needs them for the cubic segments to follow its quintic closely.
+pub const PLAN_MIN_SEGMENTS: usize = 32;
+
 /// A planned joint move (the orchestrator's quintic profile) as the waypoints an arm follows:
-/// sampled at [`PLAN_RATE_HZ`], from its start to its end, at rest at both.
+/// sampled at [`PLAN_RATE_HZ`] (at least [`PLAN_MIN_SEGMENTS`] segments), from its start to its
+/// end, at rest at both.
 pub fn of_plan(m: &crate::kinematics::JointTrajectory) -> Trajectory {
-    let n = ((m.duration_s * PLAN_RATE_HZ).ceil() as usize).max(1);
+    if !(m.duration_s > 0.0) {
+        // No motion: one waypoint, where the arm stands.
+        return Trajectory {
+            waypoints: vec![Waypoint {
+                t_s: 0.0,
+                q: m.to.clone(),
+            }],
+        };
+    }
+    let n = ((m.duration_s * PLAN_RATE_HZ).ceil() as usize).max(PLAN_MIN_SEGMENTS);
     Trajectory {
         waypoints: (0..=n)
             .map(|k| {

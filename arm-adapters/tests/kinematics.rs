@@ -380,8 +380,32 @@ fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() 
             sampled(arm.speed_scale)
                 .check(limits)
                 .unwrap_or_else(|e| panic!("{name} arm `{}`: {e}", arm.name));
-            let e = sampled(1.0).check(limits).unwrap_err();
-            println!("{name} arm `{}` at full speed: {e}", arm.name);
+            // Short moves are bound by the acceleration and jerk limits, and pass too; so does
+            // no move at all.
+            for d in [0.0, 1e-4, 1e-3, 0.01, 0.05, 0.2] {
+                let to: Vec<f64> = arm.home.iter().map(|h| h + d).collect();
+                let m = JointTrajectory::plan(&arm.chain, &arm.home, &to, arm.speed_scale);
+                of_plan(&m)
+                    .check(limits)
+                    .unwrap_or_else(|e| panic!("{name} arm `{}`, a {d} rad move: {e}", arm.name));
+            }
+            // The plan at full speed keeps the acceleration and jerk limits too (they bound it
+            // then); a move timed by the velocity limits alone does not.
+            sampled(1.0)
+                .check(limits)
+                .unwrap_or_else(|e| panic!("{name} arm `{}` at full speed: {e}", arm.name));
+            let velocity_only = JointTrajectory {
+                duration_s: arm
+                    .chain
+                    .joints
+                    .iter()
+                    .zip(arm.home.iter().zip(&target))
+                    .map(|(j, (a, b))| 1.875 * (b - a).abs() / j.max_velocity)
+                    .fold(0.0, f64::max),
+                ..JointTrajectory::plan(&arm.chain, &arm.home, &target, 1.0)
+            };
+            let e = of_plan(&velocity_only).check(limits).unwrap_err();
+            println!("{name} arm `{}` timed by velocity alone: {e}", arm.name);
             assert!(
                 matches!(
                     e,

@@ -29,12 +29,14 @@ pub fn certs(dir: &Path, names: &[&str], days: i64) {
 }
 
 /// Every role of lab-router.toml, plus a CA-signed certificate naming no role.
-pub const ROLES: [&str; 6] = [
+pub const ROLES: [&str; 8] = [
     "router",
     "orchestrator",
     "operator",
     "agent-left",
     "agent-right",
+    "arm-left",
+    "arm-right",
     "intruder",
 ];
 
@@ -157,6 +159,17 @@ pub fn agent(host: &Host, dep: &Path, hand: &str) -> Logged {
     config_dir(&mut c);
     let mut l = spawn(c, Some("ready"), Duration::from_secs(60));
     // Keep draining stdout so the agent never blocks on it.
+    let lines = l.lines.take().unwrap();
+    std::thread::spawn(move || for _ in lines {});
+    l
+}
+
+/// `arm-agent run --arm A --deployment D` on `host`, once it is ready.
+pub fn arm(host: &Host, dep: &Path, arm: &str) -> Logged {
+    let mut c = host.command(&bin("arm-agent"));
+    c.args(["run", "--arm", arm, "--deployment"]).arg(dep);
+    config_dir(&mut c);
+    let mut l = spawn(c, Some("ready"), Duration::from_secs(60));
     let lines = l.lines.take().unwrap();
     std::thread::spawn(move || for _ in lines {});
     l

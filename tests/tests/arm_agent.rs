@@ -246,7 +246,14 @@ fn an_arm_agent_follows_checked_trajectories_refuses_bad_ones_and_stops_on_its_d
         a.speed_scale,
     ));
     let r = ask(&rt, &s, "left", msg("r1/g3/x", Some("r1"), follow(again)));
-    assert!(!r.ok && r.error.unwrap().contains("was stopped"));
+    assert!(
+        !r.ok
+            && r.error
+                .as_deref()
+                .unwrap_or_default()
+                .contains("was stopped"),
+        "{r:?}"
+    );
 
     // A second agent for the same arm (linked to the first) is refused and exits non-zero.
     let (mut second, _) = spawn("left", ["--connect", &ep]);

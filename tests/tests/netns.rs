@@ -1,6 +1,7 @@
-//! `config/deployments/lab-router.toml`, as shipped, across five network namespaces: a switch
-//! and four hosts at the file's addresses (router 10.77.0.1, orchestrator .2, left .3, right
-//! .4), every process a zenoh client of the router over mutual TLS with access control.
+//! `config/deployments/lab-router.toml`, as shipped, across seven network namespaces: a switch
+//! and six hosts at the file's addresses (router 10.77.0.1, orchestrator .2, left hand .3,
+//! right hand .4, left arm .5, right arm .6), every process a zenoh client of the router over
+//! mutual TLS with access control.
 //!
 //! These need root and `ip`; elsewhere each test prints why it was skipped and passes. CI runs
 //! as root, so there they run.
@@ -8,13 +9,15 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use system_tests::net::{agent, lab, netns_unavailable, router, run, summary, Lan, Logged};
+use system_tests::net::{agent, arm, lab, netns_unavailable, router, run, summary, Lan, Logged};
 
-const HOSTS: [(&str, &str); 4] = [
+const HOSTS: [(&str, &str); 6] = [
     ("router", "10.77.0.1/24"),
     ("orch", "10.77.0.2/24"),
     ("left", "10.77.0.3/24"),
     ("right", "10.77.0.4/24"),
+    ("arm-left", "10.77.0.5/24"),
+    ("arm-right", "10.77.0.6/24"),
 ];
 const LEFT: usize = 2;
 
@@ -37,6 +40,8 @@ struct Cell {
     lan: Lan,
     router: Logged,
     agents: [Logged; 2],
+    /// The arm agents, alive as long as the cell.
+    _arms: [Logged; 2],
     dep: std::path::PathBuf,
     dir: std::path::PathBuf,
 }
@@ -49,10 +54,15 @@ fn cell(tag: &str, edit: impl Fn(String) -> String) -> Cell {
         agent(&lan.host("left"), &dep, "left"),
         agent(&lan.host("right"), &dep, "right"),
     ];
+    let arms = [
+        arm(&lan.host("arm-left"), &dep, "left"),
+        arm(&lan.host("arm-right"), &dep, "right"),
+    ];
     Cell {
         lan,
         router,
         agents,
+        _arms: arms,
         dep,
         dir,
     }

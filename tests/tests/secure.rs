@@ -1,5 +1,5 @@
 //! A secured deployment on loopback (`config/deployments/lab-router.toml` with its addresses
-//! moved to 127.0.0.1): a router with mutual TLS and access control, two agents as its clients.
+//! moved to 127.0.0.1): a router with mutual TLS and access control, the agents as its clients.
 //! R7: peers without a valid certificate of a role get 0 commands and 0 liveliness tokens
 //! accepted, counted. Bad deployments are refused before any session opens, with file:line:field.
 //! (The same file across network namespaces is `netns.rs`.)
@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use agent_runtime::net::ZenohOptions;
 use system_tests::free_port;
-use system_tests::net::{agent, certs, lab, router, Host};
+use system_tests::net::{agent, arm, certs, lab, router, Host};
 use tasks::deploy::TlsFiles;
 use tasks::protocol::{self, Command as Cmd, EStop, ToAgent, VERSION};
 
@@ -327,6 +327,7 @@ fn an_operator_may_pause_a_run_but_not_resume_it() {
     let _r = router(&local, &dep);
     let _left = agent(&local, &dep, "left");
     let _right = agent(&local, &dep, "right");
+    let _arms = [arm(&local, &dep, "left"), arm(&local, &dep, "right")];
     let token = system_tests::net::lab_token(&dir);
     let runs = dir.join("runs");
     let mut orch = system_tests::net::run(&local, &dep, &runs);

@@ -1,9 +1,12 @@
 //! What the system benches share: percentiles, and interleaved round trips of a `status`
-//! command against a raw zenoh `get` on the same agent's ping queryable.
+//! command against a raw zenoh `get` on the same agent's ping queryable (a hand's or an arm's).
+
+#![allow(dead_code)]
 
 use std::time::{Duration, Instant};
 
-use tasks::protocol::{self, ToAgent};
+use agent_runtime::wire::{HandWire, Wire};
+use tasks::protocol::ToAgent;
 
 pub fn pct(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -18,17 +21,26 @@ pub async fn round_trips(
     msg: &ToAgent,
     n: usize,
 ) -> (Vec<f64>, Vec<f64>) {
+    round_trips_of::<HandWire>(s, hand, msg, n).await
+}
+
+/// [`round_trips`] to any agent.
+pub async fn round_trips_of<W: Wire>(
+    s: &zenoh::Session,
+    name: &str,
+    msg: &ToAgent<W::Command>,
+    n: usize,
+) -> (Vec<f64>, Vec<f64>) {
     let (mut cmd, mut raw) = (vec![], vec![]);
     for i in 0..n + 100 {
         let t = Instant::now();
-        let r = orchestrator::exec::command(s, hand, msg, Duration::from_secs(2))
+        agent_runtime::client::command::<W>(s, name, msg, Duration::from_secs(2))
             .await
             .unwrap();
-        assert!(r.ok, "{r:?}");
         let dc = t.elapsed().as_secs_f64() * 1e6;
         let t = Instant::now();
         let replies = s
-            .get(protocol::hand_ping(hand))
+            .get(W::ping(name))
             .timeout(Duration::from_secs(2))
             .await
             .unwrap();
