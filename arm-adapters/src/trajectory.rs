@@ -203,7 +203,7 @@ pub const PLAN_MIN_SEGMENTS: usize = 32;
 /// sampled at [`PLAN_RATE_HZ`] (at least [`PLAN_MIN_SEGMENTS`] segments), from its start to its
 /// end, at rest at both.
 pub fn of_plan(m: &crate::kinematics::JointTrajectory) -> Trajectory {
-    if !(m.duration_s > 0.0) {
+    if m.duration_s.is_nan() || m.duration_s <= 0.0 {
         // No motion: one waypoint, where the arm stands.
         return Trajectory {
             waypoints: vec![Waypoint {
