@@ -15,6 +15,10 @@ pub enum CommandError {
     Zenoh(String),
     #[error("agent `{name}` did not answer within {timeout_s:.1} s")]
     NoReply { name: String, timeout_s: f64 },
+    /// The query ended without a reply before its timeout: nothing serves the agent's commands
+    /// any more (the process went away, or was never there).
+    #[error("agent `{name}` went away before it replied")]
+    Gone { name: String },
     #[error("agent `{name}` replied with an error: {message}")]
     ErrorReply { name: String, message: String },
     #[error("agent `{name}`: {source}")]
@@ -32,6 +36,7 @@ pub async fn command<W: Wire>(
     msg: &ToAgent<W::Command>,
     timeout: Duration,
 ) -> Result<W::Reply, CommandError> {
+    let t0 = std::time::Instant::now();
     let replies = session
         .get(W::cmd(name))
         .payload(protocol::encode(msg))
@@ -51,6 +56,9 @@ pub async fn command<W: Wire>(
                 message: e.payload().try_to_string().unwrap_or_default().to_string(),
             }),
         },
+        Err(_) if t0.elapsed() < timeout.mul_f64(0.9) => {
+            Err(CommandError::Gone { name: name.into() })
+        }
         Err(_) => Err(CommandError::NoReply {
             name: name.into(),
             timeout_s: timeout.as_secs_f64(),

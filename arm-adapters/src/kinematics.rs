@@ -353,9 +353,9 @@ impl JointTrajectory {
                 let by_a = j
                     .max_acceleration
                     .map_or(0.0, |a| (QUINTIC_ACC * d / (a * PLAN_HEADROOM_ACC)).sqrt());
-                let by_j = j
-                    .max_jerk
-                    .map_or(0.0, |x| (QUINTIC_JERK * d / (x * PLAN_HEADROOM_JERK)).cbrt());
+                let by_j = j.max_jerk.map_or(0.0, |x| {
+                    (QUINTIC_JERK * d / (x * PLAN_HEADROOM_JERK)).cbrt()
+                });
                 by_v.max(by_a).max(by_j)
             })
             .fold(0.0, f64::max);

@@ -241,7 +241,7 @@ impl Arms {
         let reply = self
             .command(arm, msg, Duration::from_secs(5))
             .await
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| format!("arm `{arm}`: {e}"))?;
         record.log(
             "arm_reply",
             &serde_json::json!({"arm": arm, "id": reply.id, "ok": reply.ok, "error": reply.error}),

@@ -291,3 +291,119 @@ fn an_unknown_arm_is_refused_at_start_naming_the_embodiments_arms() {
         "{err}"
     );
 }
+
+/// `arm-agent run` for `arm` of the humanoid at 10x, listening on `port`, once ready.
+fn humanoid_arm(arm: &str, port: u16) -> Proc {
+    let mut child = Command::new(bin("arm-agent"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "--arm",
+            arm,
+            "--embodiment",
+            "config/embodiments/humanoid.toml",
+            "--config-dir",
+            "config",
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--time-scale",
+            "10",
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    while !lines
+        .next()
+        .expect("arm agent exited")
+        .unwrap()
+        .contains("ready")
+    {}
+    std::thread::spawn(move || for _ in lines {});
+    Proc(child)
+}
+
+#[test]
+fn an_arm_agent_killed_mid_run_aborts_the_run_and_the_hands_and_the_other_arm_hold() {
+    let cell = system_tests::two_agents();
+    let (al, ar) = (free_port(), free_port());
+    let mut left_arm = humanoid_arm("left", al);
+    let _right_arm = humanoid_arm("right", ar);
+    // A deployment naming both arm agents: the orchestrator waits for them and drives them.
+    let dep = system_tests::deployment(&[cell.ports[0], cell.ports[1], al, ar]);
+    let text = std::fs::read_to_string(&dep).unwrap();
+    std::fs::write(
+        &dep,
+        text + "[[arms]]\narm = \"left\"\nembodiment = \"embodiments/humanoid.toml\"\n\
+                [[arms]]\narm = \"right\"\nembodiment = \"embodiments/humanoid.toml\"\n",
+    )
+    .unwrap();
+    let (rt, s) = session(ar);
+    let (right_states, left_hand) = rt.block_on(async {
+        (
+            s.declare_subscriber(arm::arm_state("right")).await.unwrap(),
+            s.declare_subscriber(protocol::hand_state("left"))
+                .await
+                .unwrap(),
+        )
+    });
+    let runs = system_tests::temp_path("runs-arm-kill");
+    let (mut orch, mut lines) = system_tests::start_run(&dep, &runs);
+    // The left hand holds the tube and its arm is lifting it.
+    system_tests::wait_for(&mut lines, "start  lift_tube");
+    left_arm.0.kill().unwrap();
+    let killed = Instant::now();
+    let mut rest = String::new();
+    for l in lines.map_while(Result::ok) {
+        rest.push_str(&l);
+        rest.push('\n');
+    }
+    assert!(!orch.wait().unwrap().success(), "{rest}");
+    let took = killed.elapsed();
+    println!("{rest}");
+    // Whichever the run saw first, the left arm's loss (its token gone) or its command's end
+    // without a reply, the run says it was the left arm.
+    assert!(
+        rest.contains("agent `arm:left` lost")
+            || rest.contains("arm `left`: agent `left` went away"),
+        "{rest}"
+    );
+    assert!(took < Duration::from_secs(10), "aborted after {took:?}");
+    let summary = system_tests::summary_of(&system_tests::the_run(&runs));
+    assert_eq!(summary["succeeded"], false);
+    let reason = summary["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("arm:left") || reason.contains("arm `left`"),
+        "{summary}"
+    );
+    // The left hand keeps the tube, by its own account; the right arm stands still, stopped.
+    let last = |sub: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >| {
+        let mut l = None;
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_millis(500) {
+            if let Ok(Some(x)) = sub.try_recv() {
+                l = Some(x.payload().to_bytes().to_vec());
+            }
+        }
+        l.expect("a state")
+    };
+    let hand: tasks::protocol::AgentState = protocol::decode(&last(&left_hand)).unwrap();
+    assert_eq!(
+        hand.holding.as_deref(),
+        Some("centrifuge_tube_50ml"),
+        "{hand:?}"
+    );
+    assert!(hand.contact[0] && hand.effort[0] > 0, "{hand:?}");
+    let a: ArmState = protocol::decode(&last(&right_states)).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let b: ArmState = protocol::decode(&last(&right_states)).unwrap();
+    assert_eq!(a.q, b.q, "the right arm moved after the abort");
+    assert!(
+        matches!(b.activity, Activity::Stopped | Activity::Idle),
+        "{b:?}"
+    );
+    assert!(b.dq.iter().all(|v| *v == 0.0), "{b:?}");
+    let _ = cell;
+}
