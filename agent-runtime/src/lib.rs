@@ -10,6 +10,8 @@
 //! - `peer` (feature `net`): the zenoh side of an agent, [`peer::serve`];
 //! - `net` (feature `net`): zenoh session settings of a deployment's roles (TLS, access control);
 //! - `client` (feature `net`): one command to any agent and its reply;
+//! - `settings` (feature `net`): an agent's zenoh flags, and its settings from the flags and
+//!   its deployment;
 //! - `process` (feature `net`): an agent process's runtime and the signals that end it;
 //! - `heartbeat` (feature `net`): a run's heartbeat on its own thread, and raising a thread's
 //!   priority.
@@ -32,3 +34,5 @@ pub mod net;
 pub mod peer;
 #[cfg(feature = "net")]
 pub mod process;
+#[cfg(feature = "net")]
+pub mod settings;

@@ -64,6 +64,20 @@ pub struct PeerSpec<W: Wire> {
     pub check: StaticCheck<W::Command>,
 }
 
+/// Starts a body's control thread, given its mailbox and its output.
+pub trait StartControl<W: Wire>:
+    FnOnce(Mailbox<W::Command, W::State>, std::sync::mpsc::Sender<Out<W::State>>) -> std::io::Result<()>
+{
+}
+
+impl<W: Wire, F> StartControl<W> for F where
+    F: FnOnce(
+        Mailbox<W::Command, W::State>,
+        std::sync::mpsc::Sender<Out<W::State>>,
+    ) -> std::io::Result<()>
+{
+}
+
 /// This computer's clock, UNIX seconds.
 pub fn clock_s() -> f64 {
     std::time::SystemTime::now()

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use serde::de::DeserializeOwned;
 use serde::Serialize;
-use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmEventLog, ArmState, FromArm};
+use tasks::protocol::arm::{arm_key, ArmCommand, ArmEvent, ArmEventLog, ArmKey, ArmState, FromArm};
 use tasks::protocol::{
     self, Activity, AgentEvent, AgentInfo, AgentState, Command, Event, EventLog, FromAgent, VERSION,
 };
@@ -60,178 +60,112 @@ pub trait Wire: Send + Sync + 'static {
     fn events(name: &str) -> String;
 }
 
-/// A hand's messages (`cartesian/v1/hand/<name>/…`).
-pub struct HandWire;
+/// One body's wire: its types, the field its messages name it by, and its key expressions.
+macro_rules! wire {
+    ($(#[$doc:meta])* $wire:ident, $kind:literal, $field:ident,
+     $cmd:ty, $state:ident, $reply:ident, $event:ident, $log:ident,
+     keys: $alive:expr, $cmdk:expr, $ping:expr, $statek:expr, $eventk:expr, $events:expr) => {
+        $(#[$doc])*
+        pub struct $wire;
 
-impl Wire for HandWire {
-    const KIND: &'static str = "hand";
-    type Command = Command;
-    type State = AgentState;
-    type Reply = FromAgent;
-    type Event = AgentEvent;
-    type Log = EventLog;
+        impl Wire for $wire {
+            const KIND: &'static str = $kind;
+            type Command = $cmd;
+            type State = $state;
+            type Reply = $reply;
+            type Event = $event;
+            type Log = $log;
 
-    fn reply(name: &str, id: &str, r: Result<(), String>, state: Option<AgentState>) -> FromAgent {
-        FromAgent {
-            version: VERSION,
-            id: id.into(),
-            hand: name.into(),
-            ok: r.is_ok(),
-            error: r.err(),
-            state,
-            clock_s: None,
-            fingerprint: None,
-            agent: None,
+            fn reply(name: &str, id: &str, r: Result<(), String>, state: Option<$state>) -> $reply {
+                $reply {
+                    version: VERSION,
+                    id: id.into(),
+                    $field: name.into(),
+                    ok: r.is_ok(),
+                    error: r.err(),
+                    state,
+                    clock_s: None,
+                    fingerprint: None,
+                    agent: None,
+                }
+            }
+            fn stamp(
+                r: &mut $reply,
+                clock_s: f64,
+                status: Option<(&BTreeMap<String, String>, &AgentInfo)>,
+            ) {
+                r.clock_s = Some(clock_s);
+                if let Some((f, a)) = status {
+                    r.fingerprint = Some(f.clone());
+                    r.agent = Some(a.clone());
+                }
+            }
+            fn event(
+                name: &str,
+                t_s: f64,
+                seq: u64,
+                id: Option<String>,
+                event: Event,
+                clock_s: f64,
+            ) -> $event {
+                $event {
+                    version: VERSION,
+                    $field: name.into(),
+                    t_s,
+                    seq,
+                    id,
+                    event,
+                    clock_s: Some(clock_s),
+                }
+            }
+            fn log(name: &str, s: Since<$event>) -> $log {
+                $log {
+                    version: VERSION,
+                    $field: name.into(),
+                    oldest: s.oldest,
+                    last: s.last,
+                    events: s.events,
+                }
+            }
+            fn view(s: &$state) -> (f64, Activity, bool) {
+                (s.t_s, s.activity, s.ready)
+            }
+            fn set_event_seq(s: &mut $state, seq: u64) {
+                s.event_seq = seq;
+            }
+            fn alive(name: &str) -> String {
+                $alive(name)
+            }
+            fn cmd(name: &str) -> String {
+                $cmdk(name)
+            }
+            fn ping(name: &str) -> String {
+                $ping(name)
+            }
+            fn state(name: &str) -> String {
+                $statek(name)
+            }
+            fn event_key(name: &str) -> String {
+                $eventk(name)
+            }
+            fn events(name: &str) -> String {
+                $events(name)
+            }
         }
-    }
-    fn stamp(
-        r: &mut FromAgent,
-        clock_s: f64,
-        status: Option<(&BTreeMap<String, String>, &AgentInfo)>,
-    ) {
-        r.clock_s = Some(clock_s);
-        if let Some((f, a)) = status {
-            r.fingerprint = Some(f.clone());
-            r.agent = Some(a.clone());
-        }
-    }
-    fn event(
-        name: &str,
-        t_s: f64,
-        seq: u64,
-        id: Option<String>,
-        event: Event,
-        clock_s: f64,
-    ) -> AgentEvent {
-        AgentEvent {
-            version: VERSION,
-            hand: name.into(),
-            t_s,
-            seq,
-            id,
-            event,
-            clock_s: Some(clock_s),
-        }
-    }
-    fn log(name: &str, s: Since<AgentEvent>) -> EventLog {
-        EventLog {
-            version: VERSION,
-            hand: name.into(),
-            oldest: s.oldest,
-            last: s.last,
-            events: s.events,
-        }
-    }
-    fn view(s: &AgentState) -> (f64, Activity, bool) {
-        (s.t_s, s.activity, s.ready)
-    }
-    fn set_event_seq(s: &mut AgentState, seq: u64) {
-        s.event_seq = seq;
-    }
-    fn alive(name: &str) -> String {
-        protocol::hand_alive(name)
-    }
-    fn cmd(name: &str) -> String {
-        protocol::hand_cmd(name)
-    }
-    fn ping(name: &str) -> String {
-        protocol::hand_ping(name)
-    }
-    fn state(name: &str) -> String {
-        protocol::hand_state(name)
-    }
-    fn event_key(name: &str) -> String {
-        protocol::hand_event(name)
-    }
-    fn events(name: &str) -> String {
-        protocol::hand_events(name)
-    }
+    };
 }
 
-/// An arm's messages (`cartesian/v1/arm/<name>/…`).
-pub struct ArmWire;
+wire!(
+    /// A hand's messages (`cartesian/v1/hand/<name>/…`).
+    HandWire, "hand", hand, Command, AgentState, FromAgent, AgentEvent, EventLog,
+    keys: protocol::hand_alive, protocol::hand_cmd, protocol::hand_ping, protocol::hand_state,
+    protocol::hand_event, protocol::hand_events
+);
 
-impl Wire for ArmWire {
-    const KIND: &'static str = "arm";
-    type Command = ArmCommand;
-    type State = ArmState;
-    type Reply = FromArm;
-    type Event = ArmEvent;
-    type Log = ArmEventLog;
-
-    fn reply(name: &str, id: &str, r: Result<(), String>, state: Option<ArmState>) -> FromArm {
-        FromArm {
-            version: VERSION,
-            id: id.into(),
-            arm: name.into(),
-            ok: r.is_ok(),
-            error: r.err(),
-            state,
-            clock_s: None,
-            fingerprint: None,
-            agent: None,
-        }
-    }
-    fn stamp(
-        r: &mut FromArm,
-        clock_s: f64,
-        status: Option<(&BTreeMap<String, String>, &AgentInfo)>,
-    ) {
-        r.clock_s = Some(clock_s);
-        if let Some((f, a)) = status {
-            r.fingerprint = Some(f.clone());
-            r.agent = Some(a.clone());
-        }
-    }
-    fn event(
-        name: &str,
-        t_s: f64,
-        seq: u64,
-        id: Option<String>,
-        event: Event,
-        clock_s: f64,
-    ) -> ArmEvent {
-        ArmEvent {
-            version: VERSION,
-            arm: name.into(),
-            t_s,
-            seq,
-            id,
-            event,
-            clock_s: Some(clock_s),
-        }
-    }
-    fn log(name: &str, s: Since<ArmEvent>) -> ArmEventLog {
-        ArmEventLog {
-            version: VERSION,
-            arm: name.into(),
-            oldest: s.oldest,
-            last: s.last,
-            events: s.events,
-        }
-    }
-    fn view(s: &ArmState) -> (f64, Activity, bool) {
-        (s.t_s, s.activity, s.ready)
-    }
-    fn set_event_seq(s: &mut ArmState, seq: u64) {
-        s.event_seq = seq;
-    }
-    fn alive(name: &str) -> String {
-        arm::arm_alive(name)
-    }
-    fn cmd(name: &str) -> String {
-        arm::arm_cmd(name)
-    }
-    fn ping(name: &str) -> String {
-        arm::arm_ping(name)
-    }
-    fn state(name: &str) -> String {
-        arm::arm_state(name)
-    }
-    fn event_key(name: &str) -> String {
-        arm::arm_event(name)
-    }
-    fn events(name: &str) -> String {
-        arm::arm_events(name)
-    }
-}
+wire!(
+    /// An arm's messages (`cartesian/v1/arm/<name>/…`).
+    ArmWire, "arm", arm, ArmCommand, ArmState, FromArm, ArmEvent, ArmEventLog,
+    keys: |n| arm_key(n, ArmKey::Alive), |n| arm_key(n, ArmKey::Cmd),
+    |n| arm_key(n, ArmKey::Ping), |n| arm_key(n, ArmKey::State),
+    |n| arm_key(n, ArmKey::Event), |n| arm_key(n, ArmKey::Events)
+);

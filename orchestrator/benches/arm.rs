@@ -7,15 +7,13 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use agent_runtime::wire::ArmWire;
 use arm_adapters::trajectory::of_plan;
-use arm_adapters::{Embodiment, JointTrajectory};
+use arm_adapters::JointTrajectory;
 use common::pct;
-use system_tests::{bin, free_port, repo, Proc};
+use system_tests::free_port;
 use tasks::protocol::arm::{ArmCommand, ToArm};
 
 fn rss_kib(pid: u32) -> Option<u64> {
@@ -32,39 +30,19 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(1000);
     let port = free_port();
-    let mut child = Command::new(bin("arm-agent"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "--arm",
-            "left",
-            "--embodiment",
-            "config/embodiments/dual-panda.toml",
-            "--config-dir",
-            "config",
-            "--listen",
-            &format!("tcp/127.0.0.1:{port}"),
-            // Fast simulated time: the homing between follows takes milliseconds.
-            "--time-scale",
-            "200",
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    while !lines.next().unwrap().unwrap().contains("ready") {}
-    let pid = child.id();
-    let _agent = Proc(child);
+    let ep = format!("tcp/127.0.0.1:{port}");
+    // Fast simulated time: the homing between follows takes milliseconds.
+    let agent = system_tests::arm_agent(
+        "left",
+        "dual-panda",
+        &["--listen", &ep, "--time-scale", "200"],
+    );
+    let pid = agent.0.id();
     let (rt, s) = system_tests::session(port);
     let status = ToArm::new("bench", ArmCommand::Status);
     let (mut cmd, mut raw) = rt.block_on(common::round_trips_of::<ArmWire>(&s, "left", &status, n));
     // A follow that is accepted and checked, then stopped at once (nothing is left moving).
-    let dir = repo().join("config");
-    let hands: Vec<String> = tasks::HandConfig::load_all(&dir)
-        .unwrap()
-        .into_keys()
-        .collect();
-    let emb = Embodiment::load(dir.join("embodiments/dual-panda.toml"), &hands).unwrap();
+    let emb = system_tests::embodiment("dual-panda");
     let a = emb.arm("left").unwrap();
     let target: Vec<f64> = a.home.iter().map(|q| q + 0.3).collect();
     let traj = of_plan(&JointTrajectory::plan(

@@ -159,26 +159,43 @@ pub fn spawn_agent(
     router: Option<&str>,
     token: Option<&tasks::secret::Secret>,
 ) -> Result<Agent> {
-    let endpoint = match router {
-        Some(r) => r.to_string(),
-        None => format!("tcp/127.0.0.1:{}", free_port()?),
-    };
     let mut cmd = Command::new(&bin.program);
     cmd.args(&bin.prefix)
         .args(["run", "--hand", hand, "--config"])
-        .arg(hand_file)
-        .arg("--config-dir")
+        .arg(hand_file);
+    let endpoint = link(&mut cmd, config_dir, time_scale, router, token)?;
+    wait_ready(cmd, hand, endpoint, "ready", timeout)
+}
+
+/// An agent's common flags: its config folder, time scale, where it is on the network (a
+/// client of `router`, else listening on a free loopback port: returned), and its token (in
+/// its environment, never on its command line).
+fn link(
+    cmd: &mut Command,
+    config_dir: &Path,
+    time_scale: f64,
+    router: Option<&str>,
+    token: Option<&tasks::secret::Secret>,
+) -> Result<String> {
+    cmd.arg("--config-dir")
         .arg(config_dir)
         .args(["--time-scale", &time_scale.to_string()]);
-    match router {
-        Some(r) => cmd.args(["--mode", "client", "--connect", r]),
-        None => cmd.args(["--listen", &endpoint]),
+    let endpoint = match router {
+        Some(r) => {
+            cmd.args(["--mode", "client", "--connect", r]);
+            r.to_string()
+        }
+        None => {
+            let e = format!("tcp/127.0.0.1:{}", free_port()?);
+            cmd.args(["--listen", &e]);
+            e
+        }
     };
     match token {
         Some(t) => cmd.env(tasks::deploy::TOKEN_ENV, t.expose()),
         None => cmd.env_remove(tasks::deploy::TOKEN_ENV),
     };
-    wait_ready(cmd, hand, endpoint, "ready", timeout)
+    Ok(endpoint)
 }
 
 /// Spawns `orchestrator arm-agent run` for `arm` of `embodiment` (the simulated arm), as
@@ -193,24 +210,10 @@ pub fn spawn_arm_agent(
     router: Option<&str>,
     token: Option<&tasks::secret::Secret>,
 ) -> Result<Agent> {
-    let endpoint = match router {
-        Some(r) => r.to_string(),
-        None => format!("tcp/127.0.0.1:{}", free_port()?),
-    };
     let mut cmd = Command::new(std::env::current_exe()?);
     cmd.args(["arm-agent", "run", "--arm", arm, "--embodiment"])
-        .arg(embodiment)
-        .arg("--config-dir")
-        .arg(config_dir)
-        .args(["--time-scale", &time_scale.to_string()]);
-    match router {
-        Some(r) => cmd.args(["--mode", "client", "--connect", r]),
-        None => cmd.args(["--listen", &endpoint]),
-    };
-    match token {
-        Some(t) => cmd.env(tasks::deploy::TOKEN_ENV, t.expose()),
-        None => cmd.env_remove(tasks::deploy::TOKEN_ENV),
-    };
+        .arg(embodiment);
+    let endpoint = link(&mut cmd, config_dir, time_scale, router, token)?;
     wait_ready(cmd, &format!("arm {arm}"), endpoint, "ready", timeout)
 }
 

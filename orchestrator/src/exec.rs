@@ -219,6 +219,25 @@ fn hands_of_node(n: &crate::dag::Node) -> Vec<String> {
     }
 }
 
+/// Follows agents' liveliness tokens: a token gone is recorded and becomes
+/// [`Outside::Lost`] of the agent `name_of` names for its key.
+async fn watch_losses(
+    watch: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    out: mpsc::UnboundedSender<Outside>,
+    rec: Arc<Record>,
+    name_of: impl Fn(&str) -> Option<String>,
+) {
+    while let Ok(s) = watch.recv_async().await {
+        if s.kind() == SampleKind::Delete {
+            let k = s.key_expr().as_str();
+            rec.log("agent_lost", &k);
+            if let Some(a) = name_of(k) {
+                let _ = out.send(Outside::Lost(a));
+            }
+        }
+    }
+}
+
 /// The arms the protocol moves.
 fn arms_of(p: &Protocol) -> BTreeSet<String> {
     p.nodes
@@ -996,20 +1015,9 @@ pub async fn execute(
                     }
                 }
             });
-            let (o, rec) = (out_tx.clone(), record.clone());
-            bg.spawn(async move {
-                while let Ok(s) = watch.recv_async().await {
-                    if s.kind() == SampleKind::Delete {
-                        let k = s.key_expr().as_str().to_string();
-                        rec.log("agent_lost", &k);
-                        let hand = k
-                            .trim_start_matches(&format!("{}/hand/", protocol::ROOT))
-                            .trim_end_matches("/alive")
-                            .to_string();
-                        let _ = o.send(Outside::Lost(hand));
-                    }
-                }
-            });
+            bg.spawn(watch_losses(watch, out_tx.clone(), record.clone(), |k| {
+                crate::gate::hand_of_key(k, "alive").map(str::to_string)
+            }));
             let (o, rec, run) = (out_tx.clone(), record.clone(), opts.run_id.clone());
             let (key, refused) = (opts.control_key.clone(), refused_controls.clone());
             bg.spawn(async move {
@@ -1171,18 +1179,9 @@ pub async fn execute(
         .await
     {
         Ok(watch) => {
-            let (o, rec) = (out_tx.clone(), record.clone());
-            bg.spawn(async move {
-                while let Ok(s) = watch.recv_async().await {
-                    if s.kind() == SampleKind::Delete {
-                        let k = s.key_expr().as_str().to_string();
-                        rec.log("agent_lost", &k);
-                        if let Some(a) = tasks::protocol::arm::arm_of_key(&k, "alive") {
-                            let _ = o.send(Outside::Lost(arm_agent_id(a)));
-                        }
-                    }
-                }
-            });
+            bg.spawn(watch_losses(watch, out_tx.clone(), record.clone(), |k| {
+                tasks::protocol::arm::arm_of_key(k, "alive").map(arm_agent_id)
+            }));
         }
         Err(e) => fail = fail.or(Some(format!("zenoh: {e}"))),
     }

@@ -206,6 +206,49 @@ pub fn agent_with(hand: &str, port: u16, scale: f64, extra: &[&str]) -> Proc {
     Proc(child)
 }
 
+/// The shipped embodiment `config/embodiments/<name>.toml`, loaded with the shipped hands.
+pub fn embodiment(name: &str) -> arm_adapters::Embodiment {
+    let dir = repo().join("config");
+    let hands: Vec<String> = tasks::HandConfig::load_all(&dir)
+        .unwrap()
+        .into_keys()
+        .collect();
+    arm_adapters::Embodiment::load(dir.join(format!("embodiments/{name}.toml")), &hands).unwrap()
+}
+
+/// `arm-agent run --arm A --embodiment config/embodiments/<E>.toml --config-dir config ARGS`,
+/// from the repository (not started).
+pub fn arm_agent_command(arm: &str, embodiment: &str, args: &[&str]) -> Command {
+    let mut c = Command::new(bin("arm-agent"));
+    c.current_dir(repo())
+        .args(["run", "--arm", arm, "--embodiment"])
+        .arg(format!("config/embodiments/{embodiment}.toml"))
+        .args(["--config-dir", "config"])
+        .args(args);
+    c
+}
+
+/// [`arm_agent_command`], started, once it says it is ready (its stdout drained after).
+pub fn arm_agent(arm: &str, embodiment: &str, args: &[&str]) -> Proc {
+    let mut child = arm_agent_command(arm, embodiment, args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let t0 = Instant::now();
+    while !lines
+        .next()
+        .expect("arm agent exited")
+        .unwrap()
+        .contains("ready")
+    {
+        assert!(t0.elapsed() < Duration::from_secs(60));
+    }
+    std::thread::spawn(move || for _ in lines {});
+    Proc(child)
+}
+
 /// Two simulated hand agents, `left` and `right`, at 10x on free loopback ports; killed on drop.
 pub struct Cell {
     pub agents: [Proc; 2],

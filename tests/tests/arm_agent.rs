@@ -5,13 +5,13 @@
 //! arm refused at start.
 
 use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use arm_adapters::trajectory::of_plan;
-use arm_adapters::{Embodiment, JointTrajectory};
-use system_tests::{bin, free_port, repo, session, Proc};
-use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmState, FromArm, ToArm};
+use arm_adapters::JointTrajectory;
+use system_tests::{free_port, session, Proc};
+use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmKey, ArmState, FromArm, ToArm};
 use tasks::protocol::{self, Activity, Event, Heartbeat, RunPhase};
 
 const SECRET: &str = "test-run-secret-0123456789abcdef0123456789";
@@ -20,25 +20,15 @@ type Lines = std::io::Lines<BufReader<std::process::ChildStdout>>;
 
 /// `arm-agent run` for `arm` of the dual Panda at 5x, with its zenoh endpoint flags.
 fn spawn(arm: &str, link: [&str; 2]) -> (std::process::Child, Lines) {
-    let mut child = Command::new(bin("arm-agent"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "--arm",
-            arm,
-            "--embodiment",
-            "config/embodiments/dual-panda.toml",
-            "--config-dir",
-            "config",
-            link[0],
-            link[1],
-            "--time-scale",
-            "5",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = system_tests::arm_agent_command(
+        arm,
+        "dual-panda",
+        &[link[0], link[1], "--time-scale", "5"],
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     let lines = BufReader::new(child.stdout.take().unwrap()).lines();
     (child, lines)
 }
@@ -46,7 +36,7 @@ fn spawn(arm: &str, link: [&str; 2]) -> (std::process::Child, Lines) {
 fn ask(rt: &tokio::runtime::Runtime, s: &zenoh::Session, arm: &str, payload: Vec<u8>) -> FromArm {
     rt.block_on(async {
         let r = s
-            .get(arm::arm_cmd(arm))
+            .get(arm::arm_key(arm, ArmKey::Cmd))
             .payload(payload)
             .timeout(Duration::from_secs(3))
             .await
@@ -82,8 +72,12 @@ fn an_arm_agent_follows_checked_trajectories_refuses_bad_ones_and_stops_on_its_d
     let (rt, s) = session(port);
     let (states, events) = rt.block_on(async {
         (
-            s.declare_subscriber(arm::arm_state("left")).await.unwrap(),
-            s.declare_subscriber(arm::arm_event("left")).await.unwrap(),
+            s.declare_subscriber(arm::arm_key("left", ArmKey::State))
+                .await
+                .unwrap(),
+            s.declare_subscriber(arm::arm_key("left", ArmKey::Event))
+                .await
+                .unwrap(),
         )
     });
     // Its state, at 50 Hz or more.
@@ -117,12 +111,7 @@ fn an_arm_agent_follows_checked_trajectories_refuses_bad_ones_and_stops_on_its_d
             }
         }
     };
-    let dir = repo().join("config");
-    let hands: Vec<String> = tasks::HandConfig::load_all(&dir)
-        .unwrap()
-        .into_keys()
-        .collect();
-    let emb = Embodiment::load(dir.join("embodiments/dual-panda.toml"), &hands).unwrap();
+    let emb = system_tests::embodiment("dual-panda");
     let a = emb.arm("left").unwrap();
     let q0 = latest().q;
     let target: Vec<f64> = q0.iter().map(|q| q + 0.25).collect();
@@ -271,17 +260,7 @@ fn an_arm_agent_follows_checked_trajectories_refuses_bad_ones_and_stops_on_its_d
 
 #[test]
 fn an_unknown_arm_is_refused_at_start_naming_the_embodiments_arms() {
-    let out = Command::new(bin("arm-agent"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "--arm",
-            "nosuch",
-            "--embodiment",
-            "config/embodiments/dual-panda.toml",
-            "--config-dir",
-            "config",
-        ])
+    let out = system_tests::arm_agent_command("nosuch", "dual-panda", &[])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -294,33 +273,8 @@ fn an_unknown_arm_is_refused_at_start_naming_the_embodiments_arms() {
 
 /// `arm-agent run` for `arm` of the humanoid at 10x, listening on `port`, once ready.
 fn humanoid_arm(arm: &str, port: u16) -> Proc {
-    let mut child = Command::new(bin("arm-agent"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "--arm",
-            arm,
-            "--embodiment",
-            "config/embodiments/humanoid.toml",
-            "--config-dir",
-            "config",
-            "--listen",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--time-scale",
-            "10",
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    while !lines
-        .next()
-        .expect("arm agent exited")
-        .unwrap()
-        .contains("ready")
-    {}
-    std::thread::spawn(move || for _ in lines {});
-    Proc(child)
+    let ep = format!("tcp/127.0.0.1:{port}");
+    system_tests::arm_agent(arm, "humanoid", &["--listen", &ep, "--time-scale", "10"])
 }
 
 #[test]
@@ -341,7 +295,9 @@ fn an_arm_agent_killed_mid_run_aborts_the_run_and_the_hands_and_the_other_arm_ho
     let (rt, s) = session(ar);
     let (right_states, left_hand) = rt.block_on(async {
         (
-            s.declare_subscriber(arm::arm_state("right")).await.unwrap(),
+            s.declare_subscriber(arm::arm_key("right", ArmKey::State))
+                .await
+                .unwrap(),
             s.declare_subscriber(protocol::hand_state("left"))
                 .await
                 .unwrap(),

@@ -37,15 +37,8 @@ pub struct RunArgs {
     /// Simulated arm time per wall second.
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
-    /// Zenoh mode: peer (default) or client (of a router).
-    #[arg(long, default_value = "peer")]
-    pub mode: String,
-    /// Zenoh endpoints to listen on (repeatable).
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Zenoh endpoints to connect to (repeatable).
-    #[arg(long)]
-    pub connect: Vec<String>,
+    #[command(flatten)]
+    pub zenoh: agent_runtime::settings::ZenohArgs,
     /// Stop where the arm is this long after the served run's last heartbeat (overrides the
     /// deployment's `deadman_ms`; default 300).
     #[arg(long)]
@@ -55,31 +48,11 @@ pub struct RunArgs {
 /// Serves the arm until SIGINT or SIGTERM; an agent that cannot go on is an error. The token
 /// comes from CARTESIAN_TOKEN (never a flag: every user of the computer can read a command line).
 pub fn run(a: RunArgs) -> Result<()> {
-    if !(a.time_scale.is_finite() && (0.01..=1000.0).contains(&a.time_scale)) {
-        bail!(
-            "--time-scale {}: must be between 0.01 and 1000",
-            a.time_scale
-        );
-    }
-    let mut opts = ArmAgentOptions {
-        embodiment_file: a.embodiment.clone().unwrap_or_default(),
-        config_dir: a.config_dir.clone(),
-        arm: a.arm.clone(),
-        backend: match a.backend {
-            ArmBackendArg::Sim => Backend::Sim,
-        },
-        time_scale: a.time_scale,
-        zenoh: agent_runtime::net::ZenohOptions {
-            mode: a.mode,
-            listen: a.listen,
-            connect: a.connect,
-            ..Default::default()
-        },
-        token: std::env::var(tasks::deploy::TOKEN_ENV)
-            .ok()
-            .filter(|t| !t.is_empty())
-            .map(tasks::secret::Secret::new),
-        deadman_ms: a.deadman_ms.unwrap_or(tasks::deploy::DEFAULT_DEADMAN_MS),
+    let mut settings =
+        agent_runtime::settings::AgentSettings::from_flags(&a.zenoh, a.time_scale, a.deadman_ms)?;
+    let mut embodiment_file = a.embodiment.clone().unwrap_or_default();
+    let mut backend = match a.backend {
+        ArmBackendArg::Sim => Backend::Sim,
     };
     match &a.deployment {
         Some(d) => {
@@ -88,31 +61,30 @@ pub fn run(a: RunArgs) -> Result<()> {
                 format!("{}: no [[arms]] entry for arm `{}`", d.display(), a.arm)
             })?;
             if a.embodiment.is_none() {
-                opts.embodiment_file = e.embodiment.clone();
+                embodiment_file = e.embodiment.clone();
             }
-            opts.backend = match e.backend {
+            backend = match e.backend {
                 tasks::deploy::ArmBackendSpec::Sim => Backend::Sim,
             };
-            let mut z =
-                agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Arm(a.arm.clone()))?;
-            if !opts.zenoh.listen.is_empty() {
-                z.listen = opts.zenoh.listen.clone();
-            }
-            opts.zenoh = z;
-            opts.time_scale = dep.time_scale;
-            if a.deadman_ms.is_none() {
-                opts.deadman_ms = dep.deadman_ms;
-            }
-            for w in &dep.warnings {
-                tracing::warn!("{w}");
-            }
-            if opts.token.is_none() {
-                opts.token = dep.token.clone();
-            }
+            settings = settings.with_deployment(
+                &dep,
+                &tasks::deploy::Role::Arm(a.arm.clone()),
+                a.deadman_ms,
+            )?;
         }
         None if a.embodiment.is_none() => bail!("give --embodiment or --deployment"),
         None => {}
     }
+    let opts = ArmAgentOptions {
+        embodiment_file,
+        config_dir: a.config_dir,
+        arm: a.arm,
+        backend,
+        time_scale: settings.time_scale,
+        zenoh: settings.zenoh,
+        token: settings.token,
+        deadman_ms: settings.deadman_ms,
+    };
     let rt = agent_runtime::process::runtime()?;
     rt.block_on(crate::peer::run_agent(
         opts,

@@ -45,18 +45,8 @@ pub struct RunArgs {
     /// Simulated hand time per wall second (sim backend).
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
-    /// Zenoh mode: peer (default) or client (of a router).
-    #[arg(long, default_value = "peer")]
-    pub mode: String,
-    /// Zenoh endpoints to listen on (repeatable), e.g. tcp/127.0.0.1:7451.
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Zenoh endpoints to connect to (repeatable).
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// Enable multicast scouting (off by default: endpoints are explicit).
-    #[arg(long)]
-    pub multicast: bool,
+    #[command(flatten)]
+    pub zenoh: agent_runtime::settings::ZenohArgs,
     /// Trust the calibration instead of homing at start.
     #[arg(long)]
     pub no_home: bool,
@@ -80,75 +70,53 @@ pub fn run(a: RunArgs) -> Result<()> {
         backend,
         port,
         time_scale,
-        mode,
-        listen,
-        connect,
-        multicast,
+        zenoh,
         no_home,
         deadman_ms,
         inject_fault,
     } = a;
 
-    let mut opts = crate::agent::AgentOptions {
-        hand_file: config.clone().unwrap_or_default(),
-        config_dir: config_dir.clone(),
-        backend: match (backend, port) {
-            (AgentBackend::Sim, _) => crate::agent::Backend::Sim,
-            (AgentBackend::Pty, _) => crate::agent::Backend::Pty,
-            (AgentBackend::Serial, Some(p)) => crate::agent::Backend::Serial(p),
-            (AgentBackend::Serial, None) => bail!("--backend serial needs --port"),
-        },
-        time_scale,
-        zenoh: crate::agent::ZenohOptions {
-            mode,
-            listen,
-            connect,
-            multicast,
-            ..Default::default()
-        },
-        home_on_start: !no_home,
-        token: std::env::var(tasks::deploy::TOKEN_ENV)
-            .ok()
-            .filter(|t| !t.is_empty())
-            .map(tasks::secret::Secret::new),
-        deadman_ms: deadman_ms.unwrap_or(tasks::deploy::DEFAULT_DEADMAN_MS),
-        inject: inject_fault,
+    let mut settings =
+        agent_runtime::settings::AgentSettings::from_flags(&zenoh, time_scale, deadman_ms)?;
+    let mut hand_file = config.clone().unwrap_or_default();
+    let mut backend = match (backend, port) {
+        (AgentBackend::Sim, _) => crate::agent::Backend::Sim,
+        (AgentBackend::Pty, _) => crate::agent::Backend::Pty,
+        (AgentBackend::Serial, Some(p)) => crate::agent::Backend::Serial(p),
+        (AgentBackend::Serial, None) => bail!("--backend serial needs --port"),
     };
-    if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
-        bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
-    }
     if let Some(d) = deployment {
         let dep = tasks::deploy::Deployment::load(&d, &config_dir)?;
         let e = dep
             .agent(&hand)
             .with_context(|| format!("{}: no agent for hand `{hand}`", d.display()))?;
         if config.is_none() {
-            opts.hand_file = e.config.clone();
+            hand_file = e.config.clone();
         }
-        opts.backend = match &e.backend {
+        backend = match &e.backend {
             tasks::deploy::BackendSpec::Sim => crate::agent::Backend::Sim,
             tasks::deploy::BackendSpec::Pty => crate::agent::Backend::Pty,
             tasks::deploy::BackendSpec::Serial(p) => crate::agent::Backend::Serial(p.clone()),
         };
-        let mut z =
-            agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Agent(hand.clone()))?;
-        if !opts.zenoh.listen.is_empty() {
-            z.listen = opts.zenoh.listen.clone();
-        }
-        opts.zenoh = z;
-        opts.time_scale = dep.time_scale;
-        if deadman_ms.is_none() {
-            opts.deadman_ms = dep.deadman_ms;
-        }
-        for w in &dep.warnings {
-            tracing::warn!("{w}");
-        }
-        if opts.token.is_none() {
-            opts.token = dep.token.clone();
-        }
+        settings = settings.with_deployment(
+            &dep,
+            &tasks::deploy::Role::Agent(hand.clone()),
+            deadman_ms,
+        )?;
     } else if config.is_none() {
         bail!("give --config or --deployment");
     }
+    let opts = crate::agent::AgentOptions {
+        hand_file,
+        config_dir,
+        backend,
+        time_scale: settings.time_scale,
+        zenoh: settings.zenoh,
+        home_on_start: !no_home,
+        token: settings.token,
+        deadman_ms: settings.deadman_ms,
+        inject: inject_fault,
+    };
     serve(&hand, opts)
 }
 

@@ -390,20 +390,22 @@ impl Deployment {
                 ),
             ));
         }
+        // An agent's endpoints: none with a [router] (agents are its clients).
+        let agent_listen = |list: &[Spanned<String>], who: &str| {
+            let listen = endpoints(list, "listen")?;
+            match (router.is_some(), list.first()) {
+                (true, Some(first)) => Err(src.error(
+                    first.span(),
+                    "listen",
+                    format!("{who}: with a [router], agents are its clients and do not listen"),
+                )),
+                _ => Ok(listen),
+            }
+        };
         let mut agents = vec![];
         for a in &raw.agents {
             let (span, r) = (a.span(), a.get_ref());
-            let listen = endpoints(&r.listen, "listen")?;
-            if router.is_some() && !listen.is_empty() {
-                return Err(src.error(
-                    r.listen[0].span(),
-                    "listen",
-                    format!(
-                        "agent `{}`: with a [router], agents are its clients and do not listen",
-                        r.hand
-                    ),
-                ));
-            }
+            let listen = agent_listen(&r.listen, &format!("agent `{}`", r.hand))?;
             let backend = match r.backend.as_deref() {
                 None | Some("sim") => BackendSpec::Sim,
                 Some("pty") => BackendSpec::Pty,
@@ -432,17 +434,7 @@ impl Deployment {
         let mut arms = vec![];
         for a in &raw.arms {
             let (span, r) = (a.span(), a.get_ref());
-            let listen = endpoints(&r.listen, "listen")?;
-            if router.is_some() && !listen.is_empty() {
-                return Err(src.error(
-                    r.listen[0].span(),
-                    "listen",
-                    format!(
-                        "arm `{}`: with a [router], agents are its clients and do not listen",
-                        r.arm
-                    ),
-                ));
-            }
+            let listen = agent_listen(&r.listen, &format!("arm `{}`", r.arm))?;
             let backend = match r.backend.as_deref() {
                 None | Some("sim") => ArmBackendSpec::Sim,
                 Some(other) => {

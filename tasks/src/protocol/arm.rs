@@ -12,29 +12,34 @@ use serde::{Deserialize, Serialize};
 
 use super::{Activity, AgentInfo, Event, ToAgent, ROOT};
 
-/// Liveliness token of an arm agent.
-pub fn arm_alive(arm: &str) -> String {
-    format!("{ROOT}/arm/{arm}/alive")
+/// An arm agent's key expressions, by what they carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ArmKey {
+    /// Its liveliness token.
+    Alive,
+    /// The queryable serving its commands.
+    Cmd,
+    /// A bare ping queryable (the raw round-trip baseline).
+    Ping,
+    /// Its state stream.
+    State,
+    /// Its events.
+    Event,
+    /// Its bounded event log (`since=N`, as the hands').
+    Events,
 }
-/// Queryable serving an arm's commands.
-pub fn arm_cmd(arm: &str) -> String {
-    format!("{ROOT}/arm/{arm}/cmd")
-}
-/// An arm agent's bare ping queryable (the raw round-trip baseline).
-pub fn arm_ping(arm: &str) -> String {
-    format!("{ROOT}/arm/{arm}/ping")
-}
-/// An arm's state stream.
-pub fn arm_state(arm: &str) -> String {
-    format!("{ROOT}/arm/{arm}/state")
-}
-/// An arm's events.
-pub fn arm_event(arm: &str) -> String {
-    format!("{ROOT}/arm/{arm}/event")
-}
-/// An arm's bounded event log (`since=N`, as the hands').
-pub fn arm_events(arm: &str) -> String {
-    format!("{ROOT}/arm/{arm}/events")
+
+/// `cartesian/v1/arm/<arm>/<what>`.
+pub fn arm_key(arm: &str, what: ArmKey) -> String {
+    let w = match what {
+        ArmKey::Alive => "alive",
+        ArmKey::Cmd => "cmd",
+        ArmKey::Ping => "ping",
+        ArmKey::State => "state",
+        ArmKey::Event => "event",
+        ArmKey::Events => "events",
+    };
+    format!("{ROOT}/arm/{arm}/{w}")
 }
 /// Every arm's state stream.
 pub const ALL_ARM_STATES: &str = "cartesian/v1/arm/*/state";
@@ -170,7 +175,7 @@ pub struct ArmEvent {
     pub clock_s: Option<f64>,
 }
 
-/// The answer to a query on [`arm_events`].
+/// The answer to a query on an arm's [`ArmKey::Events`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ArmEventLog {
     pub version: u32,
