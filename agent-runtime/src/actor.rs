@@ -172,6 +172,34 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
         })
     }
 
+    /// Between ticks, for up to `timeout` (wall): handles each message as it arrives (a command
+    /// is answered at once, not at the next tick). Returns early, true, if one of them asks for
+    /// a hold now (an e-stop, a stop, a lost run, a shutdown): the caller ticks at once.
+    pub fn wait(&mut self, timeout: Duration) -> bool {
+        let end = self.now() + timeout;
+        loop {
+            let left = end.saturating_sub(self.now());
+            if left.is_zero() {
+                return false;
+            }
+            match self.inbox.recv_timeout(left) {
+                Ok(m) => {
+                    self.early.push_back(m);
+                    self.drain();
+                    if self.hold.is_some() || self.shutdown {
+                        return true;
+                    }
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => return false,
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                    self.shutdown = true;
+                    self.hold.get_or_insert("agent shutting down".into());
+                    return true;
+                }
+            }
+        }
+    }
+
     /// Handles everything in the mailbox.
     pub fn drain(&mut self) {
         loop {

@@ -116,6 +116,12 @@ impl ArmControl {
         self.core.shutdown
     }
 
+    /// Between ticks, for up to `timeout`: commands are answered as they arrive; true if one
+    /// asks for a hold now (then tick at once).
+    pub fn wait(&mut self, timeout: Duration) -> bool {
+        self.core.wait(timeout)
+    }
+
     /// One control tick. A panic inside is caught: the arm holds and faults.
     pub fn tick(&mut self) -> Result<(), Fatal> {
         match catch_unwind(AssertUnwindSafe(|| self.tick_inner())) {
@@ -330,11 +336,17 @@ pub fn run(mut control: ArmControl, out: std::sync::mpsc::Sender<Out<ArmState>>)
                 return Ok::<(), Fatal>(());
             }
             next += PERIOD;
-            let now = std::time::Instant::now();
-            if next > now {
-                std::thread::sleep(next - now);
-            } else {
-                next = now;
+            // Until the next tick, commands are answered as they come; a stop, an e-stop or a
+            // lost run ticks at once (the hold is written now, not at the next period).
+            loop {
+                let now = std::time::Instant::now();
+                if next <= now {
+                    next = now;
+                    break;
+                }
+                if control.wait(next - now) {
+                    break;
+                }
             }
         }
     });
@@ -549,6 +561,33 @@ mod tests {
             "{ev:?}"
         );
         assert_eq!(r.state().q, q0);
+    }
+
+    #[test]
+    fn a_command_is_answered_between_ticks_and_a_stop_asks_for_a_tick_at_once() {
+        let mut r = rig(Box::new(SimArm::new(arm().home)));
+        r.run(20);
+        let c = r.move_by(0.2);
+        let (rtx, mut rrx) = tokio::sync::oneshot::channel::<Answer<ArmState>>();
+        r.tx.send(Msg::Command {
+            msg: ToAgent::new("f1", c),
+            reply: rtx,
+        })
+        .unwrap();
+        // No tick: the wait answers it (virtual time does not move, so it returns at once).
+        assert!(!r.c.wait(Duration::from_millis(1)));
+        assert!(rrx.try_recv().expect("answered without a tick").result.is_ok());
+        r.run(200);
+        let (stx, mut srx) = tokio::sync::oneshot::channel::<Answer<ArmState>>();
+        r.tx.send(Msg::Command {
+            msg: ToAgent::new("s", ArmCommand::Stop),
+            reply: stx,
+        })
+        .unwrap();
+        assert!(r.c.wait(Duration::from_millis(1)), "a stop must be ticked at once");
+        assert!(srx.try_recv().unwrap().result.is_ok());
+        r.c.tick().unwrap();
+        assert_eq!(r.state().activity, Activity::Stopped);
     }
 
     #[test]
