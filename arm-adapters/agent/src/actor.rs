@@ -576,7 +576,11 @@ mod tests {
         .unwrap();
         // No tick: the wait answers it (virtual time does not move, so it returns at once).
         assert!(!r.c.wait(Duration::from_millis(1)));
-        assert!(rrx.try_recv().expect("answered without a tick").result.is_ok());
+        assert!(rrx
+            .try_recv()
+            .expect("answered without a tick")
+            .result
+            .is_ok());
         r.run(200);
         let (stx, mut srx) = tokio::sync::oneshot::channel::<Answer<ArmState>>();
         r.tx.send(Msg::Command {
@@ -584,7 +588,10 @@ mod tests {
             reply: stx,
         })
         .unwrap();
-        assert!(r.c.wait(Duration::from_millis(1)), "a stop must be ticked at once");
+        assert!(
+            r.c.wait(Duration::from_millis(1)),
+            "a stop must be ticked at once"
+        );
         assert!(srx.try_recv().unwrap().result.is_ok());
         r.c.tick().unwrap();
         assert_eq!(r.state().activity, Activity::Stopped);

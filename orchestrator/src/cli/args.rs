@@ -54,7 +54,7 @@ pub(crate) enum Command {
     Run(super::run::RunArgs),
     /// Validate a protocol and print its predicted timeline; nothing moves.
     Check(super::run::CheckArgs),
-    /// List live hand agents and their state.
+    /// List live hand and arm agents and their state.
     Agents(super::cell::AgentsArgs),
     /// The deployment's zenoh router (every process its client), with the deployment's TLS
     /// and access control. `--print-config` writes the equivalent JSON5 for a stock `zenohd`.

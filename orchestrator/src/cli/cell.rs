@@ -236,6 +236,47 @@ pub(crate) fn agents(a: AgentsArgs) -> Result<()> {
                 Err(e) => out!("{h}: {e}"),
             }
         }
+        // The arm agents, each as `arm <name>: <state>`.
+        let replies = session
+            .liveliness()
+            .get(tasks::protocol::arm::ALL_ARMS_ALIVE)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        let mut arms = vec![];
+        while let Ok(r) = replies.recv_async().await {
+            if let Some(a) = r
+                .result()
+                .ok()
+                .and_then(|s| tasks::protocol::arm::arm_of_key(s.key_expr().as_str(), "alive"))
+            {
+                arms.push(a.to_string());
+            }
+        }
+        for a in arms {
+            let msg = tasks::protocol::arm::ToArm {
+                token: token.as_ref().map(|t| t.expose().to_string()),
+                ..tasks::protocol::arm::ToArm::new(
+                    "agents",
+                    tasks::protocol::arm::ArmCommand::Status,
+                )
+            };
+            let r = agent_runtime::client::command::<agent_runtime::wire::ArmWire>(
+                &session,
+                &a,
+                &msg,
+                std::time::Duration::from_secs(2),
+            )
+            .await;
+            match r {
+                Ok(r) => out!(
+                    "arm {a}: {}",
+                    r.state
+                        .map(|s| serde_json::to_string(&s).unwrap_or_default())
+                        .unwrap_or_default()
+                ),
+                Err(e) => out!("arm {a}: {e}"),
+            }
+        }
         let _ = session.close().await;
         anyhow::Ok(())
     })?;
