@@ -363,3 +363,63 @@ fn an_arm_agent_killed_mid_run_aborts_the_run_and_the_hands_and_the_other_arm_ho
     assert!(b.dq.iter().all(|v| *v == 0.0), "{b:?}");
     let _ = cell;
 }
+
+#[test]
+fn an_arm_agent_with_a_token_drops_commands_without_it_and_nothing_moves() {
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let mut child = system_tests::arm_agent_command("left", "dual-panda", &["--listen", &ep])
+        .env(tasks::deploy::TOKEN_ENV, "the-right-token-0123456789")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    while !lines
+        .next()
+        .expect("agent exited")
+        .unwrap()
+        .contains("ready")
+    {}
+    std::thread::spawn(move || for _ in lines {});
+    let _agent = Proc(child);
+    let (rt, s) = session(port);
+    let with = |token: Option<&str>, c: ArmCommand| {
+        protocol::encode(&ToArm {
+            token: token.map(str::to_string),
+            ..ToArm::new("t", c)
+        })
+    };
+    let ok = ask(
+        &rt,
+        &s,
+        "left",
+        with(Some("the-right-token-0123456789"), ArmCommand::Status),
+    );
+    assert!(ok.ok, "{ok:?}");
+    let q0 = ok.state.unwrap().q;
+    let emb = system_tests::embodiment("dual-panda");
+    let a = emb.arm("left").unwrap();
+    let to: Vec<f64> = q0.iter().map(|q| q + 0.2).collect();
+    let go = ArmCommand::Follow {
+        trajectory: of_plan(&JointTrajectory::plan(&a.chain, &q0, &to, a.speed_scale)),
+    };
+    for token in [None, Some("a-guess"), Some("the-right-token-012345678")] {
+        let r = ask(&rt, &s, "left", with(token, go.clone()));
+        assert!(
+            !r.ok && r.error.as_deref() == Some("dropped: unauthenticated (no or wrong token)"),
+            "{token:?}: {r:?}"
+        );
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let after = ask(
+        &rt,
+        &s,
+        "left",
+        with(Some("the-right-token-0123456789"), ArmCommand::Status),
+    );
+    assert_eq!(
+        after.state.unwrap().q,
+        q0,
+        "an unauthenticated command moved the arm"
+    );
+}
