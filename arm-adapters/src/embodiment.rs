@@ -61,6 +61,9 @@ pub struct Embodiment {
     /// Protocol roles (`tube_hand`, `pipette_hand`) to arm names: one protocol file runs on every
     /// embodiment that maps its roles.
     pub roles: std::collections::BTreeMap<String, String>,
+    /// The workstation it stands at by default: `workstations/<workstation>.toml` in the
+    /// config folder (`<name>-bench` unless the file says).
+    pub workstation: String,
 }
 
 impl Embodiment {
@@ -100,6 +103,8 @@ struct RawEmbodiment {
     fixed: Vec<Spanned<RawCapsule>>,
     #[serde(default)]
     roles: std::collections::BTreeMap<String, Spanned<String>>,
+    #[serde(default, deserialize_with = "tasks::name::de_opt")]
+    workstation: Option<String>,
 }
 
 /// A capsule in a file: a segment and a radius (m).
@@ -460,6 +465,9 @@ impl Embodiment {
             roles.insert(role.clone(), arm.get_ref().clone());
         }
         Ok(Embodiment {
+            workstation: raw
+                .workstation
+                .unwrap_or_else(|| format!("{}-bench", raw.name)),
             name: raw.name,
             description: raw.description,
             file: file.to_path_buf(),

@@ -38,6 +38,43 @@ fn pose(p: [f64; 3], q: [f64; 4]) -> Isometry3<f64> {
     )
 }
 
+/// Franka publishes one DH table for the FR3 and the Panda: the FR3 embodiments' chains give
+/// the Panda's poses (checked against numpy below) wherever both arms can go, and their limits
+/// are the FR3's data sheet's, not the Panda's.
+#[test]
+fn fr3_kinematics_are_the_published_table_and_its_limits_its_own() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for (fr3, panda) in [("fr3", "panda"), ("dual-fr3", "dual-panda")] {
+        let (f, p) = (emb(fr3), emb(panda));
+        assert_eq!(f.arms.len(), p.arms.len());
+        for (a, b) in f.arms.iter().zip(&p.arms) {
+            assert_eq!(a.base, b.base);
+            for _ in 0..1000 {
+                let q: Vec<f64> = a
+                    .chain
+                    .joints
+                    .iter()
+                    .map(|j| rng.random_range(j.min..j.max))
+                    .collect();
+                let (dp, dr) = pose_error(&a.chain.fk(&q), &b.chain.fk(&q));
+                assert!(dp < 1e-12 && dr < 1e-12, "{fr3} vs {panda} at {q:?}");
+            }
+            let j = &a.chain.joints;
+            assert_eq!((j[0].min, j[0].max), (-2.7437, 2.7437));
+            assert_eq!((j[3].min, j[3].max), (-3.0421, -0.1518));
+            assert_eq!((j[5].min, j[5].max), (0.5445, 4.5169));
+            assert_eq!(j[4].max_velocity, 5.26);
+            assert!(j.iter().all(|j| j.max_acceleration == Some(10.0)
+                && j.max_jerk == Some(5000.0)
+                && j.name.starts_with("fr3_joint")));
+            assert!(
+                a.chain.within_limits(&a.home),
+                "{fr3}: home outside the FR3's limits"
+            );
+        }
+    }
+}
+
 #[test]
 fn panda_fk_matches_an_independent_implementation() {
     use std::f64::consts::PI;
@@ -210,10 +247,10 @@ fn planned_joint_moves_respect_the_velocity_limits() {
 #[test]
 fn every_shipped_workstation_is_reachable_on_its_embodiment() {
     let lib = library();
-    for name in ["panda", "humanoid", "dual-panda"] {
+    for name in ["panda", "humanoid", "dual-panda", "fr3", "dual-fr3"] {
         let e = emb(name);
         let ws = Workstation::load(
-            config().join(format!("workstations/{name}-bench.toml")),
+            config().join(format!("workstations/{}.toml", e.workstation)),
             &e,
             &lib.objects,
         )
@@ -359,7 +396,7 @@ fn an_unreachable_holder_is_named_with_object_arm_and_joint() {
 #[test]
 fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() {
     use arm_adapters::trajectory::{of_plan, Motion, Quantity, TrajectoryError};
-    for name in ["panda", "dual-panda"] {
+    for name in ["panda", "dual-panda", "fr3", "dual-fr3"] {
         let e = emb(name);
         for arm in &e.arms {
             let limits = &arm.chain.joints;

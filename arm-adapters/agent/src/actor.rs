@@ -21,8 +21,8 @@ use arm_adapters::{Arm, JointTrajectory};
 use tasks::protocol::arm::{ArmCommand, ArmState, FlangePose, ToArm, Trajectory};
 use tasks::protocol::{Activity, Event, VERSION};
 
-use crate::backend::{ArmBackend, Joints};
-use crate::follow::{refuse_start, Following};
+use crate::backend::{ArmBackend, BackendError, Joints};
+use crate::follow::{refuse_start, Following, FINISH_GRACE_S};
 
 /// A backend that has not answered for this long (arm time, s) ends the control thread.
 pub const DEAD_BACKEND_S: f64 = 1.0;
@@ -103,6 +103,7 @@ impl ArmControl {
             joints: Joints {
                 q: arm.home.clone(),
                 dq: vec![0.0; dof],
+                moving: false,
             },
             arm,
             ticks: 0,
@@ -148,16 +149,20 @@ impl ArmControl {
     fn tick_inner(&mut self) -> Result<(), Fatal> {
         let t = (self.clock)();
         self.ticks += 1;
-        match self.backend.read() {
+        match self.backend.read(t) {
             Ok(j) => {
                 self.joints = j;
                 self.silent_since = None;
             }
-            Err(e) => {
+            Err(e @ BackendError::Silent(_)) => {
                 let since = *self.silent_since.get_or_insert(t);
                 if t - since >= DEAD_BACKEND_S {
                     return Err(Fatal::DeadBackend(e.to_string()));
                 }
+                self.fault(e.to_string());
+            }
+            Err(e @ BackendError::Robot(_)) => {
+                self.silent_since = None;
                 self.fault(e.to_string());
             }
         }
@@ -199,36 +204,27 @@ impl ArmControl {
 
     fn follow_on(&mut self, t: f64) {
         let Some(f) = &self.follow else { return };
-        let Some(sp) = f.at(t) else {
-            let id = f.id.clone();
-            self.follow = None;
-            self.core.end_job(
-                id,
-                JobOutcome::Failed("the trajectory has no motion".into()),
-            );
-            return;
-        };
-        if let Err(e) = self.backend.command(&sp.q, &sp.dq) {
-            self.fault(e.to_string());
-            return;
-        }
-        if sp.done {
-            let Some(f) = self.follow.take() else { return };
-            // Arrived is what the arm's own joints say, read after the last setpoint; the state
-            // published at this tick carries that reading (what the orchestrator's bench takes
-            // as where the arm arrived).
-            if let Ok(j) = self.backend.read() {
-                self.joints = j;
+        let past = f.past_end(t);
+        if past < 0.0 || self.joints.moving {
+            if past > FINISH_GRACE_S {
+                self.fault(format!(
+                    "the backend was still moving {past:.2} s after the trajectory's end"
+                ));
             }
-            let verdict = f.arrived(&self.joints.q);
-            let event = Event::Finished {
-                success: Some(verdict.is_ok()),
-                reasons: verdict.err().into_iter().collect(),
-                hand_s: f.trajectory.duration_s(),
-                readings: vec![],
-            };
-            self.core.end_job(f.id, JobOutcome::Done(event));
+            return;
         }
+        let Some(f) = self.follow.take() else { return };
+        // Arrived is what the arm's own joints say, read after the motion ended; the state
+        // published at this tick carries that reading (what the orchestrator's bench takes as
+        // where the arm arrived).
+        let verdict = f.arrived(&self.joints.q);
+        let event = Event::Finished {
+            success: Some(verdict.is_ok()),
+            reasons: verdict.err().into_iter().collect(),
+            hand_s: f.trajectory.duration_s(),
+            readings: vec![],
+        };
+        self.core.end_job(f.id, JobOutcome::Done(event));
     }
 
     /// Starts the accepted command, once its run is not paused.
@@ -272,12 +268,16 @@ impl ArmControl {
             self.core.end_job(job.id, JobOutcome::Failed(why));
             return;
         }
+        if let Err(e) = self.backend.follow(&trajectory, t) {
+            self.core.end_job(job.id, JobOutcome::Failed(e.to_string()));
+            self.fault(e.to_string());
+            return;
+        }
         self.follow = Some(Following {
             id: job.id,
             trajectory,
             t0: t,
         });
-        self.follow_on(t);
     }
 
     /// A planned joint move from where the arm stands to its home.
@@ -315,7 +315,7 @@ impl ArmControl {
             command: sup.job().map(|j| j.id.clone()),
             run: self.core.state_run(),
             reason: sup.reason().map(str::to_string),
-            waypoint: following.map(|f| f.trajectory.waypoint_at(t - f.t0)),
+            waypoint: following.map(|f| f.waypoint(t)),
             waypoints: following.map(|f| f.trajectory.waypoints.len()),
             fault: sup.fault().map(str::to_string),
             heartbeat_age_ms: self.core.heartbeat_age_ms(),
@@ -376,10 +376,11 @@ mod tests {
     }
     use arm_adapters::Embodiment;
 
-    /// A simulated arm whose every call after `fail_after` commands fails, counting recoveries.
+    /// A simulated arm that reports a reflex once, after `fail_after` reads while moving (as a
+    /// Franka's loop does when it aborts), counting recoveries.
     struct Faulty {
         sim: SimArm,
-        commands: u32,
+        moving_reads: u32,
         fail_after: u32,
         recovered: Arc<Mutex<u32>>,
     }
@@ -387,22 +388,25 @@ mod tests {
         fn describe(&self) -> String {
             "faulty".into()
         }
-        fn read(&mut self) -> Result<Joints, BackendError> {
-            self.sim.read()
-        }
-        fn command(&mut self, q: &[f64], dq: &[f64]) -> Result<(), BackendError> {
-            self.commands += 1;
-            if self.commands > self.fail_after {
-                return Err(BackendError::Robot("joint_velocity_violation".into()));
+        fn read(&mut self, t: f64) -> Result<Joints, BackendError> {
+            let j = self.sim.read(t)?;
+            if j.moving {
+                self.moving_reads += 1;
+                if self.moving_reads == self.fail_after {
+                    self.sim.hold()?;
+                    return Err(BackendError::Robot("joint_velocity_violation".into()));
+                }
             }
-            self.sim.command(q, dq)
+            Ok(j)
+        }
+        fn follow(&mut self, trajectory: &Trajectory, t: f64) -> Result<(), BackendError> {
+            self.sim.follow(trajectory, t)
         }
         fn hold(&mut self) -> Result<(), BackendError> {
             self.sim.hold()
         }
         fn recover(&mut self) -> Result<(), BackendError> {
             *self.recovered.lock().unwrap() += 1;
-            self.commands = 0;
             self.fail_after = u32::MAX;
             Ok(())
         }
@@ -637,7 +641,7 @@ mod tests {
         let recovered = Arc::new(Mutex::new(0));
         let mut r = rig(Box::new(Faulty {
             sim: SimArm::new(arm().home),
-            commands: 0,
+            moving_reads: 0,
             fail_after: 30,
             recovered: recovered.clone(),
         }));

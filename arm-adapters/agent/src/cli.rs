@@ -4,14 +4,46 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use clap::ValueEnum;
+use tasks::deploy::ArmBackendSpec;
 
 use crate::peer::{ArmAgentOptions, Backend};
 
-#[derive(Clone, Copy, ValueEnum)]
-pub enum ArmBackendArg {
-    /// The simulated arm, paced by --time-scale.
-    Sim,
+/// `--backend`, `--fci` and `--realtime`, as in a deployment's `[[arms]]` entry.
+#[derive(clap::Args, Clone)]
+pub struct BackendArgs {
+    /// `sim` (the simulated arm, paced by --time-scale) or `franka:<host>` (an FR3 or Panda
+    /// over the FCI).
+    #[arg(long)]
+    pub backend: Option<String>,
+    /// A franka backend's FCI version: 10 (FR3) or 5 (Panda); default: try 10, then 5.
+    #[arg(long)]
+    pub fci: Option<u16>,
+    /// A franka backend's 1 kHz loop: `enforce` realtime priority (default, a real robot) or
+    /// `ignore` it (a simulator).
+    #[arg(long)]
+    pub realtime: Option<String>,
+}
+
+impl BackendArgs {
+    /// The backend the flags name (`None`: no `--backend`).
+    pub fn spec(&self) -> Result<Option<ArmBackendSpec>> {
+        if self.backend.is_none() && (self.fci.is_some() || self.realtime.is_some()) {
+            bail!("--fci and --realtime are for --backend franka:<host>");
+        }
+        let Some(b) = &self.backend else {
+            return Ok(None);
+        };
+        ArmBackendSpec::parse(Some(b), self.fci, self.realtime.as_deref())
+            .map(Some)
+            .map_err(|(field, why)| anyhow::anyhow!("--{field}: {why}"))
+    }
+}
+
+fn backend_of(spec: ArmBackendSpec) -> Backend {
+    match spec {
+        ArmBackendSpec::Sim => Backend::Sim,
+        ArmBackendSpec::Franka(f) => Backend::Franka(f),
+    }
 }
 
 /// `run`'s arguments.
@@ -32,8 +64,9 @@ pub struct RunArgs {
     /// paths are relative to.
     #[arg(long)]
     pub config_dir: PathBuf,
-    #[arg(long, value_enum, default_value = "sim")]
-    pub backend: ArmBackendArg,
+    /// Overrides the deployment's backend (default: sim).
+    #[command(flatten)]
+    pub backend: BackendArgs,
     /// Simulated arm time per wall second.
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
@@ -51,9 +84,8 @@ pub fn run(a: RunArgs) -> Result<()> {
     let mut settings =
         agent_runtime::settings::AgentSettings::from_flags(&a.zenoh, a.time_scale, a.deadman_ms)?;
     let mut embodiment_file = a.embodiment.clone().unwrap_or_default();
-    let mut backend = match a.backend {
-        ArmBackendArg::Sim => Backend::Sim,
-    };
+    let flagged = a.backend.spec()?;
+    let mut backend = backend_of(flagged.clone().unwrap_or(ArmBackendSpec::Sim));
     match &a.deployment {
         Some(d) => {
             let dep = tasks::deploy::Deployment::load(d, &a.config_dir)?;
@@ -63,9 +95,9 @@ pub fn run(a: RunArgs) -> Result<()> {
             if a.embodiment.is_none() {
                 embodiment_file = e.embodiment.clone();
             }
-            backend = match e.backend {
-                tasks::deploy::ArmBackendSpec::Sim => Backend::Sim,
-            };
+            if flagged.is_none() {
+                backend = backend_of(e.backend.clone());
+            }
             settings = settings.with_deployment(
                 &dep,
                 &tasks::deploy::Role::Arm(a.arm.clone()),
@@ -91,4 +123,48 @@ pub fn run(a: RunArgs) -> Result<()> {
         agent_runtime::process::signalled(),
     ))?;
     Ok(())
+}
+
+/// `check`'s arguments.
+#[derive(clap::Args, Clone)]
+pub struct CheckArgs {
+    /// The robot: `franka:<host>`.
+    #[command(flatten)]
+    pub backend: BackendArgs,
+    /// An embodiment file, to read the joints against its limits (with --arm).
+    #[arg(long, requires = "arm")]
+    pub embodiment: Option<PathBuf>,
+    /// The arm of the embodiment.
+    #[arg(long, value_parser = tasks::name::arg, requires = "embodiment")]
+    pub arm: Option<String>,
+    /// Folder with hands/ (the hand agents the embodiment names).
+    #[arg(long, default_value = "config")]
+    pub config_dir: PathBuf,
+}
+
+/// Connects, reads one state, prints what it found; Ok(false) when the arm cannot move now.
+pub fn check(a: CheckArgs) -> Result<bool> {
+    let spec = match a.backend.spec()? {
+        Some(ArmBackendSpec::Franka(f)) => f,
+        Some(ArmBackendSpec::Sim) | None => {
+            bail!("check needs --backend franka:<host> (the simulated arm has nothing to check)")
+        }
+    };
+    let arm = match (&a.embodiment, &a.arm) {
+        (Some(file), Some(name)) => {
+            let hands: Vec<String> = tasks::HandConfig::load_all(&a.config_dir)?
+                .into_keys()
+                .collect();
+            let emb = arm_adapters::Embodiment::load(file, &hands)?;
+            Some(
+                emb.arm(name)
+                    .cloned()
+                    .with_context(|| format!("{}: no arm `{name}`", file.display()))?,
+            )
+        }
+        _ => None,
+    };
+    let report = crate::check::check(&spec, arm.as_ref())?;
+    print!("{}", report.text);
+    Ok(report.ready)
 }

@@ -3,6 +3,10 @@
 
 use arm_adapters::trajectory::{Motion, Trajectory};
 
+/// How long (arm time, s) a backend may go on moving past the trajectory's end before the
+/// motion counts as failed (a Franka's loop runs on the robot's clock, a few ms off the agent's).
+pub const FINISH_GRACE_S: f64 = 1.0;
+
 /// How far (rad, any joint) the first waypoint may be from where the arm stands.
 pub const START_TOLERANCE_RAD: f64 = 0.01;
 /// How far (rad, any joint) the arm may be from the last waypoint for the motion to count as
@@ -37,27 +41,15 @@ pub fn refuse_start(trajectory: &Trajectory, q: &[f64]) -> Option<String> {
     })
 }
 
-/// The setpoint at arm time `t`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Setpoint {
-    pub q: Vec<f64>,
-    pub dq: Vec<f64>,
-    /// The last waypoint reached.
-    pub waypoint: usize,
-    /// The trajectory's end is reached.
-    pub done: bool,
-}
-
 impl Following {
-    pub fn at(&self, t: f64) -> Option<Setpoint> {
-        let tau = t - self.t0;
-        let (q, dq) = self.trajectory.sample(tau)?;
-        Some(Setpoint {
-            q,
-            dq,
-            waypoint: self.trajectory.waypoint_at(tau),
-            done: tau >= self.trajectory.duration_s(),
-        })
+    /// The last waypoint reached at arm time `t`.
+    pub fn waypoint(&self, t: f64) -> usize {
+        self.trajectory.waypoint_at(t - self.t0)
+    }
+
+    /// How long past the trajectory's end arm time `t` is (s; negative before its end).
+    pub fn past_end(&self, t: f64) -> f64 {
+        t - self.t0 - self.trajectory.duration_s()
     }
 
     /// Whether the arm, read at `q`, is at the last waypoint (the world's verdict, from the
@@ -113,12 +105,10 @@ mod tests {
             trajectory: t,
             t0: 10.0,
         };
-        let s = f.at(11.0).unwrap();
-        assert_eq!((s.waypoint, s.done), (1, false));
-        assert!((s.q[0] - 0.5).abs() < 1e-12);
-        let end = f.at(12.5).unwrap();
-        assert!(end.done && end.dq.iter().all(|v| *v == 0.0));
-        assert!(f.arrived(&end.q).is_ok());
+        assert_eq!(f.waypoint(11.0), 1);
+        assert!(f.past_end(11.0) < 0.0);
+        assert!((f.past_end(12.5) - 0.5).abs() < 1e-12);
+        assert!(f.arrived(&[1.0, -0.995]).is_ok());
         assert!(f.arrived(&[0.9, -1.0]).unwrap_err().contains("0.1000 rad"));
     }
 }

@@ -7,12 +7,20 @@ use clap::Parser;
 enum Cli {
     /// Serve one arm until SIGINT or SIGTERM.
     Run(arm_agent::cli::RunArgs),
+    /// Connect to a robot, read one state and say whether it can move (nothing moves); exit 2
+    /// when it cannot.
+    Check(arm_agent::cli::CheckArgs),
 }
 
 fn main() {
     agent_runtime::net::init_logging();
     let r = match Cli::parse() {
         Cli::Run(a) => arm_agent::cli::run(a),
+        Cli::Check(a) => match arm_agent::cli::check(a) {
+            Ok(true) => Ok(()),
+            Ok(false) => std::process::exit(2),
+            Err(e) => Err(e),
+        },
     };
     if let Err(e) = r {
         eprintln!("arm-agent: {e:#}");

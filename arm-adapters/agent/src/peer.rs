@@ -28,6 +28,8 @@ pub const MAX_WAYPOINTS: usize = 100_000;
 pub enum Backend {
     /// The simulated arm, at `time_scale` x real time.
     Sim,
+    /// A Franka over the FCI (real time only).
+    Franka(tasks::deploy::FrankaSpec),
 }
 
 #[derive(Debug, Clone)]
@@ -58,6 +60,10 @@ pub enum StartError {
     },
     #[error(transparent)]
     Agent(#[from] agent_runtime::peer::AgentError),
+    #[error(transparent)]
+    Franka(#[from] crate::franka::ConnectError),
+    #[error("a franka arm moves in real time: the time scale must be 1, not {0}")]
+    Scaled(f64),
 }
 
 /// Refuses a command that cannot run on `arm`, naming the field.
@@ -120,8 +126,14 @@ pub fn prepare(opts: &ArmAgentOptions) -> Result<Prepared, StartError> {
         tasks::fingerprint::EMBODIMENT.to_string(),
         tasks::fingerprint::hash(&opts.embodiment_file)?,
     );
-    let backend: Box<dyn ArmBackend> = match opts.backend {
+    let backend: Box<dyn ArmBackend> = match &opts.backend {
         Backend::Sim => Box::new(SimArm::new(arm.home.clone())),
+        Backend::Franka(spec) => {
+            if opts.time_scale != 1.0 {
+                return Err(StartError::Scaled(opts.time_scale));
+            }
+            Box::new(crate::franka::FrankaArm::connect(spec, arm.chain.dof())?)
+        }
     };
     let spec = PeerSpec::<ArmWire> {
         name: arm.name.clone(),

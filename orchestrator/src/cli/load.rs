@@ -59,7 +59,7 @@ pub(crate) fn load_all(
     let lib = Library::load(config_dir, &first.spec)?;
     let ws_file = match workstation {
         Some(w) => w.to_path_buf(),
-        None => config_dir.join(format!("workstations/{}-bench.toml", emb.name)),
+        None => config_dir.join(format!("workstations/{}.toml", emb.workstation)),
     };
     let ws = Workstation::load(&ws_file, &emb, &lib.objects)?;
     Ok(Loaded {

@@ -17,7 +17,8 @@ pub(crate) struct DemoArgs {
     /// Protocol file (default: the bimanual transfer).
     #[arg(long)]
     pub(crate) protocol: Option<PathBuf>,
-    /// Embodiment (default: humanoid); its workstation is workstations/<name>-bench.toml.
+    /// Embodiment (default: humanoid); its workstation is workstations/<name>-bench.toml unless
+    /// the embodiment names another (`workstation = "…"`).
     #[arg(long)]
     pub(crate) embodiment: Option<PathBuf>,
     #[arg(long)]

@@ -101,7 +101,88 @@ pub struct AgentEntry {
 /// Which arm an arm agent drives.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ArmBackendSpec {
+    /// The simulated arm (ideal tracking), paced by the time scale.
     Sim,
+    /// A Franka FR3 or Panda over the Franka Control Interface.
+    Franka(FrankaSpec),
+}
+
+/// A Franka arm: its controller's address, which FCI it speaks, and how the 1 kHz loop is
+/// scheduled.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrankaSpec {
+    /// The robot controller's host name or address (optionally `:port`).
+    pub host: String,
+    /// The FCI version: 10 (FR3) or 5 (Panda/FER); `None` probes 10, then 5.
+    pub fci: Option<u16>,
+    /// Whether the loop must run with realtime priority (a PREEMPT_RT kernel), as on a real
+    /// robot, or may run without it (a simulator, a development machine).
+    pub realtime: Realtime,
+}
+
+/// The 1 kHz loop's scheduling requirement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Realtime {
+    /// Refuse to start without realtime priority (libfranka's default).
+    Enforce,
+    /// Run without it (a simulator on loopback).
+    Ignore,
+}
+
+impl ArmBackendSpec {
+    /// `sim` or `franka:<host>`, with the FCI version (10 or 5) and `enforce` or `ignore`.
+    pub fn parse(
+        backend: Option<&str>,
+        fci: Option<u16>,
+        realtime: Option<&str>,
+    ) -> Result<ArmBackendSpec, (&'static str, String)> {
+        let realtime = match realtime {
+            None | Some("enforce") => Realtime::Enforce,
+            Some("ignore") => Realtime::Ignore,
+            Some(other) => {
+                return Err((
+                    "realtime",
+                    format!("realtime must be `enforce` or `ignore`, not `{other}`"),
+                ))
+            }
+        };
+        if let Some(v) = fci {
+            if v != 5 && v != 10 {
+                return Err(("fci", format!("fci must be 10 (FR3) or 5 (Panda), not {v}")));
+            }
+        }
+        match backend {
+            None | Some("sim") => {
+                if fci.is_some() {
+                    return Err(("fci", "fci is for a franka backend, not sim".into()));
+                }
+                Ok(ArmBackendSpec::Sim)
+            }
+            Some(s) if s.starts_with("franka:") => {
+                let host = &s["franka:".len()..];
+                let ok = !host.is_empty()
+                    && host.len() <= 253
+                    && host
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || ".-:[]_".contains(c));
+                if !ok {
+                    return Err((
+                        "backend",
+                        format!("`{s}`: franka:<host> needs the robot's host name or address"),
+                    ));
+                }
+                Ok(ArmBackendSpec::Franka(FrankaSpec {
+                    host: host.to_string(),
+                    fci,
+                    realtime,
+                }))
+            }
+            Some(other) => Err((
+                "backend",
+                format!("backend must be sim or franka:<host>, not `{other}`"),
+            )),
+        }
+    }
 }
 
 /// An arm agent (`[[arms]]`): the arm of an embodiment, on its own computer.
@@ -253,6 +334,12 @@ struct RawArm {
     embodiment: PathBuf,
     #[serde(default)]
     backend: Option<String>,
+    /// A franka backend's FCI version (10 or 5).
+    #[serde(default)]
+    fci: Option<u16>,
+    /// A franka backend's `enforce` (default) or `ignore`.
+    #[serde(default)]
+    realtime: Option<String>,
     #[serde(default)]
     listen: Vec<Spanned<String>>,
 }
@@ -435,18 +522,24 @@ impl Deployment {
         for a in &raw.arms {
             let (span, r) = (a.span(), a.get_ref());
             let listen = agent_listen(&r.listen, &format!("arm `{}`", r.arm))?;
-            let backend = match r.backend.as_deref() {
-                None | Some("sim") => ArmBackendSpec::Sim,
-                Some(other) => {
-                    return Err(src.error(
-                        span,
-                        "backend",
-                        format!("arm `{}`: backend must be sim, not `{other}`", r.arm),
-                    ))
-                }
-            };
+            let backend = ArmBackendSpec::parse(r.backend.as_deref(), r.fci, r.realtime.as_deref())
+                .map_err(|(field, why)| {
+                    src.error(span.clone(), field, format!("arm `{}`: {why}", r.arm))
+                })?;
             if arms.iter().any(|x: &ArmEntry| x.arm == r.arm) {
                 return Err(src.error(span, "arm", format!("arm `{}` is listed twice", r.arm)));
+            }
+            if matches!(backend, ArmBackendSpec::Franka(_)) && time_scale != 1.0 {
+                let at = raw.time_scale.as_ref().map_or(span.clone(), |t| t.span());
+                return Err(src.error(
+                    at,
+                    "time_scale",
+                    format!(
+                        "arm `{}` is a real arm (franka): it moves in real time, so the \
+                         deployment's time_scale must be 1, not {time_scale}",
+                        r.arm
+                    ),
+                ));
             }
             arms.push(ArmEntry {
                 arm: r.arm.clone(),
@@ -704,5 +797,52 @@ mod tests {
         assert!(e.to_string().contains("two heartbeats"), "{e}");
         assert_eq!(d.deadman_ms, 300);
         assert_eq!(d.lease_ms, 1000);
+    }
+
+    #[test]
+    fn franka_arms_are_parsed_and_their_bad_fields_named() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        let text = std::fs::read_to_string(root.join("deployments/local.toml"))
+            .unwrap()
+            .replace("time_scale = 10.0", "time_scale = 1.0");
+        let arm = |extra: &str| {
+            format!(
+                "{text}\n[[arms]]\narm = \"left\"\nembodiment = \"embodiments/dual-fr3.toml\"\n\
+                 listen = [\"tcp/127.0.0.1:7461\"]\n{extra}\n"
+            )
+        };
+        let d = Deployment::parse(
+            &arm("backend = \"franka:127.0.0.2\"\nfci = 10\nrealtime = \"ignore\""),
+            Path::new("d.toml"),
+            &root,
+        )
+        .unwrap();
+        assert_eq!(
+            d.arm("left").unwrap().backend,
+            ArmBackendSpec::Franka(FrankaSpec {
+                host: "127.0.0.2".into(),
+                fci: Some(10),
+                realtime: Realtime::Ignore,
+            })
+        );
+        for (extra, field) in [
+            ("backend = \"franka:\"", "backend"),
+            ("backend = \"franka:a b\"", "backend"),
+            ("backend = \"ur5:10.0.0.2\"", "backend"),
+            ("backend = \"franka:10.0.0.2\"\nfci = 7", "fci"),
+            (
+                "backend = \"franka:10.0.0.2\"\nrealtime = \"soft\"",
+                "realtime",
+            ),
+            ("fci = 10", "fci"),
+        ] {
+            let e = Deployment::parse(&arm(extra), Path::new("d.toml"), &root).unwrap_err();
+            assert_eq!(e.field(), Some(field), "{extra}: {e}");
+        }
+        // A real arm moves in real time: a scaled clock is refused.
+        let scaled =
+            arm("backend = \"franka:10.0.0.2\"").replace("time_scale = 1.0", "time_scale = 10.0");
+        let e = Deployment::parse(&scaled, Path::new("d.toml"), &root).unwrap_err();
+        assert_eq!(e.field(), Some("time_scale"), "{e}");
     }
 }
