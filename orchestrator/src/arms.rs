@@ -331,7 +331,9 @@ fn redacted_summary(msg: &ToArm) -> serde_json::Value {
         ArmCommand::Follow { trajectory } => serde_json::json!({
             "id": r.id, "run": r.run, "token": r.token, "run_secret": r.run_secret,
             "command": {"kind": "follow", "waypoints": trajectory.waypoints.len(),
-                        "duration_s": trajectory.waypoints.last().map(|w| w.t_s)},
+                        "duration_s": trajectory.waypoints.last().map(|w| w.t_s),
+                        "from": trajectory.waypoints.first().map(|w| &w.q),
+                        "to": trajectory.waypoints.last().map(|w| &w.q)},
         }),
         _ => serde_json::to_value(&r).unwrap_or_default(),
     }

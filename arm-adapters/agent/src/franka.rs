@@ -4,8 +4,10 @@
 //! libfranka's rate limiter and low-pass filter on). The agent's 100 Hz tick reads the latest
 //! state from it.
 //!
-//! - A hold stops the motion generator (`stop`): the robot goes to idle and holds where it is,
-//!   brakes off.
+//! - A hold brings the motion to rest along its path within the arm's acceleration limit
+//!   ([`Stop`]) and finishes it: the robot goes to idle and holds where it came to rest, brakes
+//!   off. (Preempting the motion with FCI's `stop` instead leaves the arm to overshoot and be
+//!   pulled back by the idle hold: on franka-sim it was still moving at 0.02 rad/s 200 ms later.)
 //! - A reflex or control exception ends the motion; the next read reports it once, with the
 //!   robot's error names, and the agent faults and holds. Franka's automatic error recovery
 //!   runs only from [`ArmBackend::recover`], on an explicit `reset`.
@@ -20,9 +22,8 @@ use std::time::{Duration, Instant};
 
 use arm_adapters::trajectory::Motion;
 use franka::{
-    motion_finished, ControllerMode, FciVersion, FrankaError, JointPositions, MoveStatus,
-    RealtimeConfig, Robot, RobotMode, RobotOptions, RobotState, VersionPolicy,
-    DEFAULT_CUTOFF_FREQUENCY,
+    motion_finished, ControllerMode, FciVersion, FrankaError, JointPositions, RealtimeConfig,
+    Robot, RobotMode, RobotOptions, RobotState, VersionPolicy, DEFAULT_CUTOFF_FREQUENCY,
 };
 use tasks::deploy::{FrankaSpec, Realtime};
 use tasks::protocol::arm::Trajectory;
@@ -94,7 +95,7 @@ struct Shared {
     pending: AtomicBool,
     /// A motion is asked for or playing.
     moving: AtomicBool,
-    /// The running motion was stopped by [`ArmBackend::hold`]: its preemption is no fault.
+    /// [`ArmBackend::hold`] asked the running motion to come to rest.
     stopping: AtomicBool,
     /// A reflex or control exception, not yet reported.
     fault: Mutex<Option<String>>,
@@ -148,11 +149,20 @@ pub fn connect_robot(spec: &FrankaSpec) -> Result<(Robot, RobotState), ConnectEr
 }
 
 impl FrankaArm {
-    /// Connects and starts the loop's thread. An arm of `dof` joints other than 7 is refused.
-    pub fn connect(spec: &FrankaSpec, dof: usize) -> Result<FrankaArm, ConnectError> {
-        if dof != DOF {
-            return Err(ConnectError::Joints(dof));
+    /// Connects and starts the loop's thread for an arm with these joints (seven, or it is
+    /// refused); a hold decelerates at [`STOP_SHARE`] of their lowest acceleration limit.
+    pub fn connect(
+        spec: &FrankaSpec,
+        joints: &[arm_adapters::kinematics::Joint],
+    ) -> Result<FrankaArm, ConnectError> {
+        if joints.len() != DOF {
+            return Err(ConnectError::Joints(joints.len()));
         }
+        let decel = joints
+            .iter()
+            .filter_map(|j| j.max_acceleration)
+            .reduce(f64::min)
+            .map_or(STOP_ACCELERATION, |a| STOP_SHARE * a);
         let (robot, state) = connect_robot(spec)?;
         let fci = robot.fci_version();
         let robot = Arc::new(robot);
@@ -168,9 +178,18 @@ impl FrankaArm {
         });
         let thread = {
             let (robot, shared) = (robot.clone(), shared.clone());
+            let own_priority = spec.realtime == Realtime::Ignore;
             std::thread::Builder::new()
                 .name("fci".into())
-                .spawn(move || fci_loop(&robot, &shared))
+                .spawn(move || {
+                    if own_priority {
+                        // franka-rs sets realtime priority itself only when it enforces it;
+                        // without, the 1 kHz loop still asks for it, then for a high nice.
+                        let p = agent_runtime::heartbeat::raise_priority(Some(80), -10);
+                        tracing::info!("the FCI loop runs at {p}");
+                    }
+                    fci_loop(&robot, &shared, decel)
+                })
                 .map_err(|e| ConnectError::Other {
                     host: spec.host.clone(),
                     why: format!("cannot start the FCI thread: {e}"),
@@ -193,7 +212,7 @@ impl FrankaArm {
 
 /// The loop's thread: stream states while idle, play each trajectory given, until told to quit
 /// or the connection is lost.
-fn fci_loop(robot: &Robot, shared: &Shared) {
+fn fci_loop(robot: &Robot, shared: &Shared, decel: f64) {
     loop {
         if shared.quit.load(Ordering::Acquire) {
             return;
@@ -211,13 +230,16 @@ fn fci_loop(robot: &Robot, shared: &Shared) {
         let next = lock(&shared.next).take();
         shared.pending.store(false, Ordering::Release);
         if let Some(t) = next {
-            play(robot, shared, &t);
+            play(robot, shared, &t, decel);
         }
     }
 }
 
-/// Plays one trajectory through the FCI's joint-position motion generator.
-fn play(robot: &Robot, shared: &Shared, traj: &Trajectory) {
+/// Plays one trajectory through the FCI's joint-position motion generator. A hold (or the
+/// agent ending) mid-motion slows the trajectory's own clock to a stop ([`Stop`]) and finishes
+/// the motion there: the arm comes to rest on its planned (collision-checked) path, and the
+/// robot is left idle, holding where it came to rest.
+fn play(robot: &Robot, shared: &Shared, traj: &Trajectory, decel: f64) {
     let duration = traj.duration_s();
     let first = traj
         .waypoints
@@ -226,6 +248,8 @@ fn play(robot: &Robot, shared: &Shared, traj: &Trajectory) {
         .unwrap_or_default();
     let mut offset: Option<[f64; DOF]> = None;
     let mut last = [0.0; DOF];
+    let mut speed = 0.0f64;
+    let mut stop: Option<Stop> = None;
     let mut t = 0.0;
     let r = robot.control_joint_positions(
         |s: &RobotState, period: franka::Duration| {
@@ -239,19 +263,24 @@ fn play(robot: &Robot, shared: &Shared, traj: &Trajectory) {
                 }
                 o
             });
-            if let Some((q, _)) = traj.sample(t.min(duration)) {
+            let halt =
+                shared.stopping.load(Ordering::Acquire) || shared.quit.load(Ordering::Acquire);
+            if halt && stop.is_none() {
+                stop = Some(Stop::new(t, t.min(duration), speed, decel));
+            }
+            let (clock, done) = match &stop {
+                Some(st) => st.clock(t),
+                None => (t.min(duration), t >= duration),
+            };
+            if let Some((q, dq)) = traj.sample(clock.min(duration)) {
                 let w = blend_weight(t);
                 for (j, v) in last.iter_mut().enumerate() {
                     *v = q.get(j).copied().unwrap_or(*v) + off[j] * w;
                 }
+                speed = dq.iter().fold(0.0, |m, v| m.max(v.abs()));
             }
             let out = JointPositions::new(last);
-            // A hold that came before the motion started (its `stop` found nothing to stop)
-            // ends it here; one during the motion preempts it through `stop`.
-            if t >= duration
-                || shared.quit.load(Ordering::Acquire)
-                || shared.stopping.load(Ordering::Acquire)
-            {
+            if done {
                 motion_finished(out)
             } else {
                 out
@@ -261,11 +290,9 @@ fn play(robot: &Robot, shared: &Shared, traj: &Trajectory) {
         true,
         DEFAULT_CUTOFF_FREQUENCY,
     );
-    let stopped = shared.stopping.swap(false, Ordering::AcqRel);
+    shared.stopping.store(false, Ordering::Release);
     match r {
         Ok(()) => {}
-        Err(FrankaError::Control(e)) if stopped && e.move_status == Some(MoveStatus::Preempted) => {
-        }
         Err(FrankaError::Control(e)) => {
             let names = e.last_motion_errors.names();
             let text = if names.is_empty() {
@@ -282,6 +309,48 @@ fn play(robot: &Robot, shared: &Shared, traj: &Trajectory) {
         }
     }
     shared.moving.store(false, Ordering::Release);
+}
+
+/// The share of the arm's lowest joint acceleration limit a hold may ask of the fastest joint
+/// (FR3: 9 of 10 rad/s²; Panda: 6.75 of 7.5).
+pub const STOP_SHARE: f64 = 0.9;
+/// The deceleration (rad/s²) a hold asks when the embodiment gives no acceleration limits.
+pub const STOP_ACCELERATION: f64 = 6.0;
+
+/// Coming to rest on the trajectory's own path: from motion time `t0`, where the trajectory's
+/// clock stood at `s0`, the clock's rate falls from 1 to 0 as 1 − smoothstep(τ/T). At the start
+/// the arm's acceleration is the trajectory's (no jump), at the end it is zero; `T` keeps the
+/// fastest joint's deceleration (peak 1.5·speed/T) at [`STOP_ACCELERATION`].
+#[derive(Debug, Clone)]
+pub struct Stop {
+    t0: f64,
+    s0: f64,
+    /// How long it takes (s).
+    pub duration_s: f64,
+}
+
+impl Stop {
+    /// `speed`: the fastest joint's speed (rad/s) when the hold came; `decel` the deceleration
+    /// (rad/s²) it may use.
+    pub fn new(t0: f64, s0: f64, speed: f64, decel: f64) -> Stop {
+        Stop {
+            t0,
+            s0,
+            duration_s: (1.5 * speed / decel).max(0.002),
+        }
+    }
+
+    /// The trajectory's clock at motion time `t`, and whether the arm is at rest.
+    pub fn clock(&self, t: f64) -> (f64, bool) {
+        let big_t = self.duration_s;
+        let tau = (t - self.t0).clamp(0.0, big_t);
+        // ∫ (1 − 3x² + 2x³) dτ with x = τ/T: T·(x − x³ + x⁴/2).
+        let x = tau / big_t;
+        (
+            self.s0 + big_t * (x - x.powi(3) + 0.5 * x.powi(4)),
+            tau >= big_t,
+        )
+    }
 }
 
 /// How much of the start offset is left at motion time `t` (1 at 0, 0 from [`BLEND_S`] on,
@@ -339,14 +408,15 @@ impl ArmBackend for FrankaArm {
     fn hold(&mut self) -> Result<(), BackendError> {
         let queued = lock(&self.shared.next).take().is_some();
         self.shared.pending.store(false, Ordering::Release);
-        if queued || !self.shared.moving.load(Ordering::Acquire) {
+        if queued {
             self.shared.moving.store(false, Ordering::Release);
-            return Ok(());
         }
+        // A motion playing comes to rest at its next cycles (`Stop`); `moving` says when.
         self.shared.stopping.store(true, Ordering::Release);
-        self.robot
-            .stop()
-            .map_err(|e| BackendError::Robot(format!("stop: {e}")))
+        if !self.shared.moving.load(Ordering::Acquire) {
+            self.shared.stopping.store(false, Ordering::Release);
+        }
+        Ok(())
     }
 
     fn recover(&mut self) -> Result<(), BackendError> {
@@ -358,12 +428,9 @@ impl ArmBackend for FrankaArm {
 }
 
 impl Drop for FrankaArm {
+    /// Brings a motion to rest (as a hold does), then ends the loop and the connection.
     fn drop(&mut self) {
         self.shared.quit.store(true, Ordering::Release);
-        if self.shared.moving.load(Ordering::Acquire) {
-            self.shared.stopping.store(true, Ordering::Release);
-            let _ = self.robot.stop();
-        }
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
@@ -389,6 +456,28 @@ mod tests {
     }
 
     #[test]
+    fn a_stop_slows_the_trajectorys_clock_to_rest_within_the_deceleration() {
+        let st = Stop::new(1.0, 0.4, 0.7, STOP_ACCELERATION);
+        assert!((st.duration_s - 1.5 * 0.7 / STOP_ACCELERATION).abs() < 1e-12);
+        let dt = 0.001;
+        let n = (st.duration_s / dt).ceil() as usize + 2;
+        let s: Vec<f64> = (0..=n).map(|i| st.clock(1.0 + i as f64 * dt).0).collect();
+        let rate = |i: usize| (s[i + 1] - s[i]) / dt;
+        // The clock runs at 1 when the hold comes and at 0 at rest, and the fastest joint's
+        // deceleration (speed · the rate's change) stays within the limit.
+        assert!((rate(0) - 1.0).abs() < 0.01, "{}", rate(0));
+        assert!(rate(n - 1).abs() < 1e-9);
+        for i in 0..n - 1 {
+            let a = 0.7 * (rate(i + 1) - rate(i)) / dt;
+            assert!(a.abs() <= STOP_ACCELERATION * 1.01, "{a} at {i}");
+        }
+        // It rests T/2 of trajectory time further on, and says it is done.
+        let (c, done) = st.clock(10.0);
+        assert!(done && (c - (0.4 + st.duration_s / 2.0)).abs() < 1e-12);
+        assert!(!st.clock(1.0 + st.duration_s / 2.0).1);
+    }
+
+    #[test]
     fn a_host_where_nothing_listens_is_a_clear_error_within_five_seconds() {
         // 127.0.0.1:9 (discard) has no FCI.
         let spec = FrankaSpec {
@@ -396,15 +485,24 @@ mod tests {
             fci: Some(10),
             realtime: Realtime::Ignore,
         };
+        let arm = |n: usize| {
+            let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+            let e =
+                arm_adapters::Embodiment::load(dir.join("embodiments/fr3.toml"), &["left".into()])
+                    .unwrap();
+            let mut j = e.arms[0].chain.joints.clone();
+            j.truncate(n);
+            j
+        };
         let t = Instant::now();
-        let e = FrankaArm::connect(&spec, DOF)
+        let e = FrankaArm::connect(&spec, &arm(7))
             .err()
             .expect("no robot there");
         assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
         assert!(matches!(e, ConnectError::Unreachable { .. }), "{e}");
         assert!(e.to_string().contains("FCI activated"), "{e}");
         assert!(matches!(
-            FrankaArm::connect(&spec, 6),
+            FrankaArm::connect(&spec, &arm(6)),
             Err(ConnectError::Joints(6))
         ));
     }

@@ -132,7 +132,7 @@ pub fn prepare(opts: &ArmAgentOptions) -> Result<Prepared, StartError> {
             if opts.time_scale != 1.0 {
                 return Err(StartError::Scaled(opts.time_scale));
             }
-            Box::new(crate::franka::FrankaArm::connect(spec, arm.chain.dof())?)
+            Box::new(crate::franka::FrankaArm::connect(spec, &arm.chain.joints)?)
         }
     };
     let spec = PeerSpec::<ArmWire> {

@@ -267,6 +267,7 @@ struct Raw {
     lease_ms: Option<Spanned<u64>>,
     #[serde(default)]
     record_patience_s: Option<Spanned<f64>>,
+    #[serde(default)]
     agents: Vec<Spanned<RawAgent>>,
     #[serde(default)]
     arms: Vec<Spanned<RawArm>>,
