@@ -40,7 +40,7 @@ fn pose(p: [f64; 3], q: [f64; 4]) -> Isometry3<f64> {
 
 /// Franka publishes one DH table for the FR3 and the Panda: the FR3 embodiments' chains give
 /// the Panda's poses (checked against numpy below) wherever both arms can go, and their limits
-/// are the FR3's data sheet's, not the Panda's.
+/// are the FR3's data sheet's (less the velocity envelope's margin), not the Panda's.
 #[test]
 fn fr3_kinematics_are_the_published_table_and_its_limits_its_own() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -60,9 +60,10 @@ fn fr3_kinematics_are_the_published_table_and_its_limits_its_own() {
                 assert!(dp < 1e-12 && dr < 1e-12, "{fr3} vs {panda} at {q:?}");
             }
             let j = &a.chain.joints;
-            assert_eq!((j[0].min, j[0].max), (-2.7437, 2.7437));
-            assert_eq!((j[3].min, j[3].max), (-3.0421, -0.1518));
-            assert_eq!((j[5].min, j[5].max), (0.5445, 4.5169));
+            // The data sheet's travel less 0.04 rad at each end (the velocity envelope).
+            assert_eq!((j[0].min, j[0].max), (-2.7037, 2.7037));
+            assert_eq!((j[3].min, j[3].max), (-3.0021, -0.1918));
+            assert_eq!((j[5].min, j[5].max), (0.5845, 4.4769));
             assert_eq!(j[4].max_velocity, 5.26);
             assert!(j.iter().all(|j| j.max_acceleration == Some(10.0)
                 && j.max_jerk == Some(5000.0)

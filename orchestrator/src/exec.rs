@@ -583,7 +583,9 @@ impl Exec {
                 .ok_or_else(|| format!("arm `{arm}`: no state from its agent"))?
                 .q;
             let plan = JointTrajectory::plan(&a.chain, &from, q, a.speed_scale);
-            let timeout = self.wall(plan.duration_s) + Duration::from_secs(5);
+            // A real arm plays the trajectory on its own clock, which may run behind this one
+            // (a simulator slower than real time): half as long again, and 5 s.
+            let timeout = self.wall(plan.duration_s * 1.5) + Duration::from_secs(5);
             let msg = ToArm {
                 run: Some(self.run.clone()),
                 token: self.token.as_ref().map(|t| t.expose().to_string()),

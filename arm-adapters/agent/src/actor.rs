@@ -22,7 +22,7 @@ use tasks::protocol::arm::{ArmCommand, ArmState, FlangePose, ToArm, Trajectory};
 use tasks::protocol::{Activity, Event, VERSION};
 
 use crate::backend::{ArmBackend, BackendError, Joints};
-use crate::follow::{refuse_start, Following, FINISH_GRACE_S};
+use crate::follow::{refuse_start, Following};
 
 /// A backend that has not answered for this long (arm time, s) ends the control thread.
 pub const DEAD_BACKEND_S: f64 = 1.0;
@@ -206,7 +206,7 @@ impl ArmControl {
         let Some(f) = &self.follow else { return };
         let past = f.past_end(t);
         if past < 0.0 || self.joints.moving {
-            if past > FINISH_GRACE_S {
+            if past > f.grace_s() {
                 self.fault(format!(
                     "the backend was still moving {past:.2} s after the trajectory's end"
                 ));

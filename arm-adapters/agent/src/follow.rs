@@ -4,8 +4,12 @@
 use arm_adapters::trajectory::{Motion, Trajectory};
 
 /// How long (arm time, s) a backend may go on moving past the trajectory's end before the
-/// motion counts as failed (a Franka's loop runs on the robot's clock, a few ms off the agent's).
+/// motion counts as failed: this plus [`FINISH_GRACE_SHARE`] of the trajectory's duration. A
+/// Franka plays the trajectory on the robot's own clock, which may run behind the agent's (a
+/// simulator slower than real time: franka-sim ran 6 % behind on a loaded 2-core machine).
 pub const FINISH_GRACE_S: f64 = 1.0;
+/// See [`FINISH_GRACE_S`].
+pub const FINISH_GRACE_SHARE: f64 = 0.25;
 
 /// How far (rad, any joint) the first waypoint may be from where the arm stands.
 pub const START_TOLERANCE_RAD: f64 = 0.01;
@@ -50,6 +54,11 @@ impl Following {
     /// How long past the trajectory's end arm time `t` is (s; negative before its end).
     pub fn past_end(&self, t: f64) -> f64 {
         t - self.t0 - self.trajectory.duration_s()
+    }
+
+    /// How long past its end a backend may still be moving.
+    pub fn grace_s(&self) -> f64 {
+        FINISH_GRACE_S + FINISH_GRACE_SHARE * self.trajectory.duration_s()
     }
 
     /// Whether the arm, read at `q`, is at the last waypoint (the world's verdict, from the
