@@ -33,7 +33,7 @@ use tasks::protocol::{self, Event};
 static TURN: Mutex<()> = Mutex::new(());
 
 /// Where franka-sim can run: the venv's Python and a folder holding franky-sim's FR3 model as
-/// franka-sim expects it (`fr3.xml` beside `assets/` = its meshes).
+/// franka-sim expects it (`fr3.xml` beside `assets/` = its meshes), contacts off.
 fn simulator() -> Result<(PathBuf, PathBuf), String> {
     let py = system_tests::python_with("franka_sim, franky_sim, mujoco")
         .ok_or("no Python with franka_sim, franky_sim and mujoco (.ci/run installs them)")?;
@@ -47,18 +47,27 @@ fn simulator() -> Result<(PathBuf, PathBuf), String> {
     let assets = PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
     let model = temp_path("fr3-model");
     let _ = std::fs::create_dir_all(&model);
-    for (link, to) in [
-        ("fr3.xml", assets.join("fr3.xml")),
-        ("assets", assets.join("meshes")),
-    ] {
-        let l = model.join(link);
-        if !l.exists() {
-            std::os::unix::fs::symlink(&to, &l).map_err(|e| format!("{}: {e}", l.display()))?;
-        }
+    let meshes = model.join("assets");
+    if !meshes.exists() {
+        std::os::unix::fs::symlink(assets.join("meshes"), &meshes)
+            .map_err(|e| format!("{}: {e}", meshes.display()))?;
     }
-    if !model.join("fr3.xml").exists() {
-        return Err(format!("no FR3 model at {}", assets.display()));
+    // franky-sim's FR3 carries a Franka Hand, not a Cartesian Hand, and its links collide with
+    // each other in MuJoCo: at the bench's poses its geometry stopped joint 5 0.12 rad short.
+    // The cell's own collision model (the planner's capsules, with the Cartesian Hand) is what
+    // keeps these motions apart, so the simulator's contacts are off; its FCI, its joint
+    // controller and its limit checks are not touched.
+    let xml = std::fs::read_to_string(assets.join("fr3.xml"))
+        .map_err(|e| format!("{}: {e}", assets.display()))?;
+    let option = "<option integrator=\"implicitfast\"/>";
+    if !xml.contains(option) {
+        return Err("franky-sim's fr3.xml has changed: no <option integrator=\"implicitfast\"/>".into());
     }
+    let xml = xml.replace(
+        option,
+        "<option integrator=\"implicitfast\"><flag contact=\"disable\"/></option>",
+    );
+    std::fs::write(model.join("fr3.xml"), xml).map_err(|e| e.to_string())?;
     Ok((py, model.join("fr3.xml")))
 }
 
@@ -90,7 +99,11 @@ struct Probe {
 
 fn start_sim(py: &Path, mjcf: &Path, host: &str) -> Sim {
     let probe = free_port();
-    let child = Command::new(py)
+    // A robot's controller has a computer of its own; here the simulator shares two cores with
+    // the whole cell, so it runs at a high priority where it may (root), as the agents do.
+    let child = Command::new("nice")
+        .args(["-n", "-15"])
+        .arg(py)
         .arg(repo().join("tests/franka/fci_sim.py"))
         .args([host, &probe.to_string()])
         .env("FR3_MJCF", mjcf)
@@ -371,19 +384,28 @@ fn check_reads_the_robot_and_an_address_where_nothing_listens_says_what_to_do() 
 /// discontinuity` 14 s into a 17.7 s move; with two simulators the robots' clocks also ran 25 %
 /// behind). Homing both arms through the same path passes, as do the e-stop and kill tests.
 #[test]
-#[ignore = "franka-sim aborts the long approach moves on this machine (see the doc comment)"]
 fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     let (py, mjcf) = simulator_or_skip!();
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
-    // Two simulators beside two hand agents, two arm agents and the orchestrator overload this
-    // 2-core machine (measured: the robots' clocks ran 25 % behind, so the motions overran):
-    // the left arm is on franka-sim, the right on the simulated arm.
-    let sims = [start_sim(&py, &mjcf, "127.0.0.2")];
+    // Both arms on franka-sim when FRANKA_TWO_SIMS is set; by default the right arm is the
+    // simulated one: two simulator processes beside the cell do not keep real time on this
+    // 2-core machine (measured: the robots' clocks ran at 0.76x, so a 17.7 s move overran by
+    // 5.4 s, and overloaded simulators abort motions with velocity discontinuities).
+    let two = std::env::var_os("FRANKA_TWO_SIMS").is_some();
+    let mut sims = vec![start_sim(&py, &mjcf, "127.0.0.2")];
+    if two {
+        sims.push(start_sim(&py, &mjcf, "127.0.0.3"));
+    }
+    let on_sim: Vec<&str> = if two { vec!["left", "right"] } else { vec!["left"] };
+    println!("arms on franka-sim: {on_sim:?}");
     let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
     let dep = deployment(
         "transfer",
         &[("left", ports[0]), ("right", ports[1])],
-        &[("left", "127.0.0.2", ports[2]), ("right", "", ports[3])],
+        &[
+            ("left", "127.0.0.2", ports[2]),
+            ("right", if two { "127.0.0.3" } else { "" }, ports[3]),
+        ],
     );
     let _hands = [
         system_tests::agent("left", ports[0], 1.0),
@@ -412,14 +434,14 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     });
     assert!(homes.iter().all(|ok| *ok), "homing failed");
     let emb = system_tests::embodiment("dual-fr3");
-    for (i, a) in ["left"].iter().enumerate() {
+    for (i, a) in on_sim.iter().enumerate() {
         let (q, _) = sims[i].joints();
         let home = &emb.arm(a).unwrap().home;
         assert!(max_diff(&q, home) < 0.01, "{a} at {q:?}, home {home:?}");
     }
     // Every arm segment's end, as the simulators' physics saw it.
     let ends = std::sync::Arc::new(Mutex::new(Vec::<(String, String, Vec<f64>)>::new()));
-    let subs: Vec<_> = ["left"]
+    let subs: Vec<_> = on_sim
         .iter()
         .map(|a| {
             client
@@ -474,13 +496,6 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     for w in watchers {
         w.join().unwrap();
     }
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    println!("{stdout}");
-    assert!(
-        out.status.success(),
-        "the run failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     // The planned last waypoint of every segment, from the record.
     let run = system_tests::the_run(&runs);
     let record = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
@@ -490,8 +505,9 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
             continue;
         };
         let m = &v["data"]["message"];
-        let on_sim = v["data"]["arm"] == "left";
-        if v["what"] == "arm_command" && m["command"]["kind"] == "follow" && on_sim {
+        let arm = v["data"]["arm"].as_str().unwrap_or_default();
+        if v["what"] == "arm_command" && m["command"]["kind"] == "follow" && on_sim.contains(&arm)
+        {
             let to: Vec<f64> = m["command"]["to"]
                 .as_array()
                 .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
@@ -501,6 +517,19 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     }
     assert!(!planned.is_empty(), "no arm commands in the record");
     let ends = ends.lock().unwrap().clone();
+    for (arm, id, q) in &ends {
+        if let Some(to) = planned.get(id) {
+            println!("{arm} {id}: simulator at {q:.4?}, planned {to:.4?}");
+        }
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}");
+    assert!(
+        out.status.success(),
+        "the run failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
     let mut errors = vec![];
     for (arm, id, q) in &ends {
         let Some(to) = planned.get(id) else { continue };

@@ -254,6 +254,9 @@ fn play(robot: &Robot, shared: &Shared, traj: &Trajectory, decel: f64) {
     let r = robot.control_joint_positions(
         |s: &RobotState, period: franka::Duration| {
             t += period.as_secs_f64();
+            if std::env::var_os("FCI_DEBUG").is_some() && (period.as_secs_f64() - 0.001).abs() > 1e-4 {
+                eprintln!("FCI t {t:.4} period {:.4} rate {:.3}", period.as_secs_f64(), s.control_command_success_rate);
+            }
             *lock(&shared.latest) = Snapshot::of(s);
             let off = *offset.get_or_insert_with(|| {
                 last = s.q_d;
