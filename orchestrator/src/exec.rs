@@ -584,8 +584,9 @@ impl Exec {
                 .q;
             let plan = JointTrajectory::plan(&a.chain, &from, q, a.speed_scale);
             // A real arm plays the trajectory on its own clock, which may run behind this one
-            // (a simulator slower than real time): half as long again, and 5 s.
-            let timeout = self.wall(plan.duration_s * 1.5) + Duration::from_secs(5);
+            // (a simulator slower than real time): twice as long, and 5 s (the arm agent itself
+            // gives up 1.5x and 1 s after the plan's end).
+            let timeout = self.wall(plan.duration_s * 2.0) + Duration::from_secs(5);
             let msg = ToArm {
                 run: Some(self.run.clone()),
                 token: self.token.as_ref().map(|t| t.expose().to_string()),

@@ -4,9 +4,9 @@
 //! simulator's own physics (`tests/franka/fci_sim.py`'s probe), never from the agent:
 //!
 //! - `arm-agent check` on a simulator and on an address where nothing listens;
-//! - (ignored for now: see its doc comment) `bimanual-transfer` on `dual-fr3`, the left arm on
-//!   franka-sim and the right on the
-//!   simulated arm (two simulators overload this 2-core machine), both hands simulated: the run
+//! - `bimanual-transfer` on `dual-fr3`, the left arm on franka-sim and the right on the
+//!   simulated arm (two simulators overload this 2-core machine; `FRANKA_TWO_SIMS=1` puts both
+//!   arms on simulators), both hands simulated: the run
 //!   succeeds, and at each of the left arm's segment ends the simulator's joints are within
 //!   0.01 rad of the segment's planned last waypoint (from the run record);
 //! - an e-stop mid-motion stops the simulated arm (joint speeds under 0.01 rad/s within 200 ms),
@@ -61,7 +61,9 @@ fn simulator() -> Result<(PathBuf, PathBuf), String> {
         .map_err(|e| format!("{}: {e}", assets.display()))?;
     let option = "<option integrator=\"implicitfast\"/>";
     if !xml.contains(option) {
-        return Err("franky-sim's fr3.xml has changed: no <option integrator=\"implicitfast\"/>".into());
+        return Err(
+            "franky-sim's fr3.xml has changed: no <option integrator=\"implicitfast\"/>".into(),
+        );
     }
     let xml = xml.replace(
         option,
@@ -154,6 +156,27 @@ impl Probe {
     /// The simulator's own joint positions and velocities, from its physics.
     fn joints(&self) -> (Vec<f64>, Vec<f64>) {
         self.try_joints().expect("the simulator's probe answers")
+    }
+}
+
+/// How long until the simulator's joints are still: under 0.01 rad/s over 20 ms, from its
+/// positions. (Its hold of the light joint 7 can chatter at about ±0.08 rad/s from one 1 ms
+/// physics step to the next with no net motion, so its instantaneous dq may never read still.)
+fn settles(sim: &Probe) -> Duration {
+    let t0 = Instant::now();
+    loop {
+        let (q1, _) = sim.joints();
+        let t1 = Instant::now();
+        std::thread::sleep(Duration::from_millis(20));
+        let (q2, _) = sim.joints();
+        let v = max_diff(&q1, &q2) / t1.elapsed().as_secs_f64();
+        if v < 0.01 {
+            return t0.elapsed();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "the arm never stopped"
+        );
     }
 }
 
@@ -379,24 +402,26 @@ fn check_reads_the_robot_and_an_address_where_nothing_listens_says_what_to_do() 
     assert!(err.contains("franka:127.0.0.6"), "{err}");
 }
 
-/// Not yet passing, so not in CI (run it with `--ignored`): on this 2-core machine the
-/// approach motions were aborted by franka-sim's reflexes (a `joint_motion_generator_velocity_
-/// discontinuity` 14 s into a 17.7 s move; with two simulators the robots' clocks also ran 25 %
-/// behind). Homing both arms through the same path passes, as do the e-stop and kill tests.
+/// Prints the tracking error at the segment ends and the makespan against the prediction (the
+/// README's figures).
 #[test]
 fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     let (py, mjcf) = simulator_or_skip!();
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     // Both arms on franka-sim when FRANKA_TWO_SIMS is set; by default the right arm is the
     // simulated one: two simulator processes beside the cell do not keep real time on this
-    // 2-core machine (measured: the robots' clocks ran at 0.76x, so a 17.7 s move overran by
-    // 5.4 s, and overloaded simulators abort motions with velocity discontinuities).
+    // 2-core machine (measured: a 17.7 s move still unfinished 5.4 s after its end, the other
+    // simulator aborting a move with joint_motion_generator_velocity_discontinuity).
     let two = std::env::var_os("FRANKA_TWO_SIMS").is_some();
     let mut sims = vec![start_sim(&py, &mjcf, "127.0.0.2")];
     if two {
         sims.push(start_sim(&py, &mjcf, "127.0.0.3"));
     }
-    let on_sim: Vec<&str> = if two { vec!["left", "right"] } else { vec!["left"] };
+    let on_sim: Vec<&str> = if two {
+        vec!["left", "right"]
+    } else {
+        vec!["left"]
+    };
     println!("arms on franka-sim: {on_sim:?}");
     let ports: Vec<u16> = (0..4).map(|_| free_port()).collect();
     let dep = deployment(
@@ -411,28 +436,9 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
         system_tests::agent("left", ports[0], 1.0),
         system_tests::agent("right", ports[1], 1.0),
     ];
-    let _arms = [arm_agent("left", &dep), arm_agent("right", &dep)];
+    let mut arms = [arm_agent("left", &dep), arm_agent("right", &dep)];
     let client = Client::new(&ports);
-    // The simulators start elsewhere than the embodiment's home, where the plan is checked
-    // from: home both arms first, as a lab would.
-    let homes = std::thread::scope(|s| {
-        let c = &client;
-        let h: Vec<_> = ["left", "right"]
-            .into_iter()
-            .map(|a| {
-                s.spawn(move || {
-                    c.run(
-                        a,
-                        &format!("home-{a}"),
-                        ArmCommand::Home,
-                        Duration::from_secs(60),
-                    )
-                })
-            })
-            .collect();
-        h.into_iter().map(|h| h.join().is_ok()).collect::<Vec<_>>()
-    });
-    assert!(homes.iter().all(|ok| *ok), "homing failed");
+    homes_done(&client, &["left", "right"]);
     let emb = system_tests::embodiment("dual-fr3");
     for (i, a) in on_sim.iter().enumerate() {
         let (q, _) = sims[i].joints();
@@ -506,8 +512,7 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
         };
         let m = &v["data"]["message"];
         let arm = v["data"]["arm"].as_str().unwrap_or_default();
-        if v["what"] == "arm_command" && m["command"]["kind"] == "follow" && on_sim.contains(&arm)
-        {
+        if v["what"] == "arm_command" && m["command"]["kind"] == "follow" && on_sim.contains(&arm) {
             let to: Vec<f64> = m["command"]["to"]
                 .as_array()
                 .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
@@ -554,6 +559,68 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
         wall.as_secs_f64(),
         summary["predicted_makespan_s"]
     );
+
+    // The left arm's agent SIGKILLed in the middle of a second run's first motion: the FCI's
+    // watchdog stops its robot, and the run aborts naming the arm.
+    homes_done(&client, &on_sim);
+    let runs = temp_path("franka-runs-kill");
+    let mut orch = Command::new(bin("orchestrator"))
+        .current_dir(repo())
+        .args([
+            "run",
+            "config/protocols/bimanual-transfer.toml",
+            "--embodiment",
+            "config/embodiments/dual-fr3.toml",
+            "--deployment",
+        ])
+        .arg(&dep)
+        .arg("--runs-dir")
+        .arg(&runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(orch.stdout.take().unwrap()).lines();
+    let t0 = Instant::now();
+    while max_abs(&sims[0].joints().1) < 0.1 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the second run never moved the arm"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    arms[0].0.kill().unwrap();
+    let _ = arms[0].0.wait();
+    let killed = Instant::now();
+    let took = settles(&sims[0].probe);
+    let rest: String = lines.map_while(Result::ok).map(|l| l + "\n").collect();
+    assert!(!orch.wait().unwrap().success(), "{rest}");
+    let aborted = killed.elapsed();
+    println!(
+        "{rest}left arm agent SIGKILLed mid-run: its simulated robot still after {took:?}, the run \
+         over after {aborted:?}"
+    );
+    assert!(took <= Duration::from_millis(500), "{took:?}");
+    assert!(
+        rest.contains("agent `arm:left` lost") || rest.contains("arm `left`"),
+        "{rest}"
+    );
+    let summary = system_tests::summary_of(&system_tests::the_run(&runs));
+    assert_eq!(summary["succeeded"], false);
+}
+
+/// Homes the arms on simulators (they start, and a run leaves them, away from the home the
+/// plan is checked from), as a lab would.
+fn homes_done(client: &Client, arms: &[&str]) {
+    std::thread::scope(|s| {
+        for a in arms {
+            s.spawn(move || {
+                let id = format!("home-{a}-{}", tasks::secret::random_hex(4).unwrap());
+                client.run(a, &id, ArmCommand::Home, Duration::from_secs(60));
+            });
+        }
+    });
 }
 
 #[test]
@@ -597,33 +664,6 @@ fn an_estop_or_a_killed_agent_stops_the_simulated_robot() {
             std::thread::sleep(Duration::from_millis(5));
         }
     };
-    // Until the simulator's joints are still: under 0.01 rad/s over 20 ms, from its positions.
-    // (Its hold of the light joint 7 chatters at about ±0.08 rad/s from one 1 ms physics step
-    // to the next with no net motion, so its instantaneous dq would never read still.)
-    let settles = || {
-        let t0 = Instant::now();
-        loop {
-            let (q1, _) = sim.joints();
-            let t1 = Instant::now();
-            std::thread::sleep(Duration::from_millis(20));
-            let (q2, dq) = sim.joints();
-            let v = max_diff(&q1, &q2) / t1.elapsed().as_secs_f64();
-            if std::env::var_os("FRANKA_TEST_DEBUG").is_some() {
-                println!(
-                    "{:?} |dq| over 20 ms {v:.4}, instantaneous {dq:?}",
-                    t0.elapsed()
-                );
-            }
-            if v < 0.01 {
-                return t0.elapsed();
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(5),
-                "the arm never stopped"
-            );
-        }
-    };
-
     // 1. An e-stop mid-motion.
     let agent = arm_agent("left", &dep);
     let client = Client::new(&[port]);
@@ -641,7 +681,7 @@ fn an_estop_or_a_killed_agent_stops_the_simulated_robot() {
         .rt
         .block_on(async { client.s.put(protocol::ESTOP, protocol::encode(&e)).await })
         .unwrap();
-    let took = settles();
+    let took = settles(&sim.probe);
     println!(
         "e-stop at {:.3} rad/s: the simulated arm was still (< 0.01 rad/s) after {took:?}",
         max_abs(&dq)
@@ -661,7 +701,7 @@ fn an_estop_or_a_killed_agent_stops_the_simulated_robot() {
     let mut agent = agent;
     agent.0.kill().unwrap();
     let _ = agent.0.wait();
-    let took = settles();
+    let took = settles(&sim.probe);
     println!("agent SIGKILLed mid-motion: the simulated arm was still after {took:?}");
     assert!(took <= Duration::from_millis(500), "{took:?}");
     // And it stays where it stopped.

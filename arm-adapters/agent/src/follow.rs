@@ -6,10 +6,11 @@ use arm_adapters::trajectory::{Motion, Trajectory};
 /// How long (arm time, s) a backend may go on moving past the trajectory's end before the
 /// motion counts as failed: this plus [`FINISH_GRACE_SHARE`] of the trajectory's duration. A
 /// Franka plays the trajectory on the robot's own clock, which may run behind the agent's (a
-/// simulator slower than real time: franka-sim ran 6 % behind on a loaded 2-core machine).
+/// simulator slower than real time: franka-sim's clock ran at 0.80x–0.95x on this 2-core
+/// machine, and at 0.74x with two simulators).
 pub const FINISH_GRACE_S: f64 = 1.0;
 /// See [`FINISH_GRACE_S`].
-pub const FINISH_GRACE_SHARE: f64 = 0.25;
+pub const FINISH_GRACE_SHARE: f64 = 0.5;
 
 /// How far (rad, any joint) the first waypoint may be from where the arm stands.
 pub const START_TOLERANCE_RAD: f64 = 0.01;

@@ -241,6 +241,7 @@ fn fci_loop(robot: &Robot, shared: &Shared, decel: f64) {
 /// robot is left idle, holding where it came to rest.
 fn play(robot: &Robot, shared: &Shared, traj: &Trajectory, decel: f64) {
     let duration = traj.duration_s();
+    let wall0 = Instant::now();
     let first = traj
         .waypoints
         .first()
@@ -254,9 +255,6 @@ fn play(robot: &Robot, shared: &Shared, traj: &Trajectory, decel: f64) {
     let r = robot.control_joint_positions(
         |s: &RobotState, period: franka::Duration| {
             t += period.as_secs_f64();
-            if std::env::var_os("FCI_DEBUG").is_some() && (period.as_secs_f64() - 0.001).abs() > 1e-4 {
-                eprintln!("FCI t {t:.4} period {:.4} rate {:.3}", period.as_secs_f64(), s.control_command_success_rate);
-            }
             *lock(&shared.latest) = Snapshot::of(s);
             let off = *offset.get_or_insert_with(|| {
                 last = s.q_d;
@@ -294,6 +292,17 @@ fn play(robot: &Robot, shared: &Shared, traj: &Trajectory, decel: f64) {
         DEFAULT_CUTOFF_FREQUENCY,
     );
     shared.stopping.store(false, Ordering::Release);
+    let wall = wall0.elapsed().as_secs_f64();
+    tracing::info!(
+        "FCI: a {duration:.2} s trajectory {} after {t:.2} s of robot time, {wall:.2} s of wall \
+         time (the robot's clock at {:.2}x)",
+        if stop.is_some() {
+            "came to rest"
+        } else {
+            "ended"
+        },
+        if wall > 0.0 { t / wall } else { 1.0 }
+    );
     match r {
         Ok(()) => {}
         Err(FrankaError::Control(e)) => {
