@@ -172,7 +172,7 @@ pub fn agent(hand: &str, port: u16, scale: f64) -> Proc {
 
 /// [`agent`] with extra arguments.
 pub fn agent_with(hand: &str, port: u16, scale: f64, extra: &[&str]) -> Proc {
-    let mut child = Command::new(bin("hand-agent"))
+    let child = Command::new(bin("hand-agent"))
         .current_dir(repo())
         .args([
             "run",
@@ -192,15 +192,23 @@ pub fn agent_with(hand: &str, port: u16, scale: f64, extra: &[&str]) -> Proc {
         .stderr(Stdio::inherit())
         .spawn()
         .unwrap();
-    let out = child.stdout.take().unwrap();
-    let mut lines = BufReader::new(out).lines();
+    once_ready(child, "agent")
+}
+
+/// `child` (its stdout piped), once a line of its says it is ready (within 60 s); its stdout
+/// drained after. Panics, naming `what`, if it exits first.
+pub fn once_ready(mut child: Child, what: &str) -> Proc {
+    let mut lines = BufReader::new(child.stdout.take().expect("stdout piped")).lines();
     let t0 = Instant::now();
     loop {
-        let l = lines.next().expect("agent exited").unwrap();
+        let l = lines
+            .next()
+            .unwrap_or_else(|| panic!("{what} exited"))
+            .unwrap();
         if l.contains("ready") {
             break;
         }
-        assert!(t0.elapsed() < Duration::from_secs(60));
+        assert!(t0.elapsed() < Duration::from_secs(60), "{what} not ready");
     }
     std::thread::spawn(move || for _ in lines {});
     Proc(child)
@@ -230,23 +238,12 @@ pub fn arm_agent_command(arm: &str, embodiment: &str, args: &[&str]) -> Command 
 
 /// [`arm_agent_command`], started, once it says it is ready (its stdout drained after).
 pub fn arm_agent(arm: &str, embodiment: &str, args: &[&str]) -> Proc {
-    let mut child = arm_agent_command(arm, embodiment, args)
+    let child = arm_agent_command(arm, embodiment, args)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
         .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let t0 = Instant::now();
-    while !lines
-        .next()
-        .expect("arm agent exited")
-        .unwrap()
-        .contains("ready")
-    {
-        assert!(t0.elapsed() < Duration::from_secs(60));
-    }
-    std::thread::spawn(move || for _ in lines {});
-    Proc(child)
+    once_ready(child, "arm agent")
 }
 
 /// Two simulated hand agents, `left` and `right`, at 10x on free loopback ports; killed on drop.
@@ -287,14 +284,23 @@ pub fn deployment(ports: &[u16]) -> PathBuf {
 
 /// A zenoh session connected to a loopback port.
 pub fn session(port: u16) -> (tokio::runtime::Runtime, zenoh::Session) {
+    session_to(&[port])
+}
+
+/// A zenoh session connected to these loopback ports.
+pub fn session_to(ports: &[u16]) -> (tokio::runtime::Runtime, zenoh::Session) {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .unwrap();
+    let eps: Vec<String> = ports
+        .iter()
+        .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
+        .collect();
     let s = rt.block_on(async {
         let mut c = zenoh::Config::default();
-        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
+        c.insert_json5("connect/endpoints", &format!("[{}]", eps.join(",")))
             .unwrap();
         c.insert_json5("scouting/multicast/enabled", "false")
             .unwrap();

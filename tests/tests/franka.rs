@@ -190,7 +190,7 @@ fn max_diff(a: &[f64], b: &[f64]) -> f64 {
 
 /// `arm-agent run --arm A --deployment D --config-dir config`, once it says it is ready.
 fn arm_agent(arm: &str, dep: &Path) -> Proc {
-    let mut child = Command::new(bin("arm-agent"))
+    let child = Command::new(bin("arm-agent"))
         .current_dir(repo())
         .args(["run", "--arm", arm, "--deployment"])
         .arg(dep)
@@ -199,17 +199,24 @@ fn arm_agent(arm: &str, dep: &Path) -> Proc {
         .stderr(Stdio::inherit())
         .spawn()
         .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let t0 = Instant::now();
-    loop {
-        let l = lines.next().expect("arm agent exited").unwrap();
-        if l.contains("ready") {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(60));
-    }
-    std::thread::spawn(move || for _ in lines {});
-    Proc(child)
+    system_tests::once_ready(child, "arm agent")
+}
+
+/// `orchestrator run` of the bimanual transfer on `dual-fr3` and the deployment (not started).
+fn transfer(dep: &Path, runs: &Path) -> Command {
+    let mut c = Command::new(bin("orchestrator"));
+    c.current_dir(repo())
+        .args([
+            "run",
+            "config/protocols/bimanual-transfer.toml",
+            "--embodiment",
+            "config/embodiments/dual-fr3.toml",
+            "--deployment",
+        ])
+        .arg(dep)
+        .arg("--runs-dir")
+        .arg(runs);
+    c
 }
 
 /// A deployment at real time: hand agents on `hands` ports, arm agents on `arms` (name,
@@ -253,25 +260,7 @@ struct Client {
 
 impl Client {
     fn new(ports: &[u16]) -> Client {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .unwrap();
-        let eps: Vec<String> = ports
-            .iter()
-            .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
-            .collect();
-        let s = rt.block_on(async {
-            let mut c = zenoh::Config::default();
-            c.insert_json5("connect/endpoints", &format!("[{}]", eps.join(",")))
-                .unwrap();
-            c.insert_json5("scouting/multicast/enabled", "false")
-                .unwrap();
-            c.insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]")
-                .unwrap();
-            zenoh::open(c).await.unwrap()
-        });
+        let (rt, s) = system_tests::session_to(ports);
         Client { rt, s }
     }
 
@@ -483,20 +472,7 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
         .collect();
     let runs = temp_path("franka-runs");
     let t0 = Instant::now();
-    let out = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "config/protocols/bimanual-transfer.toml",
-            "--embodiment",
-            "config/embodiments/dual-fr3.toml",
-            "--deployment",
-        ])
-        .arg(&dep)
-        .arg("--runs-dir")
-        .arg(&runs)
-        .output()
-        .unwrap();
+    let out = transfer(&dep, &runs).output().unwrap();
     let wall = t0.elapsed();
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     for w in watchers {
@@ -564,18 +540,7 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     // watchdog stops its robot, and the run aborts naming the arm.
     homes_done(&client, &on_sim);
     let runs = temp_path("franka-runs-kill");
-    let mut orch = Command::new(bin("orchestrator"))
-        .current_dir(repo())
-        .args([
-            "run",
-            "config/protocols/bimanual-transfer.toml",
-            "--embodiment",
-            "config/embodiments/dual-fr3.toml",
-            "--deployment",
-        ])
-        .arg(&dep)
-        .arg("--runs-dir")
-        .arg(&runs)
+    let mut orch = transfer(&dep, &runs)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
