@@ -93,10 +93,11 @@ fn limits_note(at: &[String]) -> String {
 }
 
 /// A small deterministic generator for IK seeds (the same seeds every run).
-struct SeedGen(u64);
+pub(crate) struct SeedGen(pub(crate) u64);
 
 impl SeedGen {
-    fn next(&mut self) -> f64 {
+    /// The next number in [0, 1).
+    pub(crate) fn next(&mut self) -> f64 {
         // SplitMix64.
         self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
         let mut z = self.0;

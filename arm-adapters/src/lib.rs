@@ -9,6 +9,8 @@
 //! - [`bench`]: the bench world: objects with poses, riding with the hand that holds them;
 //! - [`collision`]: capsule models, contacts with the bench, fixed bodies and the other arm, and a
 //!   conservative sweep along timed trajectories;
+//! - [`path`]: collision-free joint paths around the fixed world (straight when free, else
+//!   RRT-Connect and shortcutting);
 //! - [`pose`]: poses in config files and in output;
 //! - [`trajectory`]: timed joint trajectories (waypoints with times) as an arm follows them,
 //!   checked against the arm's position, velocity, acceleration and jerk limits.
@@ -21,6 +23,7 @@ pub mod bench;
 pub mod collision;
 pub mod embodiment;
 pub mod kinematics;
+pub mod path;
 pub mod pose;
 pub mod trajectory;
 pub mod workstation;

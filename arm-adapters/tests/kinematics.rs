@@ -457,3 +457,78 @@ fn planned_moves_pass_the_arms_trajectory_check_and_a_full_speed_one_does_not() 
         }
     }
 }
+
+/// The path planner on the humanoid's real capsule model: for start and goal configurations of
+/// its left arm that are both clear of the torso and the bench but whose straight joint path
+/// runs into them, RRT-Connect finds a path whose every segment is clear (checked finely), from
+/// the start to the goal, and the straight path is kept where it is clear.
+#[test]
+fn paths_around_the_humanoids_torso_are_clear_end_to_end() {
+    use arm_adapters::collision::Scene;
+    use arm_adapters::path::{self, arm_is_clear, PathOptions};
+    let e = emb("humanoid");
+    let ws = Workstation::load(
+        config().join(format!("workstations/{}.toml", e.workstation)),
+        &e,
+        &library().objects,
+    )
+    .unwrap();
+    let scene = Scene {
+        bench_top_z_m: ws.bench_top_z_m,
+        fixed: e.fixed.clone(),
+    };
+    assert!(!scene.fixed.is_empty(), "the humanoid has a torso");
+    let arm = e.arm("left").unwrap();
+    let clear = |q: &[f64]| arm_is_clear(&scene, arm, &arm.geometry, None, 0.0, q);
+    let opts = PathOptions::default();
+    let limits: Vec<(f64, f64)> = arm.chain.joints.iter().map(|j| (j.min, j.max)).collect();
+    let candidates: Vec<Vec<f64>> = path::seeds(&limits, 400, 11)
+        .into_iter()
+        .filter(|q| clear(q))
+        .collect();
+    // Pairs whose straight path is blocked.
+    let mut blocked = vec![];
+    'outer: for (i, a) in candidates.iter().enumerate() {
+        for b in &candidates[i + 1..] {
+            if !path::segment_free(a, b, 0.01, &clear) {
+                blocked.push((a.clone(), b.clone()));
+                if blocked.len() == 5 {
+                    break 'outer;
+                }
+            }
+        }
+    }
+    assert_eq!(blocked.len(), 5, "the torso blocks some straight paths");
+    let mut found = 0;
+    for (a, b) in &blocked {
+        let t = std::time::Instant::now();
+        match path::plan(a, b, &limits, &clear, &opts) {
+            Ok(p) => {
+                found += 1;
+                assert!(!p.straight);
+                assert_eq!(
+                    (p.waypoints.first(), p.waypoints.last()),
+                    (Some(a), Some(b))
+                );
+                for w in p.waypoints.windows(2) {
+                    assert!(path::segment_free(&w[0], &w[1], opts.check_rad, &clear));
+                    assert!(w[1]
+                        .iter()
+                        .zip(&limits)
+                        .all(|(q, (lo, hi))| q >= lo && q <= hi));
+                }
+                println!(
+                    "path of {} segments in {} growths, {:.1} ms",
+                    p.waypoints.len() - 1,
+                    p.iterations,
+                    t.elapsed().as_secs_f64() * 1e3
+                );
+            }
+            Err(e) => println!("no path: {e}"),
+        }
+    }
+    assert!(found >= 4, "found {found} of 5");
+    // A clear straight path stays straight.
+    let (a, b) = (&candidates[0], &candidates[0]);
+    assert!(path::plan(a, b, &limits, &clear, &opts).unwrap().straight);
+}

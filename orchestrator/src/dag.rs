@@ -798,13 +798,29 @@ fn predict(
                 let mut q = arm_q[&arm].clone();
                 let mut targets = vec![];
                 let mut total = 0.0;
+                let held = bench.held_by(&arm).map(|o| o.name.clone());
                 for w in seq {
-                    let s = a.chain.ik(&a.flange_target(&pose(w)), &q, &a.home, &opts).map_err(|e| {
-                        invalid(file, format!("node `{}`: arm `{arm}` cannot reach the {w} of `{object}`: {e}", n.id))
+                    let s = crate::route::clear_ik(
+                        ctx,
+                        a,
+                        held.as_deref(),
+                        &a.flange_target(&pose(w)),
+                        &q,
+                        &opts,
+                    )
+                    .map_err(|e| {
+                        invalid(
+                            file,
+                            format!(
+                                "node `{}`: arm `{arm}` cannot reach the {w} of `{object}`: {e}",
+                                n.id
+                            ),
+                        )
                     })?;
-                    total += JointTrajectory::plan(&a.chain, &q, &s.q, a.speed_scale).duration_s;
+                    let r = crate::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
+                    total += r.duration_s;
                     q = s.q;
-                    targets.push(q.clone());
+                    targets.extend(r.targets);
                 }
                 bench
                     .set_arm(&arm, &q)
@@ -934,18 +950,25 @@ fn predict(
                 let mut q = arm_q[&arm].clone();
                 let mut targets = vec![];
                 let mut total = 0.0;
+                let held = bench.held_by(&arm).map(|o| o.name.clone());
                 for (what, pose) in [("above", above), ("into", goal)] {
-                    let s = a
-                        .chain
-                        .ik(&a.flange_target(&pose), &q, &a.home, &opts)
-                        .map_err(|e| {
-                            bad(format!(
-                                "arm `{arm}` cannot put `{object}`'s tip {what} `{vessel}`: {e}"
-                            ))
-                        })?;
-                    total += JointTrajectory::plan(&a.chain, &q, &s.q, a.speed_scale).duration_s;
+                    let s = crate::route::clear_ik(
+                        ctx,
+                        a,
+                        held.as_deref(),
+                        &a.flange_target(&pose),
+                        &q,
+                        &opts,
+                    )
+                    .map_err(|e| {
+                        bad(format!(
+                            "arm `{arm}` cannot put `{object}`'s tip {what} `{vessel}`: {e}"
+                        ))
+                    })?;
+                    let r = crate::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
+                    total += r.duration_s;
                     q = s.q;
-                    targets.push(q.clone());
+                    targets.extend(r.targets);
                 }
                 bench.set_arm(&arm, &q).map_err(|e| bad(e.to_string()))?;
                 let check = TipCheck {

@@ -2,6 +2,7 @@
 //!
 //! - [`dag`]: protocol files as a petgraph DAG, validated (acyclic, resources, reachability,
 //!   parameters, a local simulation of every hand node) with a predicted timeline and critical path;
+//! - [`route`]: an arm move around the fixed world (straight when clear, else a searched path);
 //! - [`sweep`]: the predicted arm motions swept for collisions (arms, hands, held objects, the
 //!   bench top, a torso) before anything moves;
 //! - [`scheduler`]: the run's pure state machine (dispatch, retries, deadlines, loss, pause,
@@ -35,6 +36,7 @@ pub mod gate;
 pub mod mcap;
 pub mod record;
 pub mod report;
+pub mod route;
 pub mod runs;
 pub mod scheduler;
 pub mod seqs;
