@@ -35,7 +35,7 @@ impl Default for PathOptions {
             check_rad: 0.002,
             max_iters: 4000,
             shortcuts: 200,
-            seed: 0x5eed_0f_0a75,
+            seed: 0x005e_ed0f_0a75,
         }
     }
 }

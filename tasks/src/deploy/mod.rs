@@ -805,7 +805,9 @@ mod tests {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
         let text = std::fs::read_to_string(root.join("deployments/local.toml"))
             .unwrap()
-            .replace("time_scale = 10.0", "time_scale = 1.0");
+            .replace("time_scale = 10.0", "time_scale = 1.0")
+            // No token file made in the source tree by this test.
+            .replace("token_file = \"local.token\"", "");
         let arm = |extra: &str| {
             format!(
                 "{text}\n[[arms]]\narm = \"left\"\nembodiment = \"embodiments/dual-fr3.toml\"\n\
