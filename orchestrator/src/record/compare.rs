@@ -21,11 +21,13 @@ use std::collections::BTreeMap;
 use serde_json::Value;
 
 /// Two nodes on different hands and arms whose record started closer than this (robot s) are
-/// not an order: 1 s, or a tenth of the later start, whichever is more. Robot time is wall time
-/// times the time scale, so a loaded computer stretches each branch differently; the order on
-/// each hand and arm is compared exactly anyway.
+/// not an order: 1 s, or a quarter of the later start, whichever is more. Robot time is wall
+/// time times the time scale, so a loaded computer stretches each branch differently (in a CI
+/// run a rerun's `open_tube` took 23.2 s against the record's 16.6 s at 10x, and a tenth of the
+/// later start called the branches' order a difference); the order on each hand and arm is
+/// compared exactly anyway.
 pub fn order_slack_s(later_start_s: f64) -> f64 {
-    (0.1 * later_start_s).max(1.0)
+    (0.25 * later_start_s).max(1.0)
 }
 
 /// How far a rerun's number may be from the record's: `abs + rel × |recorded|`.
