@@ -309,10 +309,11 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
     /// `r` is the job's own outcome: its final event, or why it failed.
     pub fn end_job(&mut self, id: String, r: JobOutcome) {
         let stop = self.sup.stop_reason().map(str::to_string);
+        let cause = self.sup.stop_cause().unwrap_or_default();
         let (end, event) = match r {
             JobOutcome::Done(ev) => (JobEnd::Finished, ev),
             JobOutcome::Failed(why) => match stop {
-                Some(s) => (JobEnd::Stopped, Event::Stopped { reason: s }),
+                Some(s) => (JobEnd::Stopped, Event::Stopped { reason: s, cause }),
                 None => (JobEnd::Failed(why.clone()), Event::Failed { reason: why }),
             },
             JobOutcome::Panicked(why) => {

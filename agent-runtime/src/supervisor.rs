@@ -19,7 +19,7 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use tasks::protocol::arm::ArmCommand;
-use tasks::protocol::{Activity, Command, EStop, Event, Heartbeat, RunPhase, ToAgent};
+use tasks::protocol::{Activity, Command, EStop, Event, Heartbeat, RunPhase, StopCause, ToAgent};
 
 /// What the supervisor needs to know of a command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -201,8 +201,8 @@ pub struct Supervisor<C = Command> {
     /// The command being executed (or accepted and about to start).
     job: Option<ToAgent<C>>,
     started: bool,
-    /// Why the running job must stop (set once).
-    stop: Option<String>,
+    /// Why the running job must stop, and what stopped it (set once).
+    stop: Option<(StopCause, String)>,
     link: Option<Link>,
     stopped_runs: VecDeque<(String, String)>,
     estop: Option<Latch>,
@@ -288,7 +288,12 @@ impl<C: AgentCommand> Supervisor<C> {
 
     /// Why the running job was asked to stop, if it was.
     pub fn stop_reason(&self) -> Option<&str> {
-        self.stop.as_deref()
+        self.stop.as_ref().map(|(_, w)| w.as_str())
+    }
+
+    /// What asked the running job to stop, if something did.
+    pub fn stop_cause(&self) -> Option<StopCause> {
+        self.stop.as_ref().map(|(c, _)| *c)
     }
 
     /// At a step boundary: hold while paused.
@@ -338,7 +343,10 @@ impl<C: AgentCommand> Supervisor<C> {
             }
             Input::RunGone(run) => {
                 if self.run() == Some(run.as_str()) {
-                    self.trip(format!("orchestrator run `{run}` went away"))
+                    self.trip(
+                        StopCause::RunGone,
+                        format!("orchestrator run `{run}` went away"),
+                    )
                 } else {
                     vec![]
                 }
@@ -359,9 +367,15 @@ impl<C: AgentCommand> Supervisor<C> {
                 }
                 let mut out = vec![Action::Hold(why.clone())];
                 if self.job.is_some() {
-                    self.stop.get_or_insert(why);
+                    self.stop.get_or_insert((StopCause::Estop, why));
                 } else {
-                    out.push(Action::Event(None, Event::Stopped { reason: why }));
+                    out.push(Action::Event(
+                        None,
+                        Event::Stopped {
+                            reason: why,
+                            cause: StopCause::Estop,
+                        },
+                    ));
                 }
                 out
             }
@@ -375,7 +389,7 @@ impl<C: AgentCommand> Supervisor<C> {
                         age.as_millis(),
                         self.s.deadman.as_millis()
                     );
-                    self.trip(why)
+                    self.trip(StopCause::Deadman, why)
                 } else {
                     vec![]
                 }
@@ -417,7 +431,7 @@ impl<C: AgentCommand> Supervisor<C> {
                     Activity::Estop
                 } else if self.fault.is_some() {
                     Activity::Fault
-                } else if let Some(why) = stop {
+                } else if let Some((_, why)) = stop {
                     self.reason = Some(why);
                     Activity::Stopped
                 } else {
@@ -442,7 +456,8 @@ impl<C: AgentCommand> Supervisor<C> {
                 }
                 self.forget_run(&format!("fault: {why}"));
                 if self.job.is_some() {
-                    self.stop.get_or_insert(format!("fault: {why}"));
+                    self.stop
+                        .get_or_insert((StopCause::Fault, format!("fault: {why}")));
                 }
                 vec![
                     Action::Hold(format!("fault: {why}")),
@@ -469,20 +484,20 @@ impl<C: AgentCommand> Supervisor<C> {
     }
 
     /// The served run is lost: stop, keep grasps, and never serve it again.
-    fn trip(&mut self, why: String) -> Vec<Action> {
+    fn trip(&mut self, cause: StopCause, why: String) -> Vec<Action> {
         if !self.forget_run(&why) {
             return vec![];
         }
         self.paused = None;
         let mut out = vec![Action::Hold(why.clone())];
         if self.job.is_some() {
-            self.stop.get_or_insert(why);
+            self.stop.get_or_insert((cause, why));
         } else {
             if self.estop.is_none() && self.fault.is_none() {
                 self.activity = Activity::Stopped;
                 self.reason = Some(why.clone());
             }
-            out.push(Action::Event(None, Event::Stopped { reason: why }));
+            out.push(Action::Event(None, Event::Stopped { reason: why, cause }));
         }
         out
     }
@@ -507,11 +522,17 @@ impl<C: AgentCommand> Supervisor<C> {
                 self.forget_run(&why);
                 let mut out = vec![self.reply(&id, Ok(())), Action::Hold(why.clone())];
                 if self.job.is_some() {
-                    self.stop.get_or_insert(why);
+                    self.stop.get_or_insert((StopCause::Command, why));
                 } else if self.activity.ready() && self.estop.is_none() && self.fault.is_none() {
                     self.activity = Activity::Stopped;
                     self.reason = Some(why.clone());
-                    out.push(Action::Event(Some(id), Event::Stopped { reason: why }));
+                    out.push(Action::Event(
+                        Some(id),
+                        Event::Stopped {
+                            reason: why,
+                            cause: StopCause::Command,
+                        },
+                    ));
                 }
                 out
             }

@@ -14,8 +14,8 @@ use std::time::{Duration, Instant};
 
 use agent_runtime::client::CommandError;
 use agent_runtime::wire::ArmWire;
+use tasks::protocol;
 use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmState, FromArm, ToArm};
-use tasks::protocol::{self, Event};
 use tokio::sync::mpsc;
 use zenoh::Session;
 
@@ -47,8 +47,8 @@ impl Drop for Arms {
     }
 }
 
-/// Why an arm motion did not arrive.
-pub type MotionError = String;
+/// Why an arm motion did not arrive (an e-stop it stopped for is typed).
+pub type MotionError = crate::scheduler::NodeError;
 
 impl Arms {
     /// Subscribes to every arm's state and events.
@@ -247,33 +247,18 @@ impl Arms {
             &serde_json::json!({"arm": arm, "id": reply.id, "ok": reply.ok, "error": reply.error}),
         );
         if !reply.ok {
-            return Err(format!(
+            return Err(MotionError::from(format!(
                 "arm agent `{arm}` refused: {}",
                 reply.error.unwrap_or_default()
-            ));
+            )));
         }
         let end = tokio::time::timeout(timeout, async {
             while let Some(e) = rx.recv().await {
-                match e.event {
-                    Event::Finished {
-                        success: Some(true),
-                        ..
-                    } => return Ok(e.t_s),
-                    Event::Finished { reasons, .. } => {
-                        return Err(format!(
-                            "arm `{arm}` did not arrive: {}",
-                            reasons.join("; ")
-                        ))
-                    }
-                    Event::Failed { reason } => return Err(format!("arm `{arm}`: {reason}")),
-                    Event::Stopped { reason } => {
-                        return Err(format!("arm `{arm}` stopped: {reason}"))
-                    }
-                    Event::Fault { reason } => return Err(format!("arm `{arm}` fault: {reason}")),
-                    _ => {}
+                if let Some(end) = crate::verdict::arm_motion(arm, &e.event) {
+                    return end.map(|()| e.t_s);
                 }
             }
-            Err("the arm's event stream ended".to_string())
+            Err(MotionError::from("the arm's event stream ended"))
         })
         .await
         .map_err(|_| {
@@ -292,7 +277,9 @@ impl Arms {
                 return Ok(s);
             }
             if t0.elapsed() > Duration::from_secs(2) {
-                return Err(format!("arm `{arm}`: no state after its motion ended"));
+                return Err(MotionError::from(format!(
+                    "arm `{arm}`: no state after its motion ended"
+                )));
             }
             tokio::time::sleep(Duration::from_millis(5)).await;
         }

@@ -6,7 +6,8 @@
 //! - [`sweep`]: the predicted arm motions swept for collisions (arms, hands, held objects, the
 //!   bench top, a torso) before anything moves;
 //! - [`scheduler`]: the run's pure state machine (dispatch, retries, deadlines, loss, pause,
-//!   resume, abort, e-stop);
+//!   resume, abort, e-stop, freeze, record failure, the agents' check at the end), the one
+//!   copy of each node's status; [`verdict`]: a node's end from its agent's events;
 //! - [`exec`]: the I/O around it: zenoh commands, events, the run's heartbeat (the agents'
 //!   deadman), run control and e-stop subscriptions, node tasks and their deadlines;
 //! - [`deploy`]: deployment files (zenoh endpoints, agents, time scale, router, TLS, access control);
@@ -42,4 +43,5 @@ pub mod scheduler;
 pub mod seqs;
 pub mod status;
 pub mod sweep;
+pub mod verdict;
 pub mod view;

@@ -1,13 +1,18 @@
 //! The run's scheduler: a pure state machine (no I/O, no clock, no tasks), mini-redis style. The
-//! executor feeds it [`Input`]s with the wall time and carries out the [`Output`]s: dispatching
-//! nodes, stopping or pausing every agent, ending the run.
+//! executor feeds it [`Input`]s with the scheduler's clock and carries out the [`Output`]s:
+//! dispatching nodes, stopping or pausing every agent, checking the agents at the end, ending
+//! the run. It owns the one copy of each node's status ([`NodeRecord`]): the run's results, its
+//! live status and its summary are read from it.
 //!
 //! Rules: a node is dispatched when all its dependencies succeeded, never twice at once, and
 //! again only as a retry after it failed (up to its `retries`). Every dispatch has a deadline;
 //! a node past it, a failed node without retries left, a lost agent, a panicked node task, an
-//! abort or an e-stop end the run: running nodes are marked, pending ones cancelled, and every
-//! agent is told to stop (grasps kept). While paused nothing is dispatched and deadlines do not
-//! run; resume continues the DAG where it stood.
+//! abort, an e-stop (broadcast, or seen first by an agent of a node), a frozen orchestrator or a
+//! record that cannot be written end the run: running nodes are marked, pending ones cancelled,
+//! and every agent is told to stop (grasps kept). A run succeeds only if every agent of it is
+//! still there at its end: the last node's completion waits for [`Input::AgentsPresent`]. While
+//! paused nothing is dispatched and deadlines do not run; resume continues the DAG where it
+//! stood.
 
 use std::time::Duration;
 
@@ -20,9 +25,9 @@ pub struct NodeSpec {
     pub id: String,
     pub after: Vec<usize>,
     pub retries: u32,
-    /// Hands the node commands (a lost agent fails it).
+    /// Agents the node commands (a lost agent fails it).
     pub hands: Vec<String>,
-    /// Wall time a dispatch may take.
+    /// Time a dispatch may take (the scheduler's clock).
     pub deadline: Duration,
 }
 
@@ -33,6 +38,36 @@ pub enum Completion {
     Verified,
     /// Completed, but nothing could judge it (hardware without a world).
     Unverified,
+}
+
+/// Why a node's work did not complete.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum NodeError {
+    Failed(String),
+    /// An agent of the node stopped for an e-stop (it may have seen it before this run did):
+    /// the run is aborted, as for any e-stop.
+    EStopped(String),
+}
+
+impl From<String> for NodeError {
+    fn from(s: String) -> Self {
+        NodeError::Failed(s)
+    }
+}
+
+impl From<&str> for NodeError {
+    fn from(s: &str) -> Self {
+        NodeError::Failed(s.to_string())
+    }
+}
+
+impl std::fmt::Display for NodeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NodeError::Failed(w) => f.write_str(w),
+            NodeError::EStopped(w) => write!(f, "stopped: e-stop: {w}"),
+        }
+    }
 }
 
 pub use tasks::protocol::NodeStatus;
@@ -48,6 +83,16 @@ pub enum Outcome {
     Aborted(String),
 }
 
+impl Outcome {
+    /// The reason of a run that did not succeed.
+    pub fn reason(&self) -> Option<&str> {
+        match self {
+            Outcome::Failed(w) | Outcome::Aborted(w) => Some(w),
+            Outcome::Succeeded | Outcome::Unverified => None,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub enum Input {
     Start,
@@ -55,7 +100,7 @@ pub enum Input {
     Finished {
         node: usize,
         attempt: u32,
-        result: Result<Completion, String>,
+        result: Result<Completion, NodeError>,
     },
     /// A node's task panicked.
     Panicked {
@@ -64,12 +109,18 @@ pub enum Input {
         message: String,
     },
     AgentLost(String),
+    /// The answer to [`Output::CheckAgents`]: every agent of the run is there.
+    AgentsPresent,
     /// Time passed (deadlines are checked).
     Tick,
     Pause(String),
     Resume(String),
     Abort(String),
     EStop(String),
+    /// This process was frozen longer than the deadman (the agents have stopped).
+    Frozen(String),
+    /// The run record cannot be written.
+    RecordFailed(String),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -78,7 +129,7 @@ pub enum Output {
         node: usize,
         attempt: u32,
     },
-    /// A node's status changed (with the reason for failures, aborts and cancellations).
+    /// A node's status changed (its [`NodeRecord`] says the rest).
     Status {
         node: usize,
         status: NodeStatus,
@@ -89,6 +140,9 @@ pub enum Output {
         node: usize,
         reason: String,
     },
+    /// Ask whether every agent of the run is still there (answer [`Input::AgentsPresent`] or
+    /// [`Input::AgentLost`]): the run's last node completed.
+    CheckAgents,
     /// Tell every remaining agent to stop (grasps kept); abandon running nodes.
     StopAll(String),
     PauseAll,
@@ -96,36 +150,73 @@ pub enum Output {
     Done(Outcome),
 }
 
+/// What the run knows of one node: the one copy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeRecord {
+    pub status: NodeStatus,
+    pub attempts: u32,
+    /// The scheduler's time of its first dispatch.
+    pub started: Option<Duration>,
+    /// When it ended (not for a cancelled node).
+    pub ended: Option<Duration>,
+    /// Why it failed, was aborted or cancelled (or why it is unverified).
+    pub reason: Option<String>,
+}
+
 #[derive(Debug, Clone)]
 pub struct Scheduler {
     nodes: Vec<NodeSpec>,
-    status: Vec<NodeStatus>,
-    attempts: Vec<u32>,
+    rec: Vec<NodeRecord>,
     deadline_at: Vec<Option<Duration>>,
     paused_at: Option<Duration>,
     lost: Vec<String>,
+    /// The last node's completion, waiting for the agents' check.
+    confirming: Option<(usize, Completion)>,
     outcome: Option<Outcome>,
 }
 
 impl Scheduler {
     pub fn new(nodes: Vec<NodeSpec>) -> Self {
         let n = nodes.len();
+        let blank = NodeRecord {
+            status: NodeStatus::NotRun,
+            attempts: 0,
+            started: None,
+            ended: None,
+            reason: None,
+        };
         Scheduler {
             nodes,
-            status: vec![NodeStatus::NotRun; n],
-            attempts: vec![0; n],
+            rec: vec![blank; n],
             deadline_at: vec![None; n],
             paused_at: None,
             lost: vec![],
+            confirming: None,
             outcome: None,
         }
     }
 
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+    pub fn spec(&self, i: usize) -> &NodeSpec {
+        &self.nodes[i]
+    }
     pub fn status(&self, i: usize) -> NodeStatus {
-        self.status[i]
+        self.rec[i].status
     }
     pub fn attempts(&self, i: usize) -> u32 {
-        self.attempts[i]
+        self.rec[i].attempts
+    }
+    /// Node `i`'s record.
+    pub fn record(&self, i: usize) -> &NodeRecord {
+        &self.rec[i]
+    }
+    pub fn records(&self) -> &[NodeRecord] {
+        &self.rec
     }
     pub fn outcome(&self) -> Option<&Outcome> {
         self.outcome.as_ref()
@@ -137,10 +228,6 @@ impl Scheduler {
     pub fn lost(&self) -> &[String] {
         &self.lost
     }
-    /// Whether `node` finishing well would end the run (every other node is done).
-    pub fn last_one(&self, node: usize) -> bool {
-        (0..self.nodes.len()).all(|i| i == node || self.status[i].done())
-    }
 
     /// The earliest deadline of a running node (the executor wakes then with [`Input::Tick`]).
     pub fn next_deadline(&self) -> Option<Duration> {
@@ -148,6 +235,40 @@ impl Scheduler {
             return None;
         }
         self.deadline_at.iter().flatten().min().copied()
+    }
+
+    fn set(&mut self, node: usize, status: NodeStatus, reason: Option<String>, now: Duration) {
+        let r = &mut self.rec[node];
+        r.status = status;
+        match status {
+            NodeStatus::Running => {
+                r.started.get_or_insert(now);
+                r.ended = None;
+                r.reason = None;
+            }
+            NodeStatus::Cancelled => r.reason = reason.clone(),
+            NodeStatus::NotRun => {}
+            _ => {
+                r.ended = Some(now);
+                r.reason = reason.clone();
+            }
+        }
+    }
+
+    fn status_out(
+        &mut self,
+        node: usize,
+        status: NodeStatus,
+        reason: Option<String>,
+        now: Duration,
+        out: &mut Vec<Output>,
+    ) {
+        self.set(node, status, reason.clone(), now);
+        out.push(Output::Status {
+            node,
+            status,
+            reason,
+        });
     }
 
     pub fn handle(&mut self, input: Input, now: Duration) -> Vec<Output> {
@@ -162,41 +283,40 @@ impl Scheduler {
                 attempt,
                 result,
             } => {
-                if self.status[node] != NodeStatus::Running || self.attempts[node] != attempt {
+                if self.rec[node].status != NodeStatus::Running
+                    || self.rec[node].attempts != attempt
+                    || self.confirming.is_some_and(|(n, _)| n == node)
+                {
                     return out; // a stale attempt
                 }
-                self.deadline_at[node] = None;
                 match result {
                     Ok(c) => {
-                        let status = match c {
-                            Completion::Verified => NodeStatus::Succeeded,
-                            Completion::Unverified => NodeStatus::Unverified,
-                        };
-                        self.status[node] = status;
-                        out.push(Output::Status {
-                            node,
-                            status,
-                            reason: (c == Completion::Unverified)
-                                .then(|| "completed, not verified (no world to judge it)".into()),
-                        });
-                        if self.status.iter().all(|s| s.done()) {
-                            let o = if self.status.contains(&NodeStatus::Unverified) {
-                                Outcome::Unverified
-                            } else {
-                                Outcome::Succeeded
-                            };
-                            self.outcome = Some(o.clone());
-                            out.push(Output::Done(o));
+                        let last =
+                            (0..self.nodes.len()).all(|i| i == node || self.rec[i].status.done());
+                        if last {
+                            // A run succeeds only if every agent of it is still there.
+                            self.confirming = Some((node, c));
+                            out.push(Output::CheckAgents);
                         } else {
-                            self.dispatch(now, &mut out);
+                            self.complete(node, c, now, &mut out);
                         }
                     }
-                    Err(why) if attempt <= self.nodes[node].retries => {
-                        self.status[node] = NodeStatus::NotRun;
+                    Err(NodeError::EStopped(why)) => {
+                        self.deadline_at[node] = None;
+                        self.end(Outcome::Aborted(format!("e-stop: {why}")), now, &mut out)
+                    }
+                    Err(NodeError::Failed(why)) if attempt <= self.nodes[node].retries => {
+                        self.deadline_at[node] = None;
+                        self.set(node, NodeStatus::NotRun, None, now);
                         out.push(Output::Retry { node, reason: why });
                         self.dispatch(now, &mut out);
                     }
-                    Err(why) => self.fail(node, why, &mut out),
+                    Err(NodeError::Failed(why)) => self.fail(node, why, now, &mut out),
+                }
+            }
+            Input::AgentsPresent => {
+                if let Some((node, c)) = self.confirming.take() {
+                    self.complete(node, c, now, &mut out);
                 }
             }
             Input::Panicked {
@@ -204,29 +324,37 @@ impl Scheduler {
                 attempt,
                 message,
             } => {
-                if self.status[node] == NodeStatus::Running && self.attempts[node] == attempt {
-                    self.fail(node, format!("node task panicked: {message}"), &mut out);
+                if self.rec[node].status == NodeStatus::Running
+                    && self.rec[node].attempts == attempt
+                {
+                    self.fail(
+                        node,
+                        format!("node task panicked: {message}"),
+                        now,
+                        &mut out,
+                    );
                 }
             }
             Input::AgentLost(hand) => {
                 let involved = self.nodes.iter().any(|n| n.hands.contains(&hand));
                 if !involved {
+                    if let Some((node, c)) = self.confirming.take() {
+                        self.complete(node, c, now, &mut out);
+                    }
                     return out;
                 }
                 self.lost.push(hand.clone());
                 let why = format!("agent `{hand}` lost");
+                let confirming = self.confirming.take().map(|(n, _)| n);
                 for i in 0..self.nodes.len() {
-                    if self.status[i] == NodeStatus::Running && self.nodes[i].hands.contains(&hand)
+                    if self.rec[i].status == NodeStatus::Running
+                        && (self.nodes[i].hands.contains(&hand) || confirming == Some(i))
                     {
-                        self.status[i] = NodeStatus::Failed;
-                        out.push(Output::Status {
-                            node: i,
-                            status: NodeStatus::Failed,
-                            reason: Some(why.clone()),
-                        });
+                        self.deadline_at[i] = None;
+                        self.status_out(i, NodeStatus::Failed, Some(why.clone()), now, &mut out);
                     }
                 }
-                self.end(Outcome::Failed(why), &mut out);
+                self.end(Outcome::Failed(why), now, &mut out);
             }
             Input::Tick => {
                 if self.paused_at.is_some() {
@@ -239,15 +367,14 @@ impl Scheduler {
                         "past its deadline of {:.1} s (wall)",
                         self.nodes[i].deadline.as_secs_f64()
                     );
-                    self.status[i] = NodeStatus::Failed;
                     self.deadline_at[i] = None;
-                    out.push(Output::Status {
-                        node: i,
-                        status: NodeStatus::Failed,
-                        reason: Some(why.clone()),
-                    });
+                    self.status_out(i, NodeStatus::Failed, Some(why.clone()), now, &mut out);
                     let id = self.nodes[i].id.clone();
-                    self.end(Outcome::Aborted(format!("node `{id}` {why}")), &mut out);
+                    self.end(
+                        Outcome::Aborted(format!("node `{id}` {why}")),
+                        now,
+                        &mut out,
+                    );
                 }
             }
             Input::Pause(_) => {
@@ -266,10 +393,43 @@ impl Scheduler {
                     self.dispatch(now, &mut out);
                 }
             }
-            Input::Abort(why) => self.end(Outcome::Aborted(why), &mut out),
-            Input::EStop(why) => self.end(Outcome::Aborted(format!("e-stop: {why}")), &mut out),
+            Input::Abort(why) | Input::Frozen(why) => {
+                self.end(Outcome::Aborted(why), now, &mut out)
+            }
+            Input::EStop(why) => {
+                self.end(Outcome::Aborted(format!("e-stop: {why}")), now, &mut out)
+            }
+            Input::RecordFailed(why) => self.end(
+                Outcome::Aborted(format!(
+                    "the run record cannot be written, and a run never goes on unrecorded: {why}"
+                )),
+                now,
+                &mut out,
+            ),
         }
         out
+    }
+
+    fn complete(&mut self, node: usize, c: Completion, now: Duration, out: &mut Vec<Output>) {
+        self.deadline_at[node] = None;
+        let status = match c {
+            Completion::Verified => NodeStatus::Succeeded,
+            Completion::Unverified => NodeStatus::Unverified,
+        };
+        let reason = (c == Completion::Unverified)
+            .then(|| "completed, not verified (no world to judge it)".to_string());
+        self.status_out(node, status, reason, now, out);
+        if self.rec.iter().all(|r| r.status.done()) {
+            let o = if self.rec.iter().any(|r| r.status == NodeStatus::Unverified) {
+                Outcome::Unverified
+            } else {
+                Outcome::Succeeded
+            };
+            self.outcome = Some(o.clone());
+            out.push(Output::Done(o));
+        } else {
+            self.dispatch(now, out);
+        }
     }
 
     fn dispatch(&mut self, now: Duration, out: &mut Vec<Output>) {
@@ -277,55 +437,45 @@ impl Scheduler {
             return;
         }
         for i in 0..self.nodes.len() {
-            let ready = self.status[i] == NodeStatus::NotRun
-                && self.nodes[i].after.iter().all(|&d| self.status[d].done());
+            let ready = self.rec[i].status == NodeStatus::NotRun
+                && self.nodes[i]
+                    .after
+                    .iter()
+                    .all(|&d| self.rec[d].status.done());
             if ready {
-                self.status[i] = NodeStatus::Running;
-                self.attempts[i] += 1;
+                self.rec[i].attempts += 1;
                 self.deadline_at[i] = Some(now + self.nodes[i].deadline);
-                out.push(Output::Status {
-                    node: i,
-                    status: NodeStatus::Running,
-                    reason: None,
-                });
+                self.status_out(i, NodeStatus::Running, None, now, out);
                 out.push(Output::Dispatch {
                     node: i,
-                    attempt: self.attempts[i],
+                    attempt: self.rec[i].attempts,
                 });
             }
         }
     }
 
-    fn fail(&mut self, node: usize, why: String, out: &mut Vec<Output>) {
-        self.status[node] = NodeStatus::Failed;
+    fn fail(&mut self, node: usize, why: String, now: Duration, out: &mut Vec<Output>) {
         self.deadline_at[node] = None;
-        out.push(Output::Status {
-            node,
-            status: NodeStatus::Failed,
-            reason: Some(why.clone()),
-        });
+        self.status_out(node, NodeStatus::Failed, Some(why.clone()), now, out);
         let id = self.nodes[node].id.clone();
-        self.end(Outcome::Failed(format!("node `{id}` failed: {why}")), out);
+        self.end(
+            Outcome::Failed(format!("node `{id}` failed: {why}")),
+            now,
+            out,
+        );
     }
 
-    fn end(&mut self, outcome: Outcome, out: &mut Vec<Output>) {
-        let why = match &outcome {
-            Outcome::Succeeded | Outcome::Unverified => String::new(),
-            Outcome::Failed(w) | Outcome::Aborted(w) => w.clone(),
-        };
+    fn end(&mut self, outcome: Outcome, now: Duration, out: &mut Vec<Output>) {
+        let why = outcome.reason().unwrap_or_default().to_string();
+        self.confirming = None;
         for i in 0..self.nodes.len() {
-            let (status, reason) = match self.status[i] {
+            let (status, reason) = match self.rec[i].status {
                 NodeStatus::Running => (NodeStatus::Aborted, format!("aborted: {why}")),
                 NodeStatus::NotRun => (NodeStatus::Cancelled, format!("not started: {why}")),
                 _ => continue,
             };
-            self.status[i] = status;
             self.deadline_at[i] = None;
-            out.push(Output::Status {
-                node: i,
-                status,
-                reason: Some(reason),
-            });
+            self.status_out(i, status, Some(reason), now, out);
         }
         out.push(Output::StopAll(why));
         self.outcome = Some(outcome.clone());
@@ -390,10 +540,66 @@ mod tests {
         assert_eq!(dispatched(&s.handle(Input::Start, Duration::ZERO)), [0, 1]);
         assert!(dispatched(&s.handle(fin(0, 1, true), S)).is_empty());
         assert_eq!(dispatched(&s.handle(fin(1, 1, true), S)), [2]);
+        // The last node's completion waits for the agents' check.
+        assert_eq!(s.handle(fin(2, 1, true), 2 * S), [Output::CheckAgents]);
+        assert_eq!(s.status(2), NodeStatus::Running);
+        assert!(s.handle(fin(2, 1, true), 2 * S).is_empty(), "reported once");
         assert_eq!(
-            done(&s.handle(fin(2, 1, true), S)),
+            done(&s.handle(Input::AgentsPresent, 3 * S)),
             Some(&Outcome::Succeeded)
         );
+        let r = s.record(2);
+        assert_eq!((r.started, r.ended, r.attempts), (Some(S), Some(3 * S), 1));
+    }
+
+    #[test]
+    fn an_agent_missing_at_the_end_fails_the_run() {
+        let mut s = sched(0);
+        s.handle(Input::Start, Duration::ZERO);
+        s.handle(fin(0, 1, true), S);
+        s.handle(fin(1, 1, true), S);
+        assert_eq!(s.handle(fin(2, 1, true), S), [Output::CheckAgents]);
+        let o = s.handle(Input::AgentLost("right".into()), S);
+        assert!(matches!(done(&o), Some(Outcome::Failed(w)) if w.contains("right")));
+        assert_eq!(s.status(2), NodeStatus::Failed);
+    }
+
+    #[test]
+    fn an_agent_that_saw_the_estop_first_aborts_the_run_without_a_retry() {
+        let mut s = sched(3);
+        s.handle(Input::Start, Duration::ZERO);
+        let o = s.handle(
+            Input::Finished {
+                node: 0,
+                attempt: 1,
+                result: Err(NodeError::EStopped("button".into())),
+            },
+            S,
+        );
+        assert!(!o.iter().any(|o| matches!(o, Output::Retry { .. })));
+        assert_eq!(done(&o), Some(&Outcome::Aborted("e-stop: button".into())));
+        assert_eq!(s.status(0), NodeStatus::Aborted);
+    }
+
+    #[test]
+    fn a_freeze_and_a_record_that_fails_abort_the_run() {
+        for input in [
+            Input::Frozen("frozen 900 ms".into()),
+            Input::RecordFailed("disk full".into()),
+        ] {
+            let mut s = sched(0);
+            s.handle(Input::Start, Duration::ZERO);
+            let o = s.handle(input, S);
+            assert!(matches!(done(&o), Some(Outcome::Aborted(_))));
+            assert!(o.iter().any(|o| matches!(o, Output::StopAll(_))));
+            assert_eq!(
+                s.record(2)
+                    .reason
+                    .as_deref()
+                    .map(|r| r.starts_with("not started")),
+                Some(true)
+            );
+        }
     }
 
     #[test]
@@ -407,7 +613,8 @@ mod tests {
         };
         s.handle(unverified(0), S);
         assert_eq!(dispatched(&s.handle(fin(1, 1, true), S)), [2]);
-        let o = s.handle(fin(2, 1, true), S);
+        s.handle(fin(2, 1, true), S);
+        let o = s.handle(Input::AgentsPresent, S);
         assert_eq!(done(&o), Some(&Outcome::Unverified));
         assert_eq!(s.status(0), NodeStatus::Unverified);
     }
@@ -518,6 +725,7 @@ mod tests {
                     0..=2 => fin(node, s.attempts(node), ok),
                     3 => Input::Tick,
                     4 => Input::Pause("p".into()),
+                    5 if ok => Input::AgentsPresent,
                     5 => Input::Resume("p".into()),
                     _ => Input::AgentLost(if ok { "left".into() } else { "x".into() }),
                 };

@@ -173,7 +173,7 @@ impl Link {
                         ..Default::default()
                     })
                 }
-                Event::Stopped { reason } => return Ok(halted(format!("stopped: {reason}"))),
+                Event::Stopped { reason, .. } => return Ok(halted(format!("stopped: {reason}"))),
                 Event::Fault { reason } => return Ok(halted(format!("fault: {reason}"))),
                 _ => {}
             }

@@ -184,7 +184,7 @@ pub fn read(events: &str, summary: Option<&str>, run: &str) -> RunRecord {
                             what: format!("fault on {}", ev.hand),
                             text: reason,
                         }),
-                        Event::Stopped { reason } => r.notices.push(Notice {
+                        Event::Stopped { reason, .. } => r.notices.push(Notice {
                             t_s: at,
                             what: format!("{} stopped", ev.hand),
                             text: reason,

@@ -615,12 +615,34 @@ pub enum Event {
     /// away); grasps kept.
     Stopped {
         reason: String,
+        /// What stopped it (typed: an orchestrator decides on this, never on the reason's text).
+        #[serde(default)]
+        cause: StopCause,
     },
     /// Holding at a step boundary (pause).
     Paused,
     Resumed,
     /// A latched e-stop, a fault or a stop was cleared by `reset`.
     Reset,
+}
+
+/// What stopped an agent's command (the [`Event::Stopped`] it says so with).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StopCause {
+    /// A `stop` command.
+    Command,
+    /// An e-stop (latched until `reset`).
+    Estop,
+    /// The served run's heartbeat went silent for the deadman.
+    Deadman,
+    /// The served run's liveliness went away.
+    RunGone,
+    /// A fault of the body.
+    Fault,
+    /// Not said (an older peer).
+    #[default]
+    Other,
 }
 
 /// Why a payload was refused.
