@@ -392,16 +392,30 @@ async fn handle_query<W: Wire>(
 }
 
 /// The reply, and whether it is an accepted `status` (which carries what the agent is).
-async fn answer<W: Wire>(
+/// What the zenoh side does with a command's bytes before the control thread sees it (pure).
+#[derive(Debug)]
+pub enum Screened<C, S> {
+    /// Refused here (the reply, with the state when it is known).
+    Refused {
+        id: String,
+        why: String,
+        state: Option<S>,
+    },
+    /// A `status`: answered at once with the state last published.
+    Status { id: String, state: S },
+    /// For the control thread.
+    ToActor(ToAgent<C>),
+}
+
+/// The static checks every command passes before the control thread: its version and shape,
+/// the deployment's token, the body's own check (`check`: limits, objects), and readiness
+/// (`state`: the state last published; only a stop reaches a body that is not ready).
+pub fn screen<W: Wire>(
     bytes: &[u8],
-    spec: &PeerSpec<W>,
-    latest: &Mutex<W::State>,
-    tx: &std::sync::mpsc::Sender<Msg<W::Command, W::State>>,
-) -> (W::Reply, bool) {
-    let name = &spec.name;
-    let refuse = |id: &str, why: String, state: Option<W::State>| {
-        (W::reply(name, id, Err(why), state), false)
-    };
+    token: Option<&tasks::secret::Secret>,
+    check: &(dyn Fn(&W::Command) -> Option<String> + Send + Sync),
+    state: &W::State,
+) -> Screened<W::Command, W::State> {
     let msg: ToAgent<W::Command> = match protocol::decode(bytes) {
         Ok(m) => m,
         Err(e) => {
@@ -410,42 +424,74 @@ async fn answer<W: Wire>(
                 WireError::Version { .. } => format!("refused: {e}"),
                 WireError::Malformed(_) => format!("dropped: {e}"),
             };
-            return refuse(&id_of(bytes), why, None);
+            return Screened::Refused {
+                id: id_of(bytes),
+                why,
+                state: None,
+            };
         }
     };
-    if let Some(t) = &spec.token {
+    if let Some(t) = token {
         if !msg.token.as_deref().is_some_and(|g| t.matches(g)) {
             tracing::warn!("dropped an unauthenticated command `{}`", msg.id);
-            return refuse(
-                &msg.id,
-                "dropped: unauthenticated (no or wrong token)".into(),
-                None,
-            );
+            return Screened::Refused {
+                id: msg.id,
+                why: "dropped: unauthenticated (no or wrong token)".into(),
+                state: None,
+            };
         }
     }
-    if let Some(why) = (spec.check)(&msg.command) {
-        return refuse(&msg.id, why, None);
+    if let Some(why) = check(&msg.command) {
+        return Screened::Refused {
+            id: msg.id,
+            why,
+            state: None,
+        };
     }
-    let state = lock(latest).clone();
     let class = msg.command.class();
     if class == Class::Status {
-        return (W::reply(name, &msg.id, Ok(()), Some(state)), true);
+        return Screened::Status {
+            id: msg.id,
+            state: state.clone(),
+        };
     }
-    let activity = W::view(&state).1;
+    let activity = W::view(state).1;
     if !activity.ready() && class != Class::Stop {
-        return refuse(&msg.id, format!("busy: {activity}"), Some(state));
+        return Screened::Refused {
+            id: msg.id,
+            why: format!("busy: {activity}"),
+            state: Some(state.clone()),
+        };
     }
+    Screened::ToActor(msg)
+}
+
+async fn answer<W: Wire>(
+    bytes: &[u8],
+    spec: &PeerSpec<W>,
+    latest: &Mutex<W::State>,
+    tx: &std::sync::mpsc::Sender<Msg<W::Command, W::State>>,
+) -> (W::Reply, bool) {
+    let name = &spec.name;
+    let state = lock(latest).clone();
+    let msg = match screen::<W>(bytes, spec.token.as_ref(), &*spec.check, &state) {
+        Screened::Refused { id, why, state } => {
+            return (W::reply(name, &id, Err(why), state), false)
+        }
+        Screened::Status { id, state } => return (W::reply(name, &id, Ok(()), Some(state)), true),
+        Screened::ToActor(m) => m,
+    };
+    let refuse = |id: &str, why: String| (W::reply(name, id, Err(why), None), false);
     let id = msg.id.clone();
     let (rtx, rrx) = tokio::sync::oneshot::channel::<Answer<W::State>>();
     if tx.send(Msg::Command { msg, reply: rtx }).is_err() {
-        return refuse(&id, "control thread gone".into(), None);
+        return refuse(&id, "control thread gone".into());
     }
     match tokio::time::timeout(ACTOR_REPLY, rrx).await {
         Ok(Ok(a)) => (W::reply(name, &id, a.result, Some(a.state)), false),
         _ => refuse(
             &id,
             "control thread did not answer: the agent is failing".into(),
-            None,
         ),
     }
 }

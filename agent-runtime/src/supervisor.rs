@@ -13,7 +13,9 @@
 //! - an e-stop latches: motion is refused until `reset`, and `reset` is refused while the e-stop
 //!   is still being published;
 //! - a stop of any kind is a hold at the servos (the control thread writes it within the tick):
-//!   only an explicit `release` command opens a jaw.
+//!   only an explicit `release` command opens a jaw;
+//! - a run's command is obeyed once (a replayed copy is refused), and a run whose heartbeat says
+//!   it ended stops the command of it that still runs.
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -189,6 +191,9 @@ struct Latch {
     last_seen: Duration,
 }
 
+/// How many commands of runs are remembered (a replay of one is refused).
+const OBEYED: usize = 256;
+
 /// How many stopped runs are remembered (their commands refused).
 const STOPPED_RUNS: usize = 64;
 
@@ -214,6 +219,8 @@ pub struct Supervisor<C = Command> {
     pub holding: Option<String>,
     /// Whether a `reset` was accepted and the hand must re-enable its servos.
     reset_pending: bool,
+    /// The last [`OBEYED`] commands of runs it obeyed (run, id): a replay is refused.
+    obeyed: VecDeque<(String, String)>,
     /// Heartbeats for the served run that were not counted (a tag that does not verify, or a
     /// `seq` not above the last one counted): forgeries and replays.
     pub refused_heartbeats: u64,
@@ -236,6 +243,7 @@ impl<C: AgentCommand> Supervisor<C> {
             gate_holding: false,
             holding: None,
             reset_pending: false,
+            obeyed: VecDeque::new(),
             refused_heartbeats: 0,
         }
     }
@@ -335,8 +343,15 @@ impl<C: AgentCommand> Supervisor<C> {
                     l.last_seq = hb.seq;
                     l.last_heartbeat = now;
                     l.phase = hb.phase;
-                    if hb.phase == RunPhase::Ended && self.job.is_none() {
-                        self.link = None;
+                    if hb.phase == RunPhase::Ended {
+                        if self.job.is_none() {
+                            self.link = None;
+                        } else {
+                            // The run is over but its command still runs (the stop it sent
+                            // was lost): stop now, as for a run that went away.
+                            let why = format!("run `{}` ended while its command ran", hb.run);
+                            return self.trip(StopCause::RunGone, why);
+                        }
                     }
                 }
                 vec![]
@@ -512,6 +527,35 @@ impl<C: AgentCommand> Supervisor<C> {
     fn command(&mut self, m: ToAgent<C>, now: Duration) -> Vec<Action> {
         let id = m.id.clone();
         let class = m.command.class();
+        // A run's command is obeyed once: a copy replayed later (it carries the run's token and
+        // secret) changes nothing.
+        let once = matches!(class, Class::Motion | Class::Pause | Class::Resume | Class::Reset);
+        if let (true, Some(run)) = (once, &m.run) {
+            if self.obeyed.iter().any(|(r, i)| r == run && *i == id) {
+                return vec![self.reply(
+                    &id,
+                    Err(format!(
+                        "refused: command `{id}` of run `{run}` was already obeyed (a replay)"
+                    )),
+                )];
+            }
+        }
+        let key = m.run.clone().filter(|_| once).map(|r| (r, id.clone()));
+        let out = self.command_inner(m, class, now);
+        if let Some(k) = key {
+            let accepted = out.iter().any(|a| matches!(a, Action::Reply { result: Ok(()), .. }));
+            if accepted {
+                self.obeyed.push_back(k);
+                while self.obeyed.len() > OBEYED {
+                    self.obeyed.pop_front();
+                }
+            }
+        }
+        out
+    }
+
+    fn command_inner(&mut self, m: ToAgent<C>, class: Class, now: Duration) -> Vec<Action> {
+        let id = m.id.clone();
         match class {
             Class::Status | Class::Hold => vec![self.reply(&id, Ok(()))],
             Class::Stop => {
@@ -805,7 +849,7 @@ mod tests {
             .contains("does not match"));
         // Holding: home, move and release need force, and the refusal says what is held.
         s.holding = Some("centrifuge_tube_50ml".into());
-        for c in [
+        for (k, c) in [
             Command::Home,
             Command::Release {
                 gripper: tasks::protocol::Jaws::Base,
@@ -817,7 +861,10 @@ mod tests {
                 effort: 300,
                 probe: false,
             },
-        ] {
+        ]
+        .into_iter()
+        .enumerate()
+        {
             let a = s.handle(cmd("c", Some("r"), c.clone()), 4 * MS);
             let e = reply(&a).error.clone().unwrap();
             assert!(
@@ -828,7 +875,7 @@ mod tests {
                 force: true,
                 run: Some("r".into()),
                 run_secret: Some(secret("r")),
-                ..ToAgent::new("d", c)
+                ..ToAgent::new(format!("d{k}"), c)
             });
             assert!(reply(&s.handle(forced, 5 * MS)).ok);
             s.handle(Input::JobEnded(JobEnd::Finished), 6 * MS);
@@ -896,6 +943,37 @@ mod tests {
         s.handle(hb("r", RunPhase::Ended), 60 * MS);
         assert!(s.handle(Input::Tick, 10_000 * MS).is_empty());
         assert_eq!(s.activity(), Activity::Idle);
+    }
+
+    /// Found by the cell simulator (seed 11 of `cell-sim --bug ignore-losses run --mix all`): a
+    /// command of a live run, captured and replayed to its idle hand, ran again.
+    #[test]
+    fn a_replayed_command_of_a_run_is_refused() {
+        let mut s = sup();
+        assert!(reply(&s.handle(proc_cmd("a", "r"), Duration::ZERO)).ok);
+        s.take_job_to_start();
+        s.handle(Input::JobEnded(JobEnd::Finished), 50 * MS);
+        let a = s.handle(proc_cmd("a", "r"), 60 * MS);
+        assert!(reply(&a).error.as_deref().unwrap().contains("replay"));
+        assert_eq!(s.activity(), Activity::Idle, "nothing ran");
+        assert!(reply(&s.handle(proc_cmd("b", "r"), 70 * MS)).ok, "a new command of the run runs");
+    }
+
+    /// Found by the cell simulator (seed 34 of `cell-sim run --mix all`): an aborted run's stop
+    /// was lost on the network, and its `ended` heartbeats kept the deadman quiet while the arm
+    /// went on with its motion.
+    #[test]
+    fn a_run_that_ends_while_its_command_runs_stops_it() {
+        let mut s = sup();
+        s.take_job_to_start();
+        s.handle(proc_cmd("a", "r"), Duration::ZERO);
+        assert_eq!(s.activity(), Activity::Running);
+        let a = s.handle(hb("r", RunPhase::Ended), 60 * MS);
+        assert!(matches!(&a[0], Action::Hold(w) if w.contains("ended")));
+        assert_eq!(s.stop_cause(), Some(StopCause::RunGone));
+        s.handle(Input::JobEnded(JobEnd::Stopped), 80 * MS);
+        assert_eq!(s.activity(), Activity::Stopped);
+        assert!(!reply(&s.handle(proc_cmd("b", "r"), 90 * MS)).ok, "nothing resumes");
     }
 
     #[test]

@@ -83,14 +83,25 @@ pub fn sim_bank(cfg: &HandConfig, cal: Option<&Calibration>) -> ServoBank {
 /// Connects to a bank on the in-memory bus with a virtual clock.
 pub fn connect_sim(cfg: &HandConfig, bank: Arc<Mutex<ServoBank>>) -> Result<AnyHand, ControlError> {
     let clock = SimClock::new();
+    connect_sim_clocked(cfg, bank, clock.clone(), Box::new(clock))
+}
+
+/// Connects to a bank on the in-memory bus whose time is `sim`, with the controller waiting on
+/// `clock` (which must keep `sim`'s time: a paced clock, or a simulator's coroutine clock).
+pub fn connect_sim_clocked(
+    cfg: &HandConfig,
+    bank: Arc<Mutex<ServoBank>>,
+    sim: SimClock,
+    clock: Box<dyn Clock>,
+) -> Result<AnyHand, ControlError> {
     let b = &cfg.spec.bus;
     let bus = FeetechBus::new(
-        MemoryLink::new(bank, clock.clone()),
+        MemoryLink::new(bank, sim),
         Duration::from_millis(b.timeout_ms),
         b.retries,
     );
     let cal = calibration(cfg)?;
-    Hand::connect(cfg.spec.clone(), cal, Box::new(bus), Box::new(clock))
+    Hand::connect(cfg.spec.clone(), cal, Box::new(bus), clock)
 }
 
 /// Connects over a serial device on the wall clock.

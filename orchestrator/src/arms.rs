@@ -36,6 +36,9 @@ pub struct Arms {
     /// States and events refused (a body that names another arm than its key, an event for
     /// an id this run did not send to that arm).
     pub refused: Arc<AtomicU64>,
+    /// Which arm events the record has (from each arm's baseline at readiness), as the hands'
+    /// books: the end of the run fetches what is missing from the arms' logs.
+    seqs: Arc<Mutex<crate::seqs::Seqs>>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
 }
 
@@ -56,6 +59,7 @@ impl Arms {
         let states: Arc<Mutex<BTreeMap<String, ArmState>>> = Arc::default();
         let routes: ArmRoutes = Arc::default();
         let refused = Arc::new(AtomicU64::new(0));
+        let seqs: Arc<Mutex<crate::seqs::Seqs>> = Arc::default();
         let zerr = |e: zenoh::Error| format!("zenoh: {e}");
         let st = session
             .declare_subscriber(arm::ALL_ARM_STATES)
@@ -67,12 +71,13 @@ impl Arms {
             .map_err(zerr)?;
         let mut tasks = vec![];
         {
-            let (states, refused) = (states.clone(), refused.clone());
+            let (states, refused, seqs) = (states.clone(), refused.clone(), seqs.clone());
             tasks.push(tokio::spawn(async move {
                 while let Ok(s) = st.recv_async().await {
                     let key = s.key_expr().as_str();
                     match protocol::decode::<ArmState>(&s.payload().to_bytes()) {
                         Ok(a) if arm::arm_of_key(key, "state") == Some(a.arm.as_str()) => {
+                            lock(&seqs).advertise(&a.arm, a.event_seq);
                             lock(&states).insert(a.arm.clone(), a);
                         }
                         Ok(a) => {
@@ -88,7 +93,7 @@ impl Arms {
             }));
         }
         {
-            let (routes, refused) = (routes.clone(), refused.clone());
+            let (routes, refused, seqs) = (routes.clone(), refused.clone(), seqs.clone());
             tasks.push(tokio::spawn(async move {
                 while let Ok(s) = ev.recv_async().await {
                     let key = s.key_expr().as_str();
@@ -100,6 +105,18 @@ impl Arms {
                         }
                     };
                     let key_arm = arm::arm_of_key(key, "event");
+                    if key_arm != Some(e.arm.as_str()) {
+                        refused.fetch_add(1, Ordering::Relaxed);
+                        record.log(
+                            "refused_event",
+                            &serde_json::json!({"key": key, "event": e, "why": "its body names another arm than its key"}),
+                        );
+                        continue;
+                    }
+                    // Once each (a duplicate, or one fetched already, is not new).
+                    if !lock(&seqs).observe(&e.arm, e.seq) {
+                        continue;
+                    }
                     let to = e
                         .id
                         .as_ref()
@@ -129,6 +146,7 @@ impl Arms {
             states,
             routes,
             refused,
+            seqs,
             tasks,
         })
     }
@@ -139,6 +157,7 @@ impl Arms {
             session: session.clone(),
             states: Arc::default(),
             routes: Arc::default(),
+            seqs: Arc::default(),
             refused: Arc::default(),
             tasks: vec![],
         }
@@ -147,6 +166,82 @@ impl Arms {
     /// The arm's last reported state.
     pub fn latest(&self, arm: &str) -> Option<ArmState> {
         lock(&self.states).get(arm).cloned()
+    }
+
+    /// At the run's end: reads each arm's event log tail until it answered with nothing
+    /// missing or `patience` ran out; returns the gaps left (named `arm:<name>`). Each event
+    /// recovered goes into the record as `arm_event_recovered`.
+    pub async fn finish(&self, arms: &BTreeSet<String>, record: &Record, patience: Duration) -> (Vec<crate::seqs::Gap>, usize) {
+        let t0 = Instant::now();
+        let mut todo: Vec<String> = arms.iter().cloned().collect();
+        let mut unreachable: BTreeMap<String, String> = BTreeMap::new();
+        let mut recovered = 0;
+        loop {
+            let mut left = vec![];
+            for a in todo {
+                let since = lock(&self.seqs).contiguous(&a);
+                match self.fetch(&a, since).await {
+                    Ok(log) => {
+                        unreachable.remove(&a);
+                        lock(&self.seqs).advertise(&a, log.last);
+                        for e in log.events.into_iter().filter(|e| e.arm == a) {
+                            if lock(&self.seqs).observe(&a, e.seq) {
+                                record.log("arm_event_recovered", &e);
+                                recovered += 1;
+                            }
+                        }
+                        if !lock(&self.seqs).missing(&a).is_empty() {
+                            left.push(a);
+                        }
+                    }
+                    Err(e) => {
+                        unreachable.insert(a.clone(), e);
+                        left.push(a);
+                    }
+                }
+            }
+            todo = left;
+            if todo.is_empty() || t0.elapsed() >= patience {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        let seqs = lock(&self.seqs);
+        let mut gaps = seqs.gaps(|a| match unreachable.get(a) {
+            Some(e) => format!("the arm agent's event log could not be read: {e}"),
+            None => "dropped from the arm agent's bounded log".into(),
+        });
+        for a in &todo {
+            if let (Some(e), false) = (unreachable.get(a), gaps.iter().any(|g| &g.hand == a)) {
+                let after = seqs.contiguous(a);
+                gaps.push(crate::seqs::Gap {
+                    hand: a.clone(),
+                    from_seq: after.saturating_add(1),
+                    to_seq: u64::MAX,
+                    why: format!("unknown: the arm agent's event log could not be read after seq {after}: {e}"),
+                });
+            }
+        }
+        for g in &mut gaps {
+            g.hand = format!("arm:{}", g.hand);
+        }
+        (gaps, recovered)
+    }
+
+    async fn fetch(&self, arm: &str, since: u64) -> Result<tasks::protocol::arm::ArmEventLog, String> {
+        let replies = self
+            .session
+            .get(format!("{}?since={since}", arm::arm_key(arm, arm::ArmKey::Events)))
+            .timeout(Duration::from_millis(800))
+            .await
+            .map_err(|e| format!("zenoh: {e}"))?;
+        match replies.recv_async().await {
+            Ok(r) => match r.result() {
+                Ok(s) => protocol::decode(&s.payload().to_bytes()).map_err(|e| e.to_string()),
+                Err(e) => Err(format!("error reply: {}", String::from_utf8_lossy(&e.payload().to_bytes()))),
+            },
+            Err(_) => Err("no reply".into()),
+        }
     }
 
     /// Sends one command to an arm agent.
@@ -176,6 +271,7 @@ impl Arms {
                 let why = match self.command(a, &msg(), Duration::from_secs(2)).await {
                     Ok(r) => match &r.state {
                         Some(s) if s.ready && self.latest(a).is_some() => {
+                            lock(&self.seqs).baseline(a, s.event_seq);
                             seen.insert(
                                 a.clone(),
                                 serde_json::json!({

@@ -27,7 +27,7 @@ use tasks::protocol::{Activity, AgentState, VERSION};
 use tasks::JOINT_COUNT;
 
 /// The state before the first tick.
-pub(crate) fn initial_state(hand: &str) -> AgentState {
+pub fn initial_state(hand: &str) -> AgentState {
     AgentState {
         version: VERSION,
         hand: hand.into(),

@@ -94,7 +94,9 @@ fn build_hand(opts: &AgentOptions, cfg: &HandConfig) -> anyhow::Result<Built> {
 }
 
 /// Refuses what cannot run before it reaches the hand (nothing changes).
-fn static_check(cfg: &HandConfig, lib: &Library, cmd: &Command) -> Option<String> {
+/// The hand's own checks of a command before its control thread sees it: a procedure request
+/// against the hand and the library, a move against the joint's limits.
+pub fn static_check(cfg: &HandConfig, lib: &Library, cmd: &Command) -> Option<String> {
     match cmd {
         Command::RunProcedure(req) => prepare(cfg, lib, req).err().map(|e| e.to_string()),
         Command::Move {

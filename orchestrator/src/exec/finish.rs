@@ -25,6 +25,8 @@ pub(super) async fn finish(run: Run<'_>, exec: &Exec, driven: Driven, t_wall: In
         record,
         opts,
         hands,
+        arms_used,
+        arms,
         fail,
         board,
         status_pub,
@@ -74,10 +76,17 @@ pub(super) async fn finish(run: Run<'_>, exec: &Exec, driven: Driven, t_wall: In
         t.abort();
     }
     drop(token);
-    let record_gaps = if fail_before_start {
-        vec![]
+    // The record must hold every event of every agent of the run: the hands' and the arms'
+    // logs are read for what it is missing (a partition may have eaten live events).
+    let (record_gaps, arm_recovered) = if fail_before_start {
+        (vec![], 0)
     } else {
-        fill::finish(session, &books, &gate, &hand_list, opts.fill_patience).await
+        let (mut gaps, (arm_gaps, n)) = tokio::join!(
+            fill::finish(session, &books, &gate, &hand_list, opts.fill_patience),
+            arms.finish(&arms_used, &record, opts.fill_patience),
+        );
+        gaps.extend(arm_gaps);
+        (gaps, n)
     };
 
     if !record_gaps.is_empty() {
@@ -95,7 +104,7 @@ pub(super) async fn finish(run: Run<'_>, exec: &Exec, driven: Driven, t_wall: In
         (
             b.clocks.all(),
             hand_list.iter().map(|h| b.seqs.count(h)).sum(),
-            b.recovered,
+            b.recovered + arm_recovered,
         )
     };
     let starts = results

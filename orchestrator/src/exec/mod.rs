@@ -207,7 +207,7 @@ pub enum DiscoveryError {
     ConfigMismatch { hand: String, files: String },
 }
 
-pub(crate) fn hands_of(p: &Protocol) -> BTreeSet<String> {
+pub fn hands_of(p: &Protocol) -> BTreeSet<String> {
     p.nodes
         .iter()
         .flat_map(|n| n.holds.iter())
@@ -217,7 +217,7 @@ pub(crate) fn hands_of(p: &Protocol) -> BTreeSet<String> {
 
 /// The agents a node needs (the scheduler's `hands`): its hand, or its arms as
 /// [`arm_agent_id`]s.
-pub(crate) fn hands_of_node(n: &crate::dag::Node) -> Vec<String> {
+pub fn hands_of_node(n: &crate::dag::Node) -> Vec<String> {
     match &n.action {
         Action::Hand { hand, .. } | Action::Release { hand } => vec![hand.clone()],
         _ => n.arm_targets.iter().map(|(a, _)| arm_agent_id(a)).collect(),
@@ -227,7 +227,7 @@ pub(crate) fn hands_of_node(n: &crate::dag::Node) -> Vec<String> {
 /// Follows agents' liveliness tokens: a token gone is recorded and becomes
 
 /// The arms the protocol moves.
-pub(crate) fn arms_of(p: &Protocol) -> BTreeSet<String> {
+pub fn arms_of(p: &Protocol) -> BTreeSet<String> {
     p.nodes
         .iter()
         .flat_map(|n| n.arm_targets.iter().map(|(a, _)| a.clone()))
@@ -235,7 +235,7 @@ pub(crate) fn arms_of(p: &Protocol) -> BTreeSet<String> {
 }
 
 /// An arm agent as the scheduler names it (`arm:<name>`: arms and hands may share names).
-pub(crate) fn arm_agent_id(arm: &str) -> String {
+pub fn arm_agent_id(arm: &str) -> String {
     format!("arm:{arm}")
 }
 

@@ -1,0 +1,91 @@
+//! `cell-sim`: a deterministic simulation of the whole cell on one seeded virtual clock, in the
+//! style of FoundationDB's simulation testing and TigerBeetle's VOPR, at this system's size.
+//!
+//! It runs the real decisions: the orchestrator's [`Scheduler`](orchestrator::scheduler),
+//! verdicts, event gate, run-control judge and record books; each hand agent's real control
+//! thread (its supervisor, procedure runner and simulated servos, unchanged, on a
+//! [`baton`]); each arm agent's real control loop and simulated arm. Between them is a simulated
+//! network; around them operators and a rogue peer; and every fault (partitions that heal,
+//! crashes and restarts, freezes, pauses, aborts, e-stops, forged and replayed messages) at a
+//! time drawn from the seed. The [`invariants`] are checked at every step; a run that breaks one
+//! is shrunk to its fewest faults and printed with the command that replays it.
+//!
+//! - [`baton`]: a control thread as a coroutine on the virtual clock;
+//! - [`net`]: the network (delay, loss, duplication, reordering, partitions);
+//! - [`hand`], [`arm`]: the agents' processes; [`orch`]: the orchestrator's;
+//! - [`faults`]: what a seed injects; [`world`]: one run; [`invariants`]: the rules;
+//! - [`campaign`]: many seeds in parallel, shrinking, the figures.
+
+pub mod arm;
+pub mod baton;
+pub mod campaign;
+pub mod faults;
+pub mod hand;
+pub mod invariants;
+pub mod net;
+pub mod orch;
+pub mod setup;
+pub mod world;
+
+/// A bug the simulator can be asked to let happen, to show that an invariant catches it (one per
+/// rule). Each is a mutation of one decision, named by what it breaks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Bug {
+    /// The agents' supervisors ignore every e-stop (`estop-latch`).
+    IgnoreEstops,
+    /// The agents' supervisors keep a deadman of an hour (`deadman`).
+    LongDeadman,
+    /// The orchestrator's stop-all releases both jaws instead of holding (`grip-kept`).
+    ReleaseOnStop,
+    /// The orchestrator dispatches the next node with each dispatch (`dispatch-order`).
+    DispatchEarly,
+    /// The record drops every tenth event but still counts it (`record`).
+    DropEvents,
+    /// The orchestrator ignores lost agents, replies that never come and deadlines (`ends`).
+    IgnoreLosses,
+}
+
+impl Bug {
+    pub const ALL: [Bug; 6] = [
+        Bug::IgnoreEstops,
+        Bug::LongDeadman,
+        Bug::ReleaseOnStop,
+        Bug::DispatchEarly,
+        Bug::DropEvents,
+        Bug::IgnoreLosses,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Bug::IgnoreEstops => "ignore-estops",
+            Bug::LongDeadman => "long-deadman",
+            Bug::ReleaseOnStop => "release-on-stop",
+            Bug::DispatchEarly => "dispatch-early",
+            Bug::DropEvents => "drop-events",
+            Bug::IgnoreLosses => "ignore-losses",
+        }
+    }
+
+    /// The rule it breaks.
+    pub fn rule(self) -> &'static str {
+        match self {
+            Bug::IgnoreEstops => "estop-latch",
+            Bug::LongDeadman => "deadman",
+            Bug::ReleaseOnStop => "grip-kept",
+            Bug::DispatchEarly => "dispatch-order",
+            Bug::DropEvents => "record",
+            Bug::IgnoreLosses => "ends",
+        }
+    }
+}
+
+impl std::str::FromStr for Bug {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Bug, String> {
+        Bug::ALL.into_iter().find(|b| b.name() == s).ok_or_else(|| {
+            let all: Vec<&str> = Bug::ALL.iter().map(|b| b.name()).collect();
+            format!("unknown bug `{s}` ({})", all.join(", "))
+        })
+    }
+}

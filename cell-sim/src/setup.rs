@@ -1,0 +1,85 @@
+//! What every run of a campaign shares, loaded once from the configuration folder: the hands,
+//! the object library, the embodiment, the bench and the protocol (validated and predicted by
+//! the orchestrator's own loader).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use arm_adapters::Embodiment;
+use orchestrator::dag::Protocol;
+use tasks::object::Library;
+use tasks::HandConfig;
+
+/// Why a campaign cannot be set up (the file and what is wrong with it).
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    #[error("{0}")]
+    Config(#[from] tasks::ConfigError),
+    #[error("{file}: {why}")]
+    File { file: PathBuf, why: String },
+    #[error("this protocol cannot be simulated: {0}")]
+    Unsupported(String),
+}
+
+pub struct Setup {
+    pub proto: Arc<Protocol>,
+    pub emb: Arc<Embodiment>,
+    pub hands: BTreeMap<String, HandConfig>,
+    pub hand_names: Vec<String>,
+    pub arm_names: Vec<String>,
+    pub lib: Library,
+    pub bench: arm_adapters::bench::Bench,
+    pub token: tasks::secret::Secret,
+    pub deadman: Duration,
+    /// See [`crate::baton`].
+    pub quantum: Duration,
+}
+
+impl Setup {
+    pub fn load(config_dir: &Path, embodiment: &Path, protocol: &Path, deadman: Duration, quantum: Duration) -> Result<Setup, SetupError> {
+        let file_err = |file: &Path, e: &dyn std::fmt::Display| SetupError::File {
+            file: file.to_path_buf(),
+            why: e.to_string(),
+        };
+        let hands = HandConfig::load_all(config_dir)?;
+        let names: Vec<String> = hands.keys().cloned().collect();
+        let emb = Embodiment::load(embodiment, &names).map_err(|e| file_err(embodiment, &e))?;
+        let first = hands
+            .values()
+            .next()
+            .ok_or_else(|| file_err(&config_dir.join("hands"), &"no hand configs"))?;
+        let lib = Library::load(config_dir, &first.spec)?;
+        let ws_file = config_dir.join(format!("workstations/{}.toml", emb.workstation));
+        let ws = arm_adapters::workstation::Workstation::load(&ws_file, &emb, &lib.objects)
+            .map_err(|e| file_err(&ws_file, &e))?;
+        let ctx = orchestrator::dag::Context {
+            embodiment: &emb,
+            workstation: &ws,
+            library: &lib,
+            hands: &hands,
+        };
+        let proto = Protocol::load(protocol, &ctx).map_err(|e| file_err(protocol, &e))?;
+        let hand_names: Vec<String> = orchestrator::exec::hands_of(&proto).into_iter().collect();
+        for h in &hand_names {
+            if !hands.contains_key(h) {
+                return Err(SetupError::Unsupported(format!("hand `{h}` has no config")));
+            }
+        }
+        let arm_names: Vec<String> = orchestrator::exec::arms_of(&proto).into_iter().collect();
+        let bench = arm_adapters::bench::Bench::new(&ws, &emb, &lib.objects);
+        Ok(Setup {
+            proto: Arc::new(proto),
+            emb: Arc::new(emb),
+            hands,
+            hand_names,
+            arm_names,
+            lib,
+            bench,
+            token: tasks::secret::Secret::new(String::from("sim-deployment-token-0123456789abcdef")),
+            deadman,
+            quantum,
+        })
+    }
+}
