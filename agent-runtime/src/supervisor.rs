@@ -529,7 +529,10 @@ impl<C: AgentCommand> Supervisor<C> {
         let class = m.command.class();
         // A run's command is obeyed once: a copy replayed later (it carries the run's token and
         // secret) changes nothing.
-        let once = matches!(class, Class::Motion | Class::Pause | Class::Resume | Class::Reset);
+        let once = matches!(
+            class,
+            Class::Motion | Class::Pause | Class::Resume | Class::Reset
+        );
         if let (true, Some(run)) = (once, &m.run) {
             if self.obeyed.iter().any(|(r, i)| r == run && *i == id) {
                 return vec![self.reply(
@@ -543,7 +546,9 @@ impl<C: AgentCommand> Supervisor<C> {
         let key = m.run.clone().filter(|_| once).map(|r| (r, id.clone()));
         let out = self.command_inner(m, class, now);
         if let Some(k) = key {
-            let accepted = out.iter().any(|a| matches!(a, Action::Reply { result: Ok(()), .. }));
+            let accepted = out
+                .iter()
+                .any(|a| matches!(a, Action::Reply { result: Ok(()), .. }));
             if accepted {
                 self.obeyed.push_back(k);
                 while self.obeyed.len() > OBEYED {
@@ -956,7 +961,10 @@ mod tests {
         let a = s.handle(proc_cmd("a", "r"), 60 * MS);
         assert!(reply(&a).error.as_deref().unwrap().contains("replay"));
         assert_eq!(s.activity(), Activity::Idle, "nothing ran");
-        assert!(reply(&s.handle(proc_cmd("b", "r"), 70 * MS)).ok, "a new command of the run runs");
+        assert!(
+            reply(&s.handle(proc_cmd("b", "r"), 70 * MS)).ok,
+            "a new command of the run runs"
+        );
     }
 
     /// Found by the cell simulator (seed 34 of `cell-sim run --mix all`): an aborted run's stop
@@ -973,7 +981,10 @@ mod tests {
         assert_eq!(s.stop_cause(), Some(StopCause::RunGone));
         s.handle(Input::JobEnded(JobEnd::Stopped), 80 * MS);
         assert_eq!(s.activity(), Activity::Stopped);
-        assert!(!reply(&s.handle(proc_cmd("b", "r"), 90 * MS)).ok, "nothing resumes");
+        assert!(
+            !reply(&s.handle(proc_cmd("b", "r"), 90 * MS)).ok,
+            "nothing resumes"
+        );
     }
 
     #[test]

@@ -55,7 +55,12 @@ pub struct ArmProc {
 }
 
 impl ArmProc {
-    pub fn start(arm: &Arm, token: &tasks::secret::Secret, deadman: Duration, now: Duration) -> ArmProc {
+    pub fn start(
+        arm: &Arm,
+        token: &tasks::secret::Secret,
+        deadman: Duration,
+        now: Duration,
+    ) -> ArmProc {
         let (mtx, mrx) = channel();
         let (otx, orx) = channel();
         let time = Arc::new(Mutex::new(now));
@@ -119,7 +124,14 @@ impl ArmProc {
                 }
                 Out::Event { id, event } => {
                     self.seq += 1;
-                    let ev = ArmWire::event(&self.name, self.latest.t_s, self.seq, id, event, now.as_secs_f64());
+                    let ev = ArmWire::event(
+                        &self.name,
+                        self.latest.t_s,
+                        self.seq,
+                        id,
+                        event,
+                        now.as_secs_f64(),
+                    );
                     self.log.push(self.seq, ev.clone());
                     said.events.push(ev);
                 }
@@ -181,7 +193,13 @@ impl ArmProc {
                 if self.mbox.send(Msg::Command { msg, reply: tx }).is_ok() {
                     self.mseq += 1;
                     let mpos = self.mseq;
-                    self.pending.push(Pending { qid, class, id, mpos, rx });
+                    self.pending.push(Pending {
+                        qid,
+                        class,
+                        id,
+                        mpos,
+                        rx,
+                    });
                 }
                 None
             }

@@ -47,7 +47,14 @@ fn outcome_kind(o: &str) -> String {
 }
 
 /// Runs `seeds` with `jobs` workers.
-pub fn campaign(setup: &Setup, seeds: &[u64], mix: Mix, jobs: usize, bug: Option<crate::Bug>, replay_args: &str) -> Figures {
+pub fn campaign(
+    setup: &Setup,
+    seeds: &[u64],
+    mix: Mix,
+    jobs: usize,
+    bug: Option<crate::Bug>,
+    replay_args: &str,
+) -> Figures {
     let t0 = Instant::now();
     let next = AtomicU64::new(0);
     let results: Mutex<Vec<RunResult>> = Mutex::new(Vec::with_capacity(seeds.len()));
@@ -56,7 +63,15 @@ pub fn campaign(setup: &Setup, seeds: &[u64], mix: Mix, jobs: usize, bug: Option
             s.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::SeqCst) as usize;
                 let Some(&seed) = seeds.get(i) else { return };
-                let r = run(setup, &RunSpec { seed, mix, faults: None, bug });
+                let r = run(
+                    setup,
+                    &RunSpec {
+                        seed,
+                        mix,
+                        faults: None,
+                        bug,
+                    },
+                );
                 results.lock().unwrap_or_else(|e| e.into_inner()).push(r);
             });
         }
@@ -88,7 +103,13 @@ pub fn campaign(setup: &Setup, seeds: &[u64], mix: Mix, jobs: usize, bug: Option
 }
 
 /// Removes faults one at a time while the run still breaks the same rule.
-pub fn shrink(setup: &Setup, r: &RunResult, mix: Mix, bug: Option<crate::Bug>, replay_args: &str) -> Failure {
+pub fn shrink(
+    setup: &Setup,
+    r: &RunResult,
+    mix: Mix,
+    bug: Option<crate::Bug>,
+    replay_args: &str,
+) -> Failure {
     let v = &r.violations[0];
     let mut faults = r.faults.clone();
     let mut last = r.clone();
@@ -96,7 +117,15 @@ pub fn shrink(setup: &Setup, r: &RunResult, mix: Mix, bug: Option<crate::Bug>, r
     while i < faults.len() {
         let mut fewer = faults.clone();
         fewer.remove(i);
-        let again = run(setup, &RunSpec { seed: r.seed, mix, faults: Some(fewer.clone()), bug });
+        let again = run(
+            setup,
+            &RunSpec {
+                seed: r.seed,
+                mix,
+                faults: Some(fewer.clone()),
+                bug,
+            },
+        );
         if again.violations.iter().any(|x| x.rule == v.rule) {
             faults = fewer;
             last = again;
@@ -116,6 +145,9 @@ pub fn shrink(setup: &Setup, r: &RunResult, mix: Mix, bug: Option<crate::Bug>, r
         what: format!("at {} ms: {}", v.t_ms, v.what),
         faults,
         trace: last.trace,
-        replay: format!("cargo run --release -p cell-sim -- replay --seed {} {replay_args}", r.seed),
+        replay: format!(
+            "cargo run --release -p cell-sim -- replay --seed {} {replay_args}",
+            r.seed
+        ),
     }
 }

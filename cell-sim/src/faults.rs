@@ -19,19 +19,32 @@ pub struct Fault {
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Kind {
     /// A process cut off from the network for a while (it heals).
-    Partition { who: Proc, ms: u64 },
+    Partition {
+        who: Proc,
+        ms: u64,
+    },
     /// An agent process dies; it is started again `restart_ms` later (if given).
-    Crash { who: Proc, restart_ms: Option<u64> },
+    Crash {
+        who: Proc,
+        restart_ms: Option<u64>,
+    },
     /// The orchestrator's computer stops the world for a while.
-    Freeze { ms: u64 },
+    Freeze {
+        ms: u64,
+    },
     /// The operator pauses the run, and resumes it `resume_ms` later.
-    Pause { resume_ms: u64 },
+    Pause {
+        resume_ms: u64,
+    },
     Abort,
     /// Someone presses the e-stop (it is published for a second).
     EStop,
     /// A rogue peer: a forged heartbeat, a replayed one, a command with a guessed token, a
     /// replayed command it captured, a forged event, an unsigned run control, garbage.
-    Rogue { what: Rogue, to: Proc },
+    Rogue {
+        what: Rogue,
+        to: Proc,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -52,7 +65,10 @@ impl Kind {
     pub fn name(&self) -> &'static str {
         match self {
             Kind::Partition { .. } => "partition",
-            Kind::Crash { restart_ms: Some(_), .. } => "crash_restart",
+            Kind::Crash {
+                restart_ms: Some(_),
+                ..
+            } => "crash_restart",
             Kind::Crash { .. } => "crash",
             Kind::Freeze { .. } => "freeze",
             Kind::Pause { .. } => "pause",
@@ -88,13 +104,23 @@ impl std::str::FromStr for Mix {
             "kills" => Mix::Kills,
             "freezes" => Mix::Freezes,
             "estops" => Mix::EStops,
-            _ => return Err(format!("unknown fault mix `{s}` (none, all, kills, freezes, estops)")),
+            _ => {
+                return Err(format!(
+                    "unknown fault mix `{s}` (none, all, kills, freezes, estops)"
+                ))
+            }
         })
     }
 }
 
 /// Draws a run's faults over its first `span` of virtual time.
-pub fn draw(mix: Mix, rng: &mut ChaCha8Rng, span: Duration, hands: usize, arms: usize) -> Vec<Fault> {
+pub fn draw(
+    mix: Mix,
+    rng: &mut ChaCha8Rng,
+    span: Duration,
+    hands: usize,
+    arms: usize,
+) -> Vec<Fault> {
     let span_ms = span.as_millis().max(1) as u64;
     let agent = |rng: &mut ChaCha8Rng| {
         let k = rng.random_range(0..hands + arms);
@@ -108,7 +134,11 @@ pub fn draw(mix: Mix, rng: &mut ChaCha8Rng, span: Duration, hands: usize, arms: 
     let one = |rng: &mut ChaCha8Rng, kind: u32| -> Kind {
         match kind {
             0 => Kind::Partition {
-                who: if rng.random_bool(0.2) { Proc::Orch } else { agent(rng) },
+                who: if rng.random_bool(0.2) {
+                    Proc::Orch
+                } else {
+                    agent(rng)
+                },
                 ms: rng.random_range(50..3000),
             },
             1 => Kind::Crash {

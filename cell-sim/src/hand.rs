@@ -107,7 +107,8 @@ impl HandProc {
         let mailbox = (mtx.clone(), mrx);
         let baton = Baton::spawn(&name, clock, quantum, move |bc| {
             let build = move || -> anyhow::Result<Built> {
-                let hand = hand_agent::backend::connect_sim_clocked(&c, b.clone(), sim, Box::new(bc))?;
+                let hand =
+                    hand_agent::backend::connect_sim_clocked(&c, b.clone(), sim, Box::new(bc))?;
                 Ok((hand, Some(b), Box::new(())))
             };
             hand_agent::agent::actor::run(ac, mailbox, otx, build);
@@ -150,7 +151,14 @@ impl HandProc {
                 }
                 Out::Event { id, event } => {
                     self.seq += 1;
-                    let ev = HandWire::event(&self.name, self.latest.t_s, self.seq, id, event, now.as_secs_f64());
+                    let ev = HandWire::event(
+                        &self.name,
+                        self.latest.t_s,
+                        self.seq,
+                        id,
+                        event,
+                        now.as_secs_f64(),
+                    );
                     self.log.push(self.seq, ev.clone());
                     said.events.push(ev);
                 }
@@ -211,7 +219,13 @@ impl HandProc {
                 if self.mbox.send(Msg::Command { msg, reply: tx }).is_ok() {
                     self.mseq += 1;
                     let mpos = self.mseq;
-                    self.pending.push(Pending { qid, class, id, mpos, rx });
+                    self.pending.push(Pending {
+                        qid,
+                        class,
+                        id,
+                        mpos,
+                        rx,
+                    });
                 }
                 None
             }

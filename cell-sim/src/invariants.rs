@@ -13,8 +13,8 @@
 //! - `no-resume`: an agent that stopped (or paused) runs again only after a command was accepted
 //!   (a motion, or a resume for a pause);
 //! - `once`: no agent accepts the same command twice (a replayed command runs nothing);
-//! - `record`: a record that says it is complete holds every event the agents published for the
-//!   run; a succeeded run has every node succeeded;
+//! - `record`: a record that says it is complete holds every event the agents published while the
+//!   run was live (before its liveliness went); a succeeded run has every node succeeded;
 //! - `ends`: the run ends, with a reason, before its virtual deadline.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -75,10 +75,18 @@ impl Checker {
     pub fn dispatched(&mut self, now: Duration, node: usize, id: &str, deps_done: bool) {
         self.checks += 1;
         if self.nodes.get(&node) == Some(&true) {
-            self.fail("dispatch-order", now, format!("node `{id}` dispatched while it runs"));
+            self.fail(
+                "dispatch-order",
+                now,
+                format!("node `{id}` dispatched while it runs"),
+            );
         }
         if !deps_done {
-            self.fail("dispatch-order", now, format!("node `{id}` dispatched before its dependencies ended well"));
+            self.fail(
+                "dispatch-order",
+                now,
+                format!("node `{id}` dispatched before its dependencies ended well"),
+            );
         }
         self.nodes.insert(node, true);
     }
@@ -110,7 +118,15 @@ impl Checker {
     }
 
     /// A reply left an agent: the command at `mailbox_pos`, of `class`, accepted or not.
-    pub fn replied(&mut self, now: Duration, who: Proc, class: Class, id: &str, mailbox_pos: u64, ok: bool, force_motion: bool) {
+    pub fn replied(
+        &mut self,
+        now: Duration,
+        who: Proc,
+        class: Class,
+        id: &str,
+        mailbox_pos: u64,
+        ok: bool,
+    ) {
         self.checks += 1;
         if !ok {
             return;
@@ -122,12 +138,15 @@ impl Checker {
                 a.motions += 1;
                 a.serving = true;
                 let latched = a.estop.is_some_and(|(e, _)| e < mailbox_pos);
-                let _ = force_motion;
                 if latched {
                     self.fail("estop-latch", now, format!("{who:?} accepted motion command `{id}` after an e-stop, without a reset"));
                 }
                 if repeat {
-                    self.fail("once", now, format!("{who:?} accepted command `{id}` a second time (a replay)"));
+                    self.fail(
+                        "once",
+                        now,
+                        format!("{who:?} accepted command `{id}` a second time (a replay)"),
+                    );
                 }
             }
             Class::Reset => {
@@ -143,7 +162,14 @@ impl Checker {
     }
 
     /// A state an agent published at `now`.
-    pub fn state(&mut self, now: Duration, who: Proc, activity: Activity, deadman: Duration, tick: Duration) {
+    pub fn state(
+        &mut self,
+        now: Duration,
+        who: Proc,
+        activity: Activity,
+        deadman: Duration,
+        tick: Duration,
+    ) {
         self.checks += 1;
         let a = self.agents.entry(who).or_default().clone();
         let before = a.activity;
@@ -157,7 +183,11 @@ impl Checker {
                     } else if next.motions > 0 {
                         next.motions -= 1;
                     } else {
-                        self.fail("no-resume", now, format!("{who:?} went from paused to running without a resume"));
+                        self.fail(
+                            "no-resume",
+                            now,
+                            format!("{who:?} went from paused to running without a resume"),
+                        );
                     }
                 }
                 _ => {
@@ -174,7 +204,10 @@ impl Checker {
                 self.fail(
                     "estop-latch",
                     now,
-                    format!("{who:?} still running {} ms after an e-stop reached it", (now - t).as_millis()),
+                    format!(
+                        "{who:?} still running {} ms after an e-stop reached it",
+                        (now - t).as_millis()
+                    ),
                 );
             }
         }
@@ -201,16 +234,32 @@ impl Checker {
 
     /// What a hand's world says it holds, with the hand's activity now.
     /// `run_over`: the run has ended (after that nothing of it may open a jaw).
-    pub fn grip(&mut self, now: Duration, who: Proc, held: Option<String>, dropped: bool, activity: Activity, run_over: bool) {
+    pub fn grip(
+        &mut self,
+        now: Duration,
+        who: Proc,
+        held: Option<String>,
+        dropped: bool,
+        activity: Activity,
+        run_over: bool,
+    ) {
         self.checks += 1;
         let a = self.agents.entry(who).or_default();
         let was = a.held.clone();
         a.held = held.clone();
         if let (Some(obj), true) = (was, dropped) {
             if activity != Activity::Running {
-                self.fail("grip-kept", now, format!("{who:?} dropped `{obj}` while {activity} (not running a command)"));
+                self.fail(
+                    "grip-kept",
+                    now,
+                    format!("{who:?} dropped `{obj}` while {activity} (not running a command)"),
+                );
             } else if run_over {
-                self.fail("grip-kept", now, format!("{who:?} dropped `{obj}` after the run had ended"));
+                self.fail(
+                    "grip-kept",
+                    now,
+                    format!("{who:?} dropped `{obj}` after the run had ended"),
+                );
             }
         }
     }
@@ -218,14 +267,25 @@ impl Checker {
     pub fn record(&mut self, now: Duration, complete: bool, missing: Vec<String>) {
         self.checks += 1;
         if complete && !missing.is_empty() {
-            self.fail("record", now, format!("the record says it is complete but lacks {}", missing.join(", ")));
+            self.fail(
+                "record",
+                now,
+                format!(
+                    "the record says it is complete but lacks {}",
+                    missing.join(", ")
+                ),
+            );
         }
     }
 
     pub fn summary(&mut self, now: Duration, succeeded: bool, all_nodes_succeeded: bool) {
         self.checks += 1;
         if succeeded && !all_nodes_succeeded {
-            self.fail("record", now, "the run succeeded with a node that did not".into());
+            self.fail(
+                "record",
+                now,
+                "the run succeeded with a node that did not".into(),
+            );
         }
     }
 

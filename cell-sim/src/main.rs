@@ -95,8 +95,14 @@ fn real_main() -> Result<i32> {
             .path
         }
     };
-    let emb = cli.embodiment.clone().unwrap_or_else(|| dir.join("embodiments/humanoid.toml"));
-    let proto = cli.protocol.clone().unwrap_or_else(|| dir.join("protocols/bimanual-transfer.toml"));
+    let emb = cli
+        .embodiment
+        .clone()
+        .unwrap_or_else(|| dir.join("embodiments/humanoid.toml"));
+    let proto = cli
+        .protocol
+        .clone()
+        .unwrap_or_else(|| dir.join("protocols/bimanual-transfer.toml"));
     let setup = cell_sim::setup::Setup::load(
         &dir,
         &emb,
@@ -105,33 +111,72 @@ fn real_main() -> Result<i32> {
         Duration::from_millis(cli.quantum_ms),
     )
     .context("setting up the simulation")?;
-    let bug_arg = cli.bug.map(|b| format!(" --bug {}", serde_json::to_string(&b).unwrap_or_default().trim_matches('"'))).unwrap_or_default();
+    let bug_arg = cli
+        .bug
+        .map(|b| {
+            format!(
+                " --bug {}",
+                serde_json::to_string(&b)
+                    .unwrap_or_default()
+                    .trim_matches('"')
+            )
+        })
+        .unwrap_or_default();
     let code = match cli.cmd {
-        Cmd::Run { runs, seed, mix, jobs, json } => {
-            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        Cmd::Run {
+            runs,
+            seed,
+            mix,
+            jobs,
+            json,
+        } => {
+            let jobs =
+                jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let seeds: Vec<u64> = (seed..seed.saturating_add(runs)).collect();
-            let f = cell_sim::campaign::campaign(&setup, &seeds, mix, jobs, cli.bug, &format!("--mix {}{bug_arg}", mix_name(mix)));
+            let f = cell_sim::campaign::campaign(
+                &setup,
+                &seeds,
+                mix,
+                jobs,
+                cli.bug,
+                &format!("--mix {}{bug_arg}", mix_name(mix)),
+            );
             print_figures(&f, jobs);
             if let Some(p) = json {
-                std::fs::write(&p, serde_json::to_string_pretty(&f)?).with_context(|| format!("{}", p.display()))?;
+                std::fs::write(&p, serde_json::to_string_pretty(&f)?)
+                    .with_context(|| format!("{}", p.display()))?;
             }
             i32::from(!f.failures.is_empty())
         }
         Cmd::Replay { seed, mix } => {
-            let r = cell_sim::world::run(&setup, &cell_sim::world::RunSpec { seed, mix, faults: None, bug: cli.bug });
+            let r = cell_sim::world::run(
+                &setup,
+                &cell_sim::world::RunSpec {
+                    seed,
+                    mix,
+                    faults: None,
+                    bug: cli.bug,
+                },
+            );
             for n in &r.trace {
                 println!("[{:>9.3} s] {}", n.t_ms as f64 / 1000.0, n.what);
             }
             println!("outcome: {}", r.outcome);
-            println!("checks: {}, virtual {:.1} s, digest {:016x}", r.checks, r.virtual_s, r.digest);
+            println!(
+                "checks: {}, virtual {:.1} s, digest {:016x}",
+                r.checks, r.virtual_s, r.digest
+            );
             for v in &r.violations {
                 println!("VIOLATION {} at {} ms: {}", v.rule, v.t_ms, v.what);
             }
             i32::from(!r.violations.is_empty())
         }
         Cmd::Regressions { file } => {
-            let file = file.unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/regressions.txt")));
-            let text = std::fs::read_to_string(&file).with_context(|| format!("{}", file.display()))?;
+            let file = file.unwrap_or_else(|| {
+                PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/regressions.txt"))
+            });
+            let text =
+                std::fs::read_to_string(&file).with_context(|| format!("{}", file.display()))?;
             let mut bad = 0;
             for (n, line) in text.lines().enumerate() {
                 let line = line.split('#').next().unwrap_or("").trim();
@@ -139,19 +184,29 @@ fn real_main() -> Result<i32> {
                     continue;
                 }
                 let mut it = line.split_whitespace();
-                let seed: u64 = it
-                    .next()
-                    .unwrap_or("")
-                    .parse()
-                    .with_context(|| format!("{}:{}: seed: not a number", file.display(), n + 1))?;
-                let mix: Mix = it
-                    .next()
-                    .unwrap_or("all")
-                    .parse()
-                    .map_err(|e: String| anyhow::anyhow!("{}:{}: mix: {e}", file.display(), n + 1))?;
-                let r = cell_sim::world::run(&setup, &cell_sim::world::RunSpec { seed, mix, faults: None, bug: cli.bug });
+                let seed: u64 =
+                    it.next().unwrap_or("").parse().with_context(|| {
+                        format!("{}:{}: seed: not a number", file.display(), n + 1)
+                    })?;
+                let mix: Mix = it.next().unwrap_or("all").parse().map_err(|e: String| {
+                    anyhow::anyhow!("{}:{}: mix: {e}", file.display(), n + 1)
+                })?;
+                let r = cell_sim::world::run(
+                    &setup,
+                    &cell_sim::world::RunSpec {
+                        seed,
+                        mix,
+                        faults: None,
+                        bug: cli.bug,
+                    },
+                );
                 let ok = r.violations.is_empty();
-                println!("seed {seed} ({}): {} — {}", mix_name(mix), if ok { "ok" } else { "FAILS" }, r.outcome);
+                println!(
+                    "seed {seed} ({}): {} — {}",
+                    mix_name(mix),
+                    if ok { "ok" } else { "FAILS" },
+                    r.outcome
+                );
                 for v in &r.violations {
                     println!("  VIOLATION {} at {} ms: {}", v.rule, v.t_ms, v.what);
                 }
@@ -185,7 +240,11 @@ fn print_figures(f: &cell_sim::campaign::Figures, jobs: usize) {
     println!("invariant checks: {}", f.checks);
     println!(
         "faults injected: {}",
-        f.faults.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+        f.faults
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     println!(
         "network: {} packets, {} lost, {} duplicated, {} cut by partitions",
@@ -193,7 +252,11 @@ fn print_figures(f: &cell_sim::campaign::Figures, jobs: usize) {
     );
     println!(
         "outcomes: {}",
-        f.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+        f.outcomes
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     println!("failures: {}", f.failures.len());
     for x in &f.failures {

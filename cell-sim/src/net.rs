@@ -23,17 +23,32 @@ pub enum Proc {
 #[derive(Debug, Clone)]
 pub enum Payload {
     /// A query on an agent's `cmd`; the reply comes back with the same `qid`.
-    Cmd { qid: u64, bytes: Vec<u8> },
-    Reply { qid: u64, bytes: Vec<u8> },
+    Cmd {
+        qid: u64,
+        bytes: Vec<u8>,
+    },
+    Reply {
+        qid: u64,
+        bytes: Vec<u8>,
+    },
     Heartbeat(Vec<u8>),
     EStop(Vec<u8>),
     Event(Vec<u8>),
     State(Vec<u8>),
     /// A query on an agent's event log.
-    Events { qid: u64, since: u64 },
-    EventsReply { qid: u64, bytes: Vec<u8> },
+    Events {
+        qid: u64,
+        since: u64,
+    },
+    EventsReply {
+        qid: u64,
+        bytes: Vec<u8>,
+    },
     /// A run-control request, on its key.
-    Control { key: String, bytes: Vec<u8> },
+    Control {
+        key: String,
+        bytes: Vec<u8>,
+    },
     /// The orchestrator run's liveliness went away (seen by an agent).
     RunGone(String),
     /// An agent's liveliness went away (seen by the orchestrator).

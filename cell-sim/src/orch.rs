@@ -13,7 +13,9 @@ use std::time::Duration;
 
 use arm_adapters::{Embodiment, JointTrajectory};
 use orchestrator::dag::{Action, Protocol};
-use orchestrator::scheduler::{Completion, Input, NodeError, NodeSpec, NodeStatus, Outcome, Output, Scheduler};
+use orchestrator::scheduler::{
+    Completion, Input, NodeError, NodeSpec, NodeStatus, Outcome, Output, Scheduler,
+};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use tasks::protocol::arm::{ArmCommand, ArmEvent, ArmEventLog, ArmState, FromArm, ToArm};
@@ -50,7 +52,6 @@ pub struct Note {
 enum Job {
     /// A hand command: waiting for its reply, then its events.
     Hand {
-        hand: usize,
         id: String,
         qid: Option<u64>,
         deadline: Duration,
@@ -61,7 +62,6 @@ enum Job {
     /// Segment `k` of an arm node: the arms still moving (arm, command id, deadline).
     Arm {
         k: usize,
-        segments: usize,
         moving: Vec<(usize, String, Duration)>,
     },
 }
@@ -70,7 +70,7 @@ enum Job {
 enum Query {
     Ready(Proc),
     Node(usize, u32),
-    Segment(usize, u32, usize),
+    Segment(usize, u32),
     /// Stop, pause, resume, the fan-outs: only recorded.
     FanOut,
     Log(Proc),
@@ -147,7 +147,11 @@ impl Orch {
             .iter()
             .map(|nd| NodeSpec {
                 id: nd.id.clone(),
-                after: nd.after.iter().filter_map(|d| by_id.get(d.as_str()).copied()).collect(),
+                after: nd
+                    .after
+                    .iter()
+                    .filter_map(|d| by_id.get(d.as_str()).copied())
+                    .collect(),
                 retries: nd.retries,
                 hands: orchestrator::exec::hands_of_node(nd),
                 deadline: Duration::from_secs_f64(nd.deadline_s.max(nd.predicted_s + 2.0)),
@@ -273,7 +277,11 @@ impl Orch {
                 .filter(|(q, _)| matches!(q, Query::Log(_)))
                 .map(|(_, d)| *d)
                 .min();
-            let next = if self.filling.is_empty() { self.next_fill } else { q.unwrap_or(patience) };
+            let next = if self.filling.is_empty() {
+                self.next_fill
+            } else {
+                q.unwrap_or(patience)
+            };
             return Some(next.min(patience));
         }
         Some(self.next_hb)
@@ -290,7 +298,12 @@ impl Orch {
         }
         if now >= self.next_hb && self.left_at.is_none() {
             self.hb_seq += 1;
-            let hb = Heartbeat::signed(&self.spec.run, self.hb_seq, self.phase, self.spec.secret.expose());
+            let hb = Heartbeat::signed(
+                &self.spec.run,
+                self.hb_seq,
+                self.phase,
+                self.spec.secret.expose(),
+            );
             let bytes = protocol::encode(&hb);
             for p in self.agents() {
                 self.outbox.push((p, Payload::Heartbeat(bytes.clone())));
@@ -304,7 +317,10 @@ impl Orch {
                 (now.saturating_sub(f.saturating_sub(Duration::ZERO))).as_millis()
             );
             let _ = why;
-            self.feed(now, Input::Frozen("this process was frozen longer than the deadman".into()));
+            self.feed(
+                now,
+                Input::Frozen("this process was frozen longer than the deadman".into()),
+            );
         }
         self.expire(now);
         if self.ended_at.is_some() {
@@ -313,7 +329,10 @@ impl Orch {
         }
         if !self.started {
             if now >= DISCOVERY {
-                self.feed(now, Input::Abort(format!("agents not ready after {} s", DISCOVERY.as_secs())));
+                self.feed(
+                    now,
+                    Input::Abort(format!("agents not ready after {} s", DISCOVERY.as_secs())),
+                );
                 return;
             }
             self.poll_ready(now);
@@ -345,7 +364,11 @@ impl Orch {
             self.feed(now, Input::Start);
             return;
         }
-        if self.queries.values().any(|(q, _)| matches!(q, Query::Ready(_))) {
+        if self
+            .queries
+            .values()
+            .any(|(q, _)| matches!(q, Query::Ready(_)))
+        {
             return;
         }
         // Each status query waits 2 s for its reply, as `wait_ready`'s.
@@ -379,12 +402,12 @@ impl Orch {
             .map(|(q, _)| *q)
             .collect();
         for qid in late {
-            let Some((q, _)) = self.queries.remove(&qid) else { continue };
+            let Some((q, _)) = self.queries.remove(&qid) else {
+                continue;
+            };
             match q {
-                Query::Node(n, a) => {
-                    self.finished(now, n, a, Err("no reply within 5 s".into()))
-                }
-                Query::Segment(n, a, _) => {
+                Query::Node(n, a) => self.finished(now, n, a, Err("no reply within 5 s".into())),
+                Query::Segment(n, a) => {
                     self.finished(now, n, a, Err("no reply from an arm".into()))
                 }
                 Query::Log(p) => {
@@ -405,12 +428,18 @@ impl Orch {
                 Job::Wait { until } if *until <= now && !self.sched.paused() => {
                     ends.push((n, *attempt, Ok(Completion::Verified)))
                 }
-                Job::Hand { deadline, qid: None, .. } if *deadline <= now => {
+                Job::Hand {
+                    deadline,
+                    qid: None,
+                    ..
+                } if *deadline <= now => {
                     ends.push((n, *attempt, Err(NodeError::from("the event stream ended"))))
                 }
-                Job::Arm { moving, .. } if moving.iter().any(|m| m.2 <= now) => {
-                    ends.push((n, *attempt, Err(NodeError::from("an arm did not end its motion in time"))))
-                }
+                Job::Arm { moving, .. } if moving.iter().any(|m| m.2 <= now) => ends.push((
+                    n,
+                    *attempt,
+                    Err(NodeError::from("an arm did not end its motion in time")),
+                )),
                 _ => {}
             }
         }
@@ -420,11 +449,24 @@ impl Orch {
         self.feed(now, Input::Tick);
     }
 
-    fn finished(&mut self, now: Duration, node: usize, attempt: u32, result: Result<Completion, NodeError>) {
+    fn finished(
+        &mut self,
+        now: Duration,
+        node: usize,
+        attempt: u32,
+        result: Result<Completion, NodeError>,
+    ) {
         if self.jobs.get(&node).is_some_and(|(a, _)| *a == attempt) {
             self.jobs.remove(&node);
         }
-        self.feed(now, Input::Finished { node, attempt, result });
+        self.feed(
+            now,
+            Input::Finished {
+                node,
+                attempt,
+                result,
+            },
+        );
     }
 
     /// Feeds the scheduler and carries out what it says.
@@ -437,16 +479,29 @@ impl Orch {
                     self.dispatch(now, node, attempt);
                     if self.bug == Some(crate::Bug::DispatchEarly) {
                         let next = node + 1;
-                        if next < self.sched.len() && self.sched.status(next) == NodeStatus::NotRun && !self.jobs.contains_key(&next) {
+                        if next < self.sched.len()
+                            && self.sched.status(next) == NodeStatus::NotRun
+                            && !self.jobs.contains_key(&next)
+                        {
                             self.dispatched.push((now, next, 1));
                             self.dispatch(now, next, 1);
                         }
                     }
                 }
-                Output::Status { node, status, reason } => {
+                Output::Status {
+                    node,
+                    status,
+                    reason,
+                } => {
                     if status != NodeStatus::Running {
                         let id = self.proto.nodes[node].id.clone();
-                        self.note(now, format!("{id} {status}{}", reason.map(|r| format!(": {r}")).unwrap_or_default()));
+                        self.note(
+                            now,
+                            format!(
+                                "{id} {status}{}",
+                                reason.map(|r| format!(": {r}")).unwrap_or_default()
+                            ),
+                        );
                     }
                 }
                 Output::Retry { .. } => {}
@@ -516,11 +571,20 @@ impl Orch {
             let qid = me.query(now, Proc::Hand(h), Query::Node(node, attempt), bytes);
             me.jobs.insert(
                 node,
-                (attempt, Job::Hand { hand: h, id, qid: Some(qid), deadline: Duration::MAX }),
+                (
+                    attempt,
+                    Job::Hand {
+                        id,
+                        qid: Some(qid),
+                        deadline: Duration::MAX,
+                    },
+                ),
             );
         };
         match &nd.action {
-            Action::Hand { hand, request } => hand_cmd(hand, Command::RunProcedure(request.clone()), self),
+            Action::Hand { hand, request } => {
+                hand_cmd(hand, Command::RunProcedure(request.clone()), self)
+            }
             Action::Release { hand } => hand_cmd(
                 hand,
                 Command::Release {
@@ -531,12 +595,25 @@ impl Orch {
             Action::Wait { seconds } => {
                 self.jobs.insert(
                     node,
-                    (attempt, Job::Wait { until: now + Duration::from_secs_f64(*seconds) }),
+                    (
+                        attempt,
+                        Job::Wait {
+                            until: now + Duration::from_secs_f64(*seconds),
+                        },
+                    ),
                 );
             }
             Action::Arm { .. } | Action::Pair { .. } | Action::Dip { .. } => {
-                let segments = nd.arm_targets.iter().map(|(_, t)| t.len()).max().unwrap_or(0);
-                self.jobs.insert(node, (attempt, Job::Arm { k: 0, segments, moving: vec![] }));
+                self.jobs.insert(
+                    node,
+                    (
+                        attempt,
+                        Job::Arm {
+                            k: 0,
+                            moving: vec![],
+                        },
+                    ),
+                );
                 self.segment(now, node, attempt, 0);
             }
         }
@@ -546,7 +623,12 @@ impl Orch {
     /// where its agent last said it stands.
     fn segment(&mut self, now: Duration, node: usize, attempt: u32, k: usize) {
         let nd = self.proto.nodes[node].clone();
-        let segments = nd.arm_targets.iter().map(|(_, t)| t.len()).max().unwrap_or(0);
+        let segments = nd
+            .arm_targets
+            .iter()
+            .map(|(_, t)| t.len())
+            .max()
+            .unwrap_or(0);
         if k >= segments {
             self.finished(now, node, attempt, Ok(Completion::Verified));
             return;
@@ -561,12 +643,18 @@ impl Orch {
         let mut moving = vec![];
         for (arm, targets) in &nd.arm_targets {
             let Some(q) = targets.get(k) else { continue };
-            let (Some(a), Some(ai)) = (self.emb.arm(arm), self.arms.iter().position(|x| x == arm)) else {
+            let (Some(a), Some(ai)) = (self.emb.arm(arm), self.arms.iter().position(|x| x == arm))
+            else {
                 self.finished(now, node, attempt, Err(format!("no arm `{arm}`").into()));
                 return;
             };
             let Some(from) = self.arm_latest[ai].as_ref().map(|s| s.q.clone()) else {
-                self.finished(now, node, attempt, Err(format!("arm `{arm}`: no state from its agent").into()));
+                self.finished(
+                    now,
+                    node,
+                    attempt,
+                    Err(format!("arm `{arm}`: no state from its agent").into()),
+                );
                 return;
             };
             let plan = JointTrajectory::plan(&a.chain, &from, q, a.speed_scale);
@@ -579,10 +667,10 @@ impl Orch {
                     trajectory: arm_adapters::trajectory::of_plan(&plan),
                 },
             );
-            self.query(now, Proc::Arm(ai), Query::Segment(node, attempt, k), bytes);
+            self.query(now, Proc::Arm(ai), Query::Segment(node, attempt), bytes);
             moving.push((ai, id, now + timeout));
         }
-        self.jobs.insert(node, (attempt, Job::Arm { k, segments, moving }));
+        self.jobs.insert(node, (attempt, Job::Arm { k, moving }));
     }
 
     /// Arm segments held by a pause start again on resume.
@@ -638,10 +726,17 @@ impl Orch {
     }
 
     fn reply(&mut self, now: Duration, from: Proc, qid: u64, bytes: &[u8]) {
-        let Some((q, _)) = self.queries.remove(&qid) else { return };
+        let Some((q, _)) = self.queries.remove(&qid) else {
+            return;
+        };
         let (ok, error, state_ready, event_seq) = match from {
             Proc::Hand(_) => match protocol::decode::<FromAgent>(bytes) {
-                Ok(r) => (r.ok, r.error, r.state.as_ref().map(|s| s.ready), r.state.map(|s| s.event_seq)),
+                Ok(r) => (
+                    r.ok,
+                    r.error,
+                    r.state.as_ref().map(|s| s.ready),
+                    r.state.map(|s| s.event_seq),
+                ),
                 Err(e) => (false, Some(e.to_string()), None, None),
             },
             _ => match protocol::decode::<FromArm>(bytes) {
@@ -649,7 +744,12 @@ impl Orch {
                     if let (Proc::Arm(a), Some(s)) = (from, &r.state) {
                         self.arm_latest[a] = Some(s.clone());
                     }
-                    (r.ok, r.error, r.state.as_ref().map(|s| s.ready), r.state.map(|s| s.event_seq))
+                    (
+                        r.ok,
+                        r.error,
+                        r.state.as_ref().map(|s| s.ready),
+                        r.state.map(|s| s.event_seq),
+                    )
                 }
                 Err(e) => (false, Some(e.to_string()), None, None),
             },
@@ -657,7 +757,8 @@ impl Orch {
         match q {
             Query::Ready(p) => {
                 if ok && state_ready == Some(true) {
-                    self.seqs.baseline(&self.agent_id(p), event_seq.unwrap_or(0));
+                    self.seqs
+                        .baseline(&self.agent_id(p), event_seq.unwrap_or(0));
                     self.baselines.insert(p, event_seq.unwrap_or(0));
                     self.ready.insert(p);
                 }
@@ -665,18 +766,37 @@ impl Orch {
             Query::Node(n, a) => {
                 if !ok {
                     let id = self.agent_id(from);
-                    self.finished(now, n, a, Err(format!("agent `{id}` refused: {}", error.unwrap_or_default()).into()));
-                } else if let Some((_, Job::Hand { qid: q, deadline, .. })) = self.jobs.get_mut(&n) {
+                    self.finished(
+                        now,
+                        n,
+                        a,
+                        Err(format!("agent `{id}` refused: {}", error.unwrap_or_default()).into()),
+                    );
+                } else if let Some((
+                    _,
+                    Job::Hand {
+                        qid: q, deadline, ..
+                    },
+                )) = self.jobs.get_mut(&n)
+                {
                     *q = None;
                     // The node's own deadline bounds it; this only ends a node whose agent
                     // went silent without the scheduler hearing of it.
                     *deadline = Duration::MAX;
                 }
             }
-            Query::Segment(n, a, _) => {
+            Query::Segment(n, a) => {
                 if !ok {
                     let id = self.agent_id(from);
-                    self.finished(now, n, a, Err(format!("arm agent `{id}` refused: {}", error.unwrap_or_default()).into()));
+                    self.finished(
+                        now,
+                        n,
+                        a,
+                        Err(
+                            format!("arm agent `{id}` refused: {}", error.unwrap_or_default())
+                                .into(),
+                        ),
+                    );
                 }
             }
             Query::FanOut | Query::Log(_) => {}
@@ -685,7 +805,13 @@ impl Orch {
 
     /// What a hand's world holds, on the bench (as `exec`'s `bench_holding`).
     fn bench_holding(&mut self, hand: &str, holding: Option<&str>) {
-        let Some(arm) = self.emb.arms.iter().find(|a| a.hand == hand).map(|a| a.name.clone()) else {
+        let Some(arm) = self
+            .emb
+            .arms
+            .iter()
+            .find(|a| a.hand == hand)
+            .map(|a| a.name.clone())
+        else {
             return;
         };
         let held = self.bench.held_by(&arm).map(|o| o.name.clone());
@@ -741,9 +867,13 @@ impl Orch {
         let key = self.key_name(from);
         let routes = &self.routes;
         let sent_to = |id: &str| {
-            routes
-                .get(id)
-                .map(|p| if *p == from { key.clone() } else { format!("{p:?}") })
+            routes.get(id).map(|p| {
+                if *p == from {
+                    key.clone()
+                } else {
+                    format!("{p:?}")
+                }
+            })
         };
         if orchestrator::gate::judge(&self.spec.run, &key, ev, sent_to).is_err() {
             self.refused += 1;
@@ -752,7 +882,7 @@ impl Orch {
         if !self.seqs.observe(&self.agent_id(from), ev.seq) {
             return false;
         }
-        if !(self.bug == Some(crate::Bug::DropEvents) && ev.seq % 10 == 0) {
+        if !(self.bug == Some(crate::Bug::DropEvents) && ev.seq.is_multiple_of(10)) {
             self.record.entry(from).or_default().insert(ev.seq);
         }
         true
@@ -812,15 +942,23 @@ impl Orch {
                 .map(|i| (n, *a, Some(i))),
             _ => None,
         });
-        let Some((node, attempt, arm)) = target else { return };
+        let Some((node, attempt, arm)) = target else {
+            return;
+        };
         let nd = self.proto.nodes[node].clone();
         match arm {
             None => {
-                if let (Event::Finished { readings, .. }, Action::Hand { request, .. }) = (&ev.event, &nd.action) {
+                if let (Event::Finished { readings, .. }, Action::Hand { request, .. }) =
+                    (&ev.event, &nd.action)
+                {
                     let _ = self.bench.report(&request.object, readings);
                 }
                 let bench = &self.bench;
-                let liquid = || nd.expect_liquid.as_ref().and_then(|x| x.judge(&bench.liquid));
+                let liquid = || {
+                    nd.expect_liquid
+                        .as_ref()
+                        .and_then(|x| x.judge(&bench.liquid))
+                };
                 if let Some(end) = orchestrator::verdict::hand_node(&ev.event, nd.verify, liquid) {
                     self.finished(now, node, attempt, end);
                 }
@@ -836,7 +974,9 @@ impl Orch {
                         if let Some(q) = self.arm_latest[ai].as_ref().map(|s| s.q.clone()) {
                             let _ = self.bench.set_arm(&name, &q);
                         }
-                        let next = if let Some((_, Job::Arm { moving, k, .. })) = self.jobs.get_mut(&node) {
+                        let next = if let Some((_, Job::Arm { moving, k, .. })) =
+                            self.jobs.get_mut(&node)
+                        {
                             moving.remove(i);
                             moving.is_empty().then_some(*k + 1)
                         } else {
@@ -899,7 +1039,8 @@ impl Orch {
             self.left_at = Some(now);
             self.note(now, "left (liveliness gone)".into());
             for p in self.agents() {
-                self.outbox.push((p, Payload::RunGone(self.spec.run.clone())));
+                self.outbox
+                    .push((p, Payload::RunGone(self.spec.run.clone())));
             }
             self.todo = self.agents().into_iter().collect();
         }
@@ -911,11 +1052,15 @@ impl Orch {
                     self.record_gaps.push(format!("{id} seq {a}..{b}"));
                 }
                 if self.todo.contains(&p) && self.seqs.missing(&id).is_empty() {
-                    self.record_gaps.push(format!("{id}: its log could not be read"));
+                    self.record_gaps
+                        .push(format!("{id}: its log could not be read"));
                 }
             }
             self.done_at = Some(now);
-            self.note(now, format!("record closed ({} gap(s))", self.record_gaps.len()));
+            self.note(
+                now,
+                format!("record closed ({} gap(s))", self.record_gaps.len()),
+            );
             return;
         }
         if self.filling.is_empty() && now >= self.next_fill {
@@ -923,14 +1068,14 @@ impl Orch {
                 let since = self.seqs.contiguous(&self.agent_id(p));
                 let qid = self.next_qid;
                 self.next_qid += 1;
-                self.queries.insert(qid, (Query::Log(p), now + Duration::from_millis(800)));
+                self.queries
+                    .insert(qid, (Query::Log(p), now + Duration::from_millis(800)));
                 self.filling.insert(p);
                 self.outbox.push((p, Payload::Events { qid, since }));
             }
             self.next_fill = now + Duration::from_millis(200);
         }
     }
-
 
     fn log_reply(&mut self, _now: Duration, from: Proc, qid: u64, bytes: &[u8]) {
         if self.queries.remove(&qid).is_none() {
@@ -946,7 +1091,9 @@ impl Orch {
             self.seqs.advertise(&id, last);
         }
         let events: Vec<AgentEvent> = match from {
-            Proc::Hand(_) => protocol::decode::<EventLog>(bytes).map(|l| l.events).unwrap_or_default(),
+            Proc::Hand(_) => protocol::decode::<EventLog>(bytes)
+                .map(|l| l.events)
+                .unwrap_or_default(),
             Proc::Arm(_) => protocol::decode::<ArmEventLog>(bytes)
                 .map(|l| {
                     let id = l.arm.clone();

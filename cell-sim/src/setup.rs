@@ -38,7 +38,13 @@ pub struct Setup {
 }
 
 impl Setup {
-    pub fn load(config_dir: &Path, embodiment: &Path, protocol: &Path, deadman: Duration, quantum: Duration) -> Result<Setup, SetupError> {
+    pub fn load(
+        config_dir: &Path,
+        embodiment: &Path,
+        protocol: &Path,
+        deadman: Duration,
+        quantum: Duration,
+    ) -> Result<Setup, SetupError> {
         let file_err = |file: &Path, e: &dyn std::fmt::Display| SetupError::File {
             file: file.to_path_buf(),
             why: e.to_string(),
@@ -77,7 +83,9 @@ impl Setup {
             arm_names,
             lib,
             bench,
-            token: tasks::secret::Secret::new(String::from("sim-deployment-token-0123456789abcdef")),
+            token: tasks::secret::Secret::new(String::from(
+                "sim-deployment-token-0123456789abcdef",
+            )),
             deadman,
             quantum,
         })

@@ -159,7 +159,10 @@ impl Cell<'_> {
         for a in &self.arms {
             m(a.wake());
         }
-        m(self.faults.get(self.next_fault).map(|f| Duration::from_millis(f.at_ms)));
+        m(self
+            .faults
+            .get(self.next_fault)
+            .map(|f| Duration::from_millis(f.at_ms)));
         m(self.later.keys().next().map(|k| k.0));
         t
     }
@@ -177,14 +180,16 @@ impl Cell<'_> {
                 self.orch.receive(self.now, p.from, p.payload);
                 self.send_out();
             }
-            Proc::Hand(h) => self.to_hand(h, p),
-            Proc::Arm(a) => self.to_arm(a, p),
+            Proc::Hand(h) => self.deliver_hand(h, p),
+            Proc::Arm(a) => self.deliver_arm(a, p),
             Proc::Rogue => {}
         }
     }
 
-    fn to_hand(&mut self, h: usize, p: Packet) {
-        let Some(hp) = self.hands.get_mut(h).filter(|x| x.alive) else { return };
+    fn deliver_hand(&mut self, h: usize, p: Packet) {
+        let Some(hp) = self.hands.get_mut(h).filter(|x| x.alive) else {
+            return;
+        };
         let who = Proc::Hand(h);
         match p.payload {
             Payload::Cmd { qid, bytes } => {
@@ -213,14 +218,17 @@ impl Cell<'_> {
             Payload::RunGone(run) => hp.run_gone(&run),
             Payload::Events { qid, since } => {
                 let bytes = hp.events(since);
-                self.net.send(self.now, who, p.from, Payload::EventsReply { qid, bytes });
+                self.net
+                    .send(self.now, who, p.from, Payload::EventsReply { qid, bytes });
             }
             _ => {}
         }
     }
 
-    fn to_arm(&mut self, a: usize, p: Packet) {
-        let Some(ap) = self.arms.get_mut(a).filter(|x| x.alive) else { return };
+    fn deliver_arm(&mut self, a: usize, p: Packet) {
+        let Some(ap) = self.arms.get_mut(a).filter(|x| x.alive) else {
+            return;
+        };
         let who = Proc::Arm(a);
         match p.payload {
             Payload::Cmd { qid, bytes } => {
@@ -249,7 +257,8 @@ impl Cell<'_> {
             Payload::RunGone(run) => ap.run_gone(&run),
             Payload::Events { qid, since } => {
                 let bytes = ap.events(since);
-                self.net.send(self.now, who, p.from, Payload::EventsReply { qid, bytes });
+                self.net
+                    .send(self.now, who, p.from, Payload::EventsReply { qid, bytes });
             }
             _ => {}
         }
@@ -260,11 +269,23 @@ impl Cell<'_> {
             let said = protocol::decode::<serde_json::Value>(&r.bytes)
                 .ok()
                 .and_then(|v| v.get("error").and_then(|e| e.as_str()).map(str::to_string));
-            self.note(format!("probe of {who:?}: {}", said.unwrap_or_else(|| "accepted".into())));
+            self.note(format!(
+                "probe of {who:?}: {}",
+                said.unwrap_or_else(|| "accepted".into())
+            ));
         }
-        self.check.replied(self.now, who, r.class, &r.id, r.mpos, r.ok, false);
+        self.check
+            .replied(self.now, who, r.class, &r.id, r.mpos, r.ok);
         let to = self.asker.remove(&r.qid).unwrap_or(Proc::Rogue);
-        self.net.send(self.now, who, to, Payload::Reply { qid: r.qid, bytes: r.bytes });
+        self.net.send(
+            self.now,
+            who,
+            to,
+            Payload::Reply {
+                qid: r.qid,
+                bytes: r.bytes,
+            },
+        );
     }
 
     fn step_hand(&mut self, h: usize) {
@@ -277,28 +298,42 @@ impl Cell<'_> {
             self.reply(who, r);
         }
         for s in &said.states {
-            self.check.state(self.now, who, s.activity, self.setup.deadman, HAND_TICK);
+            self.check
+                .state(self.now, who, s.activity, self.setup.deadman, HAND_TICK);
         }
         for ev in &said.events {
             self.mix_digest(ev.seq ^ (ev.t_s.to_bits()));
-            if self.orch.done_at.is_none() {
+            // The run's events: those published while it was live (its liveliness not gone).
+            if self.orch.left_at.is_none() {
                 self.published.entry(who).or_default().push(ev.seq);
             }
-            self.net.send(self.now, who, Proc::Orch, Payload::Event(protocol::encode(ev)));
+            self.net.send(
+                self.now,
+                who,
+                Proc::Orch,
+                Payload::Event(protocol::encode(ev)),
+            );
         }
         self.send_state(who);
         // The world: what this hand holds.
         let (held, dropped) = {
             let b = self.hands[h].bank.lock().unwrap_or_else(|e| e.into_inner());
             match b.world(self.hands[h].first_id) {
-                Some(w) => ((w.lifted && !w.dropped).then(|| w.spec.name.clone()), w.dropped),
+                Some(w) => (
+                    (w.lifted && !w.dropped).then(|| w.spec.name.clone()),
+                    w.dropped,
+                ),
                 None => (None, false),
             }
         };
         let over = self.orch.ended_at.is_some();
-        self.check.grip(self.now, who, held, dropped, activity, over);
+        self.check
+            .grip(self.now, who, held, dropped, activity, over);
         if let Some((fatal, why)) = said.ended {
-            self.note(format!("hand {h} process ended ({}): {why}", if fatal { "error" } else { "shut down" }));
+            self.note(format!(
+                "hand {h} process ended ({}): {why}",
+                if fatal { "error" } else { "shut down" }
+            ));
             self.gone(who);
         }
     }
@@ -310,14 +345,26 @@ impl Cell<'_> {
             self.reply(who, r);
         }
         for s in &said.states {
-            self.check.state(self.now, who, s.activity, self.setup.deadman, arm_agent::actor::PERIOD);
+            self.check.state(
+                self.now,
+                who,
+                s.activity,
+                self.setup.deadman,
+                arm_agent::actor::PERIOD,
+            );
         }
         for ev in &said.events {
             self.mix_digest(ev.seq ^ (ev.t_s.to_bits()));
-            if self.orch.done_at.is_none() {
+            // The run's events: those published while it was live (its liveliness not gone).
+            if self.orch.left_at.is_none() {
                 self.published.entry(who).or_default().push(ev.seq);
             }
-            self.net.send(self.now, who, Proc::Orch, Payload::Event(protocol::encode(ev)));
+            self.net.send(
+                self.now,
+                who,
+                Proc::Orch,
+                Payload::Event(protocol::encode(ev)),
+            );
         }
         self.send_state(who);
         if let Some((_, why)) = said.ended {
@@ -345,7 +392,8 @@ impl Cell<'_> {
     /// A process is gone: its liveliness ends (the orchestrator sees it at once: its session
     /// closed).
     fn gone(&mut self, who: Proc) {
-        self.net.send(self.now, who, Proc::Orch, Payload::AgentGone(who));
+        self.net
+            .send(self.now, who, Proc::Orch, Payload::AgentGone(who));
     }
 
     fn fault(&mut self, f: Fault) {
@@ -366,8 +414,24 @@ impl Cell<'_> {
                     let agents = self.orch.agents();
                     let cut: Vec<Proc> = if who == Proc::Orch { agents } else { vec![who] };
                     for a in cut {
-                        self.net.send_at(at, Packet { at, from: a, to: Proc::Orch, payload: Payload::AgentGone(a) });
-                        self.net.send_at(at, Packet { at, from: Proc::Orch, to: a, payload: Payload::RunGone(run.clone()) });
+                        self.net.send_at(
+                            at,
+                            Packet {
+                                at,
+                                from: a,
+                                to: Proc::Orch,
+                                payload: Payload::AgentGone(a),
+                            },
+                        );
+                        self.net.send_at(
+                            at,
+                            Packet {
+                                at,
+                                from: Proc::Orch,
+                                to: a,
+                                payload: Payload::RunGone(run.clone()),
+                            },
+                        );
                     }
                 }
             }
@@ -387,7 +451,10 @@ impl Cell<'_> {
                     self.later(self.now + Duration::from_millis(ms), Later::Restart(who));
                 }
             }
-            Kind::Freeze { ms } => self.orch.freeze(self.now, Duration::from_millis(ms), self.setup.deadman),
+            Kind::Freeze { ms } => {
+                self.orch
+                    .freeze(self.now, Duration::from_millis(ms), self.setup.deadman)
+            }
             Kind::Pause { resume_ms } => {
                 self.control(RunAction::Pause);
                 self.later(self.now + Duration::from_millis(resume_ms), Later::Resume);
@@ -400,11 +467,23 @@ impl Cell<'_> {
 
     fn control(&mut self, action: RunAction) {
         let run = self.orch.spec.run.clone();
-        let c = RunControl::new(&run, action, None, Some("operator".into()), unix_s(self.now), Some(self.orch.spec.token.expose()));
+        let c = RunControl::new(
+            &run,
+            action,
+            None,
+            Some("operator".into()),
+            unix_s(self.now),
+            Some(self.orch.spec.token.expose()),
+        );
         let key = protocol::run_control(&run, action);
         let bytes = protocol::encode(&c);
         self.last_control = Some((key.clone(), bytes.clone()));
-        self.net.send(self.now, Proc::Rogue, Proc::Orch, Payload::Control { key, bytes });
+        self.net.send(
+            self.now,
+            Proc::Rogue,
+            Proc::Orch,
+            Payload::Control { key, bytes },
+        );
     }
 
     /// The e-stop button: published to everyone, again every 100 ms for a second.
@@ -416,7 +495,8 @@ impl Cell<'_> {
         };
         let bytes = protocol::encode(&e);
         for p in self.orch.agents().into_iter().chain([Proc::Orch]) {
-            self.net.send(self.now, Proc::Rogue, p, Payload::EStop(bytes.clone()));
+            self.net
+                .send(self.now, Proc::Rogue, p, Payload::EStop(bytes.clone()));
         }
         if k < 10 {
             self.later(self.now + Duration::from_millis(100), Later::EStop(k + 1));
@@ -431,7 +511,12 @@ impl Cell<'_> {
         let send = |me: &mut Self, to: Proc, p: Payload| me.net.send(now, Proc::Rogue, to, p);
         match what {
             Rogue::ForgedHeartbeat => {
-                let hb = protocol::Heartbeat::signed(&run, 1 << 40, RunPhase::Running, "not the run's secret, guessed");
+                let hb = protocol::Heartbeat::signed(
+                    &run,
+                    1 << 40,
+                    RunPhase::Running,
+                    "not the run's secret, guessed",
+                );
                 send(self, to, Payload::Heartbeat(protocol::encode(&hb)));
             }
             Rogue::ReplayedHeartbeat => {
@@ -445,7 +530,14 @@ impl Cell<'_> {
                     run: Some(run),
                     ..protocol::ToAgent::new("rogue/home", protocol::Command::Home)
                 };
-                send(self, to, Payload::Cmd { qid, bytes: protocol::encode(&m) });
+                send(
+                    self,
+                    to,
+                    Payload::Cmd {
+                        qid,
+                        bytes: protocol::encode(&m),
+                    },
+                );
             }
             Rogue::ReplayedCommand => {
                 if let Some(b) = self.last_cmd.get(&to).cloned() {
@@ -461,15 +553,39 @@ impl Cell<'_> {
                     t_s: 0.0,
                     seq: 1,
                     id: Some(format!("{run}/forged/0")),
-                    event: protocol::Event::Finished { success: Some(true), reasons: vec![], hand_s: 0.0, readings: vec![] },
+                    event: protocol::Event::Finished {
+                        success: Some(true),
+                        reasons: vec![],
+                        hand_s: 0.0,
+                        readings: vec![],
+                    },
                     clock_s: None,
                 };
-                self.net.send(now, Proc::Rogue, Proc::Orch, Payload::Event(protocol::encode(&ev)));
+                self.net.send(
+                    now,
+                    Proc::Rogue,
+                    Proc::Orch,
+                    Payload::Event(protocol::encode(&ev)),
+                );
             }
             Rogue::UnsignedControl => {
-                let c = RunControl::new(&run, RunAction::Abort, None, Some("mallory".into()), unix_s(now), None);
+                let c = RunControl::new(
+                    &run,
+                    RunAction::Abort,
+                    None,
+                    Some("mallory".into()),
+                    unix_s(now),
+                    None,
+                );
                 let key = protocol::run_control(&run, RunAction::Abort);
-                send(self, Proc::Orch, Payload::Control { key, bytes: protocol::encode(&c) });
+                send(
+                    self,
+                    Proc::Orch,
+                    Payload::Control {
+                        key,
+                        bytes: protocol::encode(&c),
+                    },
+                );
             }
             Rogue::ReplayedControl => {
                 if let Some((key, bytes)) = self.last_control.clone() {
@@ -477,8 +593,17 @@ impl Cell<'_> {
                 }
             }
             Rogue::Garbage => {
-                let junk: Vec<u8> = (0..self.rng.random_range(0..64usize)).map(|_| self.rng.random::<u8>()).collect();
-                send(self, to, Payload::Cmd { qid, bytes: junk.clone() });
+                let junk: Vec<u8> = (0..self.rng.random_range(0..64usize))
+                    .map(|_| self.rng.random::<u8>())
+                    .collect();
+                send(
+                    self,
+                    to,
+                    Payload::Cmd {
+                        qid,
+                        bytes: junk.clone(),
+                    },
+                );
                 send(self, to, Payload::Heartbeat(junk.clone()));
                 send(self, Proc::Orch, Payload::Event(junk));
             }
@@ -504,10 +629,14 @@ impl Cell<'_> {
                             token,
                             run: Some("operator-after-estop".into()),
                             run_secret: Some(PROBE_SECRET.into()),
-                            ..tasks::protocol::arm::ToArm::new("probe/home", tasks::protocol::arm::ArmCommand::Home)
+                            ..tasks::protocol::arm::ToArm::new(
+                                "probe/home",
+                                tasks::protocol::arm::ArmCommand::Home,
+                            )
                         }),
                     };
-                    self.net.send(self.now, Proc::Rogue, who, Payload::Cmd { qid, bytes });
+                    self.net
+                        .send(self.now, Proc::Rogue, who, Payload::Cmd { qid, bytes });
                 }
             }
             Later::Resume => self.control(RunAction::Resume),
@@ -519,7 +648,15 @@ impl Cell<'_> {
                         let bank = self.hands[h].bank.clone();
                         let name = self.hands[h].name.clone();
                         let cfg = &self.setup.hands[&name];
-                        if let Ok(hp) = HandProc::start(cfg, &self.setup.lib, &self.setup.token, agent_deadman(self.setup, self.bug), bank, self.now, self.setup.quantum) {
+                        if let Ok(hp) = HandProc::start(
+                            cfg,
+                            &self.setup.lib,
+                            &self.setup.token,
+                            agent_deadman(self.setup, self.bug),
+                            bank,
+                            self.now,
+                            self.setup.quantum,
+                        ) {
                             let old = std::mem::replace(&mut self.hands[h], hp);
                             self.dead.push(old);
                         }
@@ -530,7 +667,12 @@ impl Cell<'_> {
                             let q = self.arms[a].latest.q.clone();
                             let mut arm = arm.clone();
                             arm.home = q;
-                            self.arms[a] = ArmProc::start(&arm, &self.setup.token, agent_deadman(self.setup, self.bug), self.now);
+                            self.arms[a] = ArmProc::start(
+                                &arm,
+                                &self.setup.token,
+                                agent_deadman(self.setup, self.bug),
+                                self.now,
+                            );
                         }
                     }
                     _ => {}
@@ -566,12 +708,24 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
         _ => NetSpec {
             base: Duration::from_micros(fault_rng.random_range(100..3000)),
             jitter: Duration::from_micros(fault_rng.random_range(10..5000)),
-            loss: if fault_rng.random_bool(0.5) { fault_rng.random_range(0.0..0.02) } else { 0.0 },
-            dup: if fault_rng.random_bool(0.5) { fault_rng.random_range(0.0..0.02) } else { 0.0 },
+            loss: if fault_rng.random_bool(0.5) {
+                fault_rng.random_range(0.0..0.02)
+            } else {
+                0.0
+            },
+            dup: if fault_rng.random_bool(0.5) {
+                fault_rng.random_range(0.0..0.02)
+            } else {
+                0.0
+            },
         },
     };
     let run_id = format!("sim-{:016x}", spec.seed);
-    let secret = tasks::secret::Secret::new(format!("{:016x}{:016x}", rng.random::<u64>(), rng.random::<u64>()));
+    let secret = tasks::secret::Secret::new(format!(
+        "{:016x}{:016x}",
+        rng.random::<u64>(),
+        rng.random::<u64>()
+    ));
     let orch = Orch::new(
         OrchSpec {
             run: run_id,
@@ -593,7 +747,15 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
         let cfg = &setup.hands[name];
         let cal = hand_agent::backend::calibration(cfg).ok().flatten();
         let bank = Arc::new(Mutex::new(hand_agent::backend::sim_bank(cfg, cal.as_ref())));
-        match HandProc::start(cfg, &setup.lib, &setup.token, agent_deadman(setup, spec.bug), bank, Duration::ZERO, setup.quantum) {
+        match HandProc::start(
+            cfg,
+            &setup.lib,
+            &setup.token,
+            agent_deadman(setup, spec.bug),
+            bank,
+            Duration::ZERO,
+            setup.quantum,
+        ) {
             Ok(h) => hands.push(h),
             Err(e) => {
                 return failed_to_start(spec, faults, format!("hand `{name}`: {e}"));
@@ -604,7 +766,14 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
         .arms
         .iter()
         .filter_map(|a| setup.emb.arm(a))
-        .map(|a| ArmProc::start(a, &setup.token, agent_deadman(setup, spec.bug), Duration::ZERO))
+        .map(|a| {
+            ArmProc::start(
+                a,
+                &setup.token,
+                agent_deadman(setup, spec.bug),
+                Duration::ZERO,
+            )
+        })
         .collect();
     let mut c = Cell {
         setup,
@@ -638,7 +807,8 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
             _ => 0,
         })
         .sum();
-    let deadline = Duration::from_secs_f64(setup.proto.predicted_makespan_s * 2.0 + 60.0) + Duration::from_millis(pauses);
+    let deadline = Duration::from_secs_f64(setup.proto.predicted_makespan_s * 2.0 + 60.0)
+        + Duration::from_millis(pauses);
     let mut ended_at = None;
     let (mut last_t, mut same) = (Duration::ZERO, 0u32);
     while let Some(t) = c.next_time().map(|t| t.max(c.now)) {
@@ -653,7 +823,13 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
                     c.hands.iter().map(|h| h.wake()).collect::<Vec<_>>(),
                     c.arms.iter().map(|a| a.wake()).collect::<Vec<_>>()
                 );
-                c.check.never_ended(t, format!("livelock: the cell made no progress at {} ms ({who})", t.as_millis()));
+                c.check.never_ended(
+                    t,
+                    format!(
+                        "livelock: the cell made no progress at {} ms ({who})",
+                        t.as_millis()
+                    ),
+                );
                 break;
             }
         } else {
@@ -661,12 +837,19 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
         }
         if t > deadline {
             c.now = deadline;
-            let why = format!("the run did not end within its virtual deadline of {:.0} s", deadline.as_secs_f64());
+            let why = format!(
+                "the run did not end within its virtual deadline of {:.0} s",
+                deadline.as_secs_f64()
+            );
             c.check.never_ended(deadline, why);
             break;
         }
         c.now = t;
-        while c.faults.get(c.next_fault).is_some_and(|f| Duration::from_millis(f.at_ms) <= c.now) {
+        while c
+            .faults
+            .get(c.next_fault)
+            .is_some_and(|f| Duration::from_millis(f.at_ms) <= c.now)
+        {
             let f = c.faults[c.next_fault].clone();
             c.next_fault += 1;
             c.fault(f);
@@ -711,7 +894,9 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
 fn check_dispatches(c: &mut Cell) {
     let n = c.orch.sched.len();
     for i in 0..n {
-        if c.orch.sched.status(i).done() || c.orch.sched.status(i) != tasks::protocol::NodeStatus::Running {
+        if c.orch.sched.status(i).done()
+            || c.orch.sched.status(i) != tasks::protocol::NodeStatus::Running
+        {
             c.check.node_ended(i);
         }
     }
@@ -743,8 +928,13 @@ fn finish(mut c: Cell, spec: &RunSpec, faults: Vec<Fault>) -> RunResult {
     }
     c.check.record(now, complete, missing);
     let outcome = c.orch.outcome().cloned();
-    let all_ok = (0..c.orch.sched.len()).all(|i| c.orch.sched.status(i) == tasks::protocol::NodeStatus::Succeeded);
-    c.check.summary(now, outcome == Some(orchestrator::scheduler::Outcome::Succeeded), all_ok);
+    let all_ok = (0..c.orch.sched.len())
+        .all(|i| c.orch.sched.status(i) == tasks::protocol::NodeStatus::Succeeded);
+    c.check.summary(
+        now,
+        outcome == Some(orchestrator::scheduler::Outcome::Succeeded),
+        all_ok,
+    );
     let outcome = match &outcome {
         Some(o) => format!("{o:?}"),
         None => "did not end".into(),

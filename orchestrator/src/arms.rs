@@ -171,7 +171,12 @@ impl Arms {
     /// At the run's end: reads each arm's event log tail until it answered with nothing
     /// missing or `patience` ran out; returns the gaps left (named `arm:<name>`). Each event
     /// recovered goes into the record as `arm_event_recovered`.
-    pub async fn finish(&self, arms: &BTreeSet<String>, record: &Record, patience: Duration) -> (Vec<crate::seqs::Gap>, usize) {
+    pub async fn finish(
+        &self,
+        arms: &BTreeSet<String>,
+        record: &Record,
+        patience: Duration,
+    ) -> (Vec<crate::seqs::Gap>, usize) {
         let t0 = Instant::now();
         let mut todo: Vec<String> = arms.iter().cloned().collect();
         let mut unreachable: BTreeMap<String, String> = BTreeMap::new();
@@ -228,17 +233,27 @@ impl Arms {
         (gaps, recovered)
     }
 
-    async fn fetch(&self, arm: &str, since: u64) -> Result<tasks::protocol::arm::ArmEventLog, String> {
+    async fn fetch(
+        &self,
+        arm: &str,
+        since: u64,
+    ) -> Result<tasks::protocol::arm::ArmEventLog, String> {
         let replies = self
             .session
-            .get(format!("{}?since={since}", arm::arm_key(arm, arm::ArmKey::Events)))
+            .get(format!(
+                "{}?since={since}",
+                arm::arm_key(arm, arm::ArmKey::Events)
+            ))
             .timeout(Duration::from_millis(800))
             .await
             .map_err(|e| format!("zenoh: {e}"))?;
         match replies.recv_async().await {
             Ok(r) => match r.result() {
                 Ok(s) => protocol::decode(&s.payload().to_bytes()).map_err(|e| e.to_string()),
-                Err(e) => Err(format!("error reply: {}", String::from_utf8_lossy(&e.payload().to_bytes()))),
+                Err(e) => Err(format!(
+                    "error reply: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                )),
             },
             Err(_) => Err("no reply".into()),
         }

@@ -224,8 +224,6 @@ pub fn hands_of_node(n: &crate::dag::Node) -> Vec<String> {
     }
 }
 
-/// Follows agents' liveliness tokens: a token gone is recorded and becomes
-
 /// The arms the protocol moves.
 pub fn arms_of(p: &Protocol) -> BTreeSet<String> {
     p.nodes

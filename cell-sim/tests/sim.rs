@@ -1,0 +1,122 @@
+//! The cell simulator's own tests: a seed replays exactly, the figures do not depend on the
+//! number of workers, a clean cell runs the transfer to success, every injected bug breaks the
+//! rule it names, and the seeds that once failed pass.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use cell_sim::faults::Mix;
+use cell_sim::setup::Setup;
+use cell_sim::world::{run, RunSpec};
+use cell_sim::Bug;
+
+fn setup() -> Setup {
+    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"));
+    Setup::load(
+        &dir,
+        &dir.join("embodiments/humanoid.toml"),
+        &dir.join("protocols/bimanual-transfer.toml"),
+        Duration::from_millis(300),
+        Duration::from_millis(5),
+    )
+    .expect("the embedded configuration loads")
+}
+
+fn spec(seed: u64, mix: Mix) -> RunSpec {
+    RunSpec {
+        seed,
+        mix,
+        faults: None,
+        bug: None,
+    }
+}
+
+#[test]
+fn a_seed_replays_exactly_and_a_clean_cell_succeeds() {
+    let s = setup();
+    let a = run(&s, &spec(7, Mix::All));
+    let b = run(&s, &spec(7, Mix::All));
+    assert_eq!(a.digest, b.digest, "the same seed did something else");
+    assert_eq!(a.outcome, b.outcome);
+    assert_eq!(a.checks, b.checks);
+    assert_eq!(a.violations, b.violations);
+    let clean = run(&s, &spec(1, Mix::None));
+    assert_eq!(clean.outcome, "Succeeded", "{:?}", clean.trace);
+    assert!(clean.violations.is_empty(), "{:?}", clean.violations);
+    assert!(
+        clean.checks > 10_000,
+        "the invariants were checked ({} checks)",
+        clean.checks
+    );
+}
+
+#[test]
+fn the_figures_do_not_depend_on_the_number_of_workers() {
+    let s = setup();
+    let seeds: Vec<u64> = (100..106).collect();
+    let one = cell_sim::campaign::campaign(&s, &seeds, Mix::All, 1, None, "");
+    let two = cell_sim::campaign::campaign(&s, &seeds, Mix::All, 2, None, "");
+    assert_eq!(one.outcomes, two.outcomes);
+    assert_eq!(one.checks, two.checks);
+    assert_eq!(one.faults, two.faults);
+    assert_eq!(one.packets, two.packets);
+    assert!(one.failures.is_empty(), "{:?}", one.failures);
+}
+
+/// Before this is resolved: the simulator catches an injected bug, one per rule.
+#[test]
+fn every_injected_bug_breaks_the_rule_it_names() {
+    let s = setup();
+    for bug in Bug::ALL {
+        let mix = if bug == Bug::IgnoreEstops {
+            Mix::EStops
+        } else {
+            Mix::All
+        };
+        let seeds: Vec<u64> = (1..=12).collect();
+        let f = cell_sim::campaign::campaign(&s, &seeds, mix, 2, Some(bug), "");
+        assert!(
+            f.failures.iter().any(|x| x.rule == bug.rule()),
+            "bug {} was not caught by `{}` in 12 runs: {:?}",
+            bug.name(),
+            bug.rule(),
+            f.failures
+                .iter()
+                .map(|x| (&x.rule, &x.what))
+                .collect::<Vec<_>>()
+        );
+        // Shrunk: no fault left that the failure does not need.
+        let x = f
+            .failures
+            .iter()
+            .find(|x| x.rule == bug.rule())
+            .expect("found above");
+        assert!(
+            x.faults.len() <= 4,
+            "{} faults left after shrinking",
+            x.faults.len()
+        );
+        assert!(x.replay.contains(&format!("--seed {}", x.seed)));
+    }
+}
+
+#[test]
+fn the_seeds_that_once_failed_pass() {
+    let s = setup();
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/regressions.txt"))
+        .expect("regressions.txt");
+    let mut n = 0;
+    for line in text.lines() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let mut it = line.split_whitespace();
+        let seed: u64 = it.next().and_then(|x| x.parse().ok()).expect("a seed");
+        let mix: Mix = it.next().unwrap_or("all").parse().expect("a mix");
+        let r = run(&s, &spec(seed, mix));
+        assert!(r.violations.is_empty(), "seed {seed}: {:?}", r.violations);
+        n += 1;
+    }
+    assert!(n >= 6);
+}
