@@ -24,6 +24,9 @@ use crate::wire::Wire;
 
 /// How long the control thread may take to answer a command before the agent calls it stalled.
 const ACTOR_REPLY: Duration = Duration::from_secs(2);
+/// How long a run's liveliness is looked for before its first command is refused.
+const RUN_LIVE_TIMEOUT: Duration = Duration::from_millis(1000);
+
 /// The watchdog: the state stream may pause this long before the agent gives up.
 const WATCHDOG: Duration = Duration::from_secs(1);
 
@@ -228,8 +231,12 @@ pub async fn serve_on<W: Wire>(
     // Orchestrator runs going away, heartbeats and e-stops go straight from zenoh's own
     // threads into the control thread's mailbox (callbacks, no async runtime between): nothing
     // else this process does can delay them.
+    // Runs whose orchestrator was seen live (its liveliness token answered); a run gone is
+    // forgotten, and a command of a run not known live is checked first (see `unknown_run`).
+    let live: LiveRuns = Arc::default();
     let _watch = {
         let tx = msg_tx.clone();
+        let live = live.clone();
         session
             .liveliness()
             .declare_subscriber(format!("{}/orchestrator/*/alive", protocol::ROOT))
@@ -238,6 +245,7 @@ pub async fn serve_on<W: Wire>(
                     return;
                 }
                 if let Some(run) = protocol::run_of_key(s.key_expr().as_str(), "alive") {
+                    lock(&live).remove(run);
                     let _ = tx.send(Msg::RunGone(run.to_string()));
                 }
             })
@@ -317,13 +325,14 @@ pub async fn serve_on<W: Wire>(
     let spec = Arc::new(spec);
     let serve = {
         let (latest, tx, spec) = (latest.clone(), msg_tx.clone(), spec.clone());
+        let (live, session) = (live.clone(), session.clone());
         async move {
             while let Ok(q) = queryable.recv_async().await {
                 let bytes = q
                     .payload()
                     .map(|p| p.to_bytes().to_vec())
                     .unwrap_or_default();
-                let r = handle_query::<W>(&bytes, &spec, &latest, &tx).await;
+                let r = handle_query::<W>(&bytes, &spec, &latest, &tx, (&session, &live)).await;
                 if let Err(e) = q.reply(q.key_expr().clone(), protocol::encode(&r)).await {
                     tracing::warn!("reply: {e}");
                 }
@@ -381,8 +390,9 @@ async fn handle_query<W: Wire>(
     spec: &PeerSpec<W>,
     latest: &Mutex<W::State>,
     tx: &std::sync::mpsc::Sender<Msg<W::Command, W::State>>,
+    runs: (&zenoh::Session, &LiveRuns),
 ) -> W::Reply {
-    let (mut r, status) = answer::<W>(bytes, spec, latest, tx).await;
+    let (mut r, status) = answer::<W>(bytes, spec, latest, tx, runs).await;
     W::stamp(
         &mut r,
         clock_s(),
@@ -466,11 +476,39 @@ pub fn screen<W: Wire>(
     Screened::ToActor(msg)
 }
 
+/// Runs whose orchestrator was seen live.
+pub type LiveRuns = Arc<Mutex<std::collections::BTreeSet<String>>>;
+
+/// The run whose liveliness must be checked before `msg` reaches the control thread, if any
+/// (pure): a motion, pause, resume or reset of a run not known live. A restarted agent knows no
+/// run: a command of a run that ended before it started (a captured one, replayed) is refused,
+/// not obeyed. A stop is never held up.
+pub fn unknown_run<'m, C: AgentCommand>(
+    msg: &'m ToAgent<C>,
+    live: &std::collections::BTreeSet<String>,
+) -> Option<&'m str> {
+    let class = msg.command.class();
+    let guarded = matches!(
+        class,
+        Class::Motion | Class::Pause | Class::Resume | Class::Reset
+    );
+    msg.run.as_deref().filter(|r| guarded && !live.contains(*r))
+}
+
+/// The refusal of a command of a run that is not live.
+pub fn not_live(run: &str) -> String {
+    format!(
+        "refused: run `{run}` is not live (its orchestrator's liveliness token is gone): nothing \
+         of it runs"
+    )
+}
+
 async fn answer<W: Wire>(
     bytes: &[u8],
     spec: &PeerSpec<W>,
     latest: &Mutex<W::State>,
     tx: &std::sync::mpsc::Sender<Msg<W::Command, W::State>>,
+    (session, live): (&zenoh::Session, &LiveRuns),
 ) -> (W::Reply, bool) {
     let name = &spec.name;
     let state = lock(latest).clone();
@@ -483,6 +521,29 @@ async fn answer<W: Wire>(
     };
     let refuse = |id: &str, why: String| (W::reply(name, id, Err(why), None), false);
     let id = msg.id.clone();
+    let unknown = unknown_run(&msg, &lock(live)).map(str::to_string);
+    if let Some(run) = unknown {
+        let alive = match session
+            .liveliness()
+            .get(protocol::orchestrator_alive(&run))
+            .timeout(RUN_LIVE_TIMEOUT)
+            .await
+        {
+            Ok(replies) => {
+                let mut any = false;
+                while let Ok(r) = replies.recv_async().await {
+                    any |= r.result().is_ok();
+                }
+                any
+            }
+            Err(_) => false,
+        };
+        if !alive {
+            tracing::warn!("refused `{id}`: run `{run}` is not live");
+            return refuse(&id, not_live(&run));
+        }
+        lock(live).insert(run);
+    }
     let (rtx, rrx) = tokio::sync::oneshot::channel::<Answer<W::State>>();
     if tx.send(Msg::Command { msg, reply: rtx }).is_err() {
         return refuse(&id, "control thread gone".into());

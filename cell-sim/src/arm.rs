@@ -52,6 +52,8 @@ pub struct ArmProc {
     pub alive: bool,
     /// Messages put in the mailbox so far.
     pub mseq: u64,
+    /// Runs seen live (as the zenoh side's `LiveRuns`).
+    live: std::collections::BTreeSet<String>,
 }
 
 impl ArmProc {
@@ -95,6 +97,7 @@ impl ArmProc {
             next_tick: now,
             alive: true,
             mseq: 0,
+            live: Default::default(),
         }
     }
 
@@ -164,7 +167,12 @@ impl ArmProc {
         said
     }
 
-    pub fn command(&mut self, qid: u64, bytes: &[u8]) -> Option<Reply> {
+    pub fn command(
+        &mut self,
+        qid: u64,
+        bytes: &[u8],
+        run_live: &dyn Fn(&str) -> bool,
+    ) -> Option<Reply> {
         let arm = &self.arm;
         let check = |c: &ArmCommand| arm_agent::peer::static_check(arm, c);
         let reply = |id: &str, r: Result<(), String>, st: Option<ArmState>| {
@@ -188,6 +196,27 @@ impl ArmProc {
                 mpos: 0,
             }),
             Screened::ToActor(msg) => {
+                if let Some(run) =
+                    agent_runtime::peer::unknown_run(&msg, &self.live).map(str::to_string)
+                {
+                    if !run_live(&run) {
+                        let why = agent_runtime::peer::not_live(&run);
+                        return Some(Reply {
+                            qid,
+                            bytes: protocol::encode(&ArmWire::reply(
+                                &self.name,
+                                &msg.id,
+                                Err(why),
+                                None,
+                            )),
+                            class: msg.command.class(),
+                            id: msg.id,
+                            ok: false,
+                            mpos: 0,
+                        });
+                    }
+                    self.live.insert(run);
+                }
                 let (tx, rx) = tokio::sync::oneshot::channel();
                 let (class, id) = (msg.command.class(), msg.id.clone());
                 if self.mbox.send(Msg::Command { msg, reply: tx }).is_ok() {
@@ -223,6 +252,7 @@ impl ArmProc {
     }
 
     pub fn run_gone(&mut self, run: &str) {
+        self.live.remove(run);
         if self.mbox.send(Msg::RunGone(run.to_string())).is_ok() {
             self.mseq += 1;
         }

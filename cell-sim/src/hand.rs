@@ -70,6 +70,8 @@ pub struct HandProc {
     pub alive: bool,
     /// Messages put in the mailbox so far.
     pub mseq: u64,
+    /// Runs seen live (as the zenoh side's `LiveRuns`).
+    live: std::collections::BTreeSet<String>,
 }
 
 impl HandProc {
@@ -129,6 +131,7 @@ impl HandProc {
             log: Default::default(),
             alive: true,
             mseq: 0,
+            live: Default::default(),
         })
     }
 
@@ -193,7 +196,13 @@ impl HandProc {
 
     /// A command's bytes arrived: refused here, answered at once, or given to the thread
     /// (answered from a later step).
-    pub fn command(&mut self, qid: u64, bytes: &[u8]) -> Option<Reply> {
+    /// `run_live`: whether a run's orchestrator liveliness is there (the zenoh side asks).
+    pub fn command(
+        &mut self,
+        qid: u64,
+        bytes: &[u8],
+        run_live: &dyn Fn(&str) -> bool,
+    ) -> Option<Reply> {
         let (cfg, lib) = (&self.cfg, &self.lib);
         let check = |c: &Command| hand_agent::agent::static_check(cfg, lib, c);
         match screen::<HandWire>(bytes, Some(&self.token), &check, &self.latest) {
@@ -214,6 +223,27 @@ impl HandProc {
                 mpos: 0,
             }),
             Screened::ToActor(msg) => {
+                if let Some(run) =
+                    agent_runtime::peer::unknown_run(&msg, &self.live).map(str::to_string)
+                {
+                    if !run_live(&run) {
+                        let why = agent_runtime::peer::not_live(&run);
+                        return Some(Reply {
+                            qid,
+                            bytes: protocol::encode(&HandWire::reply(
+                                &self.name,
+                                &msg.id,
+                                Err(why),
+                                None,
+                            )),
+                            class: msg.command.class(),
+                            id: msg.id,
+                            ok: false,
+                            mpos: 0,
+                        });
+                    }
+                    self.live.insert(run);
+                }
                 let (tx, rx) = tokio::sync::oneshot::channel();
                 let (class, id) = (msg.command.class(), msg.id.clone());
                 if self.mbox.send(Msg::Command { msg, reply: tx }).is_ok() {
@@ -249,6 +279,7 @@ impl HandProc {
     }
 
     pub fn run_gone(&mut self, run: &str) {
+        self.live.remove(run);
         if self.mbox.send(Msg::RunGone(run.to_string())).is_ok() {
             self.mseq += 1;
         }

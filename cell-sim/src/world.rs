@@ -32,6 +32,9 @@ const LEASE: Duration = Duration::from_millis(1000);
 /// arms' joints and the advertised event counts; the rest of the stream is the record's).
 const STATE_PERIOD: Duration = Duration::from_millis(100);
 
+/// The operator's run that probes the latch after an e-stop (its liveliness is there).
+const PROBE_RUN: &str = "operator-after-estop";
+
 /// The secret of the operator's run that probes the latch after an e-stop.
 const PROBE_SECRET: &str = "0123456789abcdef0123456789abcdef-probe";
 
@@ -186,7 +189,17 @@ impl Cell<'_> {
         }
     }
 
+    /// Whether a run's orchestrator liveliness can be seen from `who` now.
+    fn run_live(&self, who: Proc) -> impl Fn(&str) -> bool {
+        let run = self.orch.spec.run.clone();
+        let live = self.orch.left_at.is_none()
+            && !self.net.cut_off(who, self.now)
+            && !self.net.cut_off(Proc::Orch, self.now);
+        move |r: &str| r == PROBE_RUN || (r == run && live)
+    }
+
     fn deliver_hand(&mut self, h: usize, p: Packet) {
+        let run_live = self.run_live(Proc::Hand(h));
         let Some(hp) = self.hands.get_mut(h).filter(|x| x.alive) else {
             return;
         };
@@ -194,7 +207,7 @@ impl Cell<'_> {
         match p.payload {
             Payload::Cmd { qid, bytes } => {
                 self.asker.entry(qid).or_insert(p.from);
-                if let Some(r) = hp.command(qid, &bytes) {
+                if let Some(r) = hp.command(qid, &bytes, &run_live) {
                     self.reply(who, r);
                 }
             }
@@ -226,6 +239,7 @@ impl Cell<'_> {
     }
 
     fn deliver_arm(&mut self, a: usize, p: Packet) {
+        let run_live = self.run_live(Proc::Arm(a));
         let Some(ap) = self.arms.get_mut(a).filter(|x| x.alive) else {
             return;
         };
@@ -233,7 +247,7 @@ impl Cell<'_> {
         match p.payload {
             Payload::Cmd { qid, bytes } => {
                 self.asker.entry(qid).or_insert(p.from);
-                if let Some(r) = ap.command(qid, &bytes) {
+                if let Some(r) = ap.command(qid, &bytes, &run_live) {
                     self.reply(who, r);
                 }
             }
@@ -620,14 +634,14 @@ impl Cell<'_> {
                     let bytes = match who {
                         Proc::Hand(_) => protocol::encode(&protocol::ToAgent {
                             token,
-                            run: Some("operator-after-estop".into()),
+                            run: Some(PROBE_RUN.into()),
                             run_secret: Some(PROBE_SECRET.into()),
                             force: true,
                             ..protocol::ToAgent::new("probe/home", protocol::Command::Home)
                         }),
                         _ => protocol::encode(&tasks::protocol::arm::ToArm {
                             token,
-                            run: Some("operator-after-estop".into()),
+                            run: Some(PROBE_RUN.into()),
                             run_secret: Some(PROBE_SECRET.into()),
                             ..tasks::protocol::arm::ToArm::new(
                                 "probe/home",

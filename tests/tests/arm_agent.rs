@@ -206,6 +206,15 @@ fn an_arm_agent_follows_checked_trajectories_refuses_bad_ones_and_stops_on_its_d
                 .unwrap()
         });
     };
+    // The run's liveliness, as an orchestrator declares it before its first command.
+    let _run_token = rt
+        .block_on(async {
+            s.liveliness()
+                .declare_token(protocol::orchestrator_alive("r1"))
+                .await
+        })
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(100));
     beat(1);
     let r = ask(&rt, &s, "left", msg("r1/g2/x", Some("r1"), follow(back)));
     assert!(r.ok, "{r:?}");

@@ -615,3 +615,55 @@ fn replayed_or_untagged_run_control_is_refused_and_no_record_holds_the_token() {
         );
     }
 }
+
+/// Found by the cell simulator (seed 5071): a command of a run that has ended, captured and
+/// replayed to an agent restarted since (which remembers no run), moved the robot. Now a run's
+/// command is obeyed only while the run's orchestrator liveliness is there; a run's command is
+/// obeyed once; and a stop is never held up.
+#[test]
+fn a_command_of_a_run_that_is_not_live_is_refused_and_a_replay_runs_nothing() {
+    let _one = exclusive();
+    let p = free_port();
+    let _agent = system_tests::agent("left", p, 10.0);
+    let (rt, sess) = session(p);
+    let home = |run: &str, id: &str| {
+        protocol::encode(&protocol::ToAgent {
+            run: Some(run.into()),
+            run_secret: Some("0123456789abcdef0123456789abcdef-secret".into()),
+            ..protocol::ToAgent::new(id, protocol::Command::Home)
+        })
+    };
+    let ask =
+        |bytes: Vec<u8>| system_tests::ask(&rt, &sess, "left", String::from_utf8(bytes).unwrap());
+    // No orchestrator holds run `gone`: its command is refused, and nothing moves.
+    let r = ask(home("gone", "gone/home/1"));
+    assert!(!r.ok, "{r:?}");
+    assert!(
+        r.error.as_deref().unwrap_or("").contains("not live"),
+        "{r:?}"
+    );
+    // A stop of that run is not held up.
+    let stop = protocol::encode(&protocol::ToAgent {
+        run: Some("gone".into()),
+        ..protocol::ToAgent::new("gone/stop/1", protocol::Command::Stop)
+    });
+    assert!(ask(stop).ok);
+    // A live run (its token declared, as an orchestrator does first) is obeyed, once.
+    let token = rt
+        .block_on(async {
+            sess.liveliness()
+                .declare_token(protocol::orchestrator_alive("live"))
+                .await
+        })
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let first = ask(home("live", "live/home/1"));
+    assert!(first.ok, "{first:?}");
+    let again = ask(home("live", "live/home/1"));
+    assert!(!again.ok, "a replay was obeyed: {again:?}");
+    assert!(
+        again.error.as_deref().unwrap_or("").contains("replay"),
+        "{again:?}"
+    );
+    drop(token);
+}

@@ -107,16 +107,7 @@ pub(super) async fn finish(run: Run<'_>, exec: &Exec, driven: Driven, t_wall: In
             b.recovered + arm_recovered,
         )
     };
-    let starts = results
-        .iter()
-        .filter_map(|r| r.start_s)
-        .fold(f64::INFINITY, f64::min);
-    let ends = results.iter().filter_map(|r| r.end_s).fold(0.0, f64::max);
-    let makespan = if starts.is_finite() {
-        ends - starts
-    } else {
-        0.0
-    };
+    let makespan = makespan(&results);
     // Each hand's pace, read once (a guard held in the literal below would lock it twice).
     let (time_scale_achieved, tick_jitter_ms): (BTreeMap<String, f64>, BTreeMap<String, f64>) = {
         let p = watch.paces.lock().unwrap_or_else(|e| e.into_inner());
@@ -129,7 +120,7 @@ pub(super) async fn finish(run: Run<'_>, exec: &Exec, driven: Driven, t_wall: In
     };
     // One snapshot of the bench (a guard held in the literal below would lock it twice).
     let end_bench = bench.lock().unwrap_or_else(|e| e.into_inner()).clone();
-    let mut summary = Summary {
+    let summary = Summary {
         run: opts.run_id.clone(),
         protocol: proto.name.clone(),
         embodiment: emb.name.clone(),
@@ -139,19 +130,7 @@ pub(super) async fn finish(run: Run<'_>, exec: &Exec, driven: Driven, t_wall: In
         makespan_s: makespan,
         objects: end_bench.moved(),
         liquid: end_bench.liquid.clone(),
-        tips: tips
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .iter()
-            .map(|(node, c, t)| TipReport {
-                node: node.clone(),
-                pipette: c.pipette.clone(),
-                vessel: c.vessel.clone(),
-                lateral_mm: t.lateral_mm,
-                depth_mm: t.depth_mm,
-                angle_deg: t.angle_deg,
-            })
-            .collect(),
+        tips: tip_reports(&tips),
         predicted_makespan_s: proto.predicted_makespan_s,
         critical_path: proto.critical_path.clone(),
         makespan_over_critical_path: makespan / proto.predicted_makespan_s.max(1e-9),
@@ -170,7 +149,57 @@ pub(super) async fn finish(run: Run<'_>, exec: &Exec, driven: Driven, t_wall: In
         time_scale_achieved,
         tick_jitter_ms,
     };
-    board.update(exec.robot_now(), |s| {
+    close(
+        &record,
+        &board,
+        status_pub,
+        exec.robot_now(),
+        summary,
+        &opts.run_id,
+    )
+    .await
+}
+
+/// Robot time from the first start to the last end.
+fn makespan(results: &[super::NodeResult]) -> f64 {
+    let starts = results
+        .iter()
+        .filter_map(|r| r.start_s)
+        .fold(f64::INFINITY, f64::min);
+    let ends = results.iter().filter_map(|r| r.end_s).fold(0.0, f64::max);
+    if starts.is_finite() {
+        ends - starts
+    } else {
+        0.0
+    }
+}
+
+fn tip_reports(tips: &super::node::Tips) -> Vec<TipReport> {
+    tips.lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .iter()
+        .map(|(node, c, t)| TipReport {
+            node: node.clone(),
+            pipette: c.pipette.clone(),
+            vessel: c.vessel.clone(),
+            lateral_mm: t.lateral_mm,
+            depth_mm: t.depth_mm,
+            angle_deg: t.angle_deg,
+        })
+        .collect()
+}
+
+/// The record's end: the board's last stage, the summary (a summary that cannot be written
+/// makes the run no success), the report and the MCAP file.
+async fn close(
+    record: &crate::record::Record,
+    board: &crate::status::Board,
+    status_pub: tokio::task::JoinHandle<()>,
+    t_s: f64,
+    mut summary: Summary,
+    run: &str,
+) -> Summary {
+    board.update(t_s, |s| {
         (s.stage, s.reason) = match &summary.outcome {
             Outcome::Succeeded => (RunStage::Succeeded, None),
             Outcome::Unverified => (RunStage::Unverified, None),
@@ -193,7 +222,7 @@ pub(super) async fn finish(run: Run<'_>, exec: &Exec, driven: Driven, t_wall: In
         summary.outcome = Outcome::Aborted(why);
     }
     // The report and the MCAP file are CPU work: on the blocking pool, off the runtime.
-    let (dir, run) = (record.dir.clone(), opts.run_id.clone());
+    let (dir, run) = (record.dir.clone(), run.to_string());
     let _ = tokio::task::spawn_blocking(move || {
         match crate::report::write(&dir) {
             Ok(w) if w.problems.is_empty() => {}
