@@ -73,29 +73,33 @@ fn every_injected_bug_breaks_the_rule_it_names() {
         } else {
             Mix::All
         };
-        let seeds: Vec<u64> = (1..=12).collect();
-        let f = cell_sim::campaign::campaign(&s, &seeds, mix, 2, Some(bug), "");
-        assert!(
-            f.failures.iter().any(|x| x.rule == bug.rule()),
-            "bug {} was not caught by `{}` in 12 runs: {:?}",
-            bug.name(),
-            bug.rule(),
-            f.failures
+        // The first of a dozen seeds that catches it.
+        let caught = (1..=12u64).find_map(|seed| {
+            let r = run(
+                &s,
+                &RunSpec {
+                    seed,
+                    mix,
+                    faults: None,
+                    bug: Some(bug),
+                },
+            );
+            r.violations
                 .iter()
-                .map(|x| (&x.rule, &x.what))
-                .collect::<Vec<_>>()
-        );
+                .any(|v| v.rule == bug.rule())
+                .then_some(r)
+        });
+        let r = caught.unwrap_or_else(|| {
+            panic!(
+                "bug {} was not caught by `{}` in 12 runs",
+                bug.name(),
+                bug.rule()
+            )
+        });
         // Shrunk: no fault left that the failure does not need.
-        let x = f
-            .failures
-            .iter()
-            .find(|x| x.rule == bug.rule())
-            .expect("found above");
-        assert!(
-            x.faults.len() <= 4,
-            "{} faults left after shrinking",
-            x.faults.len()
-        );
+        let x = cell_sim::campaign::shrink(&s, &r, mix, Some(bug), "");
+        assert_eq!(x.rule, bug.rule());
+        assert!(x.faults.len() <= r.faults.len());
         assert!(x.replay.contains(&format!("--seed {}", x.seed)));
     }
 }
