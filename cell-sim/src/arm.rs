@@ -3,57 +3,27 @@
 //! needs no thread: its tick takes its clocks as arguments), with the zenoh side's static checks,
 //! event numbering and log around it, as [`crate::hand::HandProc`] has for a hand.
 
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::mpsc::channel;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use agent_runtime::actor::{Answer, Msg, Out};
-use agent_runtime::peer::{screen, Screened};
-use agent_runtime::supervisor::{AgentCommand, Settings};
-use agent_runtime::wire::{ArmWire, Wire};
+use agent_runtime::supervisor::Settings;
+use agent_runtime::wire::ArmWire;
 use arm_adapters::Arm;
 use arm_agent::actor::{ArmControl, PERIOD};
 use arm_agent::backend::SimArm;
-use tasks::protocol::arm::{ArmCommand, ArmEvent, ArmState};
-use tasks::protocol::{self, EStop, Heartbeat};
+use tasks::protocol::arm::ArmCommand;
 
-use crate::hand::Reply;
-
-/// What one tick of an arm said.
-#[derive(Debug, Default)]
-pub struct ArmSaid {
-    pub states: Vec<ArmState>,
-    pub events: Vec<ArmEvent>,
-    pub replies: Vec<Reply>,
-    pub ended: Option<(bool, String)>,
-}
-
-struct Pending {
-    qid: u64,
-    class: agent_runtime::supervisor::Class,
-    id: String,
-    mpos: u64,
-    rx: tokio::sync::oneshot::Receiver<Answer<ArmState>>,
-}
+use crate::shell::{Said, Shell};
 
 pub struct ArmProc {
     pub name: String,
-    arm: Arm,
-    token: tasks::secret::Secret,
     control: ArmControl,
     time: Arc<Mutex<Duration>>,
-    mbox: Sender<Msg<ArmCommand, ArmState>>,
-    out: Receiver<Out<ArmState>>,
-    pending: Vec<Pending>,
-    pub latest: ArmState,
-    seq: u64,
-    log: agent_runtime::log::Log<ArmEvent>,
+    /// Its zenoh side.
+    pub shell: Shell<ArmWire>,
     pub next_tick: Duration,
     pub alive: bool,
-    /// Messages put in the mailbox so far.
-    pub mseq: u64,
-    /// Runs seen live (as the zenoh side's `LiveRuns`).
-    live: std::collections::BTreeSet<String>,
 }
 
 impl ArmProc {
@@ -82,22 +52,16 @@ impl ArmProc {
             Box::new(move || lock(&t1)),
             Box::new(move || lock(&t2).as_secs_f64()),
         );
+        let a = arm.clone();
+        let check = Box::new(move |c: &ArmCommand| arm_agent::peer::static_check(&a, c));
+        let initial = arm_agent::actor::initial_state(&arm.name, arm.chain.dof());
         ArmProc {
             name: arm.name.clone(),
-            latest: arm_agent::actor::initial_state(&arm.name, arm.chain.dof()),
-            arm: arm.clone(),
-            token: token.clone(),
+            shell: Shell::new(&arm.name, token, check, mtx, orx, initial),
             control,
             time,
-            mbox: mtx,
-            out: orx,
-            pending: vec![],
-            seq: 0,
-            log: Default::default(),
             next_tick: now,
             alive: true,
-            mseq: 0,
-            live: Default::default(),
         }
     }
 
@@ -106,159 +70,20 @@ impl ArmProc {
     }
 
     /// One control tick at `now`.
-    pub fn step(&mut self, now: Duration) -> ArmSaid {
+    pub fn step(&mut self, now: Duration) -> Said<ArmWire> {
         *self.time.lock().unwrap_or_else(|e| e.into_inner()) = now;
-        let mut said = ArmSaid::default();
-        if let Err(e) = self.control.tick() {
-            said.ended = Some((true, e.to_string()));
-            self.alive = false;
-        }
+        let fatal = self.control.tick().err();
         if self.control.shut_down() {
             self.alive = false;
         }
         self.next_tick = now + PERIOD;
-        while let Ok(o) = self.out.try_recv() {
-            match o {
-                Out::State(s) => {
-                    let mut s = *s;
-                    ArmWire::set_event_seq(&mut s, self.seq);
-                    self.latest = s.clone();
-                    said.states.push(s);
-                }
-                Out::Event { id, event } => {
-                    self.seq += 1;
-                    let ev = ArmWire::event(
-                        &self.name,
-                        self.latest.t_s,
-                        self.seq,
-                        id,
-                        event,
-                        now.as_secs_f64(),
-                    );
-                    self.log.push(self.seq, ev.clone());
-                    said.events.push(ev);
-                }
-                Out::Ended { fatal, why } => {
-                    said.ended = Some((fatal, why));
-                    self.alive = false;
-                }
-            }
+        let mut said = self.shell.collect(now.as_secs_f64());
+        if let Some(e) = fatal {
+            said.ended.get_or_insert((true, e.to_string()));
         }
-        let mut still = vec![];
-        for mut p in std::mem::take(&mut self.pending) {
-            match p.rx.try_recv() {
-                Ok(a) => {
-                    let ok = a.result.is_ok();
-                    let r = ArmWire::reply(&self.name, &p.id, a.result, Some(a.state));
-                    said.replies.push(Reply {
-                        qid: p.qid,
-                        bytes: protocol::encode(&r),
-                        class: p.class,
-                        id: p.id,
-                        ok,
-                        mpos: p.mpos,
-                    });
-                }
-                Err(tokio::sync::oneshot::error::TryRecvError::Empty) => still.push(p),
-                Err(_) => {}
-            }
+        if said.ended.is_some() {
+            self.alive = false;
         }
-        self.pending = still;
         said
-    }
-
-    pub fn command(
-        &mut self,
-        qid: u64,
-        bytes: &[u8],
-        run_live: &dyn Fn(&str) -> bool,
-    ) -> Option<Reply> {
-        let arm = &self.arm;
-        let check = |c: &ArmCommand| arm_agent::peer::static_check(arm, c);
-        let reply = |id: &str, r: Result<(), String>, st: Option<ArmState>| {
-            protocol::encode(&ArmWire::reply(&self.name, id, r, st))
-        };
-        match screen::<ArmWire>(bytes, Some(&self.token), &check, &self.latest) {
-            Screened::Refused { id, why, state } => Some(Reply {
-                qid,
-                bytes: reply(&id, Err(why), state),
-                class: agent_runtime::supervisor::Class::Status,
-                id,
-                ok: false,
-                mpos: 0,
-            }),
-            Screened::Status { id, state } => Some(Reply {
-                qid,
-                bytes: reply(&id, Ok(()), Some(state)),
-                class: agent_runtime::supervisor::Class::Status,
-                id,
-                ok: true,
-                mpos: 0,
-            }),
-            Screened::ToActor(msg) => {
-                if let Some(run) =
-                    agent_runtime::peer::unknown_run(&msg, &self.live).map(str::to_string)
-                {
-                    if !run_live(&run) {
-                        let why = agent_runtime::peer::not_live(&run);
-                        return Some(Reply {
-                            qid,
-                            bytes: protocol::encode(&ArmWire::reply(
-                                &self.name,
-                                &msg.id,
-                                Err(why),
-                                None,
-                            )),
-                            class: msg.command.class(),
-                            id: msg.id,
-                            ok: false,
-                            mpos: 0,
-                        });
-                    }
-                    self.live.insert(run);
-                }
-                let (tx, rx) = tokio::sync::oneshot::channel();
-                let (class, id) = (msg.command.class(), msg.id.clone());
-                if self.mbox.send(Msg::Command { msg, reply: tx }).is_ok() {
-                    self.mseq += 1;
-                    let mpos = self.mseq;
-                    self.pending.push(Pending {
-                        qid,
-                        class,
-                        id,
-                        mpos,
-                        rx,
-                    });
-                }
-                None
-            }
-        }
-    }
-
-    pub fn heartbeat(&mut self, bytes: &[u8]) {
-        if let Ok(hb) = protocol::decode::<Heartbeat>(bytes) {
-            if self.mbox.send(Msg::Heartbeat(hb)).is_ok() {
-                self.mseq += 1;
-            }
-        }
-    }
-
-    /// An e-stop's bytes arrived; its mailbox position if it was one.
-    pub fn estop(&mut self, bytes: &[u8]) -> Option<u64> {
-        let e = protocol::decode::<EStop>(bytes).ok()?;
-        self.mbox.send(Msg::EStop(e)).ok()?;
-        self.mseq += 1;
-        Some(self.mseq)
-    }
-
-    pub fn run_gone(&mut self, run: &str) {
-        self.live.remove(run);
-        if self.mbox.send(Msg::RunGone(run.to_string())).is_ok() {
-            self.mseq += 1;
-        }
-    }
-
-    pub fn events(&self, since: u64) -> Vec<u8> {
-        protocol::encode(&ArmWire::log(&self.name, self.log.since(since)))
     }
 }

@@ -151,3 +151,28 @@ pub fn shrink(
         ),
     }
 }
+
+/// The seeds of a regression list (`seed mix` lines, `#` comments), or the first bad line
+/// (file:line: what).
+pub fn regressions(file: &str, text: &str) -> Result<Vec<(u64, Mix)>, String> {
+    let mut out = vec![];
+    for (n, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let mut it = line.split_whitespace();
+        let seed = it
+            .next()
+            .unwrap_or("")
+            .parse()
+            .map_err(|_| format!("{file}:{}: seed: not a number", n + 1))?;
+        let mix = it
+            .next()
+            .unwrap_or("all")
+            .parse()
+            .map_err(|e: String| format!("{file}:{}: mix: {e}", n + 1))?;
+        out.push((seed, mix));
+    }
+    Ok(out)
+}

@@ -12,7 +12,8 @@
 //!
 //! - [`baton`]: a control thread as a coroutine on the virtual clock;
 //! - [`net`]: the network (delay, loss, duplication, reordering, partitions);
-//! - [`hand`], [`arm`]: the agents' processes; [`orch`]: the orchestrator's;
+//! - [`hand`], [`arm`]: the agents' processes, each behind a [`shell`] (their zenoh side);
+//!   [`orch`]: the orchestrator's;
 //! - [`faults`]: what a seed injects; [`world`]: one run; [`invariants`]: the rules;
 //! - [`campaign`]: many seeds in parallel, shrinking, the figures.
 
@@ -25,6 +26,7 @@ pub mod invariants;
 pub mod net;
 pub mod orch;
 pub mod setup;
+pub mod shell;
 pub mod world;
 
 /// A bug the simulator can be asked to let happen, to show that an invariant catches it (one per

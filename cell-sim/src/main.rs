@@ -122,6 +122,12 @@ fn real_main() -> Result<i32> {
             )
         })
         .unwrap_or_default();
+    let spec = |seed, mix| cell_sim::world::RunSpec {
+        seed,
+        mix,
+        faults: None,
+        bug: cli.bug,
+    };
     let code = match cli.cmd {
         Cmd::Run {
             runs,
@@ -149,15 +155,7 @@ fn real_main() -> Result<i32> {
             i32::from(!f.failures.is_empty())
         }
         Cmd::Replay { seed, mix } => {
-            let r = cell_sim::world::run(
-                &setup,
-                &cell_sim::world::RunSpec {
-                    seed,
-                    mix,
-                    faults: None,
-                    bug: cli.bug,
-                },
-            );
+            let r = cell_sim::world::run(&setup, &spec(seed, mix));
             for n in &r.trace {
                 println!("[{:>9.3} s] {}", n.t_ms as f64 / 1000.0, n.what);
             }
@@ -177,29 +175,11 @@ fn real_main() -> Result<i32> {
             });
             let text =
                 std::fs::read_to_string(&file).with_context(|| format!("{}", file.display()))?;
+            let list = cell_sim::campaign::regressions(&file.display().to_string(), &text)
+                .map_err(anyhow::Error::msg)?;
             let mut bad = 0;
-            for (n, line) in text.lines().enumerate() {
-                let line = line.split('#').next().unwrap_or("").trim();
-                if line.is_empty() {
-                    continue;
-                }
-                let mut it = line.split_whitespace();
-                let seed: u64 =
-                    it.next().unwrap_or("").parse().with_context(|| {
-                        format!("{}:{}: seed: not a number", file.display(), n + 1)
-                    })?;
-                let mix: Mix = it.next().unwrap_or("all").parse().map_err(|e: String| {
-                    anyhow::anyhow!("{}:{}: mix: {e}", file.display(), n + 1)
-                })?;
-                let r = cell_sim::world::run(
-                    &setup,
-                    &cell_sim::world::RunSpec {
-                        seed,
-                        mix,
-                        faults: None,
-                        bug: cli.bug,
-                    },
-                );
+            for (seed, mix) in list {
+                let r = cell_sim::world::run(&setup, &spec(seed, mix));
                 let ok = r.violations.is_empty();
                 println!(
                     "seed {seed} ({}): {} — {}",

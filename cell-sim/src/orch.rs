@@ -904,18 +904,7 @@ impl Orch {
                 // The gate judges an arm's event as a hand's: its body names its agent.
                 Ok(e) => {
                     let id = e.arm.clone();
-                    (
-                        AgentEvent {
-                            version: e.version,
-                            hand: id.clone(),
-                            t_s: e.t_s,
-                            seq: e.seq,
-                            id: e.id,
-                            event: e.event,
-                            clock_s: e.clock_s,
-                        },
-                        id,
-                    )
+                    (as_agent_event(e), id)
                 }
                 Err(_) => {
                     self.refused += 1;
@@ -1095,21 +1084,7 @@ impl Orch {
                 .map(|l| l.events)
                 .unwrap_or_default(),
             Proc::Arm(_) => protocol::decode::<ArmEventLog>(bytes)
-                .map(|l| {
-                    let id = l.arm.clone();
-                    l.events
-                        .into_iter()
-                        .map(|e| AgentEvent {
-                            version: e.version,
-                            hand: id.clone(),
-                            t_s: e.t_s,
-                            seq: e.seq,
-                            id: e.id,
-                            event: e.event,
-                            clock_s: e.clock_s,
-                        })
-                        .collect()
-                })
+                .map(|l| l.events.into_iter().map(as_agent_event).collect())
                 .unwrap_or_default(),
             _ => vec![],
         };
@@ -1133,5 +1108,18 @@ impl Orch {
     /// The event baseline each agent had when the run started.
     pub fn baseline(&self, p: Proc) -> u64 {
         self.baselines.get(&p).copied().unwrap_or(0)
+    }
+}
+
+/// An arm's event as the gate and the books see a hand's (its body names its arm).
+fn as_agent_event(e: ArmEvent) -> AgentEvent {
+    AgentEvent {
+        version: e.version,
+        hand: e.arm,
+        t_s: e.t_s,
+        seq: e.seq,
+        id: e.id,
+        event: e.event,
+        clock_s: e.clock_s,
     }
 }

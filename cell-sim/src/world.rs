@@ -13,11 +13,12 @@ use tasks::protocol::{self, Activity, RunAction, RunControl, RunPhase};
 
 use crate::arm::ArmProc;
 use crate::faults::{Fault, Kind, Mix, Rogue};
-use crate::hand::{HandProc, Reply};
+use crate::hand::HandProc;
 use crate::invariants::{Checker, Violation};
 use crate::net::{Net, NetSpec, Packet, Partition, Payload, Proc};
 use crate::orch::{Note, Orch, OrchSpec};
 use crate::setup::Setup;
+use crate::shell::{AgentShell, Reply};
 
 /// The virtual UNIX time of virtual time `t` (run control carries UNIX milliseconds).
 pub fn unix_s(t: Duration) -> f64 {
@@ -183,8 +184,7 @@ impl Cell<'_> {
                 self.orch.receive(self.now, p.from, p.payload);
                 self.send_out();
             }
-            Proc::Hand(h) => self.deliver_hand(h, p),
-            Proc::Arm(a) => self.deliver_arm(a, p),
+            Proc::Hand(_) | Proc::Arm(_) => self.deliver_agent(p.to, p),
             Proc::Rogue => {}
         }
     }
@@ -198,83 +198,63 @@ impl Cell<'_> {
         move |r: &str| r == PROBE_RUN || (r == run && live)
     }
 
-    fn deliver_hand(&mut self, h: usize, p: Packet) {
-        let run_live = self.run_live(Proc::Hand(h));
-        let Some(hp) = self.hands.get_mut(h).filter(|x| x.alive) else {
-            return;
-        };
-        let who = Proc::Hand(h);
-        match p.payload {
-            Payload::Cmd { qid, bytes } => {
-                self.asker.entry(qid).or_insert(p.from);
-                if let Some(r) = hp.command(qid, &bytes, &run_live) {
-                    self.reply(who, r);
-                }
-            }
-            Payload::Heartbeat(b) => {
-                hp.heartbeat(&b);
-                if p.from == Proc::Orch {
-                    if let Ok(hb) = protocol::decode::<protocol::Heartbeat>(&b) {
-                        if hb.phase != RunPhase::Ended {
-                            self.check.heartbeat_delivered(who, self.now, hb.seq);
-                        }
-                    }
-                }
-            }
-            Payload::EStop(b) => {
-                self.check.estop_delivered(who, self.now, hp.mseq + 1);
-                if self.bug == Some(crate::Bug::IgnoreEstops) {
-                    return;
-                }
-                hp.estop(&b);
-            }
-            Payload::RunGone(run) => hp.run_gone(&run),
-            Payload::Events { qid, since } => {
-                let bytes = hp.events(since);
-                self.net
-                    .send(self.now, who, p.from, Payload::EventsReply { qid, bytes });
-            }
-            _ => {}
+    /// A packet for an agent, through its shell (the same for a hand and an arm).
+    fn deliver_agent(&mut self, who: Proc, p: Packet) {
+        let run_live = self.run_live(who);
+        let bug_estops = self.bug == Some(crate::Bug::IgnoreEstops);
+        if let Payload::Cmd { qid, .. } = &p.payload {
+            self.asker.entry(*qid).or_insert(p.from);
         }
-    }
-
-    fn deliver_arm(&mut self, a: usize, p: Packet) {
-        let run_live = self.run_live(Proc::Arm(a));
-        let Some(ap) = self.arms.get_mut(a).filter(|x| x.alive) else {
-            return;
-        };
-        let who = Proc::Arm(a);
-        match p.payload {
-            Payload::Cmd { qid, bytes } => {
-                self.asker.entry(qid).or_insert(p.from);
-                if let Some(r) = ap.command(qid, &bytes, &run_live) {
-                    self.reply(who, r);
-                }
-            }
+        let (now, from) = (self.now, p.from);
+        let mut heard: Option<u64> = None;
+        let mut estop_reached = None;
+        let mut reply = None;
+        let mut log = None;
+        let with = |shell: &mut dyn AgentShell| match p.payload {
+            Payload::Cmd { qid, bytes } => reply = shell.command(qid, &bytes, &run_live),
             Payload::Heartbeat(b) => {
-                ap.heartbeat(&b);
-                if p.from == Proc::Orch {
-                    if let Ok(hb) = protocol::decode::<protocol::Heartbeat>(&b) {
-                        if hb.phase != RunPhase::Ended {
-                            self.check.heartbeat_delivered(who, self.now, hb.seq);
-                        }
-                    }
+                shell.heartbeat(&b);
+                if from == Proc::Orch {
+                    heard = protocol::decode::<protocol::Heartbeat>(&b)
+                        .ok()
+                        .filter(|hb| hb.phase != RunPhase::Ended)
+                        .map(|hb| hb.seq);
                 }
             }
             Payload::EStop(b) => {
-                self.check.estop_delivered(who, self.now, ap.mseq + 1);
-                if self.bug == Some(crate::Bug::IgnoreEstops) {
-                    return;
+                // The rule is judged from what reached the agent, whatever it does with it.
+                estop_reached = Some(shell.mseq() + 1);
+                if !bug_estops {
+                    shell.estop(&b);
                 }
-                ap.estop(&b);
             }
-            Payload::RunGone(run) => ap.run_gone(&run),
-            Payload::Events { qid, since } => {
-                let bytes = ap.events(since);
-                self.net
-                    .send(self.now, who, p.from, Payload::EventsReply { qid, bytes });
-            }
+            Payload::RunGone(run) => shell.run_gone(&run),
+            Payload::Events { qid, since } => log = Some((qid, shell.events(since))),
             _ => {}
+        };
+        match who {
+            Proc::Hand(h) => match self.hands.get_mut(h).filter(|x| x.alive) {
+                Some(x) => with(&mut x.shell),
+                None => return,
+            },
+            Proc::Arm(a) => match self.arms.get_mut(a).filter(|x| x.alive) {
+                Some(x) => with(&mut x.shell),
+                None => return,
+            },
+            _ => return,
+        }
+        if let Some(seq) = heard {
+            self.check.heartbeat_delivered(who, now, seq);
+        }
+        if let Some(pos) = estop_reached {
+            self.check.estop_delivered(who, now, pos);
+        }
+        if let Some(r) = reply {
+            self.reply(who, r);
+        }
+        if let Some((qid, bytes)) = log {
+            self.net
+                .send(now, who, from, Payload::EventsReply { qid, bytes });
         }
     }
 
@@ -306,29 +286,8 @@ impl Cell<'_> {
         let horizon = self.net.next_for(Proc::Hand(h));
         let said = self.hands[h].step(self.now, horizon);
         let who = Proc::Hand(h);
-        let activity = self.hands[h].latest.activity;
-        // A command is answered in the tick that starts it: its reply before that tick's state.
-        for r in said.replies {
-            self.reply(who, r);
-        }
-        for s in &said.states {
-            self.check
-                .state(self.now, who, s.activity, self.setup.deadman, HAND_TICK);
-        }
-        for ev in &said.events {
-            self.mix_digest(ev.seq ^ (ev.t_s.to_bits()));
-            // The run's events: those published while it was live (its liveliness not gone).
-            if self.orch.left_at.is_none() {
-                self.published.entry(who).or_default().push(ev.seq);
-            }
-            self.net.send(
-                self.now,
-                who,
-                Proc::Orch,
-                Payload::Event(protocol::encode(ev)),
-            );
-        }
-        self.send_state(who);
+        let activity = self.hands[h].shell.latest.activity;
+        let ended = self.heard(who, said, HAND_TICK);
         // The world: what this hand holds.
         let (held, dropped) = {
             let b = self.hands[h].bank.lock().unwrap_or_else(|e| e.into_inner());
@@ -343,7 +302,7 @@ impl Cell<'_> {
         let over = self.orch.ended_at.is_some();
         self.check
             .grip(self.now, who, held, dropped, activity, over);
-        if let Some((fatal, why)) = said.ended {
+        if let Some((fatal, why)) = ended {
             self.note(format!(
                 "hand {h} process ended ({}): {why}",
                 if fatal { "error" } else { "shut down" }
@@ -355,23 +314,34 @@ impl Cell<'_> {
     fn step_arm(&mut self, a: usize) {
         let said = self.arms[a].step(self.now);
         let who = Proc::Arm(a);
+        if let Some((_, why)) = self.heard(who, said, arm_agent::actor::PERIOD) {
+            self.note(format!("arm {a} process ended: {why}"));
+            self.gone(who);
+        }
+    }
+
+    /// What an agent said in one step: its replies (a command is answered in the tick that
+    /// starts it: before that tick's state), its states (checked), its events (published), its
+    /// state to the orchestrator. Returns how it ended, if it did.
+    fn heard<W: agent_runtime::wire::Wire>(
+        &mut self,
+        who: Proc,
+        said: crate::shell::Said<W>,
+        tick: Duration,
+    ) -> Option<(bool, String)> {
         for r in said.replies {
             self.reply(who, r);
         }
         for s in &said.states {
-            self.check.state(
-                self.now,
-                who,
-                s.activity,
-                self.setup.deadman,
-                arm_agent::actor::PERIOD,
-            );
+            let activity = W::view(s).1;
+            self.check
+                .state(self.now, who, activity, self.setup.deadman, tick);
         }
-        for ev in &said.events {
-            self.mix_digest(ev.seq ^ (ev.t_s.to_bits()));
+        for (seq, ev) in &said.events {
+            self.mix_digest(*seq ^ self.now.as_nanos() as u64);
             // The run's events: those published while it was live (its liveliness not gone).
             if self.orch.left_at.is_none() {
-                self.published.entry(who).or_default().push(ev.seq);
+                self.published.entry(who).or_default().push(*seq);
             }
             self.net.send(
                 self.now,
@@ -381,10 +351,7 @@ impl Cell<'_> {
             );
         }
         self.send_state(who);
-        if let Some((_, why)) = said.ended {
-            self.note(format!("arm {a} process ended: {why}"));
-            self.gone(who);
-        }
+        said.ended
     }
 
     fn send_state(&mut self, who: Proc) {
@@ -394,8 +361,8 @@ impl Cell<'_> {
             .is_none_or(|t| self.now >= *t + STATE_PERIOD);
         if due {
             let b = match who {
-                Proc::Hand(h) => protocol::encode(&self.hands[h].latest),
-                Proc::Arm(a) => protocol::encode(&self.arms[a].latest),
+                Proc::Hand(h) => protocol::encode(&self.hands[h].shell.latest),
+                Proc::Arm(a) => protocol::encode(&self.arms[a].shell.latest),
                 _ => return,
             };
             self.last_state_sent.insert(who, self.now);
@@ -678,7 +645,7 @@ impl Cell<'_> {
                     Proc::Arm(a) => {
                         let name = self.arms[a].name.clone();
                         if let Some(arm) = self.setup.emb.arm(&name) {
-                            let q = self.arms[a].latest.q.clone();
+                            let q = self.arms[a].shell.latest.q.clone();
                             let mut arm = arm.clone();
                             arm.home = q;
                             self.arms[a] = ArmProc::start(

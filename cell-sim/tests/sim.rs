@@ -109,15 +109,9 @@ fn the_seeds_that_once_failed_pass() {
     let s = setup();
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/regressions.txt"))
         .expect("regressions.txt");
+    let list = cell_sim::campaign::regressions("regressions.txt", &text).expect("a good list");
     let mut n = 0;
-    for line in text.lines() {
-        let line = line.split('#').next().unwrap_or("").trim();
-        if line.is_empty() {
-            continue;
-        }
-        let mut it = line.split_whitespace();
-        let seed: u64 = it.next().and_then(|x| x.parse().ok()).expect("a seed");
-        let mix: Mix = it.next().unwrap_or("all").parse().expect("a mix");
+    for (seed, mix) in list {
         let r = run(&s, &spec(seed, mix));
         assert!(r.violations.is_empty(), "seed {seed}: {:?}", r.violations);
         n += 1;
