@@ -33,16 +33,26 @@ fn spawn(arm: &str, link: [&str; 2]) -> (std::process::Child, Lines) {
     (child, lines)
 }
 
+/// One command's reply. A query that zenoh times out (no reply within 3 s: seen once on CI with
+/// four cells starting at once on 2 cores) is asked again, twice at most; the agent's answer
+/// itself is never retried away.
 fn ask(rt: &tokio::runtime::Runtime, s: &zenoh::Session, arm: &str, payload: Vec<u8>) -> FromArm {
     rt.block_on(async {
-        let r = s
-            .get(arm::arm_key(arm, ArmKey::Cmd))
-            .payload(payload)
-            .timeout(Duration::from_secs(3))
-            .await
-            .unwrap();
-        let r = r.recv_async().await.expect("a reply");
-        protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
+        let mut last = None;
+        for _ in 0..3 {
+            let r = s
+                .get(arm::arm_key(arm, ArmKey::Cmd))
+                .payload(payload.clone())
+                .timeout(Duration::from_secs(3))
+                .await
+                .unwrap();
+            let r = r.recv_async().await.expect("a reply");
+            match r.result() {
+                Ok(ok) => return protocol::decode(&ok.payload().to_bytes()).unwrap(),
+                Err(e) => last = Some(String::from_utf8_lossy(&e.payload().to_bytes()).to_string()),
+            }
+        }
+        panic!("no reply from arm `{arm}` in 3 tries: {last:?}")
     })
 }
 
