@@ -1,6 +1,6 @@
 //! The zenoh side of one agent process, as `agent_runtime::peer` does it, over the simulated
-//! network instead of zenoh: the static checks of each command ([`screen`]), the run-liveliness
-//! check of a run it does not know ([`unknown_run`]), the mailbox into the control thread, the
+//! network instead of zenoh: the static checks of each command ([`screen`]), the mailbox into
+//! the control thread, the
 //! event numbering and bounded log, and the replies. One generic shell for both bodies.
 
 use std::collections::BTreeSet;
