@@ -91,3 +91,10 @@ impl std::str::FromStr for Bug {
         })
     }
 }
+
+/// Seconds from a protocol's or a plan's figure as a duration: a negative, NaN or huge figure
+/// (a file the loader let through) is never a panic, it is "never" (the run's deadline then
+/// catches it).
+pub fn secs(s: f64) -> std::time::Duration {
+    std::time::Duration::try_from_secs_f64(s).unwrap_or(std::time::Duration::MAX)
+}

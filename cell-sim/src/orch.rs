@@ -154,7 +154,7 @@ impl Orch {
                     .collect(),
                 retries: nd.retries,
                 hands: orchestrator::exec::hands_of_node(nd),
-                deadline: Duration::from_secs_f64(nd.deadline_s.max(nd.predicted_s + 2.0)),
+                deadline: crate::secs(nd.deadline_s.max(nd.predicted_s + 2.0)),
             })
             .collect();
         Orch {
@@ -598,7 +598,7 @@ impl Orch {
                     (
                         attempt,
                         Job::Wait {
-                            until: now + Duration::from_secs_f64(*seconds),
+                            until: now.saturating_add(crate::secs(*seconds)),
                         },
                     ),
                 );
@@ -658,7 +658,7 @@ impl Orch {
                 return;
             };
             let plan = JointTrajectory::plan(&a.chain, &from, q, a.speed_scale);
-            let timeout = Duration::from_secs_f64(plan.duration_s * 2.0 + 5.0);
+            let timeout = crate::secs(plan.duration_s * 2.0 + 5.0);
             let id = self.nonce(&format!("{}/{attempt}/{k}", nd.id));
             self.routes.insert(id.clone(), Proc::Arm(ai));
             let bytes = self.arm_msg(
@@ -668,7 +668,7 @@ impl Orch {
                 },
             );
             self.query(now, Proc::Arm(ai), Query::Segment(node, attempt), bytes);
-            moving.push((ai, id, now + timeout));
+            moving.push((ai, id, now.saturating_add(timeout)));
         }
         self.jobs.insert(node, (attempt, Job::Arm { k, moving }));
     }

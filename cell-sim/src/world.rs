@@ -677,7 +677,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
     let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
     let mut fault_rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x5eed_fa17);
     let net_rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x0e7_0e7);
-    let span = Duration::from_secs_f64(setup.proto.predicted_makespan_s + 10.0);
+    let span = crate::secs(setup.proto.predicted_makespan_s + 10.0);
     let hands_n = setup.hand_names.len();
     let arms_n = setup.arm_names.len();
     let faults = spec
@@ -788,8 +788,8 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
             _ => 0,
         })
         .sum();
-    let deadline = Duration::from_secs_f64(setup.proto.predicted_makespan_s * 2.0 + 60.0)
-        + Duration::from_millis(pauses);
+    let deadline = crate::secs(setup.proto.predicted_makespan_s * 2.0 + 60.0)
+        .saturating_add(Duration::from_millis(pauses));
     let mut ended_at = None;
     let (mut last_t, mut same) = (Duration::ZERO, 0u32);
     while let Some(t) = c.next_time().map(|t| t.max(c.now)) {

@@ -387,7 +387,7 @@ impl Scheduler {
                 if let Some(p) = self.paused_at.take() {
                     let d = now.saturating_sub(p);
                     for dl in self.deadline_at.iter_mut().flatten() {
-                        *dl += d;
+                        *dl = dl.saturating_add(d);
                     }
                     out.push(Output::ResumeAll);
                     self.dispatch(now, &mut out);
@@ -444,7 +444,7 @@ impl Scheduler {
                     .all(|&d| self.rec[d].status.done());
             if ready {
                 self.rec[i].attempts += 1;
-                self.deadline_at[i] = Some(now + self.nodes[i].deadline);
+                self.deadline_at[i] = Some(now.saturating_add(self.nodes[i].deadline));
                 self.status_out(i, NodeStatus::Running, None, now, out);
                 out.push(Output::Dispatch {
                     node: i,
