@@ -18,7 +18,7 @@ use std::time::Duration;
 use tasks::protocol::{EStop, Event, Heartbeat, ToAgent};
 
 use crate::supervisor::{
-    Action, AgentCommand, Class, Input, JobEnd, Settings, StepGate, Supervisor,
+    Action, AgentCommand, Class, Clean, Input, JobEnd, Settings, StepGate, Supervisor, Trouble,
 };
 
 /// Everything that reaches a control thread.
@@ -64,7 +64,7 @@ pub enum Out<S> {
 const JITTER_WINDOW: usize = 500;
 
 /// Panics in a row after which a control thread gives up (the process exits non-zero).
-pub const MAX_PANICS: u32 = 3;
+pub use crate::supervisor::MAX_PANICS;
 
 /// A mailbox: the sender (for the zenoh side and the thread's own job runner) and the receiver.
 pub type Mailbox<C, S> = (Sender<Msg<C, S>>, Receiver<Msg<C, S>>);
@@ -84,6 +84,8 @@ pub struct Core<C, S> {
     hold: Option<String>,
     /// Asked to end (a shutdown, or the mailbox closed): hold and return.
     pub shutdown: bool,
+    /// Why the control thread cannot go on (the supervisor said so), once said.
+    fatal: Option<String>,
     /// The job's current step (a procedure's `file:line`), from its progress.
     pub step: Option<String>,
     last_tick: Option<Duration>,
@@ -108,6 +110,7 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
             state: initial,
             hold: None,
             shutdown: false,
+            fatal: None,
             step: None,
             last_tick: None,
             intervals: VecDeque::new(),
@@ -144,6 +147,10 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
                     self.hold.get_or_insert(why);
                 }
                 Action::Event(id, event) => self.emit(id, event),
+                Action::End(why) => {
+                    self.hold.get_or_insert(why.clone());
+                    self.fatal.get_or_insert(why);
+                }
             }
         }
     }
@@ -157,6 +164,21 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
         let now = self.now();
         let acts = self.sup.handle(input, now);
         self.apply(acts, None);
+    }
+
+    /// A control tick went wrong: the supervisor decides. `Err` (with why): the control thread
+    /// cannot go on; the body writes its hold and ends.
+    pub fn trouble(&mut self, t: Trouble) -> Result<(), String> {
+        self.handle(Input::Trouble(t));
+        match &self.fatal {
+            Some(why) => Err(why.clone()),
+            None => Ok(()),
+        }
+    }
+
+    /// A control tick went right.
+    pub fn clean(&mut self, c: Clean) {
+        self.handle(Input::Clean(c));
     }
 
     /// Between ticks: takes what arrived; true if any of it must stop the body now (an

@@ -15,7 +15,11 @@
 //! - a stop of any kind is a hold at the servos (the control thread writes it within the tick):
 //!   only an explicit `release` command opens a jaw;
 //! - a run's command is obeyed once (a replayed copy is refused), and a run whose heartbeat says
-//!   it ended stops the command of it that still runs.
+//!   it ended stops the command of it that still runs;
+//! - a body's [`Trouble`] is a fault, except hardware silent for `dead_after` or [`MAX_PANICS`]
+//!   panics in a row, which end the control thread ([`Action::End`]: the process exits);
+//! - where nothing measures the grasp (hardware), a command run to its end says what is held
+//!   ([`AgentCommand::after_done`]).
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -36,11 +40,27 @@ pub enum Class {
     Motion,
 }
 
+/// What a command that ran to its end did to what the body holds, where nothing measures it
+/// (hardware has no world to ask).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum AfterDone {
+    /// Nothing changed.
+    Keeps,
+    /// It opened every jaw: the body holds nothing.
+    Opens,
+    /// It ends holding this object (every procedure ends holding).
+    Holds(String),
+}
+
 /// A body's commands, as the supervisor sees them.
 pub trait AgentCommand: Clone + PartialEq + std::fmt::Debug {
     fn class(&self) -> Class;
     /// Why this motion is refused while the body holds `held` (`force`: the sender means it).
     fn refuse_holding(&self, body: &str, held: &str, force: bool) -> Option<String>;
+    /// What this command, run to its end, did to the grasp (see [`Settings::infer_holding`]).
+    fn after_done(&self) -> AfterDone {
+        AfterDone::Keeps
+    }
 }
 
 impl AgentCommand for Command {
@@ -79,6 +99,17 @@ impl AgentCommand for Command {
             _ => None,
         }
     }
+
+    fn after_done(&self) -> AfterDone {
+        match self {
+            Command::Home
+            | Command::Release {
+                gripper: tasks::protocol::Jaws::Both,
+            } => AfterDone::Opens,
+            Command::RunProcedure(req) => AfterDone::Holds(req.object.clone()),
+            _ => AfterDone::Keeps,
+        }
+    }
 }
 
 impl AgentCommand for ArmCommand {
@@ -110,6 +141,50 @@ pub struct Settings {
     pub deadman: Duration,
     /// A `reset` is refused until the e-stop has been silent this long.
     pub estop_clear: Duration,
+    /// Hardware silent this long (body time) ends the control thread: the process exits.
+    pub dead_after: Duration,
+    /// Whether the grasp is inferred from the commands that ran to their end (hardware, with no
+    /// world to ask): see [`AgentCommand::after_done`]. Otherwise the body sets
+    /// [`Supervisor::holding`] from what it measures.
+    pub infer_holding: bool,
+}
+
+impl Settings {
+    /// A body's settings with the runtime's defaults: an e-stop must be silent 1 s before a
+    /// `reset`, hardware silent 1 s ends the thread, the grasp is measured.
+    pub fn new(kind: &'static str, name: impl Into<String>, deadman: Duration) -> Settings {
+        Settings {
+            kind,
+            name: name.into(),
+            deadman,
+            estop_clear: Duration::from_secs(1),
+            dead_after: Duration::from_secs(1),
+            infer_holding: false,
+        }
+    }
+}
+
+/// Panics in a row after which a control thread gives up (the process exits non-zero).
+pub const MAX_PANICS: u32 = 3;
+
+/// What went wrong in a control tick, as the body classified it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Trouble {
+    /// The hardware did not answer at all (a dead bus, a silent backend), at body time `at`.
+    Silent { error: String, at: Duration },
+    /// The hardware answered with a fault (a servo's fault, a robot error, a bus error).
+    Hardware(String),
+    /// The control code panicked (the body has written a hold).
+    Panic(String),
+}
+
+/// What went right in a control tick (it ends a run of troubles).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Clean {
+    /// The tick ran without a panic.
+    Tick,
+    /// The hardware answered.
+    Answer,
 }
 
 /// Everything that can happen to the supervisor.
@@ -130,6 +205,10 @@ pub enum Input<C = Command> {
     JobEnded(JobEnd),
     /// The hand reported a fault (a servo fault, a silent servo, a bus error, a panic).
     Fault(String),
+    /// A control tick went wrong: a fault, or (silent too long, panics in a row) the end.
+    Trouble(Trouble),
+    /// A control tick went right.
+    Clean(Clean),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -162,6 +241,9 @@ pub enum Action {
     Hold(String),
     /// Publish this event (the command id, if it concerns one).
     Event(Option<String>, Event),
+    /// The control thread cannot go on (hardware silent too long, panics in a row): hold, end,
+    /// and the process exits non-zero with this reason.
+    End(String),
 }
 
 /// What the hand should do at a procedure step boundary.
@@ -224,6 +306,10 @@ pub struct Supervisor<C = Command> {
     /// Heartbeats for the served run that were not counted (a tag that does not verify, or a
     /// `seq` not above the last one counted): forgeries and replays.
     pub refused_heartbeats: u64,
+    /// Panics in a row.
+    panics: u32,
+    /// Since when (body time) the hardware has not answered.
+    silent_since: Option<Duration>,
 }
 
 impl<C: AgentCommand> Supervisor<C> {
@@ -245,6 +331,8 @@ impl<C: AgentCommand> Supervisor<C> {
             reset_pending: false,
             obeyed: VecDeque::new(),
             refused_heartbeats: 0,
+            panics: 0,
+            silent_since: None,
         }
     }
 
@@ -434,6 +522,14 @@ impl<C: AgentCommand> Supervisor<C> {
             }
             Input::JobEnded(end) => {
                 let stop = self.stop.take();
+                if let (true, JobEnd::Finished, Some(j)) = (self.s.infer_holding, &end, &self.job)
+                {
+                    match j.command.after_done() {
+                        AfterDone::Keeps => {}
+                        AfterDone::Opens => self.holding = None,
+                        AfterDone::Holds(o) => self.holding = Some(o),
+                    }
+                }
                 self.job = None;
                 self.started = false;
                 self.gate_holding = false;
@@ -459,30 +555,82 @@ impl<C: AgentCommand> Supervisor<C> {
                 };
                 vec![]
             }
-            Input::Fault(why) => {
-                let first = self.fault.is_none();
-                self.fault = Some(why.clone());
-                if self.estop.is_none() {
-                    self.activity = Activity::Fault;
-                    self.reason = Some(why.clone());
-                }
-                if !first {
-                    return vec![];
-                }
-                self.forget_run(&format!("fault: {why}"));
-                if self.job.is_some() {
-                    self.stop
-                        .get_or_insert((StopCause::Fault, format!("fault: {why}")));
-                }
-                vec![
-                    Action::Hold(format!("fault: {why}")),
-                    Action::Event(
-                        self.job.as_ref().map(|j| j.id.clone()),
-                        Event::Fault { reason: why },
-                    ),
-                ]
+            Input::Fault(why) => self.fault_in(why),
+            Input::Trouble(t) => self.trouble(t),
+            Input::Clean(Clean::Tick) => {
+                self.panics = 0;
+                vec![]
+            }
+            Input::Clean(Clean::Answer) => {
+                self.silent_since = None;
+                vec![]
             }
         }
+    }
+
+    /// A tick went wrong: a fault, or the end of the control thread.
+    fn trouble(&mut self, t: Trouble) -> Vec<Action> {
+        match t {
+            Trouble::Silent { error, at } => {
+                let since = *self.silent_since.get_or_insert(at);
+                if at.saturating_sub(since) >= self.s.dead_after {
+                    let why = format!(
+                        "the {}'s hardware is silent: {error} (for {} ms, limit {} ms); the \
+                         control thread cannot go on",
+                        self.s.kind,
+                        at.saturating_sub(since).as_millis(),
+                        self.s.dead_after.as_millis()
+                    );
+                    return self.end(why);
+                }
+                self.fault_in(error)
+            }
+            Trouble::Hardware(why) => self.fault_in(why),
+            Trouble::Panic(msg) => {
+                self.panics += 1;
+                if self.panics >= MAX_PANICS {
+                    let why = format!(
+                        "control thread panicked {} times in a row: {msg}",
+                        self.panics
+                    );
+                    return self.end(why);
+                }
+                self.fault_in(format!("control thread panicked: {msg}"))
+            }
+        }
+    }
+
+    /// The control thread cannot go on: a fault (hold, motion refused) and the end.
+    fn end(&mut self, why: String) -> Vec<Action> {
+        let mut out = self.fault_in(why.clone());
+        out.push(Action::Hold(why.clone()));
+        out.push(Action::End(why));
+        out
+    }
+
+    /// The body reported a fault: hold, refuse motion until `reset`, stop serving the run.
+    fn fault_in(&mut self, why: String) -> Vec<Action> {
+        let first = self.fault.is_none();
+        self.fault = Some(why.clone());
+        if self.estop.is_none() {
+            self.activity = Activity::Fault;
+            self.reason = Some(why.clone());
+        }
+        if !first {
+            return vec![];
+        }
+        self.forget_run(&format!("fault: {why}"));
+        if self.job.is_some() {
+            self.stop
+                .get_or_insert((StopCause::Fault, format!("fault: {why}")));
+        }
+        vec![
+            Action::Hold(format!("fault: {why}")),
+            Action::Event(
+                self.job.as_ref().map(|j| j.id.clone()),
+                Event::Fault { reason: why },
+            ),
+        ]
     }
 
     /// The served run is over for this hand (stopped, e-stopped, faulted): its commands are
@@ -728,12 +876,7 @@ mod tests {
     const MS: Duration = Duration::from_millis(1);
 
     fn sup() -> Supervisor<Command> {
-        let mut s = Supervisor::new(Settings {
-            kind: "hand",
-            name: "left".into(),
-            deadman: 300 * MS,
-            estop_clear: 1000 * MS,
-        });
+        let mut s = Supervisor::new(Settings::new("hand", "left", 300 * MS));
         s.handle(Input::Homing(HomingPhase::Started), Duration::ZERO);
         s.handle(Input::Homing(HomingPhase::Done), Duration::ZERO);
         s
@@ -889,12 +1032,7 @@ mod tests {
 
     #[test]
     fn homing_answers_busy_and_ready_accepts() {
-        let mut s = Supervisor::new(Settings {
-            kind: "hand",
-            name: "left".into(),
-            deadman: 300 * MS,
-            estop_clear: 1000 * MS,
-        });
+        let mut s = Supervisor::new(Settings::new("hand", "left", 300 * MS));
         s.handle(Input::Homing(HomingPhase::Started), Duration::ZERO);
         let a = s.handle(proc_cmd("a", "r"), MS);
         assert_eq!(reply(&a).error.as_deref(), Some("busy: homing"));
@@ -1058,6 +1196,93 @@ mod tests {
 
     fn any_input() -> impl Strategy<Value = (u8, u64)> {
         (0u8..9, 0u64..400)
+    }
+
+    fn ends(a: &[Action]) -> Option<&str> {
+        a.iter().find_map(|a| match a {
+            Action::End(w) => Some(w.as_str()),
+            _ => None,
+        })
+    }
+
+    #[test]
+    fn silent_hardware_is_a_fault_until_the_dead_limit_then_the_end() {
+        let mut s = sup();
+        let silent = |ms: u64| {
+            Input::Trouble(Trouble::Silent {
+                error: "no servo answered".into(),
+                at: Duration::from_millis(ms),
+            })
+        };
+        let a = s.handle(silent(0), Duration::ZERO);
+        assert!(a.iter().any(|a| matches!(a, Action::Hold(_))));
+        assert!(ends(&a).is_none());
+        assert_eq!(s.activity(), Activity::Fault);
+        assert!(ends(&s.handle(silent(999), MS)).is_none());
+        // An answer in between starts the silence over.
+        s.handle(Input::Clean(Clean::Answer), MS);
+        assert!(ends(&s.handle(silent(1500), MS)).is_none());
+        let a = s.handle(silent(2500), MS);
+        let why = ends(&a).expect("the end");
+        assert!(why.contains("silent") && why.contains("cannot go on"), "{why}");
+        assert!(a.iter().any(|a| matches!(a, Action::Hold(_))));
+    }
+
+    #[test]
+    fn three_panics_in_a_row_end_the_thread_and_a_clean_tick_forgives() {
+        let mut s = sup();
+        let panic = || Input::Trouble(Trouble::Panic("index out of bounds".into()));
+        assert!(ends(&s.handle(panic(), MS)).is_none());
+        assert_eq!(s.activity(), Activity::Fault);
+        assert!(ends(&s.handle(panic(), MS)).is_none());
+        s.handle(Input::Clean(Clean::Tick), MS);
+        assert!(ends(&s.handle(panic(), MS)).is_none());
+        assert!(ends(&s.handle(panic(), MS)).is_none());
+        let a = s.handle(panic(), MS);
+        assert!(ends(&a).expect("the end").contains("3 times in a row"));
+        // A hardware fault is a fault, never the end.
+        let mut s = sup();
+        for _ in 0..10 {
+            assert!(ends(&s.handle(Input::Trouble(Trouble::Hardware("overload".into())), MS))
+                .is_none());
+        }
+        assert_eq!(s.fault(), Some("overload"));
+    }
+
+    #[test]
+    fn where_nothing_measures_the_grasp_a_finished_command_says_what_is_held() {
+        for infer in [true, false] {
+            let mut settings = Settings::new("hand", "left", 300 * MS);
+            settings.infer_holding = infer;
+            let mut s = Supervisor::new(settings);
+            s.handle(Input::Homing(HomingPhase::Done), Duration::ZERO);
+            assert!(reply(&s.handle(proc_cmd("a", "r"), MS)).ok);
+            s.handle(Input::JobEnded(JobEnd::Finished), 2 * MS);
+            let held = infer.then(|| "centrifuge_tube_50ml".to_string());
+            assert_eq!(s.holding, held, "infer {infer}");
+            // A failed procedure changes nothing.
+            s.holding = None;
+            assert!(reply(&s.handle(proc_cmd("b", "r"), 3 * MS)).ok);
+            s.handle(Input::JobEnded(JobEnd::Failed("slipped".into())), 4 * MS);
+            assert_eq!(s.holding, None);
+            // A release of both jaws, run to its end, leaves nothing held.
+            s.holding = Some("centrifuge_tube_50ml".into());
+            let release = cmd(
+                "c",
+                Some("r"),
+                Command::Release {
+                    gripper: tasks::protocol::Jaws::Both,
+                },
+            );
+            let Input::Command(mut m) = release else {
+                unreachable!()
+            };
+            m.force = true;
+            assert!(reply(&s.handle(Input::Command(m), 5 * MS)).ok);
+            s.handle(Input::JobEnded(JobEnd::Finished), 6 * MS);
+            let held = (!infer).then(|| "centrifuge_tube_50ml".to_string());
+            assert_eq!(s.holding, held, "infer {infer}");
+        }
     }
 
     proptest! {

@@ -40,12 +40,7 @@ impl ArmProc {
         let lock = |t: &Mutex<Duration>| *t.lock().unwrap_or_else(|e| e.into_inner());
         let control = ArmControl::new(
             arm.clone(),
-            Settings {
-                kind: "arm",
-                name: arm.name.clone(),
-                deadman,
-                estop_clear: Duration::from_millis(1000),
-            },
+            Settings::new("arm", arm.name.clone(), deadman),
             Box::new(SimArm::new(arm.home.clone())),
             (mtx.clone(), mrx),
             otx,

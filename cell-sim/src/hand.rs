@@ -53,12 +53,7 @@ impl HandProc {
         let ac = ActorConfig {
             cfg: cfg.clone(),
             lib: lib.clone(),
-            settings: Settings {
-                kind: "hand",
-                name: name.clone(),
-                deadman,
-                estop_clear: Duration::from_millis(1000),
-            },
+            settings: Settings::new("hand", name.clone(), deadman),
             home_on_start: true,
             inject: None,
             wall: Box::new(move || hand_agent::clock::Clock::now(&wall_clock)),

@@ -227,12 +227,7 @@ fn setup(cfg: &HandConfig) -> anyhow::Result<(AnyHand, Arc<Mutex<ServoBank>>)> {
 }
 
 fn settings() -> Settings {
-    Settings {
-        kind: "hand",
-        name: "left".into(),
-        deadman: Duration::from_millis(300),
-        estop_clear: Duration::from_millis(1000),
-    }
+    Settings::new("hand", "left", Duration::from_millis(300))
 }
 
 /// R6 figures.

@@ -14,8 +14,8 @@
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::Duration;
 
-use agent_runtime::actor::{panic_text, Core, JobOutcome, Mailbox, Out, MAX_PANICS};
-use agent_runtime::supervisor::{HomingPhase, Input, Settings, StepGate};
+use agent_runtime::actor::{panic_text, Core, JobOutcome, Mailbox, Out};
+use agent_runtime::supervisor::{Clean, HomingPhase, Input, Settings, StepGate, Trouble};
 use arm_adapters::trajectory::{of_plan, Motion};
 use arm_adapters::{Arm, JointTrajectory};
 use tasks::protocol::arm::{ArmCommand, ArmState, FlangePose, ToArm, Trajectory};
@@ -24,20 +24,18 @@ use tasks::protocol::{Activity, Event, VERSION};
 use crate::backend::{ArmBackend, BackendError, Joints};
 use crate::follow::{refuse_start, Following};
 
-/// A backend that has not answered for this long (arm time, s) ends the control thread.
+/// A backend that has not answered for this long (arm time, s) ends the control thread (the
+/// supervisor's `dead_after`, which it sets).
 pub const DEAD_BACKEND_S: f64 = 1.0;
 
 /// The control thread's period (wall): the state is published every tick (100 Hz).
 pub const PERIOD: Duration = Duration::from_millis(10);
 
-/// Why the control thread cannot go on.
+/// Why the control thread cannot go on (the supervisor's words: a backend silent for
+/// [`DEAD_BACKEND_S`], or panics in a row).
 #[derive(Debug, thiserror::Error)]
-pub enum Fatal {
-    #[error("the arm's backend is silent: {0}; the control thread cannot go on")]
-    DeadBackend(String),
-    #[error("control thread panicked {MAX_PANICS} times in a row: {0}")]
-    Panics(String),
-}
+#[error("{0}")]
+pub struct Fatal(pub String);
 
 /// The state before the first tick.
 pub fn initial_state(arm: &str, dof: usize) -> ArmState {
@@ -75,8 +73,6 @@ pub struct ArmControl {
     follow: Option<Following>,
     joints: Joints,
     ticks: u64,
-    panics: u32,
-    silent_since: Option<f64>,
 }
 
 impl ArmControl {
@@ -91,6 +87,8 @@ impl ArmControl {
         clock: Box<dyn Fn() -> f64 + Send>,
     ) -> ArmControl {
         let dof = arm.chain.dof();
+        let mut settings = settings;
+        settings.dead_after = Duration::from_secs_f64(DEAD_BACKEND_S);
         let mut core = Core::new(settings, mailbox, out, wall, initial_state(&arm.name, dof));
         // An arm does not home at start: it stands where it is, and says so.
         core.handle(Input::Homing(HomingPhase::Done));
@@ -107,8 +105,6 @@ impl ArmControl {
             },
             arm,
             ticks: 0,
-            panics: 0,
-            silent_since: None,
         }
     }
 
@@ -127,20 +123,15 @@ impl ArmControl {
     pub fn tick(&mut self) -> Result<(), Fatal> {
         match catch_unwind(AssertUnwindSafe(|| self.tick_inner())) {
             Ok(r) => {
-                self.panics = 0;
+                self.core.clean(Clean::Tick);
                 r
             }
             Err(p) => {
                 let msg = panic_text(&*p);
-                self.panics += 1;
                 tracing::error!("arm control thread panicked: {msg}; holding");
                 let _ = self.backend.hold();
-                if self.panics >= MAX_PANICS {
-                    return Err(Fatal::Panics(msg));
-                }
-                let why = format!("control thread panicked: {msg}");
-                self.core.handle(Input::Fault(why.clone()));
-                self.abandon(why);
+                self.core.trouble(Trouble::Panic(msg.clone())).map_err(Fatal)?;
+                self.abandon(format!("control thread panicked: {msg}"));
                 Ok(())
             }
         }
@@ -152,18 +143,18 @@ impl ArmControl {
         match self.backend.read(t) {
             Ok(j) => {
                 self.joints = j;
-                self.silent_since = None;
+                self.core.clean(Clean::Answer);
             }
             Err(e @ BackendError::Silent(_)) => {
-                let since = *self.silent_since.get_or_insert(t);
-                if t - since >= DEAD_BACKEND_S {
-                    return Err(Fatal::DeadBackend(e.to_string()));
-                }
-                self.fault(e.to_string());
+                let at = Duration::try_from_secs_f64(t).unwrap_or_default();
+                self.trouble(Trouble::Silent {
+                    error: e.to_string(),
+                    at,
+                })?;
             }
             Err(e @ BackendError::Robot(_)) => {
-                self.silent_since = None;
-                self.fault(e.to_string());
+                self.core.clean(Clean::Answer);
+                self.trouble(Trouble::Hardware(e.to_string()))?;
             }
         }
         self.core.tick();
@@ -181,6 +172,19 @@ impl ArmControl {
         self.follow_on(t);
         self.start_next(t);
         self.publish(t);
+        Ok(())
+    }
+
+    /// A backend's trouble: the arm holds; the supervisor says whether it faults or ends.
+    fn trouble(&mut self, t: Trouble) -> Result<(), Fatal> {
+        let why = match &t {
+            Trouble::Silent { error, .. } => error.clone(),
+            Trouble::Hardware(w) | Trouble::Panic(w) => w.clone(),
+        };
+        tracing::error!("arm `{}`: {why}", self.arm.name);
+        let _ = self.backend.hold();
+        self.core.trouble(t).map_err(Fatal)?;
+        self.abandon(why);
         Ok(())
     }
 
@@ -429,12 +433,7 @@ mod tests {
         let (m1, m2) = (ms.clone(), ms.clone());
         let c = ArmControl::new(
             arm.clone(),
-            Settings {
-                kind: "arm",
-                name: arm.name.clone(),
-                deadman: Duration::from_millis(300),
-                estop_clear: Duration::from_millis(1000),
-            },
+            Settings::new("arm", arm.name.clone(), Duration::from_millis(300)),
             backend,
             (tx.clone(), rx),
             otx,

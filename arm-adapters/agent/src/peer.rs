@@ -150,12 +150,7 @@ pub fn prepare(opts: &ArmAgentOptions) -> Result<Prepared, StartError> {
             Box::new(move |c: &ArmCommand| static_check(&arm, c))
         },
     };
-    let settings = Settings {
-        kind: "arm",
-        name: arm.name.clone(),
-        deadman: Duration::from_millis(opts.deadman_ms),
-        estop_clear: Duration::from_millis(1000),
-    };
+    let settings = Settings::new("arm", arm.name.clone(), Duration::from_millis(opts.deadman_ms));
     let scale = opts.time_scale;
     let name = arm.name.clone();
     let start: StartControl = Box::new(move |mailbox, out| {

@@ -18,7 +18,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use agent_runtime::actor::{panic_text, Core, JobOutcome, Mailbox, Out as RuntimeOut};
-use agent_runtime::supervisor::{HomingPhase, Input, Settings, StepGate};
+use agent_runtime::supervisor::{
+    AfterDone, AgentCommand, Clean, HomingPhase, Input, Settings, StepGate, Trouble,
+};
 use tasks::object::Library;
 use tasks::protocol::{AgentState, Command, Event, GripState, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
@@ -204,15 +206,19 @@ fn mon(hand: &mut AnyHand) -> &mut AgentMonitor {
         .expect("the control thread installs its monitor before anything else")
 }
 
-/// Whether an error means the hardware (or its model) is in trouble, not the command.
-fn is_fault(e: &ControlError) -> bool {
-    matches!(
-        e,
-        ControlError::ServoFault { .. }
-            | ControlError::ServoSilent { .. }
-            | ControlError::DeadBus { .. }
-            | ControlError::Bus(_)
-    )
+/// What an error says of the hardware (or its model), if it is in trouble and not the command:
+/// the supervisor decides what that trouble does (a fault, or the end).
+fn trouble_of(e: &ControlError, at: Duration) -> Option<Trouble> {
+    match e {
+        ControlError::DeadBus { .. } => Some(Trouble::Silent {
+            error: e.to_string(),
+            at,
+        }),
+        ControlError::ServoFault { .. } | ControlError::ServoSilent { .. } | ControlError::Bus(_) => {
+            Some(Trouble::Hardware(e.to_string()))
+        }
+        _ => None,
+    }
 }
 
 /// A connected hand, the simulated bank behind it (if any) and what keeps the backend alive.
@@ -239,6 +245,11 @@ fn body(
 ) -> anyhow::Result<()> {
     let (mut hand, bank, _keep) = build()?;
     let name = ac.cfg.spec.name.clone();
+    // The hand's own settings: its bus's dead limit, and whether a world measures the grasp.
+    let mut settings = ac.settings.clone();
+    settings.dead_after = Duration::try_from_secs_f64(ac.cfg.spec.control.dead_bus_s)
+        .unwrap_or(settings.dead_after);
+    settings.infer_holding = bank.is_none();
     let loaded: Vec<String> = [(0usize, "base"), (4, "aux")]
         .into_iter()
         .filter(|&(j, _)| hand.inherited()[j].loaded)
@@ -246,7 +257,7 @@ fn body(
         .collect();
     hand.set_monitor(Box::new(AgentMonitor {
         core: Core::new(
-            ac.settings.clone(),
+            settings,
             mailbox,
             out,
             ac.wall,
@@ -299,8 +310,6 @@ fn body(
         cfg: ac.cfg,
         lib: ac.lib,
         bank,
-        panics: 0,
-        dead_since: None,
     };
     loop {
         if mon(&mut hand).core.shutdown {
@@ -310,8 +319,9 @@ fn body(
         match catch_unwind(AssertUnwindSafe(|| hand.tick())) {
             Ok(Ok(())) => {
                 hand.take_stop();
-                ctl.panics = 0;
-                ctl.dead_since = None;
+                let core = &mut mon(&mut hand).core;
+                core.clean(Clean::Tick);
+                core.clean(Clean::Answer);
             }
             Ok(Err(e)) => ctl.on_error(&mut hand, e)?,
             Err(p) => ctl.on_panic(&mut hand, &panic_text(&*p))?,
@@ -334,23 +344,19 @@ struct Control {
     cfg: HandConfig,
     lib: Library,
     bank: Option<Arc<Mutex<ServoBank>>>,
-    panics: u32,
-    dead_since: Option<Duration>,
 }
 
 impl Control {
-    /// A tick failed: a fault (the hold is written), or, for a bus dead too long, the end.
+    /// A tick failed: the supervisor says whether it is a fault (the hold is written) or the end.
     fn on_error(&mut self, hand: &mut AnyHand, e: ControlError) -> anyhow::Result<()> {
         let now = hand.clock().now();
-        if let ControlError::DeadBus { .. } = e {
-            let since = *self.dead_since.get_or_insert(now);
-            if (now - since).as_secs_f64() >= self.cfg.spec.control.dead_bus_s {
-                anyhow::bail!("the servo bus is dead: {e}; the control thread cannot go on");
-            }
-        }
         tracing::error!("hand `{}`: {e}", self.cfg.spec.name);
+        let trouble = trouble_of(&e, now).unwrap_or_else(|| Trouble::Hardware(e.to_string()));
         let m = &mut mon(hand).core;
-        m.handle(Input::Fault(e.to_string()));
+        if let Err(why) = m.trouble(trouble) {
+            let _ = hand.write_now();
+            anyhow::bail!(why);
+        }
         m.drain();
         let snap = hand.snapshot();
         mon(hand).publish(&snap);
@@ -358,9 +364,9 @@ impl Control {
         Ok(())
     }
 
-    /// A panic on the control thread: hold at the servos, go to `fault`, go on if possible.
+    /// A panic on the control thread: hold at the servos; the supervisor says whether it goes
+    /// on (in `fault`) or ends.
     fn on_panic(&mut self, hand: &mut AnyHand, msg: &str) -> anyhow::Result<()> {
-        self.panics += 1;
         tracing::error!("control thread panicked: {msg}; holding");
         let held = catch_unwind(AssertUnwindSafe(|| {
             hand.hold_here();
@@ -369,15 +375,9 @@ impl Control {
         if !matches!(held, Ok(Ok(()))) {
             tracing::error!("could not write the hold after a panic");
         }
-        if self.panics >= agent_runtime::actor::MAX_PANICS {
-            anyhow::bail!(
-                "control thread panicked {} times in a row: {msg}",
-                self.panics
-            );
+        if let Err(why) = mon(hand).core.trouble(Trouble::Panic(msg.to_string())) {
+            anyhow::bail!(why);
         }
-        mon(hand)
-            .core
-            .handle(Input::Fault(format!("control thread panicked: {msg}")));
         let snap = hand.snapshot();
         mon(hand).publish(&snap);
         hand.wait_period();
@@ -397,8 +397,12 @@ impl Control {
         let outcome = match r {
             Ok(Ok(ev)) => JobOutcome::Done(ev),
             Ok(Err(e)) => {
-                if let Some(c) = e.control().filter(|c| is_fault(c)) {
-                    mon(hand).core.handle(Input::Fault(c.to_string()));
+                let now = hand.clock().now();
+                if let Some(t) = e.control().and_then(|c| trouble_of(c, now)) {
+                    if let Err(why) = mon(hand).core.trouble(t) {
+                        mon(hand).core.end_job(id, JobOutcome::Failed(why.clone()));
+                        anyhow::bail!(why);
+                    }
                 }
                 JobOutcome::Failed(e.to_string())
             }
@@ -408,23 +412,10 @@ impl Control {
                 JobOutcome::Panicked(format!("control thread panicked: {msg}"))
             }
         };
-        if self.bank.is_none() {
-            let finished = matches!(outcome, JobOutcome::Done(_));
-            let opened = match &job.command {
-                Command::Home => true,
-                Command::Release { gripper } => *gripper == tasks::protocol::Jaws::Both,
-                _ => false,
-            };
-            let m = mon(hand);
-            if opened && finished {
-                m.core.sup.holding = None;
-                m.loaded_jaws.clear();
-            }
-            // Hardware has no world to ask: a procedure that ran to its end left its object in
-            // the grasp (every procedure ends holding), until a release of both jaws or a home.
-            if let (Command::RunProcedure(req), true) = (&job.command, finished) {
-                m.core.sup.holding = Some(req.object.clone());
-            }
+        // A release of both jaws or a home, run to its end, leaves no jaw squeezing (the
+        // supervisor infers the grasp itself where no world measures it).
+        if matches!(outcome, JobOutcome::Done(_)) && job.command.after_done() == AfterDone::Opens {
+            mon(hand).loaded_jaws.clear();
         }
         mon(hand).core.end_job(id, outcome);
         Ok(())

@@ -147,12 +147,7 @@ pub async fn run_agent(
     let ac = ActorConfig {
         cfg: cfg.clone(),
         lib,
-        settings: supervisor::Settings {
-            kind: "hand",
-            name: name.clone(),
-            deadman: Duration::from_millis(opts.deadman_ms),
-            estop_clear: Duration::from_millis(1000),
-        },
+        settings: supervisor::Settings::new("hand", name.clone(), Duration::from_millis(opts.deadman_ms)),
         home_on_start: opts.home_on_start,
         inject: opts.inject,
         wall: Box::new(move || wall0.elapsed()),
