@@ -29,6 +29,7 @@ fn main() {
         bus: EvalBus::Sim,
         only: vec![],
         home: true,
+        jobs: 0,
     };
     let r = evaluate(&cfg, &lib, &opt).unwrap();
 

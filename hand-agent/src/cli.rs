@@ -162,6 +162,10 @@ enum Command {
         /// Skip homing and trust the calibration's zeros (a hand that kept power).
         #[arg(long)]
         no_home: bool,
+        /// Trials run at once (0: one per core with `--bus sim`, one with `--bus pty`). Each
+        /// trial is seeded on its own, so the results do not depend on it.
+        #[arg(long, default_value_t = 0)]
+        jobs: usize,
     },
     /// Find an object's procedure parameters in simulation, from its category's template.
     Tune(tune::TuneArgs),
@@ -331,9 +335,11 @@ pub fn main() -> ExitCode {
             sweep,
             no_home,
             exact,
+            jobs,
         } => eval(EvalArgs {
             pace,
             no_home,
+            jobs,
             config_dir,
             hand,
             trials,
@@ -693,6 +699,7 @@ struct EvalArgs {
     only: Vec<String>,
     sweep: bool,
     no_home: bool,
+    jobs: usize,
 }
 
 /// The hand file (default `<config-dir>/hands/left.toml`) and the library under `config_dir`.
@@ -730,6 +737,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         bus,
         only: a.only.clone(),
         home: !a.no_home,
+        jobs: a.jobs,
     };
     if a.sweep {
         out!("{:>8} {:>8} {:>10}", "pose mm", "size %", "success");

@@ -95,6 +95,34 @@ pub struct EvalOptions {
     pub only: Vec<String>,
     /// Home every trial (true), or trust the calibration's zeros (a hand that kept power).
     pub home: bool,
+    /// Trials run at once, each on its own thread (0: one per core; a pty bus runs one at a
+    /// time unless told). Each trial is seeded on its own: the report does not depend on it.
+    pub jobs: usize,
+}
+
+impl EvalOptions {
+    /// The varied evaluation (`eval`'s defaults): the holder's variation, seed 1, the in-memory
+    /// bus, homing every trial, every object, one trial per core at once.
+    pub fn new(trials: usize) -> EvalOptions {
+        EvalOptions {
+            trials,
+            perturb: Perturb::HOLDER,
+            seed: 1,
+            bus: EvalBus::Sim,
+            only: vec![],
+            home: true,
+            jobs: 0,
+        }
+    }
+
+    /// How many trials run at once.
+    pub fn workers(&self) -> usize {
+        match (self.jobs, self.bus) {
+            (0, EvalBus::Sim) => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            (0, EvalBus::Pty(_)) => 1,
+            (n, _) => n,
+        }
+    }
 }
 
 /// One trial's result.
@@ -245,13 +273,26 @@ pub fn run_trial_with(
     home: bool,
     noise: (u8, u64),
 ) -> Result<TrialResult, EvalError> {
+    run_trial_tagged(cfg, lib, obj, bus, home, noise, &obj.name)
+}
+
+/// [`run_trial_with`], with `tag` naming the trial's pty (unique among trials run at once).
+fn run_trial_tagged(
+    cfg: &HandConfig,
+    lib: &Library,
+    obj: &ObjectSpec,
+    bus: EvalBus,
+    home: bool,
+    noise: (u8, u64),
+    tag: &str,
+) -> Result<TrialResult, EvalError> {
     let proc = lib.procedures.get(&obj.procedure).ok_or_else(|| {
         EvalError::Harness(format!(
             "object `{}` names procedure `{}`, which the library does not have",
             obj.name, obj.procedure
         ))
     })?;
-    let mut rig = rig(cfg, bus, &obj.name, noise)?;
+    let mut rig = rig(cfg, bus, tag, noise)?;
     let hand = &mut rig.hand;
     let t0 = hand.clock().now();
     let mut reasons = vec![];
@@ -338,16 +379,48 @@ pub fn evaluate(
         .filter(|o| opt.only.is_empty() || opt.only.contains(&o.name))
         .collect();
     let bar = crate::progress::bar((chosen.len() * opt.trials) as u64, "evaluation");
-    for obj in chosen {
+    // Every (object, trial) is independent and seeded on its own: workers take the next one,
+    // and the results are put back in order.
+    let work: Vec<(usize, usize)> = (0..chosen.len())
+        .flat_map(|o| (0..opt.trials).map(move |t| (o, t)))
+        .collect();
+    let slots: Vec<Mutex<Option<Result<TrialResult, EvalError>>>> =
+        work.iter().map(|_| Mutex::new(None)).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let trial = |k: usize| {
+        let (o, t) = work[k];
+        let obj = chosen[o];
+        let seed = object_seed(opt.seed, &obj.name, t);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let perturbed_obj = perturbed(obj, opt.perturb, &mut rng);
+        let noise = (opt.perturb.noise_counts, seed);
+        let tag = format!("{}-{t}", obj.name);
+        let r = run_trial_tagged(cfg, lib, &perturbed_obj, opt.bus, opt.home, noise, &tag);
+        bar.inc(1);
+        r
+    };
+    std::thread::scope(|sc| {
+        for _ in 0..opt.workers().clamp(1, work.len().max(1)) {
+            sc.spawn(|| loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if k >= work.len() {
+                    return;
+                }
+                let r = trial(k);
+                *slots[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            });
+        }
+    });
+    let mut all = slots
+        .into_iter()
+        .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()));
+    for obj in chosen.iter() {
         let mut results = vec![];
-        bar.set_message(obj.name.clone());
-        for t in 0..opt.trials {
-            bar.inc(1);
-            let seed = object_seed(opt.seed, &obj.name, t);
-            let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let o = perturbed(obj, opt.perturb, &mut rng);
-            let noise = (opt.perturb.noise_counts, seed);
-            let r = run_trial_with(cfg, lib, &o, opt.bus, opt.home, noise)?;
+        for _ in 0..opt.trials {
+            let r = all
+                .next()
+                .flatten()
+                .ok_or_else(|| EvalError::Harness("a trial's worker ended without a result".into()))??;
             sim_s += r.sim_s;
             results.push(r);
         }

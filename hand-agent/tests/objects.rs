@@ -37,6 +37,7 @@ fn every_object_succeeds_at_nominal_conditions_as_the_world_judges() {
         bus: EvalBus::Sim,
         only: vec![],
         home: true,
+        jobs: 0,
     };
     let r = evaluate(&cfg, &lib, &opt).unwrap();
     let failed: Vec<_> = r
@@ -455,6 +456,7 @@ fn trials_vary_by_default_and_replay_exactly_on_request() {
         bus: EvalBus::Sim,
         only: vec!["centrifuge_tube_50ml".into()],
         home: true,
+        jobs: 0,
     };
     let fingerprint = |r: &hand_agent::eval::EvalReport| -> Vec<String> {
         r.objects[0]
@@ -481,6 +483,31 @@ fn trials_vary_by_default_and_replay_exactly_on_request() {
     };
     let n = fingerprint(&evaluate(&cfg, &lib, &opt(noise_only)).unwrap());
     assert!(n[0] != n[1], "{n:#?}");
+}
+
+#[test]
+fn the_report_does_not_depend_on_how_many_trials_run_at_once() {
+    let (cfg, lib) = setup();
+    let opt = |jobs| EvalOptions {
+        trials: 3,
+        only: vec!["centrifuge_tube_50ml".into(), "syringe_20ml".into()],
+        jobs,
+        ..EvalOptions::new(3)
+    };
+    let fingerprint = |r: &hand_agent::eval::EvalReport| -> Vec<String> {
+        r.objects
+            .iter()
+            .flat_map(|o| {
+                o.results.iter().map(move |t| {
+                    format!("{} {} {:?} {:?} {}", o.name, t.success, t.reasons, t.measured, t.sim_s)
+                })
+            })
+            .collect()
+    };
+    let one = fingerprint(&evaluate(&cfg, &lib, &opt(1)).unwrap());
+    let three = fingerprint(&evaluate(&cfg, &lib, &opt(3)).unwrap());
+    assert_eq!(one.len(), 6);
+    assert_eq!(one, three);
 }
 
 #[test]
