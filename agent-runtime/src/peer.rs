@@ -24,6 +24,9 @@ use crate::wire::Wire;
 
 /// How long the control thread may take to answer a command before the agent calls it stalled.
 const ACTOR_REPLY: Duration = Duration::from_secs(2);
+/// How long a run's liveliness is looked for before its first command is refused.
+const RUN_LIVE_TIMEOUT: Duration = Duration::from_millis(1000);
+
 /// The watchdog: the state stream may pause this long before the agent gives up.
 const WATCHDOG: Duration = Duration::from_secs(1);
 
@@ -237,13 +240,16 @@ pub async fn serve_on<W: Wire>(
         session
             .liveliness()
             .declare_subscriber(format!("{}/orchestrator/*/alive", protocol::ROOT))
+            .history(true)
             .callback(move |s| {
-                if s.kind() != SampleKind::Delete {
+                let Some(run) = protocol::run_of_key(s.key_expr().as_str(), "alive") else {
                     return;
-                }
-                if let Some(run) = protocol::run_of_key(s.key_expr().as_str(), "alive") {
+                };
+                if s.kind() == SampleKind::Delete {
                     lock(&live).remove(run);
                     let _ = tx.send(Msg::RunGone(run.to_string()));
+                } else {
+                    lock(&live).insert(run.to_string());
                 }
             })
             .await
@@ -492,6 +498,62 @@ pub fn unknown_run<'m, C: AgentCommand>(
     msg.run.as_deref().filter(|r| guarded && !live.contains(*r))
 }
 
+/// Runs whose liveliness token this process declared (an orchestrator serving simulated arms
+/// on its own session): a router does not send a session's own token back to its liveliness
+/// query, so they are known here.
+static LOCAL_RUNS: Mutex<std::collections::BTreeSet<String>> =
+    Mutex::new(std::collections::BTreeSet::new());
+
+/// A run declared live by this process, while it is held.
+#[derive(Debug)]
+pub struct LocalRun(String);
+
+impl LocalRun {
+    /// Says that this process declared `run`'s liveliness token (hold it as long as the token).
+    pub fn declare(run: &str) -> LocalRun {
+        lock(&LOCAL_RUNS).insert(run.to_string());
+        LocalRun(run.to_string())
+    }
+}
+
+impl Drop for LocalRun {
+    fn drop(&mut self) {
+        lock(&LOCAL_RUNS).remove(&self.0);
+    }
+}
+
+/// Whether `run`'s orchestrator is live: declared by this process, seen by the liveliness
+/// subscriber, or (its token not seen yet) answering a liveliness query within
+/// [`RUN_LIVE_TIMEOUT`]; asked again until then.
+async fn run_is_live(session: &zenoh::Session, live: &LiveRuns, run: &str) -> bool {
+    let end = tokio::time::Instant::now() + RUN_LIVE_TIMEOUT;
+    loop {
+        if lock(&LOCAL_RUNS).contains(run) || lock(live).contains(run) {
+            return true;
+        }
+        let left = end.saturating_duration_since(tokio::time::Instant::now());
+        if left.is_zero() {
+            return false;
+        }
+        let asked = session
+            .liveliness()
+            .get(protocol::orchestrator_alive(run))
+            .timeout(left.min(Duration::from_millis(250)))
+            .await;
+        if let Ok(replies) = asked {
+            let mut any = false;
+            while let Ok(r) = replies.recv_async().await {
+                any |= r.result().is_ok();
+            }
+            if any {
+                lock(live).insert(run.to_string());
+                return true;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 /// The refusal of a command of a run that is not live.
 pub fn not_live(run: &str) -> String {
     format!(
@@ -518,9 +580,13 @@ async fn answer<W: Wire>(
     };
     let refuse = |id: &str, why: String| (W::reply(name, id, Err(why), None), false);
     let id = msg.id.clone();
-    // The run-liveliness check (`unknown_run`) is not applied here yet: through a router the
-    // orchestrator's token was not yet seen when its first command arrived (CI, 2026-12-23).
-    let _ = (session, live);
+    let unknown = unknown_run(&msg, &lock(live)).map(str::to_string);
+    if let Some(run) = unknown {
+        if !run_is_live(session, live, &run).await {
+            tracing::warn!("refused `{id}`: run `{run}` is not live");
+            return refuse(&id, not_live(&run));
+        }
+    }
     let (rtx, rrx) = tokio::sync::oneshot::channel::<Answer<W::State>>();
     if tx.send(Msg::Command { msg, reply: rtx }).is_err() {
         return refuse(&id, "control thread gone".into());

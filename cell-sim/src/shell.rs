@@ -189,8 +189,12 @@ impl<W: Wire> Shell<W> {
             }),
             Screened::ToActor(msg) => {
                 let class = msg.command.class();
-                // As the real zenoh side: the run-liveliness check is not applied yet.
-                let _ = (run_live, unknown_run::<W::Command>, not_live);
+                if let Some(run) = unknown_run(&msg, &self.live).map(str::to_string) {
+                    if !run_live(&run) {
+                        return Some(self.refusal(qid, msg.id, not_live(&run), None, class));
+                    }
+                    self.live.insert(run);
+                }
                 let (tx, rx) = tokio::sync::oneshot::channel();
                 let id = msg.id.clone();
                 let mpos = self.put(Msg::Command { msg, reply: tx })?;

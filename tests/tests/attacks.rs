@@ -635,6 +635,19 @@ fn a_command_of_a_run_that_is_not_live_is_refused_and_a_replay_runs_nothing() {
     };
     let ask =
         |bytes: Vec<u8>| system_tests::ask(&rt, &sess, "left", String::from_utf8(bytes).unwrap());
+    // No orchestrator holds run `gone`: its command is refused, and nothing moves.
+    let r = ask(home("gone", "gone/home/1"));
+    assert!(!r.ok, "{r:?}");
+    assert!(
+        r.error.as_deref().unwrap_or("").contains("not live"),
+        "{r:?}"
+    );
+    // A stop of that run is not held up.
+    let stop = protocol::encode(&protocol::ToAgent {
+        run: Some("gone".into()),
+        ..protocol::ToAgent::new("gone/stop/1", protocol::Command::Stop)
+    });
+    assert!(ask(stop).ok);
     // A live run (its token declared, as an orchestrator does first) is obeyed, once.
     let token = rt
         .block_on(async {

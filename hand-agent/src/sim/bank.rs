@@ -358,6 +358,8 @@ pub struct ServoBank {
     /// The next this many instructions are lost on the line (a USB adapter's hiccup, a
     /// brown-out of the bus): no servo acts on them or answers.
     pub blackout: u32,
+    /// Scratch for each physics step: which servos a world stepped (kept to not allocate).
+    in_world: Vec<bool>,
 }
 
 impl ServoBank {
@@ -441,12 +443,20 @@ impl ServoBank {
     }
 
     fn step_with_worlds(&mut self) {
-        let mut in_world = vec![false; self.servos.len()];
+        let mut in_world = std::mem::take(&mut self.in_world);
+        in_world.clear();
+        in_world.resize(self.servos.len(), false);
         for (first, world) in &mut self.worlds {
-            let idx: Vec<usize> = (0..JOINT_COUNT)
-                .filter_map(|j| self.servos.iter().position(|s| s.id() == *first + j as u8))
-                .collect();
-            if idx.len() != JOINT_COUNT {
+            let mut idx = [0usize; JOINT_COUNT];
+            let mut found = 0;
+            for (j, slot) in idx.iter_mut().enumerate() {
+                let id = first.wrapping_add(j as u8);
+                if let Some(i) = self.servos.iter().position(|s| s.id() == id) {
+                    *slot = i;
+                    found += 1;
+                }
+            }
+            if found != JOINT_COUNT {
                 continue;
             }
             let q: [f64; JOINT_COUNT] =
@@ -483,6 +493,7 @@ impl ServoBank {
                 s.step(STEP_S, &[], Load::default());
             }
         }
+        self.in_world = in_world;
     }
 
     /// Takes received bytes; returns the reply bytes, if any.

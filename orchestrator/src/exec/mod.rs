@@ -306,7 +306,12 @@ struct Run<'a> {
     board: Board,
     status_pub: tokio::task::JoinHandle<()>,
     watch: watch::Watch,
-    token: Option<zenoh::liveliness::LivelinessToken>,
+    /// The run's liveliness token, and the same said to this process's own agents (simulated
+    /// arms served on this session, which a router does not tell of it).
+    token: Option<(
+        zenoh::liveliness::LivelinessToken,
+        agent_runtime::peer::LocalRun,
+    )>,
     secret: tasks::secret::Secret,
     hb: Option<agent_runtime::heartbeat::HeartbeatThread>,
     routes: Routes,
@@ -342,7 +347,7 @@ impl<'a> Run<'a> {
             .declare_token(protocol::orchestrator_alive(&opts.run_id))
             .await
         {
-            Ok(t) => Some(t),
+            Ok(t) => Some((t, agent_runtime::peer::LocalRun::declare(&opts.run_id))),
             Err(e) => {
                 fail = Some(format!("zenoh: {e}"));
                 None
