@@ -58,6 +58,8 @@ pub enum Out<S> {
     Event { id: Option<String>, event: Event },
     /// The thread has ended (the process must exit; non-zero unless asked to shut down).
     Ended { fatal: bool, why: String },
+    /// The e-stop latch changed (see [`Action::Latch`]): keep it for a restarted process.
+    Latch(Option<String>),
 }
 
 /// Ticks over which the control tick's jitter is reported.
@@ -150,6 +152,9 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
                 Action::End(why) => {
                     self.hold.get_or_insert(why.clone());
                     self.fatal.get_or_insert(why);
+                }
+                Action::Latch(l) => {
+                    let _ = self.out.send(Out::Latch(l));
                 }
             }
         }

@@ -6,6 +6,7 @@
 //! - [`actor`]: the control thread's mailbox and [`actor::Core`] (the supervisor plus the
 //!   tick's bookkeeping), which a body's control loop drives;
 //! - [`log`]: the bounded event log served at `…/events?since=N`;
+//! - [`latch`]: the e-stop latch kept in a file across a restart;
 //! - [`wire`]: what differs between the bodies' messages ([`wire::HandWire`], [`wire::ArmWire`]);
 //! - `peer` (feature `net`): the zenoh side of an agent, [`peer::serve`];
 //! - `net` (feature `net`): zenoh session settings of a deployment's roles (TLS, access control);
@@ -20,6 +21,7 @@
 //! here once. See ARCHITECTURE.md, "One agent runtime, two bodies".
 
 pub mod actor;
+pub mod latch;
 pub mod log;
 pub mod supervisor;
 pub mod wire;

@@ -65,6 +65,8 @@ pub struct PeerSpec<W: Wire> {
     /// The state before the first tick.
     pub initial: W::State,
     pub check: StaticCheck<W::Command>,
+    /// Where the e-stop latch is kept across a restart ([`crate::latch`]); none: in memory only.
+    pub latch_file: Option<std::path::PathBuf>,
 }
 
 /// Starts a body's control thread, given its mailbox and its output.
@@ -178,6 +180,7 @@ pub async fn serve_on<W: Wire>(
     {
         let (latest, last_state, name) = (latest.clone(), last_state.clone(), name.clone());
         let (events, closing) = (events.clone(), closing.clone());
+        let latch_file = spec.latch_file.clone();
         let warn = move |e: &dyn std::fmt::Display| {
             if !closing.load(std::sync::atomic::Ordering::Relaxed) {
                 tracing::warn!("publish: {e}");
@@ -216,6 +219,20 @@ pub async fn serve_on<W: Wire>(
                             lock(&events).push(seq, ev);
                             if let Err(e) = event_pub.put(bytes).wait() {
                                 warn(&e);
+                            }
+                        }
+                        Out::Latch(l) => {
+                            if let Some(f) = &latch_file {
+                                match crate::latch::store(f, l.as_deref()) {
+                                    Ok(()) => tracing::info!(
+                                        "e-stop latch {} in {}",
+                                        if l.is_some() { "kept" } else { "cleared" },
+                                        f.display()
+                                    ),
+                                    Err(e) => tracing::error!(
+                                        "{e}: a restart will not know of this e-stop"
+                                    ),
+                                }
                             }
                         }
                         Out::Ended { fatal, why } => {

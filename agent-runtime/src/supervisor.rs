@@ -147,6 +147,10 @@ pub struct Settings {
     /// world to ask): see [`AgentCommand::after_done`]. Otherwise the body sets
     /// [`Supervisor::holding`] from what it measures.
     pub infer_holding: bool,
+    /// An e-stop latched before this process started (kept across a restart in the agent's
+    /// latch file, see [`Action::Latch`]): the agent starts latched, motion refused until a
+    /// `reset`.
+    pub latched: Option<String>,
 }
 
 impl Settings {
@@ -160,6 +164,7 @@ impl Settings {
             estop_clear: Duration::from_secs(1),
             dead_after: Duration::from_secs(1),
             infer_holding: false,
+            latched: None,
         }
     }
 }
@@ -244,6 +249,9 @@ pub enum Action {
     /// The control thread cannot go on (hardware silent too long, panics in a row): hold, end,
     /// and the process exits non-zero with this reason.
     End(String),
+    /// The e-stop latch changed (latched, with why; or cleared by a `reset`): the agent keeps
+    /// it where a restarted process finds it.
+    Latch(Option<String>),
 }
 
 /// What the hand should do at a procedure step boundary.
@@ -314,16 +322,24 @@ pub struct Supervisor<C = Command> {
 
 impl<C: AgentCommand> Supervisor<C> {
     pub fn new(s: Settings) -> Self {
+        let estop = s.latched.as_ref().map(|why| Latch {
+            reason: format!("{why} (latched before this process started)"),
+            last_seen: Duration::ZERO,
+        });
         Supervisor {
+            activity: if estop.is_some() {
+                Activity::Estop
+            } else {
+                Activity::Starting
+            },
+            reason: estop.as_ref().map(|l| l.reason.clone()),
             s,
-            activity: Activity::Starting,
-            reason: None,
             job: None,
             started: false,
             stop: None,
             link: None,
             stopped_runs: VecDeque::new(),
-            estop: None,
+            estop,
             fault: None,
             paused: None,
             gate_holding: false,
@@ -468,7 +484,7 @@ impl<C: AgentCommand> Supervisor<C> {
                 if !first {
                     return vec![];
                 }
-                let mut out = vec![Action::Hold(why.clone())];
+                let mut out = vec![Action::Hold(why.clone()), Action::Latch(Some(why.clone()))];
                 if self.job.is_some() {
                     self.stop.get_or_insert((StopCause::Estop, why));
                 } else {
@@ -758,7 +774,7 @@ impl<C: AgentCommand> Supervisor<C> {
                         )];
                     }
                 }
-                self.estop = None;
+                let was_latched = self.estop.take().is_some();
                 self.fault = None;
                 self.reason = None;
                 self.paused = None;
@@ -766,10 +782,14 @@ impl<C: AgentCommand> Supervisor<C> {
                 if self.activity.ready() {
                     self.activity = Activity::Idle;
                 }
-                vec![
+                let mut out = vec![
                     self.reply(&id, Ok(())),
                     Action::Event(Some(id), Event::Reset),
-                ]
+                ];
+                if was_latched {
+                    out.push(Action::Latch(None));
+                }
+                out
             }
             Class::Motion => match self.refuse_motion(&m) {
                 Some(why) => vec![self.reply(&id, Err(why))],
@@ -1283,6 +1303,39 @@ mod tests {
             let held = (!infer).then(|| "centrifuge_tube_50ml".to_string());
             assert_eq!(s.holding, held, "infer {infer}");
         }
+    }
+
+    #[test]
+    fn an_estop_latched_before_a_restart_holds_until_a_reset() {
+        // The first e-stop says to keep the latch; a repeat does not.
+        let mut s = sup();
+        let e = || {
+            Input::EStop(EStop {
+                version: VERSION,
+                reason: "operator".into(),
+                by: None,
+            })
+        };
+        let a = s.handle(e(), MS);
+        assert!(a.contains(&Action::Latch(Some("e-stop: operator".into()))), "{a:?}");
+        assert!(!s.handle(e(), 2 * MS).iter().any(|a| matches!(a, Action::Latch(_))));
+        // A process started with the kept latch is e-stopped at once, refuses motion, and a
+        // reset (after the e-stop's silence) clears the kept latch.
+        let mut s = Supervisor::new(Settings {
+            latched: Some("e-stop: operator".into()),
+            ..Settings::new("hand", "left", 300 * MS)
+        });
+        assert!(s.estop_latched());
+        assert_eq!(s.activity(), Activity::Estop);
+        s.handle(Input::Homing(HomingPhase::Done), MS);
+        assert_eq!(s.activity(), Activity::Estop);
+        let r = reply(&s.handle(proc_cmd("a", "r"), 2 * MS));
+        assert!(!r.ok, "motion under a kept latch");
+        let a = s.handle(cmd("x", None, Command::Reset), 1500 * MS);
+        assert!(reply(&a).ok, "{a:?}");
+        assert!(a.contains(&Action::Latch(None)));
+        assert!(!s.estop_latched());
+        assert!(reply(&s.handle(proc_cmd("b", "r"), 1600 * MS)).ok);
     }
 
     proptest! {

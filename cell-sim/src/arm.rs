@@ -32,6 +32,7 @@ impl ArmProc {
         token: &tasks::secret::Secret,
         deadman: Duration,
         now: Duration,
+        latched: Option<String>,
     ) -> ArmProc {
         let (mtx, mrx) = channel();
         let (otx, orx) = channel();
@@ -40,7 +41,10 @@ impl ArmProc {
         let lock = |t: &Mutex<Duration>| *t.lock().unwrap_or_else(|e| e.into_inner());
         let control = ArmControl::new(
             arm.clone(),
-            Settings::new("arm", arm.name.clone(), deadman),
+            Settings {
+                latched: latched.clone(),
+                ..Settings::new("arm", arm.name.clone(), deadman)
+            },
             Box::new(SimArm::new(arm.home.clone())),
             (mtx.clone(), mrx),
             otx,
@@ -52,7 +56,7 @@ impl ArmProc {
         let initial = arm_agent::actor::initial_state(&arm.name, arm.chain.dof());
         ArmProc {
             name: arm.name.clone(),
-            shell: Shell::new(&arm.name, token, check, mtx, orx, initial),
+            shell: Shell::new(&arm.name, token, check, mtx, orx, initial).keeping(latched),
             control,
             time,
             next_tick: now,

@@ -43,6 +43,7 @@ impl HandProc {
         bank: Arc<Mutex<ServoBank>>,
         now: Duration,
         quantum: Duration,
+        latched: Option<String>,
     ) -> std::io::Result<HandProc> {
         let name = cfg.spec.name.clone();
         let (mtx, mrx) = channel();
@@ -53,7 +54,10 @@ impl HandProc {
         let ac = ActorConfig {
             cfg: cfg.clone(),
             lib: lib.clone(),
-            settings: Settings::new("hand", name.clone(), deadman),
+            settings: Settings {
+                latched: latched.clone(),
+                ..Settings::new("hand", name.clone(), deadman)
+            },
             home_on_start: true,
             inject: None,
             wall: Box::new(move || hand_agent::clock::Clock::now(&wall_clock)),
@@ -79,7 +83,8 @@ impl HandProc {
                 mtx,
                 orx,
                 hand_agent::agent::initial_state(&name),
-            ),
+            )
+            .keeping(latched),
             name,
             bank,
             baton,

@@ -67,6 +67,8 @@ pub struct Shell<W: Wire> {
     pub mseq: u64,
     /// Runs seen live (as the zenoh side's `LiveRuns`).
     live: BTreeSet<String>,
+    /// The e-stop latch as its latch file keeps it (`--state-dir`): what a restart finds.
+    pub latch: Option<String>,
 }
 
 impl<W: Wire> Shell<W> {
@@ -90,7 +92,14 @@ impl<W: Wire> Shell<W> {
             log: Default::default(),
             mseq: 0,
             live: BTreeSet::new(),
+            latch: None,
         }
+    }
+
+    /// The latch its latch file held when the process started.
+    pub fn keeping(mut self, latch: Option<String>) -> Shell<W> {
+        self.latch = latch;
+        self
     }
 
     /// What the control thread said since the last call (at virtual time `now`).
@@ -117,6 +126,7 @@ impl<W: Wire> Shell<W> {
                     said.events.push((self.seq, ev));
                 }
                 Out::Ended { fatal, why } => said.ended = Some((fatal, why)),
+                Out::Latch(l) => self.latch = l,
             }
         }
         let mut still = vec![];

@@ -637,6 +637,7 @@ impl Cell<'_> {
                             bank,
                             self.now,
                             self.setup.quantum,
+                            self.hands[h].shell.latch.clone(),
                         ) {
                             let old = std::mem::replace(&mut self.hands[h], hp);
                             self.dead.push(old);
@@ -648,11 +649,13 @@ impl Cell<'_> {
                             let q = self.arms[a].shell.latest.q.clone();
                             let mut arm = arm.clone();
                             arm.home = q;
+                            let latched = self.arms[a].shell.latch.clone();
                             self.arms[a] = ArmProc::start(
                                 &arm,
                                 &self.setup.token,
                                 agent_deadman(self.setup, self.bug),
                                 self.now,
+                                latched,
                             );
                         }
                     }
@@ -736,6 +739,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
             bank,
             Duration::ZERO,
             setup.quantum,
+            None,
         ) {
             Ok(h) => hands.push(h),
             Err(e) => {
@@ -753,6 +757,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
                 &setup.token,
                 agent_deadman(setup, spec.bug),
                 Duration::ZERO,
+                None,
             )
         })
         .collect();

@@ -125,6 +125,59 @@ fn an_estop_latches_every_agent_until_a_reset_after_it_went_quiet() {
     let _ = std::fs::remove_dir_all(&runs);
 }
 
+/// Found by the cell simulator (seed 949): an e-stop reached an agent that was then killed and
+/// restarted, and the new process obeyed the next command. With `--state-dir` the latch is kept
+/// in a file: the restarted agent starts latched, does not home, refuses motion, and only a reset
+/// (once the e-stop went quiet) clears it and its file.
+#[test]
+fn an_agent_restarted_after_an_estop_starts_latched_until_a_reset() {
+    let state = temp_path("state-latch");
+    let dir = state.to_str().unwrap();
+    let p = free_port();
+    let first = agent_with("left", p, 10.0, &["--state-dir", dir]);
+    let (rt, sess) = session(p);
+    let sl = states(&rt, &sess, "left");
+    let dep = deployment(&[p]);
+    let estop = orchestrator_on(&dep, &["estop", "--reason", "kept button"]);
+    assert!(estop.status.success(), "{estop:?}");
+    until(&sl, Duration::from_secs(3), |s| s.activity == Activity::Estop)
+        .expect("the agent latched");
+    let file = state.join("hand-left.estop");
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while !file.exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(file.exists(), "the latch is kept in {}", file.display());
+    // SIGKILL, and a new process on a new port with the same state folder.
+    drop(first);
+    drop(sl);
+    drop(sess);
+    drop(rt);
+    let p2 = free_port();
+    let _second = agent_with("left", p2, 10.0, &["--state-dir", dir]);
+    let (rt, sess) = session(p2);
+    let sl = states(&rt, &sess, "left");
+    let st = until(&sl, Duration::from_secs(5), |s| s.activity == Activity::Estop)
+        .expect("the restarted agent is e-stopped");
+    let why = st.reason.clone().unwrap_or_default();
+    assert!(why.contains("kept button") && why.contains("before this process"), "{st:?}");
+    let r = ask(&rt, &sess, "left", cmd("m", r#"{"kind":"home"}"#));
+    assert!(!r.ok && r.error.as_deref().unwrap_or("").contains("latched"), "{r:?}");
+    // Once the e-stop has been quiet for a second of this process: a reset is accepted, and the
+    // kept latch is gone.
+    std::thread::sleep(Duration::from_millis(1200));
+    let dep = deployment(&[p2]);
+    let o = orchestrator_on(&dep, &["reset", "--hand", "left"]);
+    assert!(o.status.success(), "{o:?}");
+    until(&sl, Duration::from_secs(3), |s| s.activity == Activity::Idle).expect("idle after reset");
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while file.exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!file.exists(), "the reset cleared {}", file.display());
+    let _ = std::fs::remove_dir_all(&state);
+}
+
 #[test]
 fn pause_holds_the_hands_and_resume_finishes_the_run() {
     let cell = two_agents();

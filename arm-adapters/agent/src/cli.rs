@@ -76,6 +76,11 @@ pub struct RunArgs {
     /// deployment's `deadman_ms`; default 300).
     #[arg(long)]
     pub deadman_ms: Option<u64>,
+    /// Folder where the agent keeps its e-stop latch across a restart (`arm-<name>.estop`): an
+    /// agent restarted after an e-stop starts latched until a reset. Without it the latch lives
+    /// in the process only.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
 }
 
 /// Serves the arm until SIGINT or SIGTERM; an agent that cannot go on is an error. The token
@@ -116,6 +121,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         zenoh: settings.zenoh,
         token: settings.token,
         deadman_ms: settings.deadman_ms,
+        state_dir: a.state_dir,
     };
     let rt = agent_runtime::process::runtime()?;
     rt.block_on(crate::peer::run_agent(

@@ -45,6 +45,8 @@ pub struct ArmAgentOptions {
     pub token: Option<tasks::secret::Secret>,
     /// Stop where the arm is this long after the served run's last heartbeat.
     pub deadman_ms: u64,
+    /// Where the e-stop latch is kept across a restart (none: in memory only).
+    pub state_dir: Option<PathBuf>,
 }
 
 /// Why the agent cannot start.
@@ -62,6 +64,8 @@ pub enum StartError {
     Agent(#[from] agent_runtime::peer::AgentError),
     #[error(transparent)]
     Franka(#[from] crate::franka::ConnectError),
+    #[error(transparent)]
+    Latch(#[from] agent_runtime::latch::LatchError),
     #[error("a franka arm moves in real time: the time scale must be 1, not {0}")]
     Scaled(f64),
 }
@@ -135,7 +139,10 @@ pub fn prepare(opts: &ArmAgentOptions) -> Result<Prepared, StartError> {
             Box::new(crate::franka::FrankaArm::connect(spec, &arm.chain.joints)?)
         }
     };
+    let (latch_file, latched) =
+        agent_runtime::latch::at_start(opts.state_dir.as_deref(), "arm", &arm.name)?;
     let spec = PeerSpec::<ArmWire> {
+        latch_file,
         name: arm.name.clone(),
         zenoh: opts.zenoh.clone(),
         token: opts.token.clone(),
@@ -150,7 +157,10 @@ pub fn prepare(opts: &ArmAgentOptions) -> Result<Prepared, StartError> {
             Box::new(move |c: &ArmCommand| static_check(&arm, c))
         },
     };
-    let settings = Settings::new("arm", arm.name.clone(), Duration::from_millis(opts.deadman_ms));
+    let settings = Settings {
+        latched,
+        ..Settings::new("arm", arm.name.clone(), Duration::from_millis(opts.deadman_ms))
+    };
     let scale = opts.time_scale;
     let name = arm.name.clone();
     let start: StartControl = Box::new(move |mailbox, out| {

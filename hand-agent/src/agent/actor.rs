@@ -287,6 +287,14 @@ fn body(
         mon(&mut hand)
             .core
             .handle(Input::Homing(HomingPhase::SkippedLoaded));
+    } else if mon(&mut hand).core.sup.estop_latched() {
+        tracing::warn!(
+            "hand `{name}`: e-stopped before this process started: not homing (home on command \
+             after a reset)"
+        );
+        if let Some(z) = cal_zero {
+            hand.set_zero(z);
+        }
     } else if ac.home_on_start {
         mon(&mut hand)
             .core

@@ -52,6 +52,8 @@ pub struct AgentOptions {
     pub deadman_ms: u64,
     /// For tests of the supervision: a fault injected into the control thread.
     pub inject: Option<FaultInjection>,
+    /// Where the e-stop latch is kept across a restart (none: in memory only).
+    pub state_dir: Option<PathBuf>,
 }
 
 fn build_hand(opts: &AgentOptions, cfg: &HandConfig) -> anyhow::Result<Built> {
@@ -124,7 +126,9 @@ pub async fn run_agent(
     let lib = Library::load(&opts.config_dir, &cfg.spec)?;
     let fingerprint = tasks::fingerprint::fingerprint(&opts.config_dir, &opts.hand_file)?;
     let name = cfg.spec.name.clone();
+    let (latch_file, latched) = agent_runtime::latch::at_start(opts.state_dir.as_deref(), "hand", &name)?;
     let spec = PeerSpec::<HandWire> {
+        latch_file,
         name: name.clone(),
         zenoh: opts.zenoh.clone(),
         token: opts.token.clone(),
@@ -147,7 +151,10 @@ pub async fn run_agent(
     let ac = ActorConfig {
         cfg: cfg.clone(),
         lib,
-        settings: supervisor::Settings::new("hand", name.clone(), Duration::from_millis(opts.deadman_ms)),
+        settings: supervisor::Settings {
+            latched,
+            ..supervisor::Settings::new("hand", name.clone(), Duration::from_millis(opts.deadman_ms))
+        },
         home_on_start: opts.home_on_start,
         inject: opts.inject,
         wall: Box::new(move || wall0.elapsed()),

@@ -54,6 +54,11 @@ pub struct RunArgs {
     /// deployment's `deadman_ms`; default 300).
     #[arg(long)]
     pub deadman_ms: Option<u64>,
+    /// Folder where the agent keeps its e-stop latch across a restart (`hand-<name>.estop`):
+    /// an agent restarted after an e-stop starts latched until a reset. Without it the latch
+    /// lives in the process only.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
     /// Test hook: inject a fault into the control thread (panic-in-job, panic-always,
     /// hang-in-job) to exercise its supervision. Never use it on a real hand.
     #[arg(long, hide = true)]
@@ -74,6 +79,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         no_home,
         deadman_ms,
         inject_fault,
+        state_dir,
     } = a;
 
     let mut settings =
@@ -116,6 +122,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         token: settings.token,
         deadman_ms: settings.deadman_ms,
         inject: inject_fault,
+        state_dir,
     };
     serve(&hand, opts)
 }

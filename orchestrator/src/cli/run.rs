@@ -351,6 +351,8 @@ fn local_arm_agents(
             zenoh: Default::default(),
             token: timing.token.clone(),
             deadman_ms: timing.deadman_ms,
+            // It lives and dies with this process: its latch with it.
+            state_dir: None,
         };
         // Loaded now, so that a bad embodiment is an error before anything starts.
         arm_agent::peer::load_arm(&opts)?;
