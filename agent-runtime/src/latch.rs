@@ -109,7 +109,10 @@ mod tests {
         std::fs::write(&f, b"\xff\n").unwrap();
         assert!(load(&f).unwrap().is_some());
         std::fs::write(&f, b"").unwrap();
-        assert_eq!(load(&f).unwrap().as_deref(), Some("e-stop (no reason kept)"));
+        assert_eq!(
+            load(&f).unwrap().as_deref(),
+            Some("e-stop (no reason kept)")
+        );
         // A latch file that cannot be read (here: a folder) is an error, not "no latch".
         std::fs::remove_file(&f).unwrap();
         std::fs::create_dir_all(&f).unwrap();

@@ -538,8 +538,7 @@ impl<C: AgentCommand> Supervisor<C> {
             }
             Input::JobEnded(end) => {
                 let stop = self.stop.take();
-                if let (true, JobEnd::Finished, Some(j)) = (self.s.infer_holding, &end, &self.job)
-                {
+                if let (true, JobEnd::Finished, Some(j)) = (self.s.infer_holding, &end, &self.job) {
                     match j.command.after_done() {
                         AfterDone::Keeps => {}
                         AfterDone::Opens => self.holding = None,
@@ -1244,7 +1243,10 @@ mod tests {
         assert!(ends(&s.handle(silent(1500), MS)).is_none());
         let a = s.handle(silent(2500), MS);
         let why = ends(&a).expect("the end");
-        assert!(why.contains("silent") && why.contains("cannot go on"), "{why}");
+        assert!(
+            why.contains("silent") && why.contains("cannot go on"),
+            "{why}"
+        );
         assert!(a.iter().any(|a| matches!(a, Action::Hold(_))));
     }
 
@@ -1263,8 +1265,9 @@ mod tests {
         // A hardware fault is a fault, never the end.
         let mut s = sup();
         for _ in 0..10 {
-            assert!(ends(&s.handle(Input::Trouble(Trouble::Hardware("overload".into())), MS))
-                .is_none());
+            assert!(
+                ends(&s.handle(Input::Trouble(Trouble::Hardware("overload".into())), MS)).is_none()
+            );
         }
         assert_eq!(s.fault(), Some("overload"));
     }
@@ -1317,8 +1320,14 @@ mod tests {
             })
         };
         let a = s.handle(e(), MS);
-        assert!(a.contains(&Action::Latch(Some("e-stop: operator".into()))), "{a:?}");
-        assert!(!s.handle(e(), 2 * MS).iter().any(|a| matches!(a, Action::Latch(_))));
+        assert!(
+            a.contains(&Action::Latch(Some("e-stop: operator".into()))),
+            "{a:?}"
+        );
+        assert!(!s
+            .handle(e(), 2 * MS)
+            .iter()
+            .any(|a| matches!(a, Action::Latch(_))));
         // A process started with the kept latch is e-stopped at once, refuses motion, and a
         // reset (after the e-stop's silence) clears the kept latch.
         let mut s = Supervisor::new(Settings {

@@ -32,19 +32,26 @@ pub struct HandProc {
     pub alive: bool,
 }
 
+/// What a hand agent's process outlives: its servos (the simulated bank) and its e-stop latch
+/// file.
+pub struct Kept {
+    pub bank: Arc<Mutex<ServoBank>>,
+    pub latched: Option<String>,
+}
+
 impl HandProc {
-    /// Starts a hand agent process at virtual time `now` on `bank` (a restart passes the
-    /// bank of the process it replaces).
+    /// Starts a hand agent process at virtual time `now` on what the process it replaces kept
+    /// (a first start: a fresh bank and no latch).
     pub fn start(
         cfg: &HandConfig,
         lib: &Library,
         token: &tasks::secret::Secret,
         deadman: Duration,
-        bank: Arc<Mutex<ServoBank>>,
+        kept: Kept,
         now: Duration,
         quantum: Duration,
-        latched: Option<String>,
     ) -> std::io::Result<HandProc> {
+        let Kept { bank, latched } = kept;
         let name = cfg.spec.name.clone();
         let (mtx, mrx) = channel();
         let (otx, orx) = channel();

@@ -13,7 +13,7 @@ use tasks::protocol::{self, Activity, RunAction, RunControl, RunPhase};
 
 use crate::arm::ArmProc;
 use crate::faults::{Fault, Kind, Mix, Rogue};
-use crate::hand::HandProc;
+use crate::hand::{HandProc, Kept};
 use crate::invariants::{Checker, Violation};
 use crate::net::{Net, NetSpec, Packet, Partition, Payload, Proc};
 use crate::orch::{Note, Orch, OrchSpec};
@@ -634,10 +634,12 @@ impl Cell<'_> {
                             &self.setup.lib,
                             &self.setup.token,
                             agent_deadman(self.setup, self.bug),
-                            bank,
+                            Kept {
+                                bank,
+                                latched: self.hands[h].shell.latch.clone(),
+                            },
                             self.now,
                             self.setup.quantum,
-                            self.hands[h].shell.latch.clone(),
                         ) {
                             let old = std::mem::replace(&mut self.hands[h], hp);
                             self.dead.push(old);
@@ -736,10 +738,12 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
             &setup.lib,
             &setup.token,
             agent_deadman(setup, spec.bug),
-            bank,
+            Kept {
+                bank,
+                latched: None,
+            },
             Duration::ZERO,
             setup.quantum,
-            None,
         ) {
             Ok(h) => hands.push(h),
             Err(e) => {

@@ -29,7 +29,7 @@ fn main() {
         bus: EvalBus::Sim,
         only: vec![],
         home: true,
-        jobs: 0,
+        jobs: 1,
     };
     let r = evaluate(&cfg, &lib, &opt).unwrap();
 

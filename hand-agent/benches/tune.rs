@@ -56,7 +56,7 @@ fn main() {
             bus: EvalBus::Sim,
             only: vec![obj.name.clone()],
             home: true,
-            jobs: 0,
+            jobs: 1,
         };
         let shipped = evaluate(&cfg, &lib, &base).unwrap();
         if shipped.total_successes * 10 >= shipped.total_trials * 9 {

@@ -417,10 +417,9 @@ pub fn evaluate(
     for obj in chosen.iter() {
         let mut results = vec![];
         for _ in 0..opt.trials {
-            let r = all
-                .next()
-                .flatten()
-                .ok_or_else(|| EvalError::Harness("a trial's worker ended without a result".into()))??;
+            let r = all.next().flatten().ok_or_else(|| {
+                EvalError::Harness("a trial's worker ended without a result".into())
+            })??;
             sim_s += r.sim_s;
             results.push(r);
         }

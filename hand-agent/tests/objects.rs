@@ -499,7 +499,10 @@ fn the_report_does_not_depend_on_how_many_trials_run_at_once() {
             .iter()
             .flat_map(|o| {
                 o.results.iter().map(move |t| {
-                    format!("{} {} {:?} {:?} {}", o.name, t.success, t.reasons, t.measured, t.sim_s)
+                    format!(
+                        "{} {} {:?} {:?} {}",
+                        o.name, t.success, t.reasons, t.measured, t.sim_s
+                    )
                 })
             })
             .collect()

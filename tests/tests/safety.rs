@@ -140,8 +140,10 @@ fn an_agent_restarted_after_an_estop_starts_latched_until_a_reset() {
     let dep = deployment(&[p]);
     let estop = orchestrator_on(&dep, &["estop", "--reason", "kept button"]);
     assert!(estop.status.success(), "{estop:?}");
-    until(&sl, Duration::from_secs(3), |s| s.activity == Activity::Estop)
-        .expect("the agent latched");
+    until(&sl, Duration::from_secs(3), |s| {
+        s.activity == Activity::Estop
+    })
+    .expect("the agent latched");
     let file = state.join("hand-left.estop");
     let deadline = Instant::now() + Duration::from_secs(3);
     while !file.exists() && Instant::now() < deadline {
@@ -157,19 +159,30 @@ fn an_agent_restarted_after_an_estop_starts_latched_until_a_reset() {
     let _second = agent_with("left", p2, 10.0, &["--state-dir", dir]);
     let (rt, sess) = session(p2);
     let sl = states(&rt, &sess, "left");
-    let st = until(&sl, Duration::from_secs(5), |s| s.activity == Activity::Estop)
-        .expect("the restarted agent is e-stopped");
+    let st = until(&sl, Duration::from_secs(5), |s| {
+        s.activity == Activity::Estop
+    })
+    .expect("the restarted agent is e-stopped");
     let why = st.reason.clone().unwrap_or_default();
-    assert!(why.contains("kept button") && why.contains("before this process"), "{st:?}");
+    assert!(
+        why.contains("kept button") && why.contains("before this process"),
+        "{st:?}"
+    );
     let r = ask(&rt, &sess, "left", cmd("m", r#"{"kind":"home"}"#));
-    assert!(!r.ok && r.error.as_deref().unwrap_or("").contains("latched"), "{r:?}");
+    assert!(
+        !r.ok && r.error.as_deref().unwrap_or("").contains("latched"),
+        "{r:?}"
+    );
     // Once the e-stop has been quiet for a second of this process: a reset is accepted, and the
     // kept latch is gone.
     std::thread::sleep(Duration::from_millis(1200));
     let dep = deployment(&[p2]);
     let o = orchestrator_on(&dep, &["reset", "--hand", "left"]);
     assert!(o.status.success(), "{o:?}");
-    until(&sl, Duration::from_secs(3), |s| s.activity == Activity::Idle).expect("idle after reset");
+    until(&sl, Duration::from_secs(3), |s| {
+        s.activity == Activity::Idle
+    })
+    .expect("idle after reset");
     let deadline = Instant::now() + Duration::from_secs(3);
     while file.exists() && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(20));

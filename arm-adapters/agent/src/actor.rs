@@ -130,7 +130,9 @@ impl ArmControl {
                 let msg = panic_text(&*p);
                 tracing::error!("arm control thread panicked: {msg}; holding");
                 let _ = self.backend.hold();
-                self.core.trouble(Trouble::Panic(msg.clone())).map_err(Fatal)?;
+                self.core
+                    .trouble(Trouble::Panic(msg.clone()))
+                    .map_err(Fatal)?;
                 self.abandon(format!("control thread panicked: {msg}"));
                 Ok(())
             }

@@ -159,7 +159,11 @@ pub fn prepare(opts: &ArmAgentOptions) -> Result<Prepared, StartError> {
     };
     let settings = Settings {
         latched,
-        ..Settings::new("arm", arm.name.clone(), Duration::from_millis(opts.deadman_ms))
+        ..Settings::new(
+            "arm",
+            arm.name.clone(),
+            Duration::from_millis(opts.deadman_ms),
+        )
     };
     let scale = opts.time_scale;
     let name = arm.name.clone();

@@ -8,9 +8,10 @@
 //! are answered from there too (`busy: homing` at once while homing).
 //!
 //! Panics and errors end in a hold at the servos: a panic in a job or a tick is caught, the hold
-//! is written, the supervisor goes to `fault` (motion refused until `reset`) and the thread ticks
-//! on, publishing a live `t_s`. If it cannot go on (three panics in a row, a bus dead for longer
-//! than `dead_bus_s`), it says why in [`Out::Ended`] and the process exits non-zero.
+//! is written, and what went wrong goes to the supervisor as a [`Trouble`], which decides: a
+//! fault (motion refused until `reset`; the thread ticks on, publishing a live `t_s`), or the end
+//! (three panics in a row, a bus dead for longer than `dead_bus_s`), said in [`Out::Ended`]; the
+//! process exits non-zero. An agent started with a kept e-stop latch does not home.
 
 use std::any::Any;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -214,9 +215,9 @@ fn trouble_of(e: &ControlError, at: Duration) -> Option<Trouble> {
             error: e.to_string(),
             at,
         }),
-        ControlError::ServoFault { .. } | ControlError::ServoSilent { .. } | ControlError::Bus(_) => {
-            Some(Trouble::Hardware(e.to_string()))
-        }
+        ControlError::ServoFault { .. }
+        | ControlError::ServoSilent { .. }
+        | ControlError::Bus(_) => Some(Trouble::Hardware(e.to_string())),
         _ => None,
     }
 }
@@ -247,8 +248,8 @@ fn body(
     let name = ac.cfg.spec.name.clone();
     // The hand's own settings: its bus's dead limit, and whether a world measures the grasp.
     let mut settings = ac.settings.clone();
-    settings.dead_after = Duration::try_from_secs_f64(ac.cfg.spec.control.dead_bus_s)
-        .unwrap_or(settings.dead_after);
+    settings.dead_after =
+        Duration::try_from_secs_f64(ac.cfg.spec.control.dead_bus_s).unwrap_or(settings.dead_after);
     settings.infer_holding = bank.is_none();
     let loaded: Vec<String> = [(0usize, "base"), (4, "aux")]
         .into_iter()
@@ -256,13 +257,7 @@ fn body(
         .map(|(_, g)| g.to_string())
         .collect();
     hand.set_monitor(Box::new(AgentMonitor {
-        core: Core::new(
-            settings,
-            mailbox,
-            out,
-            ac.wall,
-            super::initial_state(&name),
-        ),
+        core: Core::new(settings, mailbox, out, ac.wall, super::initial_state(&name)),
         world: bank.clone(),
         first_id: ac.cfg.spec.first_id,
         hand: name.clone(),

@@ -126,7 +126,8 @@ pub async fn run_agent(
     let lib = Library::load(&opts.config_dir, &cfg.spec)?;
     let fingerprint = tasks::fingerprint::fingerprint(&opts.config_dir, &opts.hand_file)?;
     let name = cfg.spec.name.clone();
-    let (latch_file, latched) = agent_runtime::latch::at_start(opts.state_dir.as_deref(), "hand", &name)?;
+    let (latch_file, latched) =
+        agent_runtime::latch::at_start(opts.state_dir.as_deref(), "hand", &name)?;
     let spec = PeerSpec::<HandWire> {
         latch_file,
         name: name.clone(),
@@ -153,7 +154,11 @@ pub async fn run_agent(
         lib,
         settings: supervisor::Settings {
             latched,
-            ..supervisor::Settings::new("hand", name.clone(), Duration::from_millis(opts.deadman_ms))
+            ..supervisor::Settings::new(
+                "hand",
+                name.clone(),
+                Duration::from_millis(opts.deadman_ms),
+            )
         },
         home_on_start: opts.home_on_start,
         inject: opts.inject,
