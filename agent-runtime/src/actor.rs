@@ -307,10 +307,9 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
         if v.len() < 10 {
             return 0.0;
         }
-        let mut s: Vec<f64> = v.iter().copied().collect();
-        s.sort_by(f64::total_cmp);
-        let q = |p: f64| s[((p / 100.0) * (s.len() - 1) as f64).round() as usize];
-        q(99.0) - q(50.0)
+        let s: Vec<f64> = v.iter().copied().collect();
+        let s = tasks::stats::sorted(&s);
+        tasks::stats::percentile(&s, 99.0) - tasks::stats::percentile(&s, 50.0)
     }
 
     /// The run the state names: the one served, or while stopped the one that was stopped

@@ -286,12 +286,12 @@ impl HeartbeatThread {
             .unwrap_or_else(|e| e.into_inner())
             .clone();
         g.sort_by(f64::total_cmp);
+        // No gap yet: 0 ms (the figure is a gap, and none was seen).
         let q = |p: f64| -> f64 {
-            if g.is_empty() {
-                return 0.0;
+            match g.is_empty() {
+                true => 0.0,
+                false => tasks::stats::percentile(&g, p),
             }
-            let i = ((p / 100.0) * (g.len() - 1) as f64).round() as usize;
-            g[i.min(g.len() - 1)]
         };
         GapStats {
             beats: g.len() as u64 + 1,

@@ -20,6 +20,9 @@
 //! A body implements its control loop and its job runner; everything a body does not decide is
 //! here once. See ARCHITECTURE.md, "One agent runtime, two bodies".
 
+// `unsafe` only in the modules allowed it below (system calls), each block with a SAFETY line.
+#![deny(unsafe_code)]
+
 pub mod actor;
 pub mod latch;
 pub mod log;
@@ -29,6 +32,7 @@ pub mod wire;
 #[cfg(feature = "net")]
 pub mod client;
 #[cfg(feature = "net")]
+#[allow(unsafe_code)]
 pub mod heartbeat;
 #[cfg(feature = "net")]
 pub mod net;

@@ -114,7 +114,12 @@ pub fn options_for(
     dep: &Deployment,
     role: &Role,
 ) -> Result<ZenohOptions, tasks::config::ConfigError> {
-    let tls = dep.tls_files(role)?;
+    // The certificates are checked against this computer's clock, read here (the deployment's
+    // crate reads none).
+    let now_unix = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| i64::try_from(d.as_secs()).unwrap_or(i64::MAX));
+    let tls = dep.tls_files(role, now_unix)?;
     let (mode, listen, connect) = match (role, &dep.router) {
         (Role::Router, Some(r)) => ("router".to_string(), r.listen.clone(), vec![]),
         (Role::Router, None) => ("router".to_string(), dep.zenoh.listen.clone(), vec![]),

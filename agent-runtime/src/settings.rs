@@ -8,12 +8,32 @@ use tasks::secret::Secret;
 
 use crate::net::ZenohOptions;
 
+/// How an agent's zenoh session joins the cell.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ZenohMode {
+    /// A peer: it listens and connects to the endpoints given.
+    #[default]
+    Peer,
+    /// A client of a router (`--connect` names the router).
+    Client,
+}
+
+impl ZenohMode {
+    /// zenoh's word for it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+        }
+    }
+}
+
 /// The zenoh flags of an agent's `run`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct ZenohArgs {
-    /// Zenoh mode: peer (default) or client (of a router).
-    #[arg(long, default_value = "peer")]
-    pub mode: String,
+    /// Zenoh mode.
+    #[arg(long, value_enum, default_value_t = ZenohMode::Peer)]
+    pub mode: ZenohMode,
     /// Zenoh endpoints to listen on (repeatable), e.g. tcp/127.0.0.1:7451.
     #[arg(long)]
     pub listen: Vec<String>,
@@ -57,7 +77,7 @@ impl AgentSettings {
         }
         Ok(AgentSettings {
             zenoh: ZenohOptions {
-                mode: z.mode.clone(),
+                mode: z.mode.as_str().into(),
                 listen: z.listen.clone(),
                 connect: z.connect.clone(),
                 multicast: z.multicast,

@@ -94,7 +94,7 @@ fn main() {
     }
     let p = |v: &mut Vec<f64>, f: f64| {
         v.sort_by(f64::total_cmp);
-        v[((v.len() - 1) as f64 * f) as usize]
+        tasks::stats::percentile(v, f * 100.0)
     };
     let mut steps_f: Vec<f64> = steps_all.iter().map(|&s| s as f64).collect();
     let (s50, s99) = (p(&mut sweep_us, 0.5), p(&mut sweep_us, 0.99));

@@ -52,7 +52,7 @@ fn main() {
                 solved += usize::from(r.is_ok());
             }
             times.sort_by(f64::total_cmp);
-            let p = |f: f64| times[((times.len() - 1) as f64 * f) as usize];
+            let p = |f: f64| tasks::stats::percentile(&times, f * 100.0);
             println!(
                 "{:<12} {:<7} {:>7} {:>8.2}% {:>9.1} {:>9.1} {:>11.2} {:>8.0}x",
                 emb.name,

@@ -71,9 +71,7 @@ fn main() {
     }
     let pct = |v: &mut Vec<f64>, p: f64| {
         v.sort_by(f64::total_cmp);
-        v.get(((v.len() as f64 * p).ceil() as usize).saturating_sub(1))
-            .copied()
-            .unwrap_or(f64::NAN)
+        tasks::stats::percentile(v, p * 100.0)
     };
     let (s50, p50, p99) = (
         pct(&mut straight, 0.5),

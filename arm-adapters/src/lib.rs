@@ -19,6 +19,8 @@
 //! runs on an arm's computer: its backends and its zenoh side) is the sibling package
 //! `arm-agent` in `arm-adapters/agent/`.
 
+#![forbid(unsafe_code)]
+
 pub mod bench;
 pub mod collision;
 pub mod embodiment;

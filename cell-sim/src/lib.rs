@@ -17,6 +17,8 @@
 //! - [`faults`]: what a seed injects; [`world`]: one run; [`invariants`]: the rules;
 //! - [`campaign`]: many seeds in parallel, shrinking, the figures.
 
+#![forbid(unsafe_code)]
+
 pub mod arm;
 pub mod baton;
 pub mod campaign;

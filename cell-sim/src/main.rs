@@ -6,6 +6,8 @@
 //! - `cell-sim replay --seed S [--mix M]`: one run again, with its trace.
 //! - `cell-sim regressions [--file F]`: the seeds that once failed, which must pass.
 
+#![forbid(unsafe_code)]
+
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -61,13 +63,16 @@ enum Cmd {
     },
     /// One run again, with its trace.
     Replay {
+        /// Seed of the random draws: the same seed gives the same trials.
         #[arg(long)]
         seed: u64,
+        /// Which faults to draw: all, none, kills, freezes or estops (the mix the run was drawn with).
         #[arg(long, default_value = "all")]
         mix: Mix,
     },
     /// The seeds that once failed (a file of `seed mix` lines): each must now pass.
     Regressions {
+        /// The regression list (lines of `seed mix`; default: cell-sim/regressions.txt).
         #[arg(long)]
         file: Option<PathBuf>,
     },
@@ -76,7 +81,8 @@ enum Cmd {
 fn main() {
     if let Err(e) = real_main() {
         eprintln!("cell-sim: {e:#}");
-        std::process::exit(2);
+        // Refused before anything ran: a seed, mix, protocol or file that cannot be simulated.
+        std::process::exit(3);
     }
 }
 

@@ -117,7 +117,7 @@ fn measure<L: Link>(
     let n = lat.len() as f64;
     let bytes = (s1.tx_bytes - s0.tx_bytes + s1.rx_bytes - s0.rx_bytes) as f64 / n;
     lat.sort_by(f64::total_cmp);
-    let p = |q: f64| lat[((lat.len() - 1) as f64 * q) as usize];
+    let p = |q: f64| tasks::stats::percentile(&lat, q * 100.0);
     Figures {
         rate: n / wall,
         p50_us: p(0.5),
@@ -262,7 +262,7 @@ fn main() {
         reads.push(t.elapsed().as_secs_f64() * 1e6);
     }
     reads.sort_by(f64::total_cmp);
-    let read_p50 = reads[reads.len() / 2];
+    let read_p50 = tasks::stats::percentile(&reads, 50.0);
     drop(paced);
     emu_w.stop().unwrap();
 

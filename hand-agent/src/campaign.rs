@@ -501,11 +501,4 @@ pub fn r4(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
     Ok(rows)
 }
 
-/// The p-th percentile of sorted values.
-pub fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
+pub use tasks::stats::percentile;

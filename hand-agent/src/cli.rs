@@ -48,6 +48,7 @@ enum Command {
         /// Hand config (default: the embedded config/hands/left.toml and its calibration).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// The bus: sim (in memory, virtual time) or pty (the servo emulator on a real pseudo-terminal).
         #[arg(long, value_enum, default_value = "sim")]
         bus: BusKind,
         /// Seconds to hold the grasp after contact.
@@ -96,44 +97,66 @@ enum Command {
     },
     /// Print the hand model: joints, limits, Jacobian, workspace boxes, rack force.
     Model {
+        /// Hand file (default: the embedded config/hands/left.toml).
         #[arg(long)]
         config: Option<PathBuf>,
     },
     /// Print a URDF of the hand: 7 prismatic joints within the config's limits, fingertips and
     /// pads as boxes (frames: see tasks/src/urdf.rs).
     Urdf {
+        /// Hand file (default: the embedded config/hands/left.toml).
         #[arg(long)]
         config: Option<PathBuf>,
         /// Attach the hand to an embodiment's flange with its mount: `panda` (the Panda's
         /// `panda_link8`), or an embodiment file.
         #[arg(long)]
         mount: Option<String>,
-        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+        /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+        /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+        /// checkout the binary was built from (the first of these that has hands/).
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
         config_dir: PathBuf,
     },
     /// Print the primitive vocabulary (Table II) and the actuation-state enumeration.
     Primitives,
+    /// Print the completion script of this command for a shell (e.g. `hand-agent completions
+    /// zsh > ~/.zfunc/_hand-agent`).
+    Completions {
+        /// The shell.
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
     /// Serve one hand as a zenoh peer until killed (commands, state, events, liveliness).
     Run(hand_agent::agent::run_cli::RunArgs),
     /// Fault campaigns on the simulated hand: r6 (e-stops at random moments), r4 (servo faults).
     Campaign {
-        /// r6 or r4.
+        /// Which campaign: estop (an e-stop at a random moment of a procedure) or servo-faults
+        /// (a servo fault at a random moment and joint). `r6` and `r4` are deprecated names.
         which: String,
+        /// How many trials.
         #[arg(long, default_value_t = 1000)]
         trials: usize,
+        /// Seed of the random draws: the same seed gives the same trials.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+        /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+        /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+        /// checkout the binary was built from (the first of these that has hands/).
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
         config_dir: PathBuf,
     },
     /// Run the object evaluation (Table I): every object, N trials, judged from the simulated world.
     Eval {
         /// Folder with hands/, procedures/ and objects/.
-        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+        ///
+        /// Default: the folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else
+        /// the checkout the binary was built from (the first of these that has hands/).
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
         config_dir: PathBuf,
         /// Hand file (default: <config-dir>/hands/left.toml).
         #[arg(long)]
         hand: Option<PathBuf>,
+        /// How many trials.
         #[arg(long, default_value_t = 10)]
         trials: usize,
         /// Write the results as JSON here.
@@ -146,8 +169,10 @@ enum Command {
         /// No variation: every trial replays the nominal one exactly.
         #[arg(long)]
         exact: bool,
+        /// Seed of the random draws: the same seed gives the same trials.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// The bus: sim (in memory, virtual time) or pty (the servo emulator on a real pseudo-terminal).
         #[arg(long, value_enum, default_value = "sim")]
         bus: BusKind,
         /// With `--bus pty`: when the emulator's replies go out (`wire`: as a real bus's would).
@@ -251,8 +276,28 @@ fn load(config: Option<&Path>) -> Result<(HandConfig, Option<Calibration>)> {
 fn exit_code(who: &str, r: Result<ExitCode>) -> ExitCode {
     r.unwrap_or_else(|e| {
         eprintln!("{who}: {e:#}");
-        ExitCode::FAILURE
+        ExitCode::from(code_of(&e))
     })
+}
+
+/// Exit code 3: refused before anything moved (a file, a name or a state that makes it unsafe).
+pub(crate) const REFUSED: u8 = 3;
+
+/// A command line refused before anything ran (exit code [`REFUSED`]).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct Refused(pub(crate) String);
+
+/// The exit code of an error (docs/exit-codes.md): a refused file or name is 3, anything else 1.
+fn code_of(e: &anyhow::Error) -> u8 {
+    let refused = e.chain().any(|c| {
+        c.is::<tasks::ConfigError>() || c.is::<tasks::name::NameError>() || c.is::<Refused>()
+    });
+    if refused {
+        REFUSED
+    } else {
+        1
+    }
 }
 
 pub fn main() -> ExitCode {
@@ -321,6 +366,7 @@ pub fn main() -> ExitCode {
             config_dir,
         } => campaign(&which, trials, seed, &config_dir),
         Command::Primitives => primitives(),
+        Command::Completions { shell } => completions(shell),
         Command::Run(a) => hand_agent::agent::run_cli::run(a),
         Command::Eval {
             config_dir,
@@ -359,7 +405,7 @@ pub fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("hand-agent: {e:#}");
-            ExitCode::FAILURE
+            ExitCode::from(code_of(&e))
         }
     }
 }
@@ -625,6 +671,16 @@ fn model(config: Option<&Path>) -> Result<()> {
     Ok(())
 }
 
+/// A shell's completion script on stdout (a closed stdout is an error, never a panic).
+fn completions(shell: clap_complete::Shell) -> Result<()> {
+    use clap::CommandFactory;
+    use std::io::Write;
+    let mut script = vec![];
+    clap_complete::generate(shell, &mut Cli::command(), "hand-agent", &mut script);
+    std::io::stdout().write_all(&script)?;
+    Ok(())
+}
+
 fn primitives() -> Result<()> {
     use tasks::primitive::{enumerate_patterns, Gripper, Primitive};
     out!(
@@ -776,12 +832,23 @@ fn eval(a: EvalArgs) -> Result<()> {
 /// R6's target for the travel of a free joint after an e-stop arrives (mm).
 const R6_FREE_TRAVEL_MM: f64 = 0.5;
 
+/// An old campaign name: said to be deprecated, and the new one used.
+fn deprecated(old: &str, new: &'static str) -> &'static str {
+    eprintln!("note: `campaign {old}` is deprecated: it is `campaign {new}`");
+    new
+}
+
 fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path) -> Result<()> {
     use hand_agent::campaign::{percentile, r4, r6};
     let cfg = HandConfig::load(config_dir.join("hands/left.toml"))?;
     let lib = tasks::object::Library::load(config_dir, &cfg.spec)?;
+    let which = match which {
+        "r6" => deprecated("r6", "estop"),
+        "r4" => deprecated("r4", "servo-faults"),
+        w => w,
+    };
     match which {
-        "r6" => {
+        "estop" => {
             use hand_agent::campaign::R6Case;
             out!("R6: e-stop at random moments of `centrifuge_tube_50ml` (sim, seed {seed}); free: no object pushed back on the joint at arrival");
             out!("| moments | trials | arrival -> hold written p50 / p99 / max (hand ms) | control tick | free joint travel after arrival p50 / p99 / max (mm) | goal changed after | motion accepted while latched | jaw opened | released |");
@@ -824,7 +891,7 @@ fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path) -> Result<
                 bail!("R6 failed (targets: hold within one tick, free travel <= {R6_FREE_TRAVEL_MM} mm, nothing changed, accepted, opened or released)");
             }
         }
-        "r4" => {
+        "servo-faults" => {
             let rows = r4(&cfg, &lib, trials, seed)?;
             out!("R4: servo faults injected mid-procedure on random joints (sim, seed {seed})");
             out!("| fault | trials | typed fault naming the joint | complete ticks before the typed fault (0: the next read) | goal writes to it after | other joints moved | other jaw opened |");
@@ -852,7 +919,11 @@ fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path) -> Result<
             }
         }
         other => {
-            bail!("unknown campaign `{other}` (r6, r4; r1 and r2 are `orchestrator campaign`)")
+            return Err(Refused(format!(
+                "unknown campaign `{other}` (estop, servo-faults; kill-agent and \
+                 freeze-orchestrator are `orchestrator campaign`)"
+            ))
+            .into())
         }
     }
     Ok(())

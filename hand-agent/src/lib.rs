@@ -17,6 +17,9 @@
 //! The feature `net` (default) brings zenoh: the agent's zenoh side and the CLI. Without it the
 //! library is the hand alone; the fuzz targets build it so.
 
+// `unsafe` only in the modules allowed it below (system calls), each block with a SAFETY line.
+#![deny(unsafe_code)]
+
 /// `println!` that never panics, for the binaries: a closed stdout (`| head`, a dropped
 /// terminal) loses the text, not the process.
 #[macro_export]
@@ -46,6 +49,7 @@ pub const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../co
 
 pub mod agent;
 pub mod backend;
+#[allow(unsafe_code)]
 pub mod bus;
 pub mod campaign;
 pub mod clock;
@@ -57,6 +61,7 @@ pub mod emulator;
 pub mod eval;
 pub mod feetech;
 pub mod jog;
+#[allow(unsafe_code)]
 pub mod lowlat;
 pub mod procedure;
 pub mod progress;

@@ -215,6 +215,27 @@ fn fingertips_that_slip_on_a_cap_give_torque_capacity_against_torque() {
     );
 }
 
+/// A cap seized on its thread (3 N·m to break loose, far beyond what the fingertips or the
+/// pads can give): the failure names why it did not turn, with the torques, not only how far it
+/// turned.
+#[test]
+fn a_seized_cap_names_the_torque_that_did_not_turn_it() {
+    let (cfg, lib) = setup();
+    let t = shipped("centrifuge_tube_50ml").replace("breakaway_nm = 0.2", "breakaway_nm = 3.0");
+    let r = trial(&cfg, &lib, &parse(&cfg, &lib, &t));
+    assert!(!r.success);
+    assert!(has(&r, "turned 0.00 of"), "{:?}", r.reasons);
+    let stalled = r.reasons.iter().any(|w| {
+        w.contains("stalled at its effort cap") && w.contains("N·m") && w.contains("`cap`")
+    });
+    let slipped = has(&r, "fingertips slipped on `cap`") && has(&r, "N·m to turn it");
+    assert!(
+        stalled || slipped,
+        "the fingertips' stall or the pads' slip, in N·m: {:?}",
+        r.reasons
+    );
+}
+
 #[test]
 fn a_trigger_spring_that_beats_the_jaw_is_named() {
     let (cfg, lib) = setup();
@@ -410,4 +431,32 @@ fn a_cap_that_came_off_is_carried_aside_by_the_aux_fingertips_and_back_to_close(
         .find(|r| r.part == "cap" && r.quantity == Quantity::Detached)
         .unwrap();
     assert_eq!(detached.value, 0.0, "{:?}", close.reasons);
+}
+
+/// A cap held tight (pads that do not slip) but too stiff for the fingertips' effort: the
+/// fingertip joints stall at their cap, and the line gives the torque they could apply against
+/// the thread's breakaway, in N·m.
+#[test]
+fn fingertips_that_stall_on_a_stiff_cap_give_the_torque_they_could_apply() {
+    let (cfg, lib) = setup();
+    let t = shipped("centrifuge_tube_50ml")
+        .replace("breakaway_nm = 0.2", "breakaway_nm = 1.0")
+        .replace("twist_effort = 450", "twist_effort = 200")
+        .replace("cap_effort = 350", "cap_effort = 800");
+    let r = trial(&cfg, &lib, &parse(&cfg, &lib, &t));
+    assert!(!r.success);
+    let line = r
+        .reasons
+        .iter()
+        .find(|w| {
+            w.contains("stalled at its effort cap") && w.contains("fingertips could turn `cap`")
+        })
+        .unwrap_or_else(|| panic!("a fingertip stall in N·m: {:?}", r.reasons));
+    assert!(line.contains("breakaway 1.000 N·m"), "{line}");
+    // The figures: what they could give is below what it took.
+    let nm: Vec<f64> = line
+        .split(" N·m")
+        .filter_map(|p| p.rsplit(' ').next()?.parse().ok())
+        .collect();
+    assert!(nm.len() >= 2 && nm[0] < nm[1], "{nm:?} in {line}");
 }

@@ -167,6 +167,13 @@ pub fn issue(req: &Request) -> Result<Vec<PathBuf>, CertError> {
 
 #[cfg(test)]
 mod tests {
+    /// This computer's clock (seconds since 1970), for the checks.
+    fn now() -> i64 {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs() as i64)
+    }
+
     use super::*;
     use tasks::deploy::{tls, TlsError, TlsFiles};
 
@@ -189,35 +196,35 @@ mod tests {
             days,
         };
         issue(&req(&d, &["orchestrator", "agent-left"], 30)).unwrap();
-        tls::check(&files(&d, "orchestrator"), "orchestrator").unwrap();
-        tls::check(&files(&d, "agent-left"), "agent-left").unwrap();
+        tls::check(&files(&d, "orchestrator"), "orchestrator", now()).unwrap();
+        tls::check(&files(&d, "agent-left"), "agent-left", now()).unwrap();
         // The CA is reused: a later role is signed by the same CA.
         issue(&req(&d, &["operator"], 30)).unwrap();
-        tls::check(&files(&d, "operator"), "operator").unwrap();
+        tls::check(&files(&d, "operator"), "operator", now()).unwrap();
         // Wrong common name for the role.
-        let e = tls::check(&files(&d, "operator"), "orchestrator").unwrap_err();
+        let e = tls::check(&files(&d, "operator"), "orchestrator", now()).unwrap_err();
         assert!(matches!(e, TlsError::WrongName { .. }), "{e}");
         // A key that is not the certificate's.
         let mut f = files(&d, "operator");
         f.key = d.join("orchestrator-key.pem");
-        let e = tls::check(&f, "operator").unwrap_err();
+        let e = tls::check(&f, "operator", now()).unwrap_err();
         assert!(matches!(e, TlsError::KeyMismatch { .. }), "{e}");
         // Another CA.
         issue(&req(&other, &["orchestrator"], 30)).unwrap();
         let mut f = files(&other, "orchestrator");
         f.ca = d.join("ca.pem");
-        let e = tls::check(&f, "orchestrator").unwrap_err();
+        let e = tls::check(&f, "orchestrator", now()).unwrap_err();
         assert!(matches!(e, TlsError::WrongCa { .. }), "{e}");
         // Expired.
         issue(&req(&d, &["agent-right"], -2)).unwrap();
-        let e = tls::check(&files(&d, "agent-right"), "agent-right").unwrap_err();
+        let e = tls::check(&files(&d, "agent-right"), "agent-right", now()).unwrap_err();
         assert!(matches!(e, TlsError::NotValidNow { .. }), "{e}");
         // Missing file, and a key where the certificate should be.
-        let e = tls::check(&files(&d, "nobody"), "nobody").unwrap_err();
+        let e = tls::check(&files(&d, "nobody"), "nobody", now()).unwrap_err();
         assert!(matches!(e, TlsError::Read(..)), "{e}");
         let mut f = files(&d, "operator");
         f.cert = d.join("operator-key.pem");
-        let e = tls::check(&f, "operator").unwrap_err();
+        let e = tls::check(&f, "operator", now()).unwrap_err();
         assert!(matches!(e, TlsError::NotACertificate(..)), "{e}");
         assert!(matches!(
             issue(&req(&d, &["a b"], 1)),

@@ -23,12 +23,16 @@
 //! - [`view`]: the live web page of a run (axum, Server-Sent Events), live or replayed;
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
 
+// `unsafe` only in the modules allowed it below (system calls), each block with a SAFETY line.
+#![deny(unsafe_code)]
+
 pub mod arms;
 pub mod campaign;
 pub mod certs;
 pub mod clocks;
 pub mod control;
 pub mod dag;
+#[allow(unsafe_code)]
 pub mod demo;
 pub mod deploy;
 pub mod exec;

@@ -6,6 +6,9 @@
 //! - `orchestrator agents`: live agents and their state;
 //! - `orchestrator arm fk|ik|check`: the arm adapters.
 
+// `unsafe` only in the modules allowed it below (system calls), each block with a SAFETY line.
+#![deny(unsafe_code)]
+
 #[macro_use]
 extern crate hand_agent;
 
@@ -20,6 +23,7 @@ mod cli;
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Completions { shell } => completions(shell)?,
         Command::ArmAgent {
             cmd: cli::args::ArmAgentCmd::Run(a),
         } => arm_agent::cli::run(a)?,
@@ -70,13 +74,23 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// A shell's completion script on stdout (a closed stdout is an error, never a panic).
+fn completions(shell: clap_complete::Shell) -> Result<()> {
+    use clap::CommandFactory;
+    use std::io::Write;
+    let mut script = vec![];
+    clap_complete::generate(shell, &mut Cli::command(), "orchestrator", &mut script);
+    std::io::stdout().write_all(&script)?;
+    Ok(())
+}
+
 fn main() -> ExitCode {
     agent_runtime::net::init_logging();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("orchestrator: {e:#}");
-            ExitCode::FAILURE
+            ExitCode::from(cli::exit::code_of(&e))
         }
     }
 }

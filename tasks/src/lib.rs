@@ -6,6 +6,8 @@
 //! messages that name the file, line and field. This crate never touches tokio, zenoh or a
 //! serial port; it may read a file when asked to load one. See `ARCHITECTURE.md`.
 
+#![forbid(unsafe_code)]
+
 pub mod config;
 pub mod deploy;
 pub mod figure;
@@ -18,6 +20,7 @@ pub mod primitive;
 pub mod procedure;
 pub mod protocol;
 pub mod secret;
+pub mod stats;
 pub mod urdf;
 
 pub use config::{Calibration, ConfigError, HandConfig};

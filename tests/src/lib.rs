@@ -2,6 +2,8 @@
 //! paths, and waiting for a child to become ready ([`net`]: certificates, secured deployments,
 //! network namespaces). The tests themselves live in `tests/tests/`.
 
+#![forbid(unsafe_code)]
+
 pub mod browser;
 pub mod net;
 pub mod watch;

@@ -371,9 +371,20 @@ fn an_arm_agent_killed_mid_run_aborts_the_run_and_the_hands_and_the_other_arm_ho
         "{hand:?}"
     );
     assert!(hand.contact[0] && hand.effort[0] > 0, "{hand:?}");
-    let a: ArmState = protocol::decode(&last(&right_states)).unwrap();
+    // Asked, on a session of its own, not read from the state stream: a subscriber not drained
+    // during the run holds states from while the arm moved, and a full one holds up its
+    // session's other traffic until the link's lease runs out (seen on CI, 2026-12-23).
+    drop(right_states);
+    let (rt2, s2) = session(ar);
+    let now = |id: &str| -> ArmState {
+        let r = ask(&rt2, &s2, "right", msg(id, None, ArmCommand::Status));
+        assert!(r.ok, "{r:?}");
+        r.state.expect("a status carries the state")
+    };
+    let a = now("status-a");
     std::thread::sleep(Duration::from_millis(300));
-    let b: ArmState = protocol::decode(&last(&right_states)).unwrap();
+    let b = now("status-b");
+    assert!(b.t_s > a.t_s, "{a:?} then {b:?}");
     assert_eq!(a.q, b.q, "the right arm moved after the abort");
     assert!(
         matches!(b.activity, Activity::Stopped | Activity::Idle),

@@ -355,6 +355,7 @@ fn bad_command_lines_get_one_clear_line_and_a_non_zero_exit() {
         "unknown fault",
     );
     refused("hand-agent", &["campaign", "r9"], "unknown campaign");
+    refused("hand-agent", &["campaign", "r9"], "estop, servo-faults");
     refused(
         "orchestrator",
         &["demo", "--time-scale", "0"],
@@ -371,6 +372,11 @@ fn bad_command_lines_get_one_clear_line_and_a_non_zero_exit() {
         "give --deployment or --connect",
     );
     refused("orchestrator", &["campaign", "r9"], "unknown campaign");
+    refused(
+        "orchestrator",
+        &["campaign", "r9"],
+        "kill-agent, freeze-orchestrator, load",
+    );
     let certs_dir = temp_path("bad-certs");
     let out = certs_dir.to_string_lossy().to_string();
     for days in ["99999999999999", "-99999999999999", "0"] {

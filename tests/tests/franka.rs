@@ -523,7 +523,7 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     }
     assert_eq!(errors.len(), planned.len(), "a segment's end was not seen");
     errors.sort_by(f64::total_cmp);
-    let p99 = errors[((errors.len() as f64 * 0.99).ceil() as usize).saturating_sub(1)];
+    let p99 = tasks::stats::percentile(&errors, 99.0);
     let summary = system_tests::summary_of(&run);
     println!(
         "tracking error at segment ends on franka-sim over {} segments: max {:.5} rad, p99 {:.5} rad; \

@@ -109,3 +109,50 @@ fn the_orchestrator_uses_the_simulated_hand_facade_only() {
         }
     }
 }
+
+/// zenoh is pinned to the version `vendor/zenoh-link-tls` patches, and the build uses the
+/// patched TLS link: a `cargo update` or a new zenoh would otherwise drop the patch with only a
+/// warning, and the TLS race it fixes (upstream eclipse-zenoh/zenoh#2557) would come back.
+#[test]
+fn the_tls_link_built_is_the_patched_one_for_this_zenoh() {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .current_dir(repo())
+        .args(["metadata", "--format-version", "1", "--locked"])
+        .output()
+        .expect("cargo metadata");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let m: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let packages = m["packages"].as_array().unwrap();
+    let resolved: BTreeSet<&str> = m["resolve"]["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|n| n["id"].as_str())
+        .collect();
+    let used = |name: &str| -> Vec<&serde_json::Value> {
+        packages
+            .iter()
+            .filter(|p| p["name"] == name && resolved.contains(p["id"].as_str().unwrap_or("")))
+            .collect()
+    };
+    let tls = used("zenoh-link-tls");
+    assert_eq!(tls.len(), 1, "one zenoh-link-tls in the build: {tls:?}");
+    let manifest = tls[0]["manifest_path"].as_str().unwrap();
+    let vendored = repo().join("vendor/zenoh-link-tls/Cargo.toml");
+    assert_eq!(
+        std::path::Path::new(manifest),
+        vendored.as_path(),
+        "zenoh-link-tls must resolve to vendor/ (the patch no longer applies?)"
+    );
+    let zenoh = used("zenoh");
+    assert_eq!(zenoh.len(), 1);
+    assert_eq!(
+        zenoh[0]["version"], tls[0]["version"],
+        "zenoh and the patched TLS link are the same release"
+    );
+}

@@ -393,7 +393,11 @@ fn an_agent_restarted_while_squeezing_does_not_home_and_keeps_the_grasp() {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&cal.stderr);
-    assert_eq!(cal.status.code(), Some(2), "{err}");
+    assert_eq!(
+        cal.status.code(),
+        Some(3),
+        "refused before anything moved: {err}"
+    );
     assert!(
         err.contains("squeezing") && err.contains("--i-have-emptied-the-hand"),
         "{err}"

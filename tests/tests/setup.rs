@@ -120,7 +120,11 @@ fn setup_on_the_sim_backend_learns_from_a_failed_trial_and_refuses_a_held_hand()
     // The drill is still held: setting up another object is refused, and nothing is logged.
     let out2 = temp_path("setup-out-sim-2");
     let o = setup(&dir, &dep, "impact_driver", &out2, &[""]);
-    assert_eq!(o.status.code(), Some(2), "{o:?}");
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "refused before anything moved: {o:?}"
+    );
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("holds `drill`"), "{err}");
     assert!(!out2.join("setup.jsonl").exists());

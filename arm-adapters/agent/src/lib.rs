@@ -12,6 +12,8 @@
 //! - [`peer`]: the static checks and `run_agent`;
 //! - [`cli`]: `arm-agent run` and `check`'s command lines (also `orchestrator arm-agent run`).
 
+#![forbid(unsafe_code)]
+
 pub mod actor;
 pub mod backend;
 pub mod check;

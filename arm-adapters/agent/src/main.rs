@@ -1,5 +1,7 @@
 //! `arm-agent`: one arm as a zenoh peer (`arm-agent run --arm <name> --embodiment <file>`).
 
+#![forbid(unsafe_code)]
+
 use clap::Parser;
 
 #[derive(Parser)]
@@ -18,7 +20,8 @@ fn main() {
         Cli::Run(a) => arm_agent::cli::run(a),
         Cli::Check(a) => match arm_agent::cli::check(a) {
             Ok(true) => Ok(()),
-            Ok(false) => std::process::exit(2),
+            // The check ran and the robot failed it (docs/exit-codes.md).
+            Ok(false) => std::process::exit(4),
             Err(e) => Err(e),
         },
     };

@@ -35,8 +35,12 @@ pub struct RunArgs {
     #[arg(long)]
     pub deployment: Option<PathBuf>,
     /// Folder with procedures/ and objects/.
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(crate::DEFAULT_CONFIG_DIR))]
+    ///
+    /// Default: the folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else
+    /// the checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(crate::DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub config_dir: PathBuf,
+    /// Where the hand is (a deployment's entry for the hand overrides it).
     #[arg(long, value_enum, default_value = "sim")]
     pub backend: AgentBackend,
     /// Serial device for `--backend serial`.

@@ -28,8 +28,10 @@ pub struct ScanArgs {
 
 #[derive(Args)]
 pub struct SetIdArgs {
+    /// Serial device of the servo bus (e.g. /dev/ttyUSB0).
     #[arg(long)]
     port: String,
+    /// The baud the servo speaks (new HLS servos: 1 000 000).
     #[arg(long, default_value_t = 1_000_000)]
     baud: u32,
     /// The servo's ID now.
@@ -42,6 +44,7 @@ pub struct SetIdArgs {
 
 #[derive(Args)]
 pub struct AssignIdsArgs {
+    /// Serial device of the servo bus (e.g. /dev/ttyUSB0).
     #[arg(long)]
     port: String,
     /// The baud the servos speak (new HLS servos: 1 000 000).
@@ -50,7 +53,10 @@ pub struct AssignIdsArgs {
     /// The hand whose IDs to give (first_id + joint index); default `<config-dir>/hands/left.toml`.
     #[arg(long)]
     hand: Option<PathBuf>,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(crate::cli::DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(crate::cli::DEFAULT_CONFIG_DIR), hide_default_value = true)]
     config_dir: PathBuf,
 }
 
@@ -296,7 +302,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<ExitCode> {
             loaded.join(" and "),
             cfg.spec.name
         );
-        return Ok(ExitCode::from(2));
+        return Ok(ExitCode::from(crate::cli::REFUSED));
     }
     out!("calibrate: homing hand `{}` on {} (each joint seeks its hard stop slowly, then parks at mid-travel)", cfg.spec.name, a.port);
     let homed = hand.home_at_start().context("homing")?;

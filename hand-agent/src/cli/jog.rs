@@ -51,7 +51,10 @@ pub struct JogArgs {
     /// Hand config (with --port or --backend; default `<config-dir>/hands/left.toml`).
     #[arg(long)]
     config: Option<PathBuf>,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(crate::cli::DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(crate::cli::DEFAULT_CONFIG_DIR), hide_default_value = true)]
     config_dir: PathBuf,
     /// The effort moves start at (0..1000; raised to each joint's floor).
     #[arg(long, default_value_t = 300)]

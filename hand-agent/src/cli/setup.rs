@@ -38,7 +38,10 @@ pub struct SetupArgs {
     #[arg(long, value_parser = tasks::name::arg)]
     hand: String,
     /// Folder with hands/, procedures/, objects/ and templates/.
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(super::DEFAULT_CONFIG_DIR))]
+    ///
+    /// Default: the folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else
+    /// the checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(super::DEFAULT_CONFIG_DIR), hide_default_value = true)]
     config_dir: PathBuf,
     /// Trials before giving up (at most 5).
     #[arg(long, default_value_t = MAX_TRIALS)]
@@ -52,6 +55,7 @@ pub struct SetupArgs {
     /// Simulated trials per candidate in the tuner.
     #[arg(long, default_value_t = 5)]
     tune_trials: usize,
+    /// Seed of the random draws: the same seed gives the same trials.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Longest wait for a trial's procedure (s, wall time; 1 to 86 400).
@@ -312,14 +316,14 @@ async fn trials(
              up `{}`",
             a.hand, obj.name
         );
-        return Ok(ExitCode::from(2));
+        return Ok(ExitCode::from(crate::cli::REFUSED));
     }
     if !st.ready || !st.homed {
         eprintln!(
             "setup: refused: hand `{}` is not ready ({:?}, homed {})",
             a.hand, st.activity, st.homed
         );
-        return Ok(ExitCode::from(2));
+        return Ok(ExitCode::from(crate::cli::REFUSED));
     }
     let out_dir = a
         .out_dir

@@ -13,7 +13,10 @@ pub struct TuneArgs {
     #[arg(long)]
     object: String,
     /// Folder with hands/, procedures/, objects/ and templates/.
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(super::DEFAULT_CONFIG_DIR))]
+    ///
+    /// Default: the folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else
+    /// the checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(super::DEFAULT_CONFIG_DIR), hide_default_value = true)]
     config_dir: PathBuf,
     /// Hand file (default: <config-dir>/hands/left.toml).
     #[arg(long)]
@@ -28,6 +31,7 @@ pub struct TuneArgs {
     /// Simulated trials the search may spend (the final check not counted).
     #[arg(long, default_value_t = 1500)]
     budget: usize,
+    /// Seed of the random draws: the same seed gives the same trials.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Worker threads for a candidate's trials.

@@ -393,6 +393,41 @@ fn classify(o: &JointObs) -> Option<Stop> {
     })
 }
 
+/// For a fingertip that stalled rolling a part that turns (a thread, a screw): the torque the
+/// two fingertips could give at the part's radius against the torque it took, in N·m.
+fn turning(s: &ShortStop, spec: &ObjectSpec, part: usize, friction_n: f64, load_n: f64) -> String {
+    const FINGERTIPS: [usize; 4] = [1, 2, 5, 6];
+    let Some(p) = spec.parts.get(part) else {
+        return String::new();
+    };
+    let resisting = match p.mechanism {
+        Some(Mechanism::Thread {
+            torque_nm,
+            breakaway_nm,
+            ..
+        }) => format!("its thread's breakaway {breakaway_nm:.3} N·m, running {torque_nm:.3} N·m"),
+        Some(Mechanism::Rotary { torque_nm, .. }) => {
+            format!("its running torque {torque_nm:.3} N·m")
+        }
+        _ => return String::new(),
+    };
+    if !FINGERTIPS.contains(&s.joint) {
+        return String::new();
+    }
+    let r_m = p.diameter_mm / 2000.0;
+    // Each of the two pads drags the part with what its motor has left over the rail's friction;
+    // the part's load is that drag per pad.
+    let give = 2.0 * (s.motor_n.abs() - friction_n).max(0.0) * r_m;
+    let need = 2.0 * load_n * r_m;
+    format!(
+        ": the fingertips could turn `{}` with at most {give:.3} N·m (2 × ({:.1} N − {friction_n:.1} N) \
+         at {:.1} mm) against {need:.3} N·m to turn it ({resisting})",
+        p.name,
+        s.motor_n.abs(),
+        p.diameter_mm / 2.0
+    )
+}
+
 fn stop_line(s: &ShortStop, spec: &ObjectSpec) -> String {
     let name = |i: usize| spec.parts.get(i).map_or("?", |p| p.name.as_str());
     let head = format!(
@@ -434,7 +469,8 @@ fn stop_line(s: &ShortStop, spec: &ObjectSpec) -> String {
         } => {
             let what = part.map_or(String::new(), |p| {
                 format!(" and {load_n:.1} N from `{}`'s mechanism", name(p))
-            });
+            }) + &part
+                .map_or(String::new(), |p| turning(s, spec, p, friction_n, load_n));
             if s.capped {
                 format!(
                     "{head}: stalled at its effort cap ({:.0}/1000, {:.1} N) against the rail's {friction_n:.1} N of friction{what}",

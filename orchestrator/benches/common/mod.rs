@@ -8,9 +8,10 @@ use std::time::{Duration, Instant};
 use agent_runtime::wire::{HandWire, Wire};
 use tasks::protocol::ToAgent;
 
+/// The `p` (0..=1) quantile: [`tasks::stats::percentile`] of the values.
 pub fn pct(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p) as usize]
+    tasks::stats::percentile(v, p * 100.0)
 }
 
 /// `n` command and `n` raw round trips to `hand` (µs), interleaved so both see the same machine

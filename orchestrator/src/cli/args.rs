@@ -34,6 +34,13 @@ pub(crate) enum ArmAgentCmd {
 
 #[derive(Subcommand)]
 pub(crate) enum Command {
+    /// Print the completion script of this command for a shell (e.g. `orchestrator completions
+    /// bash > /etc/bash_completion.d/orchestrator`).
+    Completions {
+        /// The shell.
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
     /// Serve an arm as `arm-agent run` does (how `demo` starts its arm agents).
     #[command(hide = true)]
     ArmAgent {
@@ -62,6 +69,7 @@ pub(crate) enum Command {
     /// Issue a CA (reused if DIR has one) and a certificate per name, for mutual TLS. Names are
     /// roles: router, orchestrator, operator, agent-<hand>.
     Certs {
+        /// Folder the CA, the certificates and their keys are written to (keys 0600).
         #[arg(long)]
         out: PathBuf,
         /// Comma-separated common names.
@@ -97,11 +105,15 @@ pub(crate) enum Command {
     Replay(super::records::ReplayArgs),
     /// Rewrite a run's self-contained report (`<RUN_DIR>/report.html`) from its record. Names
     /// each file and line it could not read and renders the rest (exit status 1 then).
-    Report { run_dir: PathBuf },
+    Report {
+        /// A run's record folder (runs/<id>).
+        run_dir: PathBuf,
+    },
     /// Check a run record: its hash chain line by line, that summary.json closes it and is the
     /// record's own end, that the snapshot's files are the ones recorded, and who signed its
     /// head. Prints OK, or the first thing that breaks it (exit status 1).
     Verify {
+        /// A run's record folder (runs/<id>).
         run_dir: PathBuf,
         /// The record must be signed by this key (a `record-key.pub`, or the key itself):
         /// without it, a signature only says some key signed.
@@ -128,17 +140,47 @@ pub(crate) enum Command {
 /// How to reach the cell: a deployment, or endpoints.
 #[derive(clap::Args, Clone)]
 pub(crate) struct NetArgs {
+    /// Deployment file: the cell's agents, zenoh endpoints and certificates, time scale, deadman
+    /// and token.
     #[arg(long)]
     pub(crate) deployment: Option<PathBuf>,
     /// Zenoh endpoints to connect to (repeatable; instead of a deployment).
     #[arg(long)]
     pub(crate) connect: Vec<String>,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub(crate) config_dir: PathBuf,
-    /// Which of the deployment's roles (certificates) this process is: orchestrator or operator
-    /// (default: orchestrator; operator for `view`).
-    #[arg(long)]
-    pub(crate) role: Option<String>,
+    /// Which of the deployment's roles (certificates) this process is (default: orchestrator;
+    /// operator for `view`).
+    #[arg(long, value_enum)]
+    pub(crate) role: Option<CliRole>,
+}
+
+/// The deployment roles a command line may take.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum CliRole {
+    /// The run's owner: it may command the agents.
+    Orchestrator,
+    /// An operator: it observes, and may pause, abort and e-stop.
+    Operator,
+}
+
+impl CliRole {
+    pub(crate) fn role(self) -> tasks::deploy::Role {
+        match self {
+            CliRole::Orchestrator => tasks::deploy::Role::Orchestrator,
+            CliRole::Operator => tasks::deploy::Role::Operator,
+        }
+    }
+
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            CliRole::Orchestrator => "orchestrator",
+            CliRole::Operator => "operator",
+        }
+    }
 }
 
 /// The live view of a run.
@@ -157,6 +199,7 @@ pub(crate) struct RunControlArgs {
     /// The run id (printed when the run starts; also its record folder's name).
     #[arg(value_parser = tasks::name::arg)]
     pub(crate) run: String,
+    /// Why, in words: said to the agents and written in the record.
     #[arg(long)]
     pub(crate) reason: Option<String>,
     #[command(flatten)]
@@ -171,25 +214,21 @@ impl NetArgs {
         hand_agent::agent::ZenohOptions,
         Option<tasks::secret::Secret>,
     )> {
-        self.resolve_as("orchestrator")
+        self.resolve_as(CliRole::Orchestrator)
     }
 
     /// The zenoh options of this role, and the deployment's token (or CARTESIAN_TOKEN's, with
     /// --connect).
     pub(crate) fn resolve_as(
         &self,
-        default_role: &str,
+        default_role: CliRole,
     ) -> Result<(
         hand_agent::agent::ZenohOptions,
         Option<tasks::secret::Secret>,
     )> {
         match &self.deployment {
             Some(d) => {
-                let role = match self.role.as_deref().unwrap_or(default_role) {
-                    "orchestrator" => tasks::deploy::Role::Orchestrator,
-                    "operator" => tasks::deploy::Role::Operator,
-                    r => bail!("--role {r}: must be orchestrator or operator"),
-                };
+                let role = self.role.unwrap_or(default_role).role();
                 let dep = orchestrator::deploy::Deployment::load(d, &self.config_dir)?;
                 for w in &dep.warnings {
                     tracing::warn!("{w}");

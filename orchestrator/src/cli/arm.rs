@@ -17,37 +17,54 @@ use super::load::{arm_of, embodiment, parse_joints};
 pub(crate) enum ArmCmd {
     /// Forward kinematics: flange and hand poses (JSON, metres, quaternion w,x,y,z).
     Fk {
+        /// Embodiment file: the arms' kinematics, limits and home (e.g. config/embodiments/humanoid.toml).
         #[arg(long)]
         embodiment: PathBuf,
+        /// The arm's name (an arm of the embodiment).
         #[arg(long)]
         arm: String,
         /// Joint angles in radians: q1,...,q7.
         #[arg(long, allow_hyphen_values = true)]
         joints: String,
-        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+        /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+        /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+        /// checkout the binary was built from (the first of these that has hands/).
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
         config_dir: PathBuf,
     },
     /// Inverse kinematics for a hand pose in the workstation frame (x,y,z,qw,qx,qy,qz).
     Ik {
+        /// Embodiment file: the arms' kinematics, limits and home (e.g. config/embodiments/humanoid.toml).
         #[arg(long)]
         embodiment: PathBuf,
+        /// The arm's name (an arm of the embodiment).
         #[arg(long)]
         arm: String,
+        /// The pose: x,y,z in metres and the orientation as a unit quaternion qw,qx,qy,qz.
         #[arg(long, allow_hyphen_values = true)]
         pose: String,
         /// The pose is the flange's in the arm's base frame instead of the hand's in the workstation.
         #[arg(long)]
         flange: bool,
-        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+        /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+        /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+        /// checkout the binary was built from (the first of these that has hands/).
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
         config_dir: PathBuf,
     },
     /// Checks every object's pre-grasp, grasp and lift (and two-hand poses) on the embodiment.
     Check {
+        /// Embodiment file: the arms' kinematics, limits and home (e.g. config/embodiments/humanoid.toml).
         #[arg(long)]
         embodiment: PathBuf,
+        /// Workstation file: where the bench and its holders stand (default: the one the embodiment
+        /// names, else workstations/<embodiment>-bench.toml).
         #[arg(long)]
         workstation: PathBuf,
-        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+        /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+        /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+        /// checkout the binary was built from (the first of these that has hands/).
+        #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
         config_dir: PathBuf,
         /// Also write the plans as JSON here.
         #[arg(long)]

@@ -1,5 +1,6 @@
-//! `orchestrator campaign r1|r2|load`: fault and load campaigns with real processes, printed as
-//! tables.
+//! `orchestrator campaign kill-agent|freeze-orchestrator|load`: fault and load campaigns with
+//! real processes, printed as tables (`r1` and `r2`, the requirement IDs they were first named
+//! for, are still accepted, with a note that they are deprecated).
 
 use std::path::PathBuf;
 
@@ -8,12 +9,19 @@ use anyhow::{bail, Result};
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct CampaignArgs {
+    /// Which campaign: kill-agent (SIGKILL a hand agent at a random moment), freeze-orchestrator
+    /// (SIGSTOP the orchestrator at a random moment), load (the demo on a busy computer).
     pub(crate) which: String,
+    /// How many trials.
     #[arg(long, default_value_t = 100)]
     pub(crate) trials: usize,
+    /// Seed of the random draws: the same seed gives the same trials.
     #[arg(long, default_value_t = 1)]
     pub(crate) seed: u64,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub(crate) config_dir: PathBuf,
     /// `load`: the demo's time scale.
     #[arg(long, default_value_t = 10.0)]
@@ -35,8 +43,13 @@ pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
     } = a;
     use orchestrator::campaign::{agent_bin, percentile, r1, r2};
     let bin = agent_bin()?;
-    match which.as_str() {
-        "r1" => {
+    let which = match which.as_str() {
+        "r1" => deprecated("r1", "kill-agent"),
+        "r2" => deprecated("r2", "freeze-orchestrator"),
+        w => w,
+    };
+    match which {
+        "kill-agent" => {
             let f = r1(&bin, &config_dir, trials, seed)?;
             out!("R1: SIGKILL one hand agent at a random moment of bimanual-transfer (sim, 10x, seed {seed})");
             out!("| trials | runs not succeeded | survivor held an object at the kill | still holding (world grip >= weight) | released |");
@@ -46,7 +59,7 @@ pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
                 bail!("R1 failed");
             }
         }
-        "r2" => {
+        "freeze-orchestrator" => {
             let r = r2(&bin, &config_dir, trials, seed)?;
             out!("R2: SIGSTOP the orchestrator at a random moment of bimanual-transfer (sim, 1x, deadman 300 ms, seed {seed})");
             out!("| trials | agents moving at the freeze | stopped by the deadman | agent's heartbeat age at its stop p50 / p99 (ms) | SIGSTOP -> stopped seen p50 / p99 (wall ms) | resumed after SIGCONT |");
@@ -108,8 +121,20 @@ pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
             }
         }
         other => {
-            bail!("unknown campaign `{other}` (r1, r2, load; r4 and r6 are `hand-agent campaign`)")
+            return Err(super::exit::ended(
+                super::exit::Code::BadInput,
+                format!(
+                    "unknown campaign `{other}` (kill-agent, freeze-orchestrator, load; \
+                     servo-faults and estop are `hand-agent campaign`)"
+                ),
+            ))
         }
     }
     Ok(())
+}
+
+/// An old campaign name: said to be deprecated, and the new one used.
+fn deprecated(old: &str, new: &'static str) -> &'static str {
+    eprintln!("note: `campaign {old}` is deprecated: it is `campaign {new}`");
+    new
 }

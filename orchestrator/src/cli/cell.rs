@@ -11,6 +11,7 @@ use anyhow::{bail, Context, Result};
 pub(crate) struct ViewArgs {
     #[command(flatten)]
     pub(crate) net: NetArgs,
+    /// Address the page is served on (host:port).
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub(crate) listen: String,
     /// Enable the pause, resume, abort and e-stop buttons, for a browser that opens the address
@@ -28,10 +29,16 @@ pub(crate) struct ViewArgs {
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct RouterArgs {
+    /// Deployment file: the cell's agents, zenoh endpoints and certificates, time scale, deadman
+    /// and token.
     #[arg(long)]
     pub(crate) deployment: PathBuf,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub(crate) config_dir: PathBuf,
+    /// Print the router's zenoh configuration (JSON5, for a stock zenohd) and exit.
     #[arg(long)]
     pub(crate) print_config: bool,
 }
@@ -44,6 +51,7 @@ pub(crate) struct AgentsArgs {
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct EstopArgs {
+    /// Why, in words: said to the agents and written in the record.
     #[arg(long, default_value = "operator e-stop")]
     pub(crate) reason: String,
     #[command(flatten)]
@@ -52,6 +60,7 @@ pub(crate) struct EstopArgs {
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct ResetArgs {
+    /// The hand to reset (its agent's name).
     #[arg(long, value_parser = tasks::name::arg)]
     pub(crate) hand: String,
     #[command(flatten)]
@@ -128,9 +137,13 @@ pub(crate) fn view(a: ViewArgs) -> Result<()> {
         run,
         allow_host,
     } = a;
-    let (z, token) = net.resolve_as("operator")?;
+    let (z, token) = net.resolve_as(super::args::CliRole::Operator)?;
     let hands = load_hands(&net.config_dir)?;
-    let role = net.role.clone().unwrap_or_else(|| "operator".into());
+    let role = net
+        .role
+        .unwrap_or(super::args::CliRole::Operator)
+        .name()
+        .to_string();
     runtime()?.block_on(async {
         let session = zenoh::open(z.config()?)
             .await

@@ -16,6 +16,7 @@ pub(crate) mod args;
 pub(crate) mod arm;
 pub(crate) mod campaign;
 pub(crate) mod cell;
+pub(crate) mod exit;
 pub(crate) mod load;
 pub(crate) mod records;
 pub(crate) mod rerun;

@@ -10,7 +10,9 @@ use clap::Subcommand;
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct ReplayArgs {
+    /// A run's record folder (runs/<id>).
     pub(crate) run_dir: PathBuf,
+    /// Address the replay's page is served on (host:port).
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub(crate) serve: String,
     /// Times the recorded pace.
@@ -19,7 +21,10 @@ pub(crate) struct ReplayArgs {
     /// Exit when the record has been played (default: serve until Ctrl-C).
     #[arg(long)]
     pub(crate) exit_at_end: bool,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub(crate) config_dir: PathBuf,
 }
 
@@ -27,21 +32,29 @@ pub(crate) struct ReplayArgs {
 pub(crate) enum RunsCmd {
     /// Every run: start time, protocol, outcome, and whether its record verifies.
     List {
+        /// Where run records go (one folder per run).
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
     },
     /// One run: its summary, what it was planned from, and its verification.
-    Show { run_dir: PathBuf },
+    Show {
+        /// A run's record folder (runs/<id>).
+        run_dir: PathBuf,
+    },
     /// Delete old runs: beyond the newest N (--keep), or started longer ago than D
     /// (--older-than 30d; both: runs that are both). A record that fails verification is kept
     /// unless --force.
     Prune {
+        /// Where run records go (one folder per run).
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
+        /// Keep the newest N runs (with --older-than: delete only runs that are both).
         #[arg(long)]
         keep: Option<usize>,
+        /// Delete runs that started longer ago than this (e.g. 36h, 7d, 90m).
         #[arg(long, value_parser = orchestrator::runs::parse_age)]
         older_than: Option<f64>,
+        /// Also delete records that do not verify (never one still being written).
         #[arg(long)]
         force: bool,
         /// Say what would be deleted; delete nothing.
@@ -60,7 +73,10 @@ pub(crate) fn replay(a: ReplayArgs) -> Result<()> {
         config_dir,
     } = a;
     if !(speed.is_finite() && (0.01..=10000.0).contains(&speed)) {
-        bail!("--speed {speed}: must be between 0.01 and 10000");
+        return Err(super::exit::ended(
+            super::exit::Code::BadInput,
+            format!("--speed {speed}: must be between 0.01 and 10000"),
+        ));
     }
     let file = run_dir.join("events.jsonl");
     let text =
@@ -115,6 +131,12 @@ pub(crate) fn report(run_dir: &Path) -> Result<()> {
 
 /// `orchestrator verify RUN_DIR [--key FILE]`.
 pub(crate) fn verify(run_dir: &Path, key: Option<&Path>) -> Result<()> {
+    if !run_dir.is_dir() {
+        return Err(super::exit::ended(
+            super::exit::Code::BadInput,
+            format!("{}: no such run directory", run_dir.display()),
+        ));
+    }
     let trusted = key
         .map(orchestrator::record::sign::trusted_key)
         .transpose()?;
@@ -139,7 +161,10 @@ pub(crate) fn verify(run_dir: &Path, key: Option<&Path>) -> Result<()> {
             );
             Ok(())
         }
-        Err(e) => bail!("{e}"),
+        Err(e) => Err(super::exit::ended(
+            super::exit::Code::RecordDamaged,
+            e.to_string(),
+        )),
     }
 }
 
@@ -221,7 +246,10 @@ pub(crate) fn runs(cmd: RunsCmd) -> Result<()> {
                 ),
                 Err(e) => {
                     out!("record       {e}");
-                    bail!("the record does not verify");
+                    return Err(super::exit::ended(
+                        super::exit::Code::RecordDamaged,
+                        "the record does not verify",
+                    ));
                 }
             }
         }

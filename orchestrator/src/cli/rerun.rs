@@ -12,6 +12,7 @@ use orchestrator::record::compare::{compare, Trace};
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct RerunArgs {
+    /// A run's record folder (runs/<id>).
     pub(crate) run_dir: PathBuf,
     /// On simulated agents: the only rerun there is (a rerun never moves real hardware).
     #[arg(long, required = true)]

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use arm_adapters::Embodiment;
 
 use super::args::{ServeArgs, DEFAULT_CONFIG_DIR};
@@ -21,12 +21,17 @@ pub(crate) struct DemoArgs {
     /// the embodiment names another (`workstation = "…"`).
     #[arg(long)]
     pub(crate) embodiment: Option<PathBuf>,
+    /// Workstation file: where the bench and its holders stand (default: the one the embodiment
+    /// names, else workstations/<embodiment>-bench.toml).
     #[arg(long)]
     pub(crate) workstation: Option<PathBuf>,
     /// Robot seconds per wall second for the simulated hands and arms.
     #[arg(long, default_value_t = 10.0)]
     pub(crate) time_scale: f64,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub(crate) config_dir: PathBuf,
     /// A hand-agent binary to serve the hands (default: this binary serves them itself).
     #[arg(long)]
@@ -48,15 +53,25 @@ pub(crate) struct DemoArgs {
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct RunArgs {
+    /// Protocol file: the task DAG to run (e.g. config/protocols/bimanual-transfer.toml).
     pub(crate) protocol: PathBuf,
+    /// Embodiment file: the arms' kinematics, limits and home (e.g. config/embodiments/humanoid.toml).
     #[arg(long)]
     pub(crate) embodiment: PathBuf,
+    /// Workstation file: where the bench and its holders stand (default: the one the embodiment
+    /// names, else workstations/<embodiment>-bench.toml).
     #[arg(long)]
     pub(crate) workstation: Option<PathBuf>,
+    /// Deployment file: the cell's agents, zenoh endpoints and certificates, time scale, deadman
+    /// and token.
     #[arg(long)]
     pub(crate) deployment: PathBuf,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub(crate) config_dir: PathBuf,
+    /// Where run records go (one folder per run).
     #[arg(long, default_value = "runs")]
     pub(crate) runs_dir: PathBuf,
     #[command(flatten)]
@@ -69,12 +84,19 @@ pub(crate) struct RunArgs {
 
 #[derive(clap::Args, Clone)]
 pub(crate) struct CheckArgs {
+    /// Protocol file: the task DAG to run (e.g. config/protocols/bimanual-transfer.toml).
     pub(crate) protocol: PathBuf,
+    /// Embodiment file: the arms' kinematics, limits and home (e.g. config/embodiments/humanoid.toml).
     #[arg(long)]
     pub(crate) embodiment: PathBuf,
+    /// Workstation file: where the bench and its holders stand (default: the one the embodiment
+    /// names, else workstations/<embodiment>-bench.toml).
     #[arg(long)]
     pub(crate) workstation: Option<PathBuf>,
-    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR))]
+    /// The configuration folder (hands/, objects/, procedures/, embodiments/, …). Default: the
+    /// folder in $CARTESIAN_HAND_CONFIG, else ./config, else /etc/cartesian-hand, else the
+    /// checkout the binary was built from (the first of these that has hands/).
+    #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub(crate) config_dir: PathBuf,
 }
 
@@ -496,7 +518,10 @@ pub(crate) fn demo(
     let pfile = pfile.unwrap_or_else(|| config_dir.join("protocols/bimanual-transfer.toml"));
     let embodiment = embodiment.unwrap_or_else(|| config_dir.join("embodiments/humanoid.toml"));
     if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
-        bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
+        return Err(super::exit::ended(
+            super::exit::Code::BadInput,
+            format!("--time-scale {time_scale}: must be between 0.01 and 1000"),
+        ));
     }
     let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
     out!(
@@ -600,7 +625,7 @@ pub(crate) fn demo(
 pub(crate) fn demo_cmd(a: DemoArgs) -> Result<()> {
     let s = demo(a, None)?;
     if !s.succeeded {
-        bail!("{}", not_success(&s));
+        return Err(super::exit::of_summary(&s));
     }
     Ok(())
 }
@@ -643,7 +668,7 @@ pub(crate) fn run_on(a: RunArgs) -> Result<()> {
         },
     ))?;
     if !s.succeeded {
-        bail!("{}", not_success(&s));
+        return Err(super::exit::of_summary(&s));
     }
     Ok(())
 }

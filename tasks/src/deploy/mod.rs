@@ -669,8 +669,9 @@ impl Deployment {
         r
     }
 
-    /// The certificate files of one role, checked (see [`tls::check`]); `None` without `[tls]`.
-    pub fn tls_files(&self, role: &Role) -> Result<Option<TlsFiles>, ConfigError> {
+    /// The certificate files of one role, checked at `now_unix` (see [`tls::check`]); `None`
+    /// without `[tls]`.
+    pub fn tls_files(&self, role: &Role, now_unix: i64) -> Result<Option<TlsFiles>, ConfigError> {
         let Some(t) = &self.tls else { return Ok(None) };
         let cn = role.cn();
         let files = TlsFiles {
@@ -678,7 +679,7 @@ impl Deployment {
             cert: t.certs.join(format!("{cn}.pem")),
             key: t.certs.join(format!("{cn}-key.pem")),
         };
-        tls::check(&files, &cn).map_err(|e| ConfigError::Invalid {
+        tls::check(&files, &cn, now_unix).map_err(|e| ConfigError::Invalid {
             file: self.file.clone(),
             line: t.at.0,
             column: t.at.1,

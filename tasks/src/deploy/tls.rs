@@ -83,7 +83,10 @@ pub fn subject(files: &TlsFiles) -> Result<String, TlsError> {
         .ok_or_else(|| TlsError::NotACertificate(files.cert.clone(), "no common name".into()))
 }
 
-pub fn check(files: &TlsFiles, want: &str) -> Result<(), TlsError> {
+/// Checks a role's files: the CA and the certificate parse, the key is the certificate's, the
+/// certificate names `want`, and both are valid at `now_unix` (seconds since 1970; the caller's
+/// clock: this crate reads none).
+pub fn check(files: &TlsFiles, want: &str, now_unix: i64) -> Result<(), TlsError> {
     let ca_pem = pem_cert(&files.ca)?;
     let ca = parse(&files.ca, &ca_pem)?;
     let pem = pem_cert(&files.cert)?;
@@ -115,7 +118,9 @@ pub fn check(files: &TlsFiles, want: &str) -> Result<(), TlsError> {
     }
     for (c, p) in [(&cert, &files.cert), (&ca, &files.ca)] {
         let v = c.validity();
-        if !v.is_valid() {
+        let valid = x509_parser::time::ASN1Time::from_timestamp(now_unix)
+            .is_ok_and(|now| v.is_valid_at(now));
+        if !valid {
             return Err(TlsError::NotValidNow {
                 cert: p.clone(),
                 from: v.not_before.to_string(),
