@@ -400,6 +400,12 @@ pub async fn serve_on<W: Wire>(
     serve.abort();
     ping_task.abort();
     log_task.abort();
+    // Each aborted task drops its queryable on a worker thread: wait until it has, so that no
+    // undeclaration races the session's close (zenoh 1.10.2 panics in its router then,
+    // "Undefined face context": seen on CI when an agent left at the end of a campaign trial).
+    for t in [serve, ping_task, log_task] {
+        let _ = t.await;
+    }
     drop(token);
     outcome
 }

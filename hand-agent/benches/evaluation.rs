@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hand_agent::backend;
-use hand_agent::eval::{evaluate, EvalBus, EvalOptions, Perturb};
+use hand_agent::eval::{evaluate, EvalOptions};
 use tasks::object::Library;
 use tasks::HandConfig;
 
@@ -22,14 +22,10 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(10);
+    // One trial at a time: like for like against the one-thread baseline below.
     let opt = EvalOptions {
-        trials,
-        perturb: Perturb::HOLDER,
-        seed: 1,
-        bus: EvalBus::Sim,
-        only: vec![],
-        home: true,
         jobs: 1,
+        ..EvalOptions::new(trials)
     };
     let r = evaluate(&cfg, &lib, &opt).unwrap();
 

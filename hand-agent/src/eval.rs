@@ -225,6 +225,12 @@ struct Rig {
     _emu: Option<EmulatorThread>,
 }
 
+/// A number for each pty a trial opens: trials run at once never share one.
+fn next_pty() -> u64 {
+    static N: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
+
 fn rig(cfg: &HandConfig, bus: EvalBus, tag: &str, noise: (u8, u64)) -> Result<Rig, EvalError> {
     let cal = backend::calibration(cfg)?;
     let mut bank = backend::sim_bank(cfg, cal.as_ref());
@@ -240,8 +246,11 @@ fn rig(cfg: &HandConfig, bus: EvalBus, tag: &str, noise: (u8, u64)) -> Result<Ri
             })
         }
         EvalBus::Pty(pace) => {
-            let link: PathBuf =
-                std::env::temp_dir().join(format!("eval-{}-{tag}.pty", std::process::id()));
+            let link: PathBuf = std::env::temp_dir().join(format!(
+                "eval-{}-{tag}-{}.pty",
+                std::process::id(),
+                next_pty()
+            ));
             let emu = EmulatorThread::spawn_paced(&link, bank, pace)?;
             let hand = backend::connect_serial(cfg, &link, BackendKind::Emulated)?;
             Ok(Rig {
@@ -273,26 +282,13 @@ pub fn run_trial_with(
     home: bool,
     noise: (u8, u64),
 ) -> Result<TrialResult, EvalError> {
-    run_trial_tagged(cfg, lib, obj, bus, home, noise, &obj.name)
-}
-
-/// [`run_trial_with`], with `tag` naming the trial's pty (unique among trials run at once).
-fn run_trial_tagged(
-    cfg: &HandConfig,
-    lib: &Library,
-    obj: &ObjectSpec,
-    bus: EvalBus,
-    home: bool,
-    noise: (u8, u64),
-    tag: &str,
-) -> Result<TrialResult, EvalError> {
     let proc = lib.procedures.get(&obj.procedure).ok_or_else(|| {
         EvalError::Harness(format!(
             "object `{}` names procedure `{}`, which the library does not have",
             obj.name, obj.procedure
         ))
     })?;
-    let mut rig = rig(cfg, bus, tag, noise)?;
+    let mut rig = rig(cfg, bus, &obj.name, noise)?;
     let hand = &mut rig.hand;
     let t0 = hand.clock().now();
     let mut reasons = vec![];
@@ -394,8 +390,7 @@ pub fn evaluate(
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let perturbed_obj = perturbed(obj, opt.perturb, &mut rng);
         let noise = (opt.perturb.noise_counts, seed);
-        let tag = format!("{}-{t}", obj.name);
-        let r = run_trial_tagged(cfg, lib, &perturbed_obj, opt.bus, opt.home, noise, &tag);
+        let r = run_trial_with(cfg, lib, &perturbed_obj, opt.bus, opt.home, noise);
         bar.inc(1);
         r
     };

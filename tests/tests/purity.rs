@@ -9,8 +9,8 @@ use system_tests::repo;
 
 const FORBIDDEN: [&str; 4] = ["tokio", "zenoh", "serialport", "nix"];
 
-#[test]
-fn tasks_and_arm_adapters_depend_on_no_io_runtime() {
+/// The workspace as `cargo metadata` resolves it (the lock file as it is).
+fn metadata() -> serde_json::Value {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
         .current_dir(repo())
@@ -22,7 +22,12 @@ fn tasks_and_arm_adapters_depend_on_no_io_runtime() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let m: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn tasks_and_arm_adapters_depend_on_no_io_runtime() {
+    let m = metadata();
     let names: BTreeMap<String, String> = m["packages"]
         .as_array()
         .unwrap()
@@ -115,18 +120,7 @@ fn the_orchestrator_uses_the_simulated_hand_facade_only() {
 /// warning, and the TLS race it fixes (upstream eclipse-zenoh/zenoh#2557) would come back.
 #[test]
 fn the_tls_link_built_is_the_patched_one_for_this_zenoh() {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let out = Command::new(cargo)
-        .current_dir(repo())
-        .args(["metadata", "--format-version", "1", "--locked"])
-        .output()
-        .expect("cargo metadata");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let m: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let m = metadata();
     let packages = m["packages"].as_array().unwrap();
     let resolved: BTreeSet<&str> = m["resolve"]["nodes"]
         .as_array()
