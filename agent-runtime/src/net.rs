@@ -190,7 +190,7 @@ fn subject(id: &str, roles: &[Role]) -> Value {
 /// role of the deployment gets nothing at all. Every role may observe (subscribe to state and
 /// events, query liveliness, ping, read event logs) and receive anything; an agent may publish
 /// and serve only its own hand's keys; only the `command` roles may query `…/hand/*/cmd`,
-/// declare `…/orchestrator/*/alive`, publish heartbeats and status, and ask a run to resume;
+/// declare `…/orchestrator/*/alive`, publish heartbeats, status and the cell's 3D state, and ask a run to resume;
 /// the `estop` roles (and the `command` roles) may publish the e-stop and ask a run to pause or
 /// abort. Messages arriving from the router are allowed (the router enforces the same rules on
 /// everyone it forwards for).
@@ -230,6 +230,8 @@ pub fn access_control(dep: &Deployment, acl: &AclSpec) -> Value {
                 k("orchestrator/*/alive"),
                 k("orchestrator/*/heartbeat"),
                 k("orchestrator/*/status"),
+                k("orchestrator/*/geometry"),
+                k("orchestrator/*/cell"),
                 k("orchestrator/*/control/resume"),
             ],
         ),

@@ -27,6 +27,7 @@ pub mod embodiment;
 pub mod kinematics;
 pub mod path;
 pub mod pose;
+pub mod scene;
 pub mod trajectory;
 pub mod workstation;
 

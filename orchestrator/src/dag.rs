@@ -300,6 +300,27 @@ pub enum ProtocolError {
     Config(#[from] ConfigError),
     #[error("{file}: {message}")]
     Invalid { file: String, message: String },
+    /// Refused for a motion the world would not allow: what to draw of it.
+    #[error("{file}: {message}")]
+    Refused {
+        file: String,
+        message: String,
+        shown: Box<Shown>,
+    },
+}
+
+/// What `orchestrator check --show` draws of a refusal.
+#[derive(Debug, Clone)]
+pub enum Shown {
+    /// Two bodies collide along the planned motions.
+    Collision(crate::sweep::Collided),
+    /// A pipette's tip where the world says it misses a mouth.
+    Tip {
+        /// The bench world when the tip got there.
+        bench: Box<Bench>,
+        check: TipCheck,
+        why: String,
+    },
 }
 
 fn invalid(file: &Path, message: impl Into<String>) -> ProtocolError {
@@ -687,7 +708,14 @@ impl Protocol {
             }
         }
         // Every arm motion on that timeline, swept for collisions.
-        crate::sweep::check(ctx, &nodes, &start).map_err(|r| invalid(file, r.0))?;
+        crate::sweep::check(ctx, &nodes, &start).map_err(|r| match r.1 {
+            Some(c) => ProtocolError::Refused {
+                file: file.display().to_string(),
+                message: r.0,
+                shown: Box::new(Shown::Collision(*c)),
+            },
+            None => invalid(file, r.0),
+        })?;
         let (last, makespan) = (0..nodes.len())
             .map(|i| (i, start[i] + nodes[i].predicted_s))
             .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
@@ -901,7 +929,8 @@ fn predict(
                     vessel: p.mouth.clone(),
                     in_liquid: false,
                 };
-                verify_tip(&bench, &check).map_err(bad)?;
+                verify_tip(&bench, &check)
+                    .map_err(|why| tip_refused(bad(why.clone()), &bench, &check, why))?;
                 // Waypoint by waypoint, both arms at once: the node takes the slower of each.
                 let a1_d =
                     JointTrajectory::plan(&a1.chain, &arm_q[&p.first_arm], &q1, a1.speed_scale)
@@ -976,7 +1005,8 @@ fn predict(
                     vessel: vessel.clone(),
                     in_liquid: true,
                 };
-                verify_tip(&bench, &check).map_err(bad)?;
+                verify_tip(&bench, &check)
+                    .map_err(|why| tip_refused(bad(why.clone()), &bench, &check, why))?;
                 arm_q.insert(arm.clone(), q);
                 n.tip_check = Some(check);
                 n.predicted_s = total;
@@ -1053,6 +1083,22 @@ fn predict(
     Ok(())
 }
 
+/// A tip check's refusal, with the bench to draw it on.
+fn tip_refused(e: ProtocolError, bench: &Bench, check: &TipCheck, why: String) -> ProtocolError {
+    match e {
+        ProtocolError::Invalid { file, message } => ProtocolError::Refused {
+            file,
+            message,
+            shown: Box::new(Shown::Tip {
+                bench: Box::new(bench.clone()),
+                check: check.clone(),
+                why,
+            }),
+        },
+        other => other,
+    }
+}
+
 /// The world's check of a tip after a motion: Err with what it measured.
 pub fn verify_tip(bench: &Bench, check: &TipCheck) -> Result<TipPlace, String> {
     let t = bench
@@ -1067,6 +1113,25 @@ pub fn verify_tip(bench: &Bench, check: &TipCheck) -> Result<TipPlace, String> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+
+    /// The humanoid bench with the tube hand's pair pose 50 mm lower: the tube it holds (its
+    /// seat 60 mm below the hand) goes 10 mm into the bench top during `position`.
+    pub(crate) fn crossed_workstation(ctx: &Context) -> Workstation {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        let wtext = std::fs::read_to_string(dir.join("workstations/humanoid-bench.toml"))
+            .unwrap()
+            .replace(
+                "first = { xyz_m = [0.20, 0.14, 0.10]",
+                "first = { xyz_m = [0.20, 0.14, 0.05]",
+            );
+        Workstation::parse(
+            &wtext,
+            Path::new("humanoid-bench.toml"),
+            ctx.embodiment,
+            &ctx.library.objects,
+        )
+        .unwrap()
+    }
 
     pub(crate) fn with_ctx<R>(f: impl FnOnce(&Context) -> R) -> R {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");

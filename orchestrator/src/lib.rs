@@ -19,6 +19,8 @@
 //! - [`record`]: the run record (`runs/<id>/events.jsonl`, `summary.json`, `snapshot/`), its
 //!   hash chain and durability; [`runs`]: verifying, listing and pruning run directories;
 //! - [`mcap`]: `runs/<id>/run.mcap`, the record as MCAP channels with JSON Schemas;
+//! - [`foxglove`]: the cell's frames and bodies as Foxglove's FrameTransforms and SceneUpdate
+//!   (the 3D panel and run.mcap); [`cell`]: the run's cell geometry and poses, published;
 //! - [`report`]: `runs/<id>/report.html` from the record (Gantt, joint plots, verdicts);
 //! - [`view`]: the live web page of a run (axum, Server-Sent Events), live or replayed;
 //! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
@@ -28,6 +30,7 @@
 
 pub mod arms;
 pub mod campaign;
+pub mod cell;
 pub mod certs;
 pub mod clocks;
 pub mod control;
@@ -37,6 +40,7 @@ pub mod demo;
 pub mod deploy;
 pub mod exec;
 pub mod fill;
+pub mod foxglove;
 pub mod gate;
 pub mod mcap;
 pub mod record;

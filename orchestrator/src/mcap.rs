@@ -11,7 +11,14 @@
 //! | `cartesian/v1/orchestrator/<run>/status` | RunStatus | `status` (node changes) |
 //! | `cartesian/v1/orchestrator/<run>/control` | RunControl | `run_control` |
 //! | `cartesian/v1/estop` | EStop | `estop` |
+//! | `cartesian/v1/orchestrator/<run>/geometry` | CellGeometry | `cell_geometry` |
+//! | `cartesian/v1/orchestrator/<run>/cell` | CellPose | `cell` |
+//! | `/tf` | foxglove.FrameTransforms | `cell_geometry`, `cell`, `state` (fingertips) |
+//! | `/scene` | foxglove.SceneUpdate | `cell_geometry`, and when a colour or label changes |
 //! | `cartesian/v1/orchestrator/<run>/record` | RecordLine | everything else |
+//!
+//! The last two are the 3D scene ([`crate::foxglove`]), with Foxglove's own JSON Schemas: its 3D
+//! panel replays a run's arms, hands, fingertips and objects from the file alone.
 //!
 //! Log times are UNIX nanoseconds: the record's start (from `run_started`) plus each line's
 //! `t_wall_s`.
@@ -77,6 +84,8 @@ pub fn channel_of(run: &str, what: &str, data: &Value) -> (String, &'static str,
             Some((key, "RunControl", data.clone()))
         }
         "estop" => Some((protocol::ESTOP.to_string(), "EStop", data.clone())),
+        "cell_geometry" => Some((protocol::run_geometry(run), "CellGeometry", data.clone())),
+        "cell" => Some((protocol::run_cell(run), "CellPose", data.clone())),
         _ => None,
     };
     typed.unwrap_or_else(|| {
@@ -86,6 +95,76 @@ pub fn channel_of(run: &str, what: &str, data: &Value) -> (String, &'static str,
             json!({"what": what, "data": data}),
         )
     })
+}
+
+/// The 3D scene's topics: Foxglove's 3D panel draws them with no configuration.
+pub const SCENE_TOPIC: &str = "/scene";
+pub const TF_TOPIC: &str = "/tf";
+
+/// The schema text of a channel's message type: the protocol's, Foxglove's, or the record
+/// line's.
+fn schema_text(name: &str) -> String {
+    match name {
+        crate::foxglove::FRAME_TRANSFORMS => crate::foxglove::FRAME_TRANSFORMS_SCHEMA.to_string(),
+        crate::foxglove::SCENE_UPDATE => crate::foxglove::SCENE_UPDATE_SCHEMA.to_string(),
+        _ => schema::schema(name)
+            .unwrap_or_else(record_line_schema)
+            .to_string(),
+    }
+}
+
+/// The writer with its schemas and channels, each made on first use.
+struct Out<W: std::io::Write + std::io::Seek> {
+    w: mcap::Writer<W>,
+    schemas: HashMap<&'static str, u16>,
+    channels: HashMap<String, (u16, u32)>,
+    messages: usize,
+}
+
+impl<W: std::io::Write + std::io::Seek> Out<W> {
+    /// One message on `topic` at (log, publish) time in ns.
+    fn put(
+        &mut self,
+        topic: &str,
+        schema_name: &'static str,
+        (log_time, publish_time): (u64, u64),
+        msg: &Value,
+    ) -> Result<(), mcap::McapError> {
+        let sid = match self.schemas.get(schema_name) {
+            Some(id) => *id,
+            None => {
+                let id = self.w.add_schema(
+                    schema_name,
+                    "jsonschema",
+                    schema_text(schema_name).as_bytes(),
+                )?;
+                self.schemas.insert(schema_name, id);
+                id
+            }
+        };
+        let (cid, seq) = match self.channels.get_mut(topic) {
+            Some(c) => {
+                c.1 += 1;
+                *c
+            }
+            None => {
+                let id = self.w.add_channel(sid, topic, "json", &BTreeMap::new())?;
+                self.channels.insert(topic.to_string(), (id, 0));
+                (id, 0)
+            }
+        };
+        self.w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: cid,
+                sequence: seq,
+                log_time,
+                publish_time,
+            },
+            msg.to_string().as_bytes(),
+        )?;
+        self.messages += 1;
+        Ok(())
+    }
 }
 
 /// What was written.
@@ -112,18 +191,23 @@ pub fn write(dir: &Path, run: &str) -> Result<Written, McapError> {
     };
     let mc = |e| McapError::Mcap(e, name.clone());
     let file = std::fs::File::create(&out).map_err(io)?;
-    let mut w = mcap::WriteOptions::new()
+    let w = mcap::WriteOptions::new()
         .compression(None)
         .profile("")
         .create(BufWriter::new(file))
         .map_err(mc)?;
-    let mut schemas: HashMap<&'static str, u16> = HashMap::new();
-    let mut channels: HashMap<String, (u16, u32)> = HashMap::new();
-    let mut written = Written::default();
+    let mut out = Out {
+        w,
+        schemas: HashMap::new(),
+        channels: HashMap::new(),
+        messages: 0,
+    };
+    let mut skipped = 0;
     let mut t0_ns: u64 = 0;
+    let mut scene = crate::foxglove::Scene3d::default();
     for line in text.lines() {
         let Ok(v) = serde_json::from_str::<Value>(line) else {
-            written.skipped += 1;
+            skipped += 1;
             continue;
         };
         let what = v["what"].as_str().unwrap_or("");
@@ -133,49 +217,46 @@ pub fn write(dir: &Path, run: &str) -> Result<Written, McapError> {
             }
         }
         let (topic, schema_name, msg) = channel_of(run, what, &v["data"]);
-        let sid = match schemas.get(schema_name) {
-            Some(id) => *id,
-            None => {
-                let s = schema::schema(schema_name).unwrap_or_else(record_line_schema);
-                let id = w
-                    .add_schema(schema_name, "jsonschema", s.to_string().as_bytes())
-                    .map_err(mc)?;
-                schemas.insert(schema_name, id);
-                id
-            }
-        };
-        let (cid, seq) = match channels.get_mut(&topic) {
-            Some(c) => {
-                c.1 += 1;
-                *c
-            }
-            None => {
-                let id = w
-                    .add_channel(sid, &topic, "json", &BTreeMap::new())
-                    .map_err(mc)?;
-                channels.insert(topic.clone(), (id, 0));
-                (id, 0)
-            }
-        };
         let t = t0_ns + (v["t_wall_s"].as_f64().unwrap_or(0.0).max(0.0) * 1e9) as u64;
         let publish = v["data"]["clock_s"]
             .as_f64()
             .map(|c| (c.max(0.0) * 1e9) as u64)
             .unwrap_or(t);
-        w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: cid,
-                sequence: seq,
-                log_time: t,
-                publish_time: publish,
-            },
-            msg.to_string().as_bytes(),
-        )
-        .map_err(mc)?;
-        written.messages += 1;
+        out.put(&topic, schema_name, (t, publish), &msg)
+            .map_err(mc)?;
+        // The 3D scene, in Foxglove's messages, from the same lines.
+        let drawn = match what {
+            "cell_geometry" => serde_json::from_value(v["data"].clone())
+                .map(|g| scene.geometry(g, t))
+                .unwrap_or_default(),
+            "cell" => serde_json::from_value(v["data"].clone())
+                .map(|p| scene.pose(p, t))
+                .unwrap_or_default(),
+            "state" | "agent_state" => serde_json::from_value(v["data"].clone())
+                .map(|st| scene.state(&st, t))
+                .unwrap_or_default(),
+            _ => vec![],
+        };
+        for d in drawn {
+            match d {
+                crate::foxglove::Out3d::Scene(m) => {
+                    out.put(SCENE_TOPIC, crate::foxglove::SCENE_UPDATE, (t, t), &m)
+                }
+                crate::foxglove::Out3d::Tf { msg, .. } => {
+                    out.put(TF_TOPIC, crate::foxglove::FRAME_TRANSFORMS, (t, t), &msg)
+                }
+            }
+            .map_err(mc)?;
+        }
     }
+    let written = Written {
+        messages: out.messages,
+        channels: out.channels.len(),
+        skipped,
+    };
+    let w = out.w;
+    let mut w = w;
     w.finish().map_err(mc)?;
-    written.channels = channels.len();
     Ok(written)
 }
 

@@ -41,7 +41,7 @@ pub mod compare;
 pub mod sign;
 
 /// Record kinds written at a sampled rate: flushed, not synced, line by line.
-pub const BATCHED: [&str; 4] = ["state", "objects", "liquid", "stroke"];
+pub const BATCHED: [&str; 5] = ["state", "objects", "liquid", "stroke", "cell"];
 
 /// The hash before the first line.
 pub const GENESIS: &str = "0000000000000000000000000000000000000000000000000000000000000000";

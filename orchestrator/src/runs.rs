@@ -208,6 +208,11 @@ pub fn verify_dir_with(run_dir: &Path, trusted: Option<&str>) -> Result<Verified
     if !run_dir.is_dir() {
         return Err(broken(format!("{at}: no such run directory")));
     }
+    // The summary before the lines: a live run's summary is rewritten after the line it names
+    // is on disk, so read in this order the text always holds that line (read the other way, a
+    // summary newer than the text would look like a broken chain).
+    let summary_file = run_dir.join("summary.json");
+    let summary_bytes = std::fs::read(&summary_file);
     let events = run_dir.join("events.jsonl");
     let text = std::fs::read(&events).map_err(|e| broken(format!("{}: {e}", events.display())))?;
     let text = String::from_utf8(text).map_err(|_| {
@@ -216,8 +221,7 @@ pub fn verify_dir_with(run_dir: &Path, trusted: Option<&str>) -> Result<Verified
             events.display()
         ))
     })?;
-    let summary_file = run_dir.join("summary.json");
-    let Ok(bytes) = std::fs::read(&summary_file) else {
+    let Ok(bytes) = summary_bytes else {
         let v = chain::verify_lines(&text).map_err(|e| broken(format!("{at}: BROKEN: {e}")))?;
         return Err(Unverified::Unended(format!(
             "{at}: no summary.json: the run did not end (the orchestrator was stopped?); its {} lines chain intact",
@@ -373,10 +377,10 @@ pub fn list(runs_dir: &Path) -> Result<Vec<RunInfo>, String> {
             .map_or("no summary".to_string(), |s| outcome_of(&s));
         let verified = verify_dir(&dir).map(|_| ());
         let w = match &verified {
-            Err(Unverified::Unended(_)) => {
+            Err(_) => {
                 writer(&std::fs::read_to_string(dir.join("events.jsonl")).unwrap_or_default())
             }
-            _ => Writer::Gone("the record ended".into()),
+            Ok(()) => Writer::Gone("the record ended".into()),
         };
         out.push(RunInfo {
             id,
@@ -439,6 +443,12 @@ pub fn plan_prune(
             (Err(Unverified::Unended(_)), Writer::Alive(w) | Writer::Unknown(w)) => spared.push((
                 i,
                 format!("kept: the run did not end and {w}: it may still be running (delete it by hand once it is not)"),
+            )),
+            // Nor one that fails verification while its orchestrator runs: it may only have
+            // been read mid-write.
+            (Err(_), Writer::Alive(w)) => spared.push((
+                i,
+                format!("kept: it does not verify now and {w}: it may be being written (delete it by hand once it is not)"),
             )),
             (Err(Unverified::Unended(why)), _) if !rule.force => spared.push((
                 i,
@@ -604,6 +614,17 @@ mod tests {
             force: true,
         };
         assert!(plan_prune(&runs, none, 1000.0).0.is_empty());
+        // A record that does not verify while its orchestrator still runs (read mid-write) is
+        // kept even with --force.
+        let mut live = runs.clone();
+        live[1].writer = Writer::Alive("its orchestrator (pid 7) is still running".into());
+        let forced = PruneRule {
+            force: true,
+            ..keep2
+        };
+        let (del, spared) = plan_prune(&live, forced, 1000.0);
+        assert_eq!(del, vec![0, 2]);
+        assert!(spared[0].1.contains("is still running"), "{}", spared[0].1);
     }
 
     #[test]

@@ -13,19 +13,62 @@ use crate::dag::{Action, Context, Node};
 /// No point of an arm moves more than this between two checks (m).
 pub const RESOLUTION_M: f64 = 0.002;
 
-/// Why the motions were refused.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Refusal(pub String);
+/// Why the motions were refused, and the motions themselves where two bodies collide (for
+/// `orchestrator check --show`).
+#[derive(Debug, Clone)]
+pub struct Refusal(pub String, pub Option<Box<Collided>>);
+
+/// A collision to draw: when, which two bodies, how deep, and every arm's motions.
+#[derive(Debug, Clone)]
+pub struct Collided {
+    pub t_s: f64,
+    pub a: collision::Body,
+    pub b: collision::Body,
+    pub distance_m: f64,
+    /// Each arm: its name, where it starts, and its moves.
+    pub arms: Vec<(String, Vec<f64>, Vec<PlannedMove>)>,
+}
+
+/// A planned move: its start (robot s), its trajectory, the object its hand carries meanwhile.
+pub type PlannedMove = (f64, JointTrajectory, Option<String>);
+
+impl Collided {
+    /// Each arm's joints at `t` (holding still between moves).
+    pub fn joints_at(&self, t: f64) -> Vec<(String, Vec<f64>, Option<String>)> {
+        self.arms
+            .iter()
+            .map(|(arm, start, moves)| {
+                let mut q = start.clone();
+                let mut held = None;
+                for (t0, tr, h) in moves {
+                    if t < *t0 {
+                        break;
+                    }
+                    held = h.clone();
+                    if t <= t0 + tr.duration_s {
+                        q = tr.sample(t - t0).0;
+                        break;
+                    }
+                    q = tr.to.clone();
+                }
+                (arm.clone(), q, held)
+            })
+            .collect()
+    }
+}
 
 /// Sweeps the motions of `nodes` started at `start` (robot s); `Err` names the two bodies, the
 /// nodes and the time.
 pub fn check(ctx: &Context, nodes: &[Node], start: &[f64]) -> Result<(), Refusal> {
     if start.len() != nodes.len() {
-        return Err(Refusal(format!(
-            "{} start times for {} nodes: the timeline does not match the protocol",
-            start.len(),
-            nodes.len()
-        )));
+        return Err(Refusal(
+            format!(
+                "{} start times for {} nodes: the timeline does not match the protocol",
+                start.len(),
+                nodes.len()
+            ),
+            None,
+        ));
     }
     let emb = ctx.embodiment;
     // When each hand takes and lets go of an object.
@@ -141,18 +184,44 @@ pub fn check(ctx: &Context, nodes: &[Node], start: &[f64]) -> Result<(), Refusal
                     RESOLUTION_M * 1000.0
                 )
             };
-            Err(Refusal(format!(
-                "{} and {} would collide at t = {:.2} s ({gap}) during node{} {}",
-                c.contact.a,
-                c.contact.b,
-                c.t_s,
-                if during.len() == 1 { "" } else { "s" },
-                if during.is_empty() {
-                    "(none: the starting poses)".to_string()
-                } else {
-                    during.join(" and ")
-                }
-            )))
+            let shown = Collided {
+                t_s: c.t_s,
+                a: c.contact.a.clone(),
+                b: c.contact.b.clone(),
+                distance_m: c.contact.distance_m,
+                arms: timelines
+                    .iter()
+                    .map(|tl| {
+                        let moves = tl
+                            .moves
+                            .iter()
+                            .map(|m| {
+                                (
+                                    m.start_s,
+                                    m.trajectory.clone(),
+                                    m.held.as_ref().map(|(o, _)| o.clone()),
+                                )
+                            })
+                            .collect();
+                        (tl.arm.name.clone(), tl.start.clone(), moves)
+                    })
+                    .collect(),
+            };
+            Err(Refusal(
+                format!(
+                    "{} and {} would collide at t = {:.2} s ({gap}) during node{} {}",
+                    c.contact.a,
+                    c.contact.b,
+                    c.t_s,
+                    if during.len() == 1 { "" } else { "s" },
+                    if during.is_empty() {
+                        "(none: the starting poses)".to_string()
+                    } else {
+                        during.join(" and ")
+                    }
+                ),
+                Some(Box::new(shown)),
+            ))
         }
     }
 }
@@ -160,8 +229,6 @@ pub fn check(ctx: &Context, nodes: &[Node], start: &[f64]) -> Result<(), Refusal
 #[cfg(test)]
 mod tests {
     use std::path::Path;
-
-    use arm_adapters::workstation::Workstation;
 
     use crate::dag::tests::with_ctx;
     use crate::dag::{Context, Protocol};
@@ -179,19 +246,7 @@ mod tests {
             Protocol::parse(&text, &file, ctx).unwrap();
             // The tube hand 50 mm lower: the tube it holds (its seat 60 mm below the hand) goes
             // 10 mm into the bench top.
-            let wtext = std::fs::read_to_string(config().join("workstations/humanoid-bench.toml"))
-                .unwrap()
-                .replace(
-                    "first = { xyz_m = [0.20, 0.14, 0.10]",
-                    "first = { xyz_m = [0.20, 0.14, 0.05]",
-                );
-            let ws = Workstation::parse(
-                &wtext,
-                Path::new("humanoid-bench.toml"),
-                ctx.embodiment,
-                &ctx.library.objects,
-            )
-            .unwrap();
+            let ws = crate::dag::tests::crossed_workstation(ctx);
             let crossed = Context {
                 workstation: &ws,
                 ..*ctx

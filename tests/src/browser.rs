@@ -66,7 +66,10 @@ impl Browser {
             "goog:chromeOptions": {
                 "binary": CHROMIUM,
                 "args": [
-                    "--headless", "--no-sandbox", "--disable-gpu",
+                    // WebGL (the 3D panel) on the CPU (SwiftShader), the page composited in
+                    // software: through SwiftShader too, compositing halved the frame rate.
+                    "--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                    "--disable-gpu-compositing",
                     "--disable-background-networking", "--no-first-run",
                     "--disable-dev-shm-usage", "--disable-component-update", "--disable-sync",
                     format!("--user-data-dir={}", profile.display()),
@@ -127,25 +130,46 @@ impl Browser {
         }
     }
 
-    /// Clicks the element matching `css` (a real WebDriver click: pointer events).
-    pub fn click(&self, css: &str) {
+    /// The WebDriver id of the first element matching `css`.
+    fn element(&self, css: &str) -> String {
         let v = post(
             &self.http,
             &self.url("/element"),
             &json!({"using": "css selector", "value": css}),
         );
-        let id = v["value"]
+        v["value"]
             .as_object()
             .and_then(|o| o.values().next())
-            .and_then(|x| x.as_str())
+            .and_then(Value::as_str)
             .unwrap_or_else(|| panic!("no element {css}: {v}"))
-            .to_string();
+            .to_string()
+    }
+
+    /// Clicks the element matching `css` (a real WebDriver click: pointer events).
+    pub fn click(&self, css: &str) {
+        let id = self.element(css);
         let r = post(
             &self.http,
             &self.url(&format!("/element/{id}/click")),
             &json!({}),
         );
         assert!(r["value"].is_null(), "click on {css}: {r}");
+    }
+
+    /// Saves a PNG screenshot of the first element matching `css` as `name`; returns its path.
+    pub fn element_screenshot(&self, css: &str, name: &str) -> PathBuf {
+        let id = self.element(css);
+        let mut r = self
+            .http
+            .get(&self.url(&format!("/element/{id}/screenshot")))
+            .call()
+            .expect("element screenshot request");
+        let v: Value = r.body_mut().read_json().expect("screenshot JSON");
+        let png = decode_base64(v["value"].as_str().expect("base64 PNG"));
+        assert!(png.starts_with(b"\x89PNG"), "a PNG");
+        let p = self.shots.join(name);
+        std::fs::write(&p, png).unwrap();
+        p
     }
 
     /// Saves a PNG screenshot as `name` in the test's folder; returns its path.

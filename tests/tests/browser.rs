@@ -20,6 +20,13 @@ fn skip() -> bool {
     false
 }
 
+/// One browser test at a time: each runs a demo or agents, and the 3D panel's frame rate is
+/// measured on a computer not also running the others.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// Starts `orchestrator ARGS`, waits for its `live view: URL` line; returns the child, the URL
 /// and the rest of its stdout (drained on a thread into the returned receiver).
 fn with_view(args: &[&str]) -> (Child, String, std::sync::mpsc::Receiver<String>) {
@@ -41,6 +48,7 @@ fn with_view(args: &[&str]) -> (Child, String, std::sync::mpsc::Receiver<String>
         let l = rx.recv_timeout(LONG).expect("a `live view:` line");
         if let Some(u) = l
             .strip_prefix("live view: ")
+            .or_else(|| l.strip_prefix("refusal shown: "))
             .or_else(|| l.split(": ").nth(1).filter(|_| l.starts_with("replay of")))
         {
             break u.split_whitespace().next().unwrap().to_string();
@@ -64,6 +72,18 @@ fn demo_page(tag: &str, scale: &str, control: bool) -> (Child, Browser, std::pat
     let b = Browser::start(&dir);
     b.goto(&url);
     (demo, b, runs)
+}
+
+/// The 3D panel over 3 s: requestAnimationFrame callbacks a second (a slow render delays the
+/// next one), those of them that rendered (something had moved), transform messages a second,
+/// and the pixel ratio it renders at.
+fn frame_rate(b: &Browser) -> [f64; 4] {
+    let m = b.eval(
+        "const t0 = performance.now(), s = cell3d.stats, f0 = s.frames, r0 = s.renders, m0 = s.tfs; \
+         return new Promise(r => setTimeout(() => { const dt = (performance.now() - t0) / 1000; \
+           r([(s.frames - f0) / dt, (s.renders - r0) / dt, (s.tfs - m0) / dt, s.ratio]); }, 3000));",
+    );
+    [0, 1, 2, 3].map(|i| m[i].as_f64().unwrap())
 }
 
 fn node_status(node: &str) -> String {
@@ -97,6 +117,7 @@ fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_r
     if skip() {
         return;
     }
+    let _one = one_at_a_time();
     let (mut demo, b, runs) = demo_page("browser-demo", "5", false);
     let url = b.eval("return location.href").as_str().unwrap().to_string();
     b.wait_until(
@@ -136,6 +157,44 @@ fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_r
         LONG,
     );
     b.screenshot("live-running.png");
+    // The 3D panel: the cell's bodies in their frames, the arms from their agents, a fingertip
+    // where the hand model puts it, colours from the hands' states, and the frame rate.
+    b.wait_until(
+        "the 3D panel has the cell",
+        "return !!window.cell3d && cell3d.stats.entities > 50 && cell3d.stats.tfs > 5 \
+            && !!cell3d.where('hand/left/tip4') && !!cell3d.where('arm/left/flange')",
+        LONG,
+    );
+    b.wait_until(
+        "a held object drawn green on its fingertips",
+        "return ['left', 'right'].some(h => [1, 2, 3, 4].some(k => cell3d.colour(`hand/${h}/tip${k}`) === '#21c45e'))",
+        LONG,
+    );
+    let [fps, renders, tfs, ratio] = frame_rate(&b);
+    println!(
+        "3D panel during the demo at 5x: {fps:.1} frames/s (requestAnimationFrame), {renders:.1} \
+         of them rendered, {tfs:.1} transform messages/s, pixel ratio {ratio}"
+    );
+    assert!(renders > 2.0, "the panel redraws while the cell moves");
+    let note = b.eval("return document.getElementById('cell-note').textContent");
+    assert!(
+        note.as_str().unwrap().contains("arms from their agents"),
+        "{note}"
+    );
+    assert_eq!(b.eval("return cell3d.stats.dropped"), 0);
+    // Double-click centres the view on the body under the pointer: the left elbow (a link's
+    // sphere at the joint's origin), or whatever is in front of it.
+    b.eval(
+        "const c = document.getElementById('cell-3d'), [x, y] = cell3d.screen('arm/left/j4'); \
+         c.dispatchEvent(new MouseEvent('dblclick', {clientX: x, clientY: y, bubbles: true})); \
+         return true;",
+    );
+    let centred = b.eval("return cell3d.stats.centred || ''");
+    println!("double-click centred the view on {centred}");
+    assert!(
+        !centred.as_str().unwrap().is_empty(),
+        "a double-click on the elbow centres the view on a body"
+    );
     b.wait_until(
         "dispense succeeded",
         &is(&node_status("dispense"), "succeeded"),
@@ -192,8 +251,136 @@ fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_r
         LONG,
     );
     b.screenshot("replay.png");
+    assert_eq!(
+        b.eval("return !!window.cell3d && cell3d.stats.entities > 50 && !!cell3d.where('hand/right/tip1')"),
+        true,
+        "the replay draws the cell in 3D"
+    );
     let _ = replay.kill();
     let _ = replay.wait();
+}
+
+/// The 3D panel's frame rate, counted with requestAnimationFrame, during a demo at real time
+/// (time scale 1, as on hardware) with every agent and the orchestrator on this computer.
+#[test]
+fn the_3d_panel_draws_30_frames_a_second_during_a_real_time_demo() {
+    if skip() {
+        return;
+    }
+    let _one = one_at_a_time();
+    let (mut demo, b, _runs) = demo_page("browser-3d-fps", "1", false);
+    b.wait_until(
+        "the 3D panel has the cell",
+        "return !!window.cell3d && cell3d.stats.entities > 50 && cell3d.stats.renders > 0",
+        LONG,
+    );
+    // The page settles (its first second builds everything, its resolution adapts to this
+    // computer within a few), then 3 s are counted.
+    std::thread::sleep(Duration::from_secs(3));
+    let [fps, renders, tfs, ratio] = frame_rate(&b);
+    println!(
+        "3D panel during the demo at 1x: {fps:.1} frames/s (requestAnimationFrame), {renders:.1} \
+         of them rendered, {tfs:.1} transform messages/s, pixel ratio {ratio}"
+    );
+    // The picture in the README: full resolution, mid-run.
+    b.eval("cell3d.setRatio(1); return true;");
+    std::thread::sleep(Duration::from_millis(500));
+    let shot = b.element_screenshot("#cell-3d", "cell-3d.png");
+    println!("screenshot: {}", shot.display());
+    if std::env::var_os("UPDATE_SCREENSHOTS").is_some() {
+        std::fs::copy(&shot, repo().join("docs/img/cell-3d.png")).unwrap();
+    }
+    let _ = demo.kill();
+    let _ = demo.wait();
+    assert!(
+        renders >= 10.0,
+        "the panel redraws as the cell moves: {renders:.1} renders/s"
+    );
+    assert!(
+        fps >= 30.0,
+        "the 3D panel drew {fps:.1} frames/s, fewer than 30"
+    );
+}
+
+/// `orchestrator check --show`: a protocol refused for a collision (the tube hand's pair pose
+/// 50 mm lower drives the tube 10 mm into the bench) drawn in 3D: the motion playing, the two
+/// bodies red, the time and depth as labels.
+#[test]
+fn check_show_draws_the_refused_collision_in_red_with_its_time_and_depth() {
+    if skip() {
+        return;
+    }
+    let _one = one_at_a_time();
+    let dir = temp_path("browser-check-show");
+    std::fs::create_dir_all(&dir).unwrap();
+    let ws = std::fs::read_to_string(repo().join("config/workstations/humanoid-bench.toml"))
+        .unwrap()
+        .replace(
+            "first = { xyz_m = [0.20, 0.14, 0.10]",
+            "first = { xyz_m = [0.20, 0.14, 0.05]",
+        );
+    let wfile = dir.join("crossed.toml");
+    std::fs::write(&wfile, ws).unwrap();
+    let (mut check, url, _out) = with_view(&[
+        "check",
+        "config/protocols/bimanual-transfer.toml",
+        "--embodiment",
+        "config/embodiments/humanoid.toml",
+        "--workstation",
+        wfile.to_str().unwrap(),
+        "--show",
+        "127.0.0.1:0",
+    ]);
+    let b = Browser::start(&dir);
+    b.goto(&url);
+    b.wait_until(
+        "the refusal drawn, moving",
+        "return !!window.cell3d && cell3d.stats.entities > 50 && cell3d.stats.tfs > 20",
+        LONG,
+    );
+    let red = "'#f04545'";
+    assert_eq!(
+        b.eval(&format!(
+            "return cell3d.colour('bench') === {red} && cell3d.colour('object/centrifuge_tube_50ml/body') === {red}"
+        )),
+        true,
+        "the bench and the tube are red"
+    );
+    assert_eq!(
+        b.eval(&format!(
+            "return cell3d.colour('arm/right/link3/shaft') === {red}"
+        )),
+        false,
+        "nothing else is"
+    );
+    let labels = b.eval("return cell3d.labels().join(' | ')");
+    let labels = labels.as_str().unwrap();
+    assert!(
+        labels.contains("collision at t = 31.51 s, 10.0 mm into each other")
+            && labels.contains("`centrifuge_tube_50ml` in arm `left`'s hand and the bench top"),
+        "{labels}"
+    );
+    let title = b.eval("return document.getElementById('title').textContent");
+    assert!(title.as_str().unwrap().starts_with("refused: "), "{title}");
+    // The motion plays (a loop of about 4 s, 1 s of it held at the collision): the tube is
+    // not where it was at every look.
+    let at = "return JSON.stringify(cell3d.where('object/centrifuge_tube_50ml'))";
+    let looks: Vec<_> = (0..4)
+        .map(|_| {
+            std::thread::sleep(Duration::from_millis(600));
+            b.eval(at)
+        })
+        .collect();
+    assert!(
+        looks.iter().any(|l| *l != looks[0]),
+        "the refused motion plays: {looks:?}"
+    );
+    println!(
+        "screenshot: {}",
+        b.element_screenshot("#cell-3d", "check-show.png").display()
+    );
+    let _ = check.kill();
+    let _ = check.wait();
 }
 
 #[test]
@@ -201,6 +388,7 @@ fn the_e_stop_button_latches_every_agent() {
     if skip() {
         return;
     }
+    let _one = one_at_a_time();
     let (mut demo, b, runs) = demo_page("browser-estop", "2", true);
     // Any moment of the run (the page may connect late on a loaded machine).
     b.wait_until(
@@ -217,6 +405,14 @@ fn the_e_stop_button_latches_every_agent() {
         b.wait_until(
             &format!("{h} latched"),
             &format!("return document.getElementById('activity-{h}').textContent === 'estop'"),
+            Duration::from_secs(30),
+        );
+        // The 3D panel draws the latched hand's grippers and its arm in the e-stop colour.
+        b.wait_until(
+            &format!("{h} drawn e-stopped in 3D"),
+            &format!(
+                "return cell3d.colour('hand/{h}/tip1') === '#d945f0' && cell3d.colour('arm/{h}/link3/shaft') === '#d945f0'"
+            ),
             Duration::from_secs(30),
         );
     }
@@ -242,6 +438,7 @@ fn a_separate_view_process_survives_a_malformed_message_and_a_lost_agent() {
     if skip() {
         return;
     }
+    let _one = one_at_a_time();
     let dir = temp_path("browser-view");
     let mut cell = system_tests::two_agents();
     let [p1, p2] = cell.ports;
@@ -336,6 +533,43 @@ fn a_separate_view_process_survives_a_malformed_message_and_a_lost_agent() {
     assert!(
         refused,
         "the forged hand name is refused and counted on the page"
+    );
+    // A cell geometry whose body is named in markup, and a pose whose frame has no finite
+    // position: refused and counted, never drawn.
+    let geometry = serde_json::json!({"version": 1, "run": "x", "embodiment": "e", "workstation": "w",
+        "hands": {}, "fixed": [], "bodies": [{"id": pwn, "frame": "world", "kind": "part", "owner": "o",
+        "shape": "sphere", "diameter_m": 0.1, "xyz_m": [0.0, 0.0, 0.0], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}]})
+    .to_string();
+    let pose = serde_json::json!({"version": 1, "run": "x", "seq": 1, "t_s": 0.0, "arms": {},
+        "frames": [{"parent": "world", "child": "a", "xyz_m": [1e300, 0.0, 0.0], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}]})
+    .to_string();
+    let counted = "const t = document.getElementById('log').textContent; \
+         return t.includes('refused a message on cartesian/v1/orchestrator/x/geometry') \
+             && t.includes('refused a message on cartesian/v1/orchestrator/x/cell')";
+    let mut refused = false;
+    for _ in 0..100 {
+        rt.block_on(async {
+            s.put("cartesian/v1/orchestrator/x/geometry", geometry.clone())
+                .await
+                .unwrap();
+            s.put("cartesian/v1/orchestrator/x/cell", pose.clone())
+                .await
+                .unwrap();
+        });
+        std::thread::sleep(Duration::from_millis(300));
+        if b.eval(counted) == serde_json::Value::Bool(true) {
+            refused = true;
+            break;
+        }
+    }
+    assert!(
+        refused,
+        "a forged cell geometry and pose are refused and counted"
+    );
+    assert_eq!(
+        b.eval("return window.cell3d.stats.entities"),
+        0,
+        "nothing forged was drawn"
     );
     b.wait_until(
         "a hand's markup shown as text",

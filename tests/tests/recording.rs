@@ -7,6 +7,22 @@ use std::process::Command;
 
 use system_tests::{bin, demo_into, orchestrator, python_with, repo, temp_path};
 
+/// Runs `tests/python/<script>` with `args`; its stdout, or a failure with both outputs.
+fn python(py: &std::path::Path, script: &str, args: &[&std::ffi::OsStr]) -> String {
+    let out = Command::new(py)
+        .arg(repo().join("tests/python").join(script))
+        .args(args)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "{script}: {text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
+}
+
 fn demo_record(tag: &str) -> PathBuf {
     let runs = temp_path(tag);
     demo_into(&runs, &[]);
@@ -29,17 +45,7 @@ fn a_runs_mcap_reads_in_foxglove_s_reader_and_a_damaged_record_still_reports() {
             "SKIPPED the MCAP reader check: no Python with `mcap` and `jsonschema` (.ci/run makes .ci/venv; or set CARTESIAN_PYTHON)"
         ),
         Some(py) => {
-            let out = Command::new(py)
-                .arg(repo().join("tests/python/check_mcap.py"))
-                .arg(run.join("run.mcap"))
-                .output()
-                .unwrap();
-            let text = String::from_utf8_lossy(&out.stdout);
-            assert!(
-                out.status.success(),
-                "{text}\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
+            let text = python(&py, "check_mcap.py", &[run.join("run.mcap").as_os_str()]);
             for h in ["left", "right"] {
                 for (tail, schema) in [
                     ("state", "AgentState"),
@@ -52,9 +58,20 @@ fn a_runs_mcap_reads_in_foxglove_s_reader_and_a_damaged_record_still_reports() {
                 }
             }
             assert!(text.contains("/status [RunStatus]"), "{text}");
+            // The 3D scene, in Foxglove's own messages (validated above against Foxglove's
+            // own schemas, which the file carries).
+            for want in [
+                "/tf [foxglove.FrameTransforms]",
+                "/scene [foxglove.SceneUpdate]",
+                "/cell [CellPose]",
+                "/geometry [CellGeometry]",
+            ] {
+                assert!(text.contains(want), "{want} in\n{text}");
+            }
             println!("{text}");
         }
     }
+    flanges_compose_to_forward_kinematics(&run);
 
     // A damaged copy: the last line cut in half, the summary gone.
     let bad = temp_path("damaged-run");
@@ -97,6 +114,76 @@ fn a_runs_mcap_reads_in_foxglove_s_reader_and_a_damaged_record_still_reports() {
         err.contains("/nonexistent/run: no such run record"),
         "{err}"
     );
+}
+
+/// The record's transforms, composed by Python from `/tf` alone at sampled times, put each
+/// flange where `orchestrator arm fk` puts it for the joints the record's cell pose gives:
+/// within 0.1 mm and 0.01 degrees.
+fn flanges_compose_to_forward_kinematics(run: &std::path::Path) {
+    let Some(py) = python_with("mcap, numpy") else {
+        println!("SKIPPED the transform check: no Python with `mcap` and `numpy`");
+        return;
+    };
+    let text = python(
+        &py,
+        "mcap_flanges.py",
+        &[run.join("run.mcap").as_os_str(), "20".as_ref()],
+    );
+    let events = std::fs::read_to_string(run.join("events.jsonl")).unwrap();
+    let emb = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["what"] == "run_started")
+        .and_then(|v| v["data"]["embodiment"].as_str().map(str::to_string))
+        .expect("the record names its embodiment");
+    let file = repo().join(format!("config/embodiments/{emb}.toml"));
+    let (mut samples, mut worst_mm, mut worst_deg) = (0, 0.0f64, 0.0f64);
+    for line in text.lines() {
+        let s: serde_json::Value = serde_json::from_str(line).unwrap();
+        let q: Vec<String> = s["q"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap().to_string())
+            .collect();
+        let fk = Command::new(bin("orchestrator"))
+            .args(["arm", "fk", "--embodiment"])
+            .arg(&file)
+            .args([
+                "--arm",
+                s["arm"].as_str().unwrap(),
+                "--joints",
+                &q.join(","),
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            fk.status.success(),
+            "{}",
+            String::from_utf8_lossy(&fk.stderr)
+        );
+        let fk: serde_json::Value = serde_json::from_slice(&fk.stdout).unwrap();
+        let want = &fk["flange_in_workstation"];
+        let v = |x: &serde_json::Value| -> Vec<f64> {
+            x.as_array()
+                .unwrap()
+                .iter()
+                .map(|c| c.as_f64().unwrap())
+                .collect()
+        };
+        let (p, pw) = (v(&s["xyz_m"]), v(&want["position_m"]));
+        let mm = 1000.0 * (0..3).map(|i| (p[i] - pw[i]).powi(2)).sum::<f64>().sqrt();
+        let (r, rw) = (v(&s["quat_wxyz"]), v(&want["quat_wxyz"]));
+        let dot: f64 = (0..4).map(|i| r[i] * rw[i]).sum::<f64>().abs().min(1.0);
+        let deg = 2.0 * dot.acos().to_degrees();
+        worst_mm = worst_mm.max(mm);
+        worst_deg = worst_deg.max(deg);
+        samples += 1;
+    }
+    println!("{samples} sampled flanges: /tf composes to `arm fk` within {worst_mm:.2e} mm and {worst_deg:.2e} deg");
+    assert!(samples >= 20, "{samples} samples");
+    assert!(worst_mm < 0.1, "{worst_mm} mm");
+    assert!(worst_deg < 0.01, "{worst_deg} deg");
 }
 
 /// `orchestrator verify` on a demo record: OK intact; an edited line, a deleted line, a cut
@@ -312,27 +399,40 @@ fn prune_never_deletes_a_run_that_is_still_being_written() {
         .process_group(0)
         .spawn()
         .unwrap();
-    // Until its first interim summary is on disk.
+    // Until its first interim summary (`"outcome": "running"`) is on disk. A run that ended
+    // before any node started (on a loaded computer) has no interim summary: said, not pruned.
     let t0 = std::time::Instant::now();
     let dir = loop {
         let d = std::fs::read_dir(&runs)
             .ok()
             .and_then(|mut r| r.next())
             .map(|e| e.unwrap().path());
-        if let Some(d) = d.filter(|d| d.join("summary.json").exists()) {
-            break d;
+        if let Some(d) = d {
+            let summary = std::fs::read_to_string(d.join("summary.json")).ok();
+            let outcome = summary
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .and_then(|v| v["outcome"].as_str().map(str::to_string));
+            match outcome.as_deref() {
+                Some("running") => break d,
+                Some(end) => panic!(
+                    "the demo ended ({end}) before its first interim summary:\n{}",
+                    std::fs::read_to_string(d.join("events.jsonl")).unwrap_or_default()
+                ),
+                None => {}
+            }
         }
         assert!(
             t0.elapsed() < std::time::Duration::from_secs(120),
             "no record"
         );
-        std::thread::sleep(std::time::Duration::from_millis(100));
+        std::thread::sleep(std::time::Duration::from_millis(50));
     };
     let r = runs.to_str().unwrap();
+    let (_, verified) = orchestrator(&["verify", dir.to_str().unwrap()]);
     let (ok, out) = orchestrator(&["runs", "prune", "--runs-dir", r, "--keep", "0", "--force"]);
     assert!(
         ok && out.contains("is still running") && out.contains("0 deleted"),
-        "{out}"
+        "{out}\n(verify had said: {verified})"
     );
     assert!(dir.exists());
     let group = nix::unistd::Pid::from_raw(demo.id() as i32);

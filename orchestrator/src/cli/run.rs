@@ -98,6 +98,11 @@ pub(crate) struct CheckArgs {
     /// checkout the binary was built from (the first of these that has hands/).
     #[arg(long, default_value_os_t = tasks::config::default_config_dir(DEFAULT_CONFIG_DIR), hide_default_value = true)]
     pub(crate) config_dir: PathBuf,
+    /// If a motion is refused (a collision, a tip that misses a mouth), serve the 3D page at this
+    /// address showing it (the refused motion in a loop, the bodies in red, the time and
+    /// penetration or offset as labels) until Ctrl-C.
+    #[arg(long, value_name = "ADDR")]
+    pub(crate) show: Option<String>,
 }
 
 /// The run's table and figures. A closed stdout (a reader gone) loses the text, never the run's
@@ -469,8 +474,9 @@ pub(crate) async fn execute_on(
         )
         .with_context(|| format!("writing the run's snapshot in {}", record.dir.display()))?;
     out!("run `{id}` (pause, resume, abort: `orchestrator pause|resume|abort {id}`)");
+    let bench = arm_adapters::bench::Bench::new(&serve.1.ws, emb, &serve.1.lib.objects);
     let opts = orchestrator::exec::RunOptions {
-        run_id: id,
+        run_id: id.clone(),
         time_scale: timing.time_scale,
         discovery_timeout: std::time::Duration::from_secs_f64(timing.discovery_s),
         live: true,
@@ -481,7 +487,19 @@ pub(crate) async fn execute_on(
         fingerprints,
         fill_patience: std::time::Duration::from_secs_f64(timing.fill_patience_s),
         client: zenoh.mode == "client",
-        bench: arm_adapters::bench::Bench::new(&serve.1.ws, emb, &serve.1.lib.objects),
+        geometry: Some(arm_adapters::scene::geometry(
+            &id,
+            &serve.1.ws,
+            emb,
+            &bench,
+            &serve
+                .1
+                .hands
+                .iter()
+                .map(|(h, c)| (h.clone(), c.spec.clone()))
+                .collect(),
+        )),
+        bench,
         subject: subject(zenoh),
         interrupt: orchestrator::exec::Interrupt::default(),
     };
@@ -673,6 +691,32 @@ pub(crate) fn run_on(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
+/// Serves the refusal in 3D until Ctrl-C (then the check fails as it would have).
+fn show_refusal(
+    addr: &str,
+    shown: &orchestrator::dag::Shown,
+    message: &str,
+    l: &Loaded,
+) -> Result<()> {
+    let specs = l
+        .hands
+        .iter()
+        .map(|(h, c)| (h.clone(), c.spec.clone()))
+        .collect();
+    let bench = arm_adapters::bench::Bench::new(&l.ws, &l.emb, &l.lib.objects);
+    let drawn = orchestrator::view::refusal::draw(shown, "refused", &l.ws, &l.emb, &bench, &specs);
+    eprintln!("refused: {message}");
+    super::runtime()?.block_on(async {
+        let title: String = format!("refused: {message}").chars().take(300).collect();
+        let v = orchestrator::view::show(drawn, addr, title, orchestrator::view::refusal::STEP)
+            .await
+            .with_context(|| format!("--show {addr}"))?;
+        out!("refusal shown: {} (Ctrl-C to stop)", v.url());
+        super::shutdown_signal().await;
+        anyhow::Ok(())
+    })
+}
+
 /// `orchestrator check`: validate and print the predicted timeline; nothing moves.
 pub(crate) fn check(a: CheckArgs) -> Result<()> {
     let CheckArgs {
@@ -680,9 +724,24 @@ pub(crate) fn check(a: CheckArgs) -> Result<()> {
         embodiment,
         workstation,
         config_dir,
+        show,
     } = a;
     let l = load_all(&embodiment, workstation.as_deref(), &config_dir)?;
-    let proto = protocol(&pfile, &l)?;
+    let proto = match protocol(&pfile, &l) {
+        Ok(p) => p,
+        Err(e) => {
+            if let (
+                Some(addr),
+                Some(orchestrator::dag::ProtocolError::Refused { shown, message, .. }),
+            ) = (&show, e.downcast_ref::<orchestrator::dag::ProtocolError>())
+            {
+                show_refusal(addr, shown, message, &l)?;
+            } else if show.is_some() {
+                eprintln!("--show: nothing to draw (the protocol was not refused for a motion)");
+            }
+            return Err(e);
+        }
+    };
     print_plan(&proto);
     out!("protocol `{}` is valid on `{}`", proto.name, l.emb.name);
     Ok(())

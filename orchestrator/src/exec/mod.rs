@@ -74,6 +74,8 @@ pub struct RunOptions {
     pub subject: String,
     /// Pressed from outside the run's messages (SIGINT, SIGTERM): the run aborts to a hold.
     pub interrupt: Interrupt,
+    /// The cell's bodies, for the 3D views and the record (None: no 3D).
+    pub geometry: Option<tasks::protocol::cell::CellGeometry>,
 }
 
 /// A request to end the run that does not come over the network (the process got SIGINT or
@@ -551,8 +553,29 @@ pub async fn execute(
     }
     run.record.log("run_started", &serde_json::json!({"run": opts.run_id, "start_unix": run.record.start_unix, "protocol": run.proto.name, "embodiment": emb.name, "predicted_makespan_s": run.proto.predicted_makespan_s, "critical_path": run.proto.critical_path}));
     run.record.log("status", &run.board.snapshot());
+    // The cell in 3D for the views and the record, until the run is driven to its end.
+    let cell = opts.geometry.clone().map(|geometry| {
+        let sources = Arc::new(crate::cell::Sources {
+            geometry,
+            emb: exec.emb.clone(),
+            bench: run.bench.clone(),
+            arms: run.arms.clone(),
+            board: run.board.clone(),
+            record: run.record.clone(),
+            scale: opts.time_scale,
+            start: exec.start,
+        });
+        let task = tokio::spawn(crate::cell::publish(session.clone(), sources.clone()));
+        (sources, task)
+    });
     let driven = drive::Driver::new(&mut run, exec.clone(), paused_tx)
         .run()
         .await;
+    if let Some((sources, task)) = cell {
+        task.abort();
+        let _ = task.await;
+        // Where everything ended, whatever the publisher last wrote.
+        run.record.log("cell", &sources.pose(u64::MAX / 2));
+    }
     finish::finish(run, &exec, driven, t_wall).await
 }

@@ -1,9 +1,10 @@
 //! What fills the hub: zenoh (every hand's state, events and liveliness, every run's status
-//! snapshots), or a run record played back at a chosen speed.
+//! snapshots, cell geometry and poses), or a run record played back at a chosen speed.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use tasks::protocol::cell::{CellGeometry, CellPose};
 use tasks::protocol::{self, AgentEvent, AgentState, RunStatus};
 use zenoh::sample::SampleKind;
 use zenoh::Session;
@@ -37,10 +38,37 @@ fn check(key: &str, m: &ViewMsg) -> Result<(), String> {
             same("run", &s.run, protocol::run_of_key(key, "status"))?;
             s.check_names().map_err(|e| e.to_string())
         }
+        ViewMsg::Geometry(g) => {
+            same("run", &g.run, protocol::run_of_key(key, "geometry"))?;
+            g.check().map_err(|e| e.to_string())
+        }
+        ViewMsg::Cell(p) => {
+            same("run", &p.run, protocol::run_of_key(key, "cell"))?;
+            p.check().map_err(|e| e.to_string())
+        }
         ViewMsg::Alive { hand } | ViewMsg::Lost { hand } => {
             tasks::name::check("hand", hand).map_err(|e| e.to_string())
         }
         _ => Ok(()),
+    }
+}
+
+/// A sample's key and its message decoded as `T` (made a view message by `wrap`), or a
+/// `Malformed` note saying why it does not decode.
+fn decoded<T: serde::de::DeserializeOwned>(
+    s: &zenoh::sample::Sample,
+    wrap: impl FnOnce(T) -> ViewMsg,
+) -> (String, ViewMsg) {
+    let key = s.key_expr().to_string();
+    match protocol::decode::<T>(&s.payload().to_bytes()) {
+        Ok(m) => (key, wrap(m)),
+        Err(e) => (
+            key.clone(),
+            ViewMsg::Malformed {
+                key,
+                error: e.to_string(),
+            },
+        ),
     }
 }
 
@@ -54,40 +82,36 @@ pub async fn zenoh(session: Session, hub: Arc<Hub>) -> Result<(), zenoh::Error> 
         .declare_subscriber(protocol::ALL_HAND_EVENTS)
         .await?;
     let status = session.declare_subscriber(protocol::ALL_RUN_STATUS).await?;
+    let geometry = session
+        .declare_subscriber(protocol::ALL_RUN_GEOMETRY)
+        .await?;
+    let cell = session.declare_subscriber(protocol::ALL_RUN_CELL).await?;
     let alive = session
         .liveliness()
         .declare_subscriber(protocol::ALL_HANDS_ALIVE)
         .history(true)
         .await?;
-    let malformed = |key: &str, e: &dyn std::fmt::Display| ViewMsg::Malformed {
-        key: key.to_string(),
-        error: e.to_string(),
-    };
     loop {
         let (key, msg) = tokio::select! {
             s = states.recv_async() => {
                 let Ok(s) = s else { break };
-                let key = s.key_expr().to_string();
-                match protocol::decode::<AgentState>(&s.payload().to_bytes()) {
-                    Ok(st) => (key, ViewMsg::State(Box::new(st))),
-                    Err(e) => (key.clone(), malformed(&key, &e)),
-                }
+                decoded::<AgentState>(&s, |st| ViewMsg::State(Box::new(st)))
             }
             s = events.recv_async() => {
                 let Ok(s) = s else { break };
-                let key = s.key_expr().to_string();
-                match protocol::decode::<AgentEvent>(&s.payload().to_bytes()) {
-                    Ok(ev) => (key, ViewMsg::Event(ev)),
-                    Err(e) => (key.clone(), malformed(&key, &e)),
-                }
+                decoded::<AgentEvent>(&s, ViewMsg::Event)
             }
             s = status.recv_async() => {
                 let Ok(s) = s else { break };
-                let key = s.key_expr().to_string();
-                match protocol::decode::<RunStatus>(&s.payload().to_bytes()) {
-                    Ok(st) => (key, ViewMsg::Status(st)),
-                    Err(e) => (key.clone(), malformed(&key, &e)),
-                }
+                decoded::<RunStatus>(&s, ViewMsg::Status)
+            }
+            s = geometry.recv_async() => {
+                let Ok(s) = s else { break };
+                decoded::<CellGeometry>(&s, |g| ViewMsg::Geometry(Box::new(g)))
+            }
+            s = cell.recv_async() => {
+                let Ok(s) = s else { break };
+                decoded::<CellPose>(&s, |p| ViewMsg::Cell(Box::new(p)))
             }
             s = alive.recv_async() => {
                 let Ok(s) = s else { break };
@@ -118,6 +142,14 @@ pub fn from_record_line(what: &str, data: &serde_json::Value) -> Option<ViewMsg>
             .ok()
             .map(|s| ViewMsg::State(Box::new(s))),
         "event" | "event_recovered" => serde_json::from_value(v).ok().map(ViewMsg::Event),
+        "cell_geometry" => serde_json::from_value::<CellGeometry>(v)
+            .ok()
+            .filter(|g| g.check().is_ok())
+            .map(|g| ViewMsg::Geometry(Box::new(g))),
+        "cell" => serde_json::from_value::<CellPose>(v)
+            .ok()
+            .filter(|p| p.check().is_ok())
+            .map(|p| ViewMsg::Cell(Box::new(p))),
         "agent_lost" => data.as_str().map(|k| ViewMsg::Lost {
             hand: hand_of(k, "alive"),
         }),

@@ -8,7 +8,10 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use serde::Serialize;
+use tasks::protocol::cell::{ArmSource, CellGeometry, CellPose};
 use tasks::protocol::{AgentEvent, AgentState, RunStatus};
+
+use crate::foxglove::{Out3d, Scene3d};
 use tokio::sync::broadcast;
 
 /// What the page is sent (one JSON object per Server-Sent Event).
@@ -49,6 +52,24 @@ pub enum ViewMsg {
     ReplayEnded {
         run: String,
     },
+    /// The 3D scene's bodies (a `foxglove.SceneUpdate`), when they or their colours change.
+    Scene(serde_json::Value),
+    /// Frames that moved (`foxglove.FrameTransforms`' list), and where the arms' joints came
+    /// from when it carries them.
+    Tf {
+        transforms: serde_json::Value,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        arms: Option<BTreeMap<String, ArmSource>>,
+    },
+    /// A run's cell geometry, heard (made into [`ViewMsg::Scene`]; never sent to pages).
+    Geometry(Box<CellGeometry>),
+    /// A run's cell pose, heard (made into [`ViewMsg::Tf`]; never sent to pages).
+    Cell(Box<CellPose>),
+    /// Bodies to draw red and labels (a refusal shown by `check --show`; never sent to pages).
+    Mark {
+        marked: Vec<String>,
+        notes: Vec<(String, [f64; 3], String)>,
+    },
 }
 
 /// Events kept for a page that connects late.
@@ -68,6 +89,10 @@ struct Latest {
     /// The run this view shows: the one it was started for, or the first it heard of.
     run: Option<String>,
     refused: u64,
+    /// The 3D scene, and when the cell's frames last went out.
+    scene: Scene3d,
+    cell_sent: Option<Duration>,
+    cell_seq: Option<u64>,
 }
 
 /// What a state carries that must never be throttled away.
@@ -76,6 +101,14 @@ fn key_of(s: &AgentState) -> String {
         "{}|{:?}|{:?}|{:?}|{:?}|{:?}",
         s.activity, s.holding, s.fault, s.reason, s.contact, s.disabled
     )
+}
+
+/// Now as UNIX nanoseconds (the 3D messages' stamps).
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
 }
 
 /// The hub between the feeds (zenoh, a replay) and the pages.
@@ -123,14 +156,34 @@ impl Hub {
     /// Takes a message in at `now` (any monotonic clock); returns whether it went to the pages.
     pub fn publish(&self, msg: ViewMsg, now: Duration) -> bool {
         let mut l = self.latest.lock().unwrap_or_else(|e| e.into_inner());
-        match &msg {
+        let t_ns = unix_ns();
+        // What the 3D scene makes of it (scene updates always go out; frames when due).
+        let mut drawn: Vec<ViewMsg> = vec![];
+        let keep = |outs: Vec<Out3d>, due: bool, drawn: &mut Vec<ViewMsg>| {
+            for o in outs {
+                match o {
+                    Out3d::Scene(v) => drawn.push(ViewMsg::Scene(v)),
+                    Out3d::Tf { msg, arms } if due => drawn.push(ViewMsg::Tf {
+                        transforms: msg["transforms"].clone(),
+                        arms,
+                    }),
+                    Out3d::Tf { .. } => {}
+                }
+            }
+        };
+        let mine = |l: &mut Latest, run: &str| match &l.run {
+            Some(r) => r == run,
+            None => {
+                l.run = Some(run.to_string());
+                true
+            }
+        };
+        let forward = match &msg {
             ViewMsg::Status(s) => {
                 // A view stays on its run (the one it was started for, or the first it heard
                 // of); an older snapshot of it is ignored.
-                match &l.run {
-                    Some(r) if *r != s.run => return false,
-                    Some(_) => {}
-                    None => l.run = Some(s.run.clone()),
+                if !mine(&mut l, &s.run) {
+                    return false;
                 }
                 if let Some(old) = &l.status {
                     if s.seq < old.seq {
@@ -138,6 +191,39 @@ impl Hub {
                     }
                 }
                 l.status = Some(s.clone());
+                true
+            }
+            ViewMsg::Geometry(g) => {
+                if !mine(&mut l, &g.run) {
+                    return false;
+                }
+                let outs = l.scene.geometry((**g).clone(), t_ns);
+                keep(outs, true, &mut drawn);
+                false
+            }
+            ViewMsg::Cell(p) => {
+                if !mine(&mut l, &p.run) {
+                    return false;
+                }
+                // An older pose (a replayed or late message) moves nothing back.
+                if l.cell_seq.is_some_and(|s| p.seq < s) {
+                    return false;
+                }
+                l.cell_seq = Some(p.seq);
+                let due = l
+                    .cell_sent
+                    .is_none_or(|t| now.saturating_sub(t) >= STATE_PERIOD);
+                if due {
+                    l.cell_sent = Some(now);
+                }
+                let outs = l.scene.pose((**p).clone(), t_ns);
+                keep(outs, due, &mut drawn);
+                false
+            }
+            ViewMsg::Mark { marked, notes } => {
+                let outs = l.scene.mark(marked.clone(), notes.clone(), t_ns);
+                keep(outs, true, &mut drawn);
+                false
             }
             ViewMsg::State(s) => {
                 let k = key_of(s);
@@ -147,22 +233,29 @@ impl Hub {
                 };
                 l.states.insert(s.hand.clone(), (**s).clone());
                 l.alive.insert(s.hand.clone(), true);
-                if !due {
-                    return false;
+                let outs = l.scene.state(s, t_ns);
+                keep(outs, due, &mut drawn);
+                if due {
+                    l.sent.insert(s.hand.clone(), (now, k));
                 }
-                l.sent.insert(s.hand.clone(), (now, k));
+                due
             }
             ViewMsg::Event(_) => {
                 l.events.push_back(msg.clone());
                 if l.events.len() > EVENTS_KEPT {
                     l.events.pop_front();
                 }
+                true
             }
             ViewMsg::Alive { hand } => {
                 l.alive.insert(hand.clone(), true);
+                true
             }
             ViewMsg::Lost { hand } => {
                 l.alive.insert(hand.clone(), false);
+                let outs = l.scene.lost(hand, t_ns);
+                keep(outs, true, &mut drawn);
+                true
             }
             ViewMsg::Malformed { .. }
             | ViewMsg::Refused { .. }
@@ -172,11 +265,19 @@ impl Hub {
                 if l.notes.len() > 50 {
                     l.notes.pop_front();
                 }
+                true
             }
-        }
+            // Made here, never taken in.
+            ViewMsg::Scene(_) | ViewMsg::Tf { .. } => false,
+        };
         drop(l);
-        let _ = self.tx.send(msg);
-        true
+        if forward {
+            let _ = self.tx.send(msg);
+        }
+        for d in drawn {
+            let _ = self.tx.send(d);
+        }
+        forward
     }
 
     /// Everything a page needs to draw the present: the run, each hand's last state and
@@ -197,6 +298,15 @@ impl Hub {
         }
         out.extend(l.events.iter().cloned());
         out.extend(l.notes.iter().cloned());
+        for o in l.scene.snapshot(unix_ns()) {
+            out.push(match o {
+                Out3d::Scene(v) => ViewMsg::Scene(v),
+                Out3d::Tf { msg, arms } => ViewMsg::Tf {
+                    transforms: msg["transforms"].clone(),
+                    arms,
+                },
+            });
+        }
         out
     }
 
@@ -293,6 +403,84 @@ pub(crate) mod tests {
             .snapshot()
             .iter()
             .any(|m| matches!(m, ViewMsg::Refused { count: 2, .. })));
+    }
+
+    #[test]
+    fn the_cell_becomes_scene_and_frame_messages_throttled_as_states_are() {
+        let geometry: CellGeometry = serde_json::from_value(serde_json::json!({
+            "version": 1, "run": "r1", "embodiment": "e", "workstation": "w",
+            "hands": {"left": "left"}, "fixed": [],
+            "bodies": [{"id": "hand/left/tip1", "frame": "hand/left/tip1", "kind": "fingertip",
+                "owner": "left", "joints": [0, 1], "shape": "sphere", "diameter_m": 0.01,
+                "xyz_m": [0.0, 0.0, 0.0], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}]
+        }))
+        .unwrap();
+        let pose = |seq: u64| -> CellPose {
+            serde_json::from_value(serde_json::json!({
+                "version": 1, "run": "r1", "seq": seq, "t_s": 0.0,
+                "arms": {"left": {"q": [0.0], "from": "agent"}},
+                "frames": [{"parent": "world", "child": "arm/left/base", "xyz_m": [0.0, 0.0, seq as f64 / 100.0],
+                    "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}]
+            }))
+            .unwrap()
+        };
+        let hub = Hub::for_run("r1");
+        let mut rx = hub.subscribe();
+        let ms = Duration::from_millis;
+        let drain = |rx: &mut broadcast::Receiver<ViewMsg>| {
+            let mut v = vec![];
+            while let Ok(m) = rx.try_recv() {
+                v.push(m);
+            }
+            v
+        };
+        assert!(!hub.publish(ViewMsg::Geometry(Box::new(geometry.clone())), ms(0)));
+        let got = drain(&mut rx);
+        assert!(
+            got.iter().any(|m| matches!(m, ViewMsg::Scene(_))),
+            "{got:?}"
+        );
+        assert!(
+            !got.iter().any(|m| matches!(m, ViewMsg::Geometry(_))),
+            "never to pages"
+        );
+        // The same geometry again (every 2 s) redraws nothing.
+        hub.publish(ViewMsg::Geometry(Box::new(geometry)), ms(1));
+        assert!(drain(&mut rx).is_empty());
+        hub.publish(ViewMsg::Cell(Box::new(pose(1))), ms(10));
+        let got = drain(&mut rx);
+        assert!(
+            got.iter().any(
+                |m| matches!(m, ViewMsg::Tf { arms: Some(a), .. } if a["left"] == ArmSource::Agent)
+            ),
+            "{got:?}"
+        );
+        // Within the period: no frames; after it, frames again.
+        hub.publish(ViewMsg::Cell(Box::new(pose(2))), ms(30));
+        assert!(drain(&mut rx).is_empty());
+        hub.publish(ViewMsg::Cell(Box::new(pose(3))), ms(70));
+        assert_eq!(drain(&mut rx).len(), 1);
+        // A contact on the tip's joint recolours the scene at once.
+        let mut st = state("left", 0.0);
+        st.contact[1] = true;
+        hub.publish(ViewMsg::State(Box::new(st)), ms(71));
+        let got = drain(&mut rx);
+        assert!(
+            got.iter().any(|m| matches!(m, ViewMsg::Scene(_))),
+            "{got:?}"
+        );
+        // An older pose (replayed) is ignored.
+        hub.publish(ViewMsg::Cell(Box::new(pose(2))), ms(300));
+        assert!(drain(&mut rx).is_empty(), "an older pose moves nothing");
+        // Another run's cell is not shown; a page that connects late gets the scene and frames.
+        let mut other = pose(9);
+        other.run = "r2".into();
+        assert!(!hub.publish(ViewMsg::Cell(Box::new(other)), ms(200)));
+        let snap = hub.snapshot();
+        assert!(snap.iter().any(|m| matches!(m, ViewMsg::Scene(_))));
+        assert!(snap
+            .iter()
+            .any(|m| matches!(m, ViewMsg::Tf { arms: Some(_), .. })));
     }
 
     fn state_like_estop(hand: &str) -> AgentState {

@@ -5,10 +5,12 @@
 //!
 //! - [`hub`]: the messages, the latest-of-everything snapshot, the state throttle (pure);
 //! - [`feed`]: zenoh subscriptions, or a record played back, into the hub;
-//! - [`server`]: axum routes, Server-Sent Events, the control endpoint and who may use it.
+//! - [`server`]: axum routes, Server-Sent Events, the control endpoint and who may use it;
+//! - [`refusal`]: a refused motion drawn in 3D (`orchestrator check --show`).
 
 pub mod feed;
 pub mod hub;
+pub mod refusal;
 pub mod server;
 
 use std::collections::BTreeMap;
@@ -144,6 +146,63 @@ pub async fn replay(
     };
     let (addr, h) = server::serve(listen, state, &[]).await?;
     let h2 = tokio::spawn(feed::replay(events, run.to_string(), hub.clone(), speed));
+    Ok(Running {
+        addr,
+        token: None,
+        hub,
+        tasks: vec![h, h2],
+    })
+}
+
+/// Serves a refusal drawn in 3D on `listen` (read-only): the cell, its marked bodies and
+/// labels, and `drawn.poses` played in a loop at `period` each.
+pub async fn show(
+    drawn: refusal::Drawn,
+    listen: &str,
+    title: String,
+    period: std::time::Duration,
+) -> std::io::Result<Running> {
+    let hub = Arc::new(hub::Hub::for_run(&drawn.geometry.run));
+    let state = server::ViewState {
+        hub: hub.clone(),
+        control: Control::Off("a refusal shown: nothing moves".into()),
+        travel: BTreeMap::new(),
+        title,
+        started: std::time::Instant::now(),
+        hosts: Arc::default(),
+    };
+    let (addr, h) = server::serve(listen, state, &[]).await?;
+    let t0 = std::time::Instant::now();
+    hub.publish(
+        hub::ViewMsg::Geometry(Box::new(drawn.geometry)),
+        t0.elapsed(),
+    );
+    hub.publish(
+        hub::ViewMsg::Mark {
+            marked: drawn.marked,
+            notes: drawn.notes,
+        },
+        t0.elapsed(),
+    );
+    let h2 = {
+        let hub = hub.clone();
+        tokio::spawn(async move {
+            if drawn.poses.is_empty() {
+                return;
+            }
+            // Numbered on across loops: a view ignores a pose older than the last.
+            let mut seq = 0;
+            loop {
+                for p in &drawn.poses {
+                    seq += 1;
+                    let mut p = p.clone();
+                    p.seq = seq;
+                    hub.publish(hub::ViewMsg::Cell(Box::new(p)), t0.elapsed());
+                    tokio::time::sleep(period).await;
+                }
+            }
+        })
+    };
     Ok(Running {
         addr,
         token: None,

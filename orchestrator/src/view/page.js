@@ -124,7 +124,7 @@ function onStatus(s) {
         el("span", {class: "what"}));
       arms.appendChild(row);
     }
-    row.querySelector(".fill").style.width = (100 * a.fraction).toFixed(1) + "%";
+    row.querySelector(".fill").style.transform = `scaleX(${a.fraction.toFixed(3)})`;
     row.classList.toggle("idle", !a.node);
     row.querySelector(".what").textContent = a.node ? a.node + " " + Math.round(100 * a.fraction) + " %" : "idle";
   });
@@ -161,7 +161,8 @@ function onState(st) {
     const row = $(`joint-${st.hand}-${j}`);
     row.classList.toggle("contact", !!st.contact[j]);
     row.classList.toggle("disabled", !!(st.disabled && st.disabled[j]));
-    row.querySelector(".fill").style.width = (100 * f).toFixed(1) + "%";
+    // A transform, not a width: the bar moves without laying the page out again.
+    row.querySelector(".fill").style.transform = `scaleX(${f.toFixed(3)})`;
     row.querySelector(".mark").style.left = (100 * f).toFixed(1) + "%";
     row.querySelector(".val").textContent = st.q_mm[j].toFixed(1) + " mm" + (st.contact[j] ? " ●" : "");
   }
@@ -178,8 +179,18 @@ function lost(h, why) {
   const act = $("activity-" + h); act.className = "act lost";
 }
 
+// The 3D panel (scene.js, a module that loads after this script) takes the scene and tf
+// messages; until it is there they wait here (the latest 500).
+window.sceneSink = {handler: null, queue: []};
+function toScene(m) {
+  const s = window.sceneSink;
+  if (s.handler) s.handler(m);
+  else { s.queue.push(m); if (s.queue.length > 500) s.queue.shift(); }
+}
+
 function onMsg(m) {
   switch (m.kind) {
+    case "scene": case "tf": toScene(m); break;
     case "status": onStatus(m); break;
     case "state": onState(m); break;
     case "event": {

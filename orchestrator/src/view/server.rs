@@ -1,4 +1,5 @@
-//! The live view's HTTP side (axum): `GET /` the page (`/page.js`, `/page.css` beside it),
+//! The live view's HTTP side (axum): `GET /` the page (`/page.js`, `/page.css`, the 3D panel's
+//! `/scene.js` and three.js under `/three/` beside it),
 //! `GET /events` Server-Sent Events (the snapshot, then every message), `GET /api/config` what
 //! the page needs (travel limits, whether control is on and why not), `POST
 //! /api/control/{pause|resume|abort|estop}`.
@@ -43,6 +44,10 @@ use super::hub::{Hub, ViewMsg};
 const PAGE: &str = include_str!("page.html");
 const SCRIPT: &str = include_str!("page.js");
 const STYLE: &str = include_str!("page.css");
+const SCENE: &str = include_str!("scene.js");
+/// three.js (its module build), from npm at build time (see `build.rs`).
+const THREE_MODULE: &str = include_str!(concat!(env!("OUT_DIR"), "/three/three.module.js"));
+const THREE_CORE: &str = include_str!(concat!(env!("OUT_DIR"), "/three/three.core.js"));
 
 /// The Content-Security-Policy of every response: nothing but this origin's own script, style
 /// and connections; no inline script, no plugins, no framing, no forms.
@@ -83,6 +88,9 @@ pub fn router(state: ViewState) -> Router {
         .route("/", get(page))
         .route("/page.js", get(script))
         .route("/page.css", get(style))
+        .route("/scene.js", get(|| async { js(SCENE) }))
+        .route("/three/three.module.js", get(|| async { js(THREE_MODULE) }))
+        .route("/three/three.core.js", get(|| async { js(THREE_CORE) }))
         .route("/events", get(events))
         .route("/api/config", get(config))
         .route("/api/control/{action}", post(control))
@@ -185,6 +193,13 @@ async fn script() -> impl IntoResponse {
     (
         [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
         SCRIPT,
+    )
+}
+
+fn js(text: &'static str) -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
+        text,
     )
 }
 

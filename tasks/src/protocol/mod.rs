@@ -14,6 +14,7 @@ use crate::object::Criterion;
 use crate::JOINT_COUNT;
 
 pub mod arm;
+pub mod cell;
 pub mod schema;
 mod status;
 pub use status::{ArmView, NodeStatus, NodeView, RunStage, RunStatus};
@@ -86,6 +87,18 @@ pub fn run_status(run: &str) -> String {
 }
 /// Every run's status.
 pub const ALL_RUN_STATUS: &str = "cartesian/v1/orchestrator/*/status";
+/// A run's cell geometry ([`cell::CellGeometry`]), every 2 s.
+pub fn run_geometry(run: &str) -> String {
+    format!("{ROOT}/orchestrator/{run}/geometry")
+}
+/// A run's moving frames ([`cell::CellPose`]).
+pub fn run_cell(run: &str) -> String {
+    format!("{ROOT}/orchestrator/{run}/cell")
+}
+/// Every run's cell geometry.
+pub const ALL_RUN_GEOMETRY: &str = "cartesian/v1/orchestrator/*/geometry";
+/// Every run's moving frames.
+pub const ALL_RUN_CELL: &str = "cartesian/v1/orchestrator/*/cell";
 /// The emergency stop: a put of [`EStop`] here stops every agent (latched until `reset`).
 pub const ESTOP: &str = "cartesian/v1/estop";
 

@@ -30,6 +30,8 @@ pub fn schemas() -> Vec<(&'static str, serde_json::Value)> {
         one::<arm::ArmState>("ArmState"),
         one::<arm::ArmEvent>("ArmEvent"),
         one::<arm::ArmEventLog>("ArmEventLog"),
+        one::<cell::CellGeometry>("CellGeometry"),
+        one::<cell::CellPose>("CellPose"),
     ]
 }
 
@@ -48,7 +50,7 @@ mod tests {
     #[test]
     fn every_schema_accepts_a_real_message_shape() {
         let all = schemas();
-        assert_eq!(all.len(), 14);
+        assert_eq!(all.len(), 16);
         for (name, s) in &all {
             assert_eq!(s["title"], *name, "{name}");
         }
