@@ -397,14 +397,35 @@ fn check_reads_the_robot_and_an_address_where_nothing_listens_says_what_to_do() 
 fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     let (py, mjcf) = simulator_or_skip!();
     let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    // A simulator that falls behind real time on a busy 2-core machine (CI builds beside it)
+    // has aborted a move with this reflex (seen once in a clean-clone CI, 4.4 s into the run):
+    // the run then fails as it should on a robot, naming the reflex. Only that one reflex is
+    // tried again, once, on fresh simulators and agents; any other failure, or the same twice,
+    // fails the test.
+    if let Err(why) = transfer_on_simulators(&py, &mjcf, ["127.0.0.2", "127.0.0.3"]) {
+        println!(
+            "first attempt: the simulator's reflex {REFLEX_OF_LAG} ended the run; again:\n{why}"
+        );
+        // Other addresses: the first simulators' port may still be in TIME_WAIT.
+        transfer_on_simulators(&py, &mjcf, ["127.0.0.12", "127.0.0.13"])
+            .unwrap_or_else(|why| panic!("{REFLEX_OF_LAG} twice:\n{why}"));
+    }
+}
+
+/// The reflex a simulator that misses its cycles reports.
+const REFLEX_OF_LAG: &str = "joint_motion_generator_velocity_discontinuity";
+
+/// One bimanual transfer and one agent killed mid-run; `Err` only when the first run ended on
+/// [`REFLEX_OF_LAG`].
+fn transfer_on_simulators(py: &Path, mjcf: &Path, hosts: [&str; 2]) -> Result<(), String> {
     // Both arms on franka-sim when FRANKA_TWO_SIMS is set; by default the right arm is the
     // simulated one: two simulator processes beside the cell do not keep real time on this
     // 2-core machine (measured: a 17.7 s move still unfinished 5.4 s after its end, the other
     // simulator aborting a move with joint_motion_generator_velocity_discontinuity).
     let two = std::env::var_os("FRANKA_TWO_SIMS").is_some();
-    let mut sims = vec![start_sim(&py, &mjcf, "127.0.0.2")];
+    let mut sims = vec![start_sim(&py, &mjcf, hosts[0])];
     if two {
-        sims.push(start_sim(&py, &mjcf, "127.0.0.3"));
+        sims.push(start_sim(&py, &mjcf, hosts[1]));
     }
     let on_sim: Vec<&str> = if two {
         vec!["left", "right"]
@@ -417,8 +438,8 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
         "transfer",
         &[("left", ports[0]), ("right", ports[1])],
         &[
-            ("left", "127.0.0.2", ports[2]),
-            ("right", if two { "127.0.0.3" } else { "" }, ports[3]),
+            ("left", hosts[0], ports[2]),
+            ("right", if two { hosts[1] } else { "" }, ports[3]),
         ],
     );
     let _hands = [
@@ -505,6 +526,10 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
     println!("{stdout}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() && (stdout.contains(REFLEX_OF_LAG) || stderr.contains(REFLEX_OF_LAG)) {
+        return Err(format!("{stdout}\n{stderr}"));
+    }
     assert!(
         out.status.success(),
         "the run failed:\n{stdout}\n{}",
@@ -573,6 +598,7 @@ fn bimanual_transfer_on_two_fci_simulators_ends_where_it_was_planned() {
     );
     let summary = system_tests::summary_of(&system_tests::the_run(&runs));
     assert_eq!(summary["succeeded"], false);
+    Ok(())
 }
 
 /// Homes the arms on simulators (they start, and a run leaves them, away from the home the
