@@ -256,7 +256,7 @@ pub async fn serve_on<W: Wire>(
         let live = live.clone();
         session
             .liveliness()
-            .declare_subscriber(format!("{}/orchestrator/*/alive", protocol::ROOT))
+            .declare_subscriber(protocol::ALL_RUNS_ALIVE)
             .history(true)
             .callback(move |s| {
                 let Some(run) = protocol::run_of_key(s.key_expr().as_str(), "alive") else {

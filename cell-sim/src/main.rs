@@ -96,8 +96,7 @@ fn real_main() -> Result<i32> {
                 std::env::var_os("CARTESIAN_HAND_CONFIG").as_deref(),
                 &cwd,
                 &PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../config")),
-            )
-            .map_err(anyhow::Error::msg)?
+            )?
             .path
         }
     };

@@ -22,14 +22,7 @@ use crate::record::Record;
 /// stop/pause/resume fan-out, whose events go only to the record).
 pub type Routes = Arc<Mutex<HashMap<String, (String, Option<mpsc::UnboundedSender<AgentEvent>>)>>>;
 
-/// The hand of a `…/hand/<hand>/<what>` key, if the key is one.
-pub fn hand_of_key<'a>(key: &'a str, what: &str) -> Option<&'a str> {
-    key.strip_prefix(tasks::protocol::ROOT)?
-        .strip_prefix("/hand/")?
-        .strip_suffix(what)?
-        .strip_suffix('/')
-        .filter(|h| !h.contains('/'))
-}
+pub use tasks::protocol::hand_of_key;
 
 /// Why an event on `key_hand`'s key is not believed (pure). `sent_to` says which hand this
 /// run sent a command id to, if it sent it.

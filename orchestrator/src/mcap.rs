@@ -62,20 +62,14 @@ pub fn channel_of(run: &str, what: &str, data: &Value) -> (String, &'static str,
             .filter(|h| !h.is_empty() && !h.contains(['/', '*', '$', '?', '#']))
             .map(str::to_string)
     };
-    let on = |h: Option<String>, tail: &str, schema: &'static str, msg: &Value| {
-        h.map(|h| {
-            (
-                format!("{}/hand/{h}/{tail}", protocol::ROOT),
-                schema,
-                msg.clone(),
-            )
-        })
+    let on = |key: fn(&str) -> String, schema: &'static str, msg: &Value| {
+        hand().map(|h| (key(&h), schema, msg.clone()))
     };
     let typed = match what {
-        "state" | "agent_state" => on(hand(), "state", "AgentState", data),
-        "event" | "event_recovered" => on(hand(), "event", "AgentEvent", data),
-        "command" => on(hand(), "cmd", "ToAgent", &data["message"]),
-        "reply" => on(hand(), "cmd/reply", "FromAgent", data),
+        "state" | "agent_state" => on(protocol::hand_state, "AgentState", data),
+        "event" | "event_recovered" => on(protocol::hand_event, "AgentEvent", data),
+        "command" => on(protocol::hand_cmd, "ToAgent", &data["message"]),
+        "reply" => on(protocol::hand_cmd_reply, "FromAgent", data),
         "status" => Some((protocol::run_status(run), "RunStatus", data.clone())),
         "run_control" => {
             let key = serde_json::from_value::<protocol::RunAction>(data["action"].clone())
@@ -90,7 +84,7 @@ pub fn channel_of(run: &str, what: &str, data: &Value) -> (String, &'static str,
     };
     typed.unwrap_or_else(|| {
         (
-            format!("{}/orchestrator/{run}/record", protocol::ROOT),
+            protocol::run_record(run),
             "RecordLine",
             json!({"what": what, "data": data}),
         )

@@ -744,6 +744,17 @@ pub const CONFIG_ENV: &str = "CARTESIAN_HAND_CONFIG";
 /// The system's configuration folder on a robot computer.
 pub const SYSTEM_CONFIG_DIR: &str = "/etc/cartesian-hand";
 
+/// Why no configuration folder was found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigDirError {
+    /// `$CARTESIAN_HAND_CONFIG` names a folder without `hands/` (never a silent fallback).
+    #[error("${} is {} but that has no hands/ folder", CONFIG_ENV, .0.display())]
+    EnvHasNoHands(PathBuf),
+    /// None of the places had `hands/`: where it looked.
+    #[error("no configuration folder (one with hands/): looked in {}; give --config-dir or set ${}", .0.join(", "), CONFIG_ENV)]
+    NotFound(Vec<String>),
+}
+
 /// The configuration folder for a binary that was not given `--config-dir`: `$CARTESIAN_HAND_CONFIG`,
 /// then `./config`, then [`SYSTEM_CONFIG_DIR`], then the checkout the binary was built from (a
 /// developer's machine only; `built` is that path). A folder counts if it has `hands/`. When none
@@ -752,7 +763,7 @@ pub fn locate_config_dir(
     env: Option<&std::ffi::OsStr>,
     cwd: &Path,
     built: &Path,
-) -> Result<ConfigDir, String> {
+) -> Result<ConfigDir, ConfigDirError> {
     let mut looked = vec![];
     let mut candidates: Vec<(PathBuf, String)> = vec![];
     match env {
@@ -765,10 +776,7 @@ pub fn locate_config_dir(
                     how: format!("${CONFIG_ENV}"),
                 });
             }
-            return Err(format!(
-                "${CONFIG_ENV} is {} but that has no hands/ folder",
-                p.display()
-            ));
+            return Err(ConfigDirError::EnvHasNoHands(p));
         }
         _ => looked.push(format!("${CONFIG_ENV} (unset)")),
     }
@@ -781,10 +789,7 @@ pub fn locate_config_dir(
         }
         looked.push(p.display().to_string());
     }
-    Err(format!(
-        "no configuration folder (one with hands/): looked in {}; give --config-dir or set ${CONFIG_ENV}",
-        looked.join(", ")
-    ))
+    Err(ConfigDirError::NotFound(looked))
 }
 
 /// [`locate_config_dir`] for this process: its environment and working directory. When none
@@ -823,11 +828,15 @@ mod config_dir_tests {
         let d = locate_config_dir(None, &cwd, &built).unwrap();
         assert_eq!((d.path, d.how.as_str()), (cwd.join("config"), "./config"));
         let wrong = Some(nowhere.as_os_str());
-        let e = locate_config_dir(wrong, &cwd, &built).unwrap_err();
+        let e = locate_config_dir(wrong, &cwd, &built)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("has no hands/ folder"), "{e}");
         // An installed binary: no ./config, the build's checkout gone, no /etc folder here.
         if !Path::new(SYSTEM_CONFIG_DIR).join("hands").is_dir() {
-            let e = locate_config_dir(None, &nowhere, &nowhere).unwrap_err();
+            let e = locate_config_dir(None, &nowhere, &nowhere)
+                .unwrap_err()
+                .to_string();
             assert!(
                 e.contains("$CARTESIAN_HAND_CONFIG (unset)")
                     && e.contains(&nowhere.join("config").display().to_string())

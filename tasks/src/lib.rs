@@ -12,6 +12,7 @@ pub mod config;
 pub mod deploy;
 pub mod figure;
 pub mod fingerprint;
+pub mod formula;
 pub mod hand;
 pub mod liquid;
 pub mod name;

@@ -2,8 +2,8 @@
 //! a sequence of Table II primitives with loops, contact measurements and derived parameters.
 //!
 //! Every number in a step is an expression (a number, or a formula over the procedure's
-//! parameters, the measurements taken so far, derived values, `dir` and `pi`), compiled at load
-//! with `evalexpr`. Loading checks everything that can be checked without a hand moving: the
+//! parameters, the measurements taken so far, derived values, `dir` and `pi`), parsed at load
+//! by [`crate::formula`]. Loading checks everything that can be checked without a hand moving: the
 //! primitive exists and moves the joints it may, every name an expression uses is a declared
 //! parameter, a derived value or a measurement taken by an *earlier* step, and parameter kinds
 //! are known. Errors name the file, line and field.
@@ -15,7 +15,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::ops::Range;
 use std::path::Path;
 
-use evalexpr::{ContextWithMutableVariables, DefaultNumericTypes, HashMapContext, Node, Value};
+use crate::formula::Formula;
 use serde::Deserialize;
 use toml::Spanned;
 
@@ -110,7 +110,7 @@ impl ParamKind {
 #[derive(Debug, Clone)]
 pub struct Expr {
     pub text: String,
-    node: Node<DefaultNumericTypes>,
+    formula: Formula,
     /// Byte span in the file (for error messages at run time, too).
     pub span: Range<usize>,
 }
@@ -149,67 +149,25 @@ impl Expr {
                 ))
             }
         };
-        let node = evalexpr::build_operator_tree::<DefaultNumericTypes>(&text)
+        let formula = Formula::parse(&text)
             .map_err(|e| src.error(span.clone(), field, format!("bad formula `{text}`: {e}")))?;
-        // A tree can parse and still be no formula ("a +* 2": an operator short of operands, a
-        // string, a tuple): evaluate it once with every name at 1 and refuse anything but a number.
-        let mut ctx = HashMapContext::<DefaultNumericTypes>::new();
-        for n in node.iter_read_variable_identifiers() {
-            let _ = ctx.set_value(n.to_string(), Value::from_float(1.0));
-        }
-        match node.eval_with_context(&ctx) {
-            Ok(Value::Float(_) | Value::Int(_)) => {}
-            Ok(other) => {
-                return Err(src.error(
-                    span,
-                    field,
-                    format!("bad formula `{text}`: it gives {other}, not a number"),
-                ))
-            }
-            Err(e) => {
-                let shape = matches!(
-                    e,
-                    evalexpr::EvalexprError::WrongOperatorArgumentAmount { .. }
-                        | evalexpr::EvalexprError::WrongFunctionArgumentAmount { .. }
-                        | evalexpr::EvalexprError::ExpectedNumber { .. }
-                        | evalexpr::EvalexprError::ExpectedFloat { .. }
-                        | evalexpr::EvalexprError::ExpectedTuple { .. }
-                );
-                if shape {
-                    return Err(src.error(span, field, format!("bad formula `{text}`: {e}")));
-                }
-            }
-        }
-        Ok(Expr { text, node, span })
+        Ok(Expr {
+            text,
+            formula,
+            span,
+        })
     }
 
     /// The names this expression reads.
     pub fn names(&self) -> BTreeSet<String> {
-        self.node
-            .iter_read_variable_identifiers()
-            .map(str::to_string)
-            .collect()
+        self.formula.names()
     }
 
     /// Evaluates against `scope` (derived values must already be in it).
     pub fn eval(&self, scope: &Scope) -> Result<f64, EvalError> {
-        let mut ctx = HashMapContext::<DefaultNumericTypes>::new();
-        for (k, v) in &scope.values {
-            ctx.set_value(k.clone(), Value::from_float(*v))
-                .map_err(|e| EvalError(e.to_string()))?;
-        }
-        let v = self
-            .node
-            .eval_with_context(&ctx)
-            .map_err(|e| EvalError(format!("`{}`: {e}", self.text)))?;
-        let x = v
-            .as_number()
-            .map_err(|e| EvalError(format!("`{}`: {e}", self.text)))?;
-        if x.is_finite() {
-            Ok(x)
-        } else {
-            Err(EvalError(format!("`{}` is not finite ({x})", self.text)))
-        }
+        self.formula
+            .eval(&|n| scope.get(n))
+            .map_err(|e| EvalError(format!("`{}`: {e}", self.text)))
     }
 }
 

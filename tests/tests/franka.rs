@@ -423,9 +423,9 @@ fn transfer_on_simulators(py: &Path, mjcf: &Path, hosts: [&str; 2]) -> Result<()
     // 2-core machine (measured: a 17.7 s move still unfinished 5.4 s after its end, the other
     // simulator aborting a move with joint_motion_generator_velocity_discontinuity).
     let two = std::env::var_os("FRANKA_TWO_SIMS").is_some();
-    let mut sims = vec![start_sim(&py, &mjcf, hosts[0])];
+    let mut sims = vec![start_sim(py, mjcf, hosts[0])];
     if two {
-        sims.push(start_sim(&py, &mjcf, hosts[1]));
+        sims.push(start_sim(py, mjcf, hosts[1]));
     }
     let on_sim: Vec<&str> = if two {
         vec!["left", "right"]

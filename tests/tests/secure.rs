@@ -314,6 +314,79 @@ fn r7_peers_without_a_role_certificate_get_nothing_through_the_router() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The cell's 3D state (`…/orchestrator/<run>/geometry` and `…/cell`) is the run's orchestrator's
+/// to publish: through the router, what an operator, a hand's agent, an arm's agent and a
+/// CA-signed peer of no role put there never reaches a subscriber, and what a command role puts
+/// does (so the test can fail).
+#[test]
+fn only_a_command_role_may_publish_the_cells_3d_state() {
+    let port = free_port();
+    let ep = format!("tls/127.0.0.1:{port}");
+    let (dir, dep) = lab("secure-cell", |t| t.replace("tls/10.77.0.1:7447", &ep));
+    let certs_dir = dir.join("certs");
+    let local = Host(None);
+    let _r = router(&local, &dep);
+    let rt = rt();
+    rt.block_on(async {
+        let open = |cn: &str| {
+            let cfg = client(&ep, Some(files(&certs_dir, cn))).config().unwrap();
+            async move { zenoh::open(cfg).await.unwrap() }
+        };
+        let watcher = open("orchestrator").await;
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+        let mut subs = vec![];
+        for key in [protocol::ALL_RUN_GEOMETRY, protocol::ALL_RUN_CELL] {
+            let seen = seen.clone();
+            subs.push(
+                watcher
+                    .declare_subscriber(key)
+                    .callback(move |smp| {
+                        let what = String::from_utf8_lossy(&smp.payload().to_bytes()).to_string();
+                        seen.lock().unwrap().push(what);
+                    })
+                    .await
+                    .unwrap(),
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let mut rogues = vec![];
+        for cn in ["operator", "agent-left", "arm-right", "intruder"] {
+            let s = open(cn).await;
+            for key in [protocol::run_geometry("r1"), protocol::run_cell("r1")] {
+                // A put the router refuses is dropped there: the sender is not told.
+                let _ = s.put(&key, format!("forged by {cn}")).await;
+            }
+            rogues.push(s);
+        }
+        let orchestrator = open("orchestrator").await;
+        for key in [protocol::run_geometry("r1"), protocol::run_cell("r1")] {
+            orchestrator
+                .put(&key, "from the orchestrator")
+                .await
+                .unwrap();
+        }
+        let t0 = std::time::Instant::now();
+        while seen.lock().unwrap().len() < 2 && t0.elapsed() < Duration::from_secs(10) {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        // Late forgeries would arrive by now too.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let seen = seen.lock().unwrap().clone();
+        eprintln!("the 3D keys' subscriber saw: {seen:?}");
+        assert_eq!(
+            seen,
+            ["from the orchestrator", "from the orchestrator"],
+            "only the command role's puts arrive"
+        );
+        for s in rogues {
+            let _ = s.close().await;
+        }
+        let _ = orchestrator.close().await;
+        let _ = watcher.close().await;
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The operator role may stop a run, not restart it: through the router's access control, an
 /// `operator` certificate's pause (tagged with the deployment's token) is obeyed and its resume
 /// never reaches the orchestrator; the orchestrator role's resume is obeyed.

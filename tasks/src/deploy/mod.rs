@@ -379,7 +379,7 @@ impl Deployment {
                     .map(|e| {
                         check_endpoint(e.get_ref(), secure)
                             .map(|()| e.get_ref().clone())
-                            .map_err(|why| src.error(e.span(), field, why))
+                            .map_err(|why| src.error(e.span(), field, why.to_string()))
                     })
                     .collect()
             };
@@ -605,7 +605,10 @@ impl Deployment {
             (None, Some(f), _) => {
                 let base = file.parent().unwrap_or(Path::new("."));
                 let path = base.join(f.get_ref());
-                Some(token_file(&path).map_err(|why| src.error(f.span(), "token_file", why))?)
+                Some(
+                    token_file(&path)
+                        .map_err(|why| src.error(f.span(), "token_file", why.to_string()))?,
+                )
             }
             (None, None, Some(t)) => {
                 let (line, _) = src.line_col(t.span().start);
@@ -693,13 +696,37 @@ impl Deployment {
 /// The environment variable that overrides a deployment's token.
 pub const TOKEN_ENV: &str = "CARTESIAN_TOKEN";
 
+/// Why a token file gives no token.
+#[derive(Debug, thiserror::Error)]
+pub enum TokenError {
+    #[error("{path}: no randomness for a new token: {why}")]
+    NoRandomness { path: String, why: String },
+    #[error("{path}: {doing}: {source}")]
+    Io {
+        path: String,
+        doing: &'static str,
+        source: std::io::Error,
+    },
+    #[error("{path} may be read by others (mode {mode:o}): `chmod 600 {path}`")]
+    Readable { path: String, mode: u32 },
+    #[error("{path} holds {len} characters: a token has at least 16")]
+    Short { path: String, len: usize },
+}
+
 /// Reads a token file; a missing one is made, mode 0600 from its first byte, with 128 random
 /// bits (two processes making it at once both end up reading the same one). A file that
 /// others may read or write is refused.
-pub fn token_file(path: &Path) -> Result<crate::secret::Secret, String> {
+pub fn token_file(path: &Path) -> Result<crate::secret::Secret, TokenError> {
     use std::io::Write;
     use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
-    let shown = path.display();
+    let shown = || path.display().to_string();
+    let io = |doing: &'static str| {
+        move |source: std::io::Error| TokenError::Io {
+            path: path.display().to_string(),
+            doing,
+            source,
+        }
+    };
     match std::fs::OpenOptions::new()
         .write(true)
         .create_new(true)
@@ -707,26 +734,29 @@ pub fn token_file(path: &Path) -> Result<crate::secret::Secret, String> {
         .open(path)
     {
         Ok(mut f) => {
-            let t = crate::secret::random_hex(16)
-                .map_err(|e| format!("{shown}: no randomness for a new token: {e}"))?;
+            let t = crate::secret::random_hex(16).map_err(|e| TokenError::NoRandomness {
+                path: shown(),
+                why: e.to_string(),
+            })?;
             f.write_all(t.as_bytes())
                 .and_then(|()| f.sync_all())
-                .map_err(|e| format!("{shown}: writing a new token: {e}"))?;
+                .map_err(io("writing a new token"))?;
         }
         Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-        Err(e) => return Err(format!("{shown}: cannot make the token file: {e}")),
+        Err(e) => return Err(io("cannot make the token file")(e)),
     }
-    let meta = std::fs::metadata(path).map_err(|e| format!("{shown}: {e}"))?;
+    let meta = std::fs::metadata(path).map_err(io("reading its mode"))?;
     let mode = meta.permissions().mode() & 0o777;
     if mode & 0o077 != 0 {
-        return Err(format!(
-            "{shown} may be read by others (mode {mode:o}): `chmod 600 {shown}`"
-        ));
+        return Err(TokenError::Readable {
+            path: shown(),
+            mode,
+        });
     }
     // A file another process has just made may not hold its token yet: wait for it briefly.
     let mut text = String::new();
     for _ in 0..50 {
-        text = std::fs::read_to_string(path).map_err(|e| format!("{shown}: {e}"))?;
+        text = std::fs::read_to_string(path).map_err(io("reading it"))?;
         if text.trim().len() >= 16 {
             break;
         }
@@ -734,41 +764,52 @@ pub fn token_file(path: &Path) -> Result<crate::secret::Secret, String> {
     }
     let t = text.trim();
     if t.len() < 16 {
-        return Err(format!(
-            "{shown} holds {} characters: a token has at least 16",
-            t.len()
-        ));
+        return Err(TokenError::Short {
+            path: shown(),
+            len: t.len(),
+        });
     }
     Ok(crate::secret::Secret::new(t))
 }
 
+/// Why an endpoint is not `<tcp|tls>/<host>:<port>`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EndpointError {
+    #[error("endpoint `{0}` is not <protocol>/<host>:<port>")]
+    Shape(String),
+    #[error("endpoint `{0}`: this deployment uses [tls], so every endpoint is tls/...")]
+    NeedsTls(String),
+    #[error("endpoint `{0}`: tls/ needs a [tls] section")]
+    NoTlsSection(String),
+    #[error("endpoint `{0}`: protocol must be tcp or tls, not `{1}`")]
+    Protocol(String, String),
+    #[error("endpoint `{0}` has no :<port>")]
+    NoPort(String),
+    #[error("endpoint `{0}`: bad host `{1}`")]
+    Host(String, String),
+    #[error("endpoint `{0}`: port `{1}` is not 0..65535")]
+    Port(String, String),
+}
+
 /// `tcp/<host>:<port>` or `tls/<host>:<port>` (only `tls` in a deployment with `[tls]`).
-pub fn check_endpoint(e: &str, secure: bool) -> Result<(), String> {
+pub fn check_endpoint(e: &str, secure: bool) -> Result<(), EndpointError> {
     let Some((proto, addr)) = e.split_once('/') else {
-        return Err(format!("endpoint `{e}` is not <protocol>/<host>:<port>"));
+        return Err(EndpointError::Shape(e.into()));
     };
     match (proto, secure) {
         ("tls", true) | ("tcp", false) => {}
-        ("tcp", true) => {
-            return Err(format!(
-                "endpoint `{e}`: this deployment uses [tls], so every endpoint is tls/..."
-            ))
-        }
-        ("tls", false) => return Err(format!("endpoint `{e}`: tls/ needs a [tls] section")),
-        _ => {
-            return Err(format!(
-                "endpoint `{e}`: protocol must be tcp or tls, not `{proto}`"
-            ))
-        }
+        ("tcp", true) => return Err(EndpointError::NeedsTls(e.into())),
+        ("tls", false) => return Err(EndpointError::NoTlsSection(e.into())),
+        _ => return Err(EndpointError::Protocol(e.into(), proto.into())),
     }
     let Some((host, port)) = addr.rsplit_once(':') else {
-        return Err(format!("endpoint `{e}` has no :<port>"));
+        return Err(EndpointError::NoPort(e.into()));
     };
     if host.is_empty() || host.contains(['/', ' ', '#', '?']) {
-        return Err(format!("endpoint `{e}`: bad host `{host}`"));
+        return Err(EndpointError::Host(e.into(), host.into()));
     }
     if port.parse::<u16>().is_err() {
-        return Err(format!("endpoint `{e}`: port `{port}` is not 0..65535"));
+        return Err(EndpointError::Port(e.into(), port.into()));
     }
     Ok(())
 }

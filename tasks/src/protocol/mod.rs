@@ -50,6 +50,14 @@ pub fn hand_event(hand: &str) -> String {
 pub fn hand_events(hand: &str) -> String {
     format!("{ROOT}/hand/{hand}/events")
 }
+/// The key a hand's command replies are published under in a record's MCAP (`…/cmd/reply`).
+pub fn hand_cmd_reply(hand: &str) -> String {
+    format!("{ROOT}/hand/{hand}/cmd/reply")
+}
+/// A record line that has no wire message of its own, in a record's MCAP.
+pub fn run_record(run: &str) -> String {
+    format!("{ROOT}/orchestrator/{run}/record")
+}
 /// Every hand's state stream.
 pub const ALL_HAND_STATES: &str = "cartesian/v1/hand/*/state";
 /// Every hand's events.
@@ -64,6 +72,8 @@ pub fn orchestrator_alive(run: &str) -> String {
 pub fn orchestrator_heartbeat(run: &str) -> String {
     format!("{ROOT}/orchestrator/{run}/heartbeat")
 }
+/// Every run's liveliness token.
+pub const ALL_RUNS_ALIVE: &str = "cartesian/v1/orchestrator/*/alive";
 /// Every run's heartbeat.
 pub const ALL_HEARTBEATS: &str = "cartesian/v1/orchestrator/*/heartbeat";
 /// Run control for one run, one key per action (`…/control/pause`, `…/resume`, `…/abort`), so
@@ -101,6 +111,15 @@ pub const ALL_RUN_GEOMETRY: &str = "cartesian/v1/orchestrator/*/geometry";
 pub const ALL_RUN_CELL: &str = "cartesian/v1/orchestrator/*/cell";
 /// The emergency stop: a put of [`EStop`] here stops every agent (latched until `reset`).
 pub const ESTOP: &str = "cartesian/v1/estop";
+
+/// The hand inside a `…/hand/<hand>/<what>` key expression.
+pub fn hand_of_key<'a>(key: &'a str, what: &str) -> Option<&'a str> {
+    key.strip_prefix(ROOT)?
+        .strip_prefix("/hand/")?
+        .strip_suffix(what)?
+        .strip_suffix('/')
+        .filter(|h| !h.is_empty() && !h.contains('/'))
+}
 
 /// The run id inside a `…/orchestrator/<run>/<what>` key expression.
 pub fn run_of_key<'a>(key: &'a str, what: &str) -> Option<&'a str> {
