@@ -13,6 +13,8 @@
 //! - `client` (feature `net`): one command to any agent and its reply;
 //! - `settings` (feature `net`): an agent's zenoh flags, and its settings from the flags and
 //!   its deployment;
+//! - `sub` (feature `net`): the one way to take wire messages off a subscriber, counting and
+//!   logging what is dropped;
 //! - `process` (feature `net`): an agent process's runtime and the signals that end it;
 //! - `heartbeat` (feature `net`): a run's heartbeat on its own thread, and raising a thread's
 //!   priority.
@@ -42,3 +44,5 @@ pub mod peer;
 pub mod process;
 #[cfg(feature = "net")]
 pub mod settings;
+#[cfg(feature = "net")]
+pub mod sub;

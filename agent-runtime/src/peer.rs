@@ -274,25 +274,20 @@ pub async fn serve_on<W: Wire>(
     };
     let _hbs = {
         let tx = msg_tx.clone();
-        let warned = std::sync::atomic::AtomicU32::new(0);
+        let drops = crate::sub::Drops::new("a heartbeat");
         session
             .declare_subscriber(protocol::ALL_HEARTBEATS)
             .callback(move |s| {
+                let Some(h) = crate::sub::decode::<Heartbeat>(&s, &drops) else {
+                    return;
+                };
                 let key = s.key_expr().as_str();
-                let r = protocol::decode::<Heartbeat>(&s.payload().to_bytes())
-                    .map_err(|e| e.to_string())
-                    .and_then(|h| match protocol::run_of_key(key, "heartbeat") {
-                        Some(r) if r == h.run => Ok(h),
-                        _ => Err(format!("run `{}` does not match its key", h.run)),
-                    });
-                match r {
-                    Ok(h) => {
+                match protocol::run_of_key(key, "heartbeat") {
+                    Some(r) if r == h.run => {
                         let _ = tx.send(Msg::Heartbeat(h));
                     }
-                    Err(e) => {
-                        if warned.fetch_add(1, std::sync::atomic::Ordering::Relaxed) < 20 {
-                            tracing::warn!("refused a heartbeat on {key}: {e}");
-                        }
+                    _ => {
+                        drops.note(key, &format!("run `{}` does not match its key", h.run));
                     }
                 }
             })
@@ -301,17 +296,15 @@ pub async fn serve_on<W: Wire>(
     };
     let _estops = {
         let tx = msg_tx.clone();
+        let drops = crate::sub::Drops::new("an e-stop message");
         session
             .declare_subscriber(protocol::ESTOP)
-            .callback(
-                move |s| match protocol::decode::<EStop>(&s.payload().to_bytes()) {
-                    Ok(e) => {
-                        tracing::warn!("E-STOP: {} (by {:?})", e.reason, e.by);
-                        let _ = tx.send(Msg::EStop(e));
-                    }
-                    Err(e) => tracing::warn!("refused an e-stop message: {e}"),
-                },
-            )
+            .callback(move |s| {
+                if let Some(e) = crate::sub::decode::<EStop>(&s, &drops) {
+                    tracing::warn!("E-STOP: {} (by {:?})", e.reason, e.by);
+                    let _ = tx.send(Msg::EStop(e));
+                }
+            })
             .await
             .map_err(zerr)?
     };

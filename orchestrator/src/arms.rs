@@ -13,6 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use agent_runtime::client::CommandError;
+use agent_runtime::sub::{Decoded, Drops};
 use agent_runtime::wire::ArmWire;
 use tasks::protocol;
 use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmState, FromArm, ToArm};
@@ -61,55 +62,51 @@ impl Arms {
         let refused = Arc::new(AtomicU64::new(0));
         let seqs: Arc<Mutex<crate::seqs::Seqs>> = Arc::default();
         let zerr = |e: zenoh::Error| format!("zenoh: {e}");
-        let st = session
-            .declare_subscriber(arm::ALL_ARM_STATES)
-            .await
-            .map_err(zerr)?;
-        let ev = session
-            .declare_subscriber(arm::ALL_ARM_EVENTS)
-            .await
-            .map_err(zerr)?;
+        // Whatever is not taken counts as refused (and is logged, the first few times).
+        let counted = |what: &'static str| {
+            let refused = refused.clone();
+            Drops::with_sink(
+                what,
+                Box::new(move |_, _| {
+                    refused.fetch_add(1, Ordering::Relaxed);
+                }),
+            )
+        };
+        let st =
+            Decoded::<ArmState>::declare(session, arm::ALL_ARM_STATES, counted("an arm state"))
+                .await
+                .map_err(zerr)?;
+        let ev =
+            Decoded::<ArmEvent>::declare(session, arm::ALL_ARM_EVENTS, counted("an arm event"))
+                .await
+                .map_err(zerr)?;
         let mut tasks = vec![];
         {
-            let (states, refused, seqs) = (states.clone(), refused.clone(), seqs.clone());
+            let (states, seqs) = (states.clone(), seqs.clone());
             tasks.push(tokio::spawn(async move {
-                while let Ok(s) = st.recv_async().await {
-                    let key = s.key_expr().as_str();
-                    match protocol::decode::<ArmState>(&s.payload().to_bytes()) {
-                        Ok(a) if arm::arm_of_key(key, "state") == Some(a.arm.as_str()) => {
-                            lock(&seqs).advertise(&a.arm, a.event_seq);
-                            lock(&states).insert(a.arm.clone(), a);
-                        }
-                        Ok(a) => {
-                            refused.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!("refused a state on {key} naming arm `{}`", a.arm);
-                        }
-                        Err(e) => {
-                            refused.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!("dropped a state on {key}: {e}");
-                        }
+                while let Some((key, a)) = st.recv().await {
+                    if arm::arm_of_key(&key, "state") == Some(a.arm.as_str()) {
+                        lock(&seqs).advertise(&a.arm, a.event_seq);
+                        lock(&states).insert(a.arm.clone(), a);
+                    } else {
+                        st.drops()
+                            .note(&key, &format!("it names arm `{}`, not its key's", a.arm));
                     }
                 }
             }));
         }
         {
-            let (routes, refused, seqs) = (routes.clone(), refused.clone(), seqs.clone());
+            let (routes, seqs) = (routes.clone(), seqs.clone());
             tasks.push(tokio::spawn(async move {
-                while let Ok(s) = ev.recv_async().await {
-                    let key = s.key_expr().as_str();
-                    let e = match protocol::decode::<ArmEvent>(&s.payload().to_bytes()) {
-                        Ok(e) => e,
-                        Err(e) => {
-                            tracing::warn!("dropped an arm event on {key}: {e}");
-                            continue;
-                        }
-                    };
+                while let Some((key, e)) = ev.recv().await {
+                    let key = key.as_str();
                     let key_arm = arm::arm_of_key(key, "event");
                     if key_arm != Some(e.arm.as_str()) {
-                        refused.fetch_add(1, Ordering::Relaxed);
+                        let why = "its body names another arm than its key";
+                        ev.drops().note(key, why);
                         record.log(
                             "refused_event",
-                            &serde_json::json!({"key": key, "event": e, "why": "its body names another arm than its key"}),
+                            &serde_json::json!({"key": key, "event": e, "why": why}),
                         );
                         continue;
                     }
@@ -129,7 +126,7 @@ impl Arms {
                             let _ = tx.send(e);
                         }
                         Some(_) => {
-                            refused.fetch_add(1, Ordering::Relaxed);
+                            ev.drops().note(key, "not from the arm the command went to");
                             record.log(
                                 "refused_event",
                                 &serde_json::json!({"key": key, "event": e, "why": "not from the arm the command went to"}),

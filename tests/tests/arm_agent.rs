@@ -312,15 +312,10 @@ fn an_arm_agent_killed_mid_run_aborts_the_run_and_the_hands_and_the_other_arm_ho
     )
     .unwrap();
     let (rt, s) = session(ar);
-    let (right_states, left_hand) = rt.block_on(async {
-        (
-            s.declare_subscriber(arm::arm_key("right", ArmKey::State))
-                .await
-                .unwrap(),
-            s.declare_subscriber(protocol::hand_state("left"))
-                .await
-                .unwrap(),
-        )
+    let right_states = rt.block_on(async {
+        s.declare_subscriber(arm::arm_key("right", ArmKey::State))
+            .await
+            .unwrap()
     });
     let runs = system_tests::temp_path("runs-arm-kill");
     let (mut orch, mut lines) = system_tests::start_run(&dep, &runs);
@@ -351,20 +346,22 @@ fn an_arm_agent_killed_mid_run_aborts_the_run_and_the_hands_and_the_other_arm_ho
         reason.contains("arm:left") || reason.contains("arm `left`"),
         "{summary}"
     );
-    // The left hand keeps the tube, by its own account; the right arm stands still, stopped.
-    let last = |sub: &zenoh::pubsub::Subscriber<
-        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
-    >| {
-        let mut l = None;
-        let t = Instant::now();
-        while t.elapsed() < Duration::from_millis(500) {
-            if let Ok(Some(x)) = sub.try_recv() {
-                l = Some(x.payload().to_bytes().to_vec());
-            }
-        }
-        l.expect("a state")
-    };
-    let hand: tasks::protocol::AgentState = protocol::decode(&last(&left_hand)).unwrap();
+    // The left hand keeps the tube, by its own account (asked on a session of its own: a
+    // subscriber not drained during the run gave a state from before the grasp, seen
+    // 2026-12-24); the right arm stands still, stopped.
+    let (rt3, s3) = session(cell.ports[0]);
+    let r = system_tests::ask(
+        &rt3,
+        &s3,
+        "left",
+        String::from_utf8(protocol::encode(&protocol::ToAgent::new(
+            "status-left",
+            protocol::Command::Status,
+        )))
+        .unwrap(),
+    );
+    assert!(r.ok, "{r:?}");
+    let hand = r.state.expect("a status carries the state");
     assert_eq!(
         hand.holding.as_deref(),
         Some("centrifuge_tube_50ml"),

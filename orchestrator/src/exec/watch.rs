@@ -22,6 +22,7 @@ use crate::fill::{self, Shared};
 use crate::gate::Gate;
 use crate::record::Record;
 use crate::scheduler::Input;
+use agent_runtime::sub::{Decoded, Drops};
 
 type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>;
 
@@ -88,27 +89,65 @@ impl Watch {
         arm_of: HashMap<String, String>,
     ) -> Result<(), String> {
         let z = |e: zenoh::Error| format!("zenoh: {e}");
-        let events = session
-            .declare_subscriber(protocol::ALL_HAND_EVENTS)
-            .await
-            .map_err(z)?;
+        let events = Decoded::<AgentEvent>::declare(
+            session,
+            protocol::ALL_HAND_EVENTS,
+            Drops::new("an agent event"),
+        )
+        .await
+        .map_err(z)?;
         let alive = session
             .liveliness()
             .declare_subscriber(protocol::ALL_HANDS_ALIVE)
             .await
             .map_err(z)?;
-        let control = session
-            .declare_subscriber(protocol::run_control_all(run))
+        // A run-control request that does not decode is refused as one that does not judge.
+        let control_drops = {
+            let (rec, refused) = (record.clone(), self.refused_controls.clone());
+            Drops::with_sink(
+                "a run-control request",
+                Box::new(move |key, why| {
+                    refused.fetch_add(1, Ordering::Relaxed);
+                    rec.log(
+                        "refused_run_control",
+                        &serde_json::json!({"key": key, "why": why}),
+                    );
+                }),
+            )
+        };
+        let control =
+            Decoded::<RunControl>::declare(session, &protocol::run_control_all(run), control_drops)
+                .await
+                .map_err(z)?;
+        let estop_drops = {
+            let rec = record.clone();
+            Drops::with_sink(
+                "an e-stop message",
+                Box::new(move |_, why| rec.log("refused_estop", &why)),
+            )
+        };
+        let estop = Decoded::<EStop>::declare(session, protocol::ESTOP, estop_drops)
             .await
             .map_err(z)?;
-        let estop = session
-            .declare_subscriber(protocol::ESTOP)
-            .await
-            .map_err(z)?;
-        let states = session
-            .declare_subscriber(protocol::ALL_HAND_STATES)
-            .await
-            .map_err(z)?;
+        // The first refused states go into the record; all are counted.
+        let state_drops = {
+            let (rec, n) = (record.clone(), Arc::new(AtomicUsize::new(0)));
+            Drops::with_sink(
+                "an agent state",
+                Box::new(move |key, why| {
+                    if n.fetch_add(1, Ordering::Relaxed) < 20 {
+                        rec.log(
+                            "refused_state",
+                            &serde_json::json!({"key": key, "why": why}),
+                        );
+                    }
+                }),
+            )
+        };
+        let states =
+            Decoded::<AgentState>::declare(session, protocol::ALL_HAND_STATES, state_drops)
+                .await
+                .map_err(z)?;
         let arms_alive = session
             .liveliness()
             .declare_subscriber(tasks::protocol::arm::ALL_ARMS_ALIVE)
@@ -134,7 +173,6 @@ impl Watch {
             record.clone(),
             run.to_string(),
             control_key,
-            self.refused_controls.clone(),
         ));
         self.bg.spawn(estop_task(
             estop,
@@ -167,17 +205,11 @@ impl Watch {
 /// Events, believed only from the hand that was commanded (the gate), checked in to the run's
 /// books and routed to the node that caused them (live or fetched from an agent's log after a
 /// gap).
-async fn events_task(events: Sub, g: Arc<Gate>, b: Shared, rec: Arc<Record>) {
-    while let Ok(s) = events.recv_async().await {
-        let key = s.key_expr().as_str();
-        let key_hand = crate::gate::hand_of_key(key, "event").unwrap_or(key);
-        match protocol::decode::<AgentEvent>(&s.payload().to_bytes()) {
-            Ok(ev) => {
-                if g.admit(key_hand, &ev) && fill::check_in(&b, &rec, &ev, "event") {
-                    g.route(&ev);
-                }
-            }
-            Err(e) => tracing::warn!("dropped an event on {key}: {e}"),
+async fn events_task(events: Decoded<AgentEvent>, g: Arc<Gate>, b: Shared, rec: Arc<Record>) {
+    while let Some((key, ev)) = events.recv().await {
+        let key_hand = crate::gate::hand_of_key(&key, "event").unwrap_or(&key);
+        if g.admit(key_hand, &ev) && fill::check_in(&b, &rec, &ev, "event") {
+            g.route(&ev);
         }
     }
 }
@@ -203,64 +235,38 @@ async fn losses(
 
 /// Run-control requests: believed only if fresh and tagged under the deployment's key.
 async fn control_task(
-    control: Sub,
+    control: Decoded<RunControl>,
     o: mpsc::UnboundedSender<Outside>,
     rec: Arc<Record>,
     run: String,
     key: Option<tasks::secret::Secret>,
-    refused: Arc<AtomicUsize>,
 ) {
     let mut fresh = crate::control::Freshness::default();
-    while let Ok(s) = control.recv_async().await {
+    while let Some((k, c)) = control.recv().await {
         let now = hand_agent::agent::clock_s();
-        let verdict = protocol::decode::<RunControl>(&s.payload().to_bytes())
-            .map_err(|e| e.to_string())
-            .and_then(|c| {
-                crate::control::judge(
-                    &run,
-                    s.key_expr().as_str(),
-                    &c,
-                    key.as_ref(),
-                    now,
-                    &mut fresh,
-                )
-                .map(|()| c)
-            });
-        match verdict {
-            Ok(c) => {
+        match crate::control::judge(&run, &k, &c, key.as_ref(), now, &mut fresh) {
+            Ok(()) => {
                 rec.log("run_control", &c);
                 let _ = o.send(Outside::Control(c));
             }
+            // Counted, logged and recorded as refused_run_control by the subscriber's drops.
             Err(why) => {
-                refused.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!("refused a run-control request: {why}");
-                rec.log(
-                    "refused_run_control",
-                    &serde_json::json!({"key": s.key_expr().as_str(), "why": why}),
-                );
+                control.drops().note(&k, &why);
             }
         }
     }
 }
 
 async fn estop_task(
-    estop: Sub,
+    estop: Decoded<EStop>,
     o: mpsc::UnboundedSender<Outside>,
     rec: Arc<Record>,
     flag: Arc<AtomicBool>,
 ) {
-    while let Ok(s) = estop.recv_async().await {
-        match protocol::decode::<EStop>(&s.payload().to_bytes()) {
-            Ok(e) => {
-                flag.store(true, Ordering::SeqCst);
-                rec.log("estop", &e);
-                let _ = o.send(Outside::EStop(e));
-            }
-            Err(e) => {
-                tracing::warn!("refused an e-stop message: {e}");
-                rec.log("refused_estop", &e.to_string());
-            }
-        }
+    while let Some((_, e)) = estop.recv().await {
+        flag.store(true, Ordering::SeqCst);
+        rec.log("estop", &e);
+        let _ = o.send(Outside::EStop(e));
     }
 }
 
@@ -281,7 +287,7 @@ async fn router_task(s: Session, o: mpsc::UnboundedSender<Outside>, rec: Arc<Rec
 /// Each agent's state changes (activity, object held, fault) go into the record, and its state
 /// stream at [`STATE_RECORD_HZ`] of hand time (the report's joint plots).
 async fn states_task(
-    states: Sub,
+    states: Decoded<AgentState>,
     rec: Arc<Record>,
     b: Shared,
     acts: Arc<Mutex<HashMap<String, protocol::Activity>>>,
@@ -292,31 +298,11 @@ async fn states_task(
     type Key = (String, Option<String>, Option<String>);
     let mut last: HashMap<String, Key> = HashMap::new();
     let mut sampled: HashMap<String, f64> = HashMap::new();
-    let mut refused = 0u64;
-    while let Ok(s) = states.recv_async().await {
-        let key = s.key_expr().as_str();
-        let st = match protocol::decode::<AgentState>(&s.payload().to_bytes()) {
-            Ok(st) => st,
-            Err(e) => {
-                refused += 1;
-                if refused <= 20 {
-                    rec.log(
-                        "refused_state",
-                        &serde_json::json!({"key": key, "why": e.to_string()}),
-                    );
-                }
-                continue;
-            }
-        };
+    while let Some((key, st)) = states.recv().await {
         // A state is the hand's whose key it came on, or nobody's.
-        if crate::gate::hand_of_key(key, "state") != Some(st.hand.as_str()) {
-            refused += 1;
-            if refused <= 20 {
-                rec.log(
-                    "refused_state",
-                    &serde_json::json!({"key": key, "hand": st.hand, "why": "its body names another hand than its key"}),
-                );
-            }
+        if crate::gate::hand_of_key(&key, "state") != Some(st.hand.as_str()) {
+            let why = format!("its body names hand `{}`, not its key's", st.hand);
+            states.drops().note(&key, &why);
             continue;
         }
         fill::lock(&b).seqs.advertise(&st.hand, st.event_seq);
