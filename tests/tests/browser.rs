@@ -261,7 +261,8 @@ fn the_live_page_follows_a_demo_to_dispense_and_the_report_and_replay_show_the_r
 }
 
 /// The 3D panel's frame rate, counted with requestAnimationFrame, during a demo at real time
-/// (time scale 1, as on hardware) with every agent and the orchestrator on this computer.
+/// (time scale 1, as on hardware) and at the demo's default 10x, with every agent and the
+/// orchestrator on this computer.
 #[test]
 fn the_3d_panel_draws_30_frames_a_second_during_a_real_time_demo() {
     if skip() {
@@ -298,7 +299,32 @@ fn the_3d_panel_draws_30_frames_a_second_during_a_real_time_demo() {
     );
     assert!(
         fps >= 30.0,
-        "the 3D panel drew {fps:.1} frames/s, fewer than 30"
+        "the 3D panel drew {fps:.1} frames/s at 1x, fewer than 30"
+    );
+
+    // The demo's default pace (`orchestrator demo`: 10x, a 54 s run in about 6 s): counted
+    // from the moment the panel draws, while the run still goes on.
+    let (mut demo, b, _runs) = demo_page("browser-3d-fps-10x", "10", false);
+    b.wait_until(
+        "the 3D panel has the cell at 10x",
+        "return !!window.cell3d && cell3d.stats.entities > 50 && cell3d.stats.renders > 0",
+        LONG,
+    );
+    let [fps, renders, tfs, ratio] = frame_rate(&b);
+    let running = b.eval(&node_status("close_tube"));
+    println!(
+        "3D panel during the demo at 10x: {fps:.1} frames/s (requestAnimationFrame), {renders:.1} \
+         of them rendered, {tfs:.1} transform messages/s, pixel ratio {ratio}; close_tube {running} at the end"
+    );
+    let _ = demo.kill();
+    let _ = demo.wait();
+    assert!(
+        renders >= 10.0,
+        "the panel redraws as the cell moves at 10x: {renders:.1} renders/s"
+    );
+    assert!(
+        fps >= 30.0,
+        "the 3D panel drew {fps:.1} frames/s at 10x, fewer than 30"
     );
 }
 
