@@ -9,6 +9,45 @@ use system_tests::repo;
 
 const FORBIDDEN: [&str; 4] = ["tokio", "zenoh", "serialport", "nix"];
 
+/// What a pure crate built alone (its default features) must not compile either: a TLS stack
+/// and its C build. `tasks`' certificate checking is behind its `tls` feature.
+const NOT_ALONE: [&str; 6] = ["ring", "rustls", "x509-parser", "rcgen", "tokio", "zenoh"];
+
+/// The packages `cargo build -p <package> <args>` would compile (normal dependencies).
+fn built_alone(package: &str, args: &[&str]) -> BTreeSet<String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .current_dir(repo())
+        .args(["tree", "--locked", "-e", "normal", "--prefix", "none", "-p", package])
+        .args(args)
+        .output()
+        .expect("cargo tree");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn the_pure_crates_built_alone_compile_no_tls_stack() {
+    for root in ["tasks", "arm-adapters"] {
+        let built = built_alone(root, &[]);
+        assert!(built.contains("nalgebra"), "{root}: {built:?}");
+        for bad in NOT_ALONE {
+            assert!(!built.contains(bad), "`{root}` alone compiles `{bad}`");
+        }
+    }
+    // The feature brings it (so this test can fail).
+    let with = built_alone("tasks", &["--features", "tls"]);
+    assert!(with.contains("x509-parser") && with.contains("ring"), "{with:?}");
+}
+
 /// The workspace as `cargo metadata` resolves it (the lock file as it is).
 fn metadata() -> serde_json::Value {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());

@@ -8,6 +8,7 @@
 //! `[acl]` (which roles may command hands and publish the e-stop). Errors name the file, line
 //! and field; certificate files are checked ([`tls`]) before a session opens.
 
+#[cfg(feature = "tls")]
 pub mod tls;
 
 use std::path::{Path, PathBuf};
@@ -16,7 +17,17 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use crate::config::{read, ConfigError, Source};
-pub use tls::{TlsError, TlsFiles};
+#[cfg(feature = "tls")]
+pub use tls::TlsError;
+
+/// The three files one process needs for mutual TLS (checked by [`Deployment::tls_files`] with
+/// the `tls` feature).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TlsFiles {
+    pub ca: PathBuf,
+    pub cert: PathBuf,
+    pub key: PathBuf,
+}
 
 /// Who a process is in a deployment. Its certificate's common name is [`Role::cn`], and the
 /// access-control lists name roles by it.
@@ -674,6 +685,7 @@ impl Deployment {
 
     /// The certificate files of one role, checked at `now_unix` (see [`tls::check`]); `None`
     /// without `[tls]`.
+    #[cfg(feature = "tls")]
     pub fn tls_files(&self, role: &Role, now_unix: i64) -> Result<Option<TlsFiles>, ConfigError> {
         let Some(t) = &self.tls else { return Ok(None) };
         let cn = role.cn();

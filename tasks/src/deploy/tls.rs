@@ -3,19 +3,16 @@
 //! common name, and it is valid now. zenoh would refuse most of these at the handshake, but
 //! late and with a message about a socket; here each is one line naming the file.
 
+//!
+//! Behind the `tls` feature (x509-parser, rcgen, ring): the pure crates built alone go without.
+
 use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 use x509_parser::certificate::X509Certificate;
 use x509_parser::pem::Pem;
 
-/// The three files one process needs for mutual TLS.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TlsFiles {
-    pub ca: PathBuf,
-    pub cert: PathBuf,
-    pub key: PathBuf,
-}
+pub use super::TlsFiles;
 
 #[derive(Debug, Error, PartialEq)]
 pub enum TlsError {
