@@ -73,10 +73,11 @@ fn start(
             .await
             .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         let seen = seen.clone();
+        let drops = agent_runtime::sub::Drops::new("an agent state");
         let sub = s
             .declare_subscriber(protocol::ALL_HAND_STATES)
             .callback(move |smp| {
-                if let Ok(st) = protocol::decode::<AgentState>(&smp.payload().to_bytes()) {
+                if let Some(st) = agent_runtime::sub::decode::<AgentState>(&smp, &drops) {
                     let mut v = seen.lock().unwrap_or_else(|e| e.into_inner());
                     v.push((Instant::now(), st));
                 }

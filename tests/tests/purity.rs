@@ -18,7 +18,9 @@ fn built_alone(package: &str, args: &[&str]) -> BTreeSet<String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
         .current_dir(repo())
-        .args(["tree", "--locked", "-e", "normal", "--prefix", "none", "-p", package])
+        .args([
+            "tree", "--locked", "-e", "normal", "--prefix", "none", "-p", package,
+        ])
         .args(args)
         .output()
         .expect("cargo tree");
@@ -45,7 +47,10 @@ fn the_pure_crates_built_alone_compile_no_tls_stack() {
     }
     // The feature brings it (so this test can fail).
     let with = built_alone("tasks", &["--features", "tls"]);
-    assert!(with.contains("x509-parser") && with.contains("ring"), "{with:?}");
+    assert!(
+        with.contains("x509-parser") && with.contains("ring"),
+        "{with:?}"
+    );
 }
 
 /// The workspace as `cargo metadata` resolves it (the lock file as it is).

@@ -478,18 +478,19 @@ impl Remote {
             let session = zenoh::open(config)
                 .await
                 .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-            let sub = session
-                .declare_subscriber(key)
-                .await
-                .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+            let sub = agent_runtime::sub::Decoded::<AgentState>::declare(
+                &session,
+                &key,
+                agent_runtime::sub::Drops::new("an agent state"),
+            )
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
             anyhow::Ok((session, sub))
         })?;
         let sh = shared.clone();
         rt.spawn(async move {
-            while let Ok(s) = sub.recv_async().await {
-                if let Ok(st) = protocol::decode::<AgentState>(&s.payload().to_bytes()) {
-                    lock(&sh).reading = reading_of(&st);
-                }
+            while let Some((_, st)) = sub.recv().await {
+                lock(&sh).reading = reading_of(&st);
             }
         });
         let (sh, name, token) = (shared.clone(), hand.to_string(), dep.token.clone());

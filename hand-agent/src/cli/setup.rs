@@ -271,16 +271,17 @@ async fn session(
         Duration::from_millis(dep.deadman_ms),
     )?;
     let (etx, events) = mpsc::unbounded_channel();
-    let sub = session
-        .declare_subscriber(protocol::hand_event(&a.hand))
-        .await
-        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let sub = agent_runtime::sub::Decoded::<AgentEvent>::declare(
+        &session,
+        &protocol::hand_event(&a.hand),
+        agent_runtime::sub::Drops::new("an agent event"),
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     tokio::spawn(async move {
-        while let Ok(s) = sub.recv_async().await {
-            if let Ok(e) = protocol::decode::<AgentEvent>(&s.payload().to_bytes()) {
-                if etx.send(e).is_err() {
-                    return;
-                }
+        while let Some((_, e)) = sub.recv().await {
+            if etx.send(e).is_err() {
+                return;
             }
         }
     });

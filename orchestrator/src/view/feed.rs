@@ -9,6 +9,8 @@ use tasks::protocol::{self, AgentEvent, AgentState, RunStatus};
 use zenoh::sample::SampleKind;
 use zenoh::Session;
 
+use agent_runtime::sub::{Decoded, Drops};
+
 use super::hub::{Hub, ViewMsg};
 
 fn hand_of(key: &str, what: &str) -> String {
@@ -53,39 +55,48 @@ fn check(key: &str, m: &ViewMsg) -> Result<(), String> {
     }
 }
 
-/// A sample's key and its message decoded as `T` (made a view message by `wrap`), or a
-/// `Malformed` note saying why it does not decode.
-fn decoded<T: serde::de::DeserializeOwned>(
-    s: &zenoh::sample::Sample,
-    wrap: impl FnOnce(T) -> ViewMsg,
-) -> (String, ViewMsg) {
-    let key = s.key_expr().to_string();
-    match protocol::decode::<T>(&s.payload().to_bytes()) {
-        Ok(m) => (key, wrap(m)),
-        Err(e) => (
-            key.clone(),
-            ViewMsg::Malformed {
-                key,
-                error: e.to_string(),
-            },
-        ),
-    }
-}
-
-/// Subscribes on `session` and feeds the hub until the session closes.
+/// Subscribes on `session` and feeds the hub until the session closes. What does not decode
+/// is shown on the page as malformed (and counted and logged by the subscriber's drops); what
+/// decodes but is not believed ([`check`]) is refused and counted on the page.
 pub async fn zenoh(session: Session, hub: Arc<Hub>) -> Result<(), zenoh::Error> {
     let t0 = Instant::now();
-    let states = session
-        .declare_subscriber(protocol::ALL_HAND_STATES)
+    // A payload that does not decode becomes a `Malformed` note on the page.
+    let shown = |what: &'static str| {
+        let hub = hub.clone();
+        Drops::with_sink(
+            what,
+            Box::new(move |key, why| {
+                let msg = ViewMsg::Malformed {
+                    key: key.to_string(),
+                    error: why.to_string(),
+                };
+                hub.publish(msg, t0.elapsed());
+            }),
+        )
+    };
+    let states = Decoded::<AgentState>::declare(
+        &session,
+        protocol::ALL_HAND_STATES,
+        shown("an agent state"),
+    )
+    .await?;
+    let events = Decoded::<AgentEvent>::declare(
+        &session,
+        protocol::ALL_HAND_EVENTS,
+        shown("an agent event"),
+    )
+    .await?;
+    let status =
+        Decoded::<RunStatus>::declare(&session, protocol::ALL_RUN_STATUS, shown("a run status"))
+            .await?;
+    let geometry = Decoded::<CellGeometry>::declare(
+        &session,
+        protocol::ALL_RUN_GEOMETRY,
+        shown("a cell geometry"),
+    )
+    .await?;
+    let cell = Decoded::<CellPose>::declare(&session, protocol::ALL_RUN_CELL, shown("a cell pose"))
         .await?;
-    let events = session
-        .declare_subscriber(protocol::ALL_HAND_EVENTS)
-        .await?;
-    let status = session.declare_subscriber(protocol::ALL_RUN_STATUS).await?;
-    let geometry = session
-        .declare_subscriber(protocol::ALL_RUN_GEOMETRY)
-        .await?;
-    let cell = session.declare_subscriber(protocol::ALL_RUN_CELL).await?;
     let alive = session
         .liveliness()
         .declare_subscriber(protocol::ALL_HANDS_ALIVE)
@@ -93,25 +104,25 @@ pub async fn zenoh(session: Session, hub: Arc<Hub>) -> Result<(), zenoh::Error> 
         .await?;
     loop {
         let (key, msg) = tokio::select! {
-            s = states.recv_async() => {
-                let Ok(s) = s else { break };
-                decoded::<AgentState>(&s, |st| ViewMsg::State(Box::new(st)))
+            m = states.recv() => {
+                let Some((k, st)) = m else { break };
+                (k, ViewMsg::State(Box::new(st)))
             }
-            s = events.recv_async() => {
-                let Ok(s) = s else { break };
-                decoded::<AgentEvent>(&s, ViewMsg::Event)
+            m = events.recv() => {
+                let Some((k, e)) = m else { break };
+                (k, ViewMsg::Event(e))
             }
-            s = status.recv_async() => {
-                let Ok(s) = s else { break };
-                decoded::<RunStatus>(&s, ViewMsg::Status)
+            m = status.recv() => {
+                let Some((k, st)) = m else { break };
+                (k, ViewMsg::Status(st))
             }
-            s = geometry.recv_async() => {
-                let Ok(s) = s else { break };
-                decoded::<CellGeometry>(&s, |g| ViewMsg::Geometry(Box::new(g)))
+            m = geometry.recv() => {
+                let Some((k, g)) = m else { break };
+                (k, ViewMsg::Geometry(Box::new(g)))
             }
-            s = cell.recv_async() => {
-                let Ok(s) = s else { break };
-                decoded::<CellPose>(&s, |p| ViewMsg::Cell(Box::new(p)))
+            m = cell.recv() => {
+                let Some((k, p)) = m else { break };
+                (k, ViewMsg::Cell(Box::new(p)))
             }
             s = alive.recv_async() => {
                 let Ok(s) = s else { break };
