@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use arm_adapters::{Embodiment, JointTrajectory};
-use orchestrator::dag::{Action, Protocol};
+use orchestrator::plan::{Action, Protocol};
 use orchestrator::scheduler::{
     Completion, Input, NodeError, NodeSpec, NodeStatus, Outcome, Output, Scheduler,
 };

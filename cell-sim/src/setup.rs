@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use arm_adapters::Embodiment;
-use orchestrator::dag::Protocol;
+use orchestrator::plan::Protocol;
 use tasks::object::Library;
 use tasks::HandConfig;
 
@@ -60,7 +60,7 @@ impl Setup {
         let ws_file = config_dir.join(format!("workstations/{}.toml", emb.workstation));
         let ws = arm_adapters::workstation::Workstation::load(&ws_file, &emb, &lib.objects)
             .map_err(|e| file_err(&ws_file, &e))?;
-        let ctx = orchestrator::dag::Context {
+        let ctx = orchestrator::plan::Context {
             embodiment: &emb,
             workstation: &ws,
             library: &lib,

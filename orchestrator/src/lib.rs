@@ -1,7 +1,8 @@
 //! `orchestrator`: the task DAG over hand agents and arms.
 //!
-//! - [`dag`]: protocol files as a petgraph DAG, validated (acyclic, resources, reachability,
-//!   parameters, a local simulation of every hand node) with a predicted timeline and critical path;
+//! - [`plan`]: protocol files as a petgraph DAG (`raw`: the file as serde reads it; `parse`:
+//!   names resolved and the DAG checked: acyclic, resources, reachability, parameters;
+//!   `predict`: a local simulation of every hand node, the timeline and critical path);
 //! - [`route`]: an arm move around the fixed world (straight when clear, else a searched path);
 //! - [`sweep`]: the predicted arm motions swept for collisions (arms, hands, held objects, the
 //!   bench top, a torso) before anything moves;
@@ -34,7 +35,6 @@ pub mod cell;
 pub mod certs;
 pub mod clocks;
 pub mod control;
-pub mod dag;
 #[allow(unsafe_code)]
 pub mod demo;
 pub mod deploy;
@@ -43,6 +43,7 @@ pub mod fill;
 pub mod foxglove;
 pub mod gate;
 pub mod mcap;
+pub mod plan;
 pub mod record;
 pub mod report;
 pub mod route;

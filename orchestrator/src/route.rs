@@ -11,7 +11,7 @@ use arm_adapters::path::{self, arm_is_clear, PathOptions};
 use arm_adapters::{Arm, IkError, IkOptions, IkSolution, JointTrajectory};
 use nalgebra::Isometry3;
 
-use crate::dag::Context;
+use crate::plan::Context;
 
 /// Clearance a searched path keeps from the fixed world (m), away from its two ends (where a
 /// hand may reach into a holder, and the sweep's own contact rule applies).
@@ -177,8 +177,8 @@ mod tests {
     use std::path::Path;
 
     use super::*;
-    use crate::dag::tests::with_ctx;
-    use crate::dag::Protocol;
+    use crate::plan::tests::with_ctx;
+    use crate::plan::Protocol;
 
     /// The paper's continuous sequence on the humanoid: the usual IK solution for the spray
     /// bottle's pre-grasp puts the left forearm 20 mm into the torso; a clear solution is found

@@ -9,7 +9,7 @@ use tasks::protocol::{self, ArmView, NodeStatus, NodeView, RunStage, RunStatus, 
 use tokio::sync::watch;
 use zenoh::Session;
 
-use crate::dag::{Action, Protocol};
+use crate::plan::{Action, Protocol};
 
 /// The snapshot of a run before it starts (pure).
 pub fn initial(
@@ -158,7 +158,7 @@ mod tests {
     #[test]
     fn the_demo_protocol_starts_with_every_node_not_run_and_its_critical_path_marked() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
-        let (proto, arms) = crate::dag::tests::with_ctx(|ctx| {
+        let (proto, arms) = crate::plan::tests::with_ctx(|ctx| {
             let p = Protocol::load(root.join("protocols/bimanual-transfer.toml"), ctx).unwrap();
             let arms: Vec<String> = ctx.embodiment.arms.iter().map(|a| a.name.clone()).collect();
             (p, arms)

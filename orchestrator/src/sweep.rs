@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use arm_adapters::collision::{self, object_capsules, Capsule, Move, Scene, Timeline};
 use arm_adapters::JointTrajectory;
 
-use crate::dag::{Action, Context, Node};
+use crate::plan::{Action, Context, Node};
 
 /// No point of an arm moves more than this between two checks (m).
 pub const RESOLUTION_M: f64 = 0.002;
@@ -230,8 +230,8 @@ pub fn check(ctx: &Context, nodes: &[Node], start: &[f64]) -> Result<(), Refusal
 mod tests {
     use std::path::Path;
 
-    use crate::dag::tests::with_ctx;
-    use crate::dag::{Context, Protocol};
+    use crate::plan::tests::with_ctx;
+    use crate::plan::{Context, Protocol};
 
     fn config() -> std::path::PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
@@ -246,7 +246,7 @@ mod tests {
             Protocol::parse(&text, &file, ctx).unwrap();
             // The tube hand 50 mm lower: the tube it holds (its seat 60 mm below the hand) goes
             // 10 mm into the bench top.
-            let ws = crate::dag::tests::crossed_workstation(ctx);
+            let ws = crate::plan::tests::crossed_workstation(ctx);
             let crossed = Context {
                 workstation: &ws,
                 ..*ctx

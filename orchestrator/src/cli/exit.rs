@@ -44,7 +44,7 @@ pub(crate) fn code_of(e: &anyhow::Error) -> u8 {
     let bad_input = e.chain().any(|c| {
         c.is::<tasks::ConfigError>()
             || c.is::<tasks::name::NameError>()
-            || c.is::<orchestrator::dag::ProtocolError>()
+            || c.is::<orchestrator::plan::ProtocolError>()
     });
     if bad_input {
         Code::BadInput as u8

@@ -70,17 +70,17 @@ pub(crate) fn load_all(
     })
 }
 
-pub(crate) fn protocol(file: &Path, l: &Loaded) -> Result<orchestrator::dag::Protocol> {
-    let ctx = orchestrator::dag::Context {
+pub(crate) fn protocol(file: &Path, l: &Loaded) -> Result<orchestrator::plan::Protocol> {
+    let ctx = orchestrator::plan::Context {
         embodiment: &l.emb,
         workstation: &l.ws,
         library: &l.lib,
         hands: &l.hands,
     };
-    Ok(orchestrator::dag::Protocol::load(file, &ctx)?)
+    Ok(orchestrator::plan::Protocol::load(file, &ctx)?)
 }
 
-pub(crate) fn print_plan(p: &orchestrator::dag::Protocol) {
+pub(crate) fn print_plan(p: &orchestrator::plan::Protocol) {
     out!("protocol `{}`: {} nodes", p.name, p.nodes.len());
     out!(
         "{:<18} {:>9} {:>9} {:>9}  holds",

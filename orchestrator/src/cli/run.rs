@@ -304,7 +304,7 @@ pub(crate) struct Sources {
 
 /// The files a run is planned from, named as the snapshot keeps them.
 pub(crate) fn snapshot_files(
-    proto: &orchestrator::dag::Protocol,
+    proto: &orchestrator::plan::Protocol,
     emb: &Embodiment,
     l: &Loaded,
     sources: &Sources,
@@ -400,7 +400,7 @@ fn local_arm_agents(
 
 pub(crate) async fn execute_on(
     zenoh: &hand_agent::agent::ZenohOptions,
-    proto: orchestrator::dag::Protocol,
+    proto: orchestrator::plan::Protocol,
     emb: &Embodiment,
     timing: Timing,
     fingerprints: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
@@ -694,7 +694,7 @@ pub(crate) fn run_on(a: RunArgs) -> Result<()> {
 /// Serves the refusal in 3D until Ctrl-C (then the check fails as it would have).
 fn show_refusal(
     addr: &str,
-    shown: &orchestrator::dag::Shown,
+    shown: &orchestrator::plan::Shown,
     message: &str,
     l: &Loaded,
 ) -> Result<()> {
@@ -732,8 +732,8 @@ pub(crate) fn check(a: CheckArgs) -> Result<()> {
         Err(e) => {
             if let (
                 Some(addr),
-                Some(orchestrator::dag::ProtocolError::Refused { shown, message, .. }),
-            ) = (&show, e.downcast_ref::<orchestrator::dag::ProtocolError>())
+                Some(orchestrator::plan::ProtocolError::Refused { shown, message, .. }),
+            ) = (&show, e.downcast_ref::<orchestrator::plan::ProtocolError>())
             {
                 show_refusal(addr, shown, message, &l)?;
             } else if show.is_some() {

@@ -27,9 +27,9 @@ use serde::Serialize;
 use tasks::protocol::{self, RunStage};
 use zenoh::Session;
 
-use crate::dag::{Action, Protocol};
 use crate::fill::Shared;
 use crate::gate::{Gate, Routes};
+use crate::plan::{Action, Protocol};
 use crate::record::Record;
 use crate::scheduler::{NodeStatus, Outcome, Scheduler};
 use crate::status::{self, Board};
@@ -219,7 +219,7 @@ pub fn hands_of(p: &Protocol) -> BTreeSet<String> {
 
 /// The agents a node needs (the scheduler's `hands`): its hand, or its arms as
 /// [`arm_agent_id`]s.
-pub fn hands_of_node(n: &crate::dag::Node) -> Vec<String> {
+pub fn hands_of_node(n: &crate::plan::Node) -> Vec<String> {
     match &n.action {
         Action::Hand { hand, .. } | Action::Release { hand } => vec![hand.clone()],
         _ => n.arm_targets.iter().map(|(a, _)| arm_agent_id(a)).collect(),

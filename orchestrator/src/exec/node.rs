@@ -19,9 +19,9 @@ use zenoh::Session;
 use super::discover::command_clocked;
 use super::{command, BENCH_TICK_S};
 use crate::arms::Arms;
-use crate::dag::{Action, Protocol};
 use crate::fill::Shared;
 use crate::gate::Routes;
+use crate::plan::{Action, Protocol};
 use crate::record::Record;
 use crate::scheduler::{Completion, NodeError};
 use crate::status::Board;
@@ -57,7 +57,7 @@ pub(super) struct Exec {
 }
 
 pub(super) type Tips =
-    Arc<Mutex<Vec<(String, crate::dag::TipCheck, arm_adapters::bench::TipPlace)>>>;
+    Arc<Mutex<Vec<(String, crate::plan::TipCheck, arm_adapters::bench::TipPlace)>>>;
 
 /// A tip in a mouth after a motion: how far off the axis, how deep, how tilted.
 #[derive(Debug, Clone, Serialize)]
@@ -165,7 +165,7 @@ impl Exec {
                 // A tip the motion put into a mouth: the world checks where it really is.
                 if let Some(check) = &node.tip_check {
                     let b = self.bench.lock().unwrap_or_else(|e| e.into_inner()).clone();
-                    let got = crate::dag::verify_tip(&b, check);
+                    let got = crate::plan::verify_tip(&b, check);
                     let place = b.tip_in(&check.pipette, &check.vessel).ok();
                     self.record.log(
                         "tip",

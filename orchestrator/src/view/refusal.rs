@@ -13,8 +13,8 @@ use arm_adapters::Embodiment;
 use tasks::hand::HandSpec;
 use tasks::protocol::cell::{ArmSource, CellGeometry, CellPose, Frame};
 
-use crate::dag::Shown;
 use crate::foxglove::marks_of;
+use crate::plan::Shown;
 
 /// Robot seconds between two poses of a collision's loop ...
 pub const STEP_S: f64 = 0.05;
@@ -180,8 +180,8 @@ mod tests {
     use std::path::Path;
 
     use super::*;
-    use crate::dag::tests::with_ctx;
-    use crate::dag::{Context, Protocol, ProtocolError};
+    use crate::plan::tests::with_ctx;
+    use crate::plan::{Context, Protocol, ProtocolError};
 
     fn config() -> std::path::PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
@@ -207,7 +207,7 @@ mod tests {
         with_ctx(|ctx| {
             let transfer =
                 std::fs::read_to_string(config().join("protocols/bimanual-transfer.toml")).unwrap();
-            let ws = crate::dag::tests::crossed_workstation(ctx);
+            let ws = crate::plan::tests::crossed_workstation(ctx);
             let crossed = Context {
                 workstation: &ws,
                 ..*ctx

@@ -1,0 +1,71 @@
+//! The protocol file as written: what serde reads, before any name is resolved.
+
+use super::*;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawProtocol {
+    #[serde(deserialize_with = "tasks::name::de")]
+    pub(super) name: String,
+    pub(super) description: String,
+    #[serde(default)]
+    pub(super) deadline_factor: Option<Spanned<f64>>,
+    #[serde(default)]
+    pub(super) deadline_margin_s: Option<Spanned<f64>>,
+    pub(super) nodes: Vec<Spanned<RawNode>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawNode {
+    #[serde(deserialize_with = "tasks::name::de")]
+    pub(super) id: String,
+    #[serde(default)]
+    pub(super) after: Vec<String>,
+    #[serde(default)]
+    pub(super) retries: u32,
+    #[serde(default)]
+    pub(super) deadline_s: Option<f64>,
+    #[serde(default)]
+    pub(super) verify: bool,
+    // hand
+    #[serde(default)]
+    pub(super) hand: Option<String>,
+    #[serde(default)]
+    pub(super) object: Option<String>,
+    #[serde(default)]
+    pub(super) procedure: Option<String>,
+    #[serde(default)]
+    pub(super) reverse: bool,
+    #[serde(default)]
+    pub(super) success: Option<Vec<Criterion>>,
+    #[serde(default)]
+    pub(super) params: BTreeMap<String, f64>,
+    // arm
+    #[serde(default)]
+    pub(super) arm: Option<String>,
+    #[serde(default)]
+    pub(super) to: Option<String>,
+    // pair
+    #[serde(default)]
+    pub(super) pair: Option<String>,
+    #[serde(default)]
+    pub(super) offset_mm: Option<[f64; 3]>,
+    // dip (with arm + object)
+    #[serde(default)]
+    pub(super) dip: Option<String>,
+    #[serde(default)]
+    pub(super) depth_mm: Option<f64>,
+    // any node
+    #[serde(default)]
+    pub(super) expect_liquid: Option<LiquidExpect>,
+    // hand: the holder must support the object while the hand works it
+    #[serde(default)]
+    pub(super) in_holder: bool,
+    // wait
+    #[serde(default)]
+    pub(super) wait_s: Option<f64>,
+    // release
+    #[serde(default)]
+    pub(super) release: Option<String>,
+}
