@@ -39,13 +39,6 @@ impl BackendArgs {
     }
 }
 
-fn backend_of(spec: ArmBackendSpec) -> Backend {
-    match spec {
-        ArmBackendSpec::Sim => Backend::Sim,
-        ArmBackendSpec::Franka(f) => Backend::Franka(f),
-    }
-}
-
 /// `run`'s arguments.
 #[derive(clap::Args, Clone)]
 pub struct RunArgs {
@@ -90,7 +83,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         agent_runtime::settings::AgentSettings::from_flags(&a.zenoh, a.time_scale, a.deadman_ms)?;
     let mut embodiment_file = a.embodiment.clone().unwrap_or_default();
     let flagged = a.backend.spec()?;
-    let mut backend = backend_of(flagged.clone().unwrap_or(ArmBackendSpec::Sim));
+    let mut backend: Backend = flagged.clone().unwrap_or(ArmBackendSpec::Sim);
     match &a.deployment {
         Some(d) => {
             let dep = tasks::deploy::Deployment::load(d, &a.config_dir)?;
@@ -101,7 +94,7 @@ pub fn run(a: RunArgs) -> Result<()> {
                 embodiment_file = e.embodiment.clone();
             }
             if flagged.is_none() {
-                backend = backend_of(e.backend.clone());
+                backend = e.backend.clone();
             }
             settings = settings.with_deployment(
                 &dep,

@@ -23,14 +23,9 @@ use crate::backend::{ArmBackend, SimArm};
 /// The most waypoints one trajectory may have (a planned move has 100 per second).
 pub const MAX_WAYPOINTS: usize = 100_000;
 
-/// Which arm the agent drives.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Backend {
-    /// The simulated arm, at `time_scale` x real time.
-    Sim,
-    /// A Franka over the FCI (real time only).
-    Franka(tasks::deploy::FrankaSpec),
-}
+/// Which arm the agent drives: the deployment file's own type (one backend type for the file
+/// and the agent).
+pub use tasks::deploy::ArmBackendSpec as Backend;
 
 #[derive(Debug, Clone)]
 pub struct ArmAgentOptions {

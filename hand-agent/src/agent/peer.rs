@@ -26,16 +26,9 @@ use crate::emulator::EmulatorThread;
 pub use agent_runtime::net::ZenohOptions;
 pub use agent_runtime::peer::clock_s;
 
-/// Which hardware the agent drives.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Backend {
-    /// In-memory simulated bus, paced to `time_scale` x real time.
-    Sim,
-    /// The servo emulator on a pseudo-terminal in this process (wall clock).
-    Pty,
-    /// A real serial device.
-    Serial(PathBuf),
-}
+/// Which hardware the agent drives: the deployment file's own type (one backend type for the
+/// file and the agent).
+pub use tasks::deploy::BackendSpec as Backend;
 
 #[derive(Debug, Clone)]
 pub struct AgentOptions {

@@ -103,11 +103,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         if config.is_none() {
             hand_file = e.config.clone();
         }
-        backend = match &e.backend {
-            tasks::deploy::BackendSpec::Sim => crate::agent::Backend::Sim,
-            tasks::deploy::BackendSpec::Pty => crate::agent::Backend::Pty,
-            tasks::deploy::BackendSpec::Serial(p) => crate::agent::Backend::Serial(p.clone()),
-        };
+        backend = e.backend.clone();
         settings = settings.with_deployment(
             &dep,
             &tasks::deploy::Role::Agent(hand.clone()),

@@ -91,11 +91,14 @@ pub struct ZenohSpec {
     pub multicast: bool,
 }
 
-/// Which hardware an agent drives.
+/// Which hardware a hand agent drives (a deployment's `backend`, or `hand-agent run`'s flags).
 #[derive(Debug, Clone, PartialEq)]
 pub enum BackendSpec {
+    /// In-memory simulated bus, paced to `time_scale` x real time.
     Sim,
+    /// The servo emulator on a pseudo-terminal in the agent's process (wall clock).
     Pty,
+    /// A real serial device.
     Serial(PathBuf),
 }
 
@@ -109,7 +112,7 @@ pub struct AgentEntry {
     pub listen: Vec<String>,
 }
 
-/// Which arm an arm agent drives.
+/// Which arm an arm agent drives (a deployment's `backend`, or `arm-agent run`'s flags).
 #[derive(Debug, Clone, PartialEq)]
 pub enum ArmBackendSpec {
     /// The simulated arm (ideal tracking), paced by the time scale.
