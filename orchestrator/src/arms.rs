@@ -15,7 +15,6 @@ use std::time::{Duration, Instant};
 use agent_runtime::client::CommandError;
 use agent_runtime::sub::{Decoded, Drops};
 use agent_runtime::wire::ArmWire;
-use tasks::protocol;
 use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmState, FromArm, ToArm};
 use tokio::sync::mpsc;
 use zenoh::Session;
@@ -56,12 +55,11 @@ pub type MotionError = crate::scheduler::NodeError;
 
 impl Arms {
     /// Subscribes to every arm's state and events.
-    pub async fn start(session: &Session, record: Arc<Record>) -> Result<Arms, String> {
+    pub async fn start(session: &Session, record: Arc<Record>) -> Result<Arms, zenoh::Error> {
         let states: Arc<Mutex<BTreeMap<String, ArmState>>> = Arc::default();
         let routes: ArmRoutes = Arc::default();
         let refused = Arc::new(AtomicU64::new(0));
         let seqs: Arc<Mutex<crate::seqs::Seqs>> = Arc::default();
-        let zerr = |e: zenoh::Error| format!("zenoh: {e}");
         // Whatever is not taken counts as refused (and is logged, the first few times).
         let counted = |what: &'static str| {
             let refused = refused.clone();
@@ -74,12 +72,10 @@ impl Arms {
         };
         let st =
             Decoded::<ArmState>::declare(session, arm::ALL_ARM_STATES, counted("an arm state"))
-                .await
-                .map_err(zerr)?;
+                .await?;
         let ev =
             Decoded::<ArmEvent>::declare(session, arm::ALL_ARM_EVENTS, counted("an arm event"))
-                .await
-                .map_err(zerr)?;
+                .await?;
         let mut tasks = vec![];
         {
             let (states, seqs) = (states.clone(), seqs.clone());
@@ -197,7 +193,7 @@ impl Arms {
                         }
                     }
                     Err(e) => {
-                        unreachable.insert(a.clone(), e);
+                        unreachable.insert(a.clone(), e.to_string());
                         left.push(a);
                     }
                 }
@@ -234,26 +230,9 @@ impl Arms {
         &self,
         arm: &str,
         since: u64,
-    ) -> Result<tasks::protocol::arm::ArmEventLog, String> {
-        let replies = self
-            .session
-            .get(format!(
-                "{}?since={since}",
-                arm::arm_key(arm, arm::ArmKey::Events)
-            ))
-            .timeout(Duration::from_millis(800))
-            .await
-            .map_err(|e| format!("zenoh: {e}"))?;
-        match replies.recv_async().await {
-            Ok(r) => match r.result() {
-                Ok(s) => protocol::decode(&s.payload().to_bytes()).map_err(|e| e.to_string()),
-                Err(e) => Err(format!(
-                    "error reply: {}",
-                    String::from_utf8_lossy(&e.payload().to_bytes())
-                )),
-            },
-            Err(_) => Err("no reply".into()),
-        }
+    ) -> Result<tasks::protocol::arm::ArmEventLog, crate::fill::FetchError> {
+        let key = arm::arm_key(arm, arm::ArmKey::Events);
+        crate::fill::fetch_log(&self.session, &key, since).await
     }
 
     /// Sends one command to an arm agent.

@@ -47,25 +47,45 @@ pub fn check_in(books: &Shared, record: &Record, ev: &AgentEvent, what: &str) ->
     true
 }
 
-/// Reads one agent's log after `since`.
-pub async fn fetch(session: &Session, hand: &str, since: u64) -> Result<EventLog, String> {
+/// Why an agent's event log could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum FetchError {
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("its event log did not answer")]
+    NoReply,
+    #[error("error reply: {0}")]
+    ErrorReply(String),
+    #[error(transparent)]
+    Decode(#[from] protocol::WireError),
+}
+
+/// Reads an agent's event log (`key`, a hand's or an arm's `…/events`) after `since`.
+pub async fn fetch_log<T: serde::de::DeserializeOwned>(
+    session: &Session,
+    key: &str,
+    since: u64,
+) -> Result<T, FetchError> {
     let replies = session
-        .get(format!("{}?since={since}", protocol::hand_events(hand)))
+        .get(format!("{key}?since={since}"))
         .timeout(Duration::from_millis(800))
         .await
-        .map_err(|e| format!("zenoh: {e}"))?;
-    match replies.recv_async().await {
-        Ok(r) => match r.result() {
-            Ok(s) => {
-                protocol::decode::<EventLog>(&s.payload().to_bytes()).map_err(|e| e.to_string())
-            }
-            Err(e) => Err(format!(
-                "error reply: {}",
-                e.payload().try_to_string().unwrap_or_default()
-            )),
-        },
-        Err(_) => Err("its event log did not answer".into()),
+        .map_err(|e| FetchError::Zenoh(e.to_string()))?;
+    let r = replies
+        .recv_async()
+        .await
+        .map_err(|_| FetchError::NoReply)?;
+    match r.result() {
+        Ok(s) => Ok(protocol::decode::<T>(&s.payload().to_bytes())?),
+        Err(e) => Err(FetchError::ErrorReply(
+            String::from_utf8_lossy(&e.payload().to_bytes()).to_string(),
+        )),
     }
+}
+
+/// Reads one hand agent's log after `since`.
+pub async fn fetch(session: &Session, hand: &str, since: u64) -> Result<EventLog, FetchError> {
+    fetch_log(session, &protocol::hand_events(hand), since).await
 }
 
 /// Fetches what `hand` is missing; each new event the run's [`Gate`] believes is logged as
@@ -103,7 +123,9 @@ pub async fn fill_hand(
             true
         }
         Err(e) => {
-            lock(books).unreachable.insert(hand.to_string(), e);
+            lock(books)
+                .unreachable
+                .insert(hand.to_string(), e.to_string());
             false
         }
     }

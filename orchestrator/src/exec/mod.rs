@@ -402,14 +402,14 @@ impl<'a> Run<'a> {
             )
             .await
         {
-            fail = fail.or(Some(e));
+            fail = fail.or(Some(format!("zenoh: {e}")));
         }
         // The arms: their agents' states and events (an arm lost aborts the run as a hand
         // lost does).
         let arms = match crate::arms::Arms::start(session, record.clone()).await {
             Ok(a) => Arc::new(a),
             Err(e) => {
-                fail = fail.or(Some(e));
+                fail = fail.or(Some(format!("zenoh: {e}")));
                 Arc::new(crate::arms::Arms::none(session))
             }
         };

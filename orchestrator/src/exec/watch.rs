@@ -87,20 +87,17 @@ impl Watch {
         record: Arc<Record>,
         bench: SharedBench,
         arm_of: HashMap<String, String>,
-    ) -> Result<(), String> {
-        let z = |e: zenoh::Error| format!("zenoh: {e}");
+    ) -> Result<(), zenoh::Error> {
         let events = Decoded::<AgentEvent>::declare(
             session,
             protocol::ALL_HAND_EVENTS,
             Drops::new("an agent event"),
         )
-        .await
-        .map_err(z)?;
+        .await?;
         let alive = session
             .liveliness()
             .declare_subscriber(protocol::ALL_HANDS_ALIVE)
-            .await
-            .map_err(z)?;
+            .await?;
         // A run-control request that does not decode is refused as one that does not judge.
         let control_drops = {
             let (rec, refused) = (record.clone(), self.refused_controls.clone());
@@ -117,8 +114,7 @@ impl Watch {
         };
         let control =
             Decoded::<RunControl>::declare(session, &protocol::run_control_all(run), control_drops)
-                .await
-                .map_err(z)?;
+                .await?;
         let estop_drops = {
             let rec = record.clone();
             Drops::with_sink(
@@ -126,9 +122,7 @@ impl Watch {
                 Box::new(move |_, why| rec.log("refused_estop", &why)),
             )
         };
-        let estop = Decoded::<EStop>::declare(session, protocol::ESTOP, estop_drops)
-            .await
-            .map_err(z)?;
+        let estop = Decoded::<EStop>::declare(session, protocol::ESTOP, estop_drops).await?;
         // The first refused states go into the record; all are counted.
         let state_drops = {
             let (rec, n) = (record.clone(), Arc::new(AtomicUsize::new(0)));
@@ -145,14 +139,11 @@ impl Watch {
             )
         };
         let states =
-            Decoded::<AgentState>::declare(session, protocol::ALL_HAND_STATES, state_drops)
-                .await
-                .map_err(z)?;
+            Decoded::<AgentState>::declare(session, protocol::ALL_HAND_STATES, state_drops).await?;
         let arms_alive = session
             .liveliness()
             .declare_subscriber(tasks::protocol::arm::ALL_ARMS_ALIVE)
-            .await
-            .map_err(z)?;
+            .await?;
         self.bg.spawn(events_task(
             events,
             gate.clone(),
