@@ -21,7 +21,7 @@ use tasks::object::Library;
 use tasks::protocol::{Command, EStop, ProcedureRequest, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
 
-use crate::agent::request::execute_procedure;
+use crate::request::execute_procedure;
 use crate::backend::{self, AnyHand};
 use crate::control::{ControlError, Monitor, Snapshot, Verdict};
 use crate::sim::ServoBank;

@@ -9,6 +9,8 @@
 //! - [`demo`]: the home-and-grasp demo sequence;
 //! - [`backend`]: building a connected hand from a config (simulated or serial);
 //! - [`procedure`]: running a procedure file's primitives on a hand;
+//! - [`request`]: one procedure request's checks and its run to the world's verdict (below
+//!   [`agent`], used by it, by [`sim`]'s simulated hand and by the campaigns);
 //! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
 //! - [`tune`]: finding a new object's procedure parameters in simulation from a template;
 //! - [`scan`], [`lowlat`], [`jog`]: bring-up (scan, IDs, USB latency, the jog tool's decisions);
@@ -65,6 +67,7 @@ pub mod jog;
 pub mod lowlat;
 pub mod procedure;
 pub mod progress;
+pub mod request;
 pub mod scan;
 pub mod setup;
 pub mod sim;

@@ -3,15 +3,12 @@
 //!
 //! - [`actor`]: the control thread, one actor: the hand, the runtime's core and the world, one
 //!   mailbox in, state and events out, panics and errors ending in a hold at the servos;
-//! - [`request`]: one procedure request's checks and its run to the world's verdict (shared
-//!   with the orchestrator's predictor);
 //! - `peer` (feature `net`, on by default): the hand's backends and `run_agent`;
 //! - [`run_cli`] (feature `net`): `run`'s command line, shared by both binaries.
 //!
 //! Without the `net` feature (the fuzz targets build so) nothing here links zenoh or tokio.
 
 pub mod actor;
-pub mod request;
 pub use agent_runtime::supervisor;
 
 #[cfg(feature = "net")]
@@ -20,7 +17,7 @@ mod peer;
 pub mod run_cli;
 #[cfg(feature = "net")]
 pub use peer::*;
-pub use request::{execute_procedure, prepare, Done, ExecError, RequestError};
+pub use crate::request::{execute_procedure, prepare, Done, ExecError, RequestError};
 pub use tasks::protocol::ProcedureRequest;
 
 use tasks::protocol::{Activity, AgentState, VERSION};

@@ -9,7 +9,7 @@ use tasks::object::Library;
 use tasks::protocol::{Jaws, ProcedureRequest};
 use tasks::HandConfig;
 
-use crate::agent::{execute_procedure, Done, ExecError};
+use crate::request::{execute_procedure, Done, ExecError};
 use crate::backend::{self, AnyHand};
 use crate::clock::Clock;
 use crate::control::{release_moves, ControlError};

@@ -1,6 +1,8 @@
 //! One procedure request on one hand: the checks that refuse it before anything moves
 //! ([`prepare`]), and running it on a homed hand with the simulated world's verdict
-//! ([`execute_procedure`]). The agent's control thread and the orchestrator's predictor share it.
+//! ([`execute_procedure`]). The agent's control thread, the simulated hand (`sim::hand`, the
+//! orchestrator's predictor) and the campaigns share it: it sits below `agent` and beside
+//! `sim`, so the simulation never imports the agent.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
