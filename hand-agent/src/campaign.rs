@@ -21,9 +21,9 @@ use tasks::object::Library;
 use tasks::protocol::{Command, EStop, ProcedureRequest, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
 
-use crate::request::execute_procedure;
 use crate::backend::{self, AnyHand};
 use crate::control::{ControlError, Monitor, Snapshot, Verdict};
+use crate::request::execute_procedure;
 use crate::sim::ServoBank;
 use agent_runtime::supervisor::{Action, HomingPhase, Input, Settings, Supervisor};
 

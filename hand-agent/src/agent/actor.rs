@@ -26,10 +26,10 @@ use tasks::object::Library;
 use tasks::protocol::{AgentState, Command, Event, GripState, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
 
-use crate::request::{execute_procedure, ExecError};
 use crate::backend::{self, AnyHand};
 use crate::control::{ControlError, Gate, JointMove, Monitor, Snapshot, Verdict};
 use crate::procedure::Progress;
+use crate::request::{execute_procedure, ExecError};
 use crate::sim::ServoBank;
 
 /// A hand's mailbox message.

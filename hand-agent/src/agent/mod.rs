@@ -15,9 +15,9 @@ pub use agent_runtime::supervisor;
 mod peer;
 #[cfg(feature = "net")]
 pub mod run_cli;
+pub use crate::request::{execute_procedure, prepare, Done, ExecError, RequestError};
 #[cfg(feature = "net")]
 pub use peer::*;
-pub use crate::request::{execute_procedure, prepare, Done, ExecError, RequestError};
 pub use tasks::protocol::ProcedureRequest;
 
 use tasks::protocol::{Activity, AgentState, VERSION};

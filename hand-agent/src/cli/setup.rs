@@ -151,6 +151,22 @@ impl Link {
         Ok(r.state.and_then(|s| s.fault))
     }
 
+    /// The agent's fault, asked until one shows or `within` has passed: a servo left stalled
+    /// by a failed procedure cuts out (and the agent faults) only when its overload protection
+    /// time runs out.
+    async fn fault_within(&mut self, within: Duration) -> Result<Option<String>> {
+        let t0 = tokio::time::Instant::now();
+        loop {
+            if let Some(f) = self.fault().await? {
+                return Ok(Some(f));
+            }
+            if t0.elapsed() >= within {
+                return Ok(None);
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
     /// Waits for the end of command `id`: its finished, failed, stopped or fault event.
     async fn end_of(&mut self, id: &str, timeout: Duration) -> Result<AgentOutcome> {
         let deadline = tokio::time::Instant::now() + timeout;
@@ -184,6 +200,10 @@ impl Link {
         }
     }
 }
+
+/// A servo held stalled cuts out after about 3 s (`shared/reference/hardware-facts.md`; the
+/// simulated servo's `overload_trip_s`), with a margin for the state to reach the agent.
+const OVERLOAD_CUTOUT: Duration = Duration::from_millis(3500);
 
 fn fault_message(f: &str) -> String {
     format!(
@@ -352,6 +372,8 @@ async fn trials(
         a.max_trials,
         log.display()
     );
+    // When the last trial's procedure ended (the overload cut-out is counted from then).
+    let mut trial_ended = std::time::Instant::now();
     for trial in 1..=a.max_trials {
         out!("\ntrial {trial}/{}: {}", a.max_trials, fmt(&params));
         let go = operator
@@ -375,6 +397,7 @@ async fn trials(
             let mut o = link
                 .end_of(&id, Duration::from_secs_f64(a.trial_timeout_s))
                 .await?;
+            trial_ended = std::time::Instant::now();
             if o.error.is_some() && !o.halted {
                 if let Some(f) = link.fault().await? {
                     o = halted(fault_message(&f));
@@ -491,9 +514,18 @@ async fn trials(
             params = r.params;
         }
         // A failed procedure may leave a fault behind (a stalled servo reports overload once
-        // its protection time runs out): that takes the operator's reset, not a release.
+        // its protection time runs out): that takes the operator's reset, not a release. The
+        // time left of that protection is waited out: on a fast computer the tuner's proposal
+        // is ready before a servo that stalled at the end of the trial has cut out.
         if rec.agent.error.is_some() {
-            if let Some(f) = link.fault().await? {
+            let left = OVERLOAD_CUTOUT.saturating_sub(trial_ended.elapsed());
+            if !left.is_zero() {
+                eprintln!(
+                    "  checking for a servo overload (a stalled servo cuts out {:.1} s after it stalls)",
+                    OVERLOAD_CUTOUT.as_secs_f64()
+                );
+            }
+            if let Some(f) = link.fault_within(left).await? {
                 let msg = fault_message(&f);
                 rec.agent.halted = true;
                 rec.refused = Some(msg.clone());

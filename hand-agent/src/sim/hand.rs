@@ -9,10 +9,10 @@ use tasks::object::Library;
 use tasks::protocol::{Jaws, ProcedureRequest};
 use tasks::HandConfig;
 
-use crate::request::{execute_procedure, Done, ExecError};
 use crate::backend::{self, AnyHand};
 use crate::clock::Clock;
 use crate::control::{release_moves, ControlError};
+use crate::request::{execute_procedure, Done, ExecError};
 use crate::sim::ServoBank;
 
 /// What a procedure came to: the world's verdict and the hand time it took.
