@@ -304,14 +304,16 @@ pub(super) fn predict(
                         ),
                     ));
                 }
-                if !sims.contains_key(&hand) {
-                    let mut h = SimulatedHand::new(cfg)
-                        .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
-                    h.home()
-                        .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
-                    sims.insert(hand.clone(), h);
-                }
-                let sim = sims.get_mut(&hand).expect("inserted");
+                let sim = match sims.entry(hand.clone()) {
+                    std::collections::btree_map::Entry::Occupied(o) => o.into_mut(),
+                    std::collections::btree_map::Entry::Vacant(v) => {
+                        let mut h = SimulatedHand::new(cfg)
+                            .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
+                        h.home()
+                            .map_err(|e| invalid(file, format!("simulating hand `{hand}`: {e}")))?;
+                        v.insert(h)
+                    }
+                };
                 let t0 = sim.now_s();
                 let done = sim.run(ctx.library, &req).map_err(|e| {
                     invalid(
