@@ -177,7 +177,7 @@ pub(super) fn emulate(
     std::io::stdout().flush()?;
     let bank = Mutex::new(bank);
     emulator::serve(&mut pty, &bank, &STOP, pace)?;
-    let b = bank.lock().expect("bank");
+    let b = bank.lock().unwrap_or_else(|e| e.into_inner());
     eprintln!(
         "emulator stopped: {} instructions handled, {} malformed dropped",
         b.handled, b.malformed
