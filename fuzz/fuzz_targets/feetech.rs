@@ -3,7 +3,7 @@
 #![no_main]
 use std::sync::OnceLock;
 
-use hand_agent::feetech::codec::{FrameDecoder, Instruction};
+use feetech::codec::{FrameDecoder, Instruction};
 use hand_agent::sim::ServoBank;
 use libfuzzer_sys::fuzz_target;
 

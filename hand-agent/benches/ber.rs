@@ -11,11 +11,12 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use feetech::table::{addr, decode_sign_magnitude, position_write, u16_le, Feedback};
+use feetech::{BusError, FeetechBus, ServoBus};
 use hand_agent::backend;
-use hand_agent::bus::{BusError, FeetechBus, MemoryLink, ServoBus};
 use hand_agent::clock::SimClock;
-use hand_agent::feetech::table::{addr, decode_sign_magnitude, position_write, u16_le, Feedback};
 use hand_agent::sim::bank::Noise;
+use hand_agent::sim::MemoryLink;
 use tasks::HandConfig;
 
 fn main() {

@@ -16,14 +16,14 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use feetech::codec::Instruction;
+use feetech::table::{addr, position_write};
+use feetech::{FeetechBus, Link, SerialLink, ServoBus};
 use hand_agent::backend;
-use hand_agent::bus::{FeetechBus, Link, MemoryLink, SerialLink, ServoBus};
 use hand_agent::clock::SimClock;
 use hand_agent::emulator::{EmulatorThread, Pace};
-use hand_agent::feetech::codec::Instruction;
-use hand_agent::feetech::table::{addr, position_write};
+use hand_agent::sim::MemoryLink;
 use hand_agent::sim::{wire, ServoBank};
-use tasks::config::BackendKind;
 use tasks::HandConfig;
 
 fn cycle<B: ServoBus>(bus: &mut B, ids: &[u8], items: &[(u8, Vec<u8>)]) {
@@ -80,9 +80,6 @@ impl<L: Link> Link for Timed<L> {
     }
     fn name(&self) -> String {
         self.inner.name()
-    }
-    fn backend(&self) -> BackendKind {
-        self.inner.backend()
     }
 }
 
@@ -219,8 +216,7 @@ fn main() {
     // The driver, then the SDK, over one unpaced emulator.
     let link = std::env::temp_dir().join(format!("bench-bus-{}.pty", std::process::id()));
     let emu = EmulatorThread::spawn(&link, backend::sim_bank(&cfg, cal.as_ref())).unwrap();
-    let serial =
-        SerialLink::open(&link.to_string_lossy(), 1_000_000, BackendKind::Emulated).unwrap();
+    let serial = SerialLink::open(&link.to_string_lossy(), 1_000_000).unwrap();
     let mut pty = FeetechBus::new(Timed::new(serial), Duration::from_millis(20), 0);
     let before = (pty.link().send, pty.link().recv, pty.link().flush);
     let calls0 = pty.link().calls;
@@ -246,8 +242,7 @@ fn main() {
     let emu_w =
         EmulatorThread::spawn_paced(&link_w, backend::sim_bank(&cfg, cal.as_ref()), Pace::Wire)
             .unwrap();
-    let serial =
-        SerialLink::open(&link_w.to_string_lossy(), 1_000_000, BackendKind::Emulated).unwrap();
+    let serial = SerialLink::open(&link_w.to_string_lossy(), 1_000_000).unwrap();
     let mut paced = FeetechBus::new(serial, Duration::from_millis(20), 0);
     let w = measure(&mut paced, &ids, &items, secs);
     // The seed's hardware figure: a 7-servo sync-read of 6 bytes alone.

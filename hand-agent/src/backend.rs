@@ -8,46 +8,14 @@ use std::time::Duration;
 use tasks::config::BackendKind;
 use tasks::{Calibration, HandConfig, JOINT_COUNT};
 
-use crate::bus::{BusError, BusStats, FeetechBus, MemoryLink, SerialLink, ServoBus};
 use crate::clock::{Clock, SimClock, WallClock};
 use crate::control::{ControlError, Hand};
-use crate::feetech::Status;
+use crate::sim::MemoryLink;
 use crate::sim::{ServoBank, SimHandParams};
+use feetech::{FeetechBus, SerialLink, ServoBus};
 
 /// A hand over whichever bus and clock the config chose.
 pub type AnyHand = Hand<Box<dyn ServoBus>, Box<dyn Clock>>;
-
-impl ServoBus for Box<dyn ServoBus> {
-    fn ping(&mut self, id: u8) -> Result<Status, BusError> {
-        (**self).ping(id)
-    }
-    fn probe(&mut self, id: u8) -> Result<bool, BusError> {
-        (**self).probe(id)
-    }
-    fn read(&mut self, id: u8, addr: u8, len: u8) -> Result<Status, BusError> {
-        (**self).read(id, addr, len)
-    }
-    fn write(&mut self, id: u8, addr: u8, data: &[u8]) -> Result<Status, BusError> {
-        (**self).write(id, addr, data)
-    }
-    fn sync_read(
-        &mut self,
-        addr: u8,
-        len: u8,
-        ids: &[u8],
-    ) -> Result<Vec<Option<Status>>, BusError> {
-        (**self).sync_read(addr, len, ids)
-    }
-    fn sync_write(&mut self, addr: u8, len: u8, items: &[(u8, Vec<u8>)]) -> Result<(), BusError> {
-        (**self).sync_write(addr, len, items)
-    }
-    fn stats(&self) -> BusStats {
-        (**self).stats()
-    }
-    fn backend(&self) -> BackendKind {
-        (**self).backend()
-    }
-}
 
 impl Clock for Box<dyn Clock> {
     fn now(&self) -> Duration {
@@ -101,7 +69,13 @@ pub fn connect_sim_clocked(
         b.retries,
     );
     let cal = calibration(cfg)?;
-    Hand::connect(cfg.spec.clone(), cal, Box::new(bus), clock)
+    Hand::connect(
+        cfg.spec.clone(),
+        cal,
+        Box::new(bus),
+        clock,
+        BackendKind::Simulated,
+    )
 }
 
 /// Connects over a serial device on the wall clock.
@@ -111,7 +85,13 @@ pub fn connect_serial(
     backend: BackendKind,
 ) -> Result<AnyHand, ControlError> {
     let b = &cfg.spec.bus;
-    let link = SerialLink::open(&port.to_string_lossy(), b.baud, backend)?;
+    let path = port.to_string_lossy();
+    // Only a real adapter has latency to lower (the emulator's pty has none, and its sysfs is
+    // not an adapter's).
+    let link = match backend {
+        BackendKind::Hardware => SerialLink::open_adapter(&path, b.baud)?,
+        BackendKind::Emulated | BackendKind::Simulated => SerialLink::open(&path, b.baud)?,
+    };
     let bus = FeetechBus::new(link, Duration::from_millis(b.timeout_ms), b.retries);
     let cal = calibration(cfg)?;
     Hand::connect(
@@ -119,5 +99,6 @@ pub fn connect_serial(
         cal,
         Box::new(bus),
         Box::new(WallClock::new()),
+        backend,
     )
 }

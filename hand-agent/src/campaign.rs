@@ -183,7 +183,7 @@ impl Monitor for Script {
                         ServoFault::Overload => s.trip_overload(),
                         ServoFault::Overheat => s.heat_to(200.0),
                         ServoFault::Silent => s.silent = true,
-                        ServoFault::Voltage => s.injected |= crate::feetech::Faults::VOLTAGE,
+                        ServoFault::Voltage => s.injected |= feetech::Faults::VOLTAGE,
                     }
                 }
                 Verdict::Continue
@@ -207,7 +207,7 @@ fn goals(bank: &Arc<Mutex<ServoBank>>, first: u8) -> [[u8; 2]; JOINT_COUNT] {
     let b = bank.lock().unwrap_or_else(|e| e.into_inner());
     std::array::from_fn(|j| {
         let r = &b.servo(first + j as u8).map(|s| s.regs).unwrap_or([0; 72]);
-        let g = crate::feetech::table::addr::GOAL_POSITION as usize;
+        let g = feetech::table::addr::GOAL_POSITION as usize;
         [r[g], r[g + 1]]
     })
 }

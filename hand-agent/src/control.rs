@@ -30,11 +30,9 @@ use std::time::Duration;
 use tasks::config::BackendKind;
 use tasks::{Calibration, HandError, HandSpec, Joint, JOINT_COUNT};
 
-use crate::bus::{BusError, ServoBus};
 use crate::clock::Clock;
-use crate::feetech::table::{
-    addr, decode_sign_magnitude, position_write, u16_le, Faults, Feedback,
-};
+use feetech::table::{addr, decode_sign_magnitude, position_write, u16_le, Faults, Feedback};
+use feetech::{BusError, ServoBus};
 
 /// Highest servo ID scanned for a second hand on the same bus (three ID blocks).
 pub const SCAN_MAX_ID: u8 = 20;
@@ -320,16 +318,20 @@ pub struct Hand<B, C> {
     monitor: Option<Box<dyn Monitor>>,
     /// A stop the monitor asked for, not yet seen by the move in progress.
     pending_stop: Option<String>,
+    /// What the bus is (only real hardware may write a calibration).
+    backend: BackendKind,
 }
 
 impl<B: ServoBus, C: Clock> Hand<B, C> {
     /// Finds the hand's ID block on the bus, refuses if another hand answers too, lowers the
     /// torque limit, copies present positions into the goals and enables torque (holding still).
+    /// `backend` says what the bus is: only real hardware may write a calibration.
     pub fn connect(
         spec: HandSpec,
         calibration: Option<Calibration>,
         mut bus: B,
         clock: C,
+        backend: BackendKind,
     ) -> Result<Self, ControlError> {
         let ids = spec.servo_ids();
         let missing: Vec<u8> = ids
@@ -434,6 +436,7 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             moving: false,
             monitor: None,
             pending_stop: None,
+            backend,
         })
     }
 
@@ -1090,11 +1093,11 @@ impl<B: ServoBus, C: Clock> Hand<B, C> {
             hand: self.spec.name.clone(),
             zero_counts,
         };
-        Ok(cal.save(file, self.bus.backend())?)
+        Ok(cal.save(file, self.backend)?)
     }
 
     /// Whether this hand runs on simulated hardware.
     pub fn backend(&self) -> BackendKind {
-        self.bus.backend()
+        self.backend
     }
 }

@@ -6,10 +6,10 @@ use std::time::Duration;
 
 use serde::Serialize;
 
-use crate::bus::{BusStats, ServoBus};
 use crate::clock::Clock;
 use crate::control::{ControlError, Hand, HomedJoint, JointMove, MoveOutcome};
 use crate::sim::ServoBank;
+use feetech::{BusStats, ServoBus};
 
 /// The demo's world: a 50 mL centrifuge tube between the base jaws, its cap between the aux jaws.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -3,7 +3,7 @@
 //! It opens a pty pair, puts it in raw mode, symlinks the slave device to the path the user gave,
 //! and answers the bytes written to that device exactly as the servos on a USB-serial adapter
 //! would, with the physics paced to wall-clock time. Any serial client (this project's
-//! [`crate::bus::SerialBus`], a vendor tool) can open the link path as if it were the adapter.
+//! [`feetech::SerialBus`], a vendor tool) can open the link path as if it were the adapter.
 //! The emulator keeps its own handle on the slave open, so clients may come and go.
 //!
 //! [`Pace::Instant`] answers as soon as the bytes arrive (a pty has no baud rate).

@@ -1,8 +1,9 @@
 //! `hand-agent`: everything that runs one Cartesian Hand.
 //!
-//! - [`feetech`]: the HLS serial protocol, sans-IO (codec, control table, faults);
-//! - [`bus`]: bus transactions behind [`bus::ServoBus`], over an in-memory link or a real serial device;
-//! - [`sim`]: the simulated hand (servo control tables and joint physics) and the object world;
+//! The servo driver is the `feetech` crate (codec, control table, bus, serial link, scan); this
+//! crate builds the hand on it:
+//! - [`sim`]: the simulated hand (servo control tables and joint physics), the object world, and
+//!   the in-memory link the driver runs over in simulation;
 //! - [`emulator`]: the servo-bus emulator on a pseudo-terminal;
 //! - [`control`]: contact-aware joint control, standing orders and homing;
 //! - [`clock`]: injected time (virtual or wall clock);
@@ -13,14 +14,14 @@
 //!   [`agent`], used by it, by [`sim`]'s simulated hand and by the campaigns);
 //! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
 //! - [`tune`]: finding a new object's procedure parameters in simulation from a template;
-//! - [`scan`], [`lowlat`], [`jog`]: bring-up (scan, IDs, USB latency, the jog tool's decisions);
+//! - [`assign`], [`jog`]: bring-up (the guided ID assignment, the jog tool's decisions);
 //! - [`agent`]: the hand as a body of the shared agent runtime (`agent-runtime`).
 //!
 //! The feature `net` (default) brings zenoh: the agent's zenoh side and the CLI. Without it the
 //! library is the hand alone; the fuzz targets build it so.
 
-// `unsafe` only in the modules allowed it below (system calls), each block with a SAFETY line.
-#![deny(unsafe_code)]
+// No `unsafe`: the system calls on serial ports are the `feetech` crate's.
+#![forbid(unsafe_code)]
 
 /// `println!` that never panics, for the binaries: a closed stdout (`| head`, a dropped
 /// terminal) loses the text, not the process.
@@ -50,9 +51,8 @@ macro_rules! out_part {
 pub const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
 
 pub mod agent;
+pub mod assign;
 pub mod backend;
-#[allow(unsafe_code)]
-pub mod bus;
 pub mod campaign;
 pub mod clock;
 #[cfg(feature = "net")]
@@ -61,14 +61,10 @@ pub mod control;
 pub mod demo;
 pub mod emulator;
 pub mod eval;
-pub mod feetech;
 pub mod jog;
-#[allow(unsafe_code)]
-pub mod lowlat;
 pub mod procedure;
 pub mod progress;
 pub mod request;
-pub mod scan;
 pub mod setup;
 pub mod sim;
 pub mod tune;

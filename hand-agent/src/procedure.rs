@@ -15,9 +15,9 @@ use tasks::object::ObjectSpec;
 use tasks::procedure::{Procedure, Scope, SlotMove, Step, Until};
 use tasks::HandSpec;
 
-use crate::bus::ServoBus;
 use crate::clock::Clock;
 use crate::control::{ControlError, Hand, JointMove, MoveKind};
+use feetech::ServoBus;
 
 /// Most iterations a `repeat` may ask for (a runaway formula is refused, not run).
 pub const MAX_REPEAT: f64 = 200.0;

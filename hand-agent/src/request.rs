@@ -141,7 +141,7 @@ pub fn prepare(
 
 /// Runs a request on a homed hand: on a simulated backend the object is put in the world first
 /// (once: the arm has presented it), and the world judges the result.
-pub fn execute_procedure<B: crate::bus::ServoBus, C: crate::clock::Clock>(
+pub fn execute_procedure<B: feetech::ServoBus, C: crate::clock::Clock>(
     hand: &mut Hand<B, C>,
     bank: Option<&Arc<Mutex<ServoBank>>>,
     cfg: &HandConfig,

@@ -5,10 +5,10 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use feetech::Fault;
 use hand_agent::backend::{self, AnyHand};
 use hand_agent::clock::Clock;
 use hand_agent::control::{ControlError, JointMove, MoveOutcome};
-use hand_agent::feetech::Fault;
 use hand_agent::sim::{ServoBank, SimHandParams};
 use tasks::{Calibration, HandConfig, HandError};
 
@@ -231,12 +231,19 @@ fn overload_trip_is_reported_and_the_other_grasp_stays_held() {
     bank.place_between_jaws(4, 34.0, 80.0);
     let bank = Arc::new(Mutex::new(bank));
     let clock = hand_agent::clock::SimClock::new();
-    let bus = hand_agent::bus::FeetechBus::new(
-        hand_agent::bus::MemoryLink::new(bank.clone(), clock.clone()),
+    let bus = feetech::FeetechBus::new(
+        hand_agent::sim::MemoryLink::new(bank.clone(), clock.clone()),
         Duration::from_millis(10),
         2,
     );
-    let mut h = hand_agent::control::Hand::connect(spec, Some(cal(&c)), bus, clock).unwrap();
+    let mut h = hand_agent::control::Hand::connect(
+        spec,
+        Some(cal(&c)),
+        bus,
+        clock,
+        tasks::config::BackendKind::Simulated,
+    )
+    .unwrap();
     h.home().unwrap();
     let out = h
         .execute(&[

@@ -18,31 +18,46 @@ use std::time::{Duration, Instant};
 /// own never runs a stale binary), unless `SYSTEM_TESTS_NO_BUILD` is set (CI builds every
 /// target first).
 pub fn bin(name: &str) -> PathBuf {
+    built(name, "", &["--bin", name])
+}
+
+/// Path of the example `name` of the workspace package `package`, built as [`bin`] builds.
+pub fn example(package: &str, name: &str) -> PathBuf {
+    built(package, &format!("examples/{name}"), &["--example", name])
+}
+
+fn built(package: &str, path: &str, target: &[&str]) -> PathBuf {
     static BUILT: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
     let exe = std::env::current_exe().expect("test exe");
     let dir = exe
         .parent()
         .and_then(Path::parent)
         .expect("target/<profile>");
-    let path = dir.join(name);
+    let path = if path.is_empty() {
+        dir.join(package)
+    } else {
+        dir.join(path)
+    };
     let mtime = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
     let stale = match (mtime(&path), mtime(&exe)) {
         (Some(b), Some(t)) => b < t,
         _ => true,
     };
+    let key = format!("{package} {}", target.join(" "));
     let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
     let skip = std::env::var_os("SYSTEM_TESTS_NO_BUILD").is_some() && path.exists();
-    if stale && !skip && !built.iter().any(|b| b == name) {
+    if stale && !skip && !built.contains(&key) {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.current_dir(repo())
-            .args(["build", "--quiet", "-p", name, "--bin", name]);
+            .args(["build", "--quiet", "-p", package])
+            .args(target);
         if dir.file_name().is_some_and(|p| p == "release") {
             cmd.arg("--release");
         }
         let status = cmd.status().expect("run cargo build");
-        assert!(status.success(), "cargo build --bin {name} failed");
-        built.push(name.to_string());
+        assert!(status.success(), "cargo build -p {key} failed");
+        built.push(key);
     }
     path
 }

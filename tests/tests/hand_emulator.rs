@@ -9,7 +9,7 @@ use std::time::Duration;
 use hand_agent::backend;
 use hand_agent::control::ControlError;
 use hand_agent::demo::{grasp_sequence, DemoWorld};
-use system_tests::{bin, emulator, repo, temp_path};
+use system_tests::{bin, emulator, example, repo, temp_path};
 use tasks::config::BackendKind;
 use tasks::HandConfig;
 
@@ -249,4 +249,52 @@ fn the_feetech_sdk_steps_servo_0_onto_its_goal_without_overshoot() {
         assert!(over <= 30, "acc {acc}: overshoot {over} counts of 300: {v}");
         assert!(err.abs() <= 5, "acc {acc}: settled {err} counts off: {v}");
     }
+}
+
+/// The `feetech` crate's own example scans the emulator's bus as it would a USB adapter's: the
+/// hand's seven servos, each named as an HL-3915; asked for STS3215s it names every one as
+/// the wrong model and exits 1; bad arguments exit 2 with the reason.
+#[test]
+fn the_feetech_scan_example_finds_the_emulated_hand() {
+    let link = temp_path("scan-example.pty");
+    let _emu = emulator(&link, &[]);
+    let scan = example("feetech", "scan");
+    let run = |args: &[&str]| {
+        let out = Command::new(&scan).arg(&link).args(args).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).to_string()
+            + &String::from_utf8_lossy(&out.stderr);
+        eprintln!("{text}");
+        (out.status.code(), text)
+    };
+    let (code, text) = run(&["--pty", "--ids", "0-12", "--model", "hl3915"]);
+    assert_eq!(code, Some(0), "{text}");
+    assert_eq!(
+        text.matches(": an HL-3915 (model 3891)").count(),
+        7,
+        "{text}"
+    );
+    assert!(
+        text.contains("7 servo(s) answered on IDs 0..=12, 0 need attention"),
+        "{text}"
+    );
+    let (code, text) = run(&["--pty", "--ids", "0-6", "--model", "STS3215"]);
+    assert_eq!(code, Some(1), "{text}");
+    assert_eq!(
+        text.matches("problem: an HL-3915 (model 3891) is not an STS3215 (model 777)")
+            .count(),
+        7,
+        "{text}"
+    );
+    let (code, text) = run(&["--pty", "--ids", "9-3"]);
+    assert_eq!(code, Some(2), "{text}");
+    assert!(
+        text.contains("--ids 9-3: the first ID is above the last"),
+        "{text}"
+    );
+    let (code, text) = run(&["--pty", "--model", "xl430"]);
+    assert_eq!(code, Some(2), "{text}");
+    assert!(
+        text.contains("not a known model (HL-3915, STS3215)"),
+        "{text}"
+    );
 }

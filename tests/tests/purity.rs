@@ -53,6 +53,28 @@ fn the_pure_crates_built_alone_compile_no_tls_stack() {
     );
 }
 
+/// The servo driver is a crate of its own, publishable as it stands: built alone it compiles
+/// the serial port and no async runtime, network or TLS stack, and no crate of this workspace.
+#[test]
+fn the_feetech_driver_stands_alone() {
+    let built = built_alone("feetech", &[]);
+    assert!(built.contains("serialport"), "{built:?}");
+    for bad in NOT_ALONE {
+        assert!(!built.contains(bad), "`feetech` compiles `{bad}`");
+    }
+    for ours in [
+        "tasks",
+        "hand-agent",
+        "agent-runtime",
+        "arm-adapters",
+        "orchestrator",
+    ] {
+        assert!(!built.contains(ours), "`feetech` depends on `{ours}`");
+    }
+    // And the hand is built on it (so this test can fail).
+    assert!(built_alone("hand-agent", &[]).contains("feetech"));
+}
+
 /// The workspace as `cargo metadata` resolves it (the lock file as it is).
 fn metadata() -> serde_json::Value {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());

@@ -19,12 +19,13 @@ pub use super::actor::FaultInjection;
 use super::actor::{ActorConfig, Built};
 use super::{actor, prepare};
 use crate::backend;
-use crate::bus::{FeetechBus, MemoryLink};
 use crate::clock::{PacedClock, SimClock};
 use crate::control::Hand;
 use crate::emulator::EmulatorThread;
+use crate::sim::MemoryLink;
 pub use agent_runtime::net::ZenohOptions;
 pub use agent_runtime::peer::clock_s;
+use feetech::FeetechBus;
 
 /// Which hardware the agent drives: the deployment file's own type (one backend type for the
 /// file and the agent).
@@ -64,8 +65,9 @@ fn build_hand(opts: &AgentOptions, cfg: &HandConfig) -> anyhow::Result<Built> {
             let hand = Hand::connect(
                 cfg.spec.clone(),
                 cal,
-                Box::new(bus) as Box<dyn crate::bus::ServoBus>,
+                Box::new(bus) as Box<dyn feetech::ServoBus>,
                 Box::new(PacedClock::new(sim, opts.time_scale)) as Box<dyn crate::clock::Clock>,
+                BackendKind::Simulated,
             )?;
             (hand, Some(bank), Box::new(()))
         }

@@ -1,5 +1,6 @@
 //! `hand-agent scan`, `set-id` and `assign-ids`: the first things to run on a new hand's bus
-//! (the decisions are in [`hand_agent::scan`]; this opens the port, asks and prints).
+//! (the decisions are in [`feetech::scan`] and [`hand_agent::assign`]; this opens the port, asks
+//! and prints).
 
 use std::io::BufRead;
 use std::path::PathBuf;
@@ -9,8 +10,10 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
-use hand_agent::bus::{FeetechBus, SerialLink, ServoBus};
-use hand_agent::scan::{self, Found, JointPlan, LISTEN, MAX_ID};
+use feetech::model::HL3915;
+use feetech::scan::{self, Found, LISTEN, MAX_ID};
+use feetech::{FeetechBus, SerialLink, ServoBus};
+use hand_agent::assign::{self, JointPlan};
 use tasks::config::BackendKind;
 
 #[derive(Args)]
@@ -81,7 +84,7 @@ fn open(port: &str, baud: u32) -> Result<FeetechBus<SerialLink>> {
     if !(9_600..=4_000_000).contains(&baud) {
         bail!("{baud} baud is not one a Feetech servo speaks (9 600 to 1 000 000)");
     }
-    let link = SerialLink::open(port, baud, BackendKind::Hardware)
+    let link = SerialLink::open_adapter(port, baud)
         .with_context(|| format!("{port} is not a serial port this computer can open"))?;
     Ok(FeetechBus::new(link, Duration::from_millis(20), 2))
 }
@@ -118,7 +121,7 @@ pub fn scan(a: ScanArgs) -> Result<ExitCode> {
     let mut problems = 0;
     for &baud in &a.baud {
         let mut bus = open(&a.port, baud)?;
-        let found = scan::scan(&mut bus, 0..=MAX_ID, LISTEN)
+        let found = scan::scan(&mut bus, 0..=MAX_ID, LISTEN, Some(&HL3915))
             .with_context(|| format!("scanning {} at {baud} baud", a.port))?;
         for t in &bus.link().tuning {
             out!("{}: {t}", a.port);
@@ -134,11 +137,11 @@ pub fn scan(a: ScanArgs) -> Result<ExitCode> {
             if bus.ping(f.id).is_ok() {
                 let ms = t0.elapsed().as_secs_f64() * 1000.0;
                 out!("ping round trip to ID {}: {ms:.2} ms", f.id);
-                let timer = hand_agent::lowlat::lower_latency_timer(
+                let timer = feetech::lowlat::lower_latency_timer(
                     std::path::Path::new("/sys"),
                     std::path::Path::new(&a.port),
                 );
-                if let Some(w) = hand_agent::lowlat::slow_ping_advice(ms, &timer) {
+                if let Some(w) = feetech::lowlat::slow_ping_advice(ms, &timer) {
                     eprintln!("hand-agent scan: warning: {w}");
                 }
             }
@@ -184,7 +187,7 @@ pub fn scan(a: ScanArgs) -> Result<ExitCode> {
 pub fn set_id(a: SetIdArgs) -> Result<ExitCode> {
     quiet_on_closed_pipe();
     let mut bus = open(&a.port, a.baud)?;
-    scan::set_id(&mut bus, a.from, a.to, LISTEN)
+    scan::set_id(&mut bus, a.from, a.to, LISTEN, &HL3915)
         .with_context(|| format!("set-id {} -> {} on {}", a.from, a.to, a.port))?;
     out!(
         "servo {} is now ID {} (EEPROM unlocked, ID written, locked; {} answers, {} does not)",
@@ -197,7 +200,7 @@ pub fn set_id(a: SetIdArgs) -> Result<ExitCode> {
 }
 
 /// Walks through the joints q0..q6: for each, the operator connects its servo and presses Enter;
-/// the bus is scanned and the one new servo given the joint's ID (see [`scan::plan_joint`]).
+/// the bus is scanned and the one new servo given the joint's ID (see [`assign::plan_joint`]).
 /// `s` skips a joint, `q` (or the end of input) stops. Exit 0 only if every joint has its ID.
 pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
     quiet_on_closed_pipe();
@@ -237,11 +240,11 @@ pub fn assign_ids(a: AssignIdsArgs) -> Result<ExitCode> {
                     continue;
                 }
             };
-            let found = scan::scan(&mut bus, 0..=MAX_ID, LISTEN)
+            let found = scan::scan(&mut bus, 0..=MAX_ID, LISTEN, Some(&HL3915))
                 .with_context(|| format!("scanning {}", a.port))?;
-            match scan::plan_joint(&found, target, &done) {
+            match assign::plan_joint(&found, target, &done) {
                 JointPlan::Assign { from, to } => {
-                    match scan::set_id(&mut bus, from, to, LISTEN) {
+                    match scan::set_id(&mut bus, from, to, LISTEN, &HL3915) {
                         Ok(()) => {
                             out!("{joint}: servo {from} is now ID {to}; label it {joint}");
                             done.push(to);

@@ -11,8 +11,9 @@ use tasks::{HandSpec, JOINT_COUNT};
 use super::diagnosis::JointObs;
 use super::physics::{Barrier, BarrierKind, Command, JointPhysics, Load, ServoModel};
 use super::world::ObjectWorld;
-use crate::feetech::codec::{inst, Frame, FrameDecoder, Instruction, BROADCAST};
-use crate::feetech::table::{addr, encode_sign_magnitude, u16_le, Faults, MODEL_HL3915};
+use feetech::codec::{inst, Frame, FrameDecoder, Instruction, BROADCAST};
+use feetech::model::HL3915;
+use feetech::table::{addr, encode_sign_magnitude, u16_le, Faults};
 
 /// Physics step.
 pub const STEP_S: f64 = 0.001;
@@ -85,7 +86,7 @@ fn writable(a: usize) -> bool {
 impl SimServo {
     fn new(id: u8, p: &SimHandParams, j: usize) -> Self {
         let mut regs = [0u8; addr::TABLE_SIZE];
-        put16(&mut regs, addr::MODEL, MODEL_HL3915);
+        put16(&mut regs, addr::MODEL, HL3915.number);
         regs[addr::ID as usize] = id;
         regs[addr::BAUD as usize] = 0;
         regs[addr::RETURN_DELAY as usize] = 0;
@@ -144,7 +145,7 @@ impl SimServo {
     }
 
     fn signed(&self, a: u8) -> i32 {
-        crate::feetech::table::decode_sign_magnitude(self.reg16(a), 15)
+        feetech::table::decode_sign_magnitude(self.reg16(a), 15)
     }
 
     fn command(&self) -> Command {
@@ -648,7 +649,7 @@ impl ServoBank {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::feetech::table::{position_write, Feedback};
+    use feetech::table::{position_write, Feedback};
 
     fn bank() -> ServoBank {
         let spec = tasks::HandConfig::load(concat!(
@@ -726,7 +727,7 @@ mod tests {
                 .encode(),
             ),
         );
-        assert_eq!(u16_le(&r[0].params), MODEL_HL3915);
+        assert_eq!(u16_le(&r[0].params), HL3915.number);
         let ids = vec![4, 0, 6];
         let r = frames(
             &b.handle_bytes(

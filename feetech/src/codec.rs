@@ -5,7 +5,7 @@
 //! takes bytes in any chunking and yields whole frames; it resynchronises after garbage, drops
 //! frames with a wrong checksum and never panics on any input. Nothing here does I/O.
 
-use super::table::Faults;
+use crate::table::Faults;
 
 /// Broadcast ID: every servo acts, none replies (except to PING on some firmwares).
 pub const BROADCAST: u8 = 0xFE;
@@ -327,7 +327,7 @@ impl FrameDecoder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::feetech::table::{addr, encode_sign_magnitude, position_write};
+    use crate::table::{addr, encode_sign_magnitude, position_write};
     use proptest::prelude::*;
 
     #[test]

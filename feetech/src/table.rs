@@ -15,7 +15,8 @@ pub mod addr {
     pub const TORQUE_ENABLE: u8 = 40; // 1
     pub const ACCELERATION: u8 = 41; // 1
     pub const GOAL_POSITION: u8 = 42; // 2, sign bit 15
-    /// Goal torque on HLS (goal time on STS).
+    /// Goal torque on HLS, goal time on STS: what it holds is the model's
+    /// ([`crate::model::Word44`]).
     pub const GOAL_TORQUE: u8 = 44; // 2
     pub const GOAL_SPEED: u8 = 46; // 2, sign bit 15
     pub const TORQUE_LIMIT: u8 = 48; // 2, 0..1000, SRAM
@@ -31,10 +32,6 @@ pub mod addr {
     /// Size of the emulated table.
     pub const TABLE_SIZE: usize = 72;
 }
-
-/// Model number the emulator reports. Feetech's HL-3915 model number is not in our references;
-/// the driver logs what a servo reports and does not refuse on it.
-pub const MODEL_HL3915: u16 = 0x0F33;
 
 /// Encodes a signed value as sign-magnitude with the sign in `sign_bit` (15 for position and
 /// speed, 10 for load). The magnitude saturates at the bits below the sign.
@@ -63,7 +60,8 @@ pub fn u16_le(b: &[u8]) -> u16 {
 }
 
 /// The 7-byte HLS "position with effort" block written from address 41:
-/// acceleration, goal position (2), goal torque (2), goal speed (2).
+/// acceleration, goal position (2), goal torque (2), goal speed (2). For a model whose word 44
+/// is not a torque, [`crate::model::Model::goal_block`] writes it.
 pub fn position_write(acc: u8, position: i32, torque: u16, speed: i32) -> [u8; 7] {
     let p = encode_sign_magnitude(position, 15).to_le_bytes();
     let t = torque.min(1000).to_le_bytes();
