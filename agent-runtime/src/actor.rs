@@ -15,7 +15,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::mpsc::{Receiver, Sender, TryRecvError};
 use std::time::Duration;
 
-use tasks::protocol::{EStop, Event, Heartbeat, ToAgent};
+use protocol::{EStop, Event, Heartbeat, ToAgent};
 
 use crate::supervisor::{
     Action, AgentCommand, Class, Clean, Input, JobEnd, Settings, StepGate, Supervisor, Trouble,
@@ -318,7 +318,7 @@ impl<C: AgentCommand, S: Clone> Core<C, S> {
         self.sup
             .run()
             .or(match self.sup.activity() {
-                tasks::protocol::Activity::Stopped => self.sup.last_stopped_run(),
+                protocol::Activity::Stopped => self.sup.last_stopped_run(),
                 _ => None,
             })
             .map(str::to_string)

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use tasks::protocol::{self, ToAgent};
+use protocol::{self, ToAgent};
 use zenoh::Session;
 
 use crate::wire::Wire;

@@ -11,8 +11,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use tasks::protocol::{self, Heartbeat, RunPhase};
-use tasks::secret::Secret;
+use protocol::secret::Secret;
+use protocol::{self, Heartbeat, RunPhase};
 use zenoh::{Session, Wait};
 
 /// How a thread's priority was raised, if it was.

@@ -5,9 +5,9 @@
 //! the deployment's `[acl]` into zenoh's `access_control` section. Everything here is pure
 //! except reading the certificate files.
 
+use protocol::deploy::{AclSpec, Deployment, Role, TlsFiles};
+use protocol::ROOT;
 use serde_json::{json, Value};
-use tasks::deploy::{AclSpec, Deployment, Role, TlsFiles};
-use tasks::protocol::ROOT;
 
 /// Logging for the binaries: `RUST_LOG`, else warnings, plus zenoh's TLS link at debug level
 /// (it logs accepted connections with their certificate's common name, and some refusals, there).
@@ -51,7 +51,7 @@ impl Default for ZenohOptions {
             listen: vec![],
             connect: vec![],
             multicast: false,
-            lease_ms: tasks::deploy::DEFAULT_LEASE_MS,
+            lease_ms: protocol::deploy::DEFAULT_LEASE_MS,
             tls: None,
             acl: None,
         }

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use tasks::protocol::{self, AgentInfo, EStop, Heartbeat, ToAgent, WireError};
+use protocol::{self, AgentInfo, EStop, Heartbeat, ToAgent, WireError};
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
@@ -58,7 +58,7 @@ pub struct PeerSpec<W: Wire> {
     pub name: String,
     pub zenoh: ZenohOptions,
     /// If set, commands must carry this token; others are dropped and logged.
-    pub token: Option<tasks::secret::Secret>,
+    pub token: Option<protocol::secret::Secret>,
     /// sha256 of each configuration file the agent loaded (for `status` replies).
     pub fingerprint: BTreeMap<String, String>,
     pub info: AgentInfo,
@@ -441,7 +441,7 @@ pub enum Screened<C, S> {
 /// (`state`: the state last published; only a stop reaches a body that is not ready).
 pub fn screen<W: Wire>(
     bytes: &[u8],
-    token: Option<&tasks::secret::Secret>,
+    token: Option<&protocol::secret::Secret>,
     check: &(dyn Fn(&W::Command) -> Option<String> + Send + Sync),
     state: &W::State,
 ) -> Screened<W::Command, W::State> {

@@ -3,8 +3,8 @@
 //! scale, deadman, token), from the flags and then, with `--deployment`, from the deployment's
 //! entry for the agent's role (a listen flag still wins; a token from the environment wins).
 
-use tasks::deploy::{Deployment, Role};
-use tasks::secret::Secret;
+use protocol::deploy::{Deployment, Role};
+use protocol::secret::Secret;
 
 use crate::net::ZenohOptions;
 
@@ -84,8 +84,8 @@ impl AgentSettings {
                 ..Default::default()
             },
             time_scale,
-            deadman_ms: deadman_ms.unwrap_or(tasks::deploy::DEFAULT_DEADMAN_MS),
-            token: std::env::var(tasks::deploy::TOKEN_ENV)
+            deadman_ms: deadman_ms.unwrap_or(protocol::deploy::DEFAULT_DEADMAN_MS),
+            token: std::env::var(protocol::deploy::TOKEN_ENV)
                 .ok()
                 .filter(|t| !t.is_empty())
                 .map(Secret::new),

@@ -24,8 +24,8 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use tasks::protocol::arm::ArmCommand;
-use tasks::protocol::{Activity, Command, EStop, Event, Heartbeat, RunPhase, StopCause, ToAgent};
+use protocol::arm::ArmCommand;
+use protocol::{Activity, Command, EStop, Event, Heartbeat, RunPhase, StopCause, ToAgent};
 
 /// What the supervisor needs to know of a command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -104,7 +104,7 @@ impl AgentCommand for Command {
         match self {
             Command::Home
             | Command::Release {
-                gripper: tasks::protocol::Jaws::Both,
+                gripper: protocol::Jaws::Both,
             } => AfterDone::Opens,
             Command::RunProcedure(req) => AfterDone::Holds(req.object.clone()),
             _ => AfterDone::Keeps,
@@ -267,7 +267,7 @@ struct Link {
     last_heartbeat: Duration,
     phase: RunPhase,
     /// The run's secret, from its first command: the key of its heartbeats' tags.
-    secret: tasks::secret::Secret,
+    secret: protocol::secret::Secret,
     /// The highest heartbeat `seq` counted (0: none yet).
     last_seq: u64,
 }
@@ -799,7 +799,7 @@ impl<C: AgentCommand> Supervisor<C> {
                                 run: run.clone(),
                                 last_heartbeat: now,
                                 phase: RunPhase::Running,
-                                secret: tasks::secret::Secret::new(secret.clone()),
+                                secret: protocol::secret::Secret::new(secret.clone()),
                                 last_seq: 0,
                             });
                         }
@@ -890,7 +890,7 @@ impl<C: AgentCommand> Supervisor<C> {
 mod tests {
     use super::*;
     use proptest::prelude::*;
-    use tasks::protocol::{ProcedureRequest, VERSION};
+    use protocol::{ProcedureRequest, VERSION};
 
     const MS: Duration = Duration::from_millis(1);
 
@@ -1019,7 +1019,7 @@ mod tests {
         for (k, c) in [
             Command::Home,
             Command::Release {
-                gripper: tasks::protocol::Jaws::Base,
+                gripper: protocol::Jaws::Base,
             },
             Command::Move {
                 joint: 1,
@@ -1294,7 +1294,7 @@ mod tests {
                 "c",
                 Some("r"),
                 Command::Release {
-                    gripper: tasks::protocol::Jaws::Both,
+                    gripper: protocol::Jaws::Both,
                 },
             );
             let Input::Command(mut m) = release else {

@@ -4,12 +4,12 @@
 
 use std::collections::BTreeMap;
 
-use serde::de::DeserializeOwned;
-use serde::Serialize;
-use tasks::protocol::arm::{arm_key, ArmCommand, ArmEvent, ArmEventLog, ArmKey, ArmState, FromArm};
-use tasks::protocol::{
+use protocol::arm::{arm_key, ArmCommand, ArmEvent, ArmEventLog, ArmKey, ArmState, FromArm};
+use protocol::{
     self, Activity, AgentEvent, AgentInfo, AgentState, Command, Event, EventLog, FromAgent, VERSION,
 };
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 
 use crate::log::Since;
 use crate::supervisor::AgentCommand;
@@ -51,7 +51,7 @@ pub trait Wire: Send + Sync + 'static {
     /// Stamps the state with the last event's `seq`.
     fn set_event_seq(s: &mut Self::State, seq: u64);
 
-    // Its key expressions (built in `tasks::protocol`, the one place that knows them).
+    // Its key expressions (built in `protocol`, the one place that knows them).
     fn alive(name: &str) -> String;
     fn cmd(name: &str) -> String;
     fn ping(name: &str) -> String;

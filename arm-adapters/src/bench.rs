@@ -17,10 +17,10 @@
 use std::collections::BTreeMap;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use protocol::Reading;
 use serde::Serialize;
 use tasks::liquid::Vessel;
 use tasks::object::{ObjectSpec, Quantity};
-use tasks::protocol::Reading;
 
 use crate::collision::{arm_bodies, object_capsules, Body, Capsule};
 use crate::embodiment::{Arm, Embodiment};

@@ -13,10 +13,10 @@
 use std::collections::BTreeMap;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use tasks::hand::{fingertips, HandSpec};
-use tasks::protocol::cell::{
+use protocol::cell::{
     ArmPose, ArmSource, Body, BodyKind, CellGeometry, CellPose, Frame, Shape, WORLD,
 };
+use tasks::hand::{fingertips, HandSpec};
 
 use crate::bench::{Bench, Place};
 use crate::collision::Capsule;
@@ -331,7 +331,7 @@ pub fn geometry(
         }
     }
     CellGeometry {
-        version: tasks::protocol::VERSION,
+        version: protocol::VERSION,
         run: run.to_string(),
         embodiment: emb.name.clone(),
         workstation: ws.name.clone(),
@@ -471,7 +471,7 @@ pub fn cell_pose(
         }
     }
     CellPose {
-        version: tasks::protocol::VERSION,
+        version: protocol::VERSION,
         run: run.to_string(),
         seq,
         t_s,

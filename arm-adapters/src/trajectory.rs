@@ -10,7 +10,7 @@
 
 use crate::kinematics::Joint;
 
-pub use tasks::protocol::arm::{Trajectory, Waypoint};
+pub use protocol::arm::{Trajectory, Waypoint};
 
 /// The quantity a limit bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -226,7 +226,7 @@ pub fn of_plan(m: &crate::kinematics::JointTrajectory) -> Trajectory {
     }
 }
 
-/// The motion of a [`Trajectory`] (its data is the wire type, in `tasks::protocol::arm`): what
+/// The motion of a [`Trajectory`] (its data is the wire type, in `protocol::arm`): what
 /// an arm follows and what is checked before it moves.
 pub trait Motion {
     /// How long it runs (the last waypoint's time).

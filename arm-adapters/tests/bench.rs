@@ -139,15 +139,15 @@ fn tip_into(b: &mut Bench, pipette: &str, vessel: &str, depth_mm: f64) {
     b.objects[i].pose.translation.vector += target - tip;
 }
 
-fn stroke(plunger_min: f64, plunger_now: f64) -> Vec<tasks::protocol::Reading> {
+fn stroke(plunger_min: f64, plunger_now: f64) -> Vec<protocol::Reading> {
     use tasks::object::Quantity;
     vec![
-        tasks::protocol::Reading {
+        protocol::Reading {
             part: "plunger".into(),
             quantity: Quantity::MinDisplacementMm,
             value: plunger_min,
         },
-        tasks::protocol::Reading {
+        protocol::Reading {
             part: "plunger".into(),
             quantity: Quantity::DisplacementMm,
             value: plunger_now,
@@ -178,7 +178,7 @@ fn a_closed_tube_takes_nothing_an_open_one_takes_the_pipette_and_the_tip_draws_o
     assert_eq!(b.liquid.vessels[tube], 0.0);
     assert_eq!(b.liquid.spilled_ul, 600.0);
     // The tube hand's world says the cap came off: the tube is open.
-    let off = tasks::protocol::Reading {
+    let off = protocol::Reading {
         part: "cap".into(),
         quantity: Quantity::Detached,
         value: 1.0,
@@ -192,7 +192,7 @@ fn a_closed_tube_takes_nothing_an_open_one_takes_the_pipette_and_the_tip_draws_o
     assert_eq!(b.liquid.covered, [tube]);
     let t = b.tip_in(pip, tube).unwrap();
     assert!(t.open && t.covered && !t.inside, "{t:?}");
-    let aside = |mm: f64| tasks::protocol::Reading {
+    let aside = |mm: f64| protocol::Reading {
         part: "cap".into(),
         quantity: Quantity::AsideMm,
         value: mm,

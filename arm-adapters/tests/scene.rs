@@ -12,9 +12,9 @@ use arm_adapters::scene::{
 use arm_adapters::workstation::Workstation;
 use arm_adapters::Embodiment;
 use nalgebra::Point3;
+use protocol::cell::{ArmSource, WORLD};
 use tasks::hand::{fingertips, HandSpec};
 use tasks::object::Library;
-use tasks::protocol::cell::{ArmSource, WORLD};
 use tasks::HandConfig;
 
 fn cell(embodiment: &str) -> (Workstation, Embodiment, Bench, BTreeMap<String, HandSpec>) {

@@ -12,7 +12,7 @@ use agent_runtime::wire::ArmWire;
 use arm_adapters::Arm;
 use arm_agent::actor::{ArmControl, PERIOD};
 use arm_agent::backend::SimArm;
-use tasks::protocol::arm::ArmCommand;
+use protocol::arm::ArmCommand;
 
 use crate::shell::{Said, Shell};
 
@@ -29,7 +29,7 @@ pub struct ArmProc {
 impl ArmProc {
     pub fn start(
         arm: &Arm,
-        token: &tasks::secret::Secret,
+        token: &protocol::secret::Secret,
         deadman: Duration,
         now: Duration,
         latched: Option<String>,

@@ -14,8 +14,8 @@ use agent_runtime::wire::HandWire;
 use hand_agent::agent::actor::{ActorConfig, Built};
 use hand_agent::clock::SimClock;
 use hand_agent::sim::ServoBank;
+use protocol::Command;
 use tasks::object::Library;
-use tasks::protocol::Command;
 use tasks::HandConfig;
 
 use crate::baton::Baton;
@@ -45,7 +45,7 @@ impl HandProc {
     pub fn start(
         cfg: &HandConfig,
         lib: &Library,
-        token: &tasks::secret::Secret,
+        token: &protocol::secret::Secret,
         deadman: Duration,
         kept: Kept,
         now: Duration,

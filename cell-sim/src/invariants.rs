@@ -21,7 +21,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
 
 use agent_runtime::supervisor::Class;
-use tasks::protocol::Activity;
+use protocol::Activity;
 
 use crate::net::Proc;
 

@@ -16,13 +16,13 @@ use orchestrator::plan::{Action, Protocol};
 use orchestrator::scheduler::{
     Completion, Input, NodeError, NodeSpec, NodeStatus, Outcome, Output, Scheduler,
 };
-use rand::RngExt;
-use rand_chacha::ChaCha8Rng;
-use tasks::protocol::arm::{ArmCommand, ArmEvent, ArmEventLog, ArmState, FromArm, ToArm};
-use tasks::protocol::{
+use protocol::arm::{ArmCommand, ArmEvent, ArmEventLog, ArmState, FromArm, ToArm};
+use protocol::{
     self, AgentEvent, AgentState, Command, Event, EventLog, FromAgent, Heartbeat, RunAction,
     RunControl, RunPhase, ToAgent,
 };
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
 
 use crate::net::{Payload, Proc};
 
@@ -33,8 +33,8 @@ const DISCOVERY: Duration = Duration::from_secs(30);
 #[derive(Debug, Clone)]
 pub struct OrchSpec {
     pub run: String,
-    pub token: tasks::secret::Secret,
-    pub secret: tasks::secret::Secret,
+    pub token: protocol::secret::Secret,
+    pub secret: protocol::secret::Secret,
     pub heartbeat: Duration,
     /// How long a command's reply may take.
     pub reply_timeout: Duration,
@@ -518,7 +518,7 @@ impl Orch {
                     self.jobs.clear();
                     let hand = if self.bug == Some(crate::Bug::ReleaseOnStop) {
                         Command::Release {
-                            gripper: tasks::protocol::Jaws::Both,
+                            gripper: protocol::Jaws::Both,
                         }
                     } else {
                         Command::Stop
@@ -588,7 +588,7 @@ impl Orch {
             Action::Release { hand } => hand_cmd(
                 hand,
                 Command::Release {
-                    gripper: tasks::protocol::Jaws::Both,
+                    gripper: protocol::Jaws::Both,
                 },
                 self,
             ),
@@ -707,7 +707,7 @@ impl Orch {
             Payload::EventsReply { qid, bytes } => self.log_reply(now, from, qid, &bytes),
             Payload::Control { key, bytes } => self.control(now, &key, &bytes),
             Payload::EStop(bytes) => {
-                if let Ok(e) = protocol::decode::<tasks::protocol::EStop>(&bytes) {
+                if let Ok(e) = protocol::decode::<protocol::EStop>(&bytes) {
                     self.feed(now, Input::EStop(e.reason));
                 }
             }

@@ -31,7 +31,7 @@ pub struct Setup {
     pub arm_names: Vec<String>,
     pub lib: Library,
     pub bench: arm_adapters::bench::Bench,
-    pub token: tasks::secret::Secret,
+    pub token: protocol::secret::Secret,
     pub deadman: Duration,
     /// See [`crate::baton`].
     pub quantum: Duration,
@@ -83,7 +83,7 @@ impl Setup {
             arm_names,
             lib,
             bench,
-            token: tasks::secret::Secret::new(String::from(
+            token: protocol::secret::Secret::new(String::from(
                 "sim-deployment-token-0123456789abcdef",
             )),
             deadman,

@@ -10,7 +10,7 @@ use agent_runtime::actor::{Answer, Msg, Out};
 use agent_runtime::peer::{not_live, screen, unknown_run, Screened};
 use agent_runtime::supervisor::{AgentCommand, Class};
 use agent_runtime::wire::Wire;
-use tasks::protocol::{self, EStop, Heartbeat};
+use protocol::{self, EStop, Heartbeat};
 
 /// A body's own check of a command (limits, objects).
 pub type Check<C> = Box<dyn Fn(&C) -> Option<String> + Send + Sync>;
@@ -55,7 +55,7 @@ struct Pending<S> {
 
 pub struct Shell<W: Wire> {
     pub name: String,
-    token: tasks::secret::Secret,
+    token: protocol::secret::Secret,
     check: Check<W::Command>,
     mbox: Sender<Msg<W::Command, W::State>>,
     out: Receiver<Out<W::State>>,
@@ -74,7 +74,7 @@ pub struct Shell<W: Wire> {
 impl<W: Wire> Shell<W> {
     pub fn new(
         name: &str,
-        token: &tasks::secret::Secret,
+        token: &protocol::secret::Secret,
         check: Check<W::Command>,
         mbox: Sender<Msg<W::Command, W::State>>,
         out: Receiver<Out<W::State>>,

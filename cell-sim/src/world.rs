@@ -7,9 +7,9 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use protocol::{self, Activity, RunAction, RunControl, RunPhase};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tasks::protocol::{self, Activity, RunAction, RunControl, RunPhase};
 
 use crate::arm::ArmProc;
 use crate::faults::{Fault, Kind, Mix, Rogue};
@@ -606,13 +606,13 @@ impl Cell<'_> {
                             force: true,
                             ..protocol::ToAgent::new("probe/home", protocol::Command::Home)
                         }),
-                        _ => protocol::encode(&tasks::protocol::arm::ToArm {
+                        _ => protocol::encode(&protocol::arm::ToArm {
                             token,
                             run: Some(PROBE_RUN.into()),
                             run_secret: Some(PROBE_SECRET.into()),
-                            ..tasks::protocol::arm::ToArm::new(
+                            ..protocol::arm::ToArm::new(
                                 "probe/home",
-                                tasks::protocol::arm::ArmCommand::Home,
+                                protocol::arm::ArmCommand::Home,
                             )
                         }),
                     };
@@ -707,7 +707,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
         },
     };
     let run_id = format!("sim-{:016x}", spec.seed);
-    let secret = tasks::secret::Secret::new(format!(
+    let secret = protocol::secret::Secret::new(format!(
         "{:016x}{:016x}",
         rng.random::<u64>(),
         rng.random::<u64>()
@@ -884,8 +884,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
 fn check_dispatches(c: &mut Cell) {
     let n = c.orch.sched.len();
     for i in 0..n {
-        if c.orch.sched.status(i).done()
-            || c.orch.sched.status(i) != tasks::protocol::NodeStatus::Running
+        if c.orch.sched.status(i).done() || c.orch.sched.status(i) != protocol::NodeStatus::Running
         {
             c.check.node_ended(i);
         }
@@ -918,8 +917,8 @@ fn finish(mut c: Cell, spec: &RunSpec, faults: Vec<Fault>) -> RunResult {
     }
     c.check.record(now, complete, missing);
     let outcome = c.orch.outcome().cloned();
-    let all_ok = (0..c.orch.sched.len())
-        .all(|i| c.orch.sched.status(i) == tasks::protocol::NodeStatus::Succeeded);
+    let all_ok =
+        (0..c.orch.sched.len()).all(|i| c.orch.sched.status(i) == protocol::NodeStatus::Succeeded);
     c.check.summary(
         now,
         outcome == Some(orchestrator::scheduler::Outcome::Succeeded),

@@ -26,5 +26,5 @@ fuzz_target!(|data: &[u8]| {
         let _ = p.params.len();
     }
     let _ = tasks::object::ObjectSpec::parse(text, f, &lib.procedures, &cfg.spec);
-    let _ = tasks::deploy::Deployment::parse(text, f, Path::new("."));
+    let _ = protocol::deploy::Deployment::parse(text, f, Path::new("."));
 });

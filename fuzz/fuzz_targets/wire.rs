@@ -5,7 +5,7 @@
 use std::sync::OnceLock;
 
 use libfuzzer_sys::fuzz_target;
-use tasks::protocol::{self, AgentEvent, AgentState, Command, EStop, Heartbeat, RunControl, ToAgent};
+use protocol::{self, AgentEvent, AgentState, Command, EStop, Heartbeat, RunControl, ToAgent};
 
 fn ctx() -> &'static (tasks::HandConfig, tasks::object::Library) {
     static C: OnceLock<(tasks::HandConfig, tasks::object::Library)> = OnceLock::new();

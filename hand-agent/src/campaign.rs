@@ -15,10 +15,10 @@ use std::any::Any;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use protocol::{Command, EStop, ProcedureRequest, ToAgent, VERSION};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tasks::object::Library;
-use tasks::protocol::{Command, EStop, ProcedureRequest, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
 
 use crate::backend::{self, AnyHand};

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 pub use agent_runtime::client::CommandError;
 use agent_runtime::wire::HandWire;
-use tasks::protocol::{FromAgent, ToAgent};
+use protocol::{FromAgent, ToAgent};
 use zenoh::Session;
 
 /// Sends one command to a hand and returns its reply.

@@ -111,7 +111,7 @@ pub struct JointMove {
 
 /// The only moves that let go: the jaws of `gripper` opened to their travel, at 30 mm/s under
 /// a 300/1000 effort cap (an agent's `release`, the predictor's, the setup's).
-pub fn release_moves(spec: &tasks::HandSpec, gripper: tasks::protocol::Jaws) -> Vec<JointMove> {
+pub fn release_moves(spec: &tasks::HandSpec, gripper: protocol::Jaws) -> Vec<JointMove> {
     gripper
         .joints()
         .iter()
@@ -146,8 +146,8 @@ impl JointMove {
         }
     }
     /// The move a wire `move` command asks for (a probe if `probe = true`), if it is one.
-    pub fn of_command(c: &tasks::protocol::Command) -> Option<Self> {
-        let tasks::protocol::Command::Move {
+    pub fn of_command(c: &protocol::Command) -> Option<Self> {
+        let protocol::Command::Move {
             joint,
             target_mm,
             speed_mm_s,

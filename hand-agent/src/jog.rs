@@ -4,7 +4,7 @@
 //! binary's `cli/jog.rs` carries it to a local bus or to a live agent. Keys are this module's
 //! own [`Key`], so the state machine is tested without a terminal.
 
-use tasks::protocol::{Command, Jaws};
+use protocol::{Command, Jaws};
 use tasks::{HandSpec, JOINT_COUNT};
 
 /// The keys the jog tool knows.

@@ -7,8 +7,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use protocol::ProcedureRequest;
 use tasks::object::{Library, ObjectSpec, Operation};
-use tasks::protocol::ProcedureRequest;
 use tasks::HandConfig;
 
 use crate::control::{ControlError, Hand};
@@ -80,7 +80,7 @@ pub struct Done {
     pub reasons: Vec<String>,
     pub hand_s: f64,
     /// The world's part states at the end (simulated backends only).
-    pub readings: Vec<tasks::protocol::Reading>,
+    pub readings: Vec<protocol::Reading>,
 }
 
 /// Checks a request against the library and the hand: the object, the procedure, parameter

@@ -377,8 +377,8 @@ fn pads_mostly_on_the_cap_that_reach_a_wider_body_say_they_closed_on_it() {
 #[test]
 fn a_cap_that_came_off_is_carried_aside_by_the_aux_fingertips_and_back_to_close() {
     use hand_agent::sim::SimulatedHand;
+    use protocol::ProcedureRequest;
     use tasks::object::Quantity;
-    use tasks::protocol::ProcedureRequest;
     let (cfg, lib) = setup();
     let mut h = SimulatedHand::new(&cfg).unwrap();
     h.home().unwrap();

@@ -292,7 +292,7 @@ fn a_tube_opened_then_closed_by_the_same_hand_is_seated_again() {
 #[test]
 fn a_second_command_is_judged_on_its_own_record_not_the_first_ones() {
     use hand_agent::agent::execute_procedure;
-    use tasks::protocol::ProcedureRequest;
+    use protocol::ProcedureRequest;
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
     let cfg = tasks::HandConfig::load(dir.join("hands/right.toml")).unwrap();
     let lib = tasks::object::Library::load(&dir, &cfg.spec).unwrap();
@@ -382,7 +382,7 @@ fn criteria_that_cannot_be_judged_are_refused() {
             "t",
         )
     };
-    let req = |crit: Criterion| tasks::protocol::ProcedureRequest {
+    let req = |crit: Criterion| protocol::ProcedureRequest {
         object: "centrifuge_tube_50ml".into(),
         success: Some(vec![crit]),
         ..Default::default()
@@ -434,7 +434,7 @@ fn out_of_range_parameters_are_refused_at_the_boundary() {
         (-1.0, "duration"),
         (f64::NAN, "duration"),
     ] {
-        let mut req = tasks::protocol::ProcedureRequest {
+        let mut req = protocol::ProcedureRequest {
             object: "drill".into(),
             ..Default::default()
         };
@@ -537,7 +537,7 @@ fn the_simulated_hand_facade_runs_holds_and_releases() {
     let mut h = hand_agent::sim::SimulatedHand::new(&cfg).unwrap();
     h.home().unwrap();
     assert_eq!(h.holding(), None);
-    let req = tasks::protocol::ProcedureRequest {
+    let req = protocol::ProcedureRequest {
         object: "drill".into(),
         ..Default::default()
     };
@@ -547,12 +547,12 @@ fn the_simulated_hand_facade_runs_holds_and_releases() {
     assert!(h.now_s() > t0);
     assert_eq!(h.holding().as_deref(), Some("drill"));
     // Another object while one is held is refused; releasing both jaws lets go.
-    let other = tasks::protocol::ProcedureRequest {
+    let other = protocol::ProcedureRequest {
         object: "impact_driver".into(),
         ..Default::default()
     };
     let e = h.run(&lib, &other).unwrap_err().to_string();
     assert!(e.contains("drill"), "{e}");
-    h.release(tasks::protocol::Jaws::Both).unwrap();
+    h.release(protocol::Jaws::Both).unwrap();
     assert_eq!(h.holding(), None);
 }

@@ -13,8 +13,8 @@ use agent_runtime::wire::ArmWire;
 use arm_adapters::trajectory::of_plan;
 use arm_adapters::JointTrajectory;
 use common::pct;
+use protocol::arm::{ArmCommand, ToArm};
 use system_tests::free_port;
-use tasks::protocol::arm::{ArmCommand, ToArm};
 
 fn rss_kib(pid: u32) -> Option<u64> {
     std::fs::read_to_string(format!("/proc/{pid}/status"))

@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 mod common;
 
 use common::pct;
-use tasks::protocol::{self, ToAgent, VERSION};
+use protocol::{self, ToAgent, VERSION};
 
 /// The binaries, free ports and agents come from the shared dev-support crate.
 use system_tests::{agent, bin as target_bin, free_port};

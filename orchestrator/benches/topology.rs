@@ -14,10 +14,10 @@ use std::time::Duration;
 
 use common::pct;
 
+use protocol::deploy::{Deployment, Role};
+use protocol::{self, ToAgent, VERSION};
 use system_tests::free_port;
 use system_tests::net::{agent, lab, router, Host, Logged};
-use tasks::deploy::{Deployment, Role};
-use tasks::protocol::{self, ToAgent, VERSION};
 
 /// A deployment in `dir` for one topology; returns its file.
 fn deployment(

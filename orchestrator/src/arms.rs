@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use agent_runtime::client::CommandError;
 use agent_runtime::sub::{Decoded, Drops};
 use agent_runtime::wire::ArmWire;
-use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmState, FromArm, ToArm};
+use protocol::arm::{self, ArmCommand, ArmEvent, ArmState, FromArm, ToArm};
 use tokio::sync::mpsc;
 use zenoh::Session;
 
@@ -230,7 +230,7 @@ impl Arms {
         &self,
         arm: &str,
         since: u64,
-    ) -> Result<tasks::protocol::arm::ArmEventLog, crate::fill::FetchError> {
+    ) -> Result<protocol::arm::ArmEventLog, crate::fill::FetchError> {
         let key = arm::arm_key(arm, arm::ArmKey::Events);
         crate::fill::fetch_log(&self.session, &key, since).await
     }

@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use tasks::protocol::{self, Activity, AgentState};
+use protocol::{self, Activity, AgentState};
 
 use crate::demo::{spawn_agent, Agent};
 

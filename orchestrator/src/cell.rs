@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use arm_adapters::bench::Bench;
 use arm_adapters::Embodiment;
-use tasks::protocol::cell::{ArmSource, CellGeometry, CellPose};
-use tasks::protocol::{self};
+use protocol::cell::{ArmSource, CellGeometry, CellPose};
+use protocol::{self};
 use zenoh::Session;
 
 use crate::arms::Arms;

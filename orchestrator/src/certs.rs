@@ -175,7 +175,7 @@ mod tests {
     }
 
     use super::*;
-    use tasks::deploy::{tls, TlsError, TlsFiles};
+    use protocol::deploy::{tls, TlsError, TlsFiles};
 
     fn files(dir: &Path, n: &str) -> TlsFiles {
         TlsFiles {

@@ -12,8 +12,8 @@
 
 use std::collections::{HashMap, VecDeque};
 
-use tasks::protocol::{RunAction, RunControl};
-use tasks::secret::Secret;
+use protocol::secret::Secret;
+use protocol::{RunAction, RunControl};
 
 /// How old (or how far in the future) a request may be, by this computer's clock.
 pub const MAX_AGE_S: f64 = 5.0;
@@ -67,7 +67,7 @@ pub fn judge(
     now_unix_s: f64,
     fresh: &mut Freshness,
 ) -> Result<(), String> {
-    if tasks::protocol::run_control(run, c.action) != key {
+    if protocol::run_control(run, c.action) != key {
         return match action_of_key(key) {
             Some(a) if a != c.action => Err(format!(
                 "its body asks to {:?} but it was put on the key for {a:?}",
@@ -119,7 +119,7 @@ mod tests {
 
     #[test]
     fn replays_stale_forged_and_misplaced_requests_are_refused() {
-        let key = |a| tasks::protocol::run_control("r1", a);
+        let key = |a| protocol::run_control("r1", a);
         let mut f = Freshness::default();
         let now = 1.7e9;
         let pause = req(RunAction::Pause, now, None);

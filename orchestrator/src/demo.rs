@@ -157,7 +157,7 @@ pub fn spawn_agent(
     time_scale: f64,
     timeout: Duration,
     router: Option<&str>,
-    token: Option<&tasks::secret::Secret>,
+    token: Option<&protocol::secret::Secret>,
 ) -> Result<Agent> {
     let mut cmd = Command::new(&bin.program);
     cmd.args(&bin.prefix)
@@ -175,7 +175,7 @@ fn link(
     config_dir: &Path,
     time_scale: f64,
     router: Option<&str>,
-    token: Option<&tasks::secret::Secret>,
+    token: Option<&protocol::secret::Secret>,
 ) -> Result<String> {
     cmd.arg("--config-dir")
         .arg(config_dir)
@@ -192,8 +192,8 @@ fn link(
         }
     };
     match token {
-        Some(t) => cmd.env(tasks::deploy::TOKEN_ENV, t.expose()),
-        None => cmd.env_remove(tasks::deploy::TOKEN_ENV),
+        Some(t) => cmd.env(protocol::deploy::TOKEN_ENV, t.expose()),
+        None => cmd.env_remove(protocol::deploy::TOKEN_ENV),
     };
     Ok(endpoint)
 }
@@ -208,7 +208,7 @@ pub fn spawn_arm_agent(
     time_scale: f64,
     timeout: Duration,
     router: Option<&str>,
-    token: Option<&tasks::secret::Secret>,
+    token: Option<&protocol::secret::Secret>,
 ) -> Result<Agent> {
     let mut cmd = Command::new(std::env::current_exe()?);
     cmd.args(["arm-agent", "run", "--arm", arm, "--embodiment"])

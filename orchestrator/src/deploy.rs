@@ -1,8 +1,8 @@
-//! Deployment files are parsed in `tasks::deploy` (the agents read them too); this module turns
+//! Deployment files are parsed in `protocol::deploy` (the agents read them too); this module turns
 //! one into the orchestrator's zenoh settings.
 
 use hand_agent::agent::ZenohOptions;
-pub use tasks::deploy::{AgentEntry, BackendSpec, Deployment, Role};
+pub use protocol::deploy::{AgentEntry, BackendSpec, Deployment, Role};
 
 /// The orchestrator's session settings from a deployment (its certificate checked).
 pub fn zenoh_options(d: &Deployment) -> Result<ZenohOptions, tasks::config::ConfigError> {

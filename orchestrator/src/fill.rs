@@ -7,7 +7,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use tasks::protocol::{self, AgentEvent, EventLog};
+use protocol::{self, AgentEvent, EventLog};
 use zenoh::Session;
 
 use crate::clocks::Clocks;

@@ -8,9 +8,9 @@
 
 use std::collections::BTreeMap;
 
+use protocol::cell::{ArmSource, Body, BodyKind, CellGeometry, CellPose, Frame, Shape};
+use protocol::{Activity, AgentState};
 use serde_json::{json, Value};
-use tasks::protocol::cell::{ArmSource, Body, BodyKind, CellGeometry, CellPose, Frame, Shape};
-use tasks::protocol::{Activity, AgentState};
 
 /// Foxglove's JSON Schema of `foxglove.FrameTransforms`.
 pub const FRAME_TRANSFORMS_SCHEMA: &str =

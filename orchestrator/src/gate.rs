@@ -13,7 +13,7 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
-use tasks::protocol::AgentEvent;
+use protocol::AgentEvent;
 use tokio::sync::mpsc;
 
 use crate::record::Record;
@@ -22,7 +22,7 @@ use crate::record::Record;
 /// stop/pause/resume fan-out, whose events go only to the record).
 pub type Routes = Arc<Mutex<HashMap<String, (String, Option<mpsc::UnboundedSender<AgentEvent>>)>>>;
 
-pub use tasks::protocol::hand_of_key;
+pub use protocol::hand_of_key;
 
 /// Why an event on `key_hand`'s key is not believed (pure). `sent_to` says which hand this
 /// run sent a command id to, if it sent it.
@@ -144,7 +144,7 @@ impl Gate {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tasks::protocol::{Event, VERSION};
+    use protocol::{Event, VERSION};
 
     fn ev(hand: &str, id: Option<&str>) -> AgentEvent {
         AgentEvent {

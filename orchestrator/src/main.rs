@@ -64,9 +64,9 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Agents(a) => cli::cell::agents(a)?,
         Command::Campaign(a) => cli::campaign::campaign(a)?,
-        Command::Pause(a) => cli::cell::run_control(a, tasks::protocol::RunAction::Pause)?,
-        Command::Resume(a) => cli::cell::run_control(a, tasks::protocol::RunAction::Resume)?,
-        Command::Abort(a) => cli::cell::run_control(a, tasks::protocol::RunAction::Abort)?,
+        Command::Pause(a) => cli::cell::run_control(a, protocol::RunAction::Pause)?,
+        Command::Resume(a) => cli::cell::run_control(a, protocol::RunAction::Resume)?,
+        Command::Abort(a) => cli::cell::run_control(a, protocol::RunAction::Abort)?,
         Command::Estop(a) => cli::cell::estop(a)?,
         Command::Reset(a) => cli::cell::reset(a)?,
         Command::Arm { cmd } => cli::arm::arm(cmd)?,

@@ -27,8 +27,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::io::BufWriter;
 use std::path::Path;
 
+use protocol::{self, schema};
 use serde_json::{json, Value};
-use tasks::protocol::{self, schema};
 
 /// Why `run.mcap` could not be written.
 #[derive(Debug, thiserror::Error)]

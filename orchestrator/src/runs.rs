@@ -123,11 +123,11 @@ pub fn check_version(events: &str, at: &str) -> Result<(), Unverified> {
         Unverified::Broken(format!("{at}: BROKEN: {}", chain::Broken::NoSnapshot))
     })?;
     match snap["data"]["orchestrator"]["protocol_version"].as_u64() {
-        Some(v) if v == u64::from(tasks::protocol::VERSION) => Ok(()),
+        Some(v) if v == u64::from(protocol::VERSION) => Ok(()),
         Some(v) => Err(Unverified::Foreign(format!(
             "{at}: recorded with protocol version {v} (orchestrator {}); this orchestrator reads version {}: it cannot judge or rerun the record; use an orchestrator that reads protocol version {v}",
             snap["data"]["orchestrator"]["version"].as_str().unwrap_or("?"),
-            tasks::protocol::VERSION
+            protocol::VERSION
         ))),
         None => Err(Unverified::Broken(format!(
             "{at}: BROKEN: the snapshot line has no `orchestrator.protocol_version`: the record does not say which protocol it was written with"

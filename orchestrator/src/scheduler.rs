@@ -70,7 +70,7 @@ impl std::fmt::Display for NodeError {
     }
 }
 
-pub use tasks::protocol::NodeStatus;
+pub use protocol::NodeStatus;
 
 /// How a run ended.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]

@@ -5,7 +5,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use tasks::protocol::{self, ArmView, NodeStatus, NodeView, RunStage, RunStatus, VERSION};
+use protocol::{self, ArmView, NodeStatus, NodeView, RunStage, RunStatus, VERSION};
 use tokio::sync::watch;
 use zenoh::Session;
 

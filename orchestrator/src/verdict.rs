@@ -9,7 +9,7 @@
 //!   e-stop, even when the agent saw it before this run did. Any other stop, a failure or a
 //!   fault fails the node.
 
-use tasks::protocol::{Event, StopCause};
+use protocol::{Event, StopCause};
 
 use crate::scheduler::{Completion, NodeError};
 

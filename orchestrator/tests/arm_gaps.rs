@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 use agent_runtime::wire::ArmWire;
 use orchestrator::arms::Arms;
 use orchestrator::record::Record;
-use tasks::protocol::arm::ArmCommand;
-use tasks::protocol::ToAgent;
+use protocol::arm::ArmCommand;
+use protocol::ToAgent;
 
 fn config_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config")

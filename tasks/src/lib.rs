@@ -9,7 +9,6 @@
 #![forbid(unsafe_code)]
 
 pub mod config;
-pub mod deploy;
 pub mod figure;
 pub mod fingerprint;
 pub mod formula;
@@ -19,8 +18,6 @@ pub mod name;
 pub mod object;
 pub mod primitive;
 pub mod procedure;
-pub mod protocol;
-pub mod secret;
 pub mod stats;
 pub mod urdf;
 

@@ -15,7 +15,6 @@ fn fuzz_regressions_do_not_panic_any_parser() {
         let _ = tasks::procedure::Procedure::parse(text, f);
         let _ = tasks::HandConfig::parse(text, f);
         let _ = tasks::Calibration::parse(text, f);
-        let _ = tasks::deploy::Deployment::parse(text, f, Path::new("."));
     }
     // A byte-order mark before a procedure.
     let _ = tasks::procedure::Procedure::parse(

@@ -395,16 +395,16 @@ pub fn ask(
     sess: &zenoh::Session,
     hand: &str,
     payload: String,
-) -> tasks::protocol::FromAgent {
+) -> protocol::FromAgent {
     rt.block_on(async {
         let r = sess
-            .get(tasks::protocol::hand_cmd(hand))
+            .get(protocol::hand_cmd(hand))
             .payload(payload)
             .timeout(Duration::from_secs(3))
             .await
             .unwrap();
         let r = r.recv_async().await.unwrap();
-        tasks::protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
+        protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap()
     })
 }
 

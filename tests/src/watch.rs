@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use tasks::protocol::{self, AgentState};
+use protocol::{self, AgentState};
 
 use crate::Lines;
 

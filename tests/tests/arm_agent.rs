@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 
 use arm_adapters::trajectory::of_plan;
 use arm_adapters::JointTrajectory;
+use protocol::arm::{self, ArmCommand, ArmEvent, ArmKey, ArmState, FromArm, ToArm};
+use protocol::{self, Activity, Event, Heartbeat, RunPhase};
 use system_tests::{free_port, session, Proc};
-use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmKey, ArmState, FromArm, ToArm};
-use tasks::protocol::{self, Activity, Event, Heartbeat, RunPhase};
 
 const SECRET: &str = "test-run-secret-0123456789abcdef0123456789";
 
@@ -396,7 +396,7 @@ fn an_arm_agent_with_a_token_drops_commands_without_it_and_nothing_moves() {
     let port = free_port();
     let ep = format!("tcp/127.0.0.1:{port}");
     let mut child = system_tests::arm_agent_command("left", "dual-panda", &["--listen", &ep])
-        .env(tasks::deploy::TOKEN_ENV, "the-right-token-0123456789")
+        .env(protocol::deploy::TOKEN_ENV, "the-right-token-0123456789")
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();

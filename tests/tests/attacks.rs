@@ -12,10 +12,10 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
+use protocol::{self, Activity, AgentEvent, Event, RunAction, RunControl, RunStatus};
 use system_tests::net::{token_file, Logged};
 use system_tests::watch::{latest, rest, run_id, states, until};
 use system_tests::{bin, free_port, repo, session, temp_path, the_run, two_agents};
-use tasks::protocol::{self, Activity, AgentEvent, Event, RunAction, RunControl, RunStatus};
 
 /// One cell at a time: each test runs a whole cell, and two at once on a 2-core machine would
 /// measure the machine's load, not the cell.

@@ -9,8 +9,8 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use protocol::{self, AgentState};
 use system_tests::{agent_with, ask, bin, emulator, free_port, repo, session, temp_path};
-use tasks::protocol::{self, AgentState};
 
 /// The hand and library the object files are checked against (loaded once).
 fn context() -> &'static (tasks::HandConfig, tasks::object::Library) {
@@ -32,7 +32,7 @@ fn refusal(kind: &str, file: &Path) -> String {
         "hands" => tasks::HandConfig::load(file).map(|_| ()),
         "procedures" => tasks::procedure::Procedure::load(file).map(|_| ()),
         "objects" => tasks::object::ObjectSpec::load(file, &lib.procedures, &hand.spec).map(|_| ()),
-        "deployments" => tasks::deploy::Deployment::load(file, &dir).map(|_| ()),
+        "deployments" => protocol::deploy::Deployment::load(file, &dir).map(|_| ()),
         other => panic!("no parser for `{other}`"),
     };
     match r {

@@ -25,9 +25,9 @@ use std::time::{Duration, Instant};
 
 use arm_adapters::trajectory::of_plan;
 use arm_adapters::JointTrajectory;
+use protocol::arm::{self, ArmCommand, ArmEvent, ArmKey, ArmState, FromArm, ToArm};
+use protocol::{self, Event};
 use system_tests::{bin, free_port, repo, temp_path, Proc};
-use tasks::protocol::arm::{self, ArmCommand, ArmEvent, ArmKey, ArmState, FromArm, ToArm};
-use tasks::protocol::{self, Event};
 
 /// One test at a time: each runs 1 kHz loops that must not starve each other.
 static TURN: Mutex<()> = Mutex::new(());
@@ -607,7 +607,7 @@ fn homes_done(client: &Client, arms: &[&str]) {
     std::thread::scope(|s| {
         for a in arms {
             s.spawn(move || {
-                let id = format!("home-{a}-{}", tasks::secret::random_hex(4).unwrap());
+                let id = format!("home-{a}-{}", protocol::secret::random_hex(4).unwrap());
                 client.run(a, &id, ArmCommand::Home, Duration::from_secs(60));
             });
         }
@@ -663,8 +663,8 @@ fn an_estop_or_a_killed_agent_stops_the_simulated_robot() {
     moving("before the e-stop");
     std::thread::sleep(Duration::from_millis(500));
     let (_, dq) = sim.joints();
-    let e = tasks::protocol::EStop {
-        version: tasks::protocol::VERSION,
+    let e = protocol::EStop {
+        version: protocol::VERSION,
         reason: "test".into(),
         by: None,
     };

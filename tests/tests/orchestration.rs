@@ -8,11 +8,11 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use protocol::{self, Activity, AgentState, FromAgent};
 use system_tests::{
     agent, ask, bin, demo_into, deployment, free_port, repo, session, start_run, summary_of,
     temp_path, the_run, two_agents, wait_for, Proc,
 };
-use tasks::protocol::{self, Activity, AgentState, FromAgent};
 
 /// The last state a hand published within 5 s, stopping early once it reports "stopped".
 fn until_stopped(

@@ -1,4 +1,4 @@
-//! The pure crates stay pure: `tasks` and `arm-adapters` never depend, even transitively, on an
+//! The pure crates stay pure: `tasks`, `protocol` and `arm-adapters` never depend, even transitively, on an
 //! I/O runtime, a network stack, a serial port or raw system calls (ARCHITECTURE, invariant 1).
 //! Read from `cargo metadata`, so a new dependency that breaks the rule fails here.
 
@@ -7,10 +7,13 @@ use std::process::Command;
 
 use system_tests::repo;
 
+/// The pure crates.
+const PURE: [&str; 3] = ["tasks", "protocol", "arm-adapters"];
+
 const FORBIDDEN: [&str; 4] = ["tokio", "zenoh", "serialport", "nix"];
 
 /// What a pure crate built alone (its default features) must not compile either: a TLS stack
-/// and its C build. `tasks`' certificate checking is behind its `tls` feature.
+/// and its C build. `protocol`'s certificate checking is behind its `tls` feature.
 const NOT_ALONE: [&str; 6] = ["ring", "rustls", "x509-parser", "rcgen", "tokio", "zenoh"];
 
 /// The packages `cargo build -p <package> <args>` would compile (normal dependencies).
@@ -38,15 +41,15 @@ fn built_alone(package: &str, args: &[&str]) -> BTreeSet<String> {
 
 #[test]
 fn the_pure_crates_built_alone_compile_no_tls_stack() {
-    for root in ["tasks", "arm-adapters"] {
+    for root in PURE {
         let built = built_alone(root, &[]);
-        assert!(built.contains("nalgebra"), "{root}: {built:?}");
+        assert!(built.contains("serde"), "{root}: {built:?}");
         for bad in NOT_ALONE {
             assert!(!built.contains(bad), "`{root}` alone compiles `{bad}`");
         }
     }
     // The feature brings it (so this test can fail).
-    let with = built_alone("tasks", &["--features", "tls"]);
+    let with = built_alone("protocol", &["--features", "tls"]);
     assert!(
         with.contains("x509-parser") && with.contains("ring"),
         "{with:?}"
@@ -64,6 +67,7 @@ fn the_feetech_driver_stands_alone() {
     }
     for ours in [
         "tasks",
+        "protocol",
         "hand-agent",
         "agent-runtime",
         "arm-adapters",
@@ -92,7 +96,7 @@ fn metadata() -> serde_json::Value {
 }
 
 #[test]
-fn tasks_and_arm_adapters_depend_on_no_io_runtime() {
+fn the_pure_crates_depend_on_no_io_runtime() {
     let m = metadata();
     let names: BTreeMap<String, String> = m["packages"]
         .as_array()
@@ -124,7 +128,7 @@ fn tasks_and_arm_adapters_depend_on_no_io_runtime() {
             .collect();
         edges.insert(id, deps);
     }
-    for root in ["tasks", "arm-adapters"] {
+    for root in PURE {
         let start = names
             .iter()
             .find(|(_, n)| n.as_str() == root)

@@ -10,12 +10,12 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
+use protocol::{self, Activity};
 use system_tests::watch::{latest, rest, run_id, states, until};
 use system_tests::{
     agent, agent_with, ask, bin, deployment, emulator, free_port, orchestrator_on, repo, session,
     start_protocol, start_run, summary_of, temp_path, the_run, two_agents, wait_for, Proc,
 };
-use tasks::protocol::{self, Activity};
 
 fn cmd(id: &str, command: &str) -> String {
     format!(r#"{{"version":1,"id":"{id}","command":{command}}}"#)
@@ -336,7 +336,7 @@ fn an_agent_still_homing_answers_busy_at_once() {
             r.recv_async().await.ok()
         });
         if let Some(r) = r {
-            let r: tasks::protocol::FromAgent =
+            let r: protocol::FromAgent =
                 protocol::decode(&r.result().unwrap().payload().to_bytes()).unwrap();
             let e = r.error.unwrap_or_default();
             assert!(e.starts_with("busy: "), "{e}");
@@ -613,8 +613,7 @@ fn after_a_run_the_same_agent_judges_a_new_command_on_its_own_record() {
         .block_on(async {
             sess.declare_subscriber(protocol::hand_event("right"))
                 .callback(move |s| {
-                    if let Ok(e) =
-                        protocol::decode::<tasks::protocol::AgentEvent>(&s.payload().to_bytes())
+                    if let Ok(e) = protocol::decode::<protocol::AgentEvent>(&s.payload().to_bytes())
                     {
                         let _ = tx.send(e);
                     }
@@ -631,7 +630,7 @@ fn after_a_run_the_same_agent_judges_a_new_command_on_its_own_record() {
             if e.id.as_deref() != Some(id) {
                 continue;
             }
-            if let tasks::protocol::Event::Finished {
+            if let protocol::Event::Finished {
                 success, reasons, ..
             } = e.event
             {

@@ -9,10 +9,10 @@ use std::path::Path;
 use std::time::Duration;
 
 use agent_runtime::net::ZenohOptions;
+use protocol::deploy::TlsFiles;
+use protocol::{self, Command as Cmd, EStop, ToAgent, VERSION};
 use system_tests::free_port;
 use system_tests::net::{agent, arm, certs, lab, router, Host};
-use tasks::deploy::TlsFiles;
-use tasks::protocol::{self, Command as Cmd, EStop, ToAgent, VERSION};
 
 fn rt() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()
@@ -105,10 +105,10 @@ async fn rogue(z: zenoh::Config, token: &str, estop: bool) -> (Tally, Option<zen
                 }
             }
         }
-        let hb = tasks::protocol::Heartbeat::signed(
+        let hb = protocol::Heartbeat::signed(
             "rogue-run",
             i,
-            tasks::protocol::RunPhase::Running,
+            protocol::RunPhase::Running,
             "a rogue's own secret",
         );
         s.put(
@@ -164,7 +164,7 @@ async fn activity(s: &zenoh::Session, hand: &str, token: &str) -> String {
         .await
         .unwrap();
     let reply = r.recv_async().await.expect("a reply");
-    let r: tasks::protocol::FromAgent =
+    let r: protocol::FromAgent =
         protocol::decode(&reply.result().unwrap().payload().to_bytes()).unwrap();
     r.state.unwrap().activity.to_string()
 }

@@ -18,8 +18,8 @@ use agent_runtime::actor::{panic_text, Core, JobOutcome, Mailbox, Out};
 use agent_runtime::supervisor::{Clean, HomingPhase, Input, Settings, StepGate, Trouble};
 use arm_adapters::trajectory::{of_plan, Motion};
 use arm_adapters::{Arm, JointTrajectory};
-use tasks::protocol::arm::{ArmCommand, ArmState, FlangePose, ToArm, Trajectory};
-use tasks::protocol::{Activity, Event, VERSION};
+use protocol::arm::{ArmCommand, ArmState, FlangePose, ToArm, Trajectory};
+use protocol::{Activity, Event, VERSION};
 
 use crate::backend::{ArmBackend, BackendError, Joints};
 use crate::follow::{refuse_start, Following};
@@ -363,9 +363,9 @@ mod tests {
     use super::*;
     use crate::backend::{BackendError, SimArm};
     use agent_runtime::actor::{Answer, Msg};
+    use protocol::{Heartbeat, RunPhase, ToAgent};
     use std::sync::atomic::{AtomicU64, Ordering};
     use std::sync::{mpsc, Arc, Mutex};
-    use tasks::protocol::{Heartbeat, RunPhase, ToAgent};
 
     const SECRET: &str = "run-secret-0123456789abcdef0123456789abcdef";
 
@@ -687,7 +687,7 @@ mod tests {
         let c = r.move_by(0.4);
         r.send("f1", None, c).unwrap();
         r.run(600);
-        r.tx.send(Msg::EStop(tasks::protocol::EStop {
+        r.tx.send(Msg::EStop(protocol::EStop {
             version: VERSION,
             reason: "test".into(),
             by: None,

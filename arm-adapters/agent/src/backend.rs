@@ -7,7 +7,7 @@
 //! [`crate::franka::FrankaArm`] drives a Franka FR3 or Panda over the FCI.
 
 use arm_adapters::trajectory::Motion;
-use tasks::protocol::arm::Trajectory;
+use protocol::arm::Trajectory;
 
 /// The joints as the backend read them.
 #[derive(Debug, Clone, PartialEq)]

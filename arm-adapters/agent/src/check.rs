@@ -23,7 +23,10 @@ pub struct Report {
 
 /// Connects to `spec`'s robot and reports; `arm` (from an embodiment) gives the limits to read
 /// the joints against.
-pub fn check(spec: &tasks::deploy::FrankaSpec, arm: Option<&Arm>) -> Result<Report, ConnectError> {
+pub fn check(
+    spec: &protocol::deploy::FrankaSpec,
+    arm: Option<&Arm>,
+) -> Result<Report, ConnectError> {
     let (robot, s) = connect_robot(spec)?;
     let mut text = String::new();
     let mut ready = true;

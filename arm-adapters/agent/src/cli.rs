@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use tasks::deploy::ArmBackendSpec;
+use protocol::deploy::ArmBackendSpec;
 
 use crate::peer::{ArmAgentOptions, Backend};
 
@@ -86,7 +86,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let mut backend: Backend = flagged.clone().unwrap_or(ArmBackendSpec::Sim);
     match &a.deployment {
         Some(d) => {
-            let dep = tasks::deploy::Deployment::load(d, &a.config_dir)?;
+            let dep = protocol::deploy::Deployment::load(d, &a.config_dir)?;
             let e = dep.arm(&a.arm).with_context(|| {
                 format!("{}: no [[arms]] entry for arm `{}`", d.display(), a.arm)
             })?;
@@ -98,7 +98,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             }
             settings = settings.with_deployment(
                 &dep,
-                &tasks::deploy::Role::Arm(a.arm.clone()),
+                &protocol::deploy::Role::Arm(a.arm.clone()),
                 a.deadman_ms,
             )?;
         }

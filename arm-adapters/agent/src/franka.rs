@@ -25,8 +25,8 @@ use franka::{
     motion_finished, ControllerMode, FciVersion, FrankaError, JointPositions, RealtimeConfig,
     Robot, RobotMode, RobotOptions, RobotState, VersionPolicy, DEFAULT_CUTOFF_FREQUENCY,
 };
-use tasks::deploy::{FrankaSpec, Realtime};
-use tasks::protocol::arm::Trajectory;
+use protocol::arm::Trajectory;
+use protocol::deploy::{FrankaSpec, Realtime};
 
 use crate::backend::{ArmBackend, BackendError, Joints};
 

@@ -11,11 +11,11 @@ use agent_runtime::supervisor::Settings;
 use agent_runtime::wire::ArmWire;
 use arm_adapters::trajectory::Motion;
 use arm_adapters::{Arm, Embodiment};
-use tasks::protocol::arm::ArmCommand;
-use tasks::protocol::AgentInfo;
+use protocol::arm::ArmCommand;
+use protocol::AgentInfo;
 
 use agent_runtime::actor::{Mailbox, Out};
-use tasks::protocol::arm::ArmState;
+use protocol::arm::ArmState;
 
 use crate::actor::{self, ArmControl};
 use crate::backend::{ArmBackend, SimArm};
@@ -25,7 +25,7 @@ pub const MAX_WAYPOINTS: usize = 100_000;
 
 /// Which arm the agent drives: the deployment file's own type (one backend type for the file
 /// and the agent).
-pub use tasks::deploy::ArmBackendSpec as Backend;
+pub use protocol::deploy::ArmBackendSpec as Backend;
 
 #[derive(Debug, Clone)]
 pub struct ArmAgentOptions {
@@ -37,7 +37,7 @@ pub struct ArmAgentOptions {
     pub time_scale: f64,
     pub zenoh: ZenohOptions,
     /// If set, commands must carry this token; others are dropped and logged.
-    pub token: Option<tasks::secret::Secret>,
+    pub token: Option<protocol::secret::Secret>,
     /// Stop where the arm is this long after the served run's last heartbeat.
     pub deadman_ms: u64,
     /// Where the e-stop latch is kept across a restart (none: in memory only).

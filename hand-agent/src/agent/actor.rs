@@ -22,8 +22,8 @@ use agent_runtime::actor::{panic_text, Core, JobOutcome, Mailbox, Out as Runtime
 use agent_runtime::supervisor::{
     AfterDone, AgentCommand, Clean, HomingPhase, Input, Settings, StepGate, Trouble,
 };
+use protocol::{AgentState, Command, Event, GripState, ToAgent, VERSION};
 use tasks::object::Library;
-use tasks::protocol::{AgentState, Command, Event, GripState, ToAgent, VERSION};
 use tasks::{HandConfig, JOINT_COUNT};
 
 use crate::backend::{self, AnyHand};

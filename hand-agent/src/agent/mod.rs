@@ -18,9 +18,9 @@ pub mod run_cli;
 pub use crate::request::{execute_procedure, prepare, Done, ExecError, RequestError};
 #[cfg(feature = "net")]
 pub use peer::*;
-pub use tasks::protocol::ProcedureRequest;
+pub use protocol::ProcedureRequest;
 
-use tasks::protocol::{Activity, AgentState, VERSION};
+use protocol::{Activity, AgentState, VERSION};
 use tasks::JOINT_COUNT;
 
 /// The state before the first tick.

@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 use agent_runtime::peer::PeerSpec;
 use agent_runtime::supervisor;
 use agent_runtime::wire::HandWire;
+use protocol::{self, Command};
 use tasks::config::BackendKind;
 use tasks::object::Library;
-use tasks::protocol::{self, Command};
 use tasks::HandConfig;
 
 pub use super::actor::FaultInjection;
@@ -29,7 +29,7 @@ use feetech::FeetechBus;
 
 /// Which hardware the agent drives: the deployment file's own type (one backend type for the
 /// file and the agent).
-pub use tasks::deploy::BackendSpec as Backend;
+pub use protocol::deploy::BackendSpec as Backend;
 
 #[derive(Debug, Clone)]
 pub struct AgentOptions {
@@ -41,7 +41,7 @@ pub struct AgentOptions {
     pub zenoh: ZenohOptions,
     pub home_on_start: bool,
     /// If set, commands must carry this token; others are dropped and logged.
-    pub token: Option<tasks::secret::Secret>,
+    pub token: Option<protocol::secret::Secret>,
     /// Stop (grasps kept) this long after the served run's last heartbeat.
     pub deadman_ms: u64,
     /// For tests of the supervision: a fault injected into the control thread.

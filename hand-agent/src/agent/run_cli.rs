@@ -96,7 +96,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         (AgentBackend::Serial, None) => bail!("--backend serial needs --port"),
     };
     if let Some(d) = deployment {
-        let dep = tasks::deploy::Deployment::load(&d, &config_dir)?;
+        let dep = protocol::deploy::Deployment::load(&d, &config_dir)?;
         let e = dep
             .agent(&hand)
             .with_context(|| format!("{}: no agent for hand `{hand}`", d.display()))?;
@@ -106,7 +106,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         backend = e.backend.clone();
         settings = settings.with_deployment(
             &dep,
-            &tasks::deploy::Role::Agent(hand.clone()),
+            &protocol::deploy::Role::Agent(hand.clone()),
             deadman_ms,
         )?;
     } else if config.is_none() {

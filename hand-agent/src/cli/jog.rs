@@ -24,8 +24,8 @@ use hand_agent::backend::{self, AnyHand};
 use hand_agent::control::{self, JointMove, Monitor, Snapshot, Verdict};
 use hand_agent::emulator::EmulatorThread;
 use hand_agent::jog::{travel_bar, Jog, Key, Reading};
+use protocol::{self, AgentState, Command, ToAgent, VERSION};
 use tasks::config::BackendKind;
-use tasks::protocol::{self, AgentState, Command, ToAgent, VERSION};
 use tasks::{HandConfig, HandSpec, JOINT_COUNT};
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -459,12 +459,12 @@ struct Remote {
 
 impl Remote {
     fn start(dep_file: &std::path::Path, config_dir: &std::path::Path, hand: &str) -> Result<Self> {
-        let dep = tasks::deploy::Deployment::load(dep_file, config_dir)?;
+        let dep = protocol::deploy::Deployment::load(dep_file, config_dir)?;
         let entry = dep
             .agent(hand)
             .with_context(|| format!("{}: no agent for hand `{hand}`", dep_file.display()))?;
         let cfg = HandConfig::load(&entry.config)?;
-        let zopts = agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Orchestrator)?;
+        let zopts = agent_runtime::net::options_for(&dep, &protocol::deploy::Role::Orchestrator)?;
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()

@@ -15,8 +15,8 @@ use hand_agent::setup::{
     self, accept, parse_judgement, AgentOutcome, Judgement, Model, TrialRecord, MAX_TRIALS,
 };
 use hand_agent::tune::{self, TuneOptions};
-use tasks::deploy::{Deployment, Role};
-use tasks::protocol::{
+use protocol::deploy::{Deployment, Role};
+use protocol::{
     self, AgentEvent, Command, Event, FromAgent, Jaws, ProcedureRequest, ToAgent, VERSION,
 };
 use tokio::sync::mpsc;
@@ -114,9 +114,9 @@ struct Link {
     session: Session,
     hand: String,
     run: String,
-    token: Option<tasks::secret::Secret>,
+    token: Option<protocol::secret::Secret>,
     /// The setup run's secret (its heartbeats' key), sent inside its commands.
-    secret: tasks::secret::Secret,
+    secret: protocol::secret::Secret,
     events: mpsc::UnboundedReceiver<AgentEvent>,
     n: u64,
 }
@@ -282,7 +282,7 @@ async fn session(
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let period = Duration::from_secs_f64(1.0 / dep.heartbeat_hz);
-    let secret = tasks::secret::Secret::new(tasks::secret::random_hex(32)?);
+    let secret = protocol::secret::Secret::new(protocol::secret::random_hex(32)?);
     let heartbeat = agent_runtime::heartbeat::HeartbeatThread::spawn(
         &session,
         &run,

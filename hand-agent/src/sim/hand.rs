@@ -5,8 +5,8 @@
 
 use std::sync::{Arc, Mutex};
 
+use protocol::{Jaws, ProcedureRequest};
 use tasks::object::Library;
-use tasks::protocol::{Jaws, ProcedureRequest};
 use tasks::HandConfig;
 
 use crate::backend::{self, AnyHand};

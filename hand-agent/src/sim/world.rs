@@ -828,7 +828,7 @@ impl ObjectWorld {
 
     /// Every part's state at the end of a command, for the bench world: whether it came off,
     /// its turns (since the command began, for a rotary part) and its displacements.
-    pub fn readings(&self) -> Vec<tasks::protocol::Reading> {
+    pub fn readings(&self) -> Vec<protocol::Reading> {
         let mut out = vec![];
         for p in &self.spec.parts {
             let qs: &[Quantity] = match p.mechanism {
@@ -847,7 +847,7 @@ impl ObjectWorld {
             };
             for &q in qs {
                 if let Some(value) = self.quantity(&p.name, q) {
-                    out.push(tasks::protocol::Reading {
+                    out.push(protocol::Reading {
                         part: p.name.clone(),
                         quantity: q,
                         value,

@@ -6,7 +6,7 @@
 use std::time::{Duration, Instant};
 
 use agent_runtime::wire::{HandWire, Wire};
-use tasks::protocol::ToAgent;
+use protocol::ToAgent;
 
 /// The `p` (0..=1) quantile: [`tasks::stats::percentile`] of the values.
 pub fn pct(v: &mut [f64], p: f64) -> f64 {

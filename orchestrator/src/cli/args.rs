@@ -168,10 +168,10 @@ pub(crate) enum CliRole {
 }
 
 impl CliRole {
-    pub(crate) fn role(self) -> tasks::deploy::Role {
+    pub(crate) fn role(self) -> protocol::deploy::Role {
         match self {
-            CliRole::Orchestrator => tasks::deploy::Role::Orchestrator,
-            CliRole::Operator => tasks::deploy::Role::Operator,
+            CliRole::Orchestrator => protocol::deploy::Role::Orchestrator,
+            CliRole::Operator => protocol::deploy::Role::Operator,
         }
     }
 
@@ -212,7 +212,7 @@ impl NetArgs {
         &self,
     ) -> Result<(
         hand_agent::agent::ZenohOptions,
-        Option<tasks::secret::Secret>,
+        Option<protocol::secret::Secret>,
     )> {
         self.resolve_as(CliRole::Orchestrator)
     }
@@ -224,7 +224,7 @@ impl NetArgs {
         default_role: CliRole,
     ) -> Result<(
         hand_agent::agent::ZenohOptions,
-        Option<tasks::secret::Secret>,
+        Option<protocol::secret::Secret>,
     )> {
         match &self.deployment {
             Some(d) => {
@@ -243,10 +243,10 @@ impl NetArgs {
                     connect: self.connect.clone(),
                     ..Default::default()
                 },
-                std::env::var(tasks::deploy::TOKEN_ENV)
+                std::env::var(protocol::deploy::TOKEN_ENV)
                     .ok()
                     .filter(|t| !t.is_empty())
-                    .map(tasks::secret::Secret::new),
+                    .map(protocol::secret::Secret::new),
             )),
         }
     }

@@ -94,7 +94,7 @@ pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
                 .collect::<Result<Vec<_>>>()?;
             let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
             let rows = load(&config_dir, trials, time_scale, &conditions)?;
-            let deadman = tasks::deploy::DEFAULT_DEADMAN_MS as f64;
+            let deadman = protocol::deploy::DEFAULT_DEADMAN_MS as f64;
             out!("load: the demo at {time_scale}x under load, {trials} runs each ({cores} cores; deadman {deadman} ms)");
             out!("| load | runs | succeeded | heartbeat gap p99 / max, worst run (ms) | control-tick jitter, worst hand (ms) | achieved time scale, slowest hand | heartbeat thread |");
             out!("|---|---|---|---|---|---|---|");

@@ -112,18 +112,18 @@ pub(crate) async fn put_once(
     Ok(())
 }
 
-pub(crate) fn run_control(a: RunControlArgs, action: tasks::protocol::RunAction) -> Result<()> {
+pub(crate) fn run_control(a: RunControlArgs, action: protocol::RunAction) -> Result<()> {
     let (z, token) = a.net.resolve()?;
-    let msg = tasks::protocol::RunControl::new(
+    let msg = protocol::RunControl::new(
         &a.run,
         action,
         a.reason,
         Some(subject(&z)),
         hand_agent::agent::clock_s(),
-        token.as_ref().map(tasks::secret::Secret::expose),
+        token.as_ref().map(protocol::secret::Secret::expose),
     );
-    let key = tasks::protocol::run_control(&a.run, action);
-    runtime()?.block_on(put_once(&z, &key, tasks::protocol::encode(&msg)))?;
+    let key = protocol::run_control(&a.run, action);
+    runtime()?.block_on(put_once(&z, &key, protocol::encode(&msg)))?;
     out!("{action:?} sent to run `{}` on {key}", a.run);
     Ok(())
 }
@@ -183,7 +183,7 @@ pub(crate) fn router_cmd(a: RouterArgs) -> Result<()> {
         print_config,
     } = a;
     let dep = orchestrator::deploy::Deployment::load(&deployment, &config_dir)?;
-    let z = agent_runtime::net::options_for(&dep, &tasks::deploy::Role::Router)?;
+    let z = agent_runtime::net::options_for(&dep, &protocol::deploy::Role::Router)?;
     if print_config {
         use std::io::Write;
         writeln!(
@@ -209,7 +209,7 @@ pub(crate) fn agents(a: AgentsArgs) -> Result<()> {
         tokio::time::sleep(std::time::Duration::from_millis(300)).await;
         let replies = session
             .liveliness()
-            .get(tasks::protocol::ALL_HANDS_ALIVE)
+            .get(protocol::ALL_HANDS_ALIVE)
             .await
             .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         let mut hands = vec![];
@@ -227,14 +227,14 @@ pub(crate) fn agents(a: AgentsArgs) -> Result<()> {
             out!("no live hand agents");
         }
         for h in hands {
-            let msg = tasks::protocol::ToAgent {
-                version: tasks::protocol::VERSION,
+            let msg = protocol::ToAgent {
+                version: protocol::VERSION,
                 id: "agents".into(),
                 run: None,
                 token: token.as_ref().map(|t| t.expose().to_string()),
                 run_secret: None,
                 force: false,
-                command: tasks::protocol::Command::Status,
+                command: protocol::Command::Status,
             };
             match orchestrator::exec::command(&session, &h, &msg, std::time::Duration::from_secs(2))
                 .await
@@ -252,7 +252,7 @@ pub(crate) fn agents(a: AgentsArgs) -> Result<()> {
         // The arm agents, each as `arm <name>: <state>`.
         let replies = session
             .liveliness()
-            .get(tasks::protocol::arm::ALL_ARMS_ALIVE)
+            .get(protocol::arm::ALL_ARMS_ALIVE)
             .await
             .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         let mut arms = vec![];
@@ -260,18 +260,15 @@ pub(crate) fn agents(a: AgentsArgs) -> Result<()> {
             if let Some(a) = r
                 .result()
                 .ok()
-                .and_then(|s| tasks::protocol::arm::arm_of_key(s.key_expr().as_str(), "alive"))
+                .and_then(|s| protocol::arm::arm_of_key(s.key_expr().as_str(), "alive"))
             {
                 arms.push(a.to_string());
             }
         }
         for a in arms {
-            let msg = tasks::protocol::arm::ToArm {
+            let msg = protocol::arm::ToArm {
                 token: token.as_ref().map(|t| t.expose().to_string()),
-                ..tasks::protocol::arm::ToArm::new(
-                    "agents",
-                    tasks::protocol::arm::ArmCommand::Status,
-                )
+                ..protocol::arm::ToArm::new("agents", protocol::arm::ArmCommand::Status)
             };
             let r = agent_runtime::client::command::<agent_runtime::wire::ArmWire>(
                 &session,
@@ -300,17 +297,13 @@ pub(crate) fn agents(a: AgentsArgs) -> Result<()> {
 pub(crate) fn estop(a: EstopArgs) -> Result<()> {
     let EstopArgs { reason, net } = a;
     let (z, _) = net.resolve()?;
-    let msg = tasks::protocol::EStop {
-        version: tasks::protocol::VERSION,
+    let msg = protocol::EStop {
+        version: protocol::VERSION,
         reason,
         by: Some(subject(&z)),
     };
-    runtime()?.block_on(put_once(
-        &z,
-        tasks::protocol::ESTOP,
-        tasks::protocol::encode(&msg),
-    ))?;
-    out!("E-STOP sent on {}", tasks::protocol::ESTOP);
+    runtime()?.block_on(put_once(&z, protocol::ESTOP, protocol::encode(&msg)))?;
+    out!("E-STOP sent on {}", protocol::ESTOP);
     Ok(())
 }
 
@@ -323,14 +316,14 @@ pub(crate) fn reset(a: ResetArgs) -> Result<()> {
             .await
             .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         tokio::time::sleep(std::time::Duration::from_millis(300)).await;
-        let msg = tasks::protocol::ToAgent {
-            version: tasks::protocol::VERSION,
+        let msg = protocol::ToAgent {
+            version: protocol::VERSION,
             id: format!("reset-by-{}", subject(&z)),
             run: None,
             token: token.as_ref().map(|t| t.expose().to_string()),
             run_secret: None,
             force: false,
-            command: tasks::protocol::Command::Reset,
+            command: protocol::Command::Reset,
         };
         let r =
             orchestrator::exec::command(&session, &hand, &msg, std::time::Duration::from_secs(3))

@@ -110,7 +110,7 @@ pub(crate) fn os_user() -> String {
 /// certificate under mutual TLS (`cn=orchestrator`), else the OS user and host.
 pub(crate) fn subject(z: &hand_agent::agent::ZenohOptions) -> String {
     match &z.tls {
-        Some(files) => match tasks::deploy::tls::subject(files) {
+        Some(files) => match protocol::deploy::tls::subject(files) {
             Ok(cn) => format!("cn={cn}"),
             Err(e) => format!("{} (certificate unreadable: {e})", who()),
         },

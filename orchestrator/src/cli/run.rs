@@ -251,10 +251,10 @@ pub(crate) struct Timing {
     deadman_ms: u64,
     fill_patience_s: f64,
     /// The deployment's shared command token.
-    token: Option<tasks::secret::Secret>,
+    token: Option<protocol::secret::Secret>,
     /// The key run-control requests are tagged with: the deployment's token, for a run of a
     /// deployment (a demo's token is its own and no other process has it).
-    control_key: Option<tasks::secret::Secret>,
+    control_key: Option<protocol::secret::Secret>,
 }
 
 impl Timing {
@@ -461,7 +461,7 @@ pub(crate) async fn execute_on(
             serde_json::json!({
                 "orchestrator": {
                     "version": env!("CARGO_PKG_VERSION"),
-                    "protocol_version": tasks::protocol::VERSION,
+                    "protocol_version": protocol::VERSION,
                 },
                 "command_line": std::env::args().collect::<Vec<_>>(),
                 "by": subject(zenoh),
@@ -551,7 +551,7 @@ pub(crate) fn demo(
     print_plan(&proto);
     let bin = orchestrator::demo::agent_binary(agent_bin.as_deref())?;
     // A fresh token for this demo: its agents accept commands from this run only.
-    let token = tasks::secret::Secret::new(tasks::secret::random_hex(16)?);
+    let token = protocol::secret::Secret::new(protocol::secret::random_hex(16)?);
     let mut agents = vec![];
     let router_ep = if router {
         let r = orchestrator::demo::spawn_router(
@@ -613,9 +613,9 @@ pub(crate) fn demo(
     let timing = Timing {
         time_scale,
         discovery_s: 10.0,
-        heartbeat_hz: tasks::deploy::DEFAULT_HEARTBEAT_HZ,
-        deadman_ms: tasks::deploy::DEFAULT_DEADMAN_MS,
-        fill_patience_s: tasks::deploy::DEFAULT_RECORD_PATIENCE_S,
+        heartbeat_hz: protocol::deploy::DEFAULT_HEARTBEAT_HZ,
+        deadman_ms: protocol::deploy::DEFAULT_DEADMAN_MS,
+        fill_patience_s: protocol::deploy::DEFAULT_RECORD_PATIENCE_S,
         token: Some(token),
         control_key: None,
     };

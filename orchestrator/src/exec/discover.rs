@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
-use tasks::protocol::{self, Command, FromAgent, ToAgent};
+use protocol::{self, Command, FromAgent, ToAgent};
 use zenoh::Session;
 
 use super::{command, CommandError, DiscoveryError, RunOptions};

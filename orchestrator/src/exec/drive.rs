@@ -7,8 +7,8 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use tasks::protocol::arm::ArmCommand;
-use tasks::protocol::{Command, RunPhase, RunStage};
+use protocol::arm::ArmCommand;
+use protocol::{Command, RunPhase, RunStage};
 use tokio::task::JoinSet;
 
 use super::node::Exec;

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use tasks::protocol::RunStage;
+use protocol::RunStage;
 
 use super::drive::Driven;
 use super::node::Exec;

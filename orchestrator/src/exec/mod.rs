@@ -23,8 +23,8 @@ use std::time::{Duration, Instant};
 
 use arm_adapters::bench::{Bench, ObjectPose};
 use arm_adapters::Embodiment;
+use protocol::{self, RunStage};
 use serde::Serialize;
-use tasks::protocol::{self, RunStage};
 use zenoh::Session;
 
 use crate::fill::Shared;
@@ -54,10 +54,10 @@ pub struct RunOptions {
     /// Print live progress.
     pub live: bool,
     /// The deployment's token, sent with every command.
-    pub token: Option<tasks::secret::Secret>,
+    pub token: Option<protocol::secret::Secret>,
     /// Run-control requests must carry a tag under this key (the deployment's token, where
     /// the run has a deployment); without one, only their freshness is checked.
-    pub control_key: Option<tasks::secret::Secret>,
+    pub control_key: Option<protocol::secret::Secret>,
     pub heartbeat_hz: f64,
     pub deadman: Duration,
     /// Per hand, the configuration fingerprint the orchestrator predicted with: an agent that
@@ -75,7 +75,7 @@ pub struct RunOptions {
     /// Pressed from outside the run's messages (SIGINT, SIGTERM): the run aborts to a hold.
     pub interrupt: Interrupt,
     /// The cell's bodies, for the 3D views and the record (None: no 3D).
-    pub geometry: Option<tasks::protocol::cell::CellGeometry>,
+    pub geometry: Option<protocol::cell::CellGeometry>,
 }
 
 /// A request to end the run that does not come over the network (the process got SIGINT or
@@ -314,7 +314,7 @@ struct Run<'a> {
         zenoh::liveliness::LivelinessToken,
         agent_runtime::peer::LocalRun,
     )>,
-    secret: tasks::secret::Secret,
+    secret: protocol::secret::Secret,
     hb: Option<agent_runtime::heartbeat::HeartbeatThread>,
     routes: Routes,
     books: Shared,
@@ -356,11 +356,11 @@ impl<'a> Run<'a> {
             }
         };
         // The run's secret: 256 random bits, or no run at all.
-        let secret = match tasks::secret::random_hex(32) {
-            Ok(s) => tasks::secret::Secret::new(s),
+        let secret = match protocol::secret::random_hex(32) {
+            Ok(s) => protocol::secret::Secret::new(s),
             Err(e) => {
                 fail = Some(format!("no randomness for the run's secret: {e}"));
-                tasks::secret::Secret::new(String::new())
+                protocol::secret::Secret::new(String::new())
             }
         };
         // The heartbeat on a thread of its own: the run's other work cannot starve it, and
@@ -457,9 +457,9 @@ impl<'a> Run<'a> {
                 return;
             }
         }
-        let status = || tasks::protocol::arm::ToArm {
+        let status = || protocol::arm::ToArm {
             token: opts.token.as_ref().map(|t| t.expose().to_string()),
-            ..tasks::protocol::arm::ToArm::new("ready?", tasks::protocol::arm::ArmCommand::Status)
+            ..protocol::arm::ToArm::new("ready?", protocol::arm::ArmCommand::Status)
         };
         match self
             .arms

@@ -9,9 +9,9 @@ use std::time::{Duration, Instant};
 use arm_adapters::bench::Bench;
 use arm_adapters::Embodiment;
 use arm_adapters::JointTrajectory;
+use protocol::arm::{ArmCommand, ToArm};
+use protocol::{AgentEvent, Command, Event, ToAgent};
 use serde::Serialize;
-use tasks::protocol::arm::{ArmCommand, ToArm};
-use tasks::protocol::{AgentEvent, Command, Event, ToAgent};
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinSet;
 use zenoh::Session;
@@ -39,10 +39,10 @@ pub(super) struct Exec {
     pub(super) scale: f64,
     pub(super) run: String,
     pub(super) live: bool,
-    pub(super) token: Option<tasks::secret::Secret>,
+    pub(super) token: Option<protocol::secret::Secret>,
     /// The run's secret: sent inside its commands, the key of its heartbeats' tags; never
     /// published, logged or recorded.
-    pub(super) secret: tasks::secret::Secret,
+    pub(super) secret: protocol::secret::Secret,
     /// Who sends the commands (the record names it on each).
     pub(super) subject: String,
     /// True while the run is paused: arms stop at their next waypoint.
@@ -193,7 +193,7 @@ impl Exec {
             }
             Action::Release { hand } => {
                 let cmd = Command::Release {
-                    gripper: tasks::protocol::Jaws::Both,
+                    gripper: protocol::Jaws::Both,
                 };
                 self.command_and_wait(i, attempt, hand, cmd).await
             }
@@ -300,7 +300,7 @@ impl Exec {
 
     /// `<run>/<what>/<nonce>`, the nonce random.
     fn nonce_id(&self, what: &str) -> String {
-        let nonce = tasks::secret::random_hex(8).unwrap_or_else(|_| {
+        let nonce = protocol::secret::random_hex(8).unwrap_or_else(|_| {
             format!(
                 "{:x}",
                 Instant::now().elapsed().as_nanos() ^ u128::from(std::process::id())

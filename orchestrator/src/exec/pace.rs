@@ -88,12 +88,12 @@ impl CellClock {
 /// `latch` (an e-stop reached the run), every hand shows `estop`, so the record ends with each
 /// hand's state after the run.
 pub(super) async fn settle(
-    acts: &Mutex<HashMap<String, tasks::protocol::Activity>>,
+    acts: &Mutex<HashMap<String, protocol::Activity>>,
     hands: &[String],
     latch: bool,
     patience: Duration,
 ) {
-    use tasks::protocol::Activity;
+    use protocol::Activity;
     let t0 = Instant::now();
     while t0.elapsed() < patience {
         let busy = {

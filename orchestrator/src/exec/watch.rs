@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use tasks::protocol::{self, AgentEvent, AgentState, EStop, RunAction, RunControl};
+use protocol::{self, AgentEvent, AgentState, EStop, RunAction, RunControl};
 use tokio::sync::mpsc;
 use tokio::task::JoinSet;
 use zenoh::sample::{Sample, SampleKind};
@@ -80,7 +80,7 @@ impl Watch {
         &mut self,
         session: &Session,
         run: &str,
-        control_key: Option<tasks::secret::Secret>,
+        control_key: Option<protocol::secret::Secret>,
         client: bool,
         gate: Arc<Gate>,
         books: Shared,
@@ -142,7 +142,7 @@ impl Watch {
             Decoded::<AgentState>::declare(session, protocol::ALL_HAND_STATES, state_drops).await?;
         let arms_alive = session
             .liveliness()
-            .declare_subscriber(tasks::protocol::arm::ALL_ARMS_ALIVE)
+            .declare_subscriber(protocol::arm::ALL_ARMS_ALIVE)
             .await?;
         self.bg.spawn(events_task(
             events,
@@ -156,7 +156,7 @@ impl Watch {
             }));
         self.bg
             .spawn(losses(arms_alive, self.tx.clone(), record.clone(), |k| {
-                tasks::protocol::arm::arm_of_key(k, "alive").map(arm_agent_id)
+                protocol::arm::arm_of_key(k, "alive").map(arm_agent_id)
             }));
         self.bg.spawn(control_task(
             control,
@@ -230,7 +230,7 @@ async fn control_task(
     o: mpsc::UnboundedSender<Outside>,
     rec: Arc<Record>,
     run: String,
-    key: Option<tasks::secret::Secret>,
+    key: Option<protocol::secret::Secret>,
 ) {
     let mut fresh = crate::control::Freshness::default();
     while let Some((k, c)) = control.recv().await {

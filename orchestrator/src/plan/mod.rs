@@ -21,10 +21,10 @@ use hand_agent::sim::SimulatedHand;
 use nalgebra::{Isometry3, Translation3};
 use petgraph::algo::{has_path_connecting, toposort};
 use petgraph::graph::{DiGraph, NodeIndex};
+use protocol::Jaws;
 use serde::{Deserialize, Serialize};
 use tasks::config::{read, ConfigError, Source};
 use tasks::object::{Criterion, Library};
-use tasks::protocol::Jaws;
 use tasks::HandConfig;
 use toml::Spanned;
 

@@ -110,7 +110,7 @@ impl Signer {
 
     /// The public key, hex.
     pub fn public_hex(&self) -> String {
-        tasks::secret::hex(self.key.public_key_raw())
+        protocol::secret::hex(self.key.public_key_raw())
     }
 
     pub fn key_id(&self) -> String {
@@ -130,7 +130,7 @@ impl Signer {
             run: run.to_string(),
             lines: head.lines,
             head: head.head.clone(),
-            signature: tasks::secret::hex(&sig),
+            signature: protocol::secret::hex(&sig),
         })
     }
 }
@@ -142,7 +142,7 @@ pub fn trusted_key(file: &Path) -> Result<String, SignError> {
     let t = text.trim();
     if t.starts_with("-----BEGIN") {
         return KeyPair::from_pem(t)
-            .map(|k| tasks::secret::hex(k.public_key_raw()))
+            .map(|k| protocol::secret::hex(k.public_key_raw()))
             .map_err(|e| SignError::Key(format!("{}: {e}", file.display())));
     }
     match unhex(t) {
@@ -188,7 +188,7 @@ pub fn check(
             ))
         })?;
     if let Some(t) = trusted {
-        if !tasks::secret::ct_eq(t.as_bytes(), sig.key.to_lowercase().as_bytes()) {
+        if !protocol::secret::ct_eq(t.as_bytes(), sig.key.to_lowercase().as_bytes()) {
             return Err(SignError::Bad(format!(
                 "signed by key {}, not by the key you trust ({}): re-signed by someone else",
                 key_id(&sig.key),

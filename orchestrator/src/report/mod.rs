@@ -214,7 +214,7 @@ pub fn render(r: &read::RunRecord) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tasks::protocol::{ArmView, NodeStatus, NodeView, RunStage, RunStatus};
+    use protocol::{ArmView, NodeStatus, NodeView, RunStage, RunStatus};
 
     /// Markup an attacker would put in a name (a hand's certificate may publish its own
     /// state; a record may be edited).

@@ -4,8 +4,8 @@
 
 use std::collections::BTreeMap;
 
+use protocol::{AgentEvent, AgentState, Event, NodeStatus, RunStage, RunStatus};
 use serde_json::Value;
-use tasks::protocol::{AgentEvent, AgentState, Event, NodeStatus, RunStage, RunStatus};
 
 /// A part of the record that could not be read.
 #[derive(Debug, Clone, PartialEq)]

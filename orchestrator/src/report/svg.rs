@@ -3,7 +3,7 @@
 //! [`crate::html!`], so every name and reason in it is escaped; only numbers are captured by
 //! name in its format strings.
 
-use tasks::protocol::{NodeStatus, RunStatus};
+use protocol::{NodeStatus, RunStatus};
 
 use super::html::Html;
 use super::read::Sample;

@@ -4,8 +4,8 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use tasks::protocol::cell::{CellGeometry, CellPose};
-use tasks::protocol::{self, AgentEvent, AgentState, RunStatus};
+use protocol::cell::{CellGeometry, CellPose};
+use protocol::{self, AgentEvent, AgentState, RunStatus};
 use zenoh::sample::SampleKind;
 use zenoh::Session;
 

@@ -7,9 +7,9 @@ use std::collections::{BTreeMap, VecDeque};
 use std::sync::Mutex;
 use std::time::Duration;
 
+use protocol::cell::{ArmSource, CellGeometry, CellPose};
+use protocol::{AgentEvent, AgentState, RunStatus};
 use serde::Serialize;
-use tasks::protocol::cell::{ArmSource, CellGeometry, CellPose};
-use tasks::protocol::{AgentEvent, AgentState, RunStatus};
 
 use crate::foxglove::{Out3d, Scene3d};
 use tokio::sync::broadcast;
@@ -348,7 +348,7 @@ pub(crate) mod tests {
         assert!(hub.publish(ViewMsg::State(Box::new(state("left", 0.0))), ms(0)));
         assert!(!hub.publish(ViewMsg::State(Box::new(state("left", 0.02))), ms(10)));
         let mut e = state("left", 0.04);
-        e.activity = tasks::protocol::Activity::Estop;
+        e.activity = protocol::Activity::Estop;
         assert!(
             hub.publish(ViewMsg::State(Box::new(e)), ms(20)),
             "a latch is never throttled"
@@ -363,9 +363,7 @@ pub(crate) mod tests {
             ms(90)
         ));
         let snap = hub.snapshot();
-        assert!(
-            matches!(&snap[0], ViewMsg::State(s) if s.activity == tasks::protocol::Activity::Estop)
-        );
+        assert!(matches!(&snap[0], ViewMsg::State(s) if s.activity == protocol::Activity::Estop));
         assert!(matches!(&snap[1], ViewMsg::Lost { hand } if hand == "left"));
     }
 
@@ -485,7 +483,7 @@ pub(crate) mod tests {
 
     fn state_like_estop(hand: &str) -> AgentState {
         let mut s = state(hand, 0.1);
-        s.activity = tasks::protocol::Activity::Estop;
+        s.activity = protocol::Activity::Estop;
         s
     }
 }

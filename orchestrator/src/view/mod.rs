@@ -17,7 +17,7 @@ use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-use tasks::secret::Secret;
+use protocol::secret::Secret;
 use tasks::HandConfig;
 use zenoh::Session;
 
@@ -42,7 +42,7 @@ pub fn travel(hands: &BTreeMap<String, HandConfig>) -> BTreeMap<String, [(f64, f
 
 /// A fresh token for the buttons (hex of 16 random bytes).
 pub fn new_token() -> std::io::Result<Secret> {
-    tasks::secret::random_hex(16).map(Secret::new)
+    protocol::secret::random_hex(16).map(Secret::new)
 }
 
 /// A running view.

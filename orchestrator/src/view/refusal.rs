@@ -10,8 +10,8 @@ use arm_adapters::bench::Bench;
 use arm_adapters::scene::{self, hand_frame, object_frame};
 use arm_adapters::workstation::Workstation;
 use arm_adapters::Embodiment;
+use protocol::cell::{ArmSource, CellGeometry, CellPose, Frame};
 use tasks::hand::HandSpec;
-use tasks::protocol::cell::{ArmSource, CellGeometry, CellPose, Frame};
 
 use crate::foxglove::marks_of;
 use crate::plan::Shown;
@@ -35,7 +35,7 @@ fn label_at(g: &CellGeometry, mark: &str) -> (String, [f64; 3]) {
         .iter()
         .find(|b| b.id == mark || (mark.ends_with('/') && b.id.starts_with(mark)))
         .map(|b| (b.frame.clone(), [b.xyz_m[0], b.xyz_m[1], b.xyz_m[2] + 0.04]))
-        .unwrap_or_else(|| (tasks::protocol::cell::WORLD.to_string(), [0.0, 0.0, 0.5]))
+        .unwrap_or_else(|| (protocol::cell::WORLD.to_string(), [0.0, 0.0, 0.5]))
 }
 
 /// The refusal `shown` on the cell (`bench`: every object in its holder, every arm at home).

@@ -164,7 +164,7 @@ pub fn check_frame_name(name: &str) -> Result<(), CellError> {
         ));
     }
     for p in parts {
-        crate::name::check("frame", p)
+        tasks::name::check("frame", p)
             .map_err(|e| CellError::Name(name.chars().take(80).collect(), e.to_string()))?;
     }
     Ok(())
@@ -229,7 +229,7 @@ impl CellGeometry {
                     id: b.id.chars().take(80).collect(),
                 });
             }
-            if b.joints.iter().any(|j| *j >= crate::JOINT_COUNT) {
+            if b.joints.iter().any(|j| *j >= tasks::JOINT_COUNT) {
                 return Err(CellError::Number {
                     what: "body",
                     id: b.id.chars().take(80).collect(),

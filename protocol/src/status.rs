@@ -121,8 +121,8 @@ pub struct RunStatus {
 impl RunStatus {
     /// Checks every name it carries (the run, hands, nodes, arms) against the name rule: a
     /// status that fails is not shown (a page uses them as element ids and text).
-    pub fn check_names(&self) -> Result<(), crate::name::NameError> {
-        use crate::name::check;
+    pub fn check_names(&self) -> Result<(), tasks::name::NameError> {
+        use tasks::name::check;
         check("run", &self.run)?;
         check("protocol", &self.protocol)?;
         check("embodiment", &self.embodiment)?;

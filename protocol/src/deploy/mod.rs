@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use toml::Spanned;
 
-use crate::config::{read, ConfigError, Source};
+use tasks::config::{read, ConfigError, Source};
 #[cfg(feature = "tls")]
 pub use tls::TlsError;
 
@@ -260,7 +260,7 @@ pub const DEFAULT_LEASE_MS: u64 = 1000;
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Raw {
-    #[serde(deserialize_with = "crate::name::de")]
+    #[serde(deserialize_with = "tasks::name::de")]
     name: String,
     zenoh: RawZenoh,
     #[serde(default)]
@@ -332,7 +332,7 @@ struct RawZenoh {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawAgent {
-    #[serde(deserialize_with = "crate::name::de")]
+    #[serde(deserialize_with = "tasks::name::de")]
     hand: String,
     config: PathBuf,
     #[serde(default)]
@@ -344,7 +344,7 @@ struct RawAgent {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawArm {
-    #[serde(deserialize_with = "crate::name::de")]
+    #[serde(deserialize_with = "tasks::name::de")]
     arm: String,
     embodiment: PathBuf,
     #[serde(default)]

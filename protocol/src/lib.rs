@@ -1,5 +1,14 @@
-//! The wire protocol between the orchestrator and hand agents: key expressions and JSON payloads,
-//! versioned. Pure data (serde); the zenoh plumbing lives in the binaries.
+//! `protocol`: what the processes of a cell say to each other, and how they are deployed.
+//!
+//! - this module: the wire protocol between the orchestrator and the agents, versioned JSON
+//!   payloads, and the key expressions (built here and nowhere else); [`arm`]: the arm agents'
+//!   messages; [`cell`]: the cell's 3D state; [`schema`]: their JSON Schemas (`docs/schema/`);
+//! - [`deploy`]: deployment files (endpoints, router, TLS files, access control by role), with
+//!   certificate checking behind the `tls` feature ([`deploy::tls`]);
+//! - [`secret`]: tokens that never print, and the HMAC tags that authenticate heartbeats and
+//!   run control.
+//!
+//! Pure data (serde) on top of `tasks`' model; the zenoh plumbing lives in the binaries.
 //!
 //! Messages are named by direction, as in dora-rs: [`ToAgent`] (commands, sent as a zenoh query
 //! to `…/hand/<name>/cmd`), [`FromAgent`] (the query's reply), [`AgentState`] (published on
@@ -7,15 +16,19 @@
 //! `…/hand/<name>/event`). Every message carries [`VERSION`]; a peer speaking another version is
 //! refused with an error that says both versions.
 
+#![forbid(unsafe_code)]
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::object::Criterion;
-use crate::JOINT_COUNT;
+use tasks::object::Criterion;
+use tasks::JOINT_COUNT;
 
 pub mod arm;
 pub mod cell;
+pub mod deploy;
 pub mod schema;
+pub mod secret;
 mod status;
 pub use status::{ArmView, NodeStatus, NodeView, RunStage, RunStatus};
 
@@ -589,7 +602,7 @@ pub struct AgentEvent {
 #[serde(deny_unknown_fields)]
 pub struct Reading {
     pub part: String,
-    pub quantity: crate::object::Quantity,
+    pub quantity: tasks::object::Quantity,
     pub value: f64,
 }
 
