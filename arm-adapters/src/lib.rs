@@ -6,7 +6,6 @@
 //!   velocity-limited joint trajectories (nalgebra);
 //! - [`workstation`]: holders in the workstation frame, approach plans (pre-grasp, grasp, lift)
 //!   and two-hand relative poses;
-//! - [`bench`]: the bench world: objects with poses, riding with the hand that holds them;
 //! - [`collision`]: capsule models, contacts with the bench, fixed bodies and the other arm, and a
 //!   conservative sweep along timed trajectories;
 //! - [`path`]: collision-free joint paths around the fixed world (straight when free, else
@@ -15,19 +14,18 @@
 //! - [`trajectory`]: timed joint trajectories (waypoints with times) as an arm follows them,
 //!   checked against the arm's position, velocity, acceleration and jerk limits.
 //!
-//! Pure computation plus file loading: no tokio, zenoh or serial port here. The arm agent (what
+//! The world these arms work in (objects, holdings, liquid, the 3D scene) is the sibling crate
+//! `cell-world`. Pure computation plus file loading: no tokio, zenoh or serial port here. The arm agent (what
 //! runs on an arm's computer: its backends and its zenoh side) is the sibling package
 //! `arm-agent` in `arm-adapters/agent/`.
 
 #![forbid(unsafe_code)]
 
-pub mod bench;
 pub mod collision;
 pub mod embodiment;
 pub mod kinematics;
 pub mod path;
 pub mod pose;
-pub mod scene;
 pub mod trajectory;
 pub mod workstation;
 

@@ -103,7 +103,7 @@ pub struct Orch {
     hand_latest: Vec<Option<AgentState>>,
     ready: BTreeSet<Proc>,
     started: bool,
-    bench: arm_adapters::bench::Bench,
+    bench: cell_world::bench::Bench,
     pub outbox: Vec<(Proc, Payload)>,
     pub notes: Vec<Note>,
     /// Agent events checked in (the record), by agent.
@@ -131,7 +131,7 @@ impl Orch {
         spec: OrchSpec,
         proto: Arc<Protocol>,
         emb: Arc<Embodiment>,
-        bench: arm_adapters::bench::Bench,
+        bench: cell_world::bench::Bench,
         rng: ChaCha8Rng,
     ) -> Orch {
         let hands: Vec<String> = orchestrator::exec::hands_of(&proto).into_iter().collect();

@@ -30,7 +30,7 @@ pub struct Setup {
     pub hand_names: Vec<String>,
     pub arm_names: Vec<String>,
     pub lib: Library,
-    pub bench: arm_adapters::bench::Bench,
+    pub bench: cell_world::bench::Bench,
     pub token: protocol::secret::Secret,
     pub deadman: Duration,
     /// See [`crate::baton`].
@@ -74,7 +74,7 @@ impl Setup {
             }
         }
         let arm_names: Vec<String> = orchestrator::exec::arms_of(&proto).into_iter().collect();
-        let bench = arm_adapters::bench::Bench::new(&ws, &emb, &lib.objects);
+        let bench = cell_world::bench::Bench::new(&ws, &emb, &lib.objects);
         Ok(Setup {
             proto: Arc::new(proto),
             emb: Arc::new(emb),

@@ -8,8 +8,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use arm_adapters::bench::Bench;
 use arm_adapters::Embodiment;
+use cell_world::bench::Bench;
 use protocol::cell::{ArmSource, CellGeometry, CellPose};
 use protocol::{self};
 use zenoh::Session;
@@ -61,7 +61,7 @@ impl Sources {
                 ArmSource::Plan
             }
         };
-        arm_adapters::scene::cell_pose(&self.geometry.run, seq, t_s, &self.emb, &b, &from)
+        cell_world::scene::cell_pose(&self.geometry.run, seq, t_s, &self.emb, &b, &from)
     }
 }
 

@@ -269,7 +269,7 @@ pub fn scene_update(t_ns: u64, geom: &CellGeometry, look: &Look) -> Value {
         entities.push(e);
     }
     for (arm, hand) in &geom.hands {
-        let frame = arm_adapters::scene::hand_frame(hand);
+        let frame = cell_world::scene::hand_frame(hand);
         let mut e = entity(&t, &frame, &format!("{frame}/label"), "label", hand);
         let planned = look.held.iter().find(|(_, a)| *a == arm).map(|(o, _)| o);
         let what = match (look.hands.get(hand), planned) {
@@ -406,7 +406,7 @@ impl Scene3d {
         let mut out = vec![];
         self.scene_if_changed(t_ns, &mut out);
         out.push(Out3d::Tf {
-            msg: transforms(t_ns, &arm_adapters::scene::hand_frames(&s.hand, &s.q_mm)),
+            msg: transforms(t_ns, &cell_world::scene::hand_frames(&s.hand, &s.q_mm)),
             arms: None,
         });
         out
@@ -447,7 +447,7 @@ impl Scene3d {
         out.extend(self.pose_tf(t_ns));
         for (h, q) in &self.hands {
             out.push(Out3d::Tf {
-                msg: transforms(t_ns, &arm_adapters::scene::hand_frames(h, q)),
+                msg: transforms(t_ns, &cell_world::scene::hand_frames(h, q)),
                 arms: None,
             });
         }

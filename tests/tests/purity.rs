@@ -1,4 +1,4 @@
-//! The pure crates stay pure: `tasks`, `protocol` and `arm-adapters` never depend, even transitively, on an
+//! The pure crates stay pure: `tasks`, `protocol`, `arm-adapters` and `cell-world` never depend, even transitively, on an
 //! I/O runtime, a network stack, a serial port or raw system calls (ARCHITECTURE, invariant 1).
 //! Read from `cargo metadata`, so a new dependency that breaks the rule fails here.
 
@@ -8,7 +8,7 @@ use std::process::Command;
 use system_tests::repo;
 
 /// The pure crates.
-const PURE: [&str; 3] = ["tasks", "protocol", "arm-adapters"];
+const PURE: [&str; 4] = ["tasks", "protocol", "arm-adapters", "cell-world"];
 
 const FORBIDDEN: [&str; 4] = ["tokio", "zenoh", "serialport", "nix"];
 

@@ -163,9 +163,9 @@ pub(crate) fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
     for o in &s.objects {
         let [x, y, z] = o.xyz_m;
         let place = match &o.place {
-            arm_adapters::bench::Place::Holder => "in its holder".to_string(),
-            arm_adapters::bench::Place::Held { arm, .. } => format!("held by arm `{arm}`"),
-            arm_adapters::bench::Place::Bench { fell_m } => {
+            cell_world::bench::Place::Holder => "in its holder".to_string(),
+            cell_world::bench::Place::Held { arm, .. } => format!("held by arm `{arm}`"),
+            cell_world::bench::Place::Bench { fell_m } => {
                 format!("on the bench (fell {:.0} mm)", fell_m * 1000.0)
             }
         };
@@ -474,7 +474,7 @@ pub(crate) async fn execute_on(
         )
         .with_context(|| format!("writing the run's snapshot in {}", record.dir.display()))?;
     out!("run `{id}` (pause, resume, abort: `orchestrator pause|resume|abort {id}`)");
-    let bench = arm_adapters::bench::Bench::new(&serve.1.ws, emb, &serve.1.lib.objects);
+    let bench = cell_world::bench::Bench::new(&serve.1.ws, emb, &serve.1.lib.objects);
     let opts = orchestrator::exec::RunOptions {
         run_id: id.clone(),
         time_scale: timing.time_scale,
@@ -487,7 +487,7 @@ pub(crate) async fn execute_on(
         fingerprints,
         fill_patience: std::time::Duration::from_secs_f64(timing.fill_patience_s),
         client: zenoh.mode == "client",
-        geometry: Some(arm_adapters::scene::geometry(
+        geometry: Some(cell_world::scene::geometry(
             &id,
             &serve.1.ws,
             emb,
@@ -703,7 +703,7 @@ fn show_refusal(
         .iter()
         .map(|(h, c)| (h.clone(), c.spec.clone()))
         .collect();
-    let bench = arm_adapters::bench::Bench::new(&l.ws, &l.emb, &l.lib.objects);
+    let bench = cell_world::bench::Bench::new(&l.ws, &l.emb, &l.lib.objects);
     let drawn = orchestrator::view::refusal::draw(shown, "refused", &l.ws, &l.emb, &bench, &specs);
     eprintln!("refused: {message}");
     super::runtime()?.block_on(async {

@@ -21,8 +21,8 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use arm_adapters::bench::{Bench, ObjectPose};
 use arm_adapters::Embodiment;
+use cell_world::bench::{Bench, ObjectPose};
 use protocol::{self, RunStage};
 use serde::Serialize;
 use zenoh::Session;
@@ -144,7 +144,7 @@ pub struct Summary {
     /// The bench world at the end: the objects out of their holders, with poses.
     pub objects: Vec<ObjectPose>,
     /// The liquid at the end: each vessel's volume, each pipette's, what was spilled.
-    pub liquid: arm_adapters::bench::Liquid,
+    pub liquid: cell_world::bench::Liquid,
     /// Each tip the run put into a mouth, as the world measured it after the motion.
     pub tips: Vec<TipReport>,
     pub predicted_makespan_s: f64,

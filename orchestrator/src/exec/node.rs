@@ -6,9 +6,9 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use arm_adapters::bench::Bench;
 use arm_adapters::Embodiment;
 use arm_adapters::JointTrajectory;
+use cell_world::bench::Bench;
 use protocol::arm::{ArmCommand, ToArm};
 use protocol::{AgentEvent, Command, Event, ToAgent};
 use serde::Serialize;
@@ -57,7 +57,7 @@ pub(super) struct Exec {
 }
 
 pub(super) type Tips =
-    Arc<Mutex<Vec<(String, crate::plan::TipCheck, arm_adapters::bench::TipPlace)>>>;
+    Arc<Mutex<Vec<(String, crate::plan::TipCheck, cell_world::bench::TipPlace)>>>;
 
 /// A tip in a mouth after a motion: how far off the axis, how deep, how tilted.
 #[derive(Debug, Clone, Serialize)]

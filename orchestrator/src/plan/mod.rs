@@ -12,10 +12,10 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use arm_adapters::bench::{Bench, Liquid, ObjectPose, Place, TipPlace};
 use arm_adapters::kinematics::{IkOptions, JointTrajectory};
 use arm_adapters::workstation::{grasp_frames, Workstation};
 use arm_adapters::Embodiment;
+use cell_world::bench::{Bench, Liquid, ObjectPose, Place, TipPlace};
 use hand_agent::agent::ProcedureRequest;
 use hand_agent::sim::SimulatedHand;
 use nalgebra::{Isometry3, Translation3};

@@ -113,9 +113,7 @@ fn a_hand_cannot_hold_what_its_arm_never_brought_it_to_and_held_objects_ride() {
     assert!(p.nodes[0].predicted_objects.is_empty());
     let held = &p.nodes[1].predicted_objects;
     assert_eq!(held.len(), 1);
-    assert!(
-        matches!(&held[0].place, arm_adapters::bench::Place::Held { arm, .. } if arm == "left")
-    );
+    assert!(matches!(&held[0].place, cell_world::bench::Place::Held { arm, .. } if arm == "left"));
     let up = &p.nodes[2].predicted_objects[0];
     assert!(
         (up.xyz_m[2] - held[0].xyz_m[2] - 0.05).abs() < 1e-3,

@@ -6,10 +6,10 @@
 
 use std::collections::BTreeMap;
 
-use arm_adapters::bench::Bench;
-use arm_adapters::scene::{self, hand_frame, object_frame};
 use arm_adapters::workstation::Workstation;
 use arm_adapters::Embodiment;
+use cell_world::bench::Bench;
+use cell_world::scene::{self, hand_frame, object_frame};
 use protocol::cell::{ArmSource, CellGeometry, CellPose, Frame};
 use tasks::hand::HandSpec;
 

@@ -22,9 +22,9 @@ use serde::Serialize;
 use tasks::liquid::Vessel;
 use tasks::object::{ObjectSpec, Quantity};
 
-use crate::collision::{arm_bodies, object_capsules, Body, Capsule};
-use crate::embodiment::{Arm, Embodiment};
-use crate::workstation::{grasp_frames, Reservoir, Workstation};
+use arm_adapters::collision::{arm_bodies, object_capsules, Body, Capsule};
+use arm_adapters::embodiment::{Arm, Embodiment};
+use arm_adapters::workstation::{grasp_frames, Reservoir, Workstation};
 
 /// A hand may close on an object this far (m) from the grasp its object file names.
 pub const GRASP_TOLERANCE_M: f64 = 0.005;

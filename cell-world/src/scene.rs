@@ -19,9 +19,9 @@ use protocol::cell::{
 use tasks::hand::{fingertips, HandSpec};
 
 use crate::bench::{Bench, Place};
-use crate::collision::Capsule;
-use crate::embodiment::Embodiment;
-use crate::workstation::Workstation;
+use arm_adapters::collision::Capsule;
+use arm_adapters::embodiment::Embodiment;
+use arm_adapters::workstation::Workstation;
 
 pub fn arm_frame(arm: &str, what: &str) -> String {
     format!("arm/{arm}/{what}")
@@ -422,7 +422,7 @@ pub fn hand_frames(hand: &str, q_mm: &[f64; tasks::JOINT_COUNT]) -> Vec<Frame> {
 }
 
 /// One arm's chain frames for joints `q`: base → j1 … jn → flange → hand.
-pub fn arm_frames(arm: &crate::embodiment::Arm, q: &[f64]) -> Vec<Frame> {
+pub fn arm_frames(arm: &arm_adapters::embodiment::Arm, q: &[f64]) -> Vec<Frame> {
     let mut out = Vec::with_capacity(arm.chain.joints.len() + 2);
     let mut parent = arm_frame(&arm.name, "base");
     for (i, (j, &qi)) in arm.chain.joints.iter().zip(q).enumerate() {

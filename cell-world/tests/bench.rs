@@ -4,9 +4,9 @@
 
 use std::path::Path;
 
-use arm_adapters::bench::{Bench, BenchError, Place};
 use arm_adapters::workstation::{plan_holder, Workstation};
 use arm_adapters::Embodiment;
+use cell_world::bench::{Bench, BenchError, Place};
 use tasks::object::Library;
 use tasks::HandConfig;
 

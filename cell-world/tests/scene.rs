@@ -5,12 +5,12 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use arm_adapters::bench::Bench;
-use arm_adapters::scene::{
-    arm_frame, cell_pose, compose, geometry, hand_frames, object_frame, tip_frame,
-};
 use arm_adapters::workstation::Workstation;
 use arm_adapters::Embodiment;
+use cell_world::bench::Bench;
+use cell_world::scene::{
+    arm_frame, cell_pose, compose, geometry, hand_frames, object_frame, tip_frame,
+};
 use nalgebra::Point3;
 use protocol::cell::{ArmSource, WORLD};
 use tasks::hand::{fingertips, HandSpec};
