@@ -72,7 +72,7 @@ impl HandProc {
         let (c, b, sim) = (cfg.clone(), bank.clone(), clock.clone());
         let mailbox = (mtx.clone(), mrx);
         let baton = Baton::spawn(&name, clock, quantum, move |bc| {
-            let build = move || -> anyhow::Result<Built> {
+            let build = move || -> Result<Built, hand_agent::agent::actor::EndError> {
                 let hand =
                     hand_agent::backend::connect_sim_clocked(&c, b.clone(), sim, Box::new(bc))?;
                 Ok((hand, Some(b), Box::new(())))

@@ -3,6 +3,7 @@
 //! the model, setup, tune).
 
 mod bringup;
+mod campaign;
 mod emulate;
 mod evaluate;
 mod jog;
@@ -375,7 +376,7 @@ pub fn main() -> ExitCode {
         } => campaign(&which, trials, seed, &config_dir),
         Command::Primitives => primitives(),
         Command::Completions { shell } => completions(shell),
-        Command::Run(a) => hand_agent::agent::run_cli::run(a),
+        Command::Run(a) => hand_agent::agent::run_cli::run(a).map_err(anyhow::Error::from),
         Command::Eval {
             config_dir,
             hand,

@@ -53,7 +53,7 @@ pub const DEFAULT_CONFIG_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../co
 pub mod agent;
 pub mod assign;
 pub mod backend;
-pub mod campaign;
+
 pub mod clock;
 #[cfg(feature = "net")]
 pub mod commander;

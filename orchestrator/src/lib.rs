@@ -23,20 +23,19 @@
 //! - [`foxglove`]: the cell's frames and bodies as Foxglove's FrameTransforms and SceneUpdate
 //!   (the 3D panel and run.mcap); [`cell`]: the run's cell geometry and poses, published;
 //! - [`report`]: `runs/<id>/report.html` from the record (Gantt, joint plots, verdicts);
-//! - [`view`]: the live web page of a run (axum, Server-Sent Events), live or replayed;
-//! - [`demo`]: the one-command demo (two agent processes and the orchestrator on loopback).
+//! - [`view`]: the live web page of a run (axum, Server-Sent Events), live or replayed.
+//!
+//! The binary's `cli/` holds the subcommands, the one-command demo (the agent processes and the
+//! orchestrator on loopback) and the fault and load campaigns.
 
 // `unsafe` only in the modules allowed it below (system calls), each block with a SAFETY line.
 #![deny(unsafe_code)]
 
 pub mod arms;
-pub mod campaign;
 pub mod cell;
 pub mod certs;
 pub mod clocks;
 pub mod control;
-#[allow(unsafe_code)]
-pub mod demo;
 pub mod deploy;
 pub mod exec;
 pub mod fill;

@@ -3,10 +3,33 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
 use protocol::deploy::ArmBackendSpec;
 
 use crate::peer::{ArmAgentOptions, Backend};
+
+/// What `run` or `check` could not do.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// Flags that do not go together.
+    #[error("{0}")]
+    Usage(String),
+    #[error(transparent)]
+    Settings(#[from] agent_runtime::settings::SettingsError),
+    #[error(transparent)]
+    Config(#[from] tasks::ConfigError),
+    #[error("{file}: {what} `{arm}`")]
+    NoArm {
+        file: String,
+        what: &'static str,
+        arm: String,
+    },
+    #[error("cannot start the async runtime: {0}")]
+    Runtime(#[source] std::io::Error),
+    #[error(transparent)]
+    Start(#[from] crate::peer::StartError),
+    #[error(transparent)]
+    Connect(#[from] crate::franka::ConnectError),
+}
 
 /// `--backend`, `--fci` and `--realtime`, as in a deployment's `[[arms]]` entry.
 #[derive(clap::Args, Clone)]
@@ -26,16 +49,18 @@ pub struct BackendArgs {
 
 impl BackendArgs {
     /// The backend the flags name (`None`: no `--backend`).
-    pub fn spec(&self) -> Result<Option<ArmBackendSpec>> {
+    pub fn spec(&self) -> Result<Option<ArmBackendSpec>, CliError> {
         if self.backend.is_none() && (self.fci.is_some() || self.realtime.is_some()) {
-            bail!("--fci and --realtime are for --backend franka:<host>");
+            return Err(CliError::Usage(
+                "--fci and --realtime are for --backend franka:<host>".into(),
+            ));
         }
         let Some(b) = &self.backend else {
             return Ok(None);
         };
         ArmBackendSpec::parse(Some(b), self.fci, self.realtime.as_deref())
             .map(Some)
-            .map_err(|(field, why)| anyhow::anyhow!("--{field}: {why}"))
+            .map_err(|(field, why)| CliError::Usage(format!("--{field}: {why}")))
     }
 }
 
@@ -78,7 +103,7 @@ pub struct RunArgs {
 
 /// Serves the arm until SIGINT or SIGTERM; an agent that cannot go on is an error. The token
 /// comes from CARTESIAN_TOKEN (never a flag: every user of the computer can read a command line).
-pub fn run(a: RunArgs) -> Result<()> {
+pub fn run(a: RunArgs) -> Result<(), CliError> {
     let mut settings =
         agent_runtime::settings::AgentSettings::from_flags(&a.zenoh, a.time_scale, a.deadman_ms)?;
     let mut embodiment_file = a.embodiment.clone().unwrap_or_default();
@@ -87,8 +112,10 @@ pub fn run(a: RunArgs) -> Result<()> {
     match &a.deployment {
         Some(d) => {
             let dep = protocol::deploy::Deployment::load(d, &a.config_dir)?;
-            let e = dep.arm(&a.arm).with_context(|| {
-                format!("{}: no [[arms]] entry for arm `{}`", d.display(), a.arm)
+            let e = dep.arm(&a.arm).ok_or_else(|| CliError::NoArm {
+                file: d.display().to_string(),
+                what: "no [[arms]] entry for arm",
+                arm: a.arm.clone(),
             })?;
             if a.embodiment.is_none() {
                 embodiment_file = e.embodiment.clone();
@@ -102,7 +129,9 @@ pub fn run(a: RunArgs) -> Result<()> {
                 a.deadman_ms,
             )?;
         }
-        None if a.embodiment.is_none() => bail!("give --embodiment or --deployment"),
+        None if a.embodiment.is_none() => {
+            return Err(CliError::Usage("give --embodiment or --deployment".into()))
+        }
         None => {}
     }
     let opts = ArmAgentOptions {
@@ -116,7 +145,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         deadman_ms: settings.deadman_ms,
         state_dir: a.state_dir,
     };
-    let rt = agent_runtime::process::runtime()?;
+    let rt = agent_runtime::process::runtime().map_err(CliError::Runtime)?;
     rt.block_on(crate::peer::run_agent(
         opts,
         agent_runtime::process::signalled(),
@@ -142,11 +171,14 @@ pub struct CheckArgs {
 }
 
 /// Connects, reads one state, prints what it found; Ok(false) when the arm cannot move now.
-pub fn check(a: CheckArgs) -> Result<bool> {
+pub fn check(a: CheckArgs) -> Result<bool, CliError> {
     let spec = match a.backend.spec()? {
         Some(ArmBackendSpec::Franka(f)) => f,
         Some(ArmBackendSpec::Sim) | None => {
-            bail!("check needs --backend franka:<host> (the simulated arm has nothing to check)")
+            return Err(CliError::Usage(
+                "check needs --backend franka:<host> (the simulated arm has nothing to check)"
+                    .into(),
+            ))
         }
     };
     let arm = match (&a.embodiment, &a.arm) {
@@ -155,11 +187,11 @@ pub fn check(a: CheckArgs) -> Result<bool> {
                 .into_keys()
                 .collect();
             let emb = arm_adapters::Embodiment::load(file, &hands)?;
-            Some(
-                emb.arm(name)
-                    .cloned()
-                    .with_context(|| format!("{}: no arm `{name}`", file.display()))?,
-            )
+            Some(emb.arm(name).cloned().ok_or_else(|| CliError::NoArm {
+                file: file.display().to_string(),
+                what: "no arm",
+                arm: name.clone(),
+            })?)
         }
         _ => None,
     };

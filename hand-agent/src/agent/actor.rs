@@ -225,12 +225,29 @@ fn trouble_of(e: &ControlError, at: Duration) -> Option<Trouble> {
 /// A connected hand, the simulated bank behind it (if any) and what keeps the backend alive.
 pub type Built = (AnyHand, Option<Arc<Mutex<ServoBank>>>, Box<dyn Any + Send>);
 
+/// Why the control thread ends (the agent says so and its process exits non-zero).
+#[derive(Debug, thiserror::Error)]
+pub enum EndError {
+    #[error(transparent)]
+    Config(#[from] tasks::ConfigError),
+    /// The hand could not be connected.
+    #[error(transparent)]
+    Connect(#[from] ControlError),
+    #[error(transparent)]
+    Emulator(#[from] crate::emulator::EmulatorError),
+    #[error("homing: {0}")]
+    Homing(#[source] ControlError),
+    /// The supervisor ended the agent: silence past the dead-bus limit, too many panics.
+    #[error("{0}")]
+    Supervisor(String),
+}
+
 /// The control thread's body. `build` connects the hand (it runs on this thread).
 pub fn run(
     ac: ActorConfig,
     mailbox: Mailbox<Command, AgentState>,
     out: std::sync::mpsc::Sender<Out>,
-    build: impl FnOnce() -> anyhow::Result<Built>,
+    build: impl FnOnce() -> Result<Built, EndError>,
 ) {
     let out2 = out.clone();
     agent_runtime::actor::run_thread(out, move || {
@@ -242,8 +259,8 @@ fn body(
     ac: ActorConfig,
     mailbox: Mailbox<Command, AgentState>,
     out: std::sync::mpsc::Sender<Out>,
-    build: impl FnOnce() -> anyhow::Result<Built>,
-) -> anyhow::Result<()> {
+    build: impl FnOnce() -> Result<Built, EndError>,
+) -> Result<(), EndError> {
     let (mut hand, bank, _keep) = build()?;
     let name = ac.cfg.spec.name.clone();
     // The hand's own settings: its bus's dead limit, and whether a world measures the grasp.
@@ -299,7 +316,7 @@ fn body(
             Err(ControlError::Aborted(why)) => {
                 tracing::warn!("homing at start stopped: {why}; the hand is not homed")
             }
-            Err(e) => anyhow::bail!("homing: {e}"),
+            Err(e) => return Err(EndError::Homing(e)),
         }
         hand.take_stop();
         mon(&mut hand).core.handle(Input::Homing(HomingPhase::Done));
@@ -351,14 +368,14 @@ struct Control {
 
 impl Control {
     /// A tick failed: the supervisor says whether it is a fault (the hold is written) or the end.
-    fn on_error(&mut self, hand: &mut AnyHand, e: ControlError) -> anyhow::Result<()> {
+    fn on_error(&mut self, hand: &mut AnyHand, e: ControlError) -> Result<(), EndError> {
         let now = hand.clock().now();
         tracing::error!("hand `{}`: {e}", self.cfg.spec.name);
         let trouble = trouble_of(&e, now).unwrap_or_else(|| Trouble::Hardware(e.to_string()));
         let m = &mut mon(hand).core;
         if let Err(why) = m.trouble(trouble) {
             let _ = hand.write_now();
-            anyhow::bail!(why);
+            return Err(EndError::Supervisor(why));
         }
         m.drain();
         let snap = hand.snapshot();
@@ -369,7 +386,7 @@ impl Control {
 
     /// A panic on the control thread: hold at the servos; the supervisor says whether it goes
     /// on (in `fault`) or ends.
-    fn on_panic(&mut self, hand: &mut AnyHand, msg: &str) -> anyhow::Result<()> {
+    fn on_panic(&mut self, hand: &mut AnyHand, msg: &str) -> Result<(), EndError> {
         tracing::error!("control thread panicked: {msg}; holding");
         let held = catch_unwind(AssertUnwindSafe(|| {
             hand.hold_here();
@@ -379,7 +396,7 @@ impl Control {
             tracing::error!("could not write the hold after a panic");
         }
         if let Err(why) = mon(hand).core.trouble(Trouble::Panic(msg.to_string())) {
-            anyhow::bail!(why);
+            return Err(EndError::Supervisor(why));
         }
         let snap = hand.snapshot();
         mon(hand).publish(&snap);
@@ -387,7 +404,7 @@ impl Control {
         Ok(())
     }
 
-    fn run_job(&mut self, hand: &mut AnyHand, job: ToAgent) -> anyhow::Result<()> {
+    fn run_job(&mut self, hand: &mut AnyHand, job: ToAgent) -> Result<(), EndError> {
         let id = job.id.clone();
         mon(hand).job_ticks = 0;
         if let Some(why) = mon(hand).core.sup.stop_reason().map(str::to_string) {
@@ -404,7 +421,7 @@ impl Control {
                 if let Some(t) = e.control().and_then(|c| trouble_of(c, now)) {
                     if let Err(why) = mon(hand).core.trouble(t) {
                         mon(hand).core.end_job(id, JobOutcome::Failed(why.clone()));
-                        anyhow::bail!(why);
+                        return Err(EndError::Supervisor(why));
                     }
                 }
                 JobOutcome::Failed(e.to_string())

@@ -50,7 +50,7 @@ pub struct AgentOptions {
     pub state_dir: Option<PathBuf>,
 }
 
-fn build_hand(opts: &AgentOptions, cfg: &HandConfig) -> anyhow::Result<Built> {
+fn build_hand(opts: &AgentOptions, cfg: &HandConfig) -> Result<Built, actor::EndError> {
     let cal = backend::calibration(cfg)?;
     Ok(match &opts.backend {
         Backend::Sim => {
@@ -90,6 +90,17 @@ fn build_hand(opts: &AgentOptions, cfg: &HandConfig) -> anyhow::Result<Built> {
     })
 }
 
+/// Why the agent could not start or stopped serving.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Config(#[from] tasks::ConfigError),
+    #[error(transparent)]
+    Latch(#[from] agent_runtime::latch::LatchError),
+    #[error(transparent)]
+    Peer(#[from] agent_runtime::peer::AgentError),
+}
+
 /// Refuses what cannot run before it reaches the hand (nothing changes).
 /// The hand's own checks of a command before its control thread sees it: a procedure request
 /// against the hand and the library, a move against the joint's limits.
@@ -116,7 +127,7 @@ pub fn static_check(cfg: &HandConfig, lib: &Library, cmd: &Command) -> Option<St
 pub async fn run_agent(
     opts: AgentOptions,
     shutdown: impl std::future::Future<Output = ()>,
-) -> anyhow::Result<()> {
+) -> Result<(), RunError> {
     let cfg = HandConfig::load(&opts.hand_file)?;
     let lib = Library::load(&opts.config_dir, &cfg.spec)?;
     let fingerprint = tasks::fingerprint::fingerprint(&opts.config_dir, &opts.hand_file)?;

@@ -5,9 +5,32 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
 use clap::ValueEnum;
 use tasks::HandConfig;
+
+/// Why `run` could not start the agent, or why it stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// Flags that do not go together.
+    #[error("{0}")]
+    Usage(&'static str),
+    #[error(transparent)]
+    Settings(#[from] agent_runtime::settings::SettingsError),
+    #[error(transparent)]
+    Config(#[from] tasks::ConfigError),
+    #[error("{file}: no agent for hand `{hand}`")]
+    NoAgent { file: String, hand: String },
+    #[error("{file}: this config is hand `{found}`, not `{hand}`")]
+    WrongHand {
+        file: String,
+        found: String,
+        hand: String,
+    },
+    #[error("cannot start the async runtime: {0}")]
+    Runtime(#[source] std::io::Error),
+    #[error(transparent)]
+    Run(#[from] super::RunError),
+}
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum AgentBackend {
@@ -70,7 +93,7 @@ pub struct RunArgs {
 }
 
 /// Serves the hand until SIGINT or SIGTERM; an agent that cannot go on is an error.
-pub fn run(a: RunArgs) -> Result<()> {
+pub fn run(a: RunArgs) -> Result<(), StartError> {
     let RunArgs {
         hand,
         config,
@@ -93,13 +116,16 @@ pub fn run(a: RunArgs) -> Result<()> {
         (AgentBackend::Sim, _) => crate::agent::Backend::Sim,
         (AgentBackend::Pty, _) => crate::agent::Backend::Pty,
         (AgentBackend::Serial, Some(p)) => crate::agent::Backend::Serial(p),
-        (AgentBackend::Serial, None) => bail!("--backend serial needs --port"),
+        (AgentBackend::Serial, None) => {
+            return Err(StartError::Usage("--backend serial needs --port"))
+        }
     };
     if let Some(d) = deployment {
         let dep = protocol::deploy::Deployment::load(&d, &config_dir)?;
-        let e = dep
-            .agent(&hand)
-            .with_context(|| format!("{}: no agent for hand `{hand}`", d.display()))?;
+        let e = dep.agent(&hand).ok_or_else(|| StartError::NoAgent {
+            file: d.display().to_string(),
+            hand: hand.clone(),
+        })?;
         if config.is_none() {
             hand_file = e.config.clone();
         }
@@ -110,7 +136,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             deadman_ms,
         )?;
     } else if config.is_none() {
-        bail!("give --config or --deployment");
+        return Err(StartError::Usage("give --config or --deployment"));
     }
     let opts = crate::agent::AgentOptions {
         hand_file,
@@ -128,21 +154,21 @@ pub fn run(a: RunArgs) -> Result<()> {
 }
 
 /// Serves the hand on its own runtime until SIGINT or SIGTERM.
-fn serve(hand: &str, opts: super::AgentOptions) -> Result<()> {
+fn serve(hand: &str, opts: super::AgentOptions) -> Result<(), StartError> {
     let cfg = HandConfig::load(&opts.hand_file)?;
     if cfg.spec.name != hand {
-        bail!(
-            "{}: this config is hand `{}`, not `{hand}`",
-            opts.hand_file.display(),
-            cfg.spec.name
-        );
+        return Err(StartError::WrongHand {
+            file: opts.hand_file.display().to_string(),
+            found: cfg.spec.name,
+            hand: hand.to_string(),
+        });
     }
     // The runtime at nice −5 where the system allows, made before any other thread: every
     // thread of the agent inherits it; the control and heartbeat threads raise themselves
     // further.
-    let rt = agent_runtime::process::runtime()?;
-    rt.block_on(async {
+    let rt = agent_runtime::process::runtime().map_err(StartError::Runtime)?;
+    Ok(rt.block_on(async {
         let shutdown = agent_runtime::process::signalled();
         super::run_agent(opts, shutdown).await
-    })
+    })?)
 }

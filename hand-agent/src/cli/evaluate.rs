@@ -99,7 +99,7 @@ pub(super) fn deprecated(old: &str, new: &'static str) -> &'static str {
 }
 
 pub(super) fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path) -> Result<()> {
-    use hand_agent::campaign::{percentile, r4, r6};
+    use super::campaign::{percentile, r4, r6};
     let cfg = HandConfig::load(config_dir.join("hands/left.toml"))?;
     let lib = tasks::object::Library::load(config_dir, &cfg.spec)?;
     let which = match which {
@@ -109,7 +109,7 @@ pub(super) fn campaign(which: &str, trials: usize, seed: u64, config_dir: &Path)
     };
     match which {
         "estop" => {
-            use hand_agent::campaign::R6Case;
+            use super::campaign::R6Case;
             out!("R6: e-stop at random moments of `centrifuge_tube_50ml` (sim, seed {seed}); free: no object pushed back on the joint at arrival");
             out!("| moments | trials | arrival -> hold written p50 / p99 / max (hand ms) | control tick | free joint travel after arrival p50 / p99 / max (mm) | goal changed after | motion accepted while latched | jaw opened | released |");
             out!("|---|---|---|---|---|---|---|---|---|");

@@ -2,6 +2,9 @@
 //! real processes, printed as tables (`r1` and `r2`, the requirement IDs they were first named
 //! for, are still accepted, with a note that they are deprecated).
 
+mod faults;
+mod load;
+
 use std::path::PathBuf;
 
 use super::args::DEFAULT_CONFIG_DIR;
@@ -41,7 +44,7 @@ pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
         time_scale,
         loads,
     } = a;
-    use orchestrator::campaign::{agent_bin, percentile, r1, r2};
+    use faults::{agent_bin, percentile, r1, r2};
     let bin = agent_bin()?;
     let which = match which.as_str() {
         "r1" => deprecated("r1", "kill-agent"),
@@ -80,7 +83,7 @@ pub(crate) fn campaign(a: CampaignArgs) -> Result<()> {
             }
         }
         "load" => {
-            use orchestrator::campaign::load::{load, Load};
+            use load::{load, Load};
             if !(time_scale.is_finite() && (0.01..=1000.0).contains(&time_scale)) {
                 bail!("--time-scale {time_scale}: must be between 0.01 and 1000");
             }

@@ -16,6 +16,8 @@ pub(crate) mod args;
 pub(crate) mod arm;
 pub(crate) mod campaign;
 pub(crate) mod cell;
+#[allow(unsafe_code)]
+pub(crate) mod demo;
 pub(crate) mod exit;
 pub(crate) mod load;
 pub(crate) mod records;

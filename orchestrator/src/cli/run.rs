@@ -549,12 +549,12 @@ pub(crate) fn demo(
     );
     let proto = protocol(&pfile, &l)?;
     print_plan(&proto);
-    let bin = orchestrator::demo::agent_binary(agent_bin.as_deref())?;
+    let bin = crate::cli::demo::agent_binary(agent_bin.as_deref())?;
     // A fresh token for this demo: its agents accept commands from this run only.
     let token = protocol::secret::Secret::new(protocol::secret::random_hex(16)?);
     let mut agents = vec![];
     let router_ep = if router {
-        let r = orchestrator::demo::spawn_router(
+        let r = crate::cli::demo::spawn_router(
             &std::env::temp_dir().join(format!("cartesian-demo-router-{}", std::process::id())),
             &config_dir,
             std::time::Duration::from_secs(20),
@@ -572,7 +572,7 @@ pub(crate) fn demo(
             "starting hand agent `{}` (simulated, {time_scale}x) ...",
             arm.hand
         );
-        agents.push(orchestrator::demo::spawn_agent(
+        agents.push(crate::cli::demo::spawn_agent(
             &bin,
             &arm.hand,
             &cfg.file,
@@ -588,7 +588,7 @@ pub(crate) fn demo(
             "starting arm agent `{}` (simulated, {time_scale}x) ...",
             arm.name
         );
-        agents.push(orchestrator::demo::spawn_arm_agent(
+        agents.push(crate::cli::demo::spawn_arm_agent(
             &arm.name,
             &embodiment,
             &config_dir,
@@ -635,7 +635,7 @@ pub(crate) fn demo(
             local_arms: None,
         },
     ))?;
-    orchestrator::demo::end_all(agents);
+    crate::cli::demo::end_all(agents);
     Ok(s)
 }
 

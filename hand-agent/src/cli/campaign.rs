@@ -21,11 +21,11 @@ use rand_chacha::ChaCha8Rng;
 use tasks::object::Library;
 use tasks::{HandConfig, JOINT_COUNT};
 
-use crate::backend::{self, AnyHand};
-use crate::control::{ControlError, Monitor, Snapshot, Verdict};
-use crate::request::execute_procedure;
-use crate::sim::ServoBank;
 use agent_runtime::supervisor::{Action, HomingPhase, Input, Settings, Supervisor};
+use hand_agent::backend::{self, AnyHand};
+use hand_agent::control::{ControlError, Monitor, Snapshot, Verdict};
+use hand_agent::request::execute_procedure;
+use hand_agent::sim::ServoBank;
 
 /// A monitor that delivers one scripted input at a hand time.
 struct Script {
@@ -80,7 +80,7 @@ fn physics(bank: &Arc<Mutex<ServoBank>>, first: u8) -> [(f64, f64, bool); JOINT_
             let st = &s.joint.state;
             let pressed = matches!(
                 st.held.barrier,
-                Some((k, _)) if k != crate::sim::physics::BarrierKind::Travel
+                Some((k, _)) if k != hand_agent::sim::physics::BarrierKind::Travel
             );
             (st.x_mm, st.v_mm_s, pressed)
         })
@@ -271,9 +271,9 @@ pub fn r6(
     };
     // How long the procedure takes, to draw arrival times within it.
     let (mut h, b) = setup(cfg)?;
-    let t0 = crate::clock::Clock::now(h.clock());
+    let t0 = hand_agent::clock::Clock::now(h.clock());
     execute_procedure(&mut h, Some(&b), cfg, lib, &req, &mut |_, _| {})?;
-    let span = (crate::clock::Clock::now(h.clock()) - t0).as_secs_f64();
+    let span = (hand_agent::clock::Clock::now(h.clock()) - t0).as_secs_f64();
     let tick = 1.0 / cfg.spec.control.rate_hz;
     let mut r = R6 {
         trials,
@@ -283,11 +283,11 @@ pub fn r6(
     };
     let mut worst = 0.0;
     let first = cfg.spec.first_id;
-    let bar = crate::progress::bar(trials as u64, "R6 e-stops");
+    let bar = hand_agent::progress::bar(trials as u64, "R6 e-stops");
     for _ in 0..trials {
         bar.inc(1);
         let (mut hand, bank) = setup(cfg)?;
-        let start = crate::clock::Clock::now(hand.clock());
+        let start = hand_agent::clock::Clock::now(hand.clock());
         // Arrival between two ticks, anywhere in the procedure.
         let at = start + Duration::from_secs_f64(rng.random_range(0.0..span));
         let mut sup = Supervisor::new(settings());
@@ -331,7 +331,7 @@ pub fn r6(
             res.as_ref().err().and_then(|e| e.control()),
             Some(ControlError::Aborted(_))
         );
-        let now = crate::clock::Clock::now(hand.clock());
+        let now = hand_agent::clock::Clock::now(hand.clock());
         let script = hand.monitor_mut::<Script>().expect("installed");
         let (acted, arrived) = (script.acted, script.at);
         if let (true, Some(acted)) = (stopped, acted) {
@@ -423,7 +423,7 @@ pub fn r4(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
     };
     let first = cfg.spec.first_id;
     let mut rows = vec![];
-    let bar = crate::progress::bar(4 * trials as u64, "R4 faults");
+    let bar = hand_agent::progress::bar(4 * trials as u64, "R4 faults");
     for f in [
         ServoFault::Overload,
         ServoFault::Overheat,
@@ -442,7 +442,7 @@ pub fn r4(cfg: &HandConfig, lib: &Library, trials: usize, seed: u64) -> anyhow::
         for _ in 0..trials {
             bar.inc(1);
             let (mut hand, bank) = setup(cfg)?;
-            let start = crate::clock::Clock::now(hand.clock());
+            let start = hand_agent::clock::Clock::now(hand.clock());
             let at = start + Duration::from_secs_f64(rng.random_range(0.5..6.0));
             let joint = rng.random_range(0..JOINT_COUNT);
             hand.set_monitor(Box::new(Script {

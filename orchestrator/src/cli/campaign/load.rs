@@ -148,7 +148,7 @@ pub fn load(
         for k in 0..runs {
             let runs_dir = dir.join(format!("{load:?}-{k}"));
             let mut demo = Command::new(&me);
-            let out = crate::demo::die_with_parent(&mut demo)
+            let out = crate::cli::demo::die_with_parent(&mut demo)
                 .args([
                     "demo",
                     "--time-scale",

@@ -8,8 +8,6 @@
 //!   moving must report `stopped` within its deadman; after SIGCONT nothing resumes.
 //! - **Load** ([`load`]): the demo on a busy computer (busy loops, an fsync writer, both).
 
-pub mod load;
-
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -18,7 +16,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use protocol::{self, Activity, AgentState};
 
-use crate::demo::{spawn_agent, Agent};
+use crate::cli::demo::{spawn_agent, Agent};
 
 /// The latest states of both hands, with when each arrived.
 type Seen = Arc<Mutex<Vec<(Instant, AgentState)>>>;
@@ -33,7 +31,7 @@ struct Trial {
 
 fn start(
     rt: &tokio::runtime::Runtime,
-    agent_bin: &crate::demo::AgentBin,
+    agent_bin: &crate::cli::demo::AgentBin,
     config_dir: &Path,
     scale: f64,
     dir: &Path,
@@ -88,7 +86,7 @@ fn start(
     })?;
     let me = std::env::current_exe()?;
     let mut orch = Command::new(me);
-    let orch = crate::demo::die_with_parent(&mut orch)
+    let orch = crate::cli::demo::die_with_parent(&mut orch)
         .args([
             "run",
             &config_dir
@@ -176,7 +174,7 @@ fn rt() -> Result<tokio::runtime::Runtime> {
 /// R1. Returns the printed table's figures: (trials, not succeeded, survivor was holding,
 /// survivor still holding, released).
 pub fn r1(
-    agent_bin: &crate::demo::AgentBin,
+    agent_bin: &crate::cli::demo::AgentBin,
     config_dir: &Path,
     trials: usize,
     seed: u64,
@@ -259,7 +257,7 @@ pub struct R2 {
 
 /// R2 at time scale 1.
 pub fn r2(
-    agent_bin: &crate::demo::AgentBin,
+    agent_bin: &crate::cli::demo::AgentBin,
     config_dir: &Path,
     trials: usize,
     seed: u64,
@@ -333,9 +331,9 @@ pub fn r2(
     Ok(r)
 }
 
-pub use hand_agent::campaign::percentile;
+pub use tasks::stats::percentile;
 
 /// Where the binaries are.
-pub fn agent_bin() -> Result<crate::demo::AgentBin> {
-    crate::demo::agent_binary(None)
+pub fn agent_bin() -> Result<crate::cli::demo::AgentBin> {
+    crate::cli::demo::agent_binary(None)
 }

@@ -16,7 +16,6 @@ use anyhow::{bail, Context, Result};
 /// A child process ended on drop: SIGTERM (an agent stops, keeping its grasps, and leaves), then
 /// SIGKILL if it is still there after [`TERM_GRACE`].
 pub struct Agent {
-    pub hand: String,
     pub endpoint: String,
     pub child: Child,
 }
@@ -242,11 +241,7 @@ fn wait_ready(
         }
     });
     let t0 = Instant::now();
-    let agent = Agent {
-        hand: hand.into(),
-        endpoint,
-        child,
-    };
+    let agent = Agent { endpoint, child };
     loop {
         match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(l) if l.contains(needle) => return Ok(agent),
