@@ -1,8 +1,9 @@
 //! `orchestrator`: the task DAG over hand agents and arms.
 //!
-//! - [`plan`]: protocol files as a petgraph DAG (`raw`: the file as serde reads it; `parse`:
-//!   names resolved and the DAG checked: acyclic, resources, reachability, parameters;
-//!   `predict`: a local simulation of every hand node, the timeline and critical path);
+//! - [`plan`]: protocol files as a petgraph DAG (`raw`: the file as serde reads it, and each
+//!   node's kind; `resolve`: a node's names looked up and its fields checked, what it holds;
+//!   `validate`: the DAG checked (acyclic, resources), deadlines, the timeline and critical
+//!   path, the sweep; `predict`: a local simulation of every hand node and the world's checks);
 //! - [`route`]: an arm move around the fixed world (straight when clear, else a searched path);
 //! - [`sweep`]: the predicted arm motions swept for collisions (arms, hands, held objects, the
 //!   bench top, a torso) before anything moves;

@@ -9,7 +9,7 @@ use protocol::{self, ArmView, NodeStatus, NodeView, RunStage, RunStatus, VERSION
 use tokio::sync::watch;
 use zenoh::Session;
 
-use crate::plan::{Action, Protocol};
+use crate::plan::{Action, Protocol, Resource};
 
 /// The snapshot of a run before it starts (pure).
 pub fn initial(
@@ -26,12 +26,13 @@ pub fn initial(
         .enumerate()
         .map(|(i, n)| {
             let (mut nh, mut na) = (vec![], vec![]);
-            for h in &n.holds {
-                if let Some(x) = h.strip_prefix("hand:") {
-                    nh.push(x.to_string());
-                    hands.insert(x.to_string());
-                } else if let Some(x) = h.strip_prefix("arm:") {
-                    na.push(x.to_string());
+            for r in &n.holds {
+                match r {
+                    Resource::Hand(x) => {
+                        nh.push(x.clone());
+                        hands.insert(x.clone());
+                    }
+                    Resource::Arm(x) => na.push(x.clone()),
                 }
             }
             if let Action::Hand { hand, .. } | Action::Release { hand } = &n.action {

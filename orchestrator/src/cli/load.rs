@@ -101,7 +101,11 @@ pub(crate) fn print_plan(p: &orchestrator::plan::Protocol) {
             p.predicted_start[i],
             n.predicted_s,
             p.predicted_start[i] + n.predicted_s,
-            n.holds.iter().cloned().collect::<Vec<_>>().join(" ")
+            n.holds
+                .iter()
+                .map(ToString::to_string)
+                .collect::<Vec<_>>()
+                .join(" ")
         );
     }
     out!(

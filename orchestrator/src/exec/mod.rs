@@ -213,7 +213,7 @@ pub fn hands_of(p: &Protocol) -> BTreeSet<String> {
     p.nodes
         .iter()
         .flat_map(|n| n.holds.iter())
-        .filter_map(|r| r.strip_prefix("hand:").map(str::to_string))
+        .filter_map(|r| r.hand().map(str::to_string))
         .collect()
 }
 

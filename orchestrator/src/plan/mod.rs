@@ -28,11 +28,12 @@ use tasks::object::{Criterion, Library};
 use tasks::HandConfig;
 use toml::Spanned;
 
-mod parse;
 mod predict;
 mod raw;
+mod resolve;
 #[cfg(test)]
 pub(crate) mod tests;
+mod validate;
 
 use predict::predict;
 pub use predict::verify_tip;
@@ -87,8 +88,8 @@ pub struct Node {
     pub deadline_s: f64,
     /// The deadline is the node's own `deadline_s` (kept exactly), not the default.
     pub deadline_explicit: bool,
-    /// Resources held while it runs ("hand:left", "arm:left").
-    pub holds: BTreeSet<String>,
+    /// Resources held while it runs.
+    pub holds: BTreeSet<Resource>,
     /// Predicted duration in robot time (s).
     pub predicted_s: f64,
     /// Arm joint targets, for arm and pair nodes: (arm, waypoints).
@@ -104,6 +105,60 @@ pub struct Node {
     pub predicted_liquid: Liquid,
     /// A hand node that works its object while the holder supports it (not lifted first).
     pub in_holder: bool,
+}
+
+/// What a node holds while it runs: no two nodes that may run at once hold the same one.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Resource {
+    Arm(String),
+    Hand(String),
+}
+
+impl Resource {
+    /// A hand and the arm that carries it (an arm stays still while its hand works).
+    pub fn hand_and_arm(hand: &str, arm: &str) -> BTreeSet<Resource> {
+        [Resource::Hand(hand.into()), Resource::Arm(arm.into())].into()
+    }
+
+    /// The hand's name, if this is a hand.
+    pub fn hand(&self) -> Option<&str> {
+        match self {
+            Resource::Hand(h) => Some(h),
+            Resource::Arm(_) => None,
+        }
+    }
+
+    /// The arm's name, if this is an arm.
+    pub fn arm(&self) -> Option<&str> {
+        match self {
+            Resource::Arm(a) => Some(a),
+            Resource::Hand(_) => None,
+        }
+    }
+
+    /// In a sentence: hand `left`.
+    pub fn describe(&self) -> String {
+        match self {
+            Resource::Arm(a) => format!("arm `{a}`"),
+            Resource::Hand(h) => format!("hand `{h}`"),
+        }
+    }
+}
+
+/// As written in plans and records: `hand:left`, `arm:left`.
+impl std::fmt::Display for Resource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Resource::Arm(a) => write!(f, "arm:{a}"),
+            Resource::Hand(h) => write!(f, "hand:{h}"),
+        }
+    }
+}
+
+impl Serialize for Resource {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
 }
 
 /// The procedure that only grasps: the one hand node allowed on an object still in its holder.

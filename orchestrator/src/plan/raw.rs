@@ -1,4 +1,10 @@
-//! The protocol file as written: what serde reads, before any name is resolved.
+//! The protocol file as written: what serde reads, before any name is resolved, and which kind
+//! of node each is ([`RawNode::kind`]).
+//!
+//! A node's kind is given by its key (`hand = …`, `arm = …`, `pair = …`, `wait_s = …`,
+//! `release = …`), not by a `kind` tag: every protocol file is written so, and a tag would change
+//! them all. [`RawKind`] is that choice made once, as a closed enum, so nothing after this module
+//! asks again which `Option` is set.
 
 use super::*;
 
@@ -68,4 +74,47 @@ pub(super) struct RawNode {
     // release
     #[serde(default)]
     pub(super) release: Option<String>,
+}
+
+/// Which node a raw node is, with the fields of its kind.
+pub(super) enum RawKind<'a> {
+    /// A hand procedure on an object.
+    Hand {
+        hand: &'a str,
+    },
+    /// An arm motion to an object's approach waypoint, or a dip of a pipette's tip.
+    Arm {
+        arm: &'a str,
+    },
+    /// A two-hand relative pose.
+    Pair {
+        pair: &'a str,
+    },
+    Wait {
+        seconds: f64,
+    },
+    /// Both grippers of a hand open.
+    Release {
+        hand: &'a str,
+    },
+}
+
+impl RawNode {
+    /// The node's kind: exactly one of its kind keys is set.
+    pub(super) fn kind(&self) -> Option<RawKind<'_>> {
+        let kinds = [
+            self.hand.as_deref().map(|hand| RawKind::Hand { hand }),
+            self.arm.as_deref().map(|arm| RawKind::Arm { arm }),
+            self.pair.as_deref().map(|pair| RawKind::Pair { pair }),
+            self.wait_s.map(|seconds| RawKind::Wait { seconds }),
+            self.release
+                .as_deref()
+                .map(|hand| RawKind::Release { hand }),
+        ];
+        let mut set = kinds.into_iter().flatten();
+        match (set.next(), set.next()) {
+            (Some(k), None) => Some(k),
+            _ => None,
+        }
+    }
 }
