@@ -12,9 +12,9 @@ use serde::Deserialize;
 use tasks::config::{read, ConfigError, Source};
 use toml::Spanned;
 
-use crate::collision::{point, ArmGeometry, Capsule};
 use crate::kinematics::{Chain, Joint};
 use crate::pose::PoseSpec;
+use crate::shape::{point, ArmGeometry, Capsule};
 
 /// Degrees of freedom every arm here has (the Panda's and the humanoid's arms).
 pub const ARM_DOF: usize = 7;

@@ -10,7 +10,7 @@
 //!   conservative sweep along timed trajectories;
 //! - [`path`]: collision-free joint paths around the fixed world (straight when free, else
 //!   RRT-Connect and shortcutting);
-//! - [`pose`]: poses in config files and in output;
+//! - [`pose`]: poses in config files and in output; [`shape`]: capsules and an arm's geometry;
 //! - [`trajectory`]: timed joint trajectories (waypoints with times) as an arm follows them,
 //!   checked against the arm's position, velocity, acceleration and jerk limits.
 //!
@@ -26,6 +26,7 @@ pub mod embodiment;
 pub mod kinematics;
 pub mod path;
 pub mod pose;
+pub mod shape;
 pub mod trajectory;
 pub mod workstation;
 

@@ -100,3 +100,8 @@ impl std::str::FromStr for Bug {
 pub fn secs(s: f64) -> std::time::Duration {
     std::time::Duration::try_from_secs_f64(s).unwrap_or(std::time::Duration::MAX)
 }
+
+/// The virtual UNIX time of virtual time `t` (run control carries UNIX milliseconds).
+pub fn unix_s(t: std::time::Duration) -> f64 {
+    1_800_000_000.0 + t.as_secs_f64()
+}

@@ -989,7 +989,7 @@ impl Orch {
                     key,
                     &c,
                     Some(&self.spec.token),
-                    crate::world::unix_s(now),
+                    crate::unix_s(now),
                     &mut self.fresh,
                 )
                 .map(|()| c)

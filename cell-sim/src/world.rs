@@ -20,11 +20,6 @@ use crate::orch::{Note, Orch, OrchSpec};
 use crate::setup::Setup;
 use crate::shell::{AgentShell, Reply};
 
-/// The virtual UNIX time of virtual time `t` (run control carries UNIX milliseconds).
-pub fn unix_s(t: Duration) -> f64 {
-    1_800_000_000.0 + t.as_secs_f64()
-}
-
 /// The hands' control period (a state every tick).
 const HAND_TICK: Duration = Duration::from_millis(20);
 /// How long a vanished peer's liveliness lasts (zenoh's lease).
@@ -453,7 +448,7 @@ impl Cell<'_> {
             action,
             None,
             Some("operator".into()),
-            unix_s(self.now),
+            crate::unix_s(self.now),
             Some(self.orch.spec.token.expose()),
         );
         let key = protocol::run_control(&run, action);
@@ -555,7 +550,7 @@ impl Cell<'_> {
                     RunAction::Abort,
                     None,
                     Some("mallory".into()),
-                    unix_s(now),
+                    crate::unix_s(now),
                     None,
                 );
                 let key = protocol::run_control(&run, RunAction::Abort);

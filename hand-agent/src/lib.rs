@@ -11,10 +11,12 @@
 //! - [`backend`]: building a connected hand from a config (simulated or serial);
 //! - [`procedure`]: running a procedure file's primitives on a hand;
 //! - [`request`]: one procedure request's checks and its run to the world's verdict (below
-//!   [`agent`], used by it, by [`sim`]'s simulated hand and by the campaigns);
+//!   [`agent`], used by it, by [`simulated`] and by the campaigns);
 //! - [`eval`]: the 35-object, N-trial evaluation judged from the simulated world;
 //! - [`tune`]: finding a new object's procedure parameters in simulation from a template;
 //! - [`assign`], [`jog`]: bring-up (the guided ID assignment, the jog tool's decisions);
+//! - [`simulated`]: [`simulated::SimulatedHand`], one simulated hand behind one API (the sim
+//!   backend with the agent's own request path) for code without an agent process;
 //! - [`agent`]: the hand as a body of the shared agent runtime (`agent-runtime`).
 //!
 //! The feature `net` (default) brings zenoh: the agent's zenoh side and the CLI. Without it the
@@ -67,4 +69,5 @@ pub mod progress;
 pub mod request;
 pub mod setup;
 pub mod sim;
+pub mod simulated;
 pub mod tune;

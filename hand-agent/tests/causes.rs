@@ -376,14 +376,14 @@ fn pads_mostly_on_the_cap_that_reach_a_wider_body_say_they_closed_on_it() {
 
 #[test]
 fn a_cap_that_came_off_is_carried_aside_by_the_aux_fingertips_and_back_to_close() {
-    use hand_agent::sim::SimulatedHand;
+    use hand_agent::simulated::SimulatedHand;
     use protocol::ProcedureRequest;
     use tasks::object::Quantity;
     let (cfg, lib) = setup();
     let mut h = SimulatedHand::new(&cfg).unwrap();
     h.home().unwrap();
     let tube = "centrifuge_tube_50ml";
-    let aside = |v: &hand_agent::sim::hand::Verdict| {
+    let aside = |v: &hand_agent::simulated::Verdict| {
         v.readings
             .iter()
             .find(|r| r.part == "cap" && r.quantity == Quantity::AsideMm)

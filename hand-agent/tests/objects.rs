@@ -534,7 +534,7 @@ fn a_dual_translate_that_would_turn_the_part_is_refused_before_it_moves() {
 #[test]
 fn the_simulated_hand_facade_runs_holds_and_releases() {
     let (cfg, lib) = setup();
-    let mut h = hand_agent::sim::SimulatedHand::new(&cfg).unwrap();
+    let mut h = hand_agent::simulated::SimulatedHand::new(&cfg).unwrap();
     h.home().unwrap();
     assert_eq!(h.holding(), None);
     let req = protocol::ProcedureRequest {

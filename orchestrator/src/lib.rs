@@ -3,10 +3,9 @@
 //! - [`plan`]: protocol files as a petgraph DAG (`raw`: the file as serde reads it, and each
 //!   node's kind; `resolve`: a node's names looked up and its fields checked, what it holds;
 //!   `validate`: the DAG checked (acyclic, resources), deadlines, the timeline and critical
-//!   path, the sweep; `predict`: a local simulation of every hand node and the world's checks);
-//! - [`route`]: an arm move around the fixed world (straight when clear, else a searched path);
-//! - [`sweep`]: the predicted arm motions swept for collisions (arms, hands, held objects, the
-//!   bench top, a torso) before anything moves;
+//!   path, the sweep; `predict`: a local simulation of every hand node and the world's checks;
+//!   `route`: an arm move around the fixed world, straight when clear, else a searched path;
+//!   `sweep`: the predicted arm motions swept for collisions before anything moves);
 //! - [`scheduler`]: the run's pure state machine (dispatch, retries, deadlines, loss, pause,
 //!   resume, abort, e-stop, freeze, record failure, the agents' check at the end), the one
 //!   copy of each node's status; [`verdict`]: a node's end from its agent's events;
@@ -46,11 +45,9 @@ pub mod mcap;
 pub mod plan;
 pub mod record;
 pub mod report;
-pub mod route;
 pub mod runs;
 pub mod scheduler;
 pub mod seqs;
 pub mod status;
-pub mod sweep;
 pub mod verdict;
 pub mod view;

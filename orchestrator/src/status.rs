@@ -41,7 +41,7 @@ pub fn initial(
             NodeView {
                 id: n.id.clone(),
                 after: n.after.clone(),
-                what: crate::exec::describe(&n.action),
+                what: n.action.describe(),
                 hands: nh,
                 arms: na,
                 status: NodeStatus::NotRun,

@@ -10,7 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::object::{Mechanism, Part};
+use crate::part::{Mechanism, Part};
 
 /// A figure about one part of an object, as an object file's `[[figures]]` entry. Criteria
 /// on that part name it.

@@ -16,6 +16,7 @@ pub mod hand;
 pub mod liquid;
 pub mod name;
 pub mod object;
+pub mod part;
 pub mod primitive;
 pub mod procedure;
 pub mod stats;

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::object::{Mechanism, Part};
+use crate::part::{Mechanism, Part};
 
 /// A container: liquid goes in at the mouth, the top of `mouth_part`, on the object's axis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

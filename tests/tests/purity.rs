@@ -151,7 +151,7 @@ fn the_pure_crates_depend_on_no_io_runtime() {
     }
 }
 
-/// The orchestrator reaches the simulated hand only through `hand_agent::sim::SimulatedHand`
+/// The orchestrator reaches the simulated hand only through `hand_agent::simulated::SimulatedHand`
 /// (issue 13): never the servo bank, the backends or joint moves, so the release and approach
 /// moves exist once, in `hand-agent`.
 #[test]
@@ -176,7 +176,7 @@ fn the_orchestrator_uses_the_simulated_hand_facade_only() {
             for word in ["ServoBank", "hand_agent::backend", "JointMove", "backend::"] {
                 assert!(
                     !code.contains(word),
-                    "{}:{}: names `{word}`; use hand_agent::sim::SimulatedHand",
+                    "{}:{}: names `{word}`; use hand_agent::simulated::SimulatedHand",
                     f.display(),
                     n + 1
                 );
@@ -219,4 +219,162 @@ fn the_tls_link_built_is_the_patched_one_for_this_zenoh() {
         zenoh[0]["version"], tls[0]["version"],
         "zenoh and the patched TLS link are the same release"
     );
+}
+
+/// No circle of imports between modules: in every crate, the top-level modules (and the modules
+/// inside each folder module) form a graph without cycles, read from the source's `crate::a`,
+/// `crate::a::b` and `super::b` paths (comments and test modules aside), so each module sits
+/// on a layer and a stranger can read the crate bottom up.
+#[test]
+fn no_module_imports_one_that_imports_it_back() {
+    use std::collections::BTreeMap;
+    use std::path::Path;
+    fn files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                files(&p, out);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    /// `crate::<a>` and `crate::<a>::<b>` (and `super::<b>`) in `code`.
+    fn paths(code: &str, prefix: &str) -> Vec<(String, Option<String>)> {
+        let word = |s: &str| -> String {
+            s.chars()
+                .take_while(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || *c == '_')
+                .collect()
+        };
+        let mut out = vec![];
+        for (i, _) in code.match_indices(prefix) {
+            let rest = &code[i + prefix.len()..];
+            let a = word(rest);
+            if a.is_empty() {
+                continue;
+            }
+            let b = rest[a.len()..].strip_prefix("::").map(word);
+            out.push((a, b.filter(|b| !b.is_empty())));
+        }
+        out
+    }
+    fn cycle(g: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
+        // Depth-first search for a back edge.
+        fn visit(
+            v: &str,
+            g: &BTreeMap<String, BTreeSet<String>>,
+            state: &mut BTreeMap<String, u8>,
+            stack: &mut Vec<String>,
+        ) -> Option<Vec<String>> {
+            state.insert(v.to_string(), 1);
+            stack.push(v.to_string());
+            for w in g.get(v).into_iter().flatten() {
+                match state.get(w.as_str()).copied().unwrap_or(0) {
+                    1 => {
+                        let from = stack.iter().position(|x| x == w).unwrap_or(0);
+                        let mut c = stack[from..].to_vec();
+                        c.push(w.clone());
+                        return Some(c);
+                    }
+                    0 => {
+                        if let Some(c) = visit(w, g, state, stack) {
+                            return Some(c);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            stack.pop();
+            state.insert(v.to_string(), 2);
+            None
+        }
+        let mut state = BTreeMap::new();
+        for v in g.keys() {
+            if state.get(v.as_str()).copied().unwrap_or(0) == 0 {
+                if let Some(c) = visit(v, g, &mut state, &mut vec![]) {
+                    return Some(c);
+                }
+            }
+        }
+        None
+    }
+    let crates = [
+        "feetech",
+        "tasks",
+        "protocol",
+        "arm-adapters",
+        "cell-world",
+        "agent-runtime",
+        "hand-agent",
+        "arm-adapters/agent",
+        "orchestrator",
+        "cell-sim",
+    ];
+    let mut edges = 0;
+    for krate in crates {
+        let src = repo().join(krate).join("src");
+        let mut all = vec![];
+        files(&src, &mut all);
+        // Top level: module -> modules; inside folder `f`: f/m -> f/n.
+        let mut top: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+        let mut inner: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+        for f in &all {
+            let rel = f.strip_prefix(&src).unwrap().with_extension("");
+            let mut parts: Vec<String> = rel
+                .components()
+                .map(|p| p.as_os_str().to_string_lossy().to_string())
+                .collect();
+            if parts.last().is_some_and(|p| p == "mod") {
+                parts.pop();
+            }
+            if parts.is_empty() || parts[0] == "lib" || parts[0] == "main" {
+                continue;
+            }
+            let text = std::fs::read_to_string(f).unwrap();
+            let code: String = text
+                .split("#[cfg(test)]")
+                .next()
+                .unwrap_or("")
+                .lines()
+                .filter(|l| !l.trim_start().starts_with("//"))
+                .collect::<Vec<_>>()
+                .join("\n");
+            let me = parts[0].clone();
+            let node = top.entry(me.clone()).or_default();
+            for (a, b) in paths(&code, "crate::") {
+                if a != me {
+                    node.insert(a.clone());
+                }
+                if let (Some(b), true) = (b, parts.len() == 2 && a == me) {
+                    if b != parts[1] {
+                        inner
+                            .entry(format!("{me}/{}", parts[1]))
+                            .or_default()
+                            .insert(format!("{me}/{b}"));
+                    }
+                }
+            }
+            if parts.len() == 2 {
+                let key = format!("{me}/{}", parts[1]);
+                let node = inner.entry(key.clone()).or_default();
+                for (b, _) in paths(&code, "super::") {
+                    if format!("{me}/{b}") != key {
+                        node.insert(format!("{me}/{b}"));
+                    }
+                }
+            }
+        }
+        for g in [&mut top, &mut inner] {
+            let known: BTreeSet<String> = g.keys().cloned().collect();
+            for v in g.values_mut() {
+                v.retain(|w| known.contains(w));
+            }
+            edges += g.values().map(BTreeSet::len).sum::<usize>();
+            if let Some(c) = cycle(g) {
+                panic!("{krate}: modules import each other: {}", c.join(" -> "));
+            }
+        }
+    }
+    // The graphs were read (so this test can fail).
+    assert!(edges > 100, "only {edges} imports read");
 }

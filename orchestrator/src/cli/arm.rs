@@ -10,7 +10,7 @@ use clap::Subcommand;
 use tasks::object::Library;
 use tasks::HandConfig;
 
-use super::args::DEFAULT_CONFIG_DIR;
+use super::common::DEFAULT_CONFIG_DIR;
 use super::load::{arm_of, embodiment, parse_joints};
 
 #[derive(Subcommand)]

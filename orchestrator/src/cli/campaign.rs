@@ -7,7 +7,7 @@ mod load;
 
 use std::path::PathBuf;
 
-use super::args::DEFAULT_CONFIG_DIR;
+use super::common::DEFAULT_CONFIG_DIR;
 use anyhow::{bail, Result};
 
 #[derive(clap::Args, Clone)]

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::args::{NetArgs, RunControlArgs, DEFAULT_CONFIG_DIR};
+use super::common::{NetArgs, RunControlArgs, DEFAULT_CONFIG_DIR};
 use super::load::load_hands;
 use super::{operator_name, runtime, shutdown_signal, subject};
 use anyhow::{bail, Context, Result};
@@ -137,11 +137,11 @@ pub(crate) fn view(a: ViewArgs) -> Result<()> {
         run,
         allow_host,
     } = a;
-    let (z, token) = net.resolve_as(super::args::CliRole::Operator)?;
+    let (z, token) = net.resolve_as(super::common::CliRole::Operator)?;
     let hands = load_hands(&net.config_dir)?;
     let role = net
         .role
-        .unwrap_or(super::args::CliRole::Operator)
+        .unwrap_or(super::common::CliRole::Operator)
         .name()
         .to_string();
     runtime()?.block_on(async {

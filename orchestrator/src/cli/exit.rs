@@ -61,7 +61,16 @@ pub(crate) fn of_summary(s: &orchestrator::exec::Summary) -> anyhow::Error {
         Outcome::Aborted(_) => Code::RunAborted,
         _ => Code::RunFailed,
     };
-    ended(code, super::run::not_success(s))
+    ended(code, not_success(s))
+}
+
+/// Why a run's exit status is not success.
+pub(crate) fn not_success(s: &orchestrator::exec::Summary) -> &'static str {
+    match s.outcome {
+        orchestrator::scheduler::Outcome::Unverified => "the run completed but is unverified",
+        orchestrator::scheduler::Outcome::Aborted(_) => "the run was aborted",
+        _ => "the run failed",
+    }
 }
 
 #[cfg(test)]

@@ -16,6 +16,7 @@ pub(crate) mod args;
 pub(crate) mod arm;
 pub(crate) mod campaign;
 pub(crate) mod cell;
+pub(crate) mod common;
 #[allow(unsafe_code)]
 pub(crate) mod demo;
 pub(crate) mod exit;

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::args::DEFAULT_CONFIG_DIR;
+use super::common::DEFAULT_CONFIG_DIR;
 use super::load::load_hands;
 use super::{runtime, shutdown_signal};
 use anyhow::{bail, Context, Result};

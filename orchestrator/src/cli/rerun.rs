@@ -86,7 +86,7 @@ pub(crate) fn rerun(r: RerunArgs) -> Result<()> {
             agent_bin: r.agent_bin,
             runs_dir: r.runs_dir.clone(),
             router: false,
-            serve: super::args::ServeArgs {
+            serve: super::common::ServeArgs {
                 serve: None,
                 control: false,
             },

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use arm_adapters::Embodiment;
 
-use super::args::{ServeArgs, DEFAULT_CONFIG_DIR};
+use super::common::{ServeArgs, DEFAULT_CONFIG_DIR};
 use super::load::{load_all, print_plan, protocol, Loaded};
 use super::{operator_name, runtime, subject};
 
@@ -214,15 +214,6 @@ pub(crate) fn print_summary(s: &orchestrator::exec::Summary, dir: &Path) {
             writeln!(out, "run `{}` ABORTED: {r}", s.run)
         }
     };
-}
-
-/// Why a run's exit status is not success.
-pub(crate) fn not_success(s: &orchestrator::exec::Summary) -> &'static str {
-    match s.outcome {
-        orchestrator::scheduler::Outcome::Unverified => "the run completed but is unverified",
-        orchestrator::scheduler::Outcome::Aborted(_) => "the run was aborted",
-        _ => "the run failed",
-    }
 }
 
 pub(crate) fn run_id(protocol: &str) -> String {

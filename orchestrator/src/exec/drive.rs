@@ -14,7 +14,7 @@ use tokio::task::JoinSet;
 use super::node::Exec;
 use super::pace::CellClock;
 use super::watch::outside_input;
-use super::{arm_agent_id, describe, progress, results, Run, DEADLINE_WALL_MARGIN};
+use super::{arm_agent_id, progress, results, Run, DEADLINE_WALL_MARGIN};
 use crate::scheduler::{Completion, Input, NodeError, NodeSpec, NodeStatus, Output, Scheduler};
 
 type NodeEnd = (usize, u32, Result<Completion, NodeError>);
@@ -183,7 +183,7 @@ impl<'r, 'a> Driver<'r, 'a> {
             &serde_json::json!({"node": nd.id, "attempt": attempt}),
         );
         self.exec
-            .say(format!("start  {:<16} {}", nd.id, describe(&nd.action)));
+            .say(format!("start  {:<16} {}", nd.id, nd.action.describe()));
         let e = self.exec.clone();
         let h = self
             .running

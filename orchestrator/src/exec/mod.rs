@@ -43,7 +43,7 @@ mod watch;
 
 pub use discover::{command_clocked, discover, wait_ready};
 pub use hand_agent::commander::{command, CommandError};
-pub use node::{describe, TipReport};
+pub use node::TipReport;
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {

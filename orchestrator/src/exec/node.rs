@@ -404,27 +404,3 @@ impl Exec {
         }
     }
 }
-
-pub fn describe(a: &Action) -> String {
-    match a {
-        Action::Hand { hand, request: r } => format!(
-            "hand {hand}: {}{}{}",
-            r.procedure
-                .as_ref()
-                .map(|p| format!("{p} on "))
-                .unwrap_or_default(),
-            r.object,
-            if r.reverse { " (reverse)" } else { "" }
-        ),
-        Action::Arm { arm, object, to } => format!("arm {arm}: {to} of {object}"),
-        Action::Pair { pair, .. } => format!("both arms: {pair}"),
-        Action::Dip {
-            arm,
-            object,
-            vessel,
-            ..
-        } => format!("arm {arm}: {object}'s tip into {vessel}"),
-        Action::Wait { seconds } => format!("wait {seconds} s"),
-        Action::Release { hand } => format!("hand {hand}: release (put the object back)"),
-    }
-}

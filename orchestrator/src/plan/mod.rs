@@ -17,7 +17,7 @@ use arm_adapters::workstation::{grasp_frames, Workstation};
 use arm_adapters::Embodiment;
 use cell_world::bench::{Bench, Liquid, ObjectPose, Place, TipPlace};
 use hand_agent::agent::ProcedureRequest;
-use hand_agent::sim::SimulatedHand;
+use hand_agent::simulated::SimulatedHand;
 use nalgebra::{Isometry3, Translation3};
 use petgraph::algo::{has_path_connecting, toposort};
 use petgraph::graph::{DiGraph, NodeIndex};
@@ -31,6 +31,8 @@ use toml::Spanned;
 mod predict;
 mod raw;
 mod resolve;
+pub mod route;
+pub mod sweep;
 #[cfg(test)]
 pub(crate) mod tests;
 mod validate;
@@ -73,6 +75,33 @@ pub enum Action {
     Release {
         hand: String,
     },
+}
+
+impl Action {
+    /// In a line of the run's progress: `hand left: grasp on tube`.
+    pub fn describe(&self) -> String {
+        match self {
+            Action::Hand { hand, request: r } => format!(
+                "hand {hand}: {}{}{}",
+                r.procedure
+                    .as_ref()
+                    .map(|p| format!("{p} on "))
+                    .unwrap_or_default(),
+                r.object,
+                if r.reverse { " (reverse)" } else { "" }
+            ),
+            Action::Arm { arm, object, to } => format!("arm {arm}: {to} of {object}"),
+            Action::Pair { pair, .. } => format!("both arms: {pair}"),
+            Action::Dip {
+                arm,
+                object,
+                vessel,
+                ..
+            } => format!("arm {arm}: {object}'s tip into {vessel}"),
+            Action::Wait { seconds } => format!("wait {seconds} s"),
+            Action::Release { hand } => format!("hand {hand}: release (put the object back)"),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -309,7 +338,7 @@ pub enum ProtocolError {
 #[derive(Debug, Clone)]
 pub enum Shown {
     /// Two bodies collide along the planned motions.
-    Collision(crate::sweep::Collided),
+    Collision(sweep::Collided),
     /// A pipette's tip where the world says it misses a mouth.
     Tip {
         /// The bench world when the tip got there.

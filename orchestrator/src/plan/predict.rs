@@ -94,7 +94,7 @@ pub(super) fn predict(
                 let mut total = 0.0;
                 let held = bench.held_by(&arm).map(|o| o.name.clone());
                 for w in seq {
-                    let s = crate::route::clear_ik(
+                    let s = crate::plan::route::clear_ik(
                         ctx,
                         a,
                         held.as_deref(),
@@ -111,7 +111,8 @@ pub(super) fn predict(
                             ),
                         )
                     })?;
-                    let r = crate::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
+                    let r =
+                        crate::plan::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
                     total += r.duration_s;
                     q = s.q;
                     targets.extend(r.targets);
@@ -253,7 +254,7 @@ pub(super) fn predict(
                 let mut total = 0.0;
                 let held = bench.held_by(&arm).map(|o| o.name.clone());
                 for (what, pose) in [("above", above), ("into", goal)] {
-                    let s = crate::route::clear_ik(
+                    let s = crate::plan::route::clear_ik(
                         ctx,
                         a,
                         held.as_deref(),
@@ -266,7 +267,8 @@ pub(super) fn predict(
                             "arm `{arm}` cannot put `{object}`'s tip {what} `{vessel}`: {e}"
                         ))
                     })?;
-                    let r = crate::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
+                    let r =
+                        crate::plan::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
                     total += r.duration_s;
                     q = s.q;
                     targets.extend(r.targets);

@@ -32,7 +32,7 @@ impl Protocol {
         set_deadlines(&src, &raw, &mut nodes)?;
         let (start, makespan, critical_path) = timeline(&graph, &nodes);
         // Every arm motion on that timeline, swept for collisions.
-        crate::sweep::check(ctx, &nodes, &start).map_err(|r| match r.1 {
+        crate::plan::sweep::check(ctx, &nodes, &start).map_err(|r| match r.1 {
             Some(c) => ProtocolError::Refused {
                 file: file.display().to_string(),
                 message: r.0,

@@ -145,7 +145,7 @@ fn neutral_hands(hands: &BTreeMap<String, HandSpec>) -> Vec<Frame> {
 /// The cell at `t` along a collision's planned motions: each arm where its moves put it, each
 /// carried object in its hand (at the grasp: the object frame is the hand frame).
 fn pose_at(
-    c: &crate::sweep::Collided,
+    c: &crate::plan::sweep::Collided,
     t: f64,
     run: &str,
     seq: u64,
