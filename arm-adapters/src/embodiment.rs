@@ -118,13 +118,17 @@ struct RawCapsule {
     radius_m: f64,
 }
 
+/// A capsule a file gives that is no capsule.
+const BAD_CAPSULE: &str = "a capsule needs finite from_m, to_m and a radius_m > 0";
+
 impl RawCapsule {
-    fn capsule(&self) -> Result<Capsule, String> {
+    /// The capsule, or None (then [`BAD_CAPSULE`] is the error at its field).
+    fn capsule(&self) -> Option<Capsule> {
         let finite = self.from_m.iter().chain(&self.to_m).all(|v| v.is_finite());
         if !(finite && self.radius_m.is_finite() && self.radius_m > 0.0) {
-            return Err("a capsule needs finite from_m, to_m and a radius_m > 0".into());
+            return None;
         }
-        Ok(Capsule {
+        Some(Capsule {
             a: point(self.from_m),
             b: point(self.to_m),
             radius: self.radius_m,
@@ -426,7 +430,10 @@ impl Embodiment {
             }
             let geometry = ArmGeometry {
                 link_radii_m: c.link_radii_m.clone(),
-                hand: c.hand.capsule().map_err(|m| cerr("collision.hand", m))?,
+                hand: c
+                    .hand
+                    .capsule()
+                    .ok_or_else(|| cerr("collision.hand", BAD_CAPSULE.into()))?,
             };
             arms.push(Arm {
                 name: a.name.clone(),
@@ -448,9 +455,9 @@ impl Embodiment {
             if c.name.is_empty() {
                 return Err(src.error(f.span(), "fixed.name", "a fixed body needs a name"));
             }
-            let cap = c
-                .capsule()
-                .map_err(|m| src.error(f.span(), "fixed", format!("`{}`: {m}", c.name)))?;
+            let cap = c.capsule().ok_or_else(|| {
+                src.error(f.span(), "fixed", format!("`{}`: {BAD_CAPSULE}", c.name))
+            })?;
             fixed.push((c.name.clone(), cap));
         }
         let mut roles = std::collections::BTreeMap::new();

@@ -993,6 +993,7 @@ impl Orch {
                     &mut self.fresh,
                 )
                 .map(|()| c)
+                .map_err(|e| e.to_string())
             });
         match verdict {
             Ok(c) => {

@@ -57,6 +57,31 @@ pub fn action_of_key(key: &str) -> Option<RunAction> {
     }
 }
 
+/// Why a run does not obey a run-control request (the record's `refused_control` line says it).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Disobeyed {
+    #[error("its body asks to {asks:?} but it was put on the key for {key:?}")]
+    OtherAction { asks: RunAction, key: RunAction },
+    #[error("it is not for this run: key {key:?}, run {run:?}")]
+    OtherKey { key: String, run: String },
+    #[error("its body names another run ({0:?})")]
+    OtherRun(String),
+    #[error(
+        "its tag does not verify under the deployment's token (forged, or sent without the token)"
+    )]
+    Untagged,
+    #[error(
+        "it was sent {age_s:.1} s from now by this computer's clock (at most {MAX_AGE_S} s \
+         either way: a replay, or clocks out of step)"
+    )]
+    Stale { age_s: f64 },
+    #[error(
+        "its sequence number {seq} is not above {last}, the last obeyed from this sender (a \
+         replay)"
+    )]
+    Replayed { seq: u64, last: u64 },
+}
+
 /// Whether run `run` obeys `c`, which arrived on `key` at `now_unix_s`; an obeyed request is
 /// remembered in `fresh` (its sender's later requests must have a higher `seq`).
 pub fn judge(
@@ -66,44 +91,33 @@ pub fn judge(
     control_key: Option<&Secret>,
     now_unix_s: f64,
     fresh: &mut Freshness,
-) -> Result<(), String> {
+) -> Result<(), Disobeyed> {
     if protocol::run_control(run, c.action) != key {
         return match action_of_key(key) {
-            Some(a) if a != c.action => Err(format!(
-                "its body asks to {:?} but it was put on the key for {a:?}",
-                c.action
-            )),
-            _ => Err(format!(
-                "it is not for this run: key {key:?}, run {:?}",
-                c.run
-            )),
+            Some(a) if a != c.action => Err(Disobeyed::OtherAction {
+                asks: c.action,
+                key: a,
+            }),
+            _ => Err(Disobeyed::OtherKey {
+                key: key.to_string(),
+                run: c.run.clone(),
+            }),
         };
     }
     if c.run != run {
-        return Err(format!("its body names another run ({:?})", c.run));
+        return Err(Disobeyed::OtherRun(c.run.clone()));
     }
     if let Some(k) = control_key {
         if !c.verifies(k.expose()) {
-            return Err(
-                "its tag does not verify under the deployment's token (forged, or \
-                        sent without the token)"
-                    .into(),
-            );
+            return Err(Disobeyed::Untagged);
         }
     }
     let age = now_unix_s - c.sent_unix_ms as f64 / 1e3;
     if !age.is_finite() || age.abs() > MAX_AGE_S {
-        return Err(format!(
-            "it was sent {age:.1} s from now by this computer's clock (at most {MAX_AGE_S} s \
-             either way: a replay, or clocks out of step)"
-        ));
+        return Err(Disobeyed::Stale { age_s: age });
     }
     if let Some(last) = fresh.seen(c).filter(|last| c.seq <= *last) {
-        return Err(format!(
-            "its sequence number {} is not above {last}, the last obeyed from this sender (a \
-             replay)",
-            c.seq
-        ));
+        return Err(Disobeyed::Replayed { seq: c.seq, last });
     }
     fresh.obey(c);
     Ok(())
@@ -153,7 +167,8 @@ mod tests {
             now + 1.6,
             &mut f,
         )
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("replay"), "{e}");
         // ... or 10 s later: stale.
         let e = judge(
@@ -164,17 +179,22 @@ mod tests {
             now + 10.0,
             &mut f,
         )
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(
             e.contains("sent -9.5 s from now") || e.contains("9.5 s"),
             "{e}"
         );
         // A resume put on the pause key (the one an operator may use).
         let r3 = req(RunAction::Resume, now + 2.0, None);
-        let e = judge("r1", &key(RunAction::Pause), &r3, None, now + 2.0, &mut f).unwrap_err();
+        let e = judge("r1", &key(RunAction::Pause), &r3, None, now + 2.0, &mut f)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("key for Pause"), "{e}");
         // Another run's key.
-        let e = judge("r2", &key(RunAction::Resume), &r3, None, now + 2.0, &mut f).unwrap_err();
+        let e = judge("r2", &key(RunAction::Resume), &r3, None, now + 2.0, &mut f)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("not for this run"), "{e}");
         // With a token: untagged or wrongly tagged requests are refused, tagged ones obeyed.
         let tok = Secret::new("tok");
@@ -186,7 +206,8 @@ mod tests {
             now + 3.0,
             &mut f,
         )
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("tag does not verify"), "{e}");
         let bad = req(RunAction::Pause, now + 3.0, Some("guess"));
         assert!(judge(

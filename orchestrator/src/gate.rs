@@ -24,6 +24,19 @@ pub type Routes = Arc<Mutex<HashMap<String, (String, Option<mpsc::UnboundedSende
 
 pub use protocol::hand_of_key;
 
+/// Why an event is not believed (the record's `refused_event` line says it).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Unbelieved {
+    #[error("its key: {0}")]
+    Key(tasks::name::NameError),
+    #[error("its body names hand `{body}` but it was published on hand `{key}`'s key")]
+    OtherHand { body: String, key: String },
+    #[error("no command of this run has the id `{0}` (forged or guessed)")]
+    UnknownId(String),
+    #[error("command `{id}` went to hand `{to}`, not to `{key}`")]
+    SentElsewhere { id: String, to: String, key: String },
+}
+
 /// Why an event on `key_hand`'s key is not believed (pure). `sent_to` says which hand this
 /// run sent a command id to, if it sent it.
 pub fn judge(
@@ -31,13 +44,13 @@ pub fn judge(
     key_hand: &str,
     ev: &AgentEvent,
     sent_to: impl Fn(&str) -> Option<String>,
-) -> Result<(), String> {
-    tasks::name::check("hand", key_hand).map_err(|e| format!("its key: {e}"))?;
+) -> Result<(), Unbelieved> {
+    tasks::name::check("hand", key_hand).map_err(Unbelieved::Key)?;
     if ev.hand != key_hand {
-        return Err(format!(
-            "its body names hand `{}` but it was published on hand `{key_hand}`'s key",
-            shown(&ev.hand)
-        ));
+        return Err(Unbelieved::OtherHand {
+            body: shown(&ev.hand),
+            key: key_hand.to_string(),
+        });
     }
     let Some(id) = ev.id.as_deref() else {
         return Ok(());
@@ -46,14 +59,12 @@ pub fn judge(
         return Ok(());
     }
     match sent_to(id) {
-        None => Err(format!(
-            "no command of this run has the id `{}` (forged or guessed)",
-            shown(id)
-        )),
-        Some(h) if h != key_hand => Err(format!(
-            "command `{}` went to hand `{h}`, not to `{key_hand}`",
-            shown(id)
-        )),
+        None => Err(Unbelieved::UnknownId(shown(id))),
+        Some(h) if h != key_hand => Err(Unbelieved::SentElsewhere {
+            id: shown(id),
+            to: h,
+            key: key_hand.to_string(),
+        }),
         Some(_) => Ok(()),
     }
 }
@@ -98,7 +109,7 @@ impl Gate {
         match judge(&self.run, key_hand, ev, routes) {
             Ok(()) => true,
             Err(why) => {
-                self.refuse(key_hand, ev, &why);
+                self.refuse(key_hand, ev, &why.to_string());
                 false
             }
         }
@@ -169,19 +180,27 @@ mod tests {
         let id = Some("r1/grasp/1/abcd");
         assert!(judge("r1", "right", &ev("right", id), sent).is_ok());
         // The other hand's key, with the body saying right.
-        let e = judge("r1", "left", &ev("right", id), sent).unwrap_err();
+        let e = judge("r1", "left", &ev("right", id), sent)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("published on hand `left`'s key"), "{e}");
         // The other hand's key and body.
-        let e = judge("r1", "left", &ev("left", id), sent).unwrap_err();
+        let e = judge("r1", "left", &ev("left", id), sent)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("went to hand `right`"), "{e}");
         // The right key, a guessed id (no nonce, or a wrong one).
         for guess in ["r1/grasp/1", "r1/grasp/1/0000"] {
-            let e = judge("r1", "right", &ev("right", Some(guess)), sent).unwrap_err();
+            let e = judge("r1", "right", &ev("right", Some(guess)), sent)
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("forged or guessed"), "{e}");
         }
         // A key that is no hand name, and markup in the body.
         assert!(judge("r1", "*", &ev("*", None), sent).is_err());
-        let e = judge("r1", "left", &ev("<img src=x>", None), sent).unwrap_err();
+        let e = judge("r1", "left", &ev("<img src=x>", None), sent)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("`\"<img src=x>\"`"), "{e}");
         // Events of no command or of another run's command are believed (for the record).
         assert!(judge("r1", "left", &ev("left", None), sent).is_ok());

@@ -19,9 +19,22 @@ pub fn number(v: f64) -> String {
     }
 }
 
+/// Why an object file could not be rewritten (nothing is written).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RewriteError {
+    #[error("the file has no [params] table")]
+    NoParams,
+    #[error("`{0}` is not in the file's [params] table")]
+    NotAParam(String),
+    #[error("line {line}: `{key}` is not a one-line array of numbers")]
+    NotAnArray { line: usize, key: String },
+    #[error("the file has no [approach] grasp_xyz_mm")]
+    NoGrasp,
+}
+
 /// `text` with each `key = value` line of its `[params]` table set to `params[key]`. Fails if
 /// there is no `[params]` table or a key of `params` is not in it.
-pub fn rewrite_params(text: &str, params: &BTreeMap<String, f64>) -> Result<String, String> {
+pub fn rewrite_params(text: &str, params: &BTreeMap<String, f64>) -> Result<String, RewriteError> {
     let mut out = String::with_capacity(text.len());
     let mut inside = false;
     let mut found = false;
@@ -55,10 +68,10 @@ pub fn rewrite_params(text: &str, params: &BTreeMap<String, f64>) -> Result<Stri
         out.push_str(line);
     }
     if !found {
-        return Err("the file has no [params] table".into());
+        return Err(RewriteError::NoParams);
     }
     if let Some((k, _)) = done.iter().find(|(_, d)| !**d) {
-        return Err(format!("`{k}` is not in the file's [params] table"));
+        return Err(RewriteError::NotAParam(k.to_string()));
     }
     Ok(out)
 }
@@ -72,7 +85,7 @@ fn array(v: &str) -> Option<Vec<f64>> {
 /// `text` with the object raised `d` mm in the hand: each `z_mm = [a, b]` line of a `[[parts]]`
 /// table gets `d` added, and the `[approach]` table's `grasp_xyz_mm = [x, y, z]` gets it taken
 /// from z. Nothing changes when `d` is 0. Fails if a line it must change is not a one-line array.
-pub fn rewrite_grasp(text: &str, d: f64) -> Result<String, String> {
+pub fn rewrite_grasp(text: &str, d: f64) -> Result<String, RewriteError> {
     if d == 0.0 {
         return Ok(text.to_string());
     }
@@ -107,7 +120,10 @@ pub fn rewrite_grasp(text: &str, d: f64) -> Result<String, String> {
             }
         };
         let (value, comment) = value.split_once('#').map_or((value, ""), |(v, c)| (v, c));
-        let bad = || format!("line {}: `{key}` is not a one-line array of numbers", n + 1);
+        let bad = || RewriteError::NotAnArray {
+            line: n + 1,
+            key: key.to_string(),
+        };
         let mut v = array(value).ok_or_else(bad)?;
         if key == "z_mm" {
             if v.len() != 2 {
@@ -130,7 +146,7 @@ pub fn rewrite_grasp(text: &str, d: f64) -> Result<String, String> {
         out.push_str(&format!("{key} = [{}]{comment}{eol}", nums.join(", ")));
     }
     if !grasp {
-        return Err("the file has no [approach] grasp_xyz_mm".into());
+        return Err(RewriteError::NoGrasp);
     }
     Ok(out)
 }
@@ -155,6 +171,7 @@ mod tests {
         let missing: BTreeMap<String, f64> = [("stroke_mm".to_string(), 1.0)].into();
         assert!(rewrite_params(text, &missing)
             .unwrap_err()
+            .to_string()
             .contains("stroke_mm"));
         assert!(rewrite_params("a = 1\n", &p).is_err());
     }
@@ -172,6 +189,7 @@ mod tests {
             1.0
         )
         .unwrap_err()
+        .to_string()
         .contains("line 2"));
         assert!(rewrite_grasp("[[parts]]\nz_mm = [1.0, 2.0]\n", 1.0).is_err());
     }

@@ -242,7 +242,7 @@ async fn control_task(
             }
             // Counted, logged and recorded as refused_run_control by the subscriber's drops.
             Err(why) => {
-                control.drops().note(&k, &why);
+                control.drops().note(&k, &why.to_string());
             }
         }
     }

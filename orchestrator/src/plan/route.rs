@@ -105,7 +105,7 @@ pub fn route(
     held: Option<&str>,
     from: &[f64],
     to: &[f64],
-) -> Result<Route, String> {
+) -> Result<Route, path::PathError> {
     let t0 = Instant::now();
     let scene = scene_of(ctx);
     let caps = capsules_of(ctx, held);
@@ -136,7 +136,7 @@ pub fn route(
         arm_is_clear(&scene, arm, &arm.geometry, held, c, q)
     };
     let limits: Vec<(f64, f64)> = arm.chain.joints.iter().map(|j| (j.min, j.max)).collect();
-    let p = path::plan(from, to, &limits, &free, &opts).map_err(|e| e.to_string())?;
+    let p = path::plan(from, to, &limits, &free, &opts)?;
     tracing::debug!(
         "arm `{}`: a path of {} segments around the fixed world in {} tree growths, {:.1} ms",
         arm.name,
