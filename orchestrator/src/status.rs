@@ -29,14 +29,14 @@ pub fn initial(
             for r in &n.holds {
                 match r {
                     Resource::Hand(x) => {
-                        nh.push(x.clone());
-                        hands.insert(x.clone());
+                        nh.push(x.to_string());
+                        hands.insert(x.to_string());
                     }
-                    Resource::Arm(x) => na.push(x.clone()),
+                    Resource::Arm(x) => na.push(x.to_string()),
                 }
             }
             if let Action::Hand { hand, .. } | Action::Release { hand } = &n.action {
-                hands.insert(hand.clone());
+                hands.insert(hand.to_string());
             }
             NodeView {
                 id: n.id.clone(),

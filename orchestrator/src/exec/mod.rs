@@ -221,7 +221,7 @@ pub fn hands_of(p: &Protocol) -> BTreeSet<String> {
 /// [`arm_agent_id`]s.
 pub fn hands_of_node(n: &crate::plan::Node) -> Vec<String> {
     match &n.action {
-        Action::Hand { hand, .. } | Action::Release { hand } => vec![hand.clone()],
+        Action::Hand { hand, .. } | Action::Release { hand } => vec![hand.to_string()],
         _ => n.arm_targets.iter().map(|(a, _)| arm_agent_id(a)).collect(),
     }
 }

@@ -40,17 +40,71 @@ mod validate;
 use predict::predict;
 pub use predict::verify_tip;
 
+/// A name the plan resolved against the embodiment: a hand's ([`HandName`]) or an arm's
+/// ([`ArmName`]), never a role and never the other kind. Only `resolve` makes them, so a node's
+/// hand is a hand the embodiment has.
+macro_rules! resolved_name {
+    ($name:ident, $what:literal) => {
+        #[doc = concat!("The name of ", $what, " of the embodiment, as the plan resolved it.")]
+        #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+        #[serde(transparent)]
+        pub struct $name(String);
+
+        impl $name {
+            fn resolved(name: impl Into<String>) -> Self {
+                $name(name.into())
+            }
+            pub fn as_str(&self) -> &str {
+                &self.0
+            }
+        }
+
+        impl std::ops::Deref for $name {
+            type Target = str;
+            fn deref(&self) -> &str {
+                &self.0
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+
+        impl PartialEq<str> for $name {
+            fn eq(&self, other: &str) -> bool {
+                self.0 == other
+            }
+        }
+
+        impl PartialEq<&str> for $name {
+            fn eq(&self, other: &&str) -> bool {
+                self.0 == *other
+            }
+        }
+
+        impl From<$name> for String {
+            fn from(n: $name) -> String {
+                n.0
+            }
+        }
+    };
+}
+resolved_name!(HandName, "a hand");
+resolved_name!(ArmName, "an arm");
+
 /// What a node does.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Action {
     Hand {
-        hand: String,
+        hand: HandName,
         #[serde(flatten)]
         request: ProcedureRequest,
     },
     Arm {
-        arm: String,
+        arm: ArmName,
         object: String,
         /// "pre-grasp", "grasp" (via pre-grasp), "lift" or "place" (the grasp pose straight).
         to: String,
@@ -62,7 +116,7 @@ pub enum Action {
     },
     /// The arm puts the tip of the pipette its hand holds into a vessel (a reservoir).
     Dip {
-        arm: String,
+        arm: ArmName,
         object: String,
         vessel: String,
         /// Below the rim; None: 5 mm below the liquid's surface.
@@ -73,7 +127,7 @@ pub enum Action {
     },
     /// Open both grippers of a hand: put the object back in its holder (deliberately).
     Release {
-        hand: String,
+        hand: HandName,
     },
 }
 
@@ -139,14 +193,18 @@ pub struct Node {
 /// What a node holds while it runs: no two nodes that may run at once hold the same one.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Resource {
-    Arm(String),
-    Hand(String),
+    Arm(ArmName),
+    Hand(HandName),
 }
 
 impl Resource {
     /// A hand and the arm that carries it (an arm stays still while its hand works).
     pub fn hand_and_arm(hand: &str, arm: &str) -> BTreeSet<Resource> {
-        [Resource::Hand(hand.into()), Resource::Arm(arm.into())].into()
+        [
+            Resource::Hand(HandName::resolved(hand)),
+            Resource::Arm(ArmName::resolved(arm)),
+        ]
+        .into()
     }
 
     /// The hand's name, if this is a hand.

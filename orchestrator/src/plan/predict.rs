@@ -75,16 +75,16 @@ impl<'a> Predictor<'a> {
     fn node(&mut self, n: &mut Node) -> Result<(), ProtocolError> {
         match n.action.clone() {
             Action::Wait { seconds } => n.predicted_s = seconds,
-            Action::Release { hand } => self.release(n, hand)?,
-            Action::Arm { arm, object, to } => self.arm(n, arm, object, to)?,
+            Action::Release { hand } => self.release(n, hand.into())?,
+            Action::Arm { arm, object, to } => self.arm(n, arm.into(), object, to)?,
             Action::Pair { pair, offset_mm } => self.pair(n, pair, offset_mm)?,
             Action::Dip {
                 arm,
                 object,
                 vessel,
                 depth_mm,
-            } => self.dip(n, arm, object, vessel, depth_mm)?,
-            Action::Hand { hand, request } => self.hand(n, hand, request)?,
+            } => self.dip(n, arm.into(), object, vessel, depth_mm)?,
+            Action::Hand { hand, request } => self.hand(n, hand.into(), request)?,
         }
         n.predicted_objects = self.bench.moved();
         if let Some(x) = &n.expect_liquid {

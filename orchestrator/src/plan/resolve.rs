@@ -109,7 +109,12 @@ pub(super) fn node(at: &At, n: &RawNode, ctx: &Context) -> Result<Node, Protocol
         RawKind::Release { hand } => {
             let (hand, arm) = names.hand_and_arm(at, "release", hand)?;
             let holds = Resource::hand_and_arm(&hand, &arm);
-            (Action::Release { hand }, holds)
+            (
+                Action::Release {
+                    hand: HandName::resolved(hand),
+                },
+                holds,
+            )
         }
         RawKind::Hand { hand } => hand_node(at, n, &names, hand)?,
         RawKind::Arm { arm } => arm_node(at, n, &names, arm)?,
@@ -154,7 +159,7 @@ fn hand_node(at: &At, n: &RawNode, names: &Names, hand: &str) -> Result<Resolved
     }
     let holds = Resource::hand_and_arm(&hand, &arm);
     let action = Action::Hand {
-        hand,
+        hand: HandName::resolved(hand),
         request: ProcedureRequest {
             object,
             procedure: n.procedure.clone(),
@@ -209,7 +214,7 @@ fn arm_node(at: &At, n: &RawNode, names: &Names, a: &str) -> Result<Resolved, Pr
             ));
         }
         let action = Action::Arm {
-            arm: a.clone(),
+            arm: ArmName::resolved(a.as_str()),
             object,
             to,
         };
@@ -239,7 +244,7 @@ fn arm_node(at: &At, n: &RawNode, names: &Names, a: &str) -> Result<Resolved, Pr
         }
     }
     let action = Action::Dip {
-        arm: a.clone(),
+        arm: ArmName::resolved(a.as_str()),
         object,
         vessel: vessel.clone(),
         depth_mm: n.depth_mm,

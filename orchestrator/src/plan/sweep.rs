@@ -76,11 +76,11 @@ pub fn check(ctx: &Context, nodes: &[Node], start: &[f64]) -> Result<(), Refusal
     for (i, n) in nodes.iter().enumerate() {
         match &n.action {
             Action::Hand { hand, request } => holds
-                .entry(hand.clone())
+                .entry(hand.to_string())
                 .or_default()
                 .push((start[i] + n.predicted_s, Some(request.object.clone()))),
             Action::Release { hand } => holds
-                .entry(hand.clone())
+                .entry(hand.to_string())
                 .or_default()
                 .push((start[i] + n.predicted_s, None)),
             _ => {}
