@@ -30,6 +30,9 @@ struct Predictor<'a> {
     bench: Bench,
 }
 
+/// Where an arm ends, the joint targets on its way, and how long it takes (robot s).
+type Reached = (Vec<f64>, Vec<Vec<f64>>, f64);
+
 /// The arm that carries `hand`.
 fn arm_of_hand(emb: &Embodiment, hand: &str) -> Option<String> {
     emb.arms
@@ -69,6 +72,36 @@ impl<'a> Predictor<'a> {
             .get(arm)
             .cloned()
             .ok_or_else(|| self.gone(id, format!("arm `{arm}`")))
+    }
+
+    /// Arm `a` through `poses` in turn (each solved clear of the fixed world, and routed around
+    /// it from the last): its joints at the end, the joint targets and the duration. Which pose
+    /// could not be reached, and why, is the error.
+    fn reach<'p>(
+        &self,
+        a: &arm_adapters::Arm,
+        from: Vec<f64>,
+        poses: &[(&'p str, Isometry3<f64>)],
+    ) -> Result<Reached, (&'p str, arm_adapters::IkError)> {
+        let ctx = &self.ctx;
+        let held = self.bench.held_by(&a.name).map(|o| o.name.clone());
+        let (mut q, mut targets, mut total) = (from, vec![], 0.0);
+        for &(what, pose) in poses {
+            let s = crate::plan::route::clear_ik(
+                ctx,
+                a,
+                held.as_deref(),
+                &a.flange_target(&pose),
+                &q,
+                &self.opts,
+            )
+            .map_err(|e| (what, e))?;
+            let r = crate::plan::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
+            total += r.duration_s;
+            q = s.q;
+            targets.extend(r.targets);
+        }
+        Ok((q, targets, total))
     }
 
     /// One node, predicted; then the bench's objects and liquid after it.
@@ -161,33 +194,17 @@ impl<'a> Predictor<'a> {
             "place" => vec!["grasp"],
             other => vec![other],
         };
-        let mut q = self.q(&n.id, &arm)?;
-        let mut targets = vec![];
-        let mut total = 0.0;
-        let held = self.bench.held_by(&arm).map(|o| o.name.clone());
-        for w in seq {
-            let s = crate::plan::route::clear_ik(
-                ctx,
-                a,
-                held.as_deref(),
-                &a.flange_target(&pose(w)),
-                &q,
-                &self.opts,
+        let poses: Vec<(&str, Isometry3<f64>)> = seq.into_iter().map(|w| (w, pose(w))).collect();
+        let from = self.q(&n.id, &arm)?;
+        let (q, targets, total) = self.reach(a, from, &poses).map_err(|(w, e)| {
+            invalid(
+                self.file,
+                format!(
+                    "node `{}`: arm `{arm}` cannot reach the {w} of `{object}`: {e}",
+                    n.id
+                ),
             )
-            .map_err(|e| {
-                invalid(
-                    self.file,
-                    format!(
-                        "node `{}`: arm `{arm}` cannot reach the {w} of `{object}`: {e}",
-                        n.id
-                    ),
-                )
-            })?;
-            let r = crate::plan::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
-            total += r.duration_s;
-            q = s.q;
-            targets.extend(r.targets);
-        }
+        })?;
         self.bench
             .set_arm(&arm, &q)
             .map_err(|e| invalid(self.file, format!("node `{}`: {e}", n.id)))?;
@@ -308,7 +325,7 @@ impl<'a> Predictor<'a> {
         vessel: String,
         depth_mm: Option<f64>,
     ) -> Result<(), ProtocolError> {
-        let (ctx, emb) = (&self.ctx, self.ctx.embodiment);
+        let emb = self.ctx.embodiment;
         let bad = |m: String| invalid(self.file, format!("node `{}`: {m}", n.id));
         if self.bench.held_by(&arm).map(|o| o.name.as_str()) != Some(object.as_str()) {
             return Err(bad(format!("arm `{arm}` does not hold `{object}` here")));
@@ -338,29 +355,14 @@ impl<'a> Predictor<'a> {
             Translation3::from(goal.translation.vector + nalgebra::Vector3::z() * APPROACH_M),
             goal.rotation,
         );
-        let mut q = self.q(&n.id, &arm)?;
-        let mut targets = vec![];
-        let mut total = 0.0;
-        let held = self.bench.held_by(&arm).map(|o| o.name.clone());
-        for (what, pose) in [("above", above), ("into", goal)] {
-            let s = crate::plan::route::clear_ik(
-                ctx,
-                a,
-                held.as_deref(),
-                &a.flange_target(&pose),
-                &q,
-                &self.opts,
-            )
-            .map_err(|e| {
+        let from = self.q(&n.id, &arm)?;
+        let (q, targets, total) = self
+            .reach(a, from, &[("above", above), ("into", goal)])
+            .map_err(|(what, e)| {
                 bad(format!(
                     "arm `{arm}` cannot put `{object}`'s tip {what} `{vessel}`: {e}"
                 ))
             })?;
-            let r = crate::plan::route::route_or_straight(ctx, a, held.as_deref(), &q, &s.q);
-            total += r.duration_s;
-            q = s.q;
-            targets.extend(r.targets);
-        }
         self.bench
             .set_arm(&arm, &q)
             .map_err(|e| bad(e.to_string()))?;
