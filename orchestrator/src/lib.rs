@@ -28,8 +28,8 @@
 //! The binary's `cli/` holds the subcommands, the one-command demo (the agent processes and the
 //! orchestrator on loopback) and the fault and load campaigns.
 
-// `unsafe` only in the modules allowed it below (system calls), each block with a SAFETY line.
-#![deny(unsafe_code)]
+// No `unsafe` in the library: the binary's demo (signals to its children) is the only place.
+#![forbid(unsafe_code)]
 
 pub mod arms;
 pub mod cell;
