@@ -106,8 +106,15 @@ enum Later {
     Probe,
     Restart(Proc),
     Resume,
+    /// The operator, watching the run's status, presses resume again while it still says
+    /// paused (a resume lost on the network leaves a run paused: nothing resumes on its own).
+    /// The count is how many more times.
+    ResumeAgain(u32),
     EStop(u32),
 }
+
+/// How often (and how many times at most) the simulated operator presses resume again.
+const RESUME_AGAIN: (Duration, u32) = (Duration::from_secs(1), 30);
 
 impl Cell<'_> {
     fn note(&mut self, what: String) {
@@ -615,7 +622,20 @@ impl Cell<'_> {
                         .send(self.now, Proc::Rogue, who, Payload::Cmd { qid, bytes });
                 }
             }
-            Later::Resume => self.control(RunAction::Resume),
+            Later::Resume => {
+                self.control(RunAction::Resume);
+                self.later(
+                    self.now + RESUME_AGAIN.0,
+                    Later::ResumeAgain(RESUME_AGAIN.1),
+                );
+            }
+            Later::ResumeAgain(left) => {
+                if left > 0 && self.orch.sched.paused() && self.orch.ended_at.is_none() {
+                    self.note("the run still says paused: resume again".into());
+                    self.control(RunAction::Resume);
+                    self.later(self.now + RESUME_AGAIN.0, Later::ResumeAgain(left - 1));
+                }
+            }
             Later::EStop(k) => self.estop(k),
             Later::Restart(who) => {
                 self.note(format!("restart {who:?}"));
