@@ -1041,6 +1041,11 @@ impl Orch {
                 for (a, b) in self.seqs.missing(&id) {
                     self.record_gaps.push(format!("{id} seq {a}..{b}"));
                 }
+                if let Some(after) = self.seqs.restarted_after(&id) {
+                    self.record_gaps.push(format!(
+                        "{id}: restarted; its events after seq {after} are lost"
+                    ));
+                }
                 if self.todo.contains(&p) && self.seqs.missing(&id).is_empty() {
                     self.record_gaps
                         .push(format!("{id}: its log could not be read"));
@@ -1078,7 +1083,7 @@ impl Orch {
             _ => protocol::decode::<ArmEventLog>(bytes).map(|l| l.last).ok(),
         };
         if let Some(last) = last {
-            self.seqs.advertise(&id, last);
+            self.seqs.log_says(&id, last);
         }
         let events: Vec<AgentEvent> = match from {
             Proc::Hand(_) => protocol::decode::<EventLog>(bytes)

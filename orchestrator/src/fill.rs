@@ -104,7 +104,7 @@ pub async fn fill_hand(
         Ok(log) => {
             {
                 let mut b = lock(books);
-                b.seqs.advertise(hand, log.last);
+                b.seqs.log_says(hand, log.last);
                 b.unreachable.remove(hand);
                 b.oldest.insert(hand.to_string(), log.oldest);
             }

@@ -15,6 +15,10 @@ struct Hand {
     seen: BTreeSet<u64>,
     /// The highest seq known to exist (seen or advertised).
     high: u64,
+    /// The agent's log said it had published less than the record holds from it: it is another
+    /// process (a restart numbers from the start again), and what the previous one published
+    /// after this seq is lost with it.
+    restarted_after: Option<u64>,
 }
 
 /// A range of events the record does not have.
@@ -56,6 +60,27 @@ impl Seqs {
         h.high = h.high.max(seq);
     }
 
+    /// The agent's log says it has published up to `last`. Below an event the record holds from
+    /// it, that is a new process (see [`Seqs::restarted_after`]): its numbering is not the
+    /// run's, and nothing of it is advertised.
+    pub fn log_says(&mut self, hand: &str, last: u64) {
+        let h = self.hands.entry(hand.to_string()).or_default();
+        match h.seen.last().copied() {
+            Some(held) if last < held => {
+                h.restarted_after.get_or_insert(held);
+            }
+            _ if h.restarted_after.is_none() => h.high = h.high.max(last),
+            _ => {}
+        }
+    }
+
+    /// If the agent restarted after the run began (its log numbered from the start again): the
+    /// last seq of its previous process that the record holds. What that process published
+    /// after it cannot be fetched: the record is not complete.
+    pub fn restarted_after(&self, hand: &str) -> Option<u64> {
+        self.hands.get(hand).and_then(|h| h.restarted_after)
+    }
+
     /// Missing ranges (inclusive) of one hand.
     pub fn missing(&self, hand: &str) -> Vec<(u64, u64)> {
         let Some(h) = self.hands.get(hand) else {
@@ -94,9 +119,10 @@ impl Seqs {
         self.hands.get(hand).map_or(0, |h| h.seen.len())
     }
 
-    /// Every gap left, with the reason given for its hand.
+    /// Every gap left, with the reason given for its hand; a restarted agent's lost tail too.
     pub fn gaps(&self, why: impl Fn(&str) -> String) -> Vec<Gap> {
-        self.hands()
+        let mut gaps: Vec<Gap> = self
+            .hands()
             .iter()
             .flat_map(|hand| {
                 let w = why(hand);
@@ -107,7 +133,21 @@ impl Seqs {
                     why: w.clone(),
                 })
             })
-            .collect()
+            .collect();
+        for hand in self.hands() {
+            if let Some(after) = self.restarted_after(&hand) {
+                gaps.push(Gap {
+                    hand,
+                    from_seq: after.saturating_add(1),
+                    to_seq: u64::MAX,
+                    why: format!(
+                        "unknown: the agent restarted; what its previous process published after \
+                         seq {after} was lost with it"
+                    ),
+                });
+            }
+        }
+        gaps
     }
 }
 
@@ -115,6 +155,26 @@ impl Seqs {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn a_log_numbered_from_the_start_again_is_a_restart_and_a_gap() {
+        let mut s = Seqs::default();
+        s.baseline("left", 10);
+        for q in 11..=35 {
+            assert!(s.observe("left", q));
+        }
+        s.log_says("left", 35);
+        assert!(s.gaps(|_| String::new()).is_empty(), "all there");
+        // The restarted process has published 2 events of its own.
+        s.log_says("left", 2);
+        assert_eq!(s.restarted_after("left"), Some(35));
+        let g = s.gaps(|_| String::new());
+        assert_eq!((g.len(), g[0].from_seq, g[0].to_seq), (1, 36, u64::MAX));
+        assert!(g[0].why.contains("restarted"), "{}", g[0].why);
+        // Its later numbers are not the run's.
+        s.log_says("left", 80);
+        assert_eq!(s.contiguous("left"), 35);
+    }
 
     #[test]
     fn gaps_are_found_filled_and_duplicates_refused() {
