@@ -50,7 +50,7 @@ impl HandProc {
         kept: Kept,
         now: Duration,
         quantum: Duration,
-    ) -> std::io::Result<HandProc> {
+    ) -> HandProc {
         let Kept { bank, latched } = kept;
         let name = cfg.spec.name.clone();
         let (mtx, mrx) = channel();
@@ -71,17 +71,17 @@ impl HandProc {
         };
         let (c, b, sim) = (cfg.clone(), bank.clone(), clock.clone());
         let mailbox = (mtx.clone(), mrx);
-        let baton = Baton::spawn(&name, clock, quantum, move |bc| {
+        let baton = Baton::spawn(clock, quantum, move |bc| {
             let build = move || -> Result<Built, hand_agent::agent::actor::EndError> {
                 let hand =
                     hand_agent::backend::connect_sim_clocked(&c, b.clone(), sim, Box::new(bc))?;
                 Ok((hand, Some(b), Box::new(())))
             };
             hand_agent::agent::actor::run(ac, mailbox, otx, build);
-        })?;
+        });
         let (c, l) = (cfg.clone(), lib.clone());
         let check = Box::new(move |cmd: &Command| hand_agent::agent::static_check(&c, &l, cmd));
-        Ok(HandProc {
+        HandProc {
             first_id: cfg.spec.first_id,
             shell: Shell::new(
                 &name,
@@ -96,15 +96,15 @@ impl HandProc {
             bank,
             baton,
             alive: true,
-        })
+        }
     }
 
-    /// When its control thread wants to run next (None: the process is gone).
+    /// When its control loop wants to run next (None: the process is gone).
     pub fn wake(&self) -> Option<Duration> {
         self.alive.then_some(self.baton.wake).flatten()
     }
 
-    /// Runs its control thread at `now`, then collects what it said.
+    /// Runs its control loop at `now`, then collects what it said.
     pub fn step(&mut self, now: Duration, horizon: Option<Duration>) -> Said<HandWire> {
         self.baton.resume(now, horizon);
         let said = self.shell.collect(now.as_secs_f64());
@@ -119,7 +119,7 @@ impl HandProc {
         self.alive = false;
     }
 
-    /// Ends the thread for good (the run is over, or the process crashed long ago).
+    /// Ends the control loop for good (the run is over, or the process crashed long ago).
     pub fn reap(&mut self) {
         self.alive = false;
         self.baton.kill();

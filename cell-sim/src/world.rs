@@ -644,7 +644,7 @@ impl Cell<'_> {
                         let bank = self.hands[h].bank.clone();
                         let name = self.hands[h].name.clone();
                         let cfg = &self.setup.hands[&name];
-                        if let Ok(hp) = HandProc::start(
+                        let hp = HandProc::start(
                             cfg,
                             &self.setup.lib,
                             &self.setup.token,
@@ -655,10 +655,9 @@ impl Cell<'_> {
                             },
                             self.now,
                             self.setup.quantum,
-                        ) {
-                            let old = std::mem::replace(&mut self.hands[h], hp);
-                            self.dead.push(old);
-                        }
+                        );
+                        let old = std::mem::replace(&mut self.hands[h], hp);
+                        self.dead.push(old);
                     }
                     Proc::Arm(a) => {
                         let name = self.arms[a].name.clone();
@@ -748,7 +747,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
         let cfg = &setup.hands[name];
         let cal = hand_agent::backend::calibration(cfg).ok().flatten();
         let bank = Arc::new(Mutex::new(hand_agent::backend::sim_bank(cfg, cal.as_ref())));
-        match HandProc::start(
+        hands.push(HandProc::start(
             cfg,
             &setup.lib,
             &setup.token,
@@ -759,12 +758,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
             },
             Duration::ZERO,
             setup.quantum,
-        ) {
-            Ok(h) => hands.push(h),
-            Err(e) => {
-                return failed_to_start(spec, faults, format!("hand `{name}`: {e}"));
-            }
-        }
+        ));
     }
     let arms = orch
         .arms
@@ -968,22 +962,4 @@ fn finish(mut c: Cell, spec: &RunSpec, faults: Vec<Fault>) -> RunResult {
     }
     let _ = Activity::Idle;
     r
-}
-
-fn failed_to_start(spec: &RunSpec, faults: Vec<Fault>, why: String) -> RunResult {
-    RunResult {
-        seed: spec.seed,
-        outcome: format!("could not start: {why}"),
-        faults,
-        violations: vec![Violation {
-            rule: "ends",
-            t_ms: 0,
-            what: why,
-        }],
-        checks: 0,
-        virtual_s: 0.0,
-        net: NetCounts::default(),
-        trace: vec![],
-        digest: 0,
-    }
 }
