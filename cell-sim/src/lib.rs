@@ -3,14 +3,14 @@
 //!
 //! It runs the real decisions: the orchestrator's [`Scheduler`](orchestrator::scheduler),
 //! verdicts, event gate, run-control judge and record books; each hand agent's real control
-//! thread (its supervisor, procedure runner and simulated servos, unchanged, on a
+//! loop (its supervisor, procedure runner and simulated servos, unchanged, as a coroutine on a
 //! [`baton`]); each arm agent's real control loop and simulated arm. Between them is a simulated
 //! network; around them operators and a rogue peer; and every fault (partitions that heal,
 //! crashes and restarts, freezes, pauses, aborts, e-stops, forged and replayed messages) at a
 //! time drawn from the seed. The [`invariants`] are checked at every step; a run that breaks one
 //! is shrunk to its fewest faults and printed with the command that replays it.
 //!
-//! - [`baton`]: a control thread as a coroutine on the virtual clock;
+//! - [`baton`]: a control loop as a stackful coroutine on the virtual clock (one OS thread a run);
 //! - [`net`]: the network (delay, loss, duplication, reordering, partitions);
 //! - [`hand`], [`arm`]: the agents' processes, each behind a [`shell`] (their zenoh side);
 //!   [`orch`]: the orchestrator's;

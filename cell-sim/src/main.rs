@@ -30,7 +30,7 @@ struct Cli {
     /// The agents' deadman (ms).
     #[arg(long, global = true, default_value_t = 300)]
     deadman_ms: u64,
-    /// How far a control thread may run ahead of a message created meanwhile (ms; see
+    /// How far a control loop may run ahead of a message created meanwhile (ms; see
     /// `cell_sim::baton`).
     #[arg(long, global = true, default_value_t = 5)]
     quantum_ms: u64,
