@@ -151,6 +151,21 @@ pub struct Settings {
     /// latch file, see [`Action::Latch`]): the agent starts latched, motion refused until a
     /// `reset`.
     pub latched: Option<String>,
+    /// A known bug to have (the cell simulator's tests of its rules; never set by an agent).
+    #[cfg(feature = "sim-bugs")]
+    pub bug: Option<SupervisorBug>,
+}
+
+/// A known bug the supervisor can be told to have, so that the cell simulator shows that the
+/// rule it breaks catches it (feature `sim-bugs`, for `cell-sim` only).
+#[cfg(feature = "sim-bugs")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SupervisorBug {
+    /// A run's command replayed later is obeyed again (the simulator's `once`).
+    ObeyReplays,
+    /// A paused run resumes by itself on every 20th heartbeat (about each second), without a
+    /// `resume` (the simulator's `no-resume`).
+    ResumeOnHeartbeat,
 }
 
 impl Settings {
@@ -165,6 +180,8 @@ impl Settings {
             dead_after: Duration::from_secs(1),
             infer_holding: false,
             latched: None,
+            #[cfg(feature = "sim-bugs")]
+            bug: None,
         }
     }
 }
@@ -447,6 +464,16 @@ impl<C: AgentCommand> Supervisor<C> {
                     l.last_seq = hb.seq;
                     l.last_heartbeat = now;
                     l.phase = hb.phase;
+                    #[cfg(feature = "sim-bugs")]
+                    if self.s.bug == Some(SupervisorBug::ResumeOnHeartbeat)
+                        && hb.seq.is_multiple_of(20)
+                        && self
+                            .paused
+                            .as_ref()
+                            .is_some_and(|p| p.as_ref() == Some(&hb.run))
+                    {
+                        self.paused = None;
+                    }
                     if hb.phase == RunPhase::Ended {
                         if self.job.is_none() {
                             self.link = None;
@@ -696,6 +723,8 @@ impl<C: AgentCommand> Supervisor<C> {
             class,
             Class::Motion | Class::Pause | Class::Resume | Class::Reset
         );
+        #[cfg(feature = "sim-bugs")]
+        let once = once && self.s.bug != Some(SupervisorBug::ObeyReplays);
         if let (true, Some(run)) = (once, &m.run) {
             if self.obeyed.iter().any(|(r, i)| r == run && *i == id) {
                 return vec![self.reply(

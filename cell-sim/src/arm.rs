@@ -7,7 +7,6 @@ use std::sync::mpsc::channel;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use agent_runtime::supervisor::Settings;
 use agent_runtime::wire::ArmWire;
 use arm_adapters::Arm;
 use arm_agent::actor::{ArmControl, PERIOD};
@@ -30,7 +29,7 @@ impl ArmProc {
     pub fn start(
         arm: &Arm,
         token: &protocol::secret::Secret,
-        deadman: Duration,
+        sup: crate::Supervision,
         now: Duration,
         latched: Option<String>,
     ) -> ArmProc {
@@ -41,10 +40,7 @@ impl ArmProc {
         let lock = |t: &Mutex<Duration>| *t.lock().unwrap_or_else(|e| e.into_inner());
         let control = ArmControl::new(
             arm.clone(),
-            Settings {
-                latched: latched.clone(),
-                ..Settings::new("arm", arm.name.clone(), deadman)
-            },
+            sup.settings("arm", &arm.name, latched.clone()),
             Box::new(SimArm::new(arm.home.clone())),
             (mtx.clone(), mrx),
             otx,

@@ -9,7 +9,6 @@ use std::sync::mpsc::channel;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use agent_runtime::supervisor::Settings;
 use agent_runtime::wire::HandWire;
 use hand_agent::agent::actor::{ActorConfig, Built};
 use hand_agent::clock::SimClock;
@@ -46,7 +45,7 @@ impl HandProc {
         cfg: &HandConfig,
         lib: &Library,
         token: &protocol::secret::Secret,
-        deadman: Duration,
+        sup: crate::Supervision,
         kept: Kept,
         now: Duration,
         quantum: Duration,
@@ -61,10 +60,7 @@ impl HandProc {
         let ac = ActorConfig {
             cfg: cfg.clone(),
             lib: lib.clone(),
-            settings: Settings {
-                latched: latched.clone(),
-                ..Settings::new("hand", name.clone(), deadman)
-            },
+            settings: sup.settings("hand", &name, latched.clone()),
             home_on_start: true,
             inject: None,
             wall: Box::new(move || hand_agent::clock::Clock::now(&wall_clock)),

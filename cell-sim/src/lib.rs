@@ -48,16 +48,22 @@ pub enum Bug {
     DropEvents,
     /// The orchestrator ignores lost agents, replies that never come and deadlines (`ends`).
     IgnoreLosses,
+    /// The agents' supervisors obey a run's command replayed later (`once`).
+    ObeyReplays,
+    /// The agents' supervisors resume a paused run by themselves about each second (`no-resume`).
+    ResumeOnHeartbeat,
 }
 
 impl Bug {
-    pub const ALL: [Bug; 6] = [
+    pub const ALL: [Bug; 8] = [
         Bug::IgnoreEstops,
         Bug::LongDeadman,
         Bug::ReleaseOnStop,
         Bug::DispatchEarly,
         Bug::DropEvents,
         Bug::IgnoreLosses,
+        Bug::ObeyReplays,
+        Bug::ResumeOnHeartbeat,
     ];
 
     pub fn name(self) -> &'static str {
@@ -68,6 +74,8 @@ impl Bug {
             Bug::DispatchEarly => "dispatch-early",
             Bug::DropEvents => "drop-events",
             Bug::IgnoreLosses => "ignore-losses",
+            Bug::ObeyReplays => "obey-replays",
+            Bug::ResumeOnHeartbeat => "resume-on-heartbeat",
         }
     }
 
@@ -80,6 +88,18 @@ impl Bug {
             Bug::DispatchEarly => "dispatch-order",
             Bug::DropEvents => "record",
             Bug::IgnoreLosses => "ends",
+            Bug::ObeyReplays => "once",
+            Bug::ResumeOnHeartbeat => "no-resume",
+        }
+    }
+
+    /// The agents' supervisors' share of it, if it is theirs.
+    pub fn supervisor(self) -> Option<agent_runtime::supervisor::SupervisorBug> {
+        use agent_runtime::supervisor::SupervisorBug as S;
+        match self {
+            Bug::ObeyReplays => Some(S::ObeyReplays),
+            Bug::ResumeOnHeartbeat => Some(S::ResumeOnHeartbeat),
+            _ => None,
         }
     }
 }
@@ -91,6 +111,34 @@ impl std::str::FromStr for Bug {
             let all: Vec<&str> = Bug::ALL.iter().map(|b| b.name()).collect();
             format!("unknown bug `{s}` ({})", all.join(", "))
         })
+    }
+}
+
+/// How the agents are supervised in a run: their deadman, and the bug they are asked to have.
+#[derive(Debug, Clone, Copy)]
+pub struct Supervision {
+    pub deadman: std::time::Duration,
+    pub bug: Option<Bug>,
+}
+
+impl Supervision {
+    /// A `kind` agent `name`'s supervisor settings (`latched`: the e-stop its process kept).
+    pub fn settings(
+        self,
+        kind: &'static str,
+        name: &str,
+        latched: Option<String>,
+    ) -> agent_runtime::supervisor::Settings {
+        let deadman = if self.bug == Some(Bug::LongDeadman) {
+            std::time::Duration::from_secs(3600)
+        } else {
+            self.deadman
+        };
+        agent_runtime::supervisor::Settings {
+            latched,
+            bug: self.bug.and_then(Bug::supervisor),
+            ..agent_runtime::supervisor::Settings::new(kind, name, deadman)
+        }
     }
 }
 

@@ -34,7 +34,9 @@ struct Cli {
     /// `cell_sim::baton`).
     #[arg(long, global = true, default_value_t = 5)]
     quantum_ms: u64,
-    /// Let a known bug happen, to show the simulator catches it (ignore-estop-once).
+    /// Let a known bug happen, to show the simulator catches it (ignore-estops, long-deadman,
+    /// release-on-stop, dispatch-early, drop-events, ignore-losses, obey-replays,
+    /// resume-on-heartbeat).
     #[arg(long, global = true)]
     bug: Option<cell_sim::Bug>,
     #[command(subcommand)]

@@ -648,7 +648,7 @@ impl Cell<'_> {
                             cfg,
                             &self.setup.lib,
                             &self.setup.token,
-                            agent_deadman(self.setup, self.bug),
+                            supervision(self.setup, self.bug),
                             Kept {
                                 bank,
                                 latched: self.hands[h].shell.latch.clone(),
@@ -669,7 +669,7 @@ impl Cell<'_> {
                             self.arms[a] = ArmProc::start(
                                 &arm,
                                 &self.setup.token,
-                                agent_deadman(self.setup, self.bug),
+                                supervision(self.setup, self.bug),
                                 self.now,
                                 latched,
                             );
@@ -682,12 +682,11 @@ impl Cell<'_> {
     }
 }
 
-/// The deadman the agents run with (the setup's, unless a bug says otherwise).
-fn agent_deadman(setup: &Setup, bug: Option<crate::Bug>) -> Duration {
-    if bug == Some(crate::Bug::LongDeadman) {
-        Duration::from_secs(3600)
-    } else {
-        setup.deadman
+/// How the agents are supervised: the setup's deadman, and the run's bug.
+fn supervision(setup: &Setup, bug: Option<crate::Bug>) -> crate::Supervision {
+    crate::Supervision {
+        deadman: setup.deadman,
+        bug,
     }
 }
 
@@ -751,7 +750,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
             cfg,
             &setup.lib,
             &setup.token,
-            agent_deadman(setup, spec.bug),
+            supervision(setup, spec.bug),
             Kept {
                 bank,
                 latched: None,
@@ -768,7 +767,7 @@ pub fn run(setup: &Setup, spec: &RunSpec) -> RunResult {
             ArmProc::start(
                 a,
                 &setup.token,
-                agent_deadman(setup, spec.bug),
+                supervision(setup, spec.bug),
                 Duration::ZERO,
                 None,
             )

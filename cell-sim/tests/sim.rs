@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use cell_sim::faults::Mix;
+use cell_sim::faults::{Fault, Mix};
 use cell_sim::setup::Setup;
 use cell_sim::world::{run, RunSpec};
 use cell_sim::Bug;
@@ -63,10 +63,57 @@ fn the_figures_do_not_depend_on_the_number_of_workers() {
     assert!(one.failures.is_empty(), "{:?}", one.failures);
 }
 
+/// The faults that give a bug its chance, where a dozen seeds' draws rarely do: a captured command
+/// replayed to the left hand every 4 s (to catch it idle), two pauses of 4 s in the middle of
+/// the transfer (to catch a paused node). None: the seeds' own faults.
+fn chance_for(bug: Bug) -> Option<Vec<Fault>> {
+    use cell_sim::faults::{Kind, Rogue};
+    use cell_sim::net::Proc;
+    match bug {
+        Bug::ObeyReplays => Some(
+            (3..=15u64)
+                .map(|k| Fault {
+                    at_ms: 4_000 * k,
+                    kind: Kind::Rogue {
+                        what: Rogue::ReplayedCommand,
+                        to: Proc::Hand(0),
+                    },
+                })
+                .collect(),
+        ),
+        Bug::ResumeOnHeartbeat => Some(
+            [20_000, 30_000]
+                .map(|at_ms| Fault {
+                    at_ms,
+                    kind: Kind::Pause { resume_ms: 4_000 },
+                })
+                .to_vec(),
+        ),
+        _ => None,
+    }
+}
+
 /// Before this is resolved: the simulator catches an injected bug, one per rule.
 #[test]
 fn every_injected_bug_breaks_the_rule_it_names() {
     let s = setup();
+    let mut rules: Vec<&str> = Bug::ALL.iter().map(|b| b.rule()).collect();
+    rules.sort_unstable();
+    rules.dedup();
+    assert_eq!(
+        rules,
+        [
+            "deadman",
+            "dispatch-order",
+            "ends",
+            "estop-latch",
+            "grip-kept",
+            "no-resume",
+            "once",
+            "record"
+        ],
+        "one bug for each rule of cell_sim::invariants"
+    );
     for bug in Bug::ALL {
         let mix = if bug == Bug::IgnoreEstops {
             Mix::EStops
@@ -80,7 +127,7 @@ fn every_injected_bug_breaks_the_rule_it_names() {
                 &RunSpec {
                     seed,
                     mix,
-                    faults: None,
+                    faults: chance_for(bug),
                     bug: Some(bug),
                 },
             );
@@ -96,6 +143,19 @@ fn every_injected_bug_breaks_the_rule_it_names() {
                 bug.rule()
             )
         });
+        // The same faults without the bug break nothing: the bug is what the rule caught.
+        if let Some(faults) = chance_for(bug) {
+            let clean = run(
+                &s,
+                &RunSpec {
+                    seed: r.seed,
+                    mix,
+                    faults: Some(faults),
+                    bug: None,
+                },
+            );
+            assert!(clean.violations.is_empty(), "{:?}", clean.violations);
+        }
         // Shrunk: no fault left that the failure does not need.
         let x = cell_sim::campaign::shrink(&s, &r, mix, Some(bug), "");
         assert_eq!(x.rule, bug.rule());

@@ -79,6 +79,43 @@ fn the_feetech_driver_stands_alone() {
     assert!(built_alone("hand-agent", &[]).contains("feetech"));
 }
 
+/// The bugs the cell simulator asks the agents' supervisors to have (`agent-runtime`'s
+/// `sim-bugs` feature) are not compiled into any program that moves a robot.
+#[test]
+fn no_agent_or_orchestrator_is_built_with_the_simulators_bugs() {
+    let features = |package: &str| -> String {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let out = Command::new(cargo)
+            .current_dir(repo())
+            .args([
+                "tree",
+                "--locked",
+                "-e",
+                "normal,features",
+                "--prefix",
+                "none",
+                "-p",
+                package,
+            ])
+            .output()
+            .expect("cargo tree");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    for p in ["hand-agent", "arm-agent", "orchestrator"] {
+        assert!(
+            !features(p).contains("\"sim-bugs\""),
+            "`{p}` is built with agent-runtime's sim-bugs"
+        );
+    }
+    // The simulator is (so this test can fail).
+    assert!(features("cell-sim").contains("agent-runtime feature \"sim-bugs\""));
+}
+
 /// The workspace as `cargo metadata` resolves it (the lock file as it is).
 fn metadata() -> serde_json::Value {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
