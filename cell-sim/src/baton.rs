@@ -10,9 +10,9 @@
 //! to its end inside one call) cannot be a step function without rewriting the procedure runner
 //! as a state machine; a coroutine gives the same interleaving without that.
 //!
-//! A sleep that ends within [`Baton::quantum`] of the last resume, and before the next delivery
-//! already known for this agent, does not give the baton back: the control loop's sub-tick
-//! polling (it wakes ten times a tick while moving) then costs no switch. What that changes is
+//! A sleep that ends within the quantum (`--quantum-ms`) of the last resume, and before the next
+//! delivery already known for this agent, does not give the baton back: the control loop's
+//! sub-tick polling (it wakes ten times a tick while moving) then costs no switch. What that changes is
 //! bounded and deterministic: a message created while the agent runs ahead is seen at most one
 //! quantum late.
 

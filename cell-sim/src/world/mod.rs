@@ -4,7 +4,7 @@
 //! order that does not depend on the machine: a run is a function of its seed and its faults.
 //!
 //! Here: the cell, its start and its step (everything due at one instant, in a fixed order), the
-//! run's end. [`deliver`]: packets to processes, their replies and control steps; [`inject`]:
+//! run's end. `deliver`: packets to processes, their replies and control steps; `inject`:
 //! faults, operators and the rogue peer.
 
 use std::collections::BTreeMap;
