@@ -16,23 +16,29 @@ const FORBIDDEN: [&str; 4] = ["tokio", "zenoh", "serialport", "nix"];
 /// and its C build. `protocol`'s certificate checking is behind its `tls` feature.
 const NOT_ALONE: [&str; 6] = ["ring", "rustls", "x509-parser", "rcgen", "tokio", "zenoh"];
 
-/// The packages `cargo build -p <package> <args>` would compile (normal dependencies).
-fn built_alone(package: &str, args: &[&str]) -> BTreeSet<String> {
+/// What `cargo <args>` prints, in the repository (it must succeed).
+fn cargo(args: &[&str]) -> String {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
         .current_dir(repo())
-        .args([
-            "tree", "--locked", "-e", "normal", "--prefix", "none", "-p", package,
-        ])
         .args(args)
         .output()
-        .expect("cargo tree");
+        .expect("cargo runs");
     assert!(
         out.status.success(),
-        "{}",
+        "cargo {args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    String::from_utf8_lossy(&out.stdout)
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The packages `cargo build -p <package> <args>` would compile (normal dependencies).
+fn built_alone(package: &str, args: &[&str]) -> BTreeSet<String> {
+    let mut all = vec![
+        "tree", "--locked", "-e", "normal", "--prefix", "none", "-p", package,
+    ];
+    all.extend_from_slice(args);
+    cargo(&all)
         .lines()
         .filter_map(|l| l.split_whitespace().next())
         .map(str::to_string)
@@ -83,28 +89,17 @@ fn the_feetech_driver_stands_alone() {
 /// `sim-bugs` feature) are not compiled into any program that moves a robot.
 #[test]
 fn no_agent_or_orchestrator_is_built_with_the_simulators_bugs() {
-    let features = |package: &str| -> String {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let out = Command::new(cargo)
-            .current_dir(repo())
-            .args([
-                "tree",
-                "--locked",
-                "-e",
-                "normal,features",
-                "--prefix",
-                "none",
-                "-p",
-                package,
-            ])
-            .output()
-            .expect("cargo tree");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8_lossy(&out.stdout).into_owned()
+    let features = |package: &str| {
+        cargo(&[
+            "tree",
+            "--locked",
+            "-e",
+            "normal,features",
+            "--prefix",
+            "none",
+            "-p",
+            package,
+        ])
     };
     for p in ["hand-agent", "arm-agent", "orchestrator"] {
         assert!(
@@ -118,18 +113,8 @@ fn no_agent_or_orchestrator_is_built_with_the_simulators_bugs() {
 
 /// The workspace as `cargo metadata` resolves it (the lock file as it is).
 fn metadata() -> serde_json::Value {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let out = Command::new(cargo)
-        .current_dir(repo())
-        .args(["metadata", "--format-version", "1", "--locked"])
-        .output()
-        .expect("cargo metadata");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    let out = cargo(&["metadata", "--format-version", "1", "--locked"]);
+    serde_json::from_str(&out).unwrap()
 }
 
 #[test]
