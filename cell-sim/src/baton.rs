@@ -225,6 +225,19 @@ mod tests {
     }
 
     #[test]
+    fn a_loop_that_panics_ends_and_the_simulator_goes_on() {
+        // With RUST_BACKTRACE set, the panic hook walks the coroutine's own stack.
+        let mut b = Baton::spawn(SimClock::new(), Duration::ZERO, move |mut c| {
+            c.sleep_until(Duration::from_millis(1));
+            panic!("a bug in a control loop");
+        });
+        b.resume(Duration::ZERO, None);
+        assert_eq!(b.wake, Some(Duration::from_millis(1)));
+        b.resume(Duration::from_millis(1), None);
+        assert_eq!(b.wake, None, "the loop ended");
+    }
+
+    #[test]
     fn a_loop_never_resumed_is_dropped_without_running() {
         let ran = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let r = ran.clone();
