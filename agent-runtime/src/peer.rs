@@ -5,7 +5,7 @@
 //! and e-stops to the control thread, and watches it: if its state stream stops for a second or
 //! the thread ends, the agent withdraws its token and returns an error (the process exits
 //! non-zero). It is never a zombie that looks alive. Events are kept in a bounded
-//! [`log`](crate::log) served at `…/events?since=N`; replies carry this computer's clock, and
+//! [`crate::log`] served at `…/events?since=N`; replies carry this computer's clock, and
 //! `status` replies the configuration fingerprint and what the agent is.
 
 use std::collections::BTreeMap;
@@ -105,7 +105,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 /// Runs an agent until `shutdown` resolves, on a session of its own (`spec.zenoh`): see
-/// [`serve_on`]. It says `<kind>-agent `<name>` ready` on stdout once the body is ready.
+/// [`serve_on`]. It says ``<kind>-agent `<name>` ready`` on stdout once the body is ready.
 pub async fn serve<W: Wire>(
     spec: PeerSpec<W>,
     start: impl FnOnce(

@@ -8,7 +8,7 @@
 //! really is). An object let go of stays where it was, back in its holder if it is there, else
 //! it falls onto the bench top if it was above it.
 //!
-//! Liquid lives here too ([`liquid`](self::Bench::stroke)): each vessel (an object's
+//! Liquid lives here too ([`Liquid`], changed by [`Bench::report`]): each vessel (an object's
 //! `[vessel]`, or a reservoir of the workstation) holds a volume, open or closed by its cap; a
 //! pipette holds what it drew. Where a pipette's tip is, relative to a vessel's mouth, comes from
 //! both objects' geometry and their poses ([`Bench::tip_in`]); the goal of a two-hand pose

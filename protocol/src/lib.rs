@@ -513,7 +513,7 @@ pub struct FromAgent {
 pub struct AgentInfo {
     /// `hand-agent` and its version, e.g. "hand-agent 0.1.0".
     pub software: String,
-    /// "sim", "pty" (the servo emulator) or "serial:<device>" (a real hand).
+    /// `"sim"`, `"pty"` (the servo emulator) or `"serial:<device>"` (a real hand).
     pub backend: String,
 }
 

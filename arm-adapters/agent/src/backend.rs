@@ -36,7 +36,7 @@ pub enum BackendError {
 /// (100 Hz); a backend with a faster loop of its own (a Franka's 1 kHz) runs it on its own
 /// thread and hands the tick the latest reading.
 pub trait ArmBackend: Send {
-    /// What it is, for `status` replies and the record ("sim", "franka:<host>").
+    /// What it is, for `status` replies and the record (`"sim"`, `"franka:<host>"`).
     fn describe(&self) -> String;
     /// The joints now; `t` is the arm's time (s), the clock [`ArmBackend::follow`] was given.
     fn read(&mut self, t: f64) -> Result<Joints, BackendError>;

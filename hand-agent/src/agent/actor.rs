@@ -1,4 +1,4 @@
-//! The agent's control thread: one actor. It owns the hand, the [`Supervisor`] and the
+//! The agent's control thread: one actor. It owns the hand, the [`Supervisor`](agent_runtime::supervisor::Supervisor) and the
 //! simulated world (if any); everything reaches it as a [`Msg`] in one mailbox, and everything it
 //! says leaves as an [`Out`] (state every tick, events, and its own end).
 //!

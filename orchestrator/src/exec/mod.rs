@@ -11,7 +11,7 @@
 //! longer than the deadman (its heartbeat task sees the gap), the run aborts: the agents have
 //! stopped, and nothing resumes. Everything is written to the run record.
 //!
-//! The I/O shell is split by what it touches: [`discover`] (agents before anything moves),
+//! The I/O shell is split by what it touches: [`mod@discover`] (agents before anything moves),
 //! `watch` (subscriptions turned into scheduler inputs), `node` (one node's commands and
 //! events), `drive` (the loop that feeds the scheduler and carries out its outputs), `finish`
 //! (the record's end and the summary), `pace` (the scheduler's clock). Every decision about the

@@ -1,4 +1,4 @@
-//! Markup with escaping by default: the report's HTML and SVG are built only through [`html!`],
+//! Markup with escaping by default: the report's HTML and SVG are built only through [`crate::html!`],
 //! whose format string is a literal of this crate (trusted markup) and every one of whose
 //! arguments is escaped ([`Esc`]) as it is written. Markup made elsewhere (a chart) goes in as
 //! an [`Html`] value, which only this module's macro can make. Nothing from a record, a name
@@ -6,7 +6,7 @@
 
 use std::fmt::{self, Display, Write};
 
-/// Markup built by [`html!`] (so every piece of text in it was escaped).
+/// Markup built by [`crate::html!`] (so every piece of text in it was escaped).
 #[derive(Debug, Default, Clone, PartialEq)]
 pub struct Html(String);
 
@@ -14,7 +14,7 @@ impl Html {
     pub fn new() -> Html {
         Html(String::new())
     }
-    /// Appends markup made by [`html!`].
+    /// Appends markup made by [`crate::html!`].
     pub fn push(&mut self, other: &Html) {
         self.0.push_str(&other.0);
     }

@@ -6,7 +6,7 @@
 //!
 //! - [`read`]: the record's text into a [`read::RunRecord`] (pure; damaged lines become problems);
 //! - [`svg`]: the charts;
-//! - [`html`]: markup whose every interpolated text is escaped ([`crate::html!`]).
+//! - [`mod@html`]: markup whose every interpolated text is escaped ([`crate::html!`]).
 
 pub mod html;
 pub mod read;

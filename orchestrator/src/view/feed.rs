@@ -57,7 +57,7 @@ fn check(key: &str, m: &ViewMsg) -> Result<(), String> {
 
 /// Subscribes on `session` and feeds the hub until the session closes. What does not decode
 /// is shown on the page as malformed (and counted and logged by the subscriber's drops); what
-/// decodes but is not believed ([`check`]) is refused and counted on the page.
+/// decodes but is not believed (`check`) is refused and counted on the page.
 pub async fn zenoh(session: Session, hub: Arc<Hub>) -> Result<(), zenoh::Error> {
     let t0 = Instant::now();
     // A payload that does not decode becomes a `Malformed` note on the page.
