@@ -68,7 +68,7 @@ mod committed {
     use std::path::Path;
 
     /// `docs/schema/<Type>.json` must be what the types generate. To update them after a change
-    /// to the protocol: `UPDATE_SCHEMAS=1 cargo test -p tasks schemas_are_current`.
+    /// to the protocol: `UPDATE_SCHEMAS=1 cargo test -p protocol schemas_are_current`.
     #[test]
     fn schemas_are_current() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/schema");
@@ -86,7 +86,7 @@ mod committed {
         }
         assert!(
             stale.is_empty(),
-            "stale JSON Schemas (run `UPDATE_SCHEMAS=1 cargo test -p tasks schemas_are_current`): {stale:?}"
+            "stale JSON Schemas (run `UPDATE_SCHEMAS=1 cargo test -p protocol schemas_are_current`): {stale:?}"
         );
     }
 }
