@@ -30,8 +30,8 @@ struct Cli {
     /// The agents' deadman (ms).
     #[arg(long, global = true, default_value_t = 300)]
     deadman_ms: u64,
-    /// How far a control loop may run ahead of a message created meanwhile (ms; see
-    /// `cell_sim::baton`).
+    /// How far a control loop may run ahead of a message created meanwhile (ms, below the
+    /// hands' control period; see `cell_sim::baton`).
     #[arg(long, global = true, default_value_t = 5)]
     quantum_ms: u64,
     /// Let a known bug happen, to show the simulator catches it (ignore-estops, long-deadman,
@@ -47,8 +47,8 @@ struct Cli {
 enum Cmd {
     /// Many seeded runs.
     Run {
-        /// How many runs.
-        #[arg(long, default_value_t = 100)]
+        /// How many runs (1 to 1 000 000: no runs judge nothing, and every result is kept).
+        #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
         runs: u64,
         /// The first seed.
         #[arg(long, default_value_t = 1)]
@@ -145,7 +145,7 @@ fn real_main() -> Result<i32> {
         } => {
             let jobs =
                 jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-            let seeds: Vec<u64> = (seed..seed.saturating_add(runs)).collect();
+            let seeds: Vec<u64> = (0..runs).map(|k| seed.wrapping_add(k)).collect();
             let f = cell_sim::campaign::campaign(
                 &setup,
                 &seeds,

@@ -21,6 +21,16 @@ pub enum SetupError {
     File { file: PathBuf, why: String },
     #[error("this protocol cannot be simulated: {0}")]
     Unsupported(String),
+    /// `--quantum-ms` at or above a hand's control period.
+    #[error(
+        "--quantum-ms {quantum_ms} is not below hand `{hand}`'s control period ({period_ms} ms): \
+         its control loop could run on without ever giving the baton back"
+    )]
+    Quantum {
+        quantum_ms: u128,
+        hand: String,
+        period_ms: u128,
+    },
 }
 
 pub struct Setup {
@@ -69,8 +79,18 @@ impl Setup {
         let proto = Protocol::load(protocol, &ctx).map_err(|e| file_err(protocol, &e))?;
         let hand_names: Vec<String> = orchestrator::exec::hands_of(&proto).into_iter().collect();
         for h in &hand_names {
-            if !hands.contains_key(h) {
+            let Some(cfg) = hands.get(h) else {
                 return Err(SetupError::Unsupported(format!("hand `{h}` has no config")));
+            };
+            // A loop may run ahead of its messages by less than one tick, never more: a larger
+            // quantum would let it run on without giving the baton back.
+            let period = crate::secs(1.0 / cfg.spec.control.rate_hz);
+            if quantum >= period {
+                return Err(SetupError::Quantum {
+                    quantum_ms: quantum.as_millis(),
+                    hand: h.clone(),
+                    period_ms: period.as_millis(),
+                });
             }
         }
         let arm_names: Vec<String> = orchestrator::exec::arms_of(&proto).into_iter().collect();

@@ -178,3 +178,24 @@ fn the_seeds_that_once_failed_pass() {
     }
     assert!(n >= 6);
 }
+
+/// A quantum of a control tick or more would let a hand's loop run on without giving the baton
+/// back (it ran out of memory before this check): refused with the reason.
+#[test]
+fn a_quantum_of_a_tick_or_more_is_refused() {
+    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../config"));
+    let load = |quantum_ms| {
+        Setup::load(
+            &dir,
+            &dir.join("embodiments/humanoid.toml"),
+            &dir.join("protocols/bimanual-transfer.toml"),
+            Duration::from_millis(300),
+            Duration::from_millis(quantum_ms),
+        )
+    };
+    for q in [20, 999_999_999_999] {
+        let e = load(q).err().expect("refused").to_string();
+        assert!(e.contains("control period (20 ms)"), "{e}");
+    }
+    assert!(load(19).is_ok());
+}
